@@ -1,0 +1,170 @@
+"""Turn a validated :class:`~flotilla.scenario.Scenario` into objects and run it."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from flotilla.control.base import Controller
+from flotilla.control.centralized import CentralizedMPC
+from flotilla.control.drhc import DRHCController, DRHCSettings
+from flotilla.formation.graph import LeaderFollowerGraph
+from flotilla.formation.reference import OffsetSchedule, PiecewiseLinearReference, Reference
+from flotilla.formation.spec import Formation
+from flotilla.models.base import Array, LinearModel
+from flotilla.models.integrators import DoubleIntegrator, SingleIntegrator
+from flotilla.scenario import Scenario
+from flotilla.sim.network import Network
+from flotilla.sim.result import Result
+from flotilla.sim.sensors import NoiseSpec, Sensors
+from flotilla.sim.simulator import Simulator
+
+
+def make_model(sc: Scenario) -> LinearModel:
+    """The vehicle model of a scenario."""
+    if sc.model.type == "single_integrator":
+        return SingleIntegrator(sc.model.dimension)
+    return DoubleIntegrator(sc.model.dimension)
+
+
+def make_formation(sc: Scenario) -> Formation:
+    """Graph, leader references and offset schedule of a scenario."""
+    ids = tuple(v.id for v in sc.vehicles)
+    graph = LeaderFollowerGraph(ids, {v.id: v.leader for v in sc.vehicles if v.leader is not None})
+    phases = sc.formation.phases
+    starts = tuple(p.start for p in phases)
+    d = sc.model.dimension
+    offsets: list[dict[str, Array]] = []
+    current: dict[str, Array] = {}
+    for ph in phases:
+        current = {**current, **{k: np.asarray(v, float) for k, v in ph.offsets.items()}}
+        offsets.append(dict(current))
+    refs: dict[str, Reference] = {}
+    pos0 = {v.id: v.position for v in sc.vehicles}
+    for leader in graph.roots:
+        spec = sc.leaders.get(leader)
+        if spec is not None and spec.waypoints is not None:
+            w = np.asarray(spec.waypoints, float)
+            refs[leader] = PiecewiseLinearReference.from_waypoints(w[:, 0], w[:, 1:])
+            continue
+        vel = []
+        v = [0.0] * d
+        for ph in phases:
+            v = ph.leader_velocity.get(leader, v)
+            vel.append(v)
+        start = spec.start if spec is not None and spec.start is not None else pos0[leader]
+        refs[leader] = PiecewiseLinearReference.from_velocity_phases(start, starts, vel)
+    return Formation(graph, refs, OffsetSchedule(starts, tuple(offsets)))
+
+
+def drhc_settings(sc: Scenario) -> DRHCSettings:
+    """DRHC settings from ``[controller]``."""
+    c = sc.controller
+
+    def diag(v: list[float] | None) -> Array | None:
+        return None if v is None else np.diag(np.asarray(v, float))
+
+    return DRHCSettings(
+        update_period=c.update_period,
+        horizon_steps=sc.horizon_steps,
+        kappa=c.kappa,
+        model=c.model,
+        Q=diag(c.Q),
+        Q_rel=diag(c.Q_rel),
+        R=diag(c.R),
+        terminal_cost=c.terminal_cost,
+        P=diag(c.P),
+        terminal_epsilon=c.terminal_set,
+        u_max=c.u_max,
+        padding=c.padding,
+        compatibility=c.compatibility,
+        preview=c.preview,
+        solver=c.solver,
+    )
+
+
+def make_controllers(sc: Scenario, model: LinearModel, formation: Formation) -> list[Controller]:
+    """One DRHC controller per vehicle, or one centralized controller."""
+    settings = drhc_settings(sc)
+    g = formation.graph
+    if sc.controller.type == "centralized":
+        solver = "osqp" if sc.controller.solver == "auto" else sc.controller.solver
+        return [CentralizedMPC(g, model, settings, formation.references, formation.offsets, solver)]
+    out: list[Controller] = []
+    for v in g.vehicles:
+        if g.is_leader(v):
+            out.append(DRHCController(v, model, settings, reference=formation.references[v]))
+        else:
+            out.append(DRHCController(v, model, settings, leader=g.leader_of[v], offsets=formation.offsets))
+    return out
+
+
+def initial_states(sc: Scenario, model: LinearModel) -> Array:
+    """Initial states, shape (n_vehicles, n_x)."""
+    x0 = np.zeros((len(sc.vehicles), model.n_x))
+    for k, v in enumerate(sc.vehicles):
+        x0[k, list(model.position_indices)] = v.position
+        if v.velocity is not None:
+            x0[k, list(model.velocity_indices)] = v.velocity
+    return x0
+
+
+@dataclass
+class Run:
+    """Everything built from one scenario."""
+
+    scenario: Scenario
+    model: LinearModel
+    formation: Formation
+    simulator: Simulator
+
+
+def build(sc: Scenario) -> Run:
+    """Build the simulator of a scenario (nothing runs yet)."""
+    model = make_model(sc)
+    formation = make_formation(sc)
+    controllers = make_controllers(sc, model, formation)
+    s = sc.sensors
+    sensors = Sensors(
+        model,
+        formation.graph.vehicles,
+        absolute=NoiseSpec(s.absolute_position_std, s.absolute_velocity_std),
+        relative=NoiseSpec(s.relative_position_std, s.relative_velocity_std),
+        seed=sc.seed,
+    )
+    settings = drhc_settings(sc)
+    meta = {
+        "scenario": sc.name,
+        "seed": sc.seed,
+        "controller": sc.controller.type,
+        "model": sc.controller.model,
+        "kappa": sc.controller.kappa,
+        "horizon": sc.controller.horizon,
+        "update_period": sc.controller.update_period,
+        "pairs": [list(p) for p in formation.graph.pairs],
+        "leaders": list(formation.graph.roots),
+        "Q": (settings.Q if settings.Q is not None else np.eye(model.n_x)).tolist(),
+        "Q_rel": (settings.Q_rel if settings.Q_rel is not None else np.eye(model.n_x)).tolist(),
+        "R": (settings.R if settings.R is not None else np.eye(model.n_u)).tolist(),
+        "phase_starts": list(formation.offsets.starts),
+    }
+    sim = Simulator(
+        model,
+        formation,
+        initial_states(sc, model),
+        controllers,
+        sensors,
+        Network(),
+        sc.duration,
+        sc.controller.update_period,
+        sc.plant_step,
+        meta=meta,
+    )
+    return Run(sc, model, formation, sim)
+
+
+def simulate(sc: Scenario, progress: Callable[[int, int], None] | None = None) -> Result:
+    """Build and run a scenario."""
+    return build(sc).simulator.run(progress)

@@ -1,0 +1,19 @@
+"""Formations: leader-follower graphs, desired offsets in time, leader references."""
+
+from flotilla.formation.graph import LeaderFollowerGraph
+from flotilla.formation.spec import Formation
+from flotilla.formation.reference import (
+    FunctionReference,
+    OffsetSchedule,
+    PiecewiseLinearReference,
+    Reference,
+)
+
+__all__ = [
+    "Formation",
+    "FunctionReference",
+    "LeaderFollowerGraph",
+    "OffsetSchedule",
+    "PiecewiseLinearReference",
+    "Reference",
+]

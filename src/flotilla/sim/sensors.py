@@ -1,0 +1,108 @@
+"""Sensors: absolute and relative measurements with seeded Gaussian noise."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from flotilla.control.base import MeasurementRequest, Observation
+from flotilla.models.base import Array, VehicleModel
+
+
+@dataclass(frozen=True)
+class NoiseSpec:
+    """Standard deviations of zero-mean white Gaussian measurement noise.
+
+    Parameters
+    ----------
+    position : float
+        On every position component, m.
+    velocity : float
+        On every velocity component, m/s.
+    """
+
+    position: float = 0.0
+    velocity: float = 0.0
+
+
+class Sensors:
+    """Turns true states into the observations each controller asks for.
+
+    Each vehicle owns its random generator (spawned from the run's seed), so
+    what one vehicle measures does not depend on the order in which other
+    vehicles are served.
+
+    Parameters
+    ----------
+    model : VehicleModel
+    vehicles : sequence of str
+    absolute, relative : NoiseSpec
+        Noise on absolute and on relative measurements.
+    seed : int
+    """
+
+    def __init__(
+        self,
+        model: VehicleModel,
+        vehicles: Sequence[str],
+        absolute: NoiseSpec,
+        relative: NoiseSpec,
+        seed: int,
+    ) -> None:
+        self.vehicles = tuple(vehicles)
+        self.index = {v: k for k, v in enumerate(self.vehicles)}
+        ss = np.random.SeedSequence(seed)
+        self._rng = {v: np.random.default_rng(s) for v, s in zip(self.vehicles, ss.spawn(len(self.vehicles)))}
+        self._std = {}
+        for kind, spec in (("absolute", absolute), ("relative", relative)):
+            std = np.zeros(model.n_x)
+            std[list(model.position_indices)] = spec.position
+            if model.velocity_indices:
+                std[list(model.velocity_indices)] = spec.velocity
+            self._std[kind] = std
+        self.noisy = any(float(s.max()) > 0 for s in self._std.values())
+
+    def observe(
+        self,
+        owner: str,
+        t: float,
+        x: Array,
+        requests: Sequence[MeasurementRequest],
+    ) -> Observation:
+        """Measure for the controller of ``owner``.
+
+        Parameters
+        ----------
+        owner : str
+            Vehicle whose sensors (and generator) take the measurements.
+        t : float
+            Time, s.
+        x : ndarray, shape (n_vehicles, n_x)
+            True states in vehicle order.
+        requests : sequence of MeasurementRequest
+        """
+        absolute: dict[str, Array] = {}
+        relative: dict[tuple[str, str], Array] = {}
+        rng = self._rng[owner]
+        for r in requests:
+            xi = x[self.index[r.vehicle]]
+            if r.kind == "relative":
+                assert r.other is not None
+                value = xi - x[self.index[r.other]]
+            else:
+                value = xi.copy()
+            std = self._std[r.kind]
+            if self.noisy:
+                value = value + std * rng.standard_normal(value.shape[0])
+            if r.kind == "relative":
+                relative[(r.vehicle, r.other or "")] = value
+            else:
+                absolute[r.vehicle] = value
+        return Observation(t, absolute, relative)
+
+
+def true_observation(t: float, x: Mapping[str, Array]) -> Observation:
+    """A noise-free observation of absolute states (for tests and examples)."""
+    return Observation(t, dict(x), {})

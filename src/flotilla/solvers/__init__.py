@@ -1,0 +1,21 @@
+"""QP / SOCP / NLP problem types and solver backends behind one interface."""
+
+from flotilla.solvers.base import (
+    QP,
+    SOC,
+    QPSolver,
+    Solution,
+    SolveStatus,
+    available_solvers,
+    make_solver,
+)
+
+__all__ = [
+    "QP",
+    "SOC",
+    "QPSolver",
+    "Solution",
+    "SolveStatus",
+    "available_solvers",
+    "make_solver",
+]
