@@ -69,7 +69,7 @@ def drhc_settings(sc: Scenario) -> DRHCSettings:
     return DRHCSettings(
         update_period=c.update_period,
         horizon_steps=sc.horizon_steps,
-        kappa=c.kappa,
+        kappa=c.kappa if c.kappa is not None else 0.0,
         model=c.model,
         Q=diag(c.Q),
         Q_rel=diag(c.Q_rel),
@@ -140,6 +140,7 @@ def build(sc: Scenario) -> Run:
         "seed": sc.seed,
         "controller": sc.controller.type,
         "model": sc.controller.model,
+        "family": sc.controller.type,
         "kappa": sc.controller.kappa,
         "horizon": sc.controller.horizon,
         "update_period": sc.controller.update_period,
@@ -153,6 +154,7 @@ def build(sc: Scenario) -> Run:
     sim = Simulator(
         model,
         formation,
+        formation.graph.vehicles,
         initial_states(sc, model),
         controllers,
         sensors,

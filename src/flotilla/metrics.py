@@ -103,8 +103,25 @@ def lyapunov_check(r: Result) -> dict[str, Any]:
     }
 
 
+#: controller family (``meta["family"]``) -> "module:function" adding that family's metrics.
+#: The function takes the Result and returns a dict merged into (and overriding) the common ones.
+FAMILY_METRICS: dict[str, str] = {}
+
+
 def compute(r: Result) -> dict[str, Any]:
     """All metrics of a run (see ``docs/scenarios.md`` for their meaning and units)."""
+    out = common(r)
+    target = FAMILY_METRICS.get(str(r.meta.get("family", "")))
+    if target is not None:
+        import importlib
+
+        module, func = target.split(":")
+        out.update(getattr(importlib.import_module(module), func)(r))
+    return out
+
+
+def common(r: Result) -> dict[str, Any]:
+    """Metrics every run has."""
     fe = formation_errors(r)
     pos = list(r.position_indices)
     P = r.states[:, :, pos]
@@ -129,5 +146,6 @@ def compute(r: Result) -> dict[str, Any]:
         "compat_max_excess": float(excess.max()) if excess.size else None,
         "min_pair_distance": dmin if np.isfinite(dmin) else None,
     }
-    out.update(lyapunov_check(r))
+    if r.meta.get("family") in ("drhc", "centralized"):
+        out.update(lyapunov_check(r))
     return out

@@ -14,9 +14,13 @@ from pathlib import Path
 from typing import Any, Literal
 
 import tomli_w
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from flotilla.errors import ScenarioError
+
+
+#: controller types that need ``controller.horizon`` and ``controller.kappa``
+RECEDING_HORIZON = ("drhc", "centralized")
 
 
 class _Strict(BaseModel):
@@ -37,6 +41,12 @@ class VehicleSpec(_Strict):
     position: list[float]
     velocity: list[float] | None = None
     leader: str | None = None
+
+    @field_validator("id", "leader", mode="before")
+    @classmethod
+    def _ids_as_text(cls, v: Any) -> Any:
+        # an id written as a bare number (e.g. --set vehicles.1.leader=3) means the same id
+        return str(v) if isinstance(v, int) and not isinstance(v, bool) else v
 
 
 class LeaderSpec(_Strict):
@@ -66,8 +76,8 @@ class ControllerSpec(_Strict):
     type: Literal["drhc", "centralized"] = "drhc"
     model: Literal["relative", "absolute"] = "relative"
     update_period: float = Field(gt=0.0)
-    horizon: float = Field(gt=0.0)
-    kappa: float = Field(gt=0.0)
+    horizon: float | None = Field(None, gt=0.0)
+    kappa: float | None = Field(None, gt=0.0)
     Q: list[float] | None = None
     Q_rel: list[float] | None = None
     R: list[float] | None = None
@@ -114,7 +124,9 @@ class Scenario(_Strict):
     # -- derived -------------------------------------------------------------------------
     @property
     def horizon_steps(self) -> int:
-        """N = T / δ."""
+        """N = T / δ (1 for controllers without a horizon)."""
+        if self.controller.horizon is None:
+            return 1
         return int(round(self.controller.horizon / self.controller.update_period))
 
     @property
@@ -261,16 +273,12 @@ def check(sc: Scenario) -> None:
     """Checks that involve several keys. Raises ScenarioError naming the key."""
     c = sc.controller
     d = sc.model.dimension
-    if c.horizon < c.update_period - 1e-12:
-        raise ScenarioError(
-            "controller.horizon",
-            f"must be at least controller.update_period ({c.update_period} s), got {c.horizon}",
-        )
-    ratio = c.horizon / c.update_period
-    if abs(ratio - round(ratio)) > 1e-9:
-        raise ScenarioError(
-            "controller.horizon", f"must be a whole number of update periods ({c.update_period} s), got {c.horizon}"
-        )
+    if c.type in RECEDING_HORIZON:
+        for key in ("horizon", "kappa"):
+            if getattr(c, key) is None:
+                raise ScenarioError(f"controller.{key}", f"required key is missing (controller.type = {c.type!r})")
+    if c.horizon is not None:
+        _check_horizon(c.horizon, c.update_period)
     if sc.duration < c.update_period:
         raise ScenarioError("duration", f"must be at least controller.update_period, got {sc.duration}")
     ps = sc.plant_step
@@ -366,6 +374,19 @@ def check(sc: Scenario) -> None:
         raise ScenarioError("controller.solver", f"{c.solver!r} cannot impose controller.terminal_set (use 'clarabel', 'casadi' or 'auto')")
     if c.type == "centralized" and c.terminal_set is not None:
         raise ScenarioError("controller.terminal_set", "not supported by the centralized controller")
+
+
+def _check_horizon(horizon: float, update_period: float) -> None:
+    if horizon < update_period - 1e-12:
+        raise ScenarioError(
+            "controller.horizon",
+            f"must be at least controller.update_period ({update_period} s), got {horizon}",
+        )
+    ratio = horizon / update_period
+    if abs(ratio - round(ratio)) > 1e-9:
+        raise ScenarioError(
+            "controller.horizon", f"must be a whole number of update periods ({update_period} s), got {horizon}"
+        )
 
 
 def _finite(key: str, values: list[float]) -> None:

@@ -11,17 +11,29 @@ back to its assumed control, and the event is logged and counted.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
 from flotilla.control.base import Controller, Plan
-from flotilla.formation.spec import Formation
 from flotilla.models.base import Array, VehicleModel
 from flotilla.sim.network import Network
 from flotilla.sim.plant import Plant
 from flotilla.sim.result import Result
 from flotilla.sim.sensors import Sensors
+
+
+class ErrorModel(Protocol):
+    """What the simulator needs of a formation: the true error of each vehicle.
+
+    :class:`~flotilla.formation.spec.Formation` is one; a controller family with
+    another notion of formation (a target and a configuration, a leader frame)
+    supplies its own.
+    """
+
+    def errors(self, t: float, x: Array, model: VehicleModel) -> Array:
+        """Errors at time ``t`` for true states ``x`` (n_vehicles, n_x); same shape."""
+        ...
 
 
 class Simulator:
@@ -31,8 +43,10 @@ class Simulator:
     ----------
     model : VehicleModel
         Every vehicle's dynamics.
-    formation : Formation
+    formation : ErrorModel
         For logging the true errors (controllers hold their own copy of what they need).
+    vehicles : tuple of str
+        Vehicle ids in state order.
     x0 : ndarray, shape (n_vehicles, n_x)
         Initial states in ``formation.graph.vehicles`` order.
     controllers : sequence of Controller
@@ -52,7 +66,8 @@ class Simulator:
     def __init__(
         self,
         model: VehicleModel,
-        formation: Formation,
+        formation: ErrorModel,
+        vehicles: Sequence[str],
         x0: Array,
         controllers: Sequence[Controller],
         sensors: Sensors,
@@ -64,7 +79,7 @@ class Simulator:
     ) -> None:
         self.model = model
         self.formation = formation
-        self.vehicles = formation.graph.vehicles
+        self.vehicles = tuple(vehicles)
         self.x0 = np.asarray(x0, float)
         self.controllers = list(controllers)
         self.sensors = sensors

@@ -26,7 +26,7 @@ _DEFAULTS: dict[str, Any] = {
     "verbose": False,
     "eps_abs": 1e-9,
     "eps_rel": 1e-9,
-    "polishing": True,
+    "polishing": False,
     "max_iter": 200000,
 }
 

@@ -1,0 +1,20 @@
+"""Reproductions of the seed papers: one module per paper.
+
+Each module exposes ``NAME``, ``DESCRIPTION`` and ``reproduce(out, progress=True, **options)``
+which writes ``report.md``, ``summary.json`` and figures into ``out``.
+"""
+
+from __future__ import annotations
+
+import importlib
+from types import ModuleType
+
+#: paper key -> module (imported lazily)
+PAPERS: dict[str, str] = {
+    "wang2011": "flotilla.reproduce.wang2011",
+}
+
+
+def get(name: str) -> ModuleType:
+    """The reproduction module of paper ``name``."""
+    return importlib.import_module(PAPERS[name])
