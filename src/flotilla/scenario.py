@@ -106,6 +106,15 @@ class SimSpec(_Strict):
     plant_step: float | None = Field(None, gt=0.0)
 
 
+class ObstacleSpec(_Strict):
+    """``[[obstacles]]``: a circle (``radius``) or an axis-aligned box (``size``) in the plane."""
+
+    shape: Literal["circle", "box"]
+    center: list[float]
+    radius: float | None = Field(None, gt=0.0)
+    size: list[float] | None = None
+
+
 class Scenario(_Strict):
     """A whole run. See ``docs/scenarios.md`` for every key."""
 
@@ -120,6 +129,7 @@ class Scenario(_Strict):
     controller: ControllerSpec
     sensors: SensorSpec = Field(default_factory=SensorSpec)
     sim: SimSpec = Field(default_factory=SimSpec)
+    obstacles: list[ObstacleSpec] = Field(default_factory=list)
 
     # -- derived -------------------------------------------------------------------------
     @property
@@ -358,6 +368,7 @@ def check(sc: Scenario) -> None:
     for vid in sorted(followers):
         if vid not in phases[0].offsets:
             raise ScenarioError(f"formation.phases[0].offsets.{vid}", f"follower {vid!r} needs a desired offset in the first phase")
+    _check_obstacles(sc)
     nx, nu = sc.n_x, sc.n_u
     for key, vec, size in (("Q", c.Q, nx), ("Q_rel", c.Q_rel, nx), ("P", c.P, nx), ("R", c.R, nu)):
         if vec is None:
@@ -374,6 +385,49 @@ def check(sc: Scenario) -> None:
         raise ScenarioError("controller.solver", f"{c.solver!r} cannot impose controller.terminal_set (use 'clarabel', 'casadi' or 'auto')")
     if c.type == "centralized" and c.terminal_set is not None:
         raise ScenarioError("controller.terminal_set", "not supported by the centralized controller")
+
+
+def _check_obstacles(sc: Scenario) -> None:
+    for i, ob in enumerate(sc.obstacles):
+        key = f"obstacles[{i}]"
+        if sc.model.dimension != 2:
+            raise ScenarioError(key, f"obstacles need a planar model (model.dimension = 2), got {sc.model.dimension}")
+        if len(ob.center) != 2:
+            raise ScenarioError(f"{key}.center", f"needs 2 values, got {len(ob.center)}")
+        if ob.shape == "circle":
+            if ob.radius is None:
+                raise ScenarioError(f"{key}.radius", "a circle needs a radius")
+            if ob.size is not None:
+                raise ScenarioError(f"{key}.size", "a circle has a radius, not a size")
+        else:
+            if ob.size is None or len(ob.size) != 2 or min(ob.size) <= 0:
+                raise ScenarioError(f"{key}.size", "a box needs size = [width, height], both positive")
+            if ob.radius is not None:
+                raise ScenarioError(f"{key}.radius", "a box has a size, not a radius")
+    for i, v in enumerate(sc.vehicles):
+        for j, ob in enumerate(make_obstacles(sc)):
+            import numpy as np
+
+            if float(ob.distance(np.asarray(v.position[:2], float))) <= 0.0:
+                raise ScenarioError(f"vehicles[{i}].position", f"vehicle {v.id!r} starts inside obstacles[{j}]")
+
+
+def make_obstacles(sc: Scenario) -> list[Any]:
+    """The scenario's obstacles as :mod:`flotilla.world` objects."""
+    import numpy as np
+
+    from flotilla.world import Box, Circle
+
+    out: list[Any] = []
+    for ob in sc.obstacles:
+        c = np.asarray(ob.center, float)
+        if ob.shape == "circle":
+            assert ob.radius is not None
+            out.append(Circle(c, float(ob.radius)))
+        else:
+            assert ob.size is not None
+            out.append(Box(c, np.asarray(ob.size, float)))
+    return out
 
 
 def _check_horizon(horizon: float, update_period: float) -> None:
