@@ -144,7 +144,9 @@ class Plan:
         Part of ``cost`` accrued over the first interval.
     status : SolveStatus
     solve_time : float
-        Wall time of the whole update (building vectors and solving), s.
+        Wall time of computing the control and the outgoing messages (reading the
+        observation and inbox, building the vectors, solving), s; diagnostics kept
+        only for the metrics (``cost``, ``stage_cost``, ``error_norm``) are excluded.
     iterations : int
     fallback : bool
         True when the solve failed and the assumed control was applied instead.

@@ -102,10 +102,11 @@ class CondensedProblem:
         self.np_ = nz + (N + 1) * ne + N * mw
         ny = nu + self.np_
         i_z0, i_c, i_w = nu, nu + nz, nu + nz + (N + 1) * ne
+        #: where z0, c and w sit in the parameter vector p
         self.slices = {
-            "z0": slice(i_z0, i_c),
-            "c": slice(i_c, i_w),
-            "w": slice(i_w, ny),
+            "z0": slice(0, nz),
+            "c": slice(nz, nz + (N + 1) * ne),
+            "w": slice(nz + (N + 1) * ne, self.np_),
         }
 
         def sel(start: int, width: int) -> Array:

@@ -178,11 +178,12 @@ class DRHCController(Controller):
         self._ub0 = np.full(N * m, umax)
         self._nlp = None
         self._qp_solver = None
+        self._soc_G: Array | None = None
         soc: tuple[SOC, ...] = ()
         if settings.terminal_epsilon is not None:
             L = np.linalg.cholesky(self.P)
             self._soc_F = L.T @ pr.EN[:, : pr.nu]
-            self._soc_G = L.T @ pr.EN[:, pr.nu :]
+            self._soc_G = L.T @ pr.EN[:, pr.nu :]  # replaced by its reduced form below
             soc = (SOC(self._soc_F, np.zeros(n), float(np.sqrt(settings.terminal_epsilon))),)
         if solver == "casadi":
             from flotilla.control.local_nlp import LocalNLP
@@ -195,9 +196,28 @@ class DRHCController(Controller):
             self._qp = QP(pr.H, np.zeros(pr.nu), self._lb0.copy(), self._ub0.copy(), soc=soc)
             self._qp_solver.setup(self._qp)
         # reference layout: positions and velocities in the model's state order
-        self._pos = np.asarray(base.position_indices)
-        self._vel = np.asarray(base.velocity_indices, dtype=int)
-        self._c = np.zeros((N + 1, self.pm.ne))
+        self._pos = _as_index(base.position_indices)
+        self._vel = _as_index(base.velocity_indices)
+        self._c = np.zeros((N + 1, self.pm.ne))  # velocities of follower references stay zero
+        self._p = np.zeros(pr.np_)
+        # Without preview the references over the horizon are a linear map of one vector r
+        # (the leader's reference position and velocity at t, or the follower's offset):
+        # fold that map into the QP data, so per update only (z0, r, w) is assembled.
+        self._reduced = not settings.preview
+        self._T = self._reduction_map() if self._reduced else np.eye(pr.np_)
+        nr = self._T.shape[1]
+        self._pr = np.zeros(nr)
+        self._F = pr.F @ self._T
+        self._EN_U = pr.EN[:, : pr.nu]
+        self._EN_p = pr.EN[:, pr.nu :] @ self._T
+        self._y = np.zeros(pr.nu + pr.np_)
+        self._lb = np.empty(N * m)
+        self._ub = np.empty(N * m)
+        # the first interval's cost involves only z0, c0, u0, w0: keep that block of H0
+        if self._soc_G is not None:
+            self._soc_G = self._soc_G @ self._T
+        self._h0_idx = np.flatnonzero(np.abs(pr.H0).sum(axis=0) > 0)
+        self._h0 = pr.H0[np.ix_(self._h0_idx, self._h0_idx)]
         self.reset()
 
     # -- contract --------------------------------------------------------------------------
@@ -213,90 +233,144 @@ class DRHCController(Controller):
 
     def reset(self) -> None:
         self._assumed = np.zeros((self._N, self._m))
+        self._assumed_flat = self._assumed.reshape(-1)
         self._k = 0
-        self._last_U: Array | None = None
 
     def plan(self, t: float, observation: Observation, inbox: Inbox) -> Plan:
         t_start = time.perf_counter()
-        N, m, dt = self._N, self._m, self.update_period
-        z0, w = self._initial_state(observation, inbox, t)
-        c = self._references(t)
-        pr = self.problem
-        p = pr.parameters(z0, c, w)
-        first = self._k == 0
-        lb, ub = self._lb0, self._ub0
-        if not first and self.s.compatibility:
-            a = self._assumed.ravel()
+        N, m, dt, pr = self._N, self._m, self.update_period, self.problem
+        q = self._fill_parameters(t, observation, inbox)
+        if self._k == 0 or not self.s.compatibility:
+            lb, ub = self._lb0, self._ub0
+        else:
             b = self.compatibility_bound
-            lb = np.maximum(lb, a - b)
-            ub = np.minimum(ub, a + b)
+            lb = np.maximum(self._lb0, self._assumed_flat - b, out=self._lb)
+            ub = np.minimum(self._ub0, self._assumed_flat + b, out=self._ub)
         if self._nlp is not None:
-            sol = self._nlp.solve(z0, c, w, lb, ub, guess=self._assumed.ravel())
+            sl = pr.slices
+            p = self._T @ q
+            w = p[sl["w"]].reshape(N, self.pm.mw) if self.pm.mw else None
+            sol = self._nlp.solve(p[sl["z0"]], p[sl["c"]].reshape(N + 1, self.pm.ne), w, lb, ub, guess=self._assumed_flat)
         else:
             assert self._qp_solver is not None
-            soc_g = None if self.s.terminal_epsilon is None else (self._soc_G @ p,)
-            self._qp_solver.update(f=pr.F @ p, lb=lb, ub=ub, soc_g=soc_g)
+            f = self._F @ q
+            soc_g = None if self._soc_G is None else (self._soc_G @ q,)
+            self._qp_solver.update(f=f, lb=lb, ub=ub, soc_g=soc_g)
             sol = self._qp_solver.solve()
-        fallback = not sol.status.ok
-        U = self._assumed.ravel().copy() if fallback else np.clip(sol.x, lb, ub)
-        y = np.concatenate([U, p])
-        cost = float(0.5 * U @ (pr.H @ U) + (pr.F @ p) @ U + p @ (pr.K @ p))
-        stage = float(y @ (pr.H0 @ y))
-        E = pr.errors(U, p)
+        status = sol.status
+        fallback = not status.ok
+        if fallback:
+            U = self._assumed_flat.copy()
+        elif self._nlp is not None:
+            U = np.minimum(np.maximum(sol.x, lb), ub)
+        else:
+            U = sol.x
         controls = U.reshape(N, m)
+        assumed = np.empty((N, m))
+        assumed[:-1] = controls[1:]
         if self.s.padding == "terminal":
-            pad = self.terminal.K @ E[-1]
+            pad = self.terminal.K @ (self._EN_U @ U + self._EN_p @ q)
             if self.s.u_max is not None:
                 pad = np.clip(pad, -self.s.u_max, self.s.u_max)
+            assumed[-1] = pad
         else:
-            pad = np.zeros(m)
-        self._assumed = np.vstack([controls[1:], pad[None, :]])
+            assumed[-1] = 0.0
+        self._assumed = assumed
+        self._assumed_flat = assumed.reshape(-1)
         self._k += 1
-        msg = AssumedControl(self.vehicle, t + dt, dt, self._assumed, self._k)
+        msg = AssumedControl(self.vehicle, t + dt, dt, assumed, self._k)
         elapsed = time.perf_counter() - t_start
+        # diagnostics for the metrics (not part of computing the control)
+        p = self._T @ q
+        y = self._y
+        y[: pr.nu] = U
+        y[pr.nu :] = p
+        const = float(p @ (pr.K @ p))
+        if fallback or self._nlp is not None:
+            cost = float(0.5 * U @ (pr.H @ U) + (pr.F @ p) @ U) + const
+        else:
+            cost = sol.cost + const
+        ys = y[self._h0_idx]
+        stage = float(ys @ (self._h0 @ ys))
+        E = (pr._E @ y).reshape(N + 1, self.pm.ne)
+        enorm = float(np.sqrt((E * E).sum(axis=1).max()))
         return Plan(
-            vehicles=self.vehicles,
-            t=t,
-            controls=controls[:, None, :],
-            cost=cost,
-            stage_cost=stage,
-            status=sol.status,
-            solve_time=elapsed,
-            iterations=sol.iterations,
-            fallback=fallback,
-            messages=(msg,),
-            error_norm=float(np.sqrt((E * E).sum(axis=1).max())),
+            self.vehicles, t, controls[:, None, :], cost, stage, status,
+            elapsed, sol.iterations, fallback, (msg,), enorm,
         )
 
     # -- pieces ----------------------------------------------------------------------------
-    def _initial_state(self, obs: Observation, inbox: Inbox, t: float) -> tuple[Array, Array | None]:
-        if self.leader is None:
-            return obs.absolute[self.vehicle], None
-        w = inbox.assumed_controls(self.leader, t, self._N, self._m)
-        if self.s.model == "relative":
-            return obs.relative[(self.vehicle, self.leader)], w
-        return np.concatenate([obs.absolute[self.vehicle], obs.absolute[self.leader]]), w
+    def _reduction_map(self) -> Array:
+        """``p = T (z0, r, w)`` when references are held over the horizon (no preview)."""
+        pr, N, ne = self.problem, self._N, self.pm.ne
+        d = len(self.base.position_indices)
+        pos = list(self.base.position_indices)
+        vel = list(self.base.velocity_indices)
+        nr = 2 * d if self.leader is None else d
+        G = np.zeros(((N + 1) * ne, nr))
+        for j in range(N + 1):
+            rows = j * ne
+            for a, i in enumerate(pos):
+                G[rows + i, a] = 1.0
+                if self.leader is None:
+                    G[rows + i, d + a] = j * self.update_period  # position moves with the held velocity
+            if self.leader is None:
+                for a, i in enumerate(vel):
+                    G[rows + i, d + a] = 1.0
+        nz, nw = self.pm.nz, N * self.pm.mw
+        T = np.zeros((pr.np_, nz + nr + nw))
+        T[:nz, :nz] = np.eye(nz)
+        T[nz : nz + (N + 1) * ne, nz : nz + nr] = G
+        T[nz + (N + 1) * ne :, nz + nr :] = np.eye(nw)
+        return T
 
-    def _references(self, t: float) -> Array:
-        N, dt = self._N, self.update_period
+    def _fill_parameters(self, t: float, obs: Observation, inbox: Inbox) -> Array:
+        """The parameter vector of this update: ``(z0, r, w)`` (no preview) or the full ``p``."""
+        N, n, m, nz = self._N, self._n, self._m, self.pm.nz
+        q = self._pr
+        if self.leader is None:
+            q[:nz] = obs.absolute[self.vehicle]
+        elif self.s.model == "relative":
+            q[:nz] = obs.relative[(self.vehicle, self.leader)]
+        else:
+            q[:n] = obs.absolute[self.vehicle]
+            q[n:nz] = obs.absolute[self.leader]
+        if self.leader is not None:
+            q[q.shape[0] - N * m :] = inbox.assumed_controls(self.leader, t, N, m).reshape(-1)
+        if self._reduced:
+            if self.leader is None:
+                assert self.reference is not None
+                r = self.reference.state(t)
+            else:
+                assert self.offsets is not None
+                r = self.offsets.offset(self.vehicle, t)
+            q[nz : nz + r.shape[0]] = r
+            return q
         c = self._c
+        dt = self.update_period
         if self.leader is None:
             assert self.reference is not None
-            ref = self.reference.sample(t, dt, N + 1, self.s.preview)
-            d = len(self._pos)
+            ref = self.reference.sample(t, dt, N + 1, True)
+            d = len(self.base.position_indices)
             c[:, self._pos] = ref[:, :d]
-            if len(self._vel):
+            if self.base.velocity_indices:
                 c[:, self._vel] = ref[:, d : 2 * d]
         else:
             assert self.offsets is not None
-            c[:, self._pos] = self.offsets.sample(self.vehicle, t, dt, N + 1, self.s.preview)
-            if len(self._vel):
-                c[:, self._vel] = 0.0
-        return c
+            c[:, self._pos] = self.offsets.sample(self.vehicle, t, dt, N + 1, True)
+        q[nz : nz + c.size] = c.reshape(-1)
+        return q
 
     def __repr__(self) -> str:
         role = "leader" if self.leader is None else f"follower of {self.leader!r}"
         return f"DRHCController({self.vehicle!r}, {role}, model={self.s.model!r}, solver={self.solver_name!r})"
+
+
+def _as_index(indices: tuple[int, ...]) -> slice | Array:
+    """A slice when the indices are contiguous (faster to assign through), else an index array."""
+    if indices and list(indices) == list(range(indices[0], indices[-1] + 1)):
+        return slice(indices[0], indices[-1] + 1)
+    return np.asarray(indices, dtype=int)
 
 
 __all__ = ["DRHCController", "DRHCSettings", "SolveStatus"]

@@ -6,6 +6,7 @@ leader: positions, and velocities where the model has them.
 
 from __future__ import annotations
 
+import bisect
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Protocol
@@ -18,6 +19,10 @@ Array = NDArray[np.float64]
 
 class Reference(Protocol):
     """A desired trajectory of positions (and velocities) in time."""
+
+    def state(self, t: float) -> Array:
+        """Desired positions then velocities at time ``t``, shape (2 * dimension,)."""
+        ...
 
     def sample(self, t0: float, dt: float, n: int, preview: bool = True) -> Array:
         """Desired positions and velocities at ``t0 + k dt``, ``k = 0..n-1``.
@@ -66,6 +71,13 @@ class PiecewiseLinearReference:
     positions: Array
     final_velocity: Array
 
+    def __post_init__(self) -> None:
+        dt = np.diff(self.times)
+        d = self.positions.shape[1]
+        v = np.diff(self.positions, axis=0) / dt[:, None] if len(dt) else np.empty((0, d))
+        object.__setattr__(self, "_vel", np.vstack([v, self.final_velocity[None, :]]))
+        object.__setattr__(self, "_knots", tuple(float(t) for t in self.times))
+
     @classmethod
     def from_velocity_phases(
         cls,
@@ -93,21 +105,24 @@ class PiecewiseLinearReference:
     def dimension(self) -> int:
         return int(self.positions.shape[1])
 
-    def _velocity_table(self) -> Array:
-        dt = np.diff(self.times)
-        v = np.diff(self.positions, axis=0) / dt[:, None] if len(dt) else np.empty((0, self.dimension))
-        return np.vstack([v, self.final_velocity[None, :]])
+    def state(self, t: float) -> Array:
+        k = max(bisect.bisect_right(self._knots, t + 1e-12) - 1, 0)  # type: ignore[attr-defined]
+        v = self._vel[k]  # type: ignore[attr-defined]
+        return np.concatenate((self.positions[k] + v * (t - self._knots[k]), v))  # type: ignore[attr-defined]
 
     def sample(self, t0: float, dt: float, n: int, preview: bool = True) -> Array:
+        vel: Array = self._vel  # type: ignore[attr-defined]
+        k0 = max(bisect.bisect_right(self._knots, t0 + 1e-12) - 1, 0)  # type: ignore[attr-defined]
         ts = t0 + dt * np.arange(n)
-        vel = self._velocity_table()
-        if preview:
-            k = np.clip(np.searchsorted(self.times, ts, side="right") - 1, 0, None)
-        else:
-            k0 = max(int(np.searchsorted(self.times, t0, side="right")) - 1, 0)
-            k = np.full(n, k0)
-        pos = self.positions[k] + vel[k] * (ts - self.times[k])[:, None]
-        return np.hstack([pos, vel[k]])
+        if preview and k0 < len(self._knots) - 1 and ts[-1] >= self._knots[k0 + 1]:  # type: ignore[attr-defined]
+            k = np.clip(np.searchsorted(self.times, ts + 1e-12, side="right") - 1, 0, None)
+            pos = self.positions[k] + vel[k] * (ts - self.times[k])[:, None]
+            return np.hstack([pos, vel[k]])
+        out = np.empty((n, 2 * self.positions.shape[1]))
+        d = self.positions.shape[1]
+        out[:, :d] = self.positions[k0] + np.outer(ts - self.times[k0], vel[k0])
+        out[:, d:] = vel[k0]
+        return out
 
 
 @dataclass(frozen=True)
@@ -121,6 +136,10 @@ class FunctionReference:
     """
 
     fn: Callable[[float], tuple[Sequence[float], Sequence[float]]]
+
+    def state(self, t: float) -> Array:
+        p, v = self.fn(t)
+        return np.concatenate([np.asarray(p, float), np.asarray(v, float)])
 
     def sample(self, t0: float, dt: float, n: int, preview: bool = True) -> Array:
         rows = []
@@ -152,7 +171,7 @@ class OffsetSchedule:
 
     def phase_at(self, t: float) -> int:
         """Index of the phase in force at time ``t``."""
-        return max(int(np.searchsorted(np.asarray(self.starts), t, side="right")) - 1, 0)
+        return max(bisect.bisect_right(self.starts, t + 1e-12) - 1, 0)
 
     def offset(self, vehicle: str, t: float) -> Array:
         """Desired relative position of ``vehicle`` to its leader at time ``t``, m."""
@@ -160,9 +179,10 @@ class OffsetSchedule:
 
     def sample(self, vehicle: str, t0: float, dt: float, n: int, preview: bool = True) -> Array:
         """Desired relative positions at ``t0 + k dt``, shape (n, dimension)."""
-        if not preview:
-            return np.tile(self.offset(vehicle, t0), (n, 1))
+        k0 = self.phase_at(t0)
+        if not preview or k0 == len(self.starts) - 1 or t0 + dt * (n - 1) < self.starts[k0 + 1] - 1e-12:
+            return np.broadcast_to(self.offsets[k0][vehicle], (n, len(self.offsets[k0][vehicle])))
         ts = t0 + dt * np.arange(n)
-        k = np.clip(np.searchsorted(np.asarray(self.starts), ts, side="right") - 1, 0, None)
+        k = np.clip(np.searchsorted(np.asarray(self.starts), ts + 1e-12, side="right") - 1, 0, None)
         table = np.asarray([o[vehicle] for o in self.offsets])
         return table[k]

@@ -62,12 +62,12 @@ class DAQPSolver(QPSolver):
 
     def _fill_bounds(self, qp: QP) -> None:
         n = qp.n
-        self._bu[:n] = np.minimum(qp.ub, 1e30)
-        self._bl[:n] = np.maximum(qp.lb, -1e30)
+        np.minimum(qp.ub, 1e30, out=self._bu[:n])
+        np.maximum(qp.lb, -1e30, out=self._bl[:n])
         if self._m:
             assert qp.upper is not None and qp.lower is not None
-            self._bu[n:] = np.minimum(qp.upper, 1e30)
-            self._bl[n:] = np.maximum(qp.lower, -1e30)
+            np.minimum(qp.upper, 1e30, out=self._bu[n:])
+            np.maximum(qp.lower, -1e30, out=self._bl[n:])
 
     def _update(
         self,
@@ -81,9 +81,9 @@ class DAQPSolver(QPSolver):
         qp = self._require()
         if lb is not None or ub is not None or lower is not None or upper is not None:
             self._fill_bounds(qp)
-            self._model.update(f=None if f is None else np.asarray(f, float), bupper=self._bu, blower=self._bl)
+            self._model.update(f=f, bupper=self._bu, blower=self._bl)
         elif f is not None:
-            self._model.update(f=np.asarray(f, float))
+            self._model.update(f=f)
 
     def solve(self) -> Solution:
         qp = self._require()
@@ -92,8 +92,8 @@ class DAQPSolver(QPSolver):
         elapsed = time.perf_counter() - t0
         status = _STATUS.get(int(flag), SolveStatus.ERROR)
         x = np.array(x, dtype=float)
-        if not np.all(np.isfinite(x)):
-            status = SolveStatus.NUMERICAL if status.ok else status
+        if status.ok and not np.isfinite(x).all():
+            status = SolveStatus.NUMERICAL
         cost = float(fval) if status.ok else float("nan")
         return Solution(x, status, cost, elapsed, int(info.get("iterations", 0)))
 
