@@ -48,9 +48,15 @@ def _drhc(quick: bool) -> list[Record]:
         t = np.concatenate(times) * 1e6
         out.append(Record(f"drhc.{case}.local_solve", "median", float(np.median(t)), "us"))
         out.append(Record(f"drhc.{case}.local_solve", "p95", float(np.percentile(t, 95)), "us"))
-        out.append(Record(f"drhc.sim1.{case}.controller_total", "total", 1e3 * float(np.median(totals)), "ms"))
+        out.append(
+            Record(
+                f"drhc.sim1.{case}.controller_total", "total", 1e3 * float(np.median(totals)), "ms"
+            )
+        )
         if case == "relative":
-            out.append(Record("drhc.sim1.controller_total", "total", 1e3 * float(np.median(totals)), "ms"))
+            out.append(
+                Record("drhc.sim1.controller_total", "total", 1e3 * float(np.median(totals)), "ms")
+            )
     return out
 
 
@@ -60,7 +66,9 @@ SUITES: dict[str, Callable[[bool], list[Record]]] = {
 }
 
 
-def run(suites: list[str] | None = None, quick: bool = False, progress: bool = True) -> list[Record]:
+def run(
+    suites: list[str] | None = None, quick: bool = False, progress: bool = True
+) -> list[Record]:
     """Run the named suites (all when ``None``)."""
     from tqdm import tqdm
 

@@ -97,7 +97,9 @@ def make_controllers(sc: Scenario, model: LinearModel, formation: Formation) -> 
         if g.is_leader(v):
             out.append(DRHCController(v, model, settings, reference=formation.references[v]))
         else:
-            out.append(DRHCController(v, model, settings, leader=g.leader_of[v], offsets=formation.offsets))
+            out.append(
+                DRHCController(v, model, settings, leader=g.leader_of[v], offsets=formation.offsets)
+            )
     return out
 
 

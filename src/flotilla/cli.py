@@ -41,7 +41,13 @@ def _cmd_run(args: argparse.Namespace) -> int:
     m = metrics.compute(result)
     write_run(out, sc, result, m, figures=not args.no_figures)
     if not args.quiet:
-        keys = ("formation_error_final", "formation_error_rms", "cost_mean", "fallbacks", "compat_violations")
+        keys = (
+            "formation_error_final",
+            "formation_error_rms",
+            "cost_mean",
+            "fallbacks",
+            "compat_violations",
+        )
         print(json.dumps({k: m[k] for k in keys if k in m}, indent=1))
         print(f"wrote {out}/")
     return 0
@@ -51,7 +57,9 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     from flotilla import reproduce
 
     if args.paper not in reproduce.PAPERS:
-        raise ScenarioError("paper", f"unknown paper {args.paper!r} (choose from {', '.join(reproduce.PAPERS)})")
+        raise ScenarioError(
+            "paper", f"unknown paper {args.paper!r} (choose from {', '.join(reproduce.PAPERS)})"
+        )
     mod = reproduce.get(args.paper)
     out = Path(args.out) if args.out else Path("out") / args.paper
     kwargs = {}
@@ -67,7 +75,9 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
     suites = [args.suite] if args.suite else None
     if args.suite and args.suite not in bench.SUITES:
-        raise ScenarioError("suite", f"unknown suite {args.suite!r} (choose from {', '.join(bench.SUITES)})")
+        raise ScenarioError(
+            "suite", f"unknown suite {args.suite!r} (choose from {', '.join(bench.SUITES)})"
+        )
     records = bench.run(suites, quick=args.quick, progress=not args.quiet)
     print(bench.table(records))
     if args.json:
@@ -84,26 +94,46 @@ def parser() -> argparse.ArgumentParser:
     )
     sub = p.add_subparsers(dest="command", required=True)
 
-    sp = sub.add_parser("list", help="list the built-in scenarios", description="List the built-in scenarios.")
+    sp = sub.add_parser(
+        "list", help="list the built-in scenarios", description="List the built-in scenarios."
+    )
     sp.set_defaults(func=_cmd_list)
 
-    sp = sub.add_parser("run", help="run a scenario", description="Run a scenario and write its results folder.")
-    sp.add_argument("scenario", help="built-in scenario name (see `flotilla list`) or path to a TOML file")
+    sp = sub.add_parser(
+        "run", help="run a scenario", description="Run a scenario and write its results folder."
+    )
+    sp.add_argument(
+        "scenario", help="built-in scenario name (see `flotilla list`) or path to a TOML file"
+    )
     sp.add_argument("--out", help="output folder (default out/<scenario name>)")
     sp.add_argument("--seed", type=int, help="random seed (replaces the scenario's `seed`)")
-    sp.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a scenario key, e.g. controller.kappa=20 (repeatable)")
+    sp.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a scenario key, e.g. controller.kappa=20 (repeatable)",
+    )
     sp.add_argument("--no-figures", action="store_true", help="do not draw the PNG figures")
     sp.add_argument("-q", "--quiet", action="store_true", help="print nothing on success")
     sp.set_defaults(func=_cmd_run)
 
-    sp = sub.add_parser("reproduce", help="reproduce a seed paper", description="Run a paper's experiments and write report.md, summary.json and figures.")
+    sp = sub.add_parser(
+        "reproduce",
+        help="reproduce a seed paper",
+        description="Run a paper's experiments and write report.md, summary.json and figures.",
+    )
     sp.add_argument("paper", help="paper key, e.g. wang2011")
     sp.add_argument("--out", help="output folder (default out/<paper>)")
     sp.add_argument("--seeds", type=int, help="noise seeds where the paper averages over noise")
     sp.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     sp.set_defaults(func=_cmd_reproduce)
 
-    sp = sub.add_parser("bench", help="run benchmarks", description="Run benchmark suites; print a table, optionally write JSON records.")
+    sp = sub.add_parser(
+        "bench",
+        help="run benchmarks",
+        description="Run benchmark suites; print a table, optionally write JSON records.",
+    )
     sp.add_argument("suite", nargs="?", help="suite name (default: all)")
     sp.add_argument("--quick", action="store_true", help="short version of every suite")
     sp.add_argument("--json", metavar="FILE", help="write the records as JSON")

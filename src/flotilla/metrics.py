@@ -52,7 +52,9 @@ def closed_loop_cost(r: Result) -> float:
         W = Q if vid in leaders else Qr
         e = r.errors[:-1, v]
         u = r.inputs[:-1, v]
-        total += float(np.sum(dt * (np.einsum("ti,ij,tj->t", e, W, e) + np.einsum("ti,ij,tj->t", u, R, u))))
+        total += float(
+            np.sum(dt * (np.einsum("ti,ij,tj->t", e, W, e) + np.einsum("ti,ij,tj->t", u, R, u)))
+        )
     return total
 
 

@@ -27,7 +27,13 @@ def _clean(o: Any) -> Any:
     return o
 
 
-def write_run(directory: str | Path, sc: Scenario, result: Result, metrics: dict[str, Any], figures: bool = True) -> Path:
+def write_run(
+    directory: str | Path,
+    sc: Scenario,
+    result: Result,
+    metrics: dict[str, Any],
+    figures: bool = True,
+) -> Path:
     """Write ``scenario.toml``, ``metrics.json``, ``trajectory.csv`` (+ ``updates.csv``,
     ``result.npz``, ``result.json``) and, unless ``figures=False``, the PNG figures."""
     d = Path(directory)

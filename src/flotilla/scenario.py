@@ -18,7 +18,6 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from flotilla.errors import ScenarioError
 
-
 #: controller types that need ``controller.horizon`` and ``controller.kappa``
 RECEDING_HORIZON = ("drhc", "centralized")
 
@@ -127,8 +126,8 @@ class Scenario(_Strict):
     leaders: dict[str, LeaderSpec] = Field(default_factory=dict)
     formation: FormationSpec
     controller: ControllerSpec
-    sensors: SensorSpec = Field(default_factory=SensorSpec)
-    sim: SimSpec = Field(default_factory=SimSpec)
+    sensors: SensorSpec = Field(default_factory=SensorSpec)  # type: ignore[arg-type]
+    sim: SimSpec = Field(default_factory=SimSpec)  # type: ignore[arg-type]
     obstacles: list[ObstacleSpec] = Field(default_factory=list)
 
     # -- derived -------------------------------------------------------------------------
@@ -142,7 +141,11 @@ class Scenario(_Strict):
     @property
     def plant_step(self) -> float:
         """Plant step, s (default δ / 10)."""
-        return self.sim.plant_step if self.sim.plant_step is not None else self.controller.update_period / 10
+        return (
+            self.sim.plant_step
+            if self.sim.plant_step is not None
+            else self.controller.update_period / 10
+        )
 
     @property
     def n_x(self) -> int:
@@ -258,7 +261,9 @@ def read_dict(source: str | Path) -> dict[str, Any]:
         raise ScenarioError("", f"{origin}: not valid TOML: {exc}") from None
 
 
-def load(source: str | Path, overrides: list[str] | None = None, seed: int | None = None) -> Scenario:
+def load(
+    source: str | Path, overrides: list[str] | None = None, seed: int | None = None
+) -> Scenario:
     """Read, override and validate a scenario.
 
     Parameters
@@ -286,14 +291,24 @@ def check(sc: Scenario) -> None:
     if c.type in RECEDING_HORIZON:
         for key in ("horizon", "kappa"):
             if getattr(c, key) is None:
-                raise ScenarioError(f"controller.{key}", f"required key is missing (controller.type = {c.type!r})")
+                raise ScenarioError(
+                    f"controller.{key}", f"required key is missing (controller.type = {c.type!r})"
+                )
     if c.horizon is not None:
         _check_horizon(c.horizon, c.update_period)
     if sc.duration < c.update_period:
-        raise ScenarioError("duration", f"must be at least controller.update_period, got {sc.duration}")
+        raise ScenarioError(
+            "duration", f"must be at least controller.update_period, got {sc.duration}"
+        )
     ps = sc.plant_step
-    if ps > c.update_period + 1e-12 or abs(c.update_period / ps - round(c.update_period / ps)) > 1e-9:
-        raise ScenarioError("sim.plant_step", f"must divide controller.update_period ({c.update_period} s), got {ps}")
+    if (
+        ps > c.update_period + 1e-12
+        or abs(c.update_period / ps - round(c.update_period / ps)) > 1e-9
+    ):
+        raise ScenarioError(
+            "sim.plant_step",
+            f"must divide controller.update_period ({c.update_period} s), got {ps}",
+        )
     ids = [v.id for v in sc.vehicles]
     seen: set[str] = set()
     for i, v in enumerate(sc.vehicles):
@@ -301,19 +316,29 @@ def check(sc: Scenario) -> None:
             raise ScenarioError(f"vehicles[{i}].id", f"duplicate vehicle id {v.id!r}")
         seen.add(v.id)
         if len(v.position) != d:
-            raise ScenarioError(f"vehicles[{i}].position", f"has {len(v.position)} components, model.dimension is {d}")
+            raise ScenarioError(
+                f"vehicles[{i}].position",
+                f"has {len(v.position)} components, model.dimension is {d}",
+            )
         if v.velocity is not None:
             if sc.model.type == "single_integrator":
-                raise ScenarioError(f"vehicles[{i}].velocity", "a single integrator has no velocity state")
+                raise ScenarioError(
+                    f"vehicles[{i}].velocity", "a single integrator has no velocity state"
+                )
             if len(v.velocity) != d:
-                raise ScenarioError(f"vehicles[{i}].velocity", f"has {len(v.velocity)} components, model.dimension is {d}")
+                raise ScenarioError(
+                    f"vehicles[{i}].velocity",
+                    f"has {len(v.velocity)} components, model.dimension is {d}",
+                )
         _finite(f"vehicles[{i}].position", v.position)
     for i, v in enumerate(sc.vehicles):
         if v.leader is not None:
             if v.leader not in seen:
                 raise ScenarioError(f"vehicles[{i}].leader", f"vehicle {v.leader!r} does not exist")
             if v.leader == v.id:
-                raise ScenarioError(f"vehicles[{i}].leader", f"vehicle {v.id!r} cannot follow itself")
+                raise ScenarioError(
+                    f"vehicles[{i}].leader", f"vehicle {v.id!r} cannot follow itself"
+                )
     leader_of = {v.id: v.leader for v in sc.vehicles if v.leader is not None}
     for i, v in enumerate(sc.vehicles):
         path = [v.id]
@@ -321,8 +346,10 @@ def check(sc: Scenario) -> None:
         while j in leader_of:
             j = leader_of[j]
             if j in path:
-                cycle = " -> ".join([*path[path.index(j):], j])
-                raise ScenarioError(f"vehicles[{i}].leader", f"the leader graph has a cycle: {cycle}")
+                cycle = " -> ".join([*path[path.index(j) :], j])
+                raise ScenarioError(
+                    f"vehicles[{i}].leader", f"the leader graph has a cycle: {cycle}"
+                )
             path.append(j)
     followers = set(leader_of)
     roots = [x for x in ids if x not in followers]
@@ -332,49 +359,76 @@ def check(sc: Scenario) -> None:
         if key in followers:
             raise ScenarioError(f"leaders.{key}", f"vehicle {key!r} is a follower, not a leader")
         if spec.start is not None and len(spec.start) != d:
-            raise ScenarioError(f"leaders.{key}.start", f"has {len(spec.start)} components, model.dimension is {d}")
+            raise ScenarioError(
+                f"leaders.{key}.start", f"has {len(spec.start)} components, model.dimension is {d}"
+            )
         if spec.waypoints is not None:
             if not spec.waypoints:
                 raise ScenarioError(f"leaders.{key}.waypoints", "needs at least one waypoint")
             last = -math.inf
             for r, row in enumerate(spec.waypoints):
                 if len(row) != d + 1:
-                    raise ScenarioError(f"leaders.{key}.waypoints[{r}]", f"must be [t, position ({d} values)]")
+                    raise ScenarioError(
+                        f"leaders.{key}.waypoints[{r}]", f"must be [t, position ({d} values)]"
+                    )
                 if row[0] <= last:
                     raise ScenarioError(f"leaders.{key}.waypoints[{r}]", "times must increase")
                 last = row[0]
             if spec.start is not None:
-                raise ScenarioError(f"leaders.{key}.start", "give either start (with phase velocities) or waypoints")
+                raise ScenarioError(
+                    f"leaders.{key}.start", "give either start (with phase velocities) or waypoints"
+                )
     phases = sc.formation.phases
     if phases[0].start != 0.0:
-        raise ScenarioError("formation.phases[0].start", f"the first phase must start at 0, got {phases[0].start}")
+        raise ScenarioError(
+            "formation.phases[0].start", f"the first phase must start at 0, got {phases[0].start}"
+        )
     for k, ph in enumerate(phases):
         if k and ph.start <= phases[k - 1].start:
             raise ScenarioError(f"formation.phases[{k}].start", "phase starts must increase")
         for vid, off in ph.offsets.items():
             if vid not in followers:
-                raise ScenarioError(f"formation.phases[{k}].offsets.{vid}", f"vehicle {vid!r} is not a follower")
+                raise ScenarioError(
+                    f"formation.phases[{k}].offsets.{vid}", f"vehicle {vid!r} is not a follower"
+                )
             if len(off) != d:
-                raise ScenarioError(f"formation.phases[{k}].offsets.{vid}", f"has {len(off)} components, model.dimension is {d}")
+                raise ScenarioError(
+                    f"formation.phases[{k}].offsets.{vid}",
+                    f"has {len(off)} components, model.dimension is {d}",
+                )
             _finite(f"formation.phases[{k}].offsets.{vid}", off)
         for vid, vel in ph.leader_velocity.items():
             if vid not in roots:
-                raise ScenarioError(f"formation.phases[{k}].leader_velocity.{vid}", f"vehicle {vid!r} is not a leader")
+                raise ScenarioError(
+                    f"formation.phases[{k}].leader_velocity.{vid}",
+                    f"vehicle {vid!r} is not a leader",
+                )
             if len(vel) != d:
-                raise ScenarioError(f"formation.phases[{k}].leader_velocity.{vid}", f"has {len(vel)} components, model.dimension is {d}")
+                raise ScenarioError(
+                    f"formation.phases[{k}].leader_velocity.{vid}",
+                    f"has {len(vel)} components, model.dimension is {d}",
+                )
             spec2 = sc.leaders.get(vid)
             if spec2 is not None and spec2.waypoints is not None:
-                raise ScenarioError(f"formation.phases[{k}].leader_velocity.{vid}", "leader follows waypoints; remove its phase velocities")
+                raise ScenarioError(
+                    f"formation.phases[{k}].leader_velocity.{vid}",
+                    "leader follows waypoints; remove its phase velocities",
+                )
     for vid in sorted(followers):
         if vid not in phases[0].offsets:
-            raise ScenarioError(f"formation.phases[0].offsets.{vid}", f"follower {vid!r} needs a desired offset in the first phase")
+            raise ScenarioError(
+                f"formation.phases[0].offsets.{vid}",
+                f"follower {vid!r} needs a desired offset in the first phase",
+            )
     _check_obstacles(sc)
     nx, nu = sc.n_x, sc.n_u
     for key, vec, size in (("Q", c.Q, nx), ("Q_rel", c.Q_rel, nx), ("P", c.P, nx), ("R", c.R, nu)):
         if vec is None:
             continue
         if len(vec) != size:
-            raise ScenarioError(f"controller.{key}", f"needs {size} diagonal entries, got {len(vec)}")
+            raise ScenarioError(
+                f"controller.{key}", f"needs {size} diagonal entries, got {len(vec)}"
+            )
         if any(x < 0 or not math.isfinite(x) for x in vec):
             raise ScenarioError(f"controller.{key}", "entries must be finite and non-negative")
     if c.R is not None and min(c.R) <= 0:
@@ -382,16 +436,24 @@ def check(sc: Scenario) -> None:
     if c.P is not None and min(c.P) <= 0 and c.terminal_set is not None:
         raise ScenarioError("controller.P", "must be positive definite with a terminal set")
     if c.terminal_set is not None and c.solver in ("daqp", "osqp"):
-        raise ScenarioError("controller.solver", f"{c.solver!r} cannot impose controller.terminal_set (use 'clarabel', 'casadi' or 'auto')")
+        raise ScenarioError(
+            "controller.solver",
+            f"{c.solver!r} cannot impose controller.terminal_set (use 'clarabel', 'casadi' or 'auto')",
+        )
     if c.type == "centralized" and c.terminal_set is not None:
-        raise ScenarioError("controller.terminal_set", "not supported by the centralized controller")
+        raise ScenarioError(
+            "controller.terminal_set", "not supported by the centralized controller"
+        )
 
 
 def _check_obstacles(sc: Scenario) -> None:
     for i, ob in enumerate(sc.obstacles):
         key = f"obstacles[{i}]"
         if sc.model.dimension != 2:
-            raise ScenarioError(key, f"obstacles need a planar model (model.dimension = 2), got {sc.model.dimension}")
+            raise ScenarioError(
+                key,
+                f"obstacles need a planar model (model.dimension = 2), got {sc.model.dimension}",
+            )
         if len(ob.center) != 2:
             raise ScenarioError(f"{key}.center", f"needs 2 values, got {len(ob.center)}")
         if ob.shape == "circle":
@@ -401,7 +463,9 @@ def _check_obstacles(sc: Scenario) -> None:
                 raise ScenarioError(f"{key}.size", "a circle has a radius, not a size")
         else:
             if ob.size is None or len(ob.size) != 2 or min(ob.size) <= 0:
-                raise ScenarioError(f"{key}.size", "a box needs size = [width, height], both positive")
+                raise ScenarioError(
+                    f"{key}.size", "a box needs size = [width, height], both positive"
+                )
             if ob.radius is not None:
                 raise ScenarioError(f"{key}.radius", "a box has a size, not a radius")
     for i, v in enumerate(sc.vehicles):
@@ -409,7 +473,9 @@ def _check_obstacles(sc: Scenario) -> None:
             import numpy as np
 
             if float(ob.distance(np.asarray(v.position[:2], float))) <= 0.0:
-                raise ScenarioError(f"vehicles[{i}].position", f"vehicle {v.id!r} starts inside obstacles[{j}]")
+                raise ScenarioError(
+                    f"vehicles[{i}].position", f"vehicle {v.id!r} starts inside obstacles[{j}]"
+                )
 
 
 def make_obstacles(sc: Scenario) -> list[Any]:
@@ -439,7 +505,8 @@ def _check_horizon(horizon: float, update_period: float) -> None:
     ratio = horizon / update_period
     if abs(ratio - round(ratio)) > 1e-9:
         raise ScenarioError(
-            "controller.horizon", f"must be a whole number of update periods ({update_period} s), got {horizon}"
+            "controller.horizon",
+            f"must be a whole number of update periods ({update_period} s), got {horizon}",
         )
 
 

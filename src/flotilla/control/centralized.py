@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Mapping
+from typing import Any
 
 import numpy as np
 from scipy.linalg import block_diag
@@ -78,28 +79,36 @@ class CentralizedMPC(Controller):
                 Q = settings.Q_rel if settings.Q_rel is not None else np.eye(n)
             Qs.append(Q)
             if settings.terminal_cost == "riccati":
-                Ps.append(terminal_ingredients(base.A, base.B, Q, R, settings.update_period).P_riccati)
+                Ps.append(
+                    terminal_ingredients(base.A, base.B, Q, R, settings.update_period).P_riccati
+                )
             else:
                 Ps.append(settings.P if settings.P is not None else np.eye(n))
         Az = block_diag(*([base.A] * V))
         Bu = block_diag(*([base.B] * V))
 
-        def f(z: object, u: object, w: object) -> object:
+        def f(z: Any, u: Any, w: Any) -> Any:
             import casadi as ca
 
             return ca.vertcat(
-                *[base.f_casadi(z[k * n : (k + 1) * n], u[k * m : (k + 1) * m]) for k in range(V)]  # type: ignore[index]
+                *[base.f_casadi(z[k * n : (k + 1) * n], u[k * m : (k + 1) * m]) for k in range(V)]
             )
 
-        def fref(c: object) -> object:
+        def fref(c: Any) -> Any:
             import casadi as ca
 
-            return ca.vertcat(*[base.f_casadi(c[k * n : (k + 1) * n], ca.DM.zeros(m, 1)) for k in range(V)])  # type: ignore[index]
+            return ca.vertcat(
+                *[base.f_casadi(c[k * n : (k + 1) * n], ca.DM.zeros(m, 1)) for k in range(V)]
+            )
 
         self.pm = PredictionModel(Az, Bu, np.zeros((V * n, 0)), C, Az.copy(), f, fref)
         self.problem = CondensedProblem(
-            self.pm, block_diag(*Qs), block_diag(*([np.asarray(R, float)] * V)), block_diag(*Ps),
-            settings.update_period, N,
+            self.pm,
+            block_diag(*Qs),
+            block_diag(*([np.asarray(R, float)] * V)),
+            block_diag(*Ps),
+            settings.update_period,
+            N,
         )
         umax = np.inf if settings.u_max is None else settings.u_max
         self._solver = make_solver(solver)

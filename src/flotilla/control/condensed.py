@@ -93,7 +93,9 @@ class CondensedProblem:
         First interval's cost ``yᵀ H0 y``.
     """
 
-    def __init__(self, pm: PredictionModel, Q: Array, R: Array, P: Array, dt: float, N: int) -> None:
+    def __init__(
+        self, pm: PredictionModel, Q: Array, R: Array, P: Array, dt: float, N: int
+    ) -> None:
         self.pm, self.dt, self.N = pm, float(dt), int(N)
         self.interval = iv = discretize_interval(pm, Q, R, dt)
         nz, ne, m, mw = pm.nz, pm.ne, pm.m, pm.mw

@@ -144,7 +144,9 @@ class DRHCController(Controller):
         self.leader = leader
         self.offsets = offsets
         self.neighbors = () if leader is None else (leader,)
-        self.compatibility_bound = settings.compatibility_bound if settings.compatibility else np.inf
+        self.compatibility_bound = (
+            settings.compatibility_bound if settings.compatibility else np.inf
+        )
         n, m, N = base.n_x, base.n_u, settings.horizon_steps
         self._n, self._m, self._N = n, m, N
         if leader is None:
@@ -250,7 +252,14 @@ class DRHCController(Controller):
             sl = pr.slices
             p = self._T @ q
             w = p[sl["w"]].reshape(N, self.pm.mw) if self.pm.mw else None
-            sol = self._nlp.solve(p[sl["z0"]], p[sl["c"]].reshape(N + 1, self.pm.ne), w, lb, ub, guess=self._assumed_flat)
+            sol = self._nlp.solve(
+                p[sl["z0"]],
+                p[sl["c"]].reshape(N + 1, self.pm.ne),
+                w,
+                lb,
+                ub,
+                guess=self._assumed_flat,
+            )
         else:
             assert self._qp_solver is not None
             f = self._F @ q
@@ -295,8 +304,17 @@ class DRHCController(Controller):
         E = (pr._E @ y).reshape(N + 1, self.pm.ne)
         enorm = float(np.sqrt((E * E).sum(axis=1).max()))
         return Plan(
-            self.vehicles, t, controls[:, None, :], cost, stage, status,
-            elapsed, sol.iterations, fallback, (msg,), enorm,
+            self.vehicles,
+            t,
+            controls[:, None, :],
+            cost,
+            stage,
+            status,
+            elapsed,
+            sol.iterations,
+            fallback,
+            (msg,),
+            enorm,
         )
 
     # -- pieces ----------------------------------------------------------------------------
@@ -313,7 +331,9 @@ class DRHCController(Controller):
             for a, i in enumerate(pos):
                 G[rows + i, a] = 1.0
                 if self.leader is None:
-                    G[rows + i, d + a] = j * self.update_period  # position moves with the held velocity
+                    G[rows + i, d + a] = (
+                        j * self.update_period
+                    )  # position moves with the held velocity
             if self.leader is None:
                 for a, i in enumerate(vel):
                     G[rows + i, d + a] = 1.0

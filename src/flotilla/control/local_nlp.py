@@ -58,7 +58,7 @@ class LocalNLP:
         Cm, Qm, Rm, Pm = (ca.DM(np.asarray(a, float)) for a in (pm.C, Q, R, P))
         h = dt / substeps
         z = z0
-        J = 0
+        J: Any = 0
         for k in range(N):
             uk = U[k * m : (k + 1) * m]
             wk = w[k * mw : (k + 1) * mw] if mw else ca.SX(0, 1)
@@ -88,7 +88,9 @@ class LocalNLP:
         p = ca.vertcat(z0, c, w)
         self._nlp = CasadiNLP(U, p, J, g)
 
-    def solve(self, z0: Array, c: Array, w: Array | None, lb: Array, ub: Array, guess: Array | None = None) -> Solution:
+    def solve(
+        self, z0: Array, c: Array, w: Array | None, lb: Array, ub: Array, guess: Array | None = None
+    ) -> Solution:
         """Solve for initial state ``z0``, references ``c`` (N+1, ne), neighbour inputs ``w`` (N, mw)."""
         parts = [np.ravel(z0), np.ravel(c)]
         if self.pm.mw:

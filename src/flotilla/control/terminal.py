@@ -62,7 +62,9 @@ def terminal_ingredients(A: Array, B: Array, Q: Array, R: Array, dt: float) -> T
     return TerminalIngredients(K, P, Ad, Bd)
 
 
-def lyapunov_residual(ti: TerminalIngredients, A: Array, B: Array, Q: Array, R: Array, dt: float) -> Array:
+def lyapunov_residual(
+    ti: TerminalIngredients, A: Array, B: Array, Q: Array, R: Array, dt: float
+) -> Array:
     """Residual of the discrete Lyapunov equation for ``(K, P)``; zero for the Riccati ``P``."""
     _, _, Qd, Md, Rd = zoh_cost(A, B, Q, R, dt)
     Acl = ti.Ad + ti.Bd @ ti.K

@@ -1,13 +1,13 @@
 """Formations: leader-follower graphs, desired offsets in time, leader references."""
 
 from flotilla.formation.graph import LeaderFollowerGraph
-from flotilla.formation.spec import Formation
 from flotilla.formation.reference import (
     FunctionReference,
     OffsetSchedule,
     PiecewiseLinearReference,
     Reference,
 )
+from flotilla.formation.spec import Formation
 
 __all__ = [
     "Formation",

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 Array = NDArray[np.float64]
 
@@ -95,7 +95,9 @@ class PiecewiseLinearReference:
         return cls(t, p, v[-1].copy())
 
     @classmethod
-    def from_waypoints(cls, times: Sequence[float], positions: Sequence[Sequence[float]]) -> PiecewiseLinearReference:
+    def from_waypoints(
+        cls, times: ArrayLike, positions: ArrayLike
+    ) -> PiecewiseLinearReference:
         """Straight lines between waypoints ``(times[k], positions[k])``; at rest after the last."""
         t = np.asarray(times, float)
         p = np.asarray(positions, float).reshape(len(t), -1)
@@ -106,11 +108,13 @@ class PiecewiseLinearReference:
         return int(self.positions.shape[1])
 
     def state(self, t: float) -> Array:
+        """Desired positions then velocities at ``t``, shape (2 * dimension,)."""
         k = max(bisect.bisect_right(self._knots, t + 1e-12) - 1, 0)  # type: ignore[attr-defined]
         v = self._vel[k]  # type: ignore[attr-defined]
         return np.concatenate((self.positions[k] + v * (t - self._knots[k]), v))  # type: ignore[attr-defined]
 
     def sample(self, t0: float, dt: float, n: int, preview: bool = True) -> Array:
+        """Desired states at ``t0 + k dt``, shape (n, 2 * dimension); see :meth:`Reference.sample`."""
         vel: Array = self._vel  # type: ignore[attr-defined]
         k0 = max(bisect.bisect_right(self._knots, t0 + 1e-12) - 1, 0)  # type: ignore[attr-defined]
         ts = t0 + dt * np.arange(n)
@@ -138,10 +142,12 @@ class FunctionReference:
     fn: Callable[[float], tuple[Sequence[float], Sequence[float]]]
 
     def state(self, t: float) -> Array:
+        """Desired positions then velocities at ``t``, shape (2 * dimension,)."""
         p, v = self.fn(t)
         return np.concatenate([np.asarray(p, float), np.asarray(v, float)])
 
     def sample(self, t0: float, dt: float, n: int, preview: bool = True) -> Array:
+        """Desired states at ``t0 + k dt``, shape (n, 2 * dimension); see :meth:`Reference.sample`."""
         rows = []
         p0, v0 = (np.asarray(a, float) for a in self.fn(t0))
         for k in range(n):
@@ -180,7 +186,11 @@ class OffsetSchedule:
     def sample(self, vehicle: str, t0: float, dt: float, n: int, preview: bool = True) -> Array:
         """Desired relative positions at ``t0 + k dt``, shape (n, dimension)."""
         k0 = self.phase_at(t0)
-        if not preview or k0 == len(self.starts) - 1 or t0 + dt * (n - 1) < self.starts[k0 + 1] - 1e-12:
+        if (
+            not preview
+            or k0 == len(self.starts) - 1
+            or t0 + dt * (n - 1) < self.starts[k0 + 1] - 1e-12
+        ):
             return np.broadcast_to(self.offsets[k0][vehicle], (n, len(self.offsets[k0][vehicle])))
         ts = t0 + dt * np.arange(n)
         k = np.clip(np.searchsorted(np.asarray(self.starts), ts + 1e-12, side="right") - 1, 0, None)

@@ -44,9 +44,7 @@ class RelativePairModel(VehicleModel):
     def f(self, x: Array, u: Array) -> Array:
         m = self.base.n_u
         u = np.asarray(u)
-        return (
-            np.asarray(x) @ self.A.T + u[..., :m] @ self.B_self.T + u[..., m:] @ self.B_other.T
-        )
+        return np.asarray(x) @ self.A.T + u[..., :m] @ self.B_self.T + u[..., m:] @ self.B_other.T
 
     def f_casadi(self, x: Any, u: Any) -> Any:
         m = self.base.n_u

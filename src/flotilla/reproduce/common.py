@@ -18,7 +18,10 @@ def aggregate(runs: Iterable[dict[str, Any]]) -> dict[str, Any]:
         if isinstance(value, int | float) and not isinstance(value, bool):
             vals = np.array([r[key] for r in runs if r.get(key) is not None], float)
             if vals.size:
-                out[key] = {"mean": float(vals.mean()), "std": float(vals.std(ddof=1)) if vals.size > 1 else 0.0}
+                out[key] = {
+                    "mean": float(vals.mean()),
+                    "std": float(vals.std(ddof=1)) if vals.size > 1 else 0.0,
+                }
     return out
 
 

@@ -31,7 +31,9 @@ PAPER = {
 }
 
 
-def _run(name: str, overrides: list[str] | None = None, seed: int | None = None) -> tuple[scenario.Scenario, Result, dict[str, Any]]:
+def _run(
+    name: str, overrides: list[str] | None = None, seed: int | None = None
+) -> tuple[scenario.Scenario, Result, dict[str, Any]]:
     sc = scenario.load(name, overrides, seed)
     r = simulate(sc)
     return sc, r, metrics_mod.compute(r)
@@ -61,8 +63,18 @@ def reproduce(out: str | Path, seeds: int = 20, progress: bool = True) -> Path:
     jobs: list[tuple[str, str, list[str] | None, int | None]] = [
         ("wang2011-sim1-relative", "wang2011-sim1-relative", None, None),
         ("wang2011-sim1-absolute", "wang2011-sim1-absolute", None, None),
-        ("wang2011-sim1-relative-riccati", "wang2011-sim1-relative", ["controller.terminal_cost=riccati"], None),
-        ("wang2011-sim1-centralized", "wang2011-sim1-relative", ["controller.type=centralized"], None),
+        (
+            "wang2011-sim1-relative-riccati",
+            "wang2011-sim1-relative",
+            ["controller.terminal_cost=riccati"],
+            None,
+        ),
+        (
+            "wang2011-sim1-centralized",
+            "wang2011-sim1-relative",
+            ["controller.type=centralized"],
+            None,
+        ),
     ]
     for case in ("relative", "absolute"):
         for s in range(seeds):
@@ -96,12 +108,18 @@ def reproduce(out: str | Path, seeds: int = 20, progress: bool = True) -> Path:
     figs = _figures(results, sim2_costs, out)
     report = out / "report.md"
     with atomic_write(report) as fh:
-        gap = float(np.abs(results["wang2011-sim1-absolute"].states - results["wang2011-sim1-relative"].states).max())
+        gap = float(
+            np.abs(
+                results["wang2011-sim1-absolute"].states - results["wang2011-sim1-relative"].states
+            ).max()
+        )
         fh.write(_report(summary, sim2, figs, seeds, gap))
     return report
 
 
-def _figures(results: dict[str, Result], sim2_costs: dict[str, list[np.ndarray]], out: Path) -> dict[str, str]:
+def _figures(
+    results: dict[str, Result], sim2_costs: dict[str, list[np.ndarray]], out: Path
+) -> dict[str, str]:
     import matplotlib.pyplot as plt
 
     from flotilla.viz.figures import save_figure
@@ -114,7 +132,14 @@ def _figures(results: dict[str, Result], sim2_costs: dict[str, list[np.ndarray]]
     for r, style, case in ((b, "-", "B"), (a, ":", "A")):
         for v, vid in enumerate(r.vehicles):
             lab = "Leader" if vid == "1" else f"Follower{int(vid) - 1}"
-            ax.plot(r.times, r.states[:, v, 0], style, color=colors.get(vid), lw=2 if case == "A" else 1.2, label=f"{lab}({case})")
+            ax.plot(
+                r.times,
+                r.states[:, v, 0],
+                style,
+                color=colors.get(vid),
+                lw=2 if case == "A" else 1.2,
+                label=f"{lab}({case})",
+            )
     ax.set_xlabel("Time (s)")
     ax.set_ylabel("p (m)")
     ax.set_title("Fig. 1: trajectories of vehicles 1, 2 and 3 (Sim. 1)")
@@ -126,7 +151,13 @@ def _figures(results: dict[str, Result], sim2_costs: dict[str, list[np.ndarray]]
     for ax, (i, j) in zip(axes, (("2", "1"), ("3", "1"), ("3", "2"))):
         for r, style, case in ((a, ":", "A"), (b, "-", "B")):
             idx = {v: k for k, v in enumerate(r.vehicles)}
-            ax.plot(r.times, r.states[:, idx[i], 0] - r.states[:, idx[j], 0], style, lw=2 if case == "A" else 1.2, label=f"p{i}{j}({case})")
+            ax.plot(
+                r.times,
+                r.states[:, idx[i], 0] - r.states[:, idx[j], 0],
+                style,
+                lw=2 if case == "A" else 1.2,
+                label=f"p{i}{j}({case})",
+            )
         ax.set_ylabel(f"p{i}{j} (m)")
         ax.grid(True, alpha=0.3)
         ax.legend(fontsize=8, loc="upper right")
@@ -147,10 +178,19 @@ def _figures(results: dict[str, Result], sim2_costs: dict[str, list[np.ndarray]]
     # Fig. 4: relative positions under noise
     fig, axes = plt.subplots(3, 1, figsize=(7, 6), sharex=True)
     for ax, (i, j) in zip(axes, (("2", "1"), ("3", "1"), ("3", "2"))):
-        for label, style, case in (("wang2011-sim2-absolute", "r-", "A"), ("wang2011-sim2-relative", "b-", "B")):
+        for label, style, case in (
+            ("wang2011-sim2-absolute", "r-", "A"),
+            ("wang2011-sim2-relative", "b-", "B"),
+        ):
             r = results[label]
             idx = {v: k for k, v in enumerate(r.vehicles)}
-            ax.plot(r.times, r.states[:, idx[i], 0] - r.states[:, idx[j], 0], style, lw=0.9, label=f"p{i}{j}({case})")
+            ax.plot(
+                r.times,
+                r.states[:, idx[i], 0] - r.states[:, idx[j], 0],
+                style,
+                lw=0.9,
+                label=f"p{i}{j}({case})",
+            )
         ax.set_ylabel(f"p{i}{j} (m)")
         ax.grid(True, alpha=0.3)
         ax.legend(fontsize=8, loc="upper right")
@@ -163,7 +203,13 @@ def _figures(results: dict[str, Result], sim2_costs: dict[str, list[np.ndarray]]
     for case, style, letter in (("absolute", "r", "A"), ("relative", "b", "B")):
         c = np.asarray(sim2_costs[case])
         ax.plot(t, c[0], style + "-", lw=0.8, alpha=0.6, label=f"Σ J* seed 0 ({letter})")
-        ax.plot(t, c.mean(axis=0), style + "-", lw=2, label=f"mean over {len(c)} seeds ({letter}): J̄ = {c.mean():.2f}")
+        ax.plot(
+            t,
+            c.mean(axis=0),
+            style + "-",
+            lw=2,
+            label=f"mean over {len(c)} seeds ({letter}): J̄ = {c.mean():.2f}",
+        )
     ax.set_xlabel("Time (s)")
     ax.set_ylabel("Cost (m²)")
     ax.set_title("Fig. 5: optimal cost functions in Sim. 2")
@@ -178,7 +224,11 @@ def _fmt(x: float, nd: int = 3) -> str:
 
 
 def _report(
-    summary: dict[str, Any], sim2: dict[str, list[dict[str, Any]]], figs: dict[str, str], seeds: int, gap: float
+    summary: dict[str, Any],
+    sim2: dict[str, list[dict[str, Any]]],
+    figs: dict[str, str],
+    seeds: int,
+    gap: float,
 ) -> str:
     s1a, s1b = summary["wang2011-sim1-absolute"], summary["wang2011-sim1-relative"]
     ric, cen = summary["wang2011-sim1-relative-riccati"], summary["wang2011-sim1-centralized"]
@@ -188,32 +238,99 @@ def _report(
     fa = np.array([m["formation_error_rms"] for m in sim2["absolute"]])
     fb = np.array([m["formation_error_rms"] for m in sim2["relative"]])
     rows = [
-        ["Sim. 1: both cases respond alike (Figs. 1-2)", "almost the same response",
-         f"largest state difference A − B over the run: {gap:.1e}", "identical: for identical linear vehicles the two local problems are the same QP (see below)"],
-        ["Sim. 1: final formation error (max over pairs)", "converges (figure)",
-         f"A {_fmt(s1a['formation_error_final'])} m, B {_fmt(s1b['formation_error_final'])} m", "at t = 10 s; the leader is still accelerating to 3 m/s until ≈ 4 s"],
-        ["Sim. 1: total computation time, Case A", "32.87 s (MATLAB, Athlon 2.1 GHz)",
-         f"{s1a['solve_time_ms']['total']:.2f} ms", "all 150 local solves; DAQP on a condensed QP"],
-        ["Sim. 1: total computation time, Case B", "11.14 s",
-         f"{s1b['solve_time_ms']['total']:.2f} ms", "same QP size as Case A after condensing"],
-        ["Sim. 1: ratio A / B", f"{32.87 / 11.14:.2f}",
-         f"{s1a['solve_time_ms']['total'] / s1b['solve_time_ms']['total']:.2f}", "the paper's gap comes from solving over states as well as inputs; condensed, both solve 10 inputs"],
-        ["Sim. 2: mean optimal cost J_A", "3.45",
-         f"{ja.mean():.2f} ± {ja.std(ddof=1):.2f}", f"mean over updates of Σ J*, mean ± sd over {seeds} seeds"],
-        ["Sim. 2: mean optimal cost J_B", "2.21",
-         f"{jb.mean():.2f} ± {jb.std(ddof=1):.2f}", "same"],
-        ["Sim. 2: ratio J_A / J_B", f"{3.45 / 2.21:.2f}", f"{ja.mean() / jb.mean():.2f}", f"J_B < J_A in {wins} of {seeds} seeds"],
-        ["Sim. 2: formation error rms", "not given", f"A {fa.mean():.3f} m, B {fb.mean():.3f} m", "true states; mean over seeds"],
-        ["Compatibility violations (all runs)", "0 (by construction)",
-         str(sum(m["compat_violations"] for m in [s1a, s1b, *sim2["absolute"], *sim2["relative"]])), "applied input vs own assumed input, tolerance 1e-6"],
-        ["Lemma 2 bound exceeded (noise-free Sim. 1)", "never",
-         f"A {s1a['lyapunov_increases']}, B {s1b['lyapunov_increases']} (Σ J* rose {s1b['cost_increases']} times)",
-         f"ξδ² = {s1b['lyapunov_bound']['xi_delta2']:.1f}: the bound is loose; updates whose horizon spans the change at 3 s are excluded"],
+        [
+            "Sim. 1: both cases respond alike (Figs. 1-2)",
+            "almost the same response",
+            f"largest state difference A − B over the run: {gap:.1e}",
+            "identical: for identical linear vehicles the two local problems are the same QP (see below)",
+        ],
+        [
+            "Sim. 1: final formation error (max over pairs)",
+            "converges (figure)",
+            f"A {_fmt(s1a['formation_error_final'])} m, B {_fmt(s1b['formation_error_final'])} m",
+            "at t = 10 s; the leader is still accelerating to 3 m/s until ≈ 4 s",
+        ],
+        [
+            "Sim. 1: total computation time, Case A",
+            "32.87 s (MATLAB, Athlon 2.1 GHz)",
+            f"{s1a['solve_time_ms']['total']:.2f} ms",
+            "all 150 local solves; DAQP on a condensed QP",
+        ],
+        [
+            "Sim. 1: total computation time, Case B",
+            "11.14 s",
+            f"{s1b['solve_time_ms']['total']:.2f} ms",
+            "same QP size as Case A after condensing",
+        ],
+        [
+            "Sim. 1: ratio A / B",
+            f"{32.87 / 11.14:.2f}",
+            f"{s1a['solve_time_ms']['total'] / s1b['solve_time_ms']['total']:.2f}",
+            "the paper's gap comes from solving over states as well as inputs; condensed, both solve 10 inputs",
+        ],
+        [
+            "Sim. 2: mean optimal cost J_A",
+            "3.45",
+            f"{ja.mean():.2f} ± {ja.std(ddof=1):.2f}",
+            f"mean over updates of Σ J*, mean ± sd over {seeds} seeds",
+        ],
+        [
+            "Sim. 2: mean optimal cost J_B",
+            "2.21",
+            f"{jb.mean():.2f} ± {jb.std(ddof=1):.2f}",
+            "same",
+        ],
+        [
+            "Sim. 2: ratio J_A / J_B",
+            f"{3.45 / 2.21:.2f}",
+            f"{ja.mean() / jb.mean():.2f}",
+            f"J_B < J_A in {wins} of {seeds} seeds",
+        ],
+        [
+            "Sim. 2: formation error rms",
+            "not given",
+            f"A {fa.mean():.3f} m, B {fb.mean():.3f} m",
+            "true states; mean over seeds",
+        ],
+        [
+            "Compatibility violations (all runs)",
+            "0 (by construction)",
+            str(
+                sum(
+                    m["compat_violations"] for m in [s1a, s1b, *sim2["absolute"], *sim2["relative"]]
+                )
+            ),
+            "applied input vs own assumed input, tolerance 1e-6",
+        ],
+        [
+            "Lemma 2 bound exceeded (noise-free Sim. 1)",
+            "never",
+            f"A {s1a['lyapunov_increases']}, B {s1b['lyapunov_increases']} (Σ J* rose {s1b['cost_increases']} times)",
+            f"ξδ² = {s1b['lyapunov_bound']['xi_delta2']:.1f}: the bound is loose; updates whose horizon spans the change at 3 s are excluded",
+        ],
     ]
     extra = [
-        ["Sim. 1, relative, P = I (paper)", _fmt(s1b["formation_error_final"]), _fmt(s1b["formation_error_rms"]), _fmt(s1b["closed_loop_cost"], 2), _fmt(s1b["cost_mean"], 2)],
-        ["Sim. 1, relative, P = Riccati", _fmt(ric["formation_error_final"]), _fmt(ric["formation_error_rms"]), _fmt(ric["closed_loop_cost"], 2), _fmt(ric["cost_mean"], 2)],
-        ["Sim. 1, centralized MPC (OSQP)", _fmt(cen["formation_error_final"]), _fmt(cen["formation_error_rms"]), _fmt(cen["closed_loop_cost"], 2), _fmt(cen["cost_mean"], 2)],
+        [
+            "Sim. 1, relative, P = I (paper)",
+            _fmt(s1b["formation_error_final"]),
+            _fmt(s1b["formation_error_rms"]),
+            _fmt(s1b["closed_loop_cost"], 2),
+            _fmt(s1b["cost_mean"], 2),
+        ],
+        [
+            "Sim. 1, relative, P = Riccati",
+            _fmt(ric["formation_error_final"]),
+            _fmt(ric["formation_error_rms"]),
+            _fmt(ric["closed_loop_cost"], 2),
+            _fmt(ric["cost_mean"], 2),
+        ],
+        [
+            "Sim. 1, centralized MPC (OSQP)",
+            _fmt(cen["formation_error_final"]),
+            _fmt(cen["formation_error_rms"]),
+            _fmt(cen["closed_loop_cost"], 2),
+            _fmt(cen["cost_mean"], 2),
+        ],
     ]
     return f"""# Reproduction: Wang, He & Han (IFAC 2011)
 
@@ -251,11 +368,11 @@ same costs is the baseline: its closed-loop cost is the lower bound the distribu
 
 ## Figures
 
-![Fig. 1]({figs['fig1']})
-![Fig. 2]({figs['fig2']})
-![Fig. 3]({figs['fig3']})
-![Fig. 4]({figs['fig4']})
-![Fig. 5]({figs['fig5']})
+![Fig. 1]({figs["fig1"]})
+![Fig. 2]({figs["fig2"]})
+![Fig. 3]({figs["fig3"]})
+![Fig. 4]({figs["fig4"]})
+![Fig. 5]({figs["fig5"]})
 
 Per-run folders (scenario, metrics, trajectory) are in `runs/`; all metrics are in `summary.json`.
 """

@@ -119,20 +119,37 @@ class Result:
             w.writerows([[f"{x:.10g}" if isinstance(x, float) else x for x in r] for r in rows])
         with atomic_write(d / "updates.csv") as fh:
             w = csv.writer(fh)
-            w.writerow(["t", "controller", "cost", "stage_cost", "status", "fallback", "solve_time_ms", "iterations"])
+            w.writerow(
+                [
+                    "t",
+                    "controller",
+                    "cost",
+                    "stage_cost",
+                    "status",
+                    "fallback",
+                    "solve_time_ms",
+                    "iterations",
+                ]
+            )
             for k, t in enumerate(self.update_times):
                 for c, vs in enumerate(self.controllers):
-                    w.writerow([
-                        f"{t:.10g}", "+".join(vs), f"{self.costs[k, c]:.10g}",
-                        f"{self.stage_costs[k, c]:.10g}", self.statuses[k, c],
-                        int(self.fallbacks[k, c]), f"{1e3 * self.solve_times[k, c]:.6g}",
-                        int(self.iterations[k, c]),
-                    ])
+                    w.writerow(
+                        [
+                            f"{t:.10g}",
+                            "+".join(vs),
+                            f"{self.costs[k, c]:.10g}",
+                            f"{self.stage_costs[k, c]:.10g}",
+                            self.statuses[k, c],
+                            int(self.fallbacks[k, c]),
+                            f"{1e3 * self.solve_times[k, c]:.6g}",
+                            int(self.iterations[k, c]),
+                        ]
+                    )
         arrays = {name: getattr(self, name) for name in _ARRAYS}
         arrays["statuses"] = self.statuses.astype(str)
         tmp = d / ".result.npz.tmp"
         with open(tmp, "wb") as fh:
-            np.savez_compressed(fh, **arrays)  # type: ignore[arg-type]
+            np.savez_compressed(fh, **arrays)
         os.replace(tmp, d / "result.npz")
         info = {
             "vehicles": list(self.vehicles),

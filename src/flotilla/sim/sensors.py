@@ -54,7 +54,9 @@ class Sensors:
         self.vehicles = tuple(vehicles)
         self.index = {v: k for k, v in enumerate(self.vehicles)}
         ss = np.random.SeedSequence(seed)
-        self._rng = {v: np.random.default_rng(s) for v, s in zip(self.vehicles, ss.spawn(len(self.vehicles)))}
+        self._rng = {
+            v: np.random.default_rng(s) for v, s in zip(self.vehicles, ss.spawn(len(self.vehicles)))
+        }
         self._std = {}
         for kind, spec in (("absolute", absolute), ("relative", relative)):
             std = np.zeros(model.n_x)

@@ -140,7 +140,14 @@ class Simulator:
                 fallbacks[k, c], statuses[k, c] = plan.fallback, plan.status.value
                 enorm[k, c] = plan.error_norm
                 if plan.fallback:
-                    events.append({"t": t, "kind": "fallback", "vehicles": list(plan.vehicles), "status": plan.status.value})
+                    events.append(
+                        {
+                            "t": t,
+                            "kind": "fallback",
+                            "vehicles": list(plan.vehicles),
+                            "status": plan.status.value,
+                        }
+                    )
                 if plans_arr is None:
                     plans_arr = np.zeros((K, V, plan.controls.shape[0], m))
                 for j, v in enumerate(plan.vehicles):
@@ -188,7 +195,7 @@ class Simulator:
             states=states,
             inputs=inputs,
             errors=errors,
-            update_times=np.arange(K) * self.dt,
+            update_times=np.arange(K, dtype=float) * self.dt,
             costs=costs,
             stage_costs=stage,
             solve_times=stimes,

@@ -27,20 +27,24 @@ class CasadiNLP:
         IPOPT's convergence tolerance.
     """
 
-    def __init__(self, x: Any, p: Any, objective: Any, constraints: Any = None, tol: float = 1e-10) -> None:
+    def __init__(
+        self, x: Any, p: Any, objective: Any, constraints: Any = None, tol: float = 1e-10
+    ) -> None:
         import casadi as ca
 
         g = constraints if constraints is not None else ca.SX(0, 1)
         self.n = int(x.shape[0])
         self.ng = int(g.shape[0])
-        opts = {
+        opts: dict[str, Any] = {
             "ipopt.print_level": 0,
             "ipopt.sb": "yes",
             "print_time": False,
             "ipopt.tol": tol,
             "ipopt.acceptable_tol": tol * 10,
         }
-        self._solver = ca.nlpsol("flotilla_nlp", "ipopt", {"x": x, "p": p, "f": objective, "g": g}, opts)
+        self._solver = ca.nlpsol(
+            "flotilla_nlp", "ipopt", {"x": x, "p": p, "f": objective, "g": g}, opts
+        )
 
     def solve(
         self,

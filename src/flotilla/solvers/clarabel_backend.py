@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import time
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import scipy.sparse as sp
@@ -28,7 +28,7 @@ class ClarabelSolver(QPSolver):
     name = "clarabel"
     supports_soc = True
 
-    _DEFAULTS: dict[str, Any] = {
+    _DEFAULTS: ClassVar[dict[str, Any]] = {
         "verbose": False,
         "tol_gap_abs": 1e-10,
         "tol_gap_rel": 1e-10,

@@ -46,8 +46,14 @@ class DAQPSolver(QPSolver):
 
     def _setup(self, qp: QP) -> None:
         n = qp.n
-        H = np.ascontiguousarray(np.asarray(qp.H.toarray() if hasattr(qp.H, "toarray") else qp.H, float))
-        A = np.zeros((0, n)) if qp.A is None else np.asarray(qp.A.toarray() if hasattr(qp.A, "toarray") else qp.A, float)
+        H = np.ascontiguousarray(
+            np.asarray(qp.H.toarray() if hasattr(qp.H, "toarray") else qp.H, float)
+        )
+        A = (
+            np.zeros((0, n))
+            if qp.A is None
+            else np.asarray(qp.A.toarray() if hasattr(qp.A, "toarray") else qp.A, float)
+        )
         self._m = A.shape[0]
         self._bu = np.empty(n + self._m)
         self._bl = np.empty(n + self._m)
@@ -56,7 +62,9 @@ class DAQPSolver(QPSolver):
         if qp.binary is not None:
             sense[n:][qp.binary] = 16
         self._model = self._daqp.Model()
-        self._model.setup(H, np.asarray(qp.f, float), np.ascontiguousarray(A), self._bu, self._bl, sense)
+        self._model.setup(
+            H, np.asarray(qp.f, float), np.ascontiguousarray(A), self._bu, self._bl, sense
+        )
         if self.settings:
             self._model.settings = {**self._model.settings, **self.settings}
 
@@ -86,7 +94,7 @@ class DAQPSolver(QPSolver):
             self._model.update(f=f)
 
     def solve(self) -> Solution:
-        qp = self._require()
+        self._require()
         t0 = time.perf_counter()
         x, fval, flag, info = self._model.solve()
         elapsed = time.perf_counter() - t0

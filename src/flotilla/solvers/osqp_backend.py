@@ -57,7 +57,9 @@ class OSQPSolver(QPSolver):
             blocks.append(sp.csc_matrix(qp.A))
         self._A = sp.vstack(blocks, format="csc")
         self._solver = self._osqp.OSQP()
-        self._solver.setup(P, np.asarray(qp.f, float), self._A, self._lower(qp), self._upper(qp), **self.settings)
+        self._solver.setup(
+            P, np.asarray(qp.f, float), self._A, self._lower(qp), self._upper(qp), **self.settings
+        )
         self._warm: Array | None = None
 
     @staticmethod
@@ -90,7 +92,7 @@ class OSQPSolver(QPSolver):
     def solve(self) -> Solution:
         qp = self._require()
         t0 = time.perf_counter()
-        res = self._solver.solve()
+        res = self._solver.solve(raise_error=False)
         elapsed = time.perf_counter() - t0
         status = _STATUS.get(str(res.info.status), SolveStatus.ERROR)
         x = np.array(res.x, dtype=float) if res.x is not None else np.full(qp.n, np.nan)

@@ -9,12 +9,12 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.figure import Figure  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.figure import Figure
 
-from flotilla.metrics import formation_errors  # noqa: E402
-from flotilla.sim.result import Result  # noqa: E402
+from flotilla.metrics import formation_errors
+from flotilla.sim.result import Result
 
 
 def save_figure(fig: Figure, path: str | Path, dpi: int = 120) -> Path:
@@ -33,7 +33,9 @@ def save_figure(fig: Figure, path: str | Path, dpi: int = 120) -> Path:
     return p
 
 
-def positions(r: Result, ax: plt.Axes | None = None, style: str = "-", label_suffix: str = "") -> Figure:
+def positions(
+    r: Result, ax: plt.Axes | None = None, style: str = "-", label_suffix: str = ""
+) -> Figure:
     """Positions against time (1-D) or the x-y paths (2-D and 3-D, top view)."""
     fig = ax.figure if ax is not None else plt.figure(figsize=(7, 4))
     ax = ax or fig.add_subplot()
@@ -42,7 +44,12 @@ def positions(r: Result, ax: plt.Axes | None = None, style: str = "-", label_suf
         if len(pos) == 1:
             ax.plot(r.times, r.states[:, v, pos[0]], style, label=f"vehicle {vid}{label_suffix}")
         else:
-            ax.plot(r.states[:, v, pos[0]], r.states[:, v, pos[1]], style, label=f"vehicle {vid}{label_suffix}")
+            ax.plot(
+                r.states[:, v, pos[0]],
+                r.states[:, v, pos[1]],
+                style,
+                label=f"vehicle {vid}{label_suffix}",
+            )
     if len(pos) == 1:
         ax.set_xlabel("t (s)")
         ax.set_ylabel(f"{r.state_names[pos[0]]} (m)")
