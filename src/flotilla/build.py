@@ -19,7 +19,7 @@ from flotilla.scenario import Scenario
 from flotilla.sim.network import Network
 from flotilla.sim.result import Result
 from flotilla.sim.sensors import NoiseSpec, Sensors
-from flotilla.sim.simulator import Simulator
+from flotilla.sim.simulator import ErrorModel, Simulator
 
 
 def make_model(sc: Scenario) -> LinearModel:
@@ -119,12 +119,16 @@ class Run:
 
     scenario: Scenario
     model: LinearModel
-    formation: Formation
+    formation: ErrorModel  # a Formation for the leader-follower families
     simulator: Simulator
 
 
 def build(sc: Scenario) -> Run:
     """Build the simulator of a scenario (nothing runs yet)."""
+    if sc.controller.type == "consensus":
+        from flotilla.control.consensus import build_consensus
+
+        return build_consensus(sc)
     model = make_model(sc)
     formation = make_formation(sc)
     controllers = make_controllers(sc, model, formation)

@@ -107,7 +107,9 @@ def lyapunov_check(r: Result) -> dict[str, Any]:
 
 #: controller family (``meta["family"]``) -> "module:function" adding that family's metrics.
 #: The function takes the Result and returns a dict merged into (and overriding) the common ones.
-FAMILY_METRICS: dict[str, str] = {}
+FAMILY_METRICS: dict[str, str] = {
+    "consensus": "flotilla.control.consensus:consensus_metrics",
+}
 
 
 def compute(r: Result) -> dict[str, Any]:

@@ -69,10 +69,41 @@ class FormationSpec(_Strict):
     phases: list[PhaseSpec] = Field(min_length=1)
 
 
+class ConsensusSpec(_Strict):
+    """``[controller.consensus]``: the consensus family (El Kamel, Beji & Abichou 2009)."""
+
+    neighbors: dict[str, list[str]] = Field(default_factory=dict)
+    configuration: dict[str, list[float]] = Field(default_factory=dict)
+    gain: float = Field(1.0, ge=0.0)
+    influence: float | None = Field(None, gt=0.0)
+    speed_max: float | None = Field(None, gt=0.0)
+    capture_radius: float = Field(0.05, gt=0.0)
+
+    @field_validator("neighbors", mode="before")
+    @classmethod
+    def _neighbor_ids_as_text(cls, v: Any) -> Any:
+        # --set controller.consensus.neighbors.2=[1] means vehicle "1"
+        if isinstance(v, dict):
+            return {
+                k: [str(x) if isinstance(x, int) and not isinstance(x, bool) else x for x in n]
+                if isinstance(n, list)
+                else n
+                for k, n in v.items()
+            }
+        return v
+
+
+class TargetSpec(_Strict):
+    """``[target]``: the target of the consensus family, moving at a constant velocity."""
+
+    position: list[float]
+    velocity: list[float] = Field(default_factory=lambda: [0.0, 0.0])
+
+
 class ControllerSpec(_Strict):
     """``[controller]``: the controller family and its settings."""
 
-    type: Literal["drhc", "centralized"] = "drhc"
+    type: Literal["drhc", "centralized", "consensus"] = "drhc"
     model: Literal["relative", "absolute"] = "relative"
     update_period: float = Field(gt=0.0)
     horizon: float | None = Field(None, gt=0.0)
@@ -88,6 +119,7 @@ class ControllerSpec(_Strict):
     compatibility: bool = True
     preview: bool = False
     solver: Literal["auto", "daqp", "osqp", "clarabel", "casadi"] = "auto"
+    consensus: ConsensusSpec | None = None
 
 
 class SensorSpec(_Strict):
@@ -124,11 +156,14 @@ class Scenario(_Strict):
     model: ModelSpec = Field(default_factory=ModelSpec)  # type: ignore[arg-type]
     vehicles: list[VehicleSpec] = Field(min_length=1)
     leaders: dict[str, LeaderSpec] = Field(default_factory=dict)
-    formation: FormationSpec
+    formation: FormationSpec = Field(
+        default_factory=lambda: FormationSpec(phases=[PhaseSpec(start=0.0)])
+    )
     controller: ControllerSpec
     sensors: SensorSpec = Field(default_factory=SensorSpec)  # type: ignore[arg-type]
     sim: SimSpec = Field(default_factory=SimSpec)  # type: ignore[arg-type]
     obstacles: list[ObstacleSpec] = Field(default_factory=list)
+    target: TargetSpec | None = None
 
     # -- derived -------------------------------------------------------------------------
     @property
@@ -421,6 +456,7 @@ def check(sc: Scenario) -> None:
                 f"follower {vid!r} needs a desired offset in the first phase",
             )
     _check_obstacles(sc)
+    _check_consensus(sc)
     nx, nu = sc.n_x, sc.n_u
     for key, vec, size in (("Q", c.Q, nx), ("Q_rel", c.Q_rel, nx), ("P", c.P, nx), ("R", c.R, nu)):
         if vec is None:
@@ -475,6 +511,89 @@ def _check_obstacles(sc: Scenario) -> None:
             if float(ob.distance(np.asarray(v.position[:2], float))) <= 0.0:
                 raise ScenarioError(
                     f"vehicles[{i}].position", f"vehicle {v.id!r} starts inside obstacles[{j}]"
+                )
+
+
+def _check_consensus(sc: Scenario) -> None:
+    """Checks of the consensus family: graph, configuration, target and obstacles."""
+    import numpy as np
+
+    from flotilla.formation.digraph import TARGET, TargetDigraph
+
+    c = sc.controller
+    if c.type != "consensus":
+        if c.consensus is not None:
+            raise ScenarioError("controller.consensus", f"only used with controller.type = 'consensus' (got {c.type!r})")
+        if sc.target is not None:
+            raise ScenarioError("target", f"only used with controller.type = 'consensus' (got {c.type!r})")
+        return
+    if sc.model.type != "single_integrator" or sc.model.dimension != 2:
+        raise ScenarioError("model", "the consensus family needs model.type = 'single_integrator', model.dimension = 2")
+    spec, tgt = c.consensus, sc.target
+    if spec is None:
+        raise ScenarioError("controller.consensus", "required table is missing (controller.type = 'consensus')")
+    if tgt is None:
+        raise ScenarioError("target", "required table is missing (controller.type = 'consensus')")
+    if c.u_max is not None:
+        raise ScenarioError("controller.u_max", "not used by the consensus family; bound the speed with controller.consensus.speed_max")
+    for key, vec in (("target.position", tgt.position), ("target.velocity", tgt.velocity)):
+        if len(vec) != 2:
+            raise ScenarioError(key, f"needs 2 values, got {len(vec)}")
+        _finite(key, vec)
+    ids = [v.id for v in sc.vehicles]
+    for i, v in enumerate(sc.vehicles):
+        if v.id == TARGET:
+            raise ScenarioError(f"vehicles[{i}].id", f"{TARGET!r} names the target node; choose another id")
+        if v.leader is not None:
+            raise ScenarioError(f"vehicles[{i}].leader", "not used by the consensus family (the graph is controller.consensus.neighbors)")
+    phases = sc.formation.phases
+    if len(phases) > 1 or phases[0].offsets or phases[0].leader_velocity:
+        raise ScenarioError("formation", "not used by the consensus family (the configuration is controller.consensus.configuration)")
+    for me, nbrs in spec.neighbors.items():
+        key = f"controller.consensus.neighbors.{me}"
+        if me not in ids:
+            raise ScenarioError(key, f"vehicle {me!r} does not exist")
+        for nb in nbrs:
+            if nb == me:
+                raise ScenarioError(key, f"vehicle {me!r} cannot listen to itself")
+            if nb != TARGET and nb not in ids:
+                raise ScenarioError(key, f"{nb!r} is neither a vehicle nor {TARGET!r}")
+        if len(set(nbrs)) != len(nbrs):
+            raise ScenarioError(key, "lists a neighbour twice")
+    missing = TargetDigraph(tuple(ids), spec.neighbors).unreached()
+    if missing:
+        who = ", ".join(repr(m) for m in missing)
+        raise ScenarioError(
+            "controller.consensus.neighbors",
+            f"no directed spanning tree rooted at the target: {who} "
+            f"{'gets' if len(missing) == 1 else 'get'} no information from it, directly or through neighbours",
+        )
+    for vid, k in spec.configuration.items():
+        key = f"controller.consensus.configuration.{vid}"
+        if vid not in ids:
+            raise ScenarioError(key, f"vehicle {vid!r} does not exist")
+        if len(k) != 2:
+            raise ScenarioError(key, f"needs 2 values, got {len(k)}")
+        _finite(key, k)
+    for vid in ids:
+        if vid not in spec.configuration:
+            raise ScenarioError(f"controller.consensus.configuration.{vid}", f"vehicle {vid!r} needs its desired offset k from the target")
+    c0, vel = np.asarray(tgt.position, float), np.asarray(tgt.velocity, float)
+    for j, ob in enumerate(sc.obstacles):
+        if ob.shape != "circle" or ob.radius is None:
+            raise ScenarioError(f"obstacles[{j}].shape", "the consensus family avoids circles only (circumscribe a box by a circle)")
+        o, r = np.asarray(ob.center, float), float(ob.radius)
+        if np.linalg.norm(c0 - o) <= r:
+            raise ScenarioError("target.position", f"the target starts inside obstacles[{j}]")
+        for vid in ids:
+            a = c0 + np.asarray(spec.configuration[vid], float)
+            d = vel * sc.duration
+            tau = float(np.clip((o - a) @ d / (d @ d), 0.0, 1.0)) if d @ d > 0 else 0.0
+            if np.linalg.norm(a + tau * d - o) <= r:
+                where = "is inside" if tau == 0.0 else f"enters, at t = {tau * sc.duration:.3g} s,"
+                raise ScenarioError(
+                    f"controller.consensus.configuration.{vid}",
+                    f"the desired place of vehicle {vid!r} (target + k = ({a[0]:g}, {a[1]:g})) {where} obstacles[{j}]",
                 )
 
 
