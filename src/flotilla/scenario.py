@@ -78,6 +78,7 @@ class ConsensusSpec(_Strict):
     influence: float | None = Field(None, gt=0.0)
     speed_max: float | None = Field(None, gt=0.0)
     capture_radius: float = Field(0.05, gt=0.0)
+    side_line: Literal["target", "goal"] = "target"
 
     @field_validator("neighbors", mode="before")
     @classmethod

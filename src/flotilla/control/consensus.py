@@ -84,19 +84,21 @@ class TargetMotion:
 
 
 # -- the pieces of the law, vectorised over leading axes ------------------------------------------
-def start_sides(q0: Array, target0: Array, centers: Array) -> Array:
-    """Side of each target–obstacle line on which each agent starts.
+def start_sides(q0: Array, reference: Array, centers: Array) -> Array:
+    """Side of each reference–obstacle line on which each agent starts.
 
-    ``s_io = sign((O_o − c₀) × (q_i0 − c₀))``: +1 left of the directed line from the
-    target through obstacle ``o``, −1 right of it; an agent exactly on the line gets +1.
-    Equal to the paper's ``sign([y_i0 − D(x_i0)][O_x − c_x])`` where that is defined.
+    ``s_io = sign((O_o − c) × (q_i0 − c))``: +1 left of the directed line from the
+    reference point ``c`` through obstacle ``o``, −1 right of it; an agent exactly on the
+    line gets +1. With ``c`` the target's position at t = 0 this is the paper's
+    ``sign([y_i0 − D(x_i0)][O_x − c_x])`` (where that is defined); with ``c`` each agent's
+    own goal ``c + k_i`` it is the ``side_line = "goal"`` variant.
 
     Parameters
     ----------
     q0 : ndarray, shape (..., n, 2)
         Initial positions, m.
-    target0 : ndarray, shape (2,)
-        Target position at t = 0, m.
+    reference : ndarray, shape (2,) or (n, 2)
+        The target at t = 0, or one point per agent, m.
     centers : ndarray, shape (n_obstacles, 2)
 
     Returns
@@ -111,10 +113,11 @@ def start_sides(q0: Array, target0: Array, centers: Array) -> Array:
            [ 1.]])
     """
     q0 = np.asarray(q0, float)
-    c0 = np.asarray(target0, float)
-    a = np.asarray(centers, float).reshape(-1, 2) - c0
-    b = q0[..., None, :] - c0
-    cross = a[:, 0] * b[..., 1] - a[:, 1] * b[..., 0]
+    ref = np.asarray(reference, float)
+    ref = ref[None] if ref.ndim == 1 else ref
+    a = np.asarray(centers, float).reshape(-1, 2)[None, :, :] - ref[:, None, :]
+    b = q0[..., :, None, :] - ref[:, None, :]
+    cross = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
     return np.where(cross < 0, -1.0, 1.0)
 
 
@@ -191,11 +194,17 @@ class ConsensusSettings:
         ``ρ``: obstacles farther than this (m) are ignored; ``None``: every obstacle counts at ``1/d``.
     speed_max : float or None
         Speed bound ``‖u_i‖ ≤ speed_max``, m/s (the velocity is scaled, its direction kept).
+    side_line : {"target", "goal"}
+        Line that fixes each agent's side sign ``s_io`` at t = 0: through the target and the
+        obstacle centre (the paper's ``D``), or through the agent's own goal ``c + k_i`` and
+        the obstacle centre (ours: the term rotates ``e_i`` about the goal, so this is the
+        sign that turns an agent heading straight for the obstacle away from it).
     """
 
     gain: float = 1.0
     influence: float | None = None
     speed_max: float | None = None
+    side_line: str = "target"
 
 
 @dataclass(frozen=True)
@@ -250,8 +259,10 @@ class ConsensusLaw:
         return saturate(u, self.settings.speed_max)
 
     def sides(self, q0: Array) -> Array:
-        """:func:`start_sides` of initial positions ``q0`` (..., n, 2)."""
-        return start_sides(q0, self.target.at(0.0), self.centers)
+        """:func:`start_sides` of initial positions ``q0`` (..., n, 2), per ``settings.side_line``."""
+        c0 = self.target.at(0.0)
+        ref = c0 + self.offsets if self.settings.side_line == "goal" else c0
+        return start_sides(q0, ref, self.centers)
 
     def rollout(self, q0: Array, duration: float, dt: float) -> Array:
         """Sample-and-hold closed loop from ``q0`` (..., n, 2): ``q ← q + dt u(t, q)``.
@@ -399,7 +410,7 @@ def make_law(sc: Scenario) -> ConsensusLaw:
     )
     centers = np.array([ob.center for ob in sc.obstacles], float).reshape(-1, 2)
     radii = np.array([ob.radius for ob in sc.obstacles], float)
-    settings = ConsensusSettings(spec.gain, spec.influence, spec.speed_max)
+    settings = ConsensusSettings(spec.gain, spec.influence, spec.speed_max, spec.side_line)
     return ConsensusLaw(graph, offsets, target, centers, radii, settings)
 
 
@@ -473,6 +484,7 @@ def build_consensus(sc: Scenario) -> Run:
             "gain": law.settings.gain,
             "influence": law.settings.influence,
             "speed_max": law.settings.speed_max,
+            "side_line": law.settings.side_line,
             "capture_radius": sc.controller.consensus.capture_radius,
         },
     }

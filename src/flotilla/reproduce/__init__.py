@@ -12,6 +12,7 @@ from types import ModuleType
 #: paper key -> module (imported lazily)
 PAPERS: dict[str, str] = {
     "wang2011": "flotilla.reproduce.wang2011",
+    "elkamel2009": "flotilla.reproduce.elkamel2009",
 }
 
 
