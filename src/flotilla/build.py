@@ -8,18 +8,23 @@ from dataclasses import dataclass
 import numpy as np
 
 from flotilla.control.base import Controller
+from flotilla.control.batched import BatchedDRHC, batchable
 from flotilla.control.centralized import CentralizedMPC
 from flotilla.control.drhc import DRHCController, DRHCSettings
 from flotilla.formation.graph import LeaderFollowerGraph
 from flotilla.formation.reference import OffsetSchedule, PiecewiseLinearReference, Reference
 from flotilla.formation.spec import Formation
-from flotilla.models.base import Array, LinearModel
+from flotilla.models.base import Array, LinearModel, VehicleModel
 from flotilla.models.integrators import DoubleIntegrator, SingleIntegrator
-from flotilla.scenario import Scenario
+from flotilla.scenario import WHEELED, Scenario
 from flotilla.sim.network import Network
 from flotilla.sim.result import Result
 from flotilla.sim.sensors import NoiseSpec, Sensors
 from flotilla.sim.simulator import ErrorModel, Simulator
+
+
+#: with ``controller.batch = "auto"``, followers are batched from this many on
+BATCH_MIN = 64
 
 
 def make_model(sc: Scenario) -> LinearModel:
@@ -37,7 +42,9 @@ def make_formation(sc: Scenario) -> Formation:
     starts = tuple(p.start for p in phases)
     d = sc.model.dimension
     offsets: list[dict[str, Array]] = []
-    current: dict[str, Array] = {}
+    current: dict[str, Array] = {
+        v.id: np.asarray(v.offset, float) for v in sc.vehicles if v.offset is not None
+    }
     for ph in phases:
         current = {**current, **{k: np.asarray(v, float) for k, v in ph.offsets.items()}}
         offsets.append(dict(current))
@@ -93,13 +100,32 @@ def make_controllers(sc: Scenario, model: LinearModel, formation: Formation) -> 
         solver = "osqp" if sc.controller.solver == "auto" else sc.controller.solver
         return [CentralizedMPC(g, model, settings, formation.references, formation.offsets, solver)]
     out: list[Controller] = []
+    batch = sc.controller.batch
+    followers = [(v, g.leader_of[v]) for v in g.vehicles if not g.is_leader(v)]
+    if batch == "always" and not batchable(settings):
+        from flotilla.errors import ScenarioError
+
+        raise ScenarioError("controller.batch", "'always' needs no terminal set, a QP solver and no preview")
+    if followers and batchable(settings) and (batch == "always" or (batch == "auto" and len(followers) >= BATCH_MIN)):
+        out = [
+            DRHCController(v, model, settings, reference=formation.references[v])
+            for v in g.roots
+        ]
+        out.append(BatchedDRHC(followers, model, settings, formation.offsets))
+        return out
+    like: dict[bool, DRHCController] = {}
     for v in g.vehicles:
         if g.is_leader(v):
-            out.append(DRHCController(v, model, settings, reference=formation.references[v]))
-        else:
-            out.append(
-                DRHCController(v, model, settings, leader=g.leader_of[v], offsets=formation.offsets)
+            c = DRHCController(
+                v, model, settings, reference=formation.references[v], like=like.get(True)
             )
+        else:
+            c = DRHCController(
+                v, model, settings, leader=g.leader_of[v], offsets=formation.offsets,
+                like=like.get(False),
+            )
+        like.setdefault(g.is_leader(v), c)
+        out.append(c)
     return out
 
 
@@ -118,7 +144,7 @@ class Run:
     """Everything built from one scenario."""
 
     scenario: Scenario
-    model: LinearModel
+    model: VehicleModel  # a LinearModel for the integrator families
     formation: ErrorModel  # a Formation for the leader-follower families
     simulator: Simulator
 
@@ -129,6 +155,10 @@ def build(sc: Scenario) -> Run:
         from flotilla.control.consensus import build_consensus
 
         return build_consensus(sc)
+    if sc.controller.type in WHEELED:
+        from flotilla.wheeled import build_wheeled
+
+        return build_wheeled(sc)
     model = make_model(sc)
     formation = make_formation(sc)
     controllers = make_controllers(sc, model, formation)

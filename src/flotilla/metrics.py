@@ -109,6 +109,7 @@ def lyapunov_check(r: Result) -> dict[str, Any]:
 #: The function takes the Result and returns a dict merged into (and overriding) the common ones.
 FAMILY_METRICS: dict[str, str] = {
     "consensus": "flotilla.control.consensus:consensus_metrics",
+    "wheeled": "flotilla.wheeled:wheeled_metrics",
 }
 
 
@@ -142,7 +143,7 @@ def common(r: Result) -> dict[str, Any]:
         "cost_mean": float(np.mean(np.nansum(r.costs, axis=1))),
         "closed_loop_cost": closed_loop_cost(r),
         "solve_time_ms": _stats_ms(r.solve_times),
-        "solves": int(r.costs.size),
+        "solves": int(r.meta.get("solves", r.costs.size)),
         "infeasible": int(np.sum(statuses == "infeasible")),
         "failed": int(np.sum(~np.isin(statuses, ["optimal", "inaccurate"]))),
         "fallbacks": int(r.fallbacks.sum()),

@@ -154,6 +154,10 @@ class Plan:
         To be sent to the neighbours.
     error_norm : float
         Largest ‖e‖ over the predicted horizon (for the ρ_max of Lemma 2).
+    n_solves : int
+        Local problems this plan solved (a batched controller solves one per vehicle).
+    n_fallbacks : int, optional
+        Local problems that fell back to their assumed control (default: ``int(fallback)``).
     """
 
     vehicles: tuple[str, ...]
@@ -167,6 +171,13 @@ class Plan:
     fallback: bool = False
     messages: tuple[AssumedControl, ...] = ()
     error_norm: float = 0.0
+    n_solves: int = 1
+    n_fallbacks: int | None = None
+
+    @property
+    def fallback_count(self) -> int:
+        """Local problems of this plan that fell back."""
+        return int(self.fallback) if self.n_fallbacks is None else self.n_fallbacks
 
 
 class Controller(ABC):

@@ -120,6 +120,9 @@ class DRHCController(Controller):
         Required for a follower: the vehicle it follows.
     offsets : OffsetSchedule, optional
         Required for a follower: desired ``q_i − q_leader`` in time.
+    like : DRHCController, optional
+        A controller of the same role and settings whose (read-only) matrices to share,
+        so that a large fleet builds its condensed problem once.
     """
 
     def __init__(
@@ -130,6 +133,7 @@ class DRHCController(Controller):
         reference: Reference | None = None,
         leader: str | None = None,
         offsets: OffsetSchedule | None = None,
+        like: DRHCController | None = None,
     ) -> None:
         if (reference is None) == (leader is None):
             raise ValueError("give a leader vehicle a reference, or a follower a leader (not both)")
@@ -149,6 +153,19 @@ class DRHCController(Controller):
         )
         n, m, N = base.n_x, base.n_u, settings.horizon_steps
         self._n, self._m, self._N = n, m, N
+        if like is not None and like.s == settings and (like.leader is None) == (leader is None):
+            # the same local problem structure: share the matrices (read-only), own the solver
+            for name in _SHARED:
+                setattr(self, name, getattr(like, name))
+        else:
+            self._build_structure()
+        self._build_solver()
+        self.reset()
+
+    def _build_structure(self) -> None:
+        """Condensed problem, terminal ingredients and parameter maps (shareable, read-only)."""
+        base, settings, leader = self.base, self.s, self.leader
+        n, m, N = self._n, self._m, self._N
         if leader is None:
             self.pm = PredictionModel.leader(base)
             Q = settings.Q if settings.Q is not None else np.eye(n)
@@ -170,57 +187,61 @@ class DRHCController(Controller):
             P = settings.P if settings.P is not None else np.eye(n)
         self.P = np.asarray(P, float)
         self.problem = CondensedProblem(self.pm, self.Q, self.R, self.P, dt, N)
-        solver = settings.solver
-        if solver == "auto":
-            solver = "clarabel" if settings.terminal_epsilon is not None else "daqp"
-        self.solver_name = solver
         pr = self.problem
         umax = np.inf if settings.u_max is None else float(settings.u_max)
         self._lb0 = np.full(N * m, -umax)
         self._ub0 = np.full(N * m, umax)
-        self._nlp = None
-        self._qp_solver = None
+        self._soc_F: Array | None = None
         self._soc_G: Array | None = None
-        soc: tuple[SOC, ...] = ()
         if settings.terminal_epsilon is not None:
             L = np.linalg.cholesky(self.P)
             self._soc_F = L.T @ pr.EN[:, : pr.nu]
             self._soc_G = L.T @ pr.EN[:, pr.nu :]  # replaced by its reduced form below
-            soc = (SOC(self._soc_F, np.zeros(n), float(np.sqrt(settings.terminal_epsilon))),)
-        if solver == "casadi":
+        self._nlp = None
+        if settings.solver == "casadi":
             from flotilla.control.local_nlp import LocalNLP
 
             self._nlp = LocalNLP(self.pm, self.Q, self.R, self.P, dt, N, settings.terminal_epsilon)
-        else:
-            self._qp_solver = make_solver(solver)
-            if soc and not self._qp_solver.supports_soc:
-                raise SolverError(f"solver {solver!r} cannot impose the terminal set (needs cones)")
-            self._qp = QP(pr.H, np.zeros(pr.nu), self._lb0.copy(), self._ub0.copy(), soc=soc)
-            self._qp_solver.setup(self._qp)
-        # reference layout: positions and velocities in the model's state order
-        self._pos = _as_index(base.position_indices)
-        self._vel = _as_index(base.velocity_indices)
-        self._c = np.zeros((N + 1, self.pm.ne))  # velocities of follower references stay zero
-        self._p = np.zeros(pr.np_)
         # Without preview the references over the horizon are a linear map of one vector r
         # (the leader's reference position and velocity at t, or the follower's offset):
         # fold that map into the QP data, so per update only (z0, r, w) is assembled.
         self._reduced = not settings.preview
         self._T = self._reduction_map() if self._reduced else np.eye(pr.np_)
-        nr = self._T.shape[1]
-        self._pr = np.zeros(nr)
         self._F = pr.F @ self._T
         self._EN_U = pr.EN[:, : pr.nu]
         self._EN_p = pr.EN[:, pr.nu :] @ self._T
+        if self._soc_G is not None:
+            self._soc_G = self._soc_G @ self._T
+        # the first interval's cost involves only z0, c0, u0, w0: keep that block of H0
+        self._h0_idx = np.flatnonzero(np.abs(pr.H0).sum(axis=0) > 0)
+        self._h0 = pr.H0[np.ix_(self._h0_idx, self._h0_idx)]
+
+    def _build_solver(self) -> None:
+        """This vehicle's own solver workspace and buffers."""
+        settings, pr, N, m = self.s, self.problem, self._N, self._m
+        solver = settings.solver
+        if solver == "auto":
+            solver = "clarabel" if settings.terminal_epsilon is not None else "daqp"
+        self.solver_name = solver
+        self._qp_solver = None
+        if solver != "casadi":
+            soc: tuple[SOC, ...] = ()
+            if self._soc_F is not None:
+                assert settings.terminal_epsilon is not None
+                eps = float(np.sqrt(settings.terminal_epsilon))
+                soc = (SOC(self._soc_F, np.zeros(self._soc_F.shape[0]), eps),)
+            self._qp_solver = make_solver(solver)
+            if soc and not self._qp_solver.supports_soc:
+                raise SolverError(f"solver {solver!r} cannot impose the terminal set (needs cones)")
+            self._qp = QP(pr.H, np.zeros(pr.nu), self._lb0.copy(), self._ub0.copy(), soc=soc)
+            self._qp_solver.setup(self._qp)
+        self._pos = _as_index(self.base.position_indices)
+        self._vel = _as_index(self.base.velocity_indices)
+        self._c = np.zeros((N + 1, self.pm.ne))  # velocities of follower references stay zero
+        self._pr = np.zeros(self._T.shape[1])
         self._y = np.zeros(pr.nu + pr.np_)
         self._lb = np.empty(N * m)
         self._ub = np.empty(N * m)
-        # the first interval's cost involves only z0, c0, u0, w0: keep that block of H0
-        if self._soc_G is not None:
-            self._soc_G = self._soc_G @ self._T
-        self._h0_idx = np.flatnonzero(np.abs(pr.H0).sum(axis=0) > 0)
-        self._h0 = pr.H0[np.ix_(self._h0_idx, self._h0_idx)]
-        self.reset()
 
     # -- contract --------------------------------------------------------------------------
     def measurements(self) -> tuple[MeasurementRequest, ...]:
@@ -384,6 +405,13 @@ class DRHCController(Controller):
     def __repr__(self) -> str:
         role = "leader" if self.leader is None else f"follower of {self.leader!r}"
         return f"DRHCController({self.vehicle!r}, {role}, model={self.s.model!r}, solver={self.solver_name!r})"
+
+
+#: attributes a controller with the same settings and role can share (read-only)
+_SHARED = (
+    "pm", "Q", "R", "terminal", "P", "problem", "_lb0", "_ub0", "_soc_F", "_soc_G", "_nlp",
+    "_reduced", "_T", "_F", "_EN_U", "_EN_p", "_h0_idx", "_h0",
+)
 
 
 def _as_index(indices: tuple[int, ...]) -> slice | Array:

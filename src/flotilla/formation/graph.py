@@ -44,14 +44,16 @@ class LeaderFollowerGraph:
                 raise ValueError(f"leader {leader!r} of vehicle {follower!r} does not exist")
             if leader == follower:
                 raise ValueError(f"vehicle {follower!r} follows itself")
+        rooted: set[str] = set()
         for v in self.vehicles:
             seen = {v}
             j = v
-            while j in self.leader_of:
+            while j in self.leader_of and j not in rooted:
                 j = self.leader_of[j]
                 if j in seen:
                     raise ValueError(f"the leader graph has a cycle through vehicle {v!r}")
                 seen.add(j)
+            rooted.update(seen)
 
     @property
     def roots(self) -> tuple[str, ...]:

@@ -29,6 +29,21 @@ class Formation:
     references: Mapping[str, Reference]
     offsets: OffsetSchedule
 
+    def __post_init__(self) -> None:
+        index = {v: k for k, v in enumerate(self.graph.vehicles)}
+        followers = [v for v in self.graph.vehicles if not self.graph.is_leader(v)]
+        leaders = [v for v in self.graph.vehicles if self.graph.is_leader(v)]
+        object.__setattr__(self, "_fi", np.array([index[v] for v in followers], dtype=int))
+        object.__setattr__(
+            self, "_fj", np.array([index[self.graph.leader_of[v]] for v in followers], dtype=int)
+        )
+        object.__setattr__(self, "_li", [(index[v], v) for v in leaders])
+        tables = [
+            np.array([o[v] for v in followers], float).reshape(len(followers), -1)
+            for o in self.offsets.offsets
+        ]
+        object.__setattr__(self, "_offset_tables", tables)
+
     def errors(self, t: float, x: Array, model: VehicleModel) -> Array:
         """True error of every vehicle at time ``t``.
 
@@ -45,20 +60,21 @@ class Formation:
         -------
         ndarray, shape (n_vehicles, n_x)
         """
-        index = {v: k for k, v in enumerate(self.graph.vehicles)}
         pos = list(model.position_indices)
         vel = list(model.velocity_indices)
         d = len(pos)
+        fi: Array = self._fi  # type: ignore[attr-defined]
+        fj: Array = self._fj  # type: ignore[attr-defined]
         e = np.empty_like(x)
-        for k, v in enumerate(self.graph.vehicles):
+        if fi.size:
+            e[fi] = x[fi] - x[fj]
+            table = self._offset_tables[self.offsets.phase_at(t)]  # type: ignore[attr-defined]
+            e[fi[:, None], np.asarray(pos)[None, :]] -= table
+        for k, v in self._li:  # type: ignore[attr-defined]
+            ref = self.references[v].state(t)
             c = np.zeros(x.shape[1])
-            if self.graph.is_leader(v):
-                ref = self.references[v].sample(t, 1.0, 1)[0]
-                c[pos] = ref[:d]
-                if vel:
-                    c[vel] = ref[d : 2 * d]
-                e[k] = x[k] - c
-            else:
-                c[pos] = self.offsets.offset(v, t)
-                e[k] = x[k] - x[index[self.graph.leader_of[v]]] - c
+            c[pos] = ref[:d]
+            if vel:
+                c[vel] = ref[d : 2 * d]
+            e[k] = x[k] - c
         return e

@@ -54,7 +54,8 @@ class Result:
     costs, stage_costs, solve_times, error_norms : ndarray, shape (K, C)
         Per update and controller: J*, its first-interval part, wall time (s), max ‖e‖.
     iterations : ndarray of int, shape (K, C)
-    fallbacks : ndarray of bool, shape (K, C)
+    fallbacks : ndarray of int, shape (K, C)
+        Local problems of each update and controller that fell back to the assumed control.
     statuses : ndarray of str, shape (K, C)
     plans : ndarray, shape (K, V, N, n_u)
         Each vehicle's planned inputs at each update.

@@ -6,6 +6,16 @@ messages go to the network, the first interval of each plan is applied, and the
 plant is integrated to ``t_{k+1}`` in steps of ``plant_step``, logging as it goes.
 An infeasible or failed local solve does not stop the run: the controller falls
 back to its assumed control, and the event is logged and counted.
+
+Who plans at an update is the *schedule* (``"synchronous"``: every controller;
+``"sequential"``: controller ``k mod C`` at update ``k``) minus the controllers
+whose process is down (the network's outages). A vehicle whose controller does
+not plan at an update (not its turn, its process is down, or, in the
+multi-process runtime, its control missed the deadline) keeps executing its last
+plan, shifted by the updates elapsed, with zero input beyond its horizon: exactly
+the assumed input its neighbours use for it. How the planning is done is a
+:class:`Fleet`: :class:`LocalFleet` calls the controllers in this process;
+:mod:`flotilla.runtime` supplies one that talks to controller processes.
 """
 
 from __future__ import annotations
@@ -36,6 +46,83 @@ class ErrorModel(Protocol):
         ...
 
 
+#: Statuses of a controller that did not plan at an update (not solver outcomes).
+NOT_PLANNED = ("idle", "down", "missed")
+SCHEDULES = ("synchronous", "sequential")
+
+
+def controller_name(ctrl: Controller) -> str:
+    """The name of a controller on the network: its first vehicle."""
+    return ctrl.vehicles[0]
+
+
+class Fleet(Protocol):
+    """Who plans: the controllers of a :class:`Simulator`, in process or elsewhere."""
+
+    def plan(self, k: int, t: float, x: Array, active: Sequence[int]) -> dict[int, Plan]:
+        """Plans of the ``active`` controllers (indices) at update ``k``, time ``t``.
+
+        ``x`` (n_vehicles, n_x) are the true states the sensors measure. A controller
+        missing from the result did not deliver a plan (its vehicle holds its last one).
+        """
+        ...
+
+    def down(self, c: int, t: float) -> None:
+        """Controller ``c``'s process goes down at ``t``."""
+        ...
+
+    def restart(self, c: int, t: float) -> bool:
+        """Controller ``c``'s process restarts at ``t``; False when it is not back yet."""
+        ...
+
+    def report(self) -> tuple[dict[str, int], list[dict[str, Any]]]:
+        """The network counters and fault events of the run so far."""
+        ...
+
+
+class LocalFleet:
+    """The simulator's own controllers, called in this process, talking through its network.
+
+    Parameters
+    ----------
+    sim : Simulator
+    """
+
+    def __init__(self, sim: Simulator) -> None:
+        self.sim = sim
+        self.names = [controller_name(c) for c in sim.controllers]
+        self.requests = [c.measurements() for c in sim.controllers]
+        for name, ctrl in zip(self.names, sim.controllers):
+            sim.network.subscribe(name, ctrl.neighbors)
+
+    def plan(self, k: int, t: float, x: Array, active: Sequence[int]) -> dict[int, Plan]:
+        """Read inboxes, measure and plan for every active controller; then send."""
+        sim = self.sim
+        out: dict[int, Plan] = {}
+        for c in active:
+            ctrl = sim.controllers[c]
+            inbox = sim.network.inbox(ctrl.neighbors, t, self.names[c])
+            obs = sim.sensors.observe(ctrl.vehicles[0], t, x, self.requests[c])
+            out[c] = ctrl.plan(t, obs, inbox)
+        for c in active:
+            sim.network.send(out[c].messages, t)
+        return out
+
+    def down(self, c: int, t: float) -> None:
+        """The controller stops; its mailbox is emptied and hears nothing."""
+        self.sim.network.detach(self.names[c])
+
+    def restart(self, c: int, t: float) -> bool:
+        """The controller forgets its past (like a new process) and listens again."""
+        self.sim.controllers[c].reset()
+        self.sim.network.attach(self.names[c])
+        return True
+
+    def report(self) -> tuple[dict[str, int], list[dict[str, Any]]]:
+        """The network's counters and events."""
+        return self.sim.network.stats.as_dict(), list(self.sim.network.events)
+
+
 class Simulator:
     """Closed-loop simulation of a fleet with synchronous updates.
 
@@ -61,6 +148,8 @@ class Simulator:
         Integration and logging step, s; must divide δ.
     meta : dict, optional
         Copied into the result.
+    schedule : {"synchronous", "sequential"}
+        Every controller at every update, or one controller per update in turn.
     """
 
     def __init__(
@@ -76,6 +165,7 @@ class Simulator:
         update_period: float,
         plant_step: float,
         meta: dict[str, Any] | None = None,
+        schedule: str = "synchronous",
     ) -> None:
         self.model = model
         self.formation = formation
@@ -87,6 +177,9 @@ class Simulator:
         self.duration = duration
         self.dt = update_period
         self.meta = dict(meta or {})
+        if schedule not in SCHEDULES:
+            raise ValueError(f"schedule must be one of {SCHEDULES}, got {schedule!r}")
+        self.schedule = schedule
         commanded = [v for c in self.controllers for v in c.vehicles]
         if sorted(commanded) != sorted(self.vehicles):
             raise ValueError("the controllers must command every vehicle exactly once")
@@ -94,20 +187,34 @@ class Simulator:
         self.substeps = max(int(round(update_period / plant_step)), 1)
         self.plant_step = update_period / self.substeps
 
-    def run(self, progress: Callable[[int, int], None] | None = None) -> Result:
+    def run(
+        self,
+        progress: Callable[[int, int], None] | None = None,
+        fleet: Fleet | None = None,
+        stop: Callable[[], bool] | None = None,
+    ) -> Result:
         """Simulate and return the :class:`Result`.
 
         Parameters
         ----------
         progress : callable, optional
             ``progress(k, n_updates)`` after each update.
+        fleet : Fleet, optional
+            Who plans (default: :class:`LocalFleet`, the controllers in this process).
+        stop : callable, optional
+            Asked before each update; when it returns True the run ends there and
+            the result covers ``[0, t_k]`` (``meta["stopped_at"] = t_k``).
         """
         m, n = self.model.n_u, self.model.n_x
         V, K, S = len(self.vehicles), self.n_updates, self.substeps
         C = len(self.controllers)
         index = {v: k for k, v in enumerate(self.vehicles)}
         plant = Plant(self.model, self.x0, self.plant_step)
-        requests = [c.measurements() for c in self.controllers]
+        fleet = fleet if fleet is not None else LocalFleet(self)
+        # each controller's last plan (update index, controls (N, n_vehicles, n_u)), held when it does not plan
+        held: list[tuple[int, Array] | None] = [None] * C
+        down = [False] * C
+        stopped_at: float | None = None
         T = K * S + 1
         times = np.empty(T)
         states = np.empty((T, V, n))
@@ -117,27 +224,39 @@ class Simulator:
         stage = np.full((K, C), np.nan)
         stimes = np.zeros((K, C))
         iters = np.zeros((K, C), dtype=int)
-        fallbacks = np.zeros((K, C), dtype=bool)
+        fallbacks = np.zeros((K, C), dtype=int)
+        solves = np.zeros((K, C), dtype=int)
         statuses = np.empty((K, C), dtype=object)
         enorm = np.zeros((K, C))
         compat = np.full((K, V), np.nan)
         plans_arr: Array | None = None
         events: list[dict[str, Any]] = []
-        own_assumed: dict[str, Any] = {}
+        # each vehicle's own last assumed input for the next update (to check compatibility)
+        own_assumed = np.zeros((V, m))
+        have_assumed = np.zeros(V, dtype=bool)
+        rows_of = [np.array([index[v] for v in c.vehicles], dtype=int) for c in self.controllers]
         row = 0
         u = np.zeros((V, m))
         for k in range(K):
             t = k * self.dt
             x = plant.x
+            if stop is not None and stop():
+                stopped_at, K = t, k
+                break
+            active = self._active(k, t, fleet, down, events)
+            got = fleet.plan(k, t, x, active)
             plans: list[Plan] = []
             for c, ctrl in enumerate(self.controllers):
-                inbox = self.network.inbox(ctrl.neighbors, t)
-                obs = self.sensors.observe(ctrl.vehicles[0], t, x, requests[c])
-                plan = ctrl.plan(t, obs, inbox)
+                plan = got.get(c)
+                if plan is None:
+                    self._hold(k, t, c, c in active, down[c], held, rows_of[c], u, events, statuses)
+                    continue
+                held[c] = (k, plan.controls)
                 plans.append(plan)
                 costs[k, c], stage[k, c] = plan.cost, plan.stage_cost
                 stimes[k, c], iters[k, c] = plan.solve_time, plan.iterations
-                fallbacks[k, c], statuses[k, c] = plan.fallback, plan.status.value
+                fallbacks[k, c], statuses[k, c] = plan.fallback_count, plan.status.value
+                solves[k, c] = plan.n_solves
                 enorm[k, c] = plan.error_norm
                 if plan.fallback:
                     events.append(
@@ -150,18 +269,20 @@ class Simulator:
                     )
                 if plans_arr is None:
                     plans_arr = np.zeros((K, V, plan.controls.shape[0], m))
-                for j, v in enumerate(plan.vehicles):
-                    vi = index[v]
-                    u[vi] = plan.controls[0, j]
-                    plans_arr[k, vi] = plan.controls[:, j]
-                    bound = ctrl.compatibility_bound
-                    prev = own_assumed.get(v)
-                    if prev is not None and np.isfinite(bound):
-                        compat[k, vi] = float(np.max(np.abs(plan.controls[0, j] - prev))) - bound
+                vi = rows_of[c]
+                u[vi] = plan.controls[0]
+                plans_arr[k, vi] = plan.controls.transpose(1, 0, 2)
+                bound = ctrl.compatibility_bound
+                if np.isfinite(bound):
+                    had = vi[have_assumed[vi]]
+                    if had.size:
+                        dev = np.abs(u[had] - own_assumed[had]).max(axis=1)
+                        compat[k, had] = dev - bound
             for plan in plans:
-                self.network.send(plan.messages, t)
                 for msg in plan.messages:
-                    own_assumed[msg.sender] = msg.controls[0]
+                    j = index[msg.sender]
+                    own_assumed[j] = msg.controls[0]
+                    have_assumed[j] = True
             for _ in range(S):
                 times[row] = t + (row - k * S) * self.plant_step
                 states[row] = plant.x
@@ -171,6 +292,14 @@ class Simulator:
                 row += 1
             if progress is not None:
                 progress(k + 1, K)
+        if stopped_at is not None:
+            T = K * S + 1
+            times, states, inputs, errors = times[:T], states[:T], inputs[:T], errors[:T]
+            costs, stage, stimes, iters = costs[:K], stage[:K], stimes[:K], iters[:K]
+            fallbacks, solves, statuses = fallbacks[:K], solves[:K], statuses[:K]
+            enorm, compat = enorm[:K], compat[:K]
+            if plans_arr is not None:
+                plans_arr = plans_arr[:K]
         times[row] = K * self.dt
         states[row] = plant.x
         inputs[row] = u
@@ -179,11 +308,14 @@ class Simulator:
             plans_arr = np.zeros((0, V, 0, m))
         meta = dict(self.meta)
         meta.setdefault("update_period", self.dt)
-        meta["network"] = {
-            "sent": self.network.stats.sent,
-            "delivered": self.network.stats.delivered,
-            "dropped": self.network.stats.dropped,
-        }
+        meta["solves"] = int(solves.sum())
+        net_stats, net_events = fleet.report()
+        meta["network"] = net_stats
+        meta["schedule"] = self.schedule
+        if stopped_at is not None:
+            meta["stopped_at"] = stopped_at
+        if net_events:
+            events = sorted([*events, *net_events], key=lambda e: float(e["t"]))
         return Result(
             vehicles=self.vehicles,
             state_names=self.model.state_names,
@@ -208,3 +340,57 @@ class Simulator:
             events=events,
             meta=meta,
         )
+
+    # -- schedule and faults -----------------------------------------------------------------
+    def _active(
+        self, k: int, t: float, fleet: Fleet, down: list[bool], events: list[dict[str, Any]]
+    ) -> list[int]:
+        """Controllers that plan at update ``k``: the schedule's, minus those down (updates ``down``)."""
+        C = len(self.controllers)
+        for c, ctrl in enumerate(self.controllers):
+            now_down = any(self.network.down(v, t) for v in ctrl.vehicles)
+            if now_down and not down[c]:
+                fleet.down(c, t)
+                down[c] = True
+                events.append({"t": t, "kind": "vehicle_down", "vehicles": list(ctrl.vehicles)})
+            elif down[c] and not now_down:
+                if fleet.restart(c, t):
+                    down[c] = False
+                    events.append(
+                        {"t": t, "kind": "vehicle_restart", "vehicles": list(ctrl.vehicles)}
+                    )
+                else:
+                    events.append(
+                        {"t": t, "kind": "restart_failed", "vehicles": list(ctrl.vehicles)}
+                    )
+        turn = range(C) if self.schedule == "synchronous" else (k % C,)
+        return [c for c in turn if not down[c]]
+
+    def _hold(
+        self,
+        k: int,
+        t: float,
+        c: int,
+        was_active: bool,
+        is_down: bool,
+        held: list[tuple[int, Array] | None],
+        rows: Array,
+        u: Array,
+        events: list[dict[str, Any]],
+        statuses: Array,
+    ) -> None:
+        """Controller ``c`` did not plan at ``k``: its vehicles keep executing their last plan."""
+        last = held[c]
+        if last is None:
+            u[rows] = 0.0
+        else:
+            k0, controls = last
+            i = k - k0
+            u[rows] = controls[i] if i < controls.shape[0] else 0.0
+        if was_active:
+            statuses[k, c] = "missed"
+            events.append(
+                {"t": t, "kind": "deadline_miss", "vehicles": list(self.controllers[c].vehicles)}
+            )
+        else:
+            statuses[k, c] = "down" if is_down else "idle"

@@ -62,9 +62,11 @@ class DAQPSolver(QPSolver):
         if qp.binary is not None:
             sense[n:][qp.binary] = 16
         self._model = self._daqp.Model()
-        self._model.setup(
+        flag, _ = self._model.setup(
             H, np.asarray(qp.f, float), np.ascontiguousarray(A), self._bu, self._bl, sense
         )
+        # DAQP refuses at set-up a problem it can already see is infeasible (lb > ub)
+        self._setup_status = _STATUS.get(int(flag), SolveStatus.ERROR) if flag < 0 else None
         if self.settings:
             self._model.settings = {**self._model.settings, **self.settings}
 
@@ -94,7 +96,9 @@ class DAQPSolver(QPSolver):
             self._model.update(f=f)
 
     def solve(self) -> Solution:
-        self._require()
+        qp = self._require()
+        if self._setup_status is not None:
+            return Solution(np.full(qp.n, np.nan), self._setup_status, float("nan"), 0.0, 0)
         t0 = time.perf_counter()
         x, fval, flag, info = self._model.solve()
         elapsed = time.perf_counter() - t0

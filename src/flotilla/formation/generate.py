@@ -1,0 +1,124 @@
+"""Generated formations for scaling studies: one leader and N followers.
+
+Topologies: a ``chain`` (follower k follows k − 1) or a balanced ``tree`` (follower k
+follows ⌊(k − 1)/b⌋ in breadth-first numbering). Shapes: a ``line`` along x (any
+dimension), a 2-D ``grid`` (rows behind the leader) or a 2-D ``v``. Each follower's
+desired offset to its leader is the difference of their places in the shape; initial
+positions are the places plus seeded Gaussian jitter.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from flotilla.models.base import Array
+
+
+@dataclass(frozen=True)
+class GeneratedFleet:
+    """Vehicles of a generated formation.
+
+    Attributes
+    ----------
+    ids : list of str
+        ``"0"`` (the leader), ``"1"`` … ``"N"``.
+    leaders : list of str or None
+        Each vehicle's leader (None for vehicle 0).
+    places : ndarray, shape (N + 1, dimension)
+        Places in the formation shape, m.
+    positions : ndarray, shape (N + 1, dimension)
+        Initial positions (places + jitter), m.
+    """
+
+    ids: list[str]
+    leaders: list[str | None]
+    places: Array
+    positions: Array
+
+    def offset(self, k: int) -> Array:
+        """Desired ``q_k − q_leader(k)``, m."""
+        j = self.leaders[k]
+        assert j is not None
+        return self.places[k] - self.places[int(j)]
+
+
+def shape_places(count: int, shape: str, dimension: int, spacing: float) -> Array:
+    """Places of the leader (row 0) and ``count`` followers in a shape."""
+    n = count + 1
+    p = np.zeros((n, dimension))
+    k = np.arange(n)
+    if shape == "line":
+        p[:, 0] = -spacing * k
+    elif shape == "grid":
+        if dimension < 2:
+            raise ValueError("a grid needs a planar model")
+        cols = int(np.ceil(np.sqrt(n)))
+        row, col = divmod(k, cols)
+        p[:, 0] = -spacing * row
+        p[:, 1] = spacing * (col - (cols - 1) / 2)
+        p -= p[0]
+    elif shape == "v":
+        if dimension < 2:
+            raise ValueError("a V needs a planar model")
+        rank = (k + 1) // 2
+        side = np.where(k % 2 == 1, 1.0, -1.0)
+        p[:, 0] = -spacing * rank
+        p[:, 1] = spacing * rank * side
+        p[0] = 0.0
+    else:
+        raise ValueError(f"unknown shape {shape!r}")
+    return p
+
+
+def generate_fleet(
+    count: int,
+    topology: str = "chain",
+    branching: int = 2,
+    shape: str = "line",
+    dimension: int = 1,
+    spacing: float = 1.0,
+    jitter: float = 0.0,
+    origin: Array | None = None,
+    seed: int = 0,
+) -> GeneratedFleet:
+    """Generate a leader and ``count`` followers.
+
+    Parameters
+    ----------
+    count : int
+        Followers.
+    topology : {"chain", "tree"}
+    branching : int
+        Children per vehicle in a tree.
+    shape : {"line", "grid", "v"}
+    dimension : int
+    spacing : float
+        Distance between neighbouring places, m.
+    jitter : float
+        Standard deviation of the initial position perturbation, m.
+    origin : ndarray, shape (dimension,), optional
+        The leader's place (default the origin).
+    seed : int
+        Seeds the jitter (a stream of its own, independent of the sensors').
+
+    Examples
+    --------
+    >>> f = generate_fleet(3, topology="tree", branching=2)
+    >>> f.leaders
+    [None, '0', '0', '1']
+    """
+    places = shape_places(count, shape, dimension, spacing)
+    if origin is not None:
+        places = places + np.asarray(origin, float)
+    ids = [str(k) for k in range(count + 1)]
+    if topology == "chain":
+        leaders: list[str | None] = [None, *[str(k - 1) for k in range(1, count + 1)]]
+    elif topology == "tree":
+        leaders = [None, *[str((k - 1) // branching) for k in range(1, count + 1)]]
+    else:
+        raise ValueError(f"unknown topology {topology!r}")
+    rng = np.random.default_rng(np.random.SeedSequence([seed, 0x5CA1E]))
+    positions = places + jitter * rng.standard_normal(places.shape)
+    return GeneratedFleet(ids, leaders, places, positions)

@@ -1,0 +1,104 @@
+"""Batched local solves equal per-vehicle DAQP solutions."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from flotilla import build, metrics, scenario
+from flotilla.control.batched import BatchedDRHC
+from flotilla.formation.generate import generate_fleet
+from flotilla.solvers import QP, make_solver
+from flotilla.solvers.batched_box import BatchedBoxQP
+
+
+def _daqp(H: np.ndarray, f: np.ndarray, lb: np.ndarray, ub: np.ndarray) -> np.ndarray:
+    s = make_solver("daqp")
+    s.setup(QP(H, f, lb, ub))
+    return s.solve().x
+
+
+@pytest.mark.parametrize("dimension", [1, 2])
+def test_batched_box_qp_equals_daqp_on_drhc_problems(dimension: int, rng: np.random.Generator) -> None:
+    """Random DRHC local problems with active input bounds and compatibility boxes."""
+    phases = "formation.phases=[{start=0.0}]"
+    sc = scenario.load("scale", [f"model.dimension={dimension}", "vehicles.count=4", phases])
+    ctrl = build.build(sc).simulator.controllers[1]
+    H = ctrl.problem.H
+    B, n = 300, H.shape[0]
+    f = rng.normal(size=(B, n)) * 20
+    assumed = np.clip(rng.normal(size=(B, n)), -2.5, 2.5)
+    lb = np.maximum(-3.0, assumed - 0.4)  # u_max = 3 and a compatibility box of half-width 0.4
+    ub = np.minimum(3.0, assumed + 0.4)
+    sol = BatchedBoxQP(H, threads=2, min_chunk=50).solve(f, lb, ub)
+    active = np.mean((sol.x <= lb + 1e-9) | (sol.x >= ub - 1e-9))
+    assert active > 0.3, "instances should have many active constraints"
+    for b in range(B):
+        np.testing.assert_allclose(sol.x[b], _daqp(H, f[b], lb[b], ub[b]), atol=1e-6)
+
+
+def test_batched_box_qp_falls_back_exactly_on_hard_problems(rng: np.random.Generator) -> None:
+    """A random dense Hessian can make the active-set iteration cycle: DAQP takes over, same answer."""
+    n, B = 8, 60
+    M = rng.normal(size=(n, n))
+    H = M @ M.T + 0.1 * np.eye(n)
+    f = 3 * rng.normal(size=(B, n))
+    lb, ub = -0.5 * np.ones((B, n)), 0.5 * np.ones((B, n))
+    sol = BatchedBoxQP(H, max_iter=5).solve(f, lb, ub)
+    for b in range(B):
+        np.testing.assert_allclose(sol.x[b], _daqp(H, f[b], lb[b], ub[b]), atol=1e-6)
+
+
+def test_block_diagonal_hessian_is_split() -> None:
+    H = np.kron(np.eye(3), np.array([[2.0, 1.0], [1.0, 2.0]]))
+    assert len(BatchedBoxQP(H).blocks) == 3
+
+
+@pytest.mark.parametrize(
+    "extra",
+    [
+        [],
+        ["controller.padding=\"terminal\"", "controller.terminal_cost=\"riccati\""],
+        ["controller.model=\"absolute\"", "controller.kappa=5.0"],
+        ["vehicles.topology=\"tree\"", "model.dimension=2", "vehicles.shape=\"v\"",
+         "formation.phases=[{start=0.0, leader_velocity={\"0\"=[1.0,0.5]}}]"],
+    ],
+)
+def test_batched_run_equals_per_vehicle_run(extra: list[str]) -> None:
+    base = ["vehicles.count=80", "duration=3.0", *extra]
+    runs = {}
+    for batch in ("never", "always"):
+        sc = scenario.load("scale", [*base, f"controller.batch=\"{batch}\""])
+        b = build.build(sc)
+        assert any(isinstance(c, BatchedDRHC) for c in b.simulator.controllers) == (batch == "always")
+        runs[batch] = b.simulator.run()
+    np.testing.assert_allclose(runs["always"].plans, runs["never"].plans, atol=1e-6)
+    np.testing.assert_allclose(runs["always"].states, runs["never"].states, atol=1e-6)
+    ma, mn = metrics.compute(runs["always"]), metrics.compute(runs["never"])
+    assert ma["solves"] == mn["solves"]
+    assert ma["cost_mean"] == pytest.approx(mn["cost_mean"], rel=1e-8)
+    assert ma["compat_violations"] == mn["compat_violations"] == 0
+
+
+def test_auto_picks_the_batched_path_for_large_fleets() -> None:
+    small = build.build(scenario.load("scale", ["vehicles.count=5"])).simulator.controllers
+    large = build.build(scenario.load("scale", ["vehicles.count=200"])).simulator.controllers
+    assert not any(isinstance(c, BatchedDRHC) for c in small)
+    assert any(isinstance(c, BatchedDRHC) for c in large)
+
+
+def test_generated_fleet_offsets_and_topologies() -> None:
+    f = generate_fleet(6, topology="tree", branching=2, shape="line", dimension=1, spacing=2.0)
+    assert f.leaders == [None, "0", "0", "1", "1", "2", "2"]
+    np.testing.assert_allclose(f.offset(3), [-4.0])  # place -6 minus its leader's place -2
+    g = generate_fleet(5, shape="v", dimension=2, jitter=0.1, seed=3)
+    h = generate_fleet(5, shape="v", dimension=2, jitter=0.1, seed=3)
+    np.testing.assert_array_equal(g.positions, h.positions)
+
+
+def test_scale_scenario_keeps_the_generator_in_the_resolved_file() -> None:
+    sc = scenario.load("scale", ["vehicles.count=1000"])
+    text = sc.to_toml()
+    assert "count = 1000" in text and len(text) < 5000
+    again = scenario.from_dict(__import__("tomllib").loads(text))
+    assert len(again.vehicles) == 1001
