@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 import tomli_w
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from flotilla.errors import ScenarioError
 
@@ -29,8 +29,12 @@ class _Strict(BaseModel):
 class ModelSpec(_Strict):
     """``[model]``: vehicle dynamics."""
 
-    type: Literal["double_integrator", "single_integrator"] = "double_integrator"
+    type: Literal["double_integrator", "single_integrator", "unicycle"] = "double_integrator"
     dimension: int = Field(1, ge=1, le=3)
+    # unicycle only (the wheeled family, Kamel & Zhang 2015)
+    v_max: float | None = Field(None, gt=0.0)
+    omega_max: float | None = Field(None, gt=0.0)
+    body_radius: float = Field(0.0, ge=0.0)
 
 
 class VehicleSpec(_Strict):
@@ -40,6 +44,8 @@ class VehicleSpec(_Strict):
     position: list[float]
     velocity: list[float] | None = None
     leader: str | None = None
+    heading: float | None = None  # rad, unicycles only
+    offset: list[float] | None = None  # desired q_i - q_leader in the first phase (generated fleets)
 
     @field_validator("id", "leader", mode="before")
     @classmethod
@@ -48,11 +54,66 @@ class VehicleSpec(_Strict):
         return str(v) if isinstance(v, int) and not isinstance(v, bool) else v
 
 
+class _PathSpec(_Strict):
+    """Common keys of ``[leaders.<id>.path]`` (unicycle leaders)."""
+
+    reverse: bool = False  # drive the path backwards (v_r < 0, θ_r turned by π)
+
+
+class FigureEightPathSpec(_PathSpec):
+    """``path = {type = "figure_eight", ...}``: x = c_x + a_x sin(wt + φ), y = c_y + a_y sin(2(wt + φ))."""
+
+    type: Literal["figure_eight"]
+    center: list[float]
+    amplitude: list[float]
+    period: float = Field(gt=0.0)
+    phase: float = 0.0
+
+
+class CirclePathSpec(_PathSpec):
+    """``path = {type = "circle", ...}``: centre, radius, angular rate (rad/s), phase at t = 0."""
+
+    type: Literal["circle"]
+    center: list[float]
+    radius: float = Field(gt=0.0)
+    rate: float
+    phase: float = 0.0
+
+
+class EllipsePathSpec(_PathSpec):
+    """``path = {type = "ellipse", ...}``: centre, semi-axes along x and y, rate, phase."""
+
+    type: Literal["ellipse"]
+    center: list[float]
+    radii: list[float]
+    rate: float
+    phase: float = 0.0
+
+
+class LinePathSpec(_PathSpec):
+    """``path = {type = "line", ...}``: start position and constant velocity."""
+
+    type: Literal["line"]
+    start: list[float]
+    velocity: list[float]
+
+
+class SplinePathSpec(_PathSpec):
+    """``path = {type = "spline", ...}``: cubic spline through ``[t, x, y]`` waypoints."""
+
+    type: Literal["spline"]
+    waypoints: list[list[float]]
+    boundary: Literal["not-a-knot", "natural", "periodic"] = "not-a-knot"
+
+
 class LeaderSpec(_Strict):
     """``[leaders.<id>]``: a leader's reference."""
 
     start: list[float] | None = None
     waypoints: list[list[float]] | None = None
+    path: (
+        FigureEightPathSpec | CirclePathSpec | EllipsePathSpec | LinePathSpec | SplinePathSpec | None
+    ) = Field(None, discriminator="type")
 
 
 class PhaseSpec(_Strict):
@@ -67,6 +128,7 @@ class FormationSpec(_Strict):
     """``[formation]``."""
 
     phases: list[PhaseSpec] = Field(min_length=1)
+    frame: Literal["world", "leader"] = "world"  # offsets turn with the leader (unicycles)
 
 
 class ConsensusSpec(_Strict):
@@ -101,10 +163,57 @@ class TargetSpec(_Strict):
     velocity: list[float] = Field(default_factory=lambda: [0.0, 0.0])
 
 
+class FBLinSpec(_Strict):
+    """``[controller.fblin]``: feedback linearization + linear MPC (Kamel & Zhang 2015)."""
+
+    prediction_horizon: int = Field(5, ge=1)
+    control_horizon: int | None = Field(None, ge=1)
+    Q: list[float] = Field(default_factory=lambda: [10.0, 10.0, 1.0, 1.0])
+    R: list[float] = Field(default_factory=lambda: [0.1, 0.1])
+    Q_follower: list[float] | None = None
+    R_follower: list[float] | None = None
+    u_max: float | None = Field(None, gt=0.0)
+    discretization: Literal["euler", "zoh"] = "euler"
+    terminal: Literal["none", "weight", "set"] = "none"
+    xi_min: float = Field(0.05, gt=0.0)
+    drive: Literal["free", "locked"] = "free"
+    solver: Literal["auto", "daqp", "osqp", "clarabel"] = "auto"
+
+
+class APFSpec(_Strict):
+    """``[controller.apf]``: potential-field obstacle avoidance (Kamel & Zhang, CCECE 2015)."""
+
+    d_max: float = Field(2.5, gt=0.0)
+    d_min: float = Field(1.2, ge=0.0)
+    F_max: float = Field(2.5, gt=0.0)
+    s: int = Field(3, ge=1)
+    inertia: float = Field(0.15, gt=0.0)
+    damping: float = Field(1.3, ge=0.0)
+    stiffness: float = Field(1.2, gt=0.0)
+    gain_v: float = Field(0.1, ge=0.0)
+    gain_omega: float = Field(1.0, ge=0.0)
+
+
+class NMPCSpec(_Strict):
+    """``[controller.nmpc]``: the nonlinear MPC baseline on the unicycle (CasADi/IPOPT)."""
+
+    prediction_horizon: int = Field(5, ge=1)
+    control_horizon: int | None = Field(None, ge=1)
+    Q_position: list[float] = Field(default_factory=lambda: [10.0, 10.0])
+    Q_velocity: list[float] = Field(default_factory=lambda: [1.0, 1.0])
+    R: list[float] = Field(default_factory=lambda: [0.1, 0.1])
+    substeps: int = Field(2, ge=1)
+    tol: float = Field(1e-8, gt=0.0)
+
+
+#: controller types of the wheeled family (unicycles)
+WHEELED = ("fblin_mpc", "nmpc")
+
+
 class ControllerSpec(_Strict):
     """``[controller]``: the controller family and its settings."""
 
-    type: Literal["drhc", "centralized", "consensus"] = "drhc"
+    type: Literal["drhc", "centralized", "consensus", "fblin_mpc", "nmpc"] = "drhc"
     model: Literal["relative", "absolute"] = "relative"
     update_period: float = Field(gt=0.0)
     horizon: float | None = Field(None, gt=0.0)
@@ -120,7 +229,11 @@ class ControllerSpec(_Strict):
     compatibility: bool = True
     preview: bool = False
     solver: Literal["auto", "daqp", "osqp", "clarabel", "casadi"] = "auto"
+    batch: Literal["auto", "always", "never"] = "auto"
     consensus: ConsensusSpec | None = None
+    fblin: FBLinSpec | None = None
+    apf: APFSpec | None = None
+    nmpc: NMPCSpec | None = None
 
 
 class SensorSpec(_Strict):
@@ -147,6 +260,55 @@ class ObstacleSpec(_Strict):
     size: list[float] | None = None
 
 
+class FleetSpec(_Strict):
+    """``[vehicles]`` as a table: a generated leader and ``count`` followers."""
+
+    count: int = Field(ge=1)
+    topology: Literal["chain", "tree"] = "chain"
+    branching: int = Field(2, ge=1)
+    shape: Literal["line", "grid", "v"] = "line"
+    spacing: float = Field(1.0, gt=0.0)
+    jitter: float = Field(0.0, ge=0.0)
+    leader_position: list[float] | None = None
+
+
+def _expand_fleet(data: Any) -> Any:
+    """Before validation: replace a ``[vehicles]`` generator table by the vehicles it makes."""
+    if not isinstance(data, dict):
+        return data
+    if "fleet" in data:
+        raise ScenarioError("fleet", "is set by flotilla from a [vehicles] generator table; remove it")
+    if not isinstance(data.get("vehicles"), dict):
+        return data
+    from flotilla.formation.generate import generate_fleet
+
+    try:
+        spec = FleetSpec.model_validate(data["vehicles"])
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        raise ScenarioError(_loc(("vehicles", *err["loc"])), _explain(dict(err))) from None
+    model = data.get("model", {}) if isinstance(data.get("model"), dict) else {}
+    dim = model.get("dimension", 1)
+    if spec.leader_position is not None and len(spec.leader_position) != dim:
+        raise ScenarioError("vehicles.leader_position", f"has {len(spec.leader_position)} components, model.dimension is {dim}")
+    try:
+        fleet = generate_fleet(
+            spec.count, spec.topology, spec.branching, spec.shape, int(dim), spec.spacing,
+            spec.jitter, None if spec.leader_position is None else spec.leader_position,
+            int(data.get("seed", 0)) if isinstance(data.get("seed", 0), int) else 0,
+        )
+    except ValueError as exc:
+        raise ScenarioError("vehicles.shape", str(exc)) from None
+    vehicles = []
+    for k, vid in enumerate(fleet.ids):
+        v: dict[str, Any] = {"id": vid, "position": fleet.positions[k].tolist()}
+        if fleet.leaders[k] is not None:
+            v["leader"] = fleet.leaders[k]
+            v["offset"] = fleet.offset(k).tolist()
+        vehicles.append(v)
+    return {**data, "vehicles": vehicles, "fleet": spec.model_dump()}
+
+
 class Scenario(_Strict):
     """A whole run. See ``docs/scenarios.md`` for every key."""
 
@@ -164,6 +326,13 @@ class Scenario(_Strict):
     sensors: SensorSpec = Field(default_factory=SensorSpec)  # type: ignore[arg-type]
     sim: SimSpec = Field(default_factory=SimSpec)  # type: ignore[arg-type]
     obstacles: list[ObstacleSpec] = Field(default_factory=list)
+    #: the generator a ``[vehicles]`` table gave (the vehicles list is its expansion)
+    fleet: FleetSpec | None = None
+
+    @model_validator(mode="before")
+    @classmethod
+    def _generate(cls, data: Any) -> Any:
+        return _expand_fleet(data)
     target: TargetSpec | None = None
 
     # -- derived -------------------------------------------------------------------------
@@ -186,6 +355,8 @@ class Scenario(_Strict):
     @property
     def n_x(self) -> int:
         d = self.model.dimension
+        if self.model.type == "unicycle":
+            return 3
         return 2 * d if self.model.type == "double_integrator" else d
 
     @property
@@ -194,7 +365,11 @@ class Scenario(_Strict):
 
     def to_toml(self) -> str:
         """The fully resolved scenario as TOML (defaults written out)."""
-        return tomli_w.dumps(self.model_dump(exclude_none=True))
+        data = self.model_dump(exclude_none=True)
+        fleet = data.pop("fleet", None)
+        if fleet is not None:
+            data["vehicles"] = fleet  # write the generator, not its ten thousand vehicles
+        return tomli_w.dumps(data)
 
 
 # -- loading ---------------------------------------------------------------------------------
@@ -376,17 +551,21 @@ def check(sc: Scenario) -> None:
                     f"vehicles[{i}].leader", f"vehicle {v.id!r} cannot follow itself"
                 )
     leader_of = {v.id: v.leader for v in sc.vehicles if v.leader is not None}
+    rooted: set[str] = set()  # vehicles known to reach a root
     for i, v in enumerate(sc.vehicles):
         path = [v.id]
+        on_path = {v.id}
         j = v.id
-        while j in leader_of:
+        while j in leader_of and j not in rooted:
             j = leader_of[j]
-            if j in path:
+            if j in on_path:
                 cycle = " -> ".join([*path[path.index(j) :], j])
                 raise ScenarioError(
                     f"vehicles[{i}].leader", f"the leader graph has a cycle: {cycle}"
                 )
             path.append(j)
+            on_path.add(j)
+        rooted.update(path)
     followers = set(leader_of)
     roots = [x for x in ids if x not in followers]
     for key, spec in sc.leaders.items():
@@ -450,14 +629,22 @@ def check(sc: Scenario) -> None:
                     f"formation.phases[{k}].leader_velocity.{vid}",
                     "leader follows waypoints; remove its phase velocities",
                 )
+    given = {v.id: v.offset for v in sc.vehicles if v.offset is not None}
+    for i, v in enumerate(sc.vehicles):
+        if v.offset is not None:
+            if v.leader is None:
+                raise ScenarioError(f"vehicles[{i}].offset", f"vehicle {v.id!r} is a leader; only followers have an offset")
+            if len(v.offset) != d:
+                raise ScenarioError(f"vehicles[{i}].offset", f"has {len(v.offset)} components, model.dimension is {d}")
     for vid in sorted(followers):
-        if vid not in phases[0].offsets:
+        if vid not in phases[0].offsets and vid not in given:
             raise ScenarioError(
                 f"formation.phases[0].offsets.{vid}",
                 f"follower {vid!r} needs a desired offset in the first phase",
             )
     _check_obstacles(sc)
     _check_consensus(sc)
+    _check_wheeled(sc)
     nx, nu = sc.n_x, sc.n_u
     for key, vec, size in (("Q", c.Q, nx), ("Q_rel", c.Q_rel, nx), ("P", c.P, nx), ("R", c.R, nu)):
         if vec is None:
@@ -596,6 +783,235 @@ def _check_consensus(sc: Scenario) -> None:
                     f"controller.consensus.configuration.{vid}",
                     f"the desired place of vehicle {vid!r} (target + k = ({a[0]:g}, {a[1]:g})) {where} obstacles[{j}]",
                 )
+
+
+def _check_wheeled(sc: Scenario) -> None:
+    """Checks of the wheeled family (unicycles; ``fblin_mpc`` and ``nmpc``)."""
+    c = sc.controller
+    uni = sc.model.type == "unicycle"
+    if c.type not in WHEELED:
+        for key in ("fblin", "apf", "nmpc"):
+            if getattr(c, key) is not None:
+                raise ScenarioError(
+                    f"controller.{key}",
+                    f"only used with controller.type = 'fblin_mpc' or 'nmpc' (got {c.type!r})",
+                )
+        if uni:
+            raise ScenarioError(
+                "model.type",
+                f"a unicycle needs controller.type = 'fblin_mpc' or 'nmpc' (got {c.type!r})",
+            )
+        for key in ("v_max", "omega_max", "body_radius"):
+            # a resolved scenario.toml writes defaults out: only a non-default value is an error
+            if getattr(sc.model, key) != ModelSpec.model_fields[key].default:
+                raise ScenarioError(f"model.{key}", "only used with model.type = 'unicycle'")
+        if sc.formation.frame != "world":
+            raise ScenarioError("formation.frame", "'leader' needs model.type = 'unicycle'")
+        for i, v in enumerate(sc.vehicles):
+            if v.heading is not None:
+                raise ScenarioError(f"vehicles[{i}].heading", "only unicycles have a heading")
+        for key, spec in sc.leaders.items():
+            if spec.path is not None:
+                raise ScenarioError(
+                    f"leaders.{key}.path",
+                    "paths are for unicycle leaders (use waypoints or phase velocities)",
+                )
+        return
+    table = "fblin" if c.type == "fblin_mpc" else "nmpc"
+    if not uni:
+        raise ScenarioError(
+            "model.type", f"controller.type = {c.type!r} needs model.type = 'unicycle'"
+        )
+    if sc.model.dimension != 2:
+        raise ScenarioError(
+            "model.dimension", f"a unicycle moves in the plane: needs 2, got {sc.model.dimension}"
+        )
+    drhc_only = (
+        "model",
+        "horizon",
+        "kappa",
+        "Q",
+        "Q_rel",
+        "R",
+        "terminal_cost",
+        "P",
+        "terminal_set",
+        "u_max",
+        "padding",
+        "compatibility",
+        "preview",
+        "solver",
+    )
+    for key in drhc_only:
+        if key in c.model_fields_set:
+            raise ScenarioError(
+                f"controller.{key}",
+                f"not used by controller.type = {c.type!r} (see [controller.{table}])",
+            )
+    other = "nmpc" if table == "fblin" else "fblin"
+    if getattr(c, other) is not None:
+        raise ScenarioError(f"controller.{other}", f"not used by controller.type = {c.type!r}")
+    if c.type == "fblin_mpc":
+        fb = c.fblin if c.fblin is not None else FBLinSpec()
+        p, ch = fb.prediction_horizon, fb.control_horizon
+        for key, vec, size in (
+            ("Q", fb.Q, 4),
+            ("R", fb.R, 2),
+            ("Q_follower", fb.Q_follower, 4),
+            ("R_follower", fb.R_follower, 2),
+        ):
+            if vec is None:
+                continue
+            if len(vec) != size:
+                raise ScenarioError(
+                    f"controller.fblin.{key}", f"needs {size} diagonal entries, got {len(vec)}"
+                )
+            if any(x < 0 or not math.isfinite(x) for x in vec):
+                raise ScenarioError(
+                    f"controller.fblin.{key}", "entries must be finite and non-negative"
+                )
+            if key.startswith("R") and min(vec) <= 0:
+                raise ScenarioError(f"controller.fblin.{key}", "entries must be positive")
+            if key.startswith("Q") and min(vec[:2]) <= 0:
+                raise ScenarioError(
+                    f"controller.fblin.{key}", "the position weights (first two) must be positive"
+                )
+        if ch is not None and ch > p:
+            raise ScenarioError(
+                "controller.fblin.control_horizon",
+                f"must not exceed prediction_horizon ({p}), got {ch}",
+            )
+        if fb.terminal != "none" and ch is not None and ch != p:
+            raise ScenarioError(
+                "controller.fblin.terminal",
+                "the terminal ingredients need control_horizon = prediction_horizon",
+            )
+        if fb.terminal == "set":
+            if fb.u_max is None:
+                raise ScenarioError(
+                    "controller.fblin.terminal", "'set' needs the bound controller.fblin.u_max"
+                )
+            if fb.solver in ("daqp", "osqp"):
+                raise ScenarioError(
+                    "controller.fblin.solver",
+                    f"{fb.solver!r} cannot impose the terminal set (use 'auto' or 'clarabel')",
+                )
+    else:
+        nm = c.nmpc if c.nmpc is not None else NMPCSpec()
+        if nm.control_horizon is not None and nm.control_horizon > nm.prediction_horizon:
+            raise ScenarioError(
+                "controller.nmpc.control_horizon",
+                f"must not exceed prediction_horizon ({nm.prediction_horizon}), got {nm.control_horizon}",
+            )
+        for key, vec in (("Q_position", nm.Q_position), ("Q_velocity", nm.Q_velocity), ("R", nm.R)):
+            if len(vec) != 2:
+                raise ScenarioError(
+                    f"controller.nmpc.{key}", f"needs 2 diagonal entries, got {len(vec)}"
+                )
+            if any(x < 0 or not math.isfinite(x) for x in vec):
+                raise ScenarioError(
+                    f"controller.nmpc.{key}", "entries must be finite and non-negative"
+                )
+        for i, v in enumerate(sc.vehicles):
+            if v.leader is not None:
+                raise ScenarioError(
+                    f"vehicles[{i}].leader",
+                    "the nmpc baseline tracks paths only (no followers); use controller.type = 'fblin_mpc'",
+                )
+    if c.apf is not None and c.apf.d_min >= c.apf.d_max:
+        raise ScenarioError(
+            "controller.apf.d_min", f"must be below d_max ({c.apf.d_max}), got {c.apf.d_min}"
+        )
+    for i, v in enumerate(sc.vehicles):
+        if v.velocity is not None:
+            raise ScenarioError(
+                f"vehicles[{i}].velocity",
+                "a unicycle's speed is the controller's; give a heading instead",
+            )
+        if v.heading is not None and not math.isfinite(v.heading):
+            raise ScenarioError(f"vehicles[{i}].heading", "must be finite")
+    followers = {v.id for v in sc.vehicles if v.leader is not None}
+    for v in sc.vehicles:
+        if v.id in followers:
+            continue
+        spec = sc.leaders.get(v.id)
+        if spec is None or spec.path is None:
+            raise ScenarioError(f"leaders.{v.id}.path", f"unicycle leader {v.id!r} needs a path")
+    for key, spec in sc.leaders.items():
+        if spec.start is not None or spec.waypoints is not None:
+            bad = "start" if spec.start is not None else "waypoints"
+            raise ScenarioError(
+                f"leaders.{key}.{bad}", "unicycle leaders follow a path (leaders.<id>.path)"
+            )
+        if spec.path is not None:
+            _check_path(f"leaders.{key}.path", spec.path, sc.duration)
+    for k, ph in enumerate(sc.formation.phases):
+        if ph.leader_velocity:
+            raise ScenarioError(
+                f"formation.phases[{k}].leader_velocity",
+                "unicycle leaders follow a path (leaders.<id>.path)",
+            )
+    r = sc.model.body_radius
+    if r > 0:
+        import numpy as np
+
+        obstacles = make_obstacles(sc)
+        for i, v in enumerate(sc.vehicles):
+            for j, ob in enumerate(obstacles):
+                if float(ob.distance(np.asarray(v.position, float))) <= r:
+                    raise ScenarioError(
+                        f"vehicles[{i}].position",
+                        f"vehicle {v.id!r} (body radius {r} m) starts touching obstacles[{j}]",
+                    )
+
+
+def _check_path(key: str, path: Any, duration: float) -> None:
+    """Geometry of one ``[leaders.<id>.path]``."""
+    vectors: dict[str, list[float]] = {}
+    for name in ("center", "amplitude", "radii", "start", "velocity"):
+        if hasattr(path, name):
+            vectors[name] = getattr(path, name)
+    for name, vec in vectors.items():
+        if len(vec) != 2:
+            raise ScenarioError(f"{key}.{name}", f"needs 2 values, got {len(vec)}")
+        _finite(f"{key}.{name}", vec)
+    if path.type == "ellipse" and min(path.radii) <= 0:
+        raise ScenarioError(f"{key}.radii", "semi-axes must be positive")
+    if path.type in ("circle", "ellipse") and path.rate == 0:
+        raise ScenarioError(
+            f"{key}.rate", "must not be 0 (a unicycle cannot track a standing point)"
+        )
+    if path.type == "line" and path.velocity[0] == 0 and path.velocity[1] == 0:
+        raise ScenarioError(
+            f"{key}.velocity", "must not be zero (a unicycle cannot track a standing point)"
+        )
+    if path.type == "figure_eight" and path.amplitude[0] == 0 and path.amplitude[1] == 0:
+        raise ScenarioError(f"{key}.amplitude", "must not be zero")
+    if path.type == "spline":
+        rows = path.waypoints
+        if len(rows) < 2:
+            raise ScenarioError(f"{key}.waypoints", f"needs at least 2 waypoints, got {len(rows)}")
+        last = -math.inf
+        for r, row in enumerate(rows):
+            if len(row) != 3:
+                raise ScenarioError(f"{key}.waypoints[{r}]", "must be [t, x, y]")
+            _finite(f"{key}.waypoints[{r}]", row)
+            if row[0] <= last:
+                raise ScenarioError(f"{key}.waypoints[{r}]", "times must increase")
+            last = row[0]
+        if rows[0][0] > 0:
+            raise ScenarioError(
+                f"{key}.waypoints[0]", f"the first time must be <= 0, got {rows[0][0]}"
+            )
+        if rows[-1][0] < duration:
+            raise ScenarioError(
+                f"{key}.waypoints[{len(rows) - 1}]",
+                f"the last time must be >= duration ({duration} s), got {rows[-1][0]}",
+            )
+        if path.boundary == "periodic" and rows[0][1:] != rows[-1][1:]:
+            raise ScenarioError(
+                f"{key}.boundary", "'periodic' needs the first and last positions equal"
+            )
 
 
 def make_obstacles(sc: Scenario) -> list[Any]:
