@@ -149,8 +149,40 @@ class Run:
     simulator: Simulator
 
 
+def make_network(sc: Scenario) -> Network:
+    """The network of a scenario: ``[network]`` faults, fates seeded by the run's seed."""
+    from flotilla.sim.network import FaultModel, Outage
+
+    n = sc.network
+    faults = FaultModel(
+        delay=n.delay,
+        jitter=n.jitter,
+        loss=n.loss,
+        duplicate=n.duplicate,
+        reorder=n.reorder,
+        reorder_delay=sc.controller.update_period if n.reorder_delay is None else n.reorder_delay,
+        outages=tuple(
+            Outage(o.vehicle, o.start, float("inf") if o.end is None else o.end)
+            for o in n.outages
+        ),
+    )
+    return Network(faults, seed=sc.seed)
+
+
 def build(sc: Scenario) -> Run:
-    """Build the simulator of a scenario (nothing runs yet)."""
+    """Build the simulator of a scenario (nothing runs yet).
+
+    Every family's simulator gets the scenario's network (``[network]``) and
+    schedule (``sim.schedule``) here, so a family's own builder need not know them.
+    """
+    run = _build_family(sc)
+    run.simulator.network = make_network(sc)
+    run.simulator.schedule = sc.sim.schedule
+    return run
+
+
+def _build_family(sc: Scenario) -> Run:
+    """The family's own builder: its simulator, with the ideal network."""
     if sc.controller.type == "consensus":
         from flotilla.control.consensus import build_consensus
 

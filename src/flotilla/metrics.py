@@ -137,15 +137,16 @@ def common(r: Result) -> dict[str, Any]:
             dmin = min(dmin, float(np.sqrt(((P[:, i] - P[:, j]) ** 2).sum(axis=1)).min()))
     excess = r.compat_excess[np.isfinite(r.compat_excess)]
     statuses = r.statuses.ravel()
+    planned = ~np.isin(statuses, NOT_PLANNED)  # updates at which the controller did not plan
     out: dict[str, Any] = {
         "formation_error_final": float(fe[-1].max()) if fe.size else 0.0,
         "formation_error_rms": float(np.sqrt(np.mean(fe**2))) if fe.size else 0.0,
         "cost_mean": float(np.mean(np.nansum(r.costs, axis=1))),
         "closed_loop_cost": closed_loop_cost(r),
-        "solve_time_ms": _stats_ms(r.solve_times),
+        "solve_time_ms": _stats_ms(r.solve_times.ravel()[planned]),
         "solves": int(r.meta.get("solves", r.costs.size)),
         "infeasible": int(np.sum(statuses == "infeasible")),
-        "failed": int(np.sum(~np.isin(statuses, ["optimal", "inaccurate"]))),
+        "failed": int(np.sum(planned & ~np.isin(statuses, ["optimal", "inaccurate"]))),
         "fallbacks": int(r.fallbacks.sum()),
         "compat_violations": int(np.sum(excess > COMPAT_TOL)),
         "compat_max_excess": float(excess.max()) if excess.size else None,
@@ -153,4 +154,40 @@ def common(r: Result) -> dict[str, Any]:
     }
     if r.meta.get("family") in ("drhc", "centralized"):
         out.update(lyapunov_check(r))
+    out.update(network_metrics(r))
     return out
+
+
+#: statuses of a controller that did not plan at an update (see flotilla.sim.simulator)
+NOT_PLANNED = ("idle", "down", "missed")
+#: event kinds counted in ``faults`` (network faults, process faults and their fallbacks)
+FAULT_KINDS = (
+    "message_lost",
+    "message_held_back",
+    "message_duplicated",
+    "duplicate_discarded",
+    "stale_discarded",
+    "stale_assumed",
+    "silent_neighbor",
+    "vehicle_down",
+    "vehicle_restart",
+    "restart_failed",
+    "deadline_miss",
+    "message_late",
+    "message_rejected",
+)
+
+
+def network_metrics(r: Result) -> dict[str, Any]:
+    """``network``: the network's counters; ``faults``: fault and fallback events by kind.
+
+    ``faults`` also counts ``updates_down`` and ``updates_missed``: controller updates
+    skipped because the process was down, or because its control missed the deadline.
+    """
+    from collections import Counter
+
+    kinds = Counter(str(e.get("kind")) for e in r.events)
+    faults: dict[str, int] = {k: int(kinds.get(k, 0)) for k in FAULT_KINDS}
+    faults["updates_down"] = int(np.sum(r.statuses == "down"))
+    faults["updates_missed"] = int(np.sum(r.statuses == "missed"))
+    return {"network": dict(r.meta.get("network", {})), "faults": faults}

@@ -230,6 +230,7 @@ class ControllerSpec(_Strict):
     preview: bool = False
     solver: Literal["auto", "daqp", "osqp", "clarabel", "casadi"] = "auto"
     batch: Literal["auto", "always", "never"] = "auto"
+    formulation: Literal["auto", "condensed", "sparse"] = "auto"
     consensus: ConsensusSpec | None = None
     fblin: FBLinSpec | None = None
     apf: APFSpec | None = None
@@ -249,6 +250,33 @@ class SimSpec(_Strict):
     """``[sim]``: integration and logging."""
 
     plant_step: float | None = Field(None, gt=0.0)
+    #: who plans at each update: every controller, or one in turn (see docs/scenarios.md)
+    schedule: Literal["synchronous", "sequential"] = "synchronous"
+
+
+class OutageSpec(_Strict):
+    """``[[network.outages]]``: a vehicle's process killed at ``start``, restarted at ``end``."""
+
+    vehicle: str = Field(min_length=1)
+    start: float = Field(ge=0.0)
+    end: float | None = None  # None: never restarted
+
+    @field_validator("vehicle", mode="before")
+    @classmethod
+    def _id_as_text(cls, v: Any) -> Any:
+        return str(v) if isinstance(v, int) and not isinstance(v, bool) else v
+
+
+class NetworkSpec(_Strict):
+    """``[network]``: faults between vehicles (the in-process simulator and ``flotilla agents``)."""
+
+    delay: float = Field(0.0, ge=0.0)
+    jitter: float = Field(0.0, ge=0.0)
+    loss: float = Field(0.0, ge=0.0, lt=1.0)
+    duplicate: float = Field(0.0, ge=0.0, le=1.0)
+    reorder: float = Field(0.0, ge=0.0, le=1.0)
+    reorder_delay: float | None = Field(None, ge=0.0)  # None: one update period
+    outages: list[OutageSpec] = Field(default_factory=list)
 
 
 class ObstacleSpec(_Strict):
@@ -325,6 +353,7 @@ class Scenario(_Strict):
     controller: ControllerSpec
     sensors: SensorSpec = Field(default_factory=SensorSpec)  # type: ignore[arg-type]
     sim: SimSpec = Field(default_factory=SimSpec)  # type: ignore[arg-type]
+    network: NetworkSpec = Field(default_factory=NetworkSpec)  # type: ignore[arg-type]
     obstacles: list[ObstacleSpec] = Field(default_factory=list)
     #: the generator a ``[vehicles]`` table gave (the vehicles list is its expansion)
     fleet: FleetSpec | None = None
@@ -645,6 +674,7 @@ def check(sc: Scenario) -> None:
     _check_obstacles(sc)
     _check_consensus(sc)
     _check_wheeled(sc)
+    _check_network(sc)
     nx, nu = sc.n_x, sc.n_u
     for key, vec, size in (("Q", c.Q, nx), ("Q_rel", c.Q_rel, nx), ("P", c.P, nx), ("R", c.R, nu)):
         if vec is None:
@@ -1030,6 +1060,28 @@ def make_obstacles(sc: Scenario) -> list[Any]:
             assert ob.size is not None
             out.append(Box(c, np.asarray(ob.size, float)))
     return out
+
+
+def _check_network(sc: Scenario) -> None:
+    """Checks of ``[network]``: finite values, outages of existing vehicles, in order."""
+    net = sc.network
+    for key in ("delay", "jitter", "reorder_delay"):
+        v = getattr(net, key)
+        if v is not None and not math.isfinite(v):
+            raise ScenarioError(f"network.{key}", f"must be finite, got {v}")
+    ids = {v.id for v in sc.vehicles}
+    last: dict[str, float] = {}
+    for i, o in enumerate(net.outages):
+        key = f"network.outages[{i}]"
+        if o.vehicle not in ids:
+            raise ScenarioError(f"{key}.vehicle", f"vehicle {o.vehicle!r} does not exist")
+        if not math.isfinite(o.start) or o.start >= sc.duration:
+            raise ScenarioError(f"{key}.start", f"must be before the end of the run ({sc.duration} s), got {o.start}")
+        if o.end is not None and not (math.isfinite(o.end) and o.end > o.start):
+            raise ScenarioError(f"{key}.end", f"must be after start ({o.start} s), got {o.end}")
+        if o.start < last.get(o.vehicle, -math.inf):
+            raise ScenarioError(f"{key}.start", f"overlaps an earlier outage of vehicle {o.vehicle!r}")
+        last[o.vehicle] = math.inf if o.end is None else o.end
 
 
 def _check_horizon(horizon: float, update_period: float) -> None:

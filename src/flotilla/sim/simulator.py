@@ -364,7 +364,23 @@ class Simulator:
                         {"t": t, "kind": "restart_failed", "vehicles": list(ctrl.vehicles)}
                     )
         turn = range(C) if self.schedule == "synchronous" else (k % C,)
-        return [c for c in turn if not down[c]]
+        active = [c for c in turn if not down[c]]
+        if any(down):
+            # a neighbour that is down: the controller relies on its last message, shifted
+            silent = {v for c, d in enumerate(down) if d for v in self.controllers[c].vehicles}
+            for c in active:
+                ctrl = self.controllers[c]
+                for j in ctrl.neighbors:
+                    if j in silent:
+                        events.append(
+                            {
+                                "t": t,
+                                "kind": "silent_neighbor",
+                                "receiver": controller_name(ctrl),
+                                "sender": j,
+                            }
+                        )
+        return active
 
     def _hold(
         self,
