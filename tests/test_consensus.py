@@ -253,7 +253,13 @@ def test_free_closed_loop_matches_matrix_exponential(velocity: str) -> None:
         for k in range(1, len(r.times)):
             disc[k] = step @ disc[k - 1]
         assert np.abs(r.errors - disc).max() <= 1e-12 * np.abs(e0).max()
-        exact = np.stack([sla.expm(-M * t) @ e0 for t in r.times])
+        # the continuous solution e(t) = expm(−L̃ t) e₀ at the (uniform) samples: expm(−L̃ δ)^k e₀
+        phi = sla.expm(-M * dt)
+        exact = np.empty_like(r.errors)
+        exact[0] = e0
+        for k in range(1, len(r.times)):
+            exact[k] = phi @ exact[k - 1]
+        assert np.abs(exact[-1] - sla.expm(-M * r.times[-1]) @ e0).max() < 1e-12
         errs.append(np.abs(r.errors - exact).max())
     # first order in δ (Euler's global error), and small: ≈ 0.17 δ ‖e₀‖∞ here
     assert errs[0] / errs[1] == pytest.approx(2.0, rel=0.05)

@@ -20,7 +20,7 @@ target–obstacle line ``D`` on which agent ``i`` started. That is the paper's e
 equal), with the paper's ``⊥`` read as the *clockwise* rotation: ``−h_i e_i^⊥ = h_i J e_i``.
 With that reading the term turns an agent that heads for the obstacle away from ``D``,
 to its own side; with ``⊥`` counter-clockwise (the printed sign) it would turn it
-towards ``D``.
+towards ``D``, across it behind the obstacle, to pass on the other side (tested).
 
 Why it converges (Theorem 3.1): ``J e_i ⊥ e_i ∝ ∂V/∂q_i`` for
 ``V = ½ Σ p_i ‖e_i‖²`` with diagonal weights (:func:`~flotilla.formation.digraph.lyapunov_weights`),
@@ -30,7 +30,9 @@ does. What it does *not* guarantee is that an agent never touches an obstacle: t
 term rotates ``e_i`` about the agent's own goal ``c + k_i``, and it repels from the
 circle only when that rotation points away from it; an agent whose fixed side sign
 disagrees with the geometry at the moment it arrives is swept into the circle (the
-tests show one). Several obstacles: every obstacle counts (a sum, each with its own
+tests show one). ``side_line = "goal"`` (ours, not the paper's) takes the sign from the
+line through the agent's goal instead; in our sweeps that removes the touches of agents
+whose goal lies across ``D`` but not those of agents pulled across ``D`` by neighbours. Several obstacles: every obstacle counts (a sum, each with its own
 fixed side, no switching), optionally only those within ``ρ``. Saturation scales the
 whole velocity (its direction is kept, the regulation part stays orthogonal to
 ``∂V/∂q_i``), but different agents are scaled differently, so ``V̇ ≤ 0`` is no longer

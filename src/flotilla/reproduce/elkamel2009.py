@@ -307,8 +307,8 @@ def _figures(
 
 
 # -- report ------------------------------------------------------------------------------------------
-def _f(x: float | None, nd: int = 3) -> str:
-    return "never" if x is None else f"{x:.{nd}f}"
+def _f(x: float | None, nd: int = 3, none: str = "never") -> str:
+    return none if x is None else f"{x:.{nd}f}"
 
 
 def _report(summary: dict[str, Any], figs: dict[str, str], layouts: int) -> str:
@@ -372,9 +372,9 @@ def _report(summary: dict[str, Any], figs: dict[str, str], layouts: int) -> str:
         variants.append(
             [
                 label,
-                _f(m["formation_error_final"], 4),
+                f"{m['formation_error_final']:.1e}",
                 _f(m["time_to_capture"], 2),
-                _f(m["min_obstacle_clearance"]),
+                _f(m["min_obstacle_clearance"], none="no obstacle"),
                 str(m["obstacle_touches"]),
                 str(m["side_switches"]),
                 str(m["lyapunov_increases"]),
@@ -415,7 +415,8 @@ law is sampled every 10 ms and held, the plant integrated exactly.
   the spanning tree rooted at the target exists).
 - Regulation: u_i = u_a,i + h_i J e_i with J the +90° rotation: the paper's −h_i (q_i − k_i)^⊥ with ⊥
   read as the *clockwise* rotation. With the printed sign and ⊥ counter-clockwise the term turns an
-  agent towards D instead of away from it. h_i = g s_i / ‖q_i − O_q‖ with s_i = sign((O − c) × (q_i(0) − c)),
+  agent towards D instead of away from it (it crosses D behind the obstacle and passes on the other
+  side; tested). h_i = g s_i / ‖q_i − O_q‖ with s_i = sign((O − c) × (q_i(0) − c)),
   which equals the paper's sign([y_i0 − D(x_i0)][O_x − c_x]) and is also defined when D is vertical.
 - V = ½ Σ_i p_i ‖e_i‖². For this graph (and any graph whose L̃ has a positive definite symmetric part)
   p_i = 1, the paper's V = ½‖q̄ − k‖². For directed graphs where one agent is listened to by many the
@@ -440,12 +441,13 @@ the agent arrives. The sign is fixed at t = 0 from the side of D; an agent that 
 since (pulled across D far behind the obstacle by neighbours on the other side, or heading for a
 place across D) meets the circle with the wrong sign, and since |h_i| → ∞ at the circle it is swept
 *into* it. `elkamel2009-counterexample` is such a layout: agent 4 starts north of D, follows agents 2
-and 3 (south of D) and crosses the circle (min clearance {ce["min_obstacle_clearance"]:.2f} m). The
-paper's Fig. 1 layout, like ours, has no agent in that situation.
+and 3 (south of D) and crosses the circle (min clearance {ce["min_obstacle_clearance"]:.2f} m, run with a
+1 ms update period so that the sample-and-hold does not add a jump of its own; the depth converges as
+the step shrinks). Our Fig. 1 layout has no agent in that situation.
 
 Taking the sign from the line through the agent's own goal and the obstacle centre
-(`controller.consensus.side_line = "goal"`, ours) removes the touches caused by a goal across D but
-not those caused by neighbours (table below).
+(`controller.consensus.side_line = "goal"`, ours) removed, in our sweeps, the touches of agents whose
+goal lies across D, but not those of agents pulled across D by their neighbours (table below).
 
 ## Variants the paper does not have
 
