@@ -452,3 +452,20 @@ def test_missing_consensus_table() -> None:
     del data["controller"]["consensus"]["configuration"]["2"]
     with pytest.raises(ScenarioError, match=r"configuration\.2"):
         scenario.from_dict(data)
+
+
+def test_consensus_keys_are_documented() -> None:
+    from pathlib import Path
+
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "scenarios.md").read_text()
+    for model, keys in (
+        (scenario.ConsensusSpec, scenario.ConsensusSpec.model_fields),
+        (scenario.TargetSpec, scenario.TargetSpec.model_fields),
+        (scenario.ControllerSpec, ["consensus"]),
+        (scenario.Scenario, ["target"]),
+    ):
+        for key in keys:
+            documented = f"`{key}`" in doc or f"`[{key}" in doc
+            assert documented, f"{model.__name__}.{key} is not documented"
+    for key in ("min_obstacle_clearance", "side_switches", "lyapunov_increases", "time_to_capture"):
+        assert f"`{key}`" in doc
