@@ -201,7 +201,7 @@ class NMPCSpec(_Strict):
     control_horizon: int | None = Field(None, ge=1)
     Q_position: list[float] = Field(default_factory=lambda: [10.0, 10.0])
     Q_velocity: list[float] = Field(default_factory=lambda: [1.0, 1.0])
-    R: list[float] = Field(default_factory=lambda: [0.1, 0.1])
+    R: list[float] = Field(default_factory=lambda: [0.01, 0.01])
     substeps: int = Field(2, ge=1)
     tol: float = Field(1e-8, gt=0.0)
 
@@ -882,7 +882,7 @@ def _check_wheeled(sc: Scenario) -> None:
     if getattr(c, other) is not None:
         raise ScenarioError(f"controller.{other}", f"not used by controller.type = {c.type!r}")
     if c.type == "fblin_mpc":
-        fb = c.fblin if c.fblin is not None else FBLinSpec()
+        fb = c.fblin if c.fblin is not None else FBLinSpec.model_validate({})
         p, ch = fb.prediction_horizon, fb.control_horizon
         for key, vec, size in (
             ("Q", fb.Q, 4),
@@ -927,7 +927,7 @@ def _check_wheeled(sc: Scenario) -> None:
                     f"{fb.solver!r} cannot impose the terminal set (use 'auto' or 'clarabel')",
                 )
     else:
-        nm = c.nmpc if c.nmpc is not None else NMPCSpec()
+        nm = c.nmpc if c.nmpc is not None else NMPCSpec.model_validate({})
         if nm.control_horizon is not None and nm.control_horizon > nm.prediction_horizon:
             raise ScenarioError(
                 "controller.nmpc.control_horizon",
@@ -964,8 +964,8 @@ def _check_wheeled(sc: Scenario) -> None:
     for v in sc.vehicles:
         if v.id in followers:
             continue
-        spec = sc.leaders.get(v.id)
-        if spec is None or spec.path is None:
+        lspec = sc.leaders.get(v.id)
+        if lspec is None or lspec.path is None:
             raise ScenarioError(f"leaders.{v.id}.path", f"unicycle leader {v.id!r} needs a path")
     for key, spec in sc.leaders.items():
         if spec.start is not None or spec.waypoints is not None:

@@ -134,3 +134,26 @@ def rk4_step(
         k4 = f(x + h * k3, u)
         x = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
     return x
+
+
+def euler(A: Array, B: Array, dt: float) -> tuple[Array, Array]:
+    """Forward-Euler discretization of ``x' = A x + B u``: ``(I + A dt, B dt)``.
+
+    The approximation some papers use (e.g. Kamel & Zhang 2015); :func:`zoh` is exact.
+
+    Parameters
+    ----------
+    A : ndarray, shape (n, n)
+    B : ndarray, shape (n, m)
+    dt : float
+        Sample time, seconds.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> Ad, Bd = euler(np.array([[0.0, 1.0], [0.0, 0.0]]), np.array([[0.0], [1.0]]), 0.5)
+    >>> Ad.tolist(), Bd.ravel().tolist()
+    ([[1.0, 0.5], [0.0, 1.0]], [0.0, 0.5])
+    """
+    A = np.asarray(A, float)
+    return np.eye(A.shape[0]) + A * dt, np.asarray(B, float) * dt

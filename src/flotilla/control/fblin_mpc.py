@@ -1,0 +1,420 @@
+"""Linear MPC of a feedback-linearized unicycle (Kamel & Zhang, ICIA 2015).
+
+The loop of one robot at each update ``t_k``::
+
+    reference (path, or leader pose + motion)  ->  z_r, ż_r, z̈_r      (exact derivatives)
+    measured pose, compensator state ξ          ->  z_e = (z − z_r, ż − ż_r),  ż = ξ (cos θ, sin θ)
+    condensed QP (built once)                   ->  u_e = argmin Σ z_eᵀ Q z_e + Σ u_eᵀ R u_e,
+                                                    |u_e| ≤ u_max,  z_e⁺ = Ad z_e + Bd u_e
+    feedforward                                 ->  u = u_e + z̈_r                  (commanded z̈)
+    dynamic compensator (guarded)               ->  (a, ω) = M(θ, ξ)⁻¹ u
+    hold over δ                                 ->  v = ξ + a δ / 2,  ξ ← ξ + a δ
+    potential field (optional)                  ->  (v + Δv, ω + Δω), then the input limits
+
+The error model is a double integrator per axis, discretized with forward Euler as
+in the paper (``discretization = "euler"``) or exactly (``"zoh"``). The error
+dynamics do not depend on the reference, so the QP's only parameter is ``z_e``:
+per update one 4-vector, one matrix-vector product ``F z_e`` and a warm DAQP
+solve. The stability variant adds the terminal weight ``P`` (the discrete Riccati
+solution: the cost-to-go of the nominal controller ``u_e = K z_e``) and, with
+``terminal = "set"``, the terminal set ``Z = {z : zᵀ P z ≤ ε}`` with the largest ε
+for which the nominal controller respects the input bounds (a second-order cone,
+solved by Clarabel). ``Z`` is invariant under ``K`` and ``P`` decreases along it by
+exactly the stage cost, which are the theorem's three assumptions.
+
+A follower's reference is ``p_f = p_l + R(θ_l) d`` from its leader's measured pose;
+the leader's speed, acceleration and turn rate, which the derivatives need, come
+from the leader's broadcast :class:`UnicycleBroadcast` (sent at the previous
+update: the speed is the compensator state the leader will have now, exact; the
+acceleration and turn rate are those it applied last, held).
+
+Where the compensator is singular (``|ξ| < xi_min``) the controller uses the guard
+of :class:`~flotilla.models.feedback_linearization.DynamicCompensator` and counts
+the update in :attr:`FBLinMPCController.guard_count`.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+from scipy.linalg import solve_discrete_are
+
+from flotilla.control.apf import APFSettings, PotentialFieldCorrection
+from flotilla.control.base import (
+    AssumedControl,
+    Controller,
+    Inbox,
+    MeasurementRequest,
+    Observation,
+    Plan,
+)
+from flotilla.control.condensed_sampled import SampledCondensedProblem
+from flotilla.errors import SolverError
+from flotilla.formation.leader_frame import OffsetPhases, follower_reference
+from flotilla.formation.paths import Path
+from flotilla.models.base import Array
+from flotilla.models.discretize import euler, zoh
+from flotilla.models.feedback_linearization import DynamicCompensator
+from flotilla.models.integrators import DoubleIntegrator
+from flotilla.models.unicycle import Unicycle
+from flotilla.solvers.base import QP, SOC, SolveStatus, make_solver
+
+
+@dataclass(frozen=True)
+class UnicycleBroadcast(AssumedControl):
+    """A unicycle's message: its held input plus what a follower's reference needs.
+
+    ``controls`` holds the ``(v, ω)`` applied from ``t0 − dt`` (one row), so the
+    generic :class:`~flotilla.control.base.AssumedControl` readers still work.
+
+    Parameters
+    ----------
+    speed : float
+        Speed the sender will have at ``t0``, m/s (its compensator state, plus the
+        potential-field correction it applied).
+    acceleration : float
+        ``ξ'`` it applied over the last interval, m/s² (held).
+    turn_rate : float
+        ω it applied over the last interval, rad/s (held).
+    """
+
+    speed: float = 0.0
+    acceleration: float = 0.0
+    turn_rate: float = 0.0
+
+
+@dataclass(frozen=True)
+class FBLinMPCSettings:
+    """Settings of one feedback-linearized linear MPC.
+
+    Parameters
+    ----------
+    update_period : float
+        Ts, s.
+    prediction_horizon : int
+        p (steps).
+    control_horizon : int, optional
+        c ≤ p (steps); default p.
+    Q : ndarray, shape (4, 4)
+        Weight on ``z_e = (x_e, y_e, ẋ_e, ẏ_e)``.
+    R : ndarray, shape (2, 2)
+        Weight on the linearized input ``u_e`` (m/s²).
+    u_max : float, optional
+        Bound ``|u_e,i| ≤ u_max`` on each component, m/s².
+    discretization : {"euler", "zoh"}
+        Of the double-integrator error model.
+    terminal : {"none", "weight", "set"}
+        No terminal ingredient (the paper's cost), the Riccati terminal weight, or
+        the weight and the terminal set (needs ``u_max`` and ``c = p``).
+    xi_min : float
+        Guard band of the compensator's singularity, m/s.
+    drive : {"free", "locked"}
+        ``"free"``: the speed ξ may change sign (the linearization backs up when its
+        reference is behind it); ``"locked"``: ξ keeps the reference's driving direction
+        (forward, or reverse for a reversed path; followers forward), so a robot turns
+        round through the guard instead of backing up.
+    solver : str
+        ``"auto"`` (DAQP; Clarabel with a terminal set), ``"daqp"``, ``"osqp"``, ``"clarabel"``.
+    apf : APFSettings, optional
+        Potential-field obstacle avoidance.
+    """
+
+    update_period: float
+    prediction_horizon: int = 5
+    control_horizon: int | None = None
+    Q: Array = field(default_factory=lambda: np.diag([10.0, 10.0, 1.0, 1.0]))
+    R: Array = field(default_factory=lambda: 0.1 * np.eye(2))
+    u_max: float | None = None
+    discretization: Literal["euler", "zoh"] = "euler"
+    terminal: Literal["none", "weight", "set"] = "none"
+    xi_min: float = 0.05
+    drive: Literal["free", "locked"] = "free"
+    solver: str = "auto"
+    apf: APFSettings | None = None
+
+    @property
+    def c(self) -> int:
+        """The control horizon (steps)."""
+        return self.prediction_horizon if self.control_horizon is None else self.control_horizon
+
+
+@dataclass(frozen=True)
+class TerminalIngredients:
+    """Nominal controller ``u_e = K z_e``, terminal weight ``P`` and set level ``ε``.
+
+    Parameters
+    ----------
+    K : ndarray, shape (2, 4)
+    P : ndarray, shape (4, 4)
+        Discrete Riccati solution: ``(A+BK)ᵀP(A+BK) − P = −(Q + KᵀRK)``.
+    epsilon : float
+        ``Z = {zᵀ P z ≤ ε}``, the largest level set on which ``|K z| ≤ u_max``
+        (``inf`` without a bound).
+    """
+
+    K: Array
+    P: Array
+    epsilon: float
+
+
+def terminal_ingredients(
+    Ad: Array, Bd: Array, Q: Array, R: Array, u_max: float | None
+) -> TerminalIngredients:
+    """The nominal LQR of the discrete error model and its largest admissible level set."""
+    P = solve_discrete_are(Ad, Bd, Q, R)
+    P = 0.5 * (P + P.T)
+    K = -np.linalg.solve(R + Bd.T @ P @ Bd, Bd.T @ P @ Ad)
+    if u_max is None:
+        eps = math.inf
+    else:
+        Pinv = np.linalg.inv(P)
+        eps = float(min(u_max**2 / (k @ Pinv @ k) for k in K))
+    return TerminalIngredients(K, P, eps)
+
+
+def error_model(dt: float, discretization: str) -> tuple[Array, Array]:
+    """``(Ad, Bd)`` of the planar double integrator ``z̈_e = u_e`` (state ``x, y, ẋ, ẏ``)."""
+    di = DoubleIntegrator(2)
+    if discretization == "euler":
+        return euler(di.A, di.B, dt)
+    if discretization == "zoh":
+        return zoh(di.A, di.B, dt)
+    raise ValueError(f"unknown discretization {discretization!r}")
+
+
+class FBLinMPCController(Controller):
+    """One unicycle's feedback linearization + linear MPC (module docstring).
+
+    Parameters
+    ----------
+    vehicle : str
+    model : Unicycle
+        Its kinematics and input limits.
+    settings : FBLinMPCSettings
+    path : Path, optional
+        A leader's reference (give ``path`` or ``leader``).
+    reverse : bool
+        A leader drives its path in reverse.
+    leader : str, optional
+        The vehicle a follower follows.
+    offsets : OffsetPhases, optional
+        A follower's desired offset ``d`` in time.
+    leader_frame : bool
+        ``d`` in the leader's frame (Kamel & Zhang) or the world's.
+    obstacles : sequence of flotilla.world obstacles
+        For the potential field (used when ``settings.apf`` is set).
+    """
+
+    def __init__(
+        self,
+        vehicle: str,
+        model: Unicycle,
+        settings: FBLinMPCSettings,
+        path: Path | None = None,
+        reverse: bool = False,
+        leader: str | None = None,
+        offsets: OffsetPhases | None = None,
+        leader_frame: bool = True,
+        obstacles: Sequence[Any] = (),
+    ) -> None:
+        if (path is None) == (leader is None):
+            raise ValueError("give a leader a path, or a follower a leader (not both)")
+        if leader is not None and offsets is None:
+            raise ValueError("a follower needs its offsets")
+        s = settings
+        p, c = s.prediction_horizon, s.c
+        if not 1 <= c <= p:
+            raise ValueError(
+                f"need 1 <= control_horizon <= prediction_horizon, got c = {c}, p = {p}"
+            )
+        if s.terminal != "none" and c != p:
+            raise ValueError("the terminal ingredients need control_horizon = prediction_horizon")
+        if s.terminal == "set" and s.u_max is None:
+            raise ValueError("the terminal set needs a bound u_max")
+        self.vehicle = vehicle
+        self.vehicles = (vehicle,)
+        self.model = model
+        self.s = s
+        self.update_period = s.update_period
+        self.path = path
+        self.reverse = bool(reverse)
+        self.leader = leader
+        self.offsets = offsets
+        self.leader_frame = bool(leader_frame)
+        self.neighbors = () if leader is None else (leader,)
+        self.compensator = DynamicCompensator(s.xi_min, model.v_max)
+        self._direction = -1.0 if self.reverse else 1.0
+        self._lock = self._direction if s.drive == "locked" else 0.0
+        Ad, Bd = error_model(s.update_period, s.discretization)
+        self.Ad, self.Bd = Ad, Bd
+        Q, R = np.asarray(s.Q, float), np.asarray(s.R, float)
+        self.terminal = terminal_ingredients(Ad, Bd, Q, R, s.u_max)
+        P = self.terminal.P if s.terminal != "none" else None
+        self.problem = pr = SampledCondensedProblem(Ad, Bd, Q, R, p, c, P)
+        solver = s.solver
+        if solver == "auto":
+            solver = "clarabel" if s.terminal == "set" else "daqp"
+        self.solver_name = solver
+        umax = math.inf if s.u_max is None else float(s.u_max)
+        self._lb = np.full(pr.nu, -umax)
+        self._ub = np.full(pr.nu, umax)
+        soc: tuple[SOC, ...] = ()
+        self._soc_G: Array | None = None
+        if s.terminal == "set":
+            L = np.linalg.cholesky(self.terminal.P)
+            Phi_p, Gam_p = pr.terminal_map()
+            self._soc_G = np.ascontiguousarray(L.T @ Phi_p)
+            soc = (SOC(L.T @ Gam_p, np.zeros(4), math.sqrt(self.terminal.epsilon)),)
+        self._solver = make_solver(solver)
+        if soc and not self._solver.supports_soc:
+            raise SolverError(f"solver {solver!r} cannot impose the terminal set (needs cones)")
+        self._solver.setup(QP(pr.H, np.zeros(pr.nu), self._lb.copy(), self._ub.copy(), soc=soc))
+        self._F = np.ascontiguousarray(pr.F)
+        self._z = np.zeros(4)
+        self._apf = (
+            PotentialFieldCorrection(obstacles, s.apf, s.update_period)
+            if s.apf is not None
+            else None
+        )
+        # first-interval cost yᵀ H0 y with y = (u_0, z_0): z_1ᵀ W z_1 + u_0ᵀ R u_0
+        W = P if (P is not None and p == 1) else Q
+        S = np.hstack([Bd, Ad])
+        self._H0 = S.T @ W @ S
+        self._H0[:2, :2] += R
+        self.reset()
+
+    # -- contract --------------------------------------------------------------------------
+    def measurements(self) -> tuple[MeasurementRequest, ...]:
+        if self.leader is None:
+            return (MeasurementRequest("absolute", self.vehicle),)
+        return (
+            MeasurementRequest("absolute", self.vehicle),
+            MeasurementRequest("absolute", self.leader),
+        )
+
+    def reset(self) -> None:
+        self._xi: float | None = None
+        self._k = 0
+        self._U_prev: Array | None = None
+        self.guard_count = 0
+        if self._apf is not None:
+            self._apf.reset()
+
+    @property
+    def xi(self) -> float | None:
+        """The compensator state (speed, m/s); None before the first update."""
+        return self._xi
+
+    def reference(self, t: float, observation: Observation, inbox: Inbox) -> tuple[float, ...]:
+        """``(x_r, y_r, ẋ_r, ẏ_r, ẍ_r, ÿ_r)`` of this update (see the module docstring)."""
+        if self.path is not None:
+            return self.path.at(t)
+        assert self.leader is not None and self.offsets is not None
+        lx, ly, lth = observation.absolute[self.leader].tolist()
+        msg = inbox.messages.get(self.leader)
+        if isinstance(msg, UnicycleBroadcast):
+            late = t - msg.t0
+            vl = msg.speed + msg.acceleration * late if late > 0 else msg.speed
+            al, wl = msg.acceleration, msg.turn_rate
+        else:  # not heard from yet: assumed at rest
+            vl = al = wl = 0.0
+        ox, oy = self.offsets.at(t)
+        return follower_reference(lx, ly, lth, vl, wl, al, 0.0, ox, oy, self.leader_frame)
+
+    def plan(self, t: float, observation: Observation, inbox: Inbox) -> Plan:
+        t_start = time.perf_counter()
+        dt = self.update_period
+        x, y, th = observation.absolute[self.vehicle].tolist()
+        rx, ry, rvx, rvy, rax, ray = self.reference(t, observation, inbox)
+        c, s = math.cos(th), math.sin(th)
+        xi = self._xi
+        if xi is None:  # the compensator starts at the reference speed along the heading
+            xi = rvx * c + rvy * s
+            if self._lock * xi < 0:
+                xi = 0.0
+        z = self._z
+        z[0] = x - rx
+        z[1] = y - ry
+        z[2] = xi * c - rvx
+        z[3] = xi * s - rvy
+        soc_g = None if self._soc_G is None else (self._soc_G @ z,)
+        self._solver.update(f=self._F @ z, soc_g=soc_g)
+        sol = self._solver.solve()
+        status = sol.status
+        fallback = not status.ok
+        if fallback:
+            U = self._fallback(z)
+        else:
+            U = sol.x
+        ux = float(U[0]) + rax
+        uy = float(U[1]) + ray
+        a, w, guarded = self.compensator.inputs(th, xi, ux, uy, self._direction)
+        if guarded:
+            self.guard_count += 1
+        v, xi_next = self.compensator.hold(xi, a, dt, self._lock)
+        dv = 0.0
+        if self._apf is not None:
+            dv, dw = self._apf.step(x, y, th, -1.0 if xi < 0 else 1.0)
+            v += dv
+            w += dw
+        v, w = self.model.saturate(v, w)
+        self._xi = xi_next
+        self._U_prev = U
+        self._k += 1
+        controls = np.array([[[v, w]]])
+        msg = UnicycleBroadcast(self.vehicle, t + dt, dt, controls[0], self._k, xi_next + dv, a, w)
+        elapsed = time.perf_counter() - t_start
+        # diagnostics for the metrics (not part of computing the control)
+        pr = self.problem
+        const = float(z @ (pr.K @ z))
+        cost = (sol.cost + const) if not fallback and math.isfinite(sol.cost) else pr.cost(U, z)
+        if self._soc_G is not None or not math.isfinite(cost):
+            cost = pr.cost(U, z)
+        yv = np.concatenate([U[:2], z])
+        stage = float(yv @ (self._H0 @ yv))
+        Z = pr.states(U, z)
+        enorm = float(np.sqrt((Z[:, :2] ** 2).sum(axis=1).max()))
+        return Plan(
+            self.vehicles,
+            t,
+            controls,
+            cost,
+            stage,
+            status,
+            elapsed,
+            sol.iterations,
+            fallback,
+            (msg,),
+            enorm,
+        )
+
+    def _fallback(self, z: Array) -> Array:
+        """The shifted previous plan, or the nominal controller (clipped) when there is none."""
+        m, nu = 2, self.problem.nu
+        if self._U_prev is not None and nu > m:
+            U = np.empty(nu)
+            U[:-m] = self._U_prev[m:]
+            U[-m:] = self._U_prev[-m:]
+            return U
+        u = np.clip(self.terminal.K @ z, self._lb[:2], self._ub[:2])
+        return np.tile(u, nu // m)
+
+    def __repr__(self) -> str:
+        role = "leader" if self.leader is None else f"follower of {self.leader!r}"
+        return f"FBLinMPCController({self.vehicle!r}, {role}, solver={self.solver_name!r})"
+
+
+__all__ = [
+    "FBLinMPCController",
+    "FBLinMPCSettings",
+    "SolveStatus",
+    "TerminalIngredients",
+    "UnicycleBroadcast",
+    "error_model",
+    "terminal_ingredients",
+]
