@@ -19,7 +19,9 @@ def _daqp(H: np.ndarray, f: np.ndarray, lb: np.ndarray, ub: np.ndarray) -> np.nd
 
 
 @pytest.mark.parametrize("dimension", [1, 2])
-def test_batched_box_qp_equals_daqp_on_drhc_problems(dimension: int, rng: np.random.Generator) -> None:
+def test_batched_box_qp_equals_daqp_on_drhc_problems(
+    dimension: int, rng: np.random.Generator
+) -> None:
     """Random DRHC local problems with active input bounds and compatibility boxes."""
     phases = "formation.phases=[{start=0.0}]"
     sc = scenario.load("scale", [f"model.dimension={dimension}", "vehicles.count=4", phases])
@@ -58,19 +60,25 @@ def test_block_diagonal_hessian_is_split() -> None:
     "extra",
     [
         [],
-        ["controller.padding=\"terminal\"", "controller.terminal_cost=\"riccati\""],
-        ["controller.model=\"absolute\"", "controller.kappa=5.0"],
-        ["vehicles.topology=\"tree\"", "model.dimension=2", "vehicles.shape=\"v\"",
-         "formation.phases=[{start=0.0, leader_velocity={\"0\"=[1.0,0.5]}}]"],
+        ['controller.padding="terminal"', 'controller.terminal_cost="riccati"'],
+        ['controller.model="absolute"', "controller.kappa=5.0"],
+        [
+            'vehicles.topology="tree"',
+            "model.dimension=2",
+            'vehicles.shape="v"',
+            'formation.phases=[{start=0.0, leader_velocity={"0"=[1.0,0.5]}}]',
+        ],
     ],
 )
 def test_batched_run_equals_per_vehicle_run(extra: list[str]) -> None:
     base = ["vehicles.count=80", "duration=3.0", *extra]
     runs = {}
     for batch in ("never", "always"):
-        sc = scenario.load("scale", [*base, f"controller.batch=\"{batch}\""])
+        sc = scenario.load("scale", [*base, f'controller.batch="{batch}"'])
         b = build.build(sc)
-        assert any(isinstance(c, BatchedDRHC) for c in b.simulator.controllers) == (batch == "always")
+        assert any(isinstance(c, BatchedDRHC) for c in b.simulator.controllers) == (
+            batch == "always"
+        )
         runs[batch] = b.simulator.run()
     np.testing.assert_allclose(runs["always"].plans, runs["never"].plans, atol=1e-6)
     np.testing.assert_allclose(runs["always"].states, runs["never"].states, atol=1e-6)
@@ -102,3 +110,29 @@ def test_scale_scenario_keeps_the_generator_in_the_resolved_file() -> None:
     assert "count = 1000" in text and len(text) < 5000
     again = scenario.from_dict(__import__("tomllib").loads(text))
     assert len(again.vehicles) == 1001
+
+
+def test_sparse_centralized_equals_condensed_centralized() -> None:
+    from flotilla.build import drhc_settings
+    from flotilla.control.base import Inbox, Observation
+    from flotilla.control.centralized import CentralizedMPC, SparseCentralizedMPC
+
+    for extra in ([], ['controller.terminal_cost="riccati"', "controller.u_max=0.5"]):
+        sc = scenario.load("scale", ["vehicles.count=6", 'vehicles.topology="tree"', *extra])
+        run = build.build(sc)
+        g, f = run.formation.graph, run.formation
+        s = drhc_settings(sc)
+        dense = CentralizedMPC(g, run.model, s, f.references, f.offsets, "daqp")
+        sparse = SparseCentralizedMPC(g, run.model, s, f.references, f.offsets)
+        obs = Observation(0.0, {v: run.simulator.x0[k] for k, v in enumerate(g.vehicles)}, {})
+        a, b = dense.plan(0.0, obs, Inbox()), sparse.plan(0.0, obs, Inbox())
+        np.testing.assert_allclose(b.controls, a.controls, atol=1e-5)
+        assert b.cost == pytest.approx(a.cost, rel=1e-7)
+
+
+def test_centralized_no_worse_than_distributed_on_a_generated_fleet() -> None:
+    costs = {}
+    for typ in ("drhc", "centralized"):
+        sc = scenario.load("scale", ["vehicles.count=30", f'controller.type="{typ}"', "duration=3.0"])
+        costs[typ] = metrics.compute(build.simulate(sc))["closed_loop_cost"]
+    assert costs["centralized"] <= costs["drhc"]

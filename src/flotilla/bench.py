@@ -60,9 +60,32 @@ def _drhc(quick: bool) -> list[Record]:
     return out
 
 
+def _wheeled(quick: bool) -> list[Record]:
+    """FL + linear MPC and NMPC steps on Kamel & Zhang's tracking scenario."""
+    from flotilla.wheeled import bench_steps
+
+    records: list[Record] = bench_steps(quick)
+    return records
+
+
 #: suite name -> function(quick) -> records
+def _lazy(name: str) -> Callable[[bool], list[Record]]:
+    def suite(quick: bool) -> list[Record]:
+        from flotilla import perf
+
+        records: list[Record] = getattr(perf, name)(quick)
+        return records
+
+    suite.__doc__ = f"flotilla.perf.{name}"
+    return suite
+
+
 SUITES: dict[str, Callable[[bool], list[Record]]] = {
     "drhc": _drhc,
+    "scale": _lazy("scale"),
+    "peers": _lazy("peers"),
+    "centralized": _lazy("centralized"),
+    "wheeled": _wheeled,
 }
 
 
@@ -91,6 +114,24 @@ def write_json(records: list[Record], path: str | Path) -> None:
     from flotilla.runio import write_json as _write
 
     _write(path, [asdict(r) for r in records])
+
+
+def write_report(records: list[Record], directory: str | Path) -> list[Path]:
+    """Write ``bench.json``, ``bench.md`` and, when there are per-update records, ``scale.png``."""
+    from flotilla.sim.result import atomic_write
+
+    d = Path(directory)
+    d.mkdir(parents=True, exist_ok=True)
+    write_json(records, d / "bench.json")
+    with atomic_write(d / "bench.md") as fh:
+        fh.write(table(records) + "\n")
+    written = [d / "bench.json", d / "bench.md"]
+    if any(r.name.endswith(".update") for r in records):
+        from flotilla.perf import plot_scale
+
+        plot_scale(records, str(d / "scale.png"))
+        written.append(d / "scale.png")
+    return written
 
 
 def read_json(path: str | Path) -> list[Record]:

@@ -9,7 +9,7 @@ import numpy as np
 
 from flotilla.control.base import Controller
 from flotilla.control.batched import BatchedDRHC, batchable
-from flotilla.control.centralized import CentralizedMPC
+from flotilla.control.centralized import CentralizedMPC, SparseCentralizedMPC
 from flotilla.control.drhc import DRHCController, DRHCSettings
 from flotilla.formation.graph import LeaderFollowerGraph
 from flotilla.formation.reference import OffsetSchedule, PiecewiseLinearReference, Reference
@@ -22,9 +22,10 @@ from flotilla.sim.result import Result
 from flotilla.sim.sensors import NoiseSpec, Sensors
 from flotilla.sim.simulator import ErrorModel, Simulator
 
-
 #: with ``controller.batch = "auto"``, followers are batched from this many on
 BATCH_MIN = 64
+#: with ``controller.formulation = "auto"``, the centralized MPC is sparse above this many vehicles
+SPARSE_MIN = 20
 
 
 def make_model(sc: Scenario) -> LinearModel:
@@ -97,6 +98,9 @@ def make_controllers(sc: Scenario, model: LinearModel, formation: Formation) -> 
     settings = drhc_settings(sc)
     g = formation.graph
     if sc.controller.type == "centralized":
+        form = sc.controller.formulation
+        if form == "sparse" or (form == "auto" and len(g.vehicles) > SPARSE_MIN):
+            return [SparseCentralizedMPC(g, model, settings, formation.references, formation.offsets)]
         solver = "osqp" if sc.controller.solver == "auto" else sc.controller.solver
         return [CentralizedMPC(g, model, settings, formation.references, formation.offsets, solver)]
     out: list[Controller] = []

@@ -27,7 +27,7 @@ from flotilla.control.terminal import terminal_ingredients
 from flotilla.formation.graph import LeaderFollowerGraph
 from flotilla.formation.reference import OffsetSchedule, Reference
 from flotilla.models.base import Array, LinearModel
-from flotilla.solvers.base import QP, make_solver
+from flotilla.solvers.base import QP, SolveStatus, make_solver
 
 
 class CentralizedMPC(Controller):
@@ -158,4 +158,255 @@ class CentralizedMPC(Controller):
             iterations=sol.iterations,
             fallback=fallback,
             error_norm=float(np.sqrt((E * E).sum(axis=1).max())),
+        )
+
+
+class SparseCentralizedMPC(Controller):
+    """Centralized MPC in the sparse (multiple-shooting) form, for large fleets.
+
+    Decision variables are every vehicle's states ``x_{i,0..N}`` and inputs
+    ``u_{i,0..N−1}``; the dynamics are equality constraints and the cost is the same
+    exact ZOH integral as the condensed form, assembled term by term from each
+    vehicle's (leader) or each pair's (follower) interval matrices, so the Hessian
+    has a few dense blocks per vehicle and OSQP's sparse factorization scales
+    linearly with the fleet. Per update only the linear term (from the
+    references) and the initial-state bounds change.
+
+    Parameters
+    ----------
+    graph, base, settings, references, offsets
+        As :class:`CentralizedMPC`.
+    solver_settings : dict, optional
+        OSQP settings.
+    """
+
+    def __init__(
+        self,
+        graph: LeaderFollowerGraph,
+        base: LinearModel,
+        settings: DRHCSettings,
+        references: Mapping[str, Reference],
+        offsets: OffsetSchedule,
+        solver_settings: dict[str, Any] | None = None,
+    ) -> None:
+        import scipy.sparse as sp
+
+        from flotilla.control.condensed import discretize_interval
+
+        self.graph, self.base, self.s = graph, base, settings
+        self.vehicles = graph.vehicles
+        self.neighbors = ()
+        self.update_period = settings.update_period
+        self.references, self.offsets = references, offsets
+        V, n, m, Nh = len(self.vehicles), base.n_x, base.n_u, settings.horizon_steps
+        self._V, self._n, self._m, self._N = V, n, m, Nh
+        dt = settings.update_period
+        R = settings.R if settings.R is not None else np.eye(m)
+        nb = (Nh + 1) * n + Nh * m
+        self._nb = nb
+        index = {v: k for k, v in enumerate(self.vehicles)}
+        ar = np.arange(V)
+        xi = lambda v, k: v[:, None] * nb + k * n + np.arange(n)[None, :]  # noqa: E731
+        ui = lambda v, k: v[:, None] * nb + (Nh + 1) * n + k * m + np.arange(m)[None, :]  # noqa: E731
+        ci = lambda v, k: (v[:, None] * (Nh + 1) + k) * n + np.arange(n)[None, :]  # noqa: E731
+        rows: list[np.ndarray] = []
+        cols: list[np.ndarray] = []
+        vals: list[np.ndarray] = []
+        grows: list[np.ndarray] = []
+        gcols: list[np.ndarray] = []
+        gvals: list[np.ndarray] = []
+        krows: list[np.ndarray] = []
+        kcols: list[np.ndarray] = []
+        kvals: list[np.ndarray] = []
+
+        def add(Wfull: Array, nd: int, dec: np.ndarray, par: np.ndarray) -> None:
+            """Add terms  d' Wdd d + 2 d' Wdp c + c' Wpp c  for every row of dec/par."""
+            Wdd, Wdp, Wpp = Wfull[:nd, :nd], Wfull[:nd, nd:], Wfull[nd:, nd:]
+            T = dec.shape[0]
+            rows.append(np.repeat(dec, nd, axis=1).ravel())
+            cols.append(np.tile(dec, (1, nd)).ravel())
+            vals.append(np.tile(Wdd.ravel(), T))
+            grows.append(np.repeat(dec, par.shape[1], axis=1).ravel())
+            gcols.append(np.tile(par, (1, nd)).ravel())
+            gvals.append(np.tile(2.0 * Wdp.ravel(), T))
+            krows.append(np.repeat(par, par.shape[1], axis=1).ravel())
+            kcols.append(np.tile(par, (1, par.shape[1])).ravel())
+            kvals.append(np.tile(Wpp.ravel(), T))
+
+        leaders = np.array([index[v] for v in self.vehicles if graph.is_leader(v)], dtype=int)
+        fol = np.array([index[v] for v in self.vehicles if not graph.is_leader(v)], dtype=int)
+        led = np.array(
+            [index[graph.leader_of[v]] for v in self.vehicles if not graph.is_leader(v)], dtype=int
+        )
+        I, Z = np.eye(n), np.zeros
+        for kind, Q in (("leader", settings.Q), ("follower", settings.Q_rel)):
+            Q = np.eye(n) if Q is None else np.asarray(Q, float)
+            if kind == "leader":
+                if leaders.size == 0:
+                    continue
+                iv = discretize_interval(PredictionModel.leader(base), Q, R, dt)
+                W = np.block([[iv.Qd, iv.Md], [iv.Md.T, iv.Rd]])  # over (z, c, u)
+                # (z, c, u) from (dec = (x, u), par = c)
+                S = np.block(
+                    [
+                        [I, Z((n, m)), Z((n, n))],
+                        [Z((n, n)), Z((n, m)), I],
+                        [Z((m, n)), np.eye(m), Z((m, n))],
+                    ]
+                )
+                Wf = S.T @ W @ S
+                for k in range(Nh):
+                    add(Wf, n + m, np.hstack([xi(leaders, k), ui(leaders, k)]), ci(leaders, k))
+                P = self._terminal_weight(Q, R)
+                St = np.hstack([I, -I])  # e = x - c over (dec = x, par = c)
+                add(St.T @ P @ St, n, xi(leaders, Nh), ci(leaders, Nh))
+            else:
+                if fol.size == 0:
+                    continue
+                iv = discretize_interval(PredictionModel.relative(base), Q, R, dt)
+                W = np.block([[iv.Qd, iv.Md], [iv.Md.T, iv.Rd]])  # over (z, c, u_i, u_j)
+                # (z, c, u_i, u_j) from (dec = (x_i, x_j, u_i, u_j), par = c)
+                S = np.zeros((2 * n + 2 * m, 2 * n + 2 * m + n))
+                S[:n, :n], S[:n, n : 2 * n] = I, -I
+                S[n : 2 * n, 2 * n + 2 * m :] = I
+                S[2 * n :, 2 * n : 2 * n + 2 * m] = np.eye(2 * m)
+                Wf = S.T @ W @ S
+                for k in range(Nh):
+                    dec = np.hstack([xi(fol, k), xi(led, k), ui(fol, k), ui(led, k)])
+                    add(Wf, 2 * n + 2 * m, dec, ci(fol, k))
+                P = self._terminal_weight(Q, R)
+                St = np.hstack([I, -I, -I])  # e = x_i - x_j - c
+                add(St.T @ P @ St, 2 * n, np.hstack([xi(fol, Nh), xi(led, Nh)]), ci(fol, Nh))
+        nvar, npar = V * nb, V * (Nh + 1) * n
+        Hs = sp.coo_matrix(
+            (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(nvar, nvar)
+        ).tocsc()
+        self._H = 0.5 * (Hs + Hs.T)
+        self._G = sp.coo_matrix(
+            (np.concatenate(gvals), (np.concatenate(grows), np.concatenate(gcols))),
+            shape=(nvar, npar),
+        ).tocsr()
+        self._K = sp.coo_matrix(
+            (np.concatenate(kvals), (np.concatenate(krows), np.concatenate(kcols))),
+            shape=(npar, npar),
+        ).tocsr()
+        Ad, Bd = base.discretize(dt)
+        blocks = []
+        # initial states: x_{i,0} = x0 (bounds updated per update)
+        A0 = sp.coo_matrix(
+            (np.ones(V * n), (np.arange(V * n), xi(ar, 0).ravel())), shape=(V * n, nvar)
+        )
+        blocks.append(A0)
+        # dynamics: x_{k+1} - Ad x_k - Bd u_k = 0
+        drow, dcol, dval = [], [], []
+        r0 = 0
+        for k in range(Nh):
+            rr = r0 + ar[:, None] * n + np.arange(n)[None, :]  # (V, n)
+            xk, uk = xi(ar, k), ui(ar, k)
+            for r_, c_, v_ in (
+                (rr, xi(ar, k + 1), np.ones(V * n)),  # + x_{k+1}
+                (
+                    np.repeat(rr, n, axis=1),
+                    np.tile(xk, (1, n)),
+                    np.tile(-Ad.ravel(), V),
+                ),  # - Ad x_k
+                (
+                    np.repeat(rr, m, axis=1),
+                    np.tile(uk, (1, n)),
+                    np.tile(-Bd.ravel(), V),
+                ),  # - Bd u_k
+            ):
+                drow.append(r_.ravel())
+                dcol.append(c_.ravel())
+                dval.append(v_)
+            r0 += V * n
+        blocks.append(
+            sp.coo_matrix(
+                (np.concatenate(dval), (np.concatenate(drow), np.concatenate(dcol))),
+                shape=(Nh * V * n, nvar),
+            )
+        )
+        lower = [np.zeros(V * n), np.zeros(Nh * V * n)]
+        upper = [np.zeros(V * n), np.zeros(Nh * V * n)]
+        if settings.u_max is not None:
+            uidx = np.concatenate([ui(ar, k).ravel() for k in range(Nh)])
+            blocks.append(
+                sp.coo_matrix(
+                    (np.ones(uidx.size), (np.arange(uidx.size), uidx)), shape=(uidx.size, nvar)
+                )
+            )
+            lower.append(np.full(uidx.size, -settings.u_max))
+            upper.append(np.full(uidx.size, settings.u_max))
+        self._A = sp.vstack(blocks, format="csc")
+        self._l, self._u = np.concatenate(lower), np.concatenate(upper)
+        import osqp
+
+        opts = {
+            "verbose": False,
+            "eps_abs": 1e-9,
+            "eps_rel": 1e-9,
+            "polishing": False,
+            "max_iter": 200000,
+        }
+        opts.update(solver_settings or {})
+        self._osqp = osqp.OSQP()
+        self._osqp.setup(
+            sp.triu(2.0 * self._H, format="csc"), np.zeros(nvar), self._A, self._l, self._u, **opts
+        )
+        self._uidx = np.stack([ui(ar, k) for k in range(Nh)])  # (Nh, V, m)
+        self._pos = list(base.position_indices)
+        self._vel = list(base.velocity_indices)
+
+    def _terminal_weight(self, Q: Array, R: Array) -> Array:
+        if self.s.terminal_cost == "riccati":
+            return terminal_ingredients(
+                self.base.A, self.base.B, Q, R, self.s.update_period
+            ).P_riccati
+        return self.s.P if self.s.P is not None else np.eye(self.base.n_x)
+
+    def measurements(self) -> tuple[MeasurementRequest, ...]:
+        return tuple(MeasurementRequest("absolute", v) for v in self.vehicles)
+
+    def _references(self, t: float) -> Array:
+        V, n, Nh, dt = self._V, self._n, self._N, self.update_period
+        d = len(self._pos)
+        c = np.zeros((V, Nh + 1, n))
+        for k, v in enumerate(self.vehicles):
+            if self.graph.is_leader(v):
+                ref = self.references[v].sample(t, dt, Nh + 1, self.s.preview)
+                c[k][:, self._pos] = ref[:, :d]
+                if self._vel:
+                    c[k][:, self._vel] = ref[:, d : 2 * d]
+            else:
+                c[k][:, self._pos] = self.offsets.sample(v, t, dt, Nh + 1, self.s.preview)
+        return c.ravel()
+
+    def plan(self, t: float, observation: Observation, inbox: Inbox) -> Plan:
+        t0 = time.perf_counter()
+        V, n = self._V, self._n
+        x0 = np.concatenate([observation.absolute[v] for v in self.vehicles])
+        c = self._references(t)
+        q = self._G @ c
+        self._l[: V * n] = x0
+        self._u[: V * n] = x0
+        self._osqp.update(q=q, l=self._l, u=self._u)
+        res = self._osqp.solve(raise_error=False)
+        from flotilla.solvers.osqp_backend import _STATUS
+
+        status = _STATUS.get(str(res.info.status), SolveStatus.ERROR)
+        fallback = not status.ok
+        y = np.zeros(V * self._nb) if fallback or res.x is None else np.asarray(res.x)
+        controls = y[self._uidx]
+        elapsed = time.perf_counter() - t0
+        cost = float(y @ (self._H @ y) + q @ y + c @ (self._K @ c))
+        return Plan(
+            self.vehicles,
+            t,
+            controls,
+            cost,
+            float("nan"),
+            status,
+            elapsed,
+            int(res.info.iter),
+            fallback,
         )

@@ -72,15 +72,15 @@ class _Block:
 
     def _inverse(self, free: Bool) -> Array:
         key = free.tobytes()
-        inv = self._cache.get(key)
-        if inv is None:
-            idx = np.flatnonzero(free)
-            inv = np.linalg.inv(self.H[np.ix_(idx, idx)])
-            self._cache[key] = inv
-            if len(self._cache) > self._cache_size:
-                self._cache.popitem(last=False)
-        else:
+        cached = self._cache.get(key)
+        if cached is not None:
             self._cache.move_to_end(key)
+            return cached
+        idx = np.flatnonzero(free)
+        inv: Array = np.asarray(np.linalg.inv(self.H[np.ix_(idx, idx)]), dtype=np.float64)
+        self._cache[key] = inv
+        if len(self._cache) > self._cache_size:
+            self._cache.popitem(last=False)
         return inv
 
     def solve_fixed(self, f: Array, fixed: Bool, xfix: Array) -> Array:
@@ -112,7 +112,9 @@ class _Block:
                 x[np.ix_(members, idx)] = rhs[np.ix_(members, idx)] @ self._inverse(fr).T
         return x
 
-    def solve(self, f: Array, lb: Array, ub: Array, up: Bool | None, lo: Bool | None) -> tuple[Array, Bool, int]:
+    def solve(
+        self, f: Array, lb: Array, ub: Array, up: Bool | None, lo: Bool | None
+    ) -> tuple[Array, Bool, int]:
         """PDAS over the batch; returns (x, converged, iterations)."""
         B, n = f.shape
         if up is None or lo is None:
@@ -187,9 +189,15 @@ class BatchedBoxQP:
         self._pool: ThreadPoolExecutor | None = None
 
     def _tasks(self, B: int) -> list[tuple[int, slice]]:
-        chunks = max(1, min(self.threads, B // self.min_chunk)) if len(self.blocks) < self.threads else 1
+        chunks = (
+            max(1, min(self.threads, B // self.min_chunk)) if len(self.blocks) < self.threads else 1
+        )
         bounds = np.linspace(0, B, chunks + 1).astype(int)
-        return [(k, slice(bounds[c], bounds[c + 1])) for k in range(len(self.blocks)) for c in range(chunks)]
+        return [
+            (k, slice(bounds[c], bounds[c + 1]))
+            for k in range(len(self.blocks))
+            for c in range(chunks)
+        ]
 
     def solve(
         self,
@@ -220,7 +228,9 @@ class BatchedBoxQP:
             idx = self.blocks[k]
             up = None if warm_upper is None else warm_upper[rows][:, idx]
             lo = None if warm_lower is None else warm_lower[rows][:, idx]
-            xb, conv, it = self._solvers[k].solve(f[rows][:, idx], lb[rows][:, idx], ub[rows][:, idx], up, lo)
+            xb, conv, it = self._solvers[k].solve(
+                f[rows][:, idx], lb[rows][:, idx], ub[rows][:, idx], up, lo
+            )
             return k, rows, xb, conv, it
 
         if len(tasks) > 1:
