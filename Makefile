@@ -27,8 +27,9 @@ lint: install-test
 test: lint
 	$(BIN)/python -m pytest -q
 
-bench: install
-	$(BIN)/flotilla bench --json out/bench.json
+bench: $(BIN)/python
+	$(BIN)/python -m pip install --quiet -e ".[nlp,peers]"
+	$(BIN)/flotilla bench --out out/bench
 
 clean:
 	rm -rf $(VENV) out build *.egg-info src/*.egg-info

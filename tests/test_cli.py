@@ -231,3 +231,17 @@ def test_examples_folder_runs(tmp_path: Path) -> None:
             )
             == 0
         )
+
+
+def test_bench_perf_suites_smoke(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Tiny versions of the scale, peers and centralized suites (no timing asserted)."""
+    from flotilla import perf
+
+    monkeypatch.setattr(perf, "_peak_rss_mb", lambda count, duration: 1.0)
+    recs = perf.centralized(True)
+    assert {r.name for r in recs} >= {"centralized.n10.update", "distributed.n10.update"}
+    recs = perf.peers(True)
+    gaps = {r.name: r.value for r in recs if r.metric == "max_input_gap"}
+    assert gaps["peer.flotilla-casadi.local_solve"] < 1e-5  # every peer solves the same problem
+    assert gaps["peer.casadi-ipopt.local_solve"] < 1e-4
+    assert gaps["peer.do-mpc.local_solve"] < 1e-4
