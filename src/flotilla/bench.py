@@ -82,6 +82,7 @@ def _lazy(name: str) -> Callable[[bool], list[Record]]:
 
 SUITES: dict[str, Callable[[bool], list[Record]]] = {
     "drhc": _drhc,
+    "families": _lazy("families"),
     "scale": _lazy("scale"),
     "peers": _lazy("peers"),
     "centralized": _lazy("centralized"),

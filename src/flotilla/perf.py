@@ -94,6 +94,39 @@ def scale(quick: bool) -> list[Record]:
     return out
 
 
+# -- every controller family -------------------------------------------------------------------
+#: one built-in scenario per controller family (and model variant) for ``families``
+FAMILY_SCENARIOS = {
+    "drhc.relative": "wang2011-sim1-relative",
+    "drhc.absolute": "wang2011-sim1-absolute",
+    "centralized": ("wang2011-sim1-relative", ['controller.type="centralized"']),
+    "consensus": "elkamel2009-obstacle",
+    "fblin_mpc": "kamel2015-tracking",
+    "nmpc": "kamel2015-tracking-nmpc",
+}
+
+
+def families(quick: bool) -> list[Record]:
+    """Median time of one local update (one controller, one vehicle) of each family."""
+    from flotilla import scenario
+    from flotilla.build import simulate
+
+    out: list[Record] = []
+    for family, spec in FAMILY_SCENARIOS.items():
+        name, extra = (spec, []) if isinstance(spec, str) else spec
+        if name not in scenario.builtin_names():
+            continue
+        sc = scenario.load(name, extra)
+        duration = min(sc.duration, 1.0 if quick else 5.0 if family == "nmpc" else sc.duration)
+        sc = scenario.load(name, [*extra, f"duration={duration}"])
+        simulate(scenario.load(name, [*extra, f"duration={sc.controller.update_period * 3}"]))  # warm-up
+        r = simulate(sc)
+        t = 1e6 * r.solve_times.ravel()
+        out.append(Record(f"family.{family}.local_solve", "median", float(np.median(t)), "us"))
+        out.append(Record(f"family.{family}.local_solve", "p95", float(np.percentile(t, 95)), "us"))
+    return out
+
+
 # -- peers ----------------------------------------------------------------------------------
 def _peer_problem() -> dict[str, Any]:
     """One follower's local problem: 1-D double integrator, N = 10, δ = 0.2 s, box on u."""
