@@ -178,6 +178,7 @@ class FBLinSpec(_Strict):
     xi_min: float = Field(0.05, gt=0.0)
     drive: Literal["free", "locked"] = "free"
     solver: Literal["auto", "daqp", "osqp", "clarabel"] = "auto"
+    interior_shortcut: bool = True
 
 
 class APFSpec(_Strict):

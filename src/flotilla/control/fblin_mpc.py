@@ -120,6 +120,11 @@ class FBLinMPCSettings:
         round through the guard instead of backing up.
     solver : str
         ``"auto"`` (DAQP; Clarabel with a terminal set), ``"daqp"``, ``"osqp"``, ``"clarabel"``.
+    interior_shortcut : bool
+        Without a terminal set, first form the unconstrained minimizer ``U = −H⁻¹ F z_e``
+        (one precomputed matrix-vector product); when it satisfies the bounds it is the
+        solution of the QP (the KKT conditions hold with zero multipliers) and the backend
+        is skipped. Otherwise, and always when False, the backend solves.
     apf : APFSettings, optional
         Potential-field obstacle avoidance.
     """
@@ -135,6 +140,7 @@ class FBLinMPCSettings:
     xi_min: float = 0.05
     drive: Literal["free", "locked"] = "free"
     solver: str = "auto"
+    interior_shortcut: bool = True
     apf: APFSettings | None = None
 
     @property
@@ -275,17 +281,36 @@ class FBLinMPCController(Controller):
             raise SolverError(f"solver {solver!r} cannot impose the terminal set (needs cones)")
         self._solver.setup(QP(pr.H, np.zeros(pr.nu), self._lb.copy(), self._ub.copy(), soc=soc))
         self._F = np.ascontiguousarray(pr.F)
+        self._umax = umax
+        self._G: Array | None = None
+        if s.interior_shortcut and s.terminal != "set":
+            self._G = np.ascontiguousarray(-np.linalg.solve(pr.H, pr.F))
         self._z = np.zeros(4)
         self._apf = (
             PotentialFieldCorrection(obstacles, s.apf, s.update_period)
             if s.apf is not None
             else None
         )
-        # first-interval cost yᵀ H0 y with y = (u_0, z_0): z_1ᵀ W z_1 + u_0ᵀ R u_0
+        # diagnostics on y = (U, z_0): J* = yᵀ Jy y, first-interval cost yᵀ H0 y with
+        # z_1ᵀ W z_1 + u_0ᵀ R u_0, predicted positions Py y
+        nu = pr.nu
+        ny = nu + 4
+        self._y = np.zeros(ny)
+        Jy = np.zeros((ny, ny))
+        Jy[:nu, :nu] = 0.5 * pr.H
+        Jy[:nu, nu:] = 0.5 * pr.F
+        Jy[nu:, :nu] = 0.5 * pr.F.T
+        Jy[nu:, nu:] = pr.K
+        self._Jy = Jy
         W = P if (P is not None and p == 1) else Q
-        S = np.hstack([Bd, Ad])
-        self._H0 = S.T @ W @ S
-        self._H0[:2, :2] += R
+        S = np.zeros((4, ny))
+        S[:, :2] = Bd
+        S[:, nu:] = Ad
+        H0 = S.T @ W @ S
+        H0[:2, :2] += R
+        self._H0 = H0
+        rows = np.concatenate([np.arange(j * 4, j * 4 + 2) for j in range(p)])
+        self._Py = np.hstack([pr.Gamma[rows], pr.Phi[rows]])
         self.reset()
 
     # -- contract --------------------------------------------------------------------------
@@ -301,6 +326,7 @@ class FBLinMPCController(Controller):
         self._xi: float | None = None
         self._k = 0
         self._U_prev: Array | None = None
+        self._prev_ok = False
         self.guard_count = 0
         if self._apf is not None:
             self._apf.reset()
@@ -342,15 +368,20 @@ class FBLinMPCController(Controller):
         z[1] = y - ry
         z[2] = xi * c - rvx
         z[3] = xi * s - rvy
-        soc_g = None if self._soc_G is None else (self._soc_G @ z,)
-        self._solver.update(f=self._F @ z, soc_g=soc_g)
-        sol = self._solver.solve()
-        status = sol.status
+        U: Array | None = None
+        if self._G is not None:
+            Ug = self._G @ z
+            Ul = Ug.tolist()
+            if max(Ul) <= self._umax and min(Ul) >= -self._umax:
+                U, status, iterations = Ug, SolveStatus.OPTIMAL, 0
+        if U is None:
+            soc_g = None if self._soc_G is None else (self._soc_G @ z,)
+            self._solver.update(f=self._F @ z, soc_g=soc_g)
+            sol = self._solver.solve()
+            U, status, iterations = sol.x, sol.status, sol.iterations
         fallback = not status.ok
         if fallback:
             U = self._fallback(z)
-        else:
-            U = sol.x
         ux = float(U[0]) + rax
         uy = float(U[1]) + ray
         a, w, guarded = self.compensator.inputs(th, xi, ux, uy, self._direction)
@@ -365,20 +396,23 @@ class FBLinMPCController(Controller):
         v, w = self.model.saturate(v, w)
         self._xi = xi_next
         self._U_prev = U
+        self._prev_ok = not fallback
         self._k += 1
         controls = np.array([[[v, w]]])
         msg = UnicycleBroadcast(self.vehicle, t + dt, dt, controls[0], self._k, xi_next + dv, a, w)
         elapsed = time.perf_counter() - t_start
         # diagnostics for the metrics (not part of computing the control)
-        pr = self.problem
-        const = float(z @ (pr.K @ z))
-        cost = (sol.cost + const) if not fallback and math.isfinite(sol.cost) else pr.cost(U, z)
-        if self._soc_G is not None or not math.isfinite(cost):
-            cost = pr.cost(U, z)
-        yv = np.concatenate([U[:2], z])
+        yv = self._y
+        nu = U.shape[0]
+        yv[:nu] = U
+        yv[nu:] = z
+        cost = float(yv @ (self._Jy @ yv))
         stage = float(yv @ (self._H0 @ yv))
-        Z = pr.states(U, z)
-        enorm = float(np.sqrt((Z[:, :2] ** 2).sum(axis=1).max()))
+        pos = (self._Py @ yv).tolist()
+        e2 = z[0] * z[0] + z[1] * z[1]
+        for j in range(0, len(pos), 2):
+            e2 = max(e2, pos[j] * pos[j] + pos[j + 1] * pos[j + 1])
+        enorm = math.sqrt(e2)
         return Plan(
             self.vehicles,
             t,
@@ -387,16 +421,18 @@ class FBLinMPCController(Controller):
             stage,
             status,
             elapsed,
-            sol.iterations,
+            iterations,
             fallback,
             (msg,),
             enorm,
         )
 
     def _fallback(self, z: Array) -> Array:
-        """The shifted previous plan, or the nominal controller (clipped) when there is none."""
+        """The previous plan shifted by one interval when that plan was solved; otherwise
+        (the first update, or a second failure in a row) the nominal controller ``K z_e``,
+        clipped to the bounds."""
         m, nu = 2, self.problem.nu
-        if self._U_prev is not None and nu > m:
+        if self._U_prev is not None and self._prev_ok and nu > m:
             U = np.empty(nu)
             U[:-m] = self._U_prev[m:]
             U[-m:] = self._U_prev[-m:]

@@ -13,6 +13,7 @@ from types import ModuleType
 PAPERS: dict[str, str] = {
     "wang2011": "flotilla.reproduce.wang2011",
     "elkamel2009": "flotilla.reproduce.elkamel2009",
+    "kamel2015": "flotilla.reproduce.kamel2015",
 }
 
 
