@@ -71,7 +71,9 @@ class BatchedDRHC(Controller):
             raise ValueError("a batch needs at least one follower")
         if not batchable(settings):
             raise ValueError("these settings cannot be batched (terminal set, CasADi or preview)")
-        self.template = DRHCController(followers[0][0], base, settings, leader=followers[0][1], offsets=offsets)
+        self.template = DRHCController(
+            followers[0][0], base, settings, leader=followers[0][1], offsets=offsets
+        )
         t = self.template
         self.s = settings
         self.base = base
@@ -190,8 +192,19 @@ class BatchedDRHC(Controller):
         bad = np.flatnonzero(~ok)
         status = sol.status[bad[0]] if bad.size else SolveStatus.OPTIMAL
         return Plan(
-            self.vehicles, t, U3.transpose(1, 0, 2), float(costs), float(stage), status,
-            elapsed, sol.iterations, bool(bad.size), msgs, enorm, n_solves=B, n_fallbacks=int(bad.size),
+            self.vehicles,
+            t,
+            U3.transpose(1, 0, 2),
+            float(costs),
+            float(stage),
+            status,
+            elapsed,
+            sol.iterations,
+            bool(bad.size),
+            msgs,
+            enorm,
+            n_solves=B,
+            n_fallbacks=int(bad.size),
         )
 
     def __repr__(self) -> str:
