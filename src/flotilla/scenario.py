@@ -879,6 +879,11 @@ def _check_wheeled(sc: Scenario) -> None:
                 f"controller.{key}",
                 f"not used by controller.type = {c.type!r} (see [controller.{table}])",
             )
+    if sc.sim.schedule != "synchronous":
+        raise ScenarioError(
+            "sim.schedule",
+            "the wheeled family updates every vehicle every period (use 'synchronous')",
+        )
     other = "nmpc" if table == "fblin" else "fblin"
     if getattr(c, other) is not None:
         raise ScenarioError(f"controller.{other}", f"not used by controller.type = {c.type!r}")

@@ -347,6 +347,9 @@ class FBLinMPCController(Controller):
             late = t - msg.t0
             vl = msg.speed + msg.acceleration * late if late > 0 else msg.speed
             al, wl = msg.acceleration, msg.turn_rate
+        elif msg is not None:  # a plain AssumedControl (e.g. over a wire): its held (v, ω)
+            vl, wl = (float(u) for u in msg.controls[0])
+            al = 0.0
         else:  # not heard from yet: assumed at rest
             vl = al = wl = 0.0
         ox, oy = self.offsets.at(t)
