@@ -65,9 +65,15 @@ def positions(
 def formation_error(r: Result) -> Figure:
     """‖actual − desired relative position‖ of each leader-follower pair over time."""
     fig, ax = plt.subplots(figsize=(7, 3.5))
-    fe = formation_errors(r)
-    for k, (f, j) in enumerate(r.meta.get("pairs", [])):
-        ax.plot(r.times, fe[:, k], label=f"{f}–{j}")
+    pairs = r.meta.get("pairs", [])
+    if pairs:
+        fe = formation_errors(r)
+        for k, (f, j) in enumerate(pairs):
+            ax.plot(r.times, fe[:, k], label=f"{f}–{j}")
+    else:  # no leader-follower pairs (e.g. consensus): each vehicle's own position error
+        pos = list(r.position_indices)
+        for v, vid in enumerate(r.vehicles):
+            ax.plot(r.times, np.sqrt((r.errors[:, v, pos] ** 2).sum(axis=1)), label=vid)
     ax.set_xlabel("t (s)")
     ax.set_ylabel("formation error (m)")
     ax.grid(True, alpha=0.3)
