@@ -96,7 +96,7 @@ def scale(quick: bool) -> list[Record]:
 
 # -- every controller family -------------------------------------------------------------------
 #: one built-in scenario per controller family (and model variant) for ``families``
-FAMILY_SCENARIOS = {
+FAMILY_SCENARIOS: dict[str, str | tuple[str, list[str]]] = {
     "drhc.relative": "wang2011-sim1-relative",
     "drhc.absolute": "wang2011-sim1-absolute",
     "centralized": ("wang2011-sim1-relative", ['controller.type="centralized"']),
@@ -113,7 +113,7 @@ def families(quick: bool) -> list[Record]:
 
     out: list[Record] = []
     for family, spec in FAMILY_SCENARIOS.items():
-        name, extra = (spec, []) if isinstance(spec, str) else spec
+        name, extra = (spec, list[str]()) if isinstance(spec, str) else spec
         if name not in scenario.builtin_names():
             continue
         sc = scenario.load(name, extra)

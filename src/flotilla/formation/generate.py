@@ -10,6 +10,7 @@ positions are the places plus seeded Gaussian jitter.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -80,7 +81,7 @@ def generate_fleet(
     dimension: int = 1,
     spacing: float = 1.0,
     jitter: float = 0.0,
-    origin: Array | None = None,
+    origin: Any = None,
     seed: int = 0,
 ) -> GeneratedFleet:
     """Generate a leader and ``count`` followers.
