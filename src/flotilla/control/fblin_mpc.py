@@ -371,17 +371,7 @@ class FBLinMPCController(Controller):
         z[1] = y - ry
         z[2] = xi * c - rvx
         z[3] = xi * s - rvy
-        U: Array | None = None
-        if self._G is not None:
-            Ug = self._G @ z
-            Ul = Ug.tolist()
-            if max(Ul) <= self._umax and min(Ul) >= -self._umax:
-                U, status, iterations = Ug, SolveStatus.OPTIMAL, 0
-        if U is None:
-            soc_g = None if self._soc_G is None else (self._soc_G @ z,)
-            self._solver.update(f=self._F @ z, soc_g=soc_g)
-            sol = self._solver.solve()
-            U, status, iterations = sol.x, sol.status, sol.iterations
+        U, status, iterations = self.solve_error(z)
         fallback = not status.ok
         if fallback:
             U = self._fallback(z)
@@ -429,6 +419,32 @@ class FBLinMPCController(Controller):
             (msg,),
             enorm,
         )
+
+    def solve_error(self, z: Array) -> tuple[Array, SolveStatus, int]:
+        """The linear MPC alone: optimal ``U = (u_e,0 … u_e,c−1)`` for the error state ``z_e``.
+
+        Parameters
+        ----------
+        z : ndarray, shape (4,)
+            ``(x_e, y_e, ẋ_e, ẏ_e)``.
+
+        Returns
+        -------
+        U : ndarray, shape (2 c,)
+            Meaningful only when the status is ok.
+        status : SolveStatus
+        iterations : int
+            Of the backend (0 for the interior shortcut).
+        """
+        if self._G is not None:
+            Ug = self._G @ z
+            Ul = Ug.tolist()
+            if max(Ul) <= self._umax and min(Ul) >= -self._umax:
+                return Ug, SolveStatus.OPTIMAL, 0
+        soc_g = None if self._soc_G is None else (self._soc_G @ z,)
+        self._solver.update(f=self._F @ z, soc_g=soc_g)
+        sol = self._solver.solve()
+        return sol.x, sol.status, sol.iterations
 
     def _fallback(self, z: Array) -> Array:
         """The previous plan shifted by one interval when that plan was solved; otherwise

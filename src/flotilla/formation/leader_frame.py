@@ -67,7 +67,7 @@ def follower_reference(
     Examples
     --------
     >>> # leader at rest facing +y, follower 0.5 m behind it
-    >>> [round(c, 6) for c in follower_reference(0, 0, math.pi / 2, 0, 0, 0, 0, -0.5, 0)]
+    >>> [round(c, 6) + 0.0 for c in follower_reference(0, 0, math.pi / 2, 0, 0, 0, 0, -0.5, 0)]
     [0.0, -0.5, 0.0, 0.0, 0.0, 0.0]
     """
     c, s = math.cos(theta), math.sin(theta)
