@@ -66,6 +66,7 @@ def test_obstacle_distances_agree_with_the_world(rng: np.random.Generator) -> No
         d, tow = field.distances(p)
         expected = np.array([float(obs[k].distance(p)) for k in order])
         np.testing.assert_allclose(d, expected, atol=1e-12)
+        np.testing.assert_allclose(np.array(field.scan(*p)), np.column_stack([d, tow]), atol=1e-12)
         for j, k in enumerate(order):
             if expected[j] > 0:  # outside: the vector points to the closest boundary point
                 np.testing.assert_allclose(p + tow[j], obs[k].closest_point(p), atol=1e-12)

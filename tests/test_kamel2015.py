@@ -171,7 +171,9 @@ def test_bench_records(tmp_path: Path) -> None:
 
 @pytest.mark.slow
 def test_reproduce_kamel2015(tmp_path: Path) -> None:
-    assert main(["reproduce", "kamel2015", "--out", str(tmp_path), "--seeds", "1", "-q"]) == 0
+    from flotilla.reproduce import get
+
+    get("kamel2015").reproduce(tmp_path, progress=False, seeds=1, bench=False)
     report = (tmp_path / "report.md").read_text()
     assert "FL + linear MPC vs NMPC" in report
     summary = json.loads((tmp_path / "summary.json").read_text())

@@ -85,6 +85,9 @@ class APFSettings:
 
 def repulsive_force(d: Any, settings: APFSettings) -> Any:
     """``F(d)`` of the module docstring, for scalars or arrays of distances (m)."""
+    if isinstance(d, float | int):
+        gap = settings.d_max - (d if d > 0.0 else 0.0)
+        return settings.c * gap**settings.s if gap > 0.0 else 0.0
     dd = np.maximum(np.asarray(d, float), 0.0)
     gap = np.maximum(settings.d_max - dd, 0.0)
     out = settings.c * gap**settings.s
@@ -109,6 +112,35 @@ class ObstacleField:
         self._cr = np.array([o.radius for o in circles], float)
         self._bc = np.array([o.center for o in boxes], float).reshape(-1, 2)
         self._bh = 0.5 * np.array([o.size for o in boxes], float).reshape(-1, 2)
+        # plain floats for the per-update scan (a handful of obstacles: faster than NumPy)
+        self._circles = [(float(c[0]), float(c[1]), float(r)) for c, r in zip(self._cc, self._cr)]
+        self._boxes = [
+            (float(c[0]), float(c[1]), float(h[0]), float(h[1])) for c, h in zip(self._bc, self._bh)
+        ]
+
+    def scan(self, x: float, y: float) -> list[tuple[float, float, float]]:
+        """:meth:`distances` for one position, as ``(d, towards_x, towards_y)`` per obstacle."""
+        out = []
+        for cx, cy, r in self._circles:
+            rx, ry = x - cx, y - cy
+            n = math.hypot(rx, ry)
+            d = n - r
+            if d <= 0 or n == 0:
+                out.append((d, cx - x, cy - y))
+            else:
+                k = r / n
+                out.append((d, cx + k * rx - x, cy + k * ry - y))
+        for cx, cy, hx, hy in self._boxes:
+            rx, ry = x - cx, y - cy
+            qx, qy = abs(rx) - hx, abs(ry) - hy
+            d = math.hypot(max(qx, 0.0), max(qy, 0.0)) + min(max(qx, qy), 0.0)
+            if d <= 0:
+                out.append((d, cx - x, cy - y))
+            else:
+                px = cx + (hx if rx > hx else -hx if rx < -hx else rx)
+                py = cy + (hy if ry > hy else -hy if ry < -hy else ry)
+                out.append((d, px - x, py - y))
+        return out
 
     def distances(self, p: Array) -> tuple[Array, Array]:
         """Signed distances to every boundary and the direction towards each obstacle.
@@ -184,27 +216,20 @@ def side_forces(
     x: float, y: float, theta: float, field: ObstacleField, settings: APFSettings
 ) -> SideForces:
     """``F_R``, ``F_L`` of a robot at pose ``(x, y, θ)`` (module docstring)."""
-    if field.n == 0:
-        return SideForces(0.0, 0.0, 0.0, 0.0, math.inf, math.inf)
-    d, tow = field.distances(np.array([x, y]))
     c, s = math.cos(theta), math.sin(theta)
-    # bearing in the robot's frame
-    fx = c * tow[:, 0] + s * tow[:, 1]
-    fy = -s * tow[:, 0] + c * tow[:, 1]
-    beta = np.arctan2(fy, fx)
-    seen = d < settings.d_max
-    out: list[tuple[float, float, float]] = []
-    for side in (beta <= 0.0, beta > 0.0):
-        mask = seen & side
-        if not mask.any():
-            out.append((0.0, 0.0, math.inf))
+    dmax = settings.d_max
+    best = [(math.inf, 0.0), (math.inf, 0.0)]  # (d, β) on the right, on the left
+    for d, tx, ty in field.scan(x, y):
+        if d >= dmax:
             continue
-        idx = np.flatnonzero(mask)
-        k = int(idx[np.argmin(d[idx])])
-        dk = float(d[k])
-        out.append((float(repulsive_force(dk, settings)), float(beta[k]), dk))
-    (FR, bR, dR), (FL, bL, dL) = out
-    return SideForces(FR, FL, bR, bL, dR, dL)
+        beta = math.atan2(-s * tx + c * ty, c * tx + s * ty)  # bearing in the robot's frame
+        side = 0 if beta <= 0.0 else 1
+        if d < best[side][0]:
+            best[side] = (d, beta)
+    (dR, bR), (dL, bL) = best
+    FR = repulsive_force(dR, settings) if dR < math.inf else 0.0
+    FL = repulsive_force(dL, settings) if dL < math.inf else 0.0
+    return SideForces(float(FR), float(FL), bR, bL, dR, dL)
 
 
 class ImpedanceFilter:
