@@ -70,19 +70,79 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
+def _fault_overrides(args: argparse.Namespace) -> list[str]:
+    """``--loss`` and friends of ``flotilla agents`` as ``--set`` overrides of ``[network]``."""
+    out = []
+    for flag in ("delay", "jitter", "loss", "duplicate", "reorder", "reorder_delay"):
+        value = getattr(args, flag, None)
+        if value is not None:
+            out.append(f"network.{flag}={value!r}")
+    outages = []
+    for item in getattr(args, "kill", None) or []:
+        vehicle, sep, when = item.rpartition("@")
+        start, _, end = when.partition(":")
+        try:
+            t0 = float(start)
+            t1 = float(end) if end else None
+        except ValueError:
+            raise ScenarioError("--kill", f"expected VEHICLE@START[:RESTART], got {item!r}") from None
+        if not sep or not vehicle:
+            raise ScenarioError("--kill", f"expected VEHICLE@START[:RESTART], got {item!r}")
+        entry = f'{{vehicle = {json.dumps(vehicle)}, start = {t0!r}' + (
+            f", end = {t1!r}}}" if t1 is not None else "}"
+        )
+        outages.append(entry)
+    if outages:
+        out.append(f"network.outages=[{', '.join(outages)}]")
+    return out
+
+
+def _cmd_agents(args: argparse.Namespace) -> int:
+    from flotilla import scenario
+    from flotilla.runtime.launcher import AgentOptions, run_agents, summary
+
+    sc = scenario.load(args.scenario, [*args.set, *_fault_overrides(args)], args.seed)
+    if args.schedule:
+        sc = scenario.load(args.scenario, [*args.set, *_fault_overrides(args), f"sim.schedule={args.schedule}"], args.seed)
+    out = Path(args.out) if args.out else Path("out") / f"{sc.name}-agents"
+    options = AgentOptions(
+        host=args.host,
+        port_base=args.port_base,
+        deadline=args.deadline,
+        start_timeout=args.start_timeout,
+        run_id=args.run_id,
+        realtime=args.realtime,
+        figures=not args.no_figures,
+        progress=not args.quiet,
+    )
+    code = run_agents(sc, out, options)
+    if code not in (0, 130):
+        raise FlotillaError(f"the plant process failed (status {code}); see {out}/runtime/logs/")
+    if not args.quiet and (out / "metrics.json").exists():
+        m = summary(out)
+        keys = ("formation_error_final", "formation_error_rms", "cost_mean", "fallbacks", "stopped_at")
+        print(json.dumps({k: m[k] for k in keys if k in m}, indent=1))
+        print(f"wrote {out}/")
+    return code
+
+
 def _cmd_bench(args: argparse.Namespace) -> int:
     from flotilla import bench
 
-    suites = [args.suite] if args.suite else None
-    if args.suite and args.suite not in bench.SUITES:
-        raise ScenarioError(
-            "suite", f"unknown suite {args.suite!r} (choose from {', '.join(bench.SUITES)})"
-        )
+    suites = list(args.suite) or None
+    for name in args.suite:
+        if name not in bench.SUITES:
+            raise ScenarioError(
+                "suite", f"unknown suite {name!r} (choose from {', '.join(bench.SUITES)})"
+            )
     records = bench.run(suites, quick=args.quick, progress=not args.quiet)
     print(bench.table(records))
     if args.json:
         bench.write_json(records, args.json)
         print(f"wrote {args.json}")
+    if args.out:
+        written = bench.write_report(records, args.out)
+        print(f"wrote {', '.join(str(p) for p in written)}")
     return 0
 
 
@@ -134,11 +194,45 @@ def parser() -> argparse.ArgumentParser:
         help="run benchmarks",
         description="Run benchmark suites; print a table, optionally write JSON records.",
     )
-    sp.add_argument("suite", nargs="?", help="suite name (default: all)")
+    sp.add_argument("suite", nargs="*", help="suite names (default: all)")
     sp.add_argument("--quick", action="store_true", help="short version of every suite")
     sp.add_argument("--json", metavar="FILE", help="write the records as JSON")
+    sp.add_argument("--out", metavar="DIR", help="write bench.json, bench.md and (with scale records) scale.png")
     sp.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     sp.set_defaults(func=_cmd_bench)
+
+    sp = sub.add_parser(
+        "agents",
+        help="run a scenario as separate processes over Zenoh",
+        description=(
+            "Run a scenario with one process per vehicle controller and one plant process, "
+            "Zenoh peers on loopback (explicit endpoints, no scouting). Ctrl-C stops every "
+            "process and still writes the results of what ran."
+        ),
+    )
+    sp.add_argument("scenario", help="built-in scenario name or path to a TOML file")
+    sp.add_argument("--out", help="output folder (default out/<scenario name>-agents)")
+    sp.add_argument("--seed", type=int, help="random seed (replaces the scenario's `seed`)")
+    sp.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a scenario key (repeatable)")
+    sp.add_argument("--schedule", choices=["synchronous", "sequential"], help="replaces sim.schedule")
+    g = sp.add_argument_group("faults (replace the scenario's [network] keys)")
+    g.add_argument("--delay", type=float, help="fixed message delay, s")
+    g.add_argument("--jitter", type=float, help="random extra delay, uniform on [0, JITTER), s")
+    g.add_argument("--loss", type=float, help="message loss probability per link")
+    g.add_argument("--duplicate", type=float, help="probability of a duplicated message")
+    g.add_argument("--reorder", type=float, help="probability that a message is held back")
+    g.add_argument("--reorder-delay", dest="reorder_delay", type=float, help="how long, s (default δ)")
+    g.add_argument("--kill", action="append", metavar="VEHICLE@T[:T_RESTART]", help="kill a vehicle's process at T, restart it at T_RESTART (repeatable)")
+    g = sp.add_argument_group("runtime")
+    g.add_argument("--deadline", type=float, default=5.0, help="per-update deadline, s of wall time (default 5)")
+    g.add_argument("--start-timeout", dest="start_timeout", type=float, help="readiness barrier, s (default 60 + 1 per agent)")
+    g.add_argument("--host", default="127.0.0.1", help="address every process listens on (default loopback only)")
+    g.add_argument("--port-base", dest="port_base", type=int, help="plant on PORT_BASE, agents on the next ports (default: free ports)")
+    g.add_argument("--run-id", dest="run_id", help="run id in the key space (default random)")
+    g.add_argument("--realtime", action="store_true", help="pace updates at δ of wall time")
+    sp.add_argument("--no-figures", action="store_true", help="do not draw the PNG figures")
+    sp.add_argument("-q", "--quiet", action="store_true", help="print nothing on success")
+    sp.set_defaults(func=_cmd_agents)
     return p
 
 

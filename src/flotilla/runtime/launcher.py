@@ -1,0 +1,328 @@
+"""``flotilla agents``: start the plant process and one process per controller, supervise, stop.
+
+The launcher writes the run folder's ``runtime/`` (the resolved scenario, the
+run spec, one log per process), starts every agent and the plant in their own
+process groups (so a terminal's Ctrl-C reaches only the launcher), and then
+serves the plant's requests to kill and restart agents (the scenario's outages).
+On Ctrl-C (SIGINT) or SIGTERM it tells the plant to stop: the plant ends the run
+at the next update, writes the results of what ran, and tells the agents to
+stop; whatever is still running after a grace period is terminated, then killed.
+"""
+
+from __future__ import annotations
+
+import os
+import select
+import signal
+import subprocess
+import sys
+import time
+import uuid
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import FrameType
+from typing import IO, Any
+
+from flotilla.errors import ScenarioError
+from flotilla.runtime.schema import MAX_MESSAGE_BYTES
+from flotilla.runtime.spec import RunSpec
+from flotilla.runtime.transport import chunk, free_ports
+from flotilla.scenario import Scenario
+
+
+@dataclass(frozen=True)
+class AgentOptions:
+    """Options of ``flotilla agents`` (see ``flotilla agents --help``).
+
+    Parameters
+    ----------
+    host : str
+        Address every process listens on (default loopback only).
+    port_base : int, optional
+        Plant on ``port_base``, agents on the next ports (default: free ports).
+    deadline : float
+        Per-update deadline, s.
+    start_timeout : float, optional
+        Readiness barrier before t_0, s (default 60 s + 1 s per agent).
+    restart_timeout : float
+        s.
+    run_id : str, optional
+        Default: random.
+    realtime : bool
+        Pace updates at δ of wall time.
+    figures : bool
+    progress : bool
+    max_bytes : int
+    """
+
+    host: str = "127.0.0.1"
+    port_base: int | None = None
+    deadline: float = 5.0
+    start_timeout: float | None = None
+    restart_timeout: float = 30.0
+    run_id: str | None = None
+    realtime: bool = False
+    figures: bool = True
+    progress: bool = True
+    max_bytes: int = MAX_MESSAGE_BYTES
+    env: dict[str, str] = field(default_factory=dict)
+
+
+class Supervisor:
+    """Starts, kills and stops the processes of one run.
+
+    Parameters
+    ----------
+    spec : RunSpec
+    spec_path : Path
+    logs : Path
+        Folder of the per-process logs.
+    env : dict, optional
+        Extra environment variables for the children.
+    """
+
+    def __init__(
+        self, spec: RunSpec, spec_path: Path, logs: Path, env: dict[str, str] | None = None
+    ) -> None:
+        self.spec, self.spec_path, self.logs = spec, spec_path, logs
+        logs.mkdir(parents=True, exist_ok=True)
+        self.env = {**os.environ, **(env or {})}
+        self.env.setdefault("PYTHONUNBUFFERED", "1")
+        # one BLAS thread per process: V processes share the machine's cores
+        for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+            self.env.setdefault(var, "1")
+        self.agents: dict[str, subprocess.Popen[bytes]] = {}
+        self.retired: list[subprocess.Popen[bytes]] = []
+        self.plant: subprocess.Popen[bytes] | None = None
+        self._logs: list[IO[bytes]] = []
+
+    def _log(self, name: str) -> IO[bytes]:
+        fh = open(self.logs / f"{name}.log", "ab")
+        self._logs.append(fh)
+        return fh
+
+    def start_agent(self, agent: str, incarnation: int) -> None:
+        """Spawn the agent's process (its previous one must be gone)."""
+        log = self._log(f"agent-{chunk(agent)}")
+        log.write(f"--- incarnation {incarnation}\n".encode())
+        log.flush()
+        self.agents[agent] = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "flotilla.runtime.agent",
+                str(self.spec_path),
+                agent,
+                str(incarnation),
+            ],
+            stdin=subprocess.DEVNULL,
+            stdout=log,
+            stderr=log,
+            env=self.env,
+            start_new_session=True,
+        )
+
+    def kill_agent(self, agent: str) -> None:
+        """SIGKILL the agent's process and reap it."""
+        p = self.agents.pop(agent, None)
+        if p is not None:
+            p.kill()
+            p.wait()
+            self.retired.append(p)
+
+    def start_plant(self, quiet: bool) -> tuple[int, int]:
+        """Spawn the plant with a request pipe; returns the launcher's (read, write) fds."""
+        req_r, req_w = os.pipe()  # plant -> launcher
+        rep_r, rep_w = os.pipe()  # launcher -> plant
+        cmd = [
+            sys.executable,
+            "-m",
+            "flotilla.runtime.plant",
+            str(self.spec_path),
+            "--fds",
+            f"{rep_r},{req_w}",
+        ]
+        if quiet:
+            cmd.append("--quiet")
+        self.plant = subprocess.Popen(
+            cmd,
+            stdin=subprocess.DEVNULL,
+            stdout=self._log("plant"),
+            stderr=None if not quiet else self._log("plant-stderr"),
+            env=self.env,
+            pass_fds=(rep_r, req_w),
+            start_new_session=True,
+        )
+        os.close(rep_r)
+        os.close(req_w)
+        return req_r, rep_w
+
+    def stop_all(self, grace: float = 5.0) -> None:
+        """Terminate whatever still runs (SIGTERM, then SIGKILL after ``grace``)."""
+        procs = [p for p in [self.plant, *self.agents.values()] if p is not None]
+        until = time.monotonic() + grace
+        for p in procs:
+            while p.poll() is None and time.monotonic() < until:
+                time.sleep(0.02)
+        for p in procs:
+            if p.poll() is None:
+                p.terminate()
+        until = time.monotonic() + grace
+        for p in procs:
+            while p.poll() is None and time.monotonic() < until:
+                time.sleep(0.02)
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+        for fh in self._logs:
+            fh.close()
+        self._logs.clear()
+
+    def pids(self) -> list[int]:
+        """Process ids of every process started so far."""
+        out = [p.pid for p in [*self.agents.values(), *self.retired]]
+        return out + ([self.plant.pid] if self.plant is not None else [])
+
+
+def prepare(sc: Scenario, out: Path, options: AgentOptions) -> RunSpec:
+    """Check the scenario, choose ports and write ``runtime/`` (scenario, spec)."""
+    from flotilla.build import build
+    from flotilla.sim.simulator import controller_name
+
+    run = build(sc)
+    ctrls = run.simulator.controllers
+    names = [controller_name(c) for c in ctrls]
+    run_id = options.run_id or uuid.uuid4().hex[:12]
+    if not run_id or any(ch in run_id for ch in "/*$?#"):
+        raise ScenarioError("run-id", f"not usable as a key chunk: {run_id!r}")
+    if options.port_base is not None:
+        ports = [options.port_base + i for i in range(len(names) + 1)]
+    else:
+        ports = free_ports(len(names) + 1, options.host)
+    rt = out / "runtime"
+    rt.mkdir(parents=True, exist_ok=True)
+    from flotilla.sim.result import atomic_write
+
+    with atomic_write(rt / "scenario.toml") as fh:
+        fh.write(sc.to_toml())
+    n = len(names)
+    spec = RunSpec(
+        run=run_id,
+        scenario=str((rt / "scenario.toml").resolve()),
+        out=str(out.resolve()),
+        host=options.host,
+        plant_port=ports[0],
+        ports={a: ports[i + 1] for i, a in enumerate(names)},
+        agents=names,
+        vehicles={a: list(c.vehicles) for a, c in zip(names, ctrls)},
+        neighbors={a: list(c.neighbors) for a, c in zip(names, ctrls)},
+        deadline=options.deadline,
+        start_timeout=options.start_timeout
+        if options.start_timeout is not None
+        else 60.0 + 1.0 * n,
+        restart_timeout=options.restart_timeout,
+        idle_timeout=max(300.0, 10 * options.deadline),
+        max_bytes=options.max_bytes,
+        realtime=options.realtime,
+        extra={"no_figures": "" if options.figures else "1"},
+    )
+    spec.save(rt / "runtime.json")
+    return spec
+
+
+def run_agents(sc: Scenario, out: str | Path, options: AgentOptions | None = None) -> int:
+    """Run a scenario as separate processes; the plant's exit status (0: done, 130: interrupted).
+
+    Parameters
+    ----------
+    sc : Scenario
+    out : str or Path
+        Run folder (the same files as ``flotilla run`` writes, plus ``runtime/``).
+    options : AgentOptions, optional
+    """
+    options = options or AgentOptions()
+    if sc.controller.batch != "never":
+        # one process per vehicle: never fold followers into one batched controller
+        sc = sc.model_copy(
+            update={"controller": sc.controller.model_copy(update={"batch": "never"})}
+        )
+    out = Path(out)
+    spec = prepare(sc, out, options)
+    spec_path = out / "runtime" / "runtime.json"
+    sup = Supervisor(spec, spec_path, out / "runtime" / "logs", options.env)
+    interrupted = [0]
+
+    def on_signal(signum: int, frame: FrameType | None) -> None:
+        interrupted[0] += 1
+        if sup.plant is not None and sup.plant.poll() is None:
+            sup.plant.send_signal(signal.SIGINT if interrupted[0] == 1 else signal.SIGKILL)
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    code = 1
+    try:
+        for a in spec.agents:
+            sup.start_agent(a, 0)
+        req_r, rep_w = sup.start_plant(quiet=not options.progress)
+        code = _serve(sup, req_r, rep_w, interrupted)
+    finally:
+        sup.stop_all()
+        for s, h in old.items():
+            signal.signal(s, h)
+    return code
+
+
+def _serve(sup: Supervisor, req_r: int, rep_w: int, interrupted: list[int]) -> int:
+    """Answer the plant's kill/start requests until it exits; its exit status."""
+    assert sup.plant is not None
+    by_chunk = {chunk(a): a for a in sup.spec.agents}
+    buf = b""
+    hard_deadline: float | None = None
+    with os.fdopen(rep_w, "w") as reply:
+        try:
+            while sup.plant.poll() is None:
+                if interrupted[0] and hard_deadline is None:
+                    hard_deadline = time.monotonic() + 60.0
+                if hard_deadline is not None and time.monotonic() > hard_deadline:
+                    sup.plant.kill()
+                    break
+                try:
+                    ready, _, _ = select.select([req_r], [], [], 0.2)
+                except InterruptedError:
+                    continue
+                if not ready:
+                    continue
+                data = os.read(req_r, 4096)
+                if not data:
+                    sup.plant.wait()
+                    break
+                buf += data
+                while b"\n" in buf:
+                    line, buf = buf.split(b"\n", 1)
+                    reply.write(_request(sup, line.decode(), by_chunk) + "\n")
+                    reply.flush()
+        except BrokenPipeError:
+            pass
+        finally:
+            os.close(req_r)
+    return sup.plant.wait()
+
+
+def _request(sup: Supervisor, line: str, by_chunk: dict[str, str]) -> str:
+    parts = line.split()
+    agent = by_chunk.get(parts[1]) if len(parts) >= 2 else None
+    if agent is not None:
+        if parts[0] == "kill":
+            sup.kill_agent(agent)
+            return "ok"
+        if parts[0] == "start" and len(parts) == 3:
+            sup.kill_agent(agent)
+            sup.start_agent(agent, int(parts[2]))
+            return "ok"
+    return "error"
+
+
+def summary(out: str | Path) -> dict[str, Any]:
+    """The metrics a finished (or interrupted) run wrote."""
+    import json
+
+    return dict(json.loads((Path(out) / "metrics.json").read_text()))

@@ -1,0 +1,360 @@
+"""The plant process: the simulator's plant and sensors, the controllers elsewhere.
+
+``python -m flotilla.runtime.plant RUNTIME_JSON --fds R,W``
+
+It runs :meth:`flotilla.sim.simulator.Simulator.run`, the very loop of ``flotilla
+run``, with a :class:`RemoteFleet` in place of the in-process controllers: at each
+update it measures with the run's seeded :class:`~flotilla.sim.sensors.Sensors`,
+publishes each scheduled agent its observation, and waits (up to the per-update
+deadline) for their plans. A real robot would take this process's place: it needs
+only to speak the measurement and control keys.
+
+Killing and restarting agent processes (the scenario's outages) is asked of the
+launcher over a pipe (``R``/``W`` are its file descriptors): one line per request,
+``kill <agent>`` or ``start <agent> <incarnation>``, answered by one line.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import sys
+import time
+from collections import Counter
+from pathlib import Path
+from types import FrameType
+from typing import IO, Any
+
+import numpy as np
+
+from flotilla.models.base import Array
+from flotilla.runtime import schema
+from flotilla.runtime.schema import (
+    SCHEMA_VERSION,
+    Control,
+    Expectations,
+    Hello,
+    Ping,
+    Rejected,
+    Stop,
+)
+from flotilla.runtime.spec import RunSpec
+from flotilla.runtime.transport import Bus, Keys, chunk, deadline_after, remaining
+from flotilla.sim.simulator import Simulator, controller_name
+
+
+class PipeSupervisor:
+    """The plant's end of the launcher's pipe: asks it to kill and start agent processes.
+
+    Parameters
+    ----------
+    rfile, wfile : text files
+        Replies from, and requests to, the launcher.
+    """
+
+    def __init__(self, rfile: IO[str], wfile: IO[str]) -> None:
+        self.rfile, self.wfile = rfile, wfile
+
+    def _ask(self, line: str) -> str:
+        self.wfile.write(line + "\n")
+        self.wfile.flush()
+        return self.rfile.readline().strip()
+
+    def kill(self, agent: str) -> bool:
+        """Kill the agent's process (SIGKILL) and wait for it; True when done."""
+        return self._ask(f"kill {chunk(agent)}") == "ok"
+
+    def start(self, agent: str, incarnation: int) -> bool:
+        """Start a new process for the agent; True when spawned."""
+        return self._ask(f"start {chunk(agent)} {incarnation}") == "ok"
+
+
+class RemoteFleet:
+    """A :class:`~flotilla.sim.simulator.Fleet` whose controllers are agent processes.
+
+    Parameters
+    ----------
+    sim : Simulator
+        Its sensors measure; its controllers are not used.
+    spec : RunSpec
+    bus : Bus
+        The plant's Zenoh session (subscribed to every control key).
+    supervisor : PipeSupervisor, optional
+        Needed when the scenario has outages.
+    """
+
+    def __init__(
+        self, sim: Simulator, spec: RunSpec, bus: Bus, supervisor: PipeSupervisor | None = None
+    ) -> None:
+        self.sim, self.spec, self.bus, self.supervisor = sim, spec, bus, supervisor
+        self.keys = Keys(spec.run)
+        bus.subscribe(self.keys.all_controls())
+        self.names = [controller_name(c) for c in sim.controllers]
+        if self.names != list(spec.agents):
+            raise RuntimeError("the run spec's agents do not match the scenario's controllers")
+        self.requests = [c.measurements() for c in sim.controllers]
+        self.owner = spec.owner()
+        self.listeners = spec.listeners()
+        self.by_chunk = {chunk(a): a for a in spec.agents}
+        self.exp = Expectations(
+            spec.run,
+            frozenset({"plant", *spec.agents, *self.owner}),
+            sim.model.n_x,
+            sim.model.n_u,
+            spec.max_bytes,
+        )
+        self.incarnation = dict.fromkeys(spec.agents, 0)
+        self.alive = dict.fromkeys(spec.agents, True)
+        self.expect: dict[str, list[tuple[str, int, int]]] = {a: [] for a in spec.agents}
+        self.hello: dict[str, Hello] = {}
+        self.agent_stats: dict[tuple[str, int], dict[str, int]] = {}
+        self.events: list[dict[str, Any]] = []
+        self.counts: Counter[str] = Counter()
+        self.update_wall: list[float] = []
+        self.stop_requested = False
+        self._t0_wall: float | None = None
+
+    # -- the Fleet protocol ------------------------------------------------------------------
+    def plan(self, k: int, t: float, x: Array, active: Any) -> dict[int, Any]:
+        """Publish observations to the active agents, collect their plans (up to the deadline)."""
+        spec, sim = self.spec, self.sim
+        if spec.realtime:
+            if self._t0_wall is None:
+                self._t0_wall = time.monotonic() - t
+            time.sleep(max(0.0, self._t0_wall + t - time.monotonic()))
+        start = time.perf_counter()
+        pending: dict[str, int] = {}
+        for c in active:
+            name = self.names[c]
+            obs = sim.sensors.observe(sim.controllers[c].vehicles[0], t, x, self.requests[c])
+            expect, self.expect[name] = self.expect[name], []
+            meas = schema.measurement(spec.run, k, obs, expect)
+            self.bus.put(self.keys.measurement(name), schema.encode(meas))
+            pending[name] = c
+        got: dict[int, Any] = {}
+        until = deadline_after(spec.deadline)
+        while pending and not self.stop_requested:
+            item = self.bus.recv(min(remaining(until), 0.2))
+            if item is None:
+                if remaining(until) <= 0:
+                    break
+                continue
+            msg = self._decode(*item)
+            if not isinstance(msg, Control):
+                continue
+            name = msg.sender
+            if msg.k != k or msg.incarnation != self.incarnation[name] or name not in pending:
+                self.counts["late_control"] += 1
+                continue
+            c = pending[name]
+            p = schema.plan(msg)
+            ctrl = sim.controllers[c]
+            if p.vehicles != tuple(ctrl.vehicles) or p.controls.ndim != 3:
+                self._count_reject(Rejected("bad_shape", "plan vehicles"), name)
+                continue
+            del pending[name]
+            got[c] = p
+            self.agent_stats[(name, msg.incarnation)] = dict(msg.stats)
+            self.events.extend(dict(e) for e in msg.events)
+            for a in p.messages:
+                for listener in self.listeners.get(a.sender, ()):
+                    if self.alive[listener]:
+                        self.expect[listener].append((a.sender, k, 1))
+        self.update_wall.append(time.perf_counter() - start)
+        return got
+
+    def down(self, c: int, t: float) -> None:
+        """Ask the launcher to kill controller ``c``'s process."""
+        name = self.names[c]
+        if self.supervisor is None:
+            raise RuntimeError("outages need the launcher (flotilla agents)")
+        self.supervisor.kill(name)
+        self.alive[name] = False
+        self.expect[name] = []
+        self.hello.pop(name, None)
+
+    def restart(self, c: int, t: float) -> bool:
+        """Ask the launcher to start a new process for controller ``c``; wait until it is ready."""
+        name = self.names[c]
+        if self.supervisor is None:
+            raise RuntimeError("outages need the launcher (flotilla agents)")
+        self.incarnation[name] += 1
+        self.supervisor.start(name, self.incarnation[name])
+        self.alive[name] = True
+        required = {name} | {
+            a
+            for v in self.sim.controllers[c].vehicles
+            for a in self.listeners.get(v, ())
+            if self.alive[a]
+        }
+        if self.barrier(required, self.spec.restart_timeout):
+            return True
+        self.supervisor.kill(name)
+        self.alive[name] = False
+        return False
+
+    def report(self) -> tuple[dict[str, int], list[dict[str, Any]]]:
+        """The agents' counters summed (every incarnation), the plant's own, and all fault events."""
+        total: Counter[str] = Counter()
+        for stats in self.agent_stats.values():
+            total.update(stats)
+        total.update(self.counts)
+        return dict(total), list(self.events)
+
+    # -- the readiness barrier ---------------------------------------------------------------
+    def _ready(self, a: str) -> bool:
+        h = self.hello.get(a)
+        if h is None or h.incarnation != self.incarnation[a]:
+            return False
+        for v in self.spec.neighbors[a]:
+            o = self.owner.get(v)
+            if o is None or o == a or not self.alive[o]:
+                continue
+            if h.heard.get(v) != self.incarnation[o]:
+                return False
+        return True
+
+    def barrier(self, required: set[str], timeout: float) -> bool:
+        """Ping until every required agent is up and has heard every live neighbour."""
+        until = deadline_after(timeout)
+        ping_to = set(required) | {
+            self.owner[v] for a in required for v in self.spec.neighbors[a] if v in self.owner
+        }
+        ping_to = {a for a in ping_to if self.alive[a]}
+        last = -1.0
+        while not self.stop_requested and remaining(until) > 0:
+            if all(self._ready(a) for a in required):
+                return True
+            now = time.monotonic()
+            if now - last > 0.1:
+                for a in sorted(ping_to):
+                    ping = Ping(SCHEMA_VERSION, self.spec.run, "plant")
+                    self.bus.put(self.keys.measurement(a), schema.encode(ping))
+                last = now
+            item = self.bus.recv(0.05)
+            if item is not None:
+                self._decode(*item)
+        return False
+
+    def stop_agents(self, reason: str) -> None:
+        """Tell every agent the run is over."""
+        stop = schema.encode(Stop(SCHEMA_VERSION, self.spec.run, "plant", reason))
+        for a in self.spec.agents:
+            if self.alive[a]:
+                self.bus.put(self.keys.measurement(a), stop)
+
+    # -- receiving ---------------------------------------------------------------------------
+    def _decode(self, key: str, payload: bytes) -> schema.Wire | None:
+        name = self.by_chunk.get(self.keys.name_in(key))
+        if name is None:
+            self._count_reject(Rejected("unknown_sender", key[:120]), None)
+            return None
+        msg = schema.decode(payload, self.exp, name)
+        if isinstance(msg, Rejected):
+            self._count_reject(msg, name)
+            return None
+        if isinstance(msg, Hello):
+            self.hello[name] = msg
+            return None
+        return msg
+
+    def _count_reject(self, r: Rejected, name: str | None) -> None:
+        self.counts[f"rejected_{r.reason}"] += 1
+        self.events.append(
+            {
+                "t": float(len(self.update_wall) * self.sim.dt),
+                "kind": "message_rejected",
+                "receiver": "plant",
+                "sender": name,
+                "reason": r.reason,
+            }
+        )
+
+
+def runtime_metrics(fleet: RemoteFleet) -> dict[str, Any]:
+    """Wall time per update (publish observations → last plan in), ms, and the process count."""
+    w = 1e3 * np.asarray(fleet.update_wall, float)
+    stats = (
+        {"median": float(np.median(w)), "p95": float(np.percentile(w, 95)), "max": float(w.max())}
+        if w.size
+        else {"median": None, "p95": None, "max": None}
+    )
+    return {
+        "update_ms": stats,
+        "agents": len(fleet.spec.agents),
+        "processes": len(fleet.spec.agents) + 1,
+    }
+
+
+def serve(spec: RunSpec, supervisor: PipeSupervisor | None, progress: bool) -> int:
+    """Run the plant of a multi-process run and write its results; the exit status."""
+    from tqdm import tqdm
+
+    from flotilla import metrics, scenario
+    from flotilla.build import build
+    from flotilla.runio import write_json, write_run
+
+    sc = scenario.load(spec.scenario)
+    run = build(sc)
+    sim = run.simulator
+    bus = Bus([spec.plant_endpoint], [], spec.max_bytes)
+    fleet = RemoteFleet(sim, spec, bus, supervisor)
+
+    def on_signal(signum: int, frame: FrameType | None) -> None:
+        fleet.stop_requested = True
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    out = Path(spec.out)
+    try:
+        t = time.perf_counter()
+        ready = fleet.barrier(set(spec.agents), spec.start_timeout)
+        barrier_s = time.perf_counter() - t
+        if not ready:
+            missing = [a for a in spec.agents if not fleet._ready(a)]
+            if fleet.stop_requested:
+                write_json(out / "metrics.json", {"stopped_at": 0.0, "updates": 0})
+                return 130
+            heard = {a: (h.incarnation, h.heard) for a, h in fleet.hello.items()}
+            print(
+                f"plant: agents not ready after {spec.start_timeout} s: {missing} "
+                f"(hello: incarnation, heard: {heard})",
+                file=sys.stderr,
+            )
+            return 3
+        n = sim.n_updates
+        with tqdm(total=n, desc=f"{sc.name} (agents)", unit="update", disable=not progress) as bar:
+            result = sim.run(
+                lambda k, total: bar.update(1), fleet=fleet, stop=lambda: fleet.stop_requested
+            )
+        fleet.stop_agents("done" if not fleet.stop_requested else "interrupted")
+        result.meta["runtime"] = {"run": spec.run, "barrier_s": barrier_s, **runtime_metrics(fleet)}
+        m = metrics.compute(result) if len(result.update_times) else {"updates": 0}
+        m["runtime"] = result.meta["runtime"]
+        if "stopped_at" in result.meta:
+            m["stopped_at"] = result.meta["stopped_at"]
+        write_run(out, sc, result, m, figures=not bool(spec.extra.get("no_figures")))
+        return 130 if fleet.stop_requested else 0
+    finally:
+        fleet.stop_agents("plant exiting")
+        bus.close()
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point: ``RUNTIME_JSON [--fds R,W] [--quiet]``."""
+    p = argparse.ArgumentParser(prog="python -m flotilla.runtime.plant")
+    p.add_argument("spec")
+    p.add_argument("--fds", help="the launcher's pipe: read,write file descriptors")
+    p.add_argument("--quiet", action="store_true")
+    args = p.parse_args(argv)
+    spec = RunSpec.load(args.spec)
+    supervisor = None
+    if args.fds:
+        r, w = (int(x) for x in args.fds.split(","))
+        supervisor = PipeSupervisor(os.fdopen(r, "r"), os.fdopen(w, "w"))
+    return serve(spec, supervisor, progress=not args.quiet)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,97 @@
+"""What every process of a multi-process run needs to know, written once by the launcher."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+from flotilla.runtime.schema import MAX_MESSAGE_BYTES
+from flotilla.runtime.transport import endpoint
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """The configuration of one ``flotilla agents`` run (``runtime.json`` in the run folder).
+
+    Parameters
+    ----------
+    run : str
+        Run id (the second chunk of every key).
+    scenario : str
+        Path of the fully resolved scenario TOML.
+    out : str
+        Run folder.
+    host : str
+        Address every process listens on (default loopback).
+    plant_port : int
+    ports : dict of str to int
+        Agent → its listening port.
+    agents : list of str
+        Agent names in controller order (an agent is named after its controller's first vehicle).
+    vehicles : dict of str to list of str
+        Agent → the vehicles it commands.
+    neighbors : dict of str to list of str
+        Agent → the vehicles whose messages it reads.
+    deadline : float
+        Per-update deadline, s (wall time): a control not in by then is a miss.
+    start_timeout : float
+        Readiness barrier before t_0, s.
+    restart_timeout : float
+        Readiness barrier of a restarted agent, s.
+    idle_timeout : float
+        An agent that hears nothing from the plant this long exits, s.
+    max_bytes : int
+        Largest accepted message, bytes.
+    realtime : bool
+        Pace updates at δ of wall time (default: as fast as the controllers allow).
+    """
+
+    run: str
+    scenario: str
+    out: str
+    host: str
+    plant_port: int
+    ports: dict[str, int]
+    agents: list[str]
+    vehicles: dict[str, list[str]]
+    neighbors: dict[str, list[str]]
+    deadline: float = 5.0
+    start_timeout: float = 120.0
+    restart_timeout: float = 30.0
+    idle_timeout: float = 300.0
+    max_bytes: int = MAX_MESSAGE_BYTES
+    realtime: bool = False
+    extra: dict[str, str] = field(default_factory=dict)
+
+    @property
+    def plant_endpoint(self) -> str:
+        """The plant's listening endpoint."""
+        return endpoint(self.host, self.plant_port)
+
+    def agent_endpoint(self, agent: str) -> str:
+        """An agent's listening endpoint."""
+        return endpoint(self.host, self.ports[agent])
+
+    def owner(self) -> dict[str, str]:
+        """Vehicle → the agent that commands it."""
+        return {v: a for a, vs in self.vehicles.items() for v in vs}
+
+    def listeners(self) -> dict[str, list[str]]:
+        """Vehicle → the agents that read its messages."""
+        out: dict[str, list[str]] = {}
+        for a in self.agents:
+            for v in self.neighbors[a]:
+                out.setdefault(v, []).append(a)
+        return out
+
+    def save(self, path: str | Path) -> None:
+        """Write as JSON."""
+        from flotilla.runio import write_json
+
+        write_json(path, asdict(self))
+
+    @classmethod
+    def load(cls, path: str | Path) -> RunSpec:
+        """Read a spec written by :meth:`save`."""
+        return cls(**json.loads(Path(path).read_text()))
