@@ -454,7 +454,7 @@ def _report(s: dict[str, Any], figs: dict[str, str], seeds: int, records: list[A
         [
             "formation distances held near 0.5 m",
             "near 0.5 m (figure)",
-            f"{_f(tri['formation_distance_min_settled'], 4)}–{_f(tri['formation_distance_max_settled'], 4)} m after 12 s",
+            f"{_f(tri['formation_distance_min_settled'], 5)}–{_f(tri['formation_distance_max_settled'], 5)} m after 12 s",
             f"the followers start 1.9 m away; whole run {_f(tri['formation_distance_min'], 2)}–{_f(tri['formation_distance_max'], 2)} m",
         ],
         [
@@ -535,7 +535,10 @@ update is two orders of magnitude slower for the same accuracy (table above).
 "After half-time" is t ≥ duration / 2 (the followers start far from their places). The triangle's
 followers cross close to the leader on their way in (closest two robots above): the approach
 has no inter-robot avoidance. Collisions are counted as a robot body (radius 0.2 m) touching an
-obstacle at any plant step (5 ms).
+obstacle at any plant step (5 ms). On the ellipse the potential field bends the 1 m triangle by
+up to about 0.4 m: with d_max = 2.5 m every robot feels an obstacle whose near side is 1.1 m from
+the leader's path for a long stretch, and the loosely held leader (Q = diag(1, 1, 1, 1)) swerves
+too; without obstacles the same run keeps the distances within 1 % of 1 m.
 
 Robustness of the obstacle runs under position noise ({NOISE_STD * 1e3:.0f} mm std on every
 measured position, seeds 1–{seeds}):
