@@ -538,7 +538,7 @@ has no inter-robot avoidance. Collisions are counted as a robot body (radius 0.2
 obstacle at any plant step (5 ms). On the ellipse the potential field bends the 1 m triangle by
 up to about 0.4 m: with d_max = 2.5 m every robot feels an obstacle whose near side is 1.1 m from
 the leader's path for a long stretch, and the loosely held leader (Q = diag(1, 1, 1, 1)) swerves
-too; without obstacles the same run keeps the distances within 1 % of 1 m.
+too; without obstacles the same run has a formation rms of 6 mm after half-time.
 
 Robustness of the obstacle runs under position noise ({NOISE_STD * 1e3:.0f} mm std on every
 measured position, seeds 1–{seeds}):
