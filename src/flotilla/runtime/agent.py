@@ -220,6 +220,8 @@ class Agent:
         self.counts["sent"] += len(plan.messages)
         stats = {**self.mailbox.stats.as_dict(), **self.counts}
         stats["sent"] = self.counts["sent"]
+        if self.bus.oversized:
+            stats["rejected_oversized"] = self.counts["rejected_oversized"] + self.bus.oversized
         events = self.mailbox.events + self.events
         self._send_control(
             schema.control(self.spec.run, self.name, self.incarnation, m.k, plan, stats, events)

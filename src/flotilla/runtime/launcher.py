@@ -184,6 +184,25 @@ class Supervisor:
         return out + ([self.plant.pid] if self.plant is not None else [])
 
 
+def portable_toml(sc: Scenario) -> str:
+    """The scenario as TOML that every process loads back to the same :class:`Scenario`.
+
+    Defaults are left out (a family's checks may reject a key it does not use even at
+    its default) and so is a generator's ``fleet`` table (the vehicle list is its expansion).
+    """
+    import tomli_w
+
+    from flotilla import scenario
+
+    data = sc.model_dump(exclude_none=True, exclude_defaults=True)
+    data.pop("fleet", None)
+    text = tomli_w.dumps(data)
+    back = scenario.from_dict(scenario.tomllib.loads(text))
+    if back.model_copy(update={"fleet": sc.fleet}) != sc:
+        raise ScenarioError("", "the scenario does not survive a TOML round trip")
+    return text
+
+
 def prepare(sc: Scenario, out: Path, options: AgentOptions) -> RunSpec:
     """Check the scenario, choose ports and write ``runtime/`` (scenario, spec)."""
     from flotilla.build import build
@@ -204,7 +223,7 @@ def prepare(sc: Scenario, out: Path, options: AgentOptions) -> RunSpec:
     from flotilla.sim.result import atomic_write
 
     with atomic_write(rt / "scenario.toml") as fh:
-        fh.write(sc.to_toml())
+        fh.write(portable_toml(sc))
     n = len(names)
     spec = RunSpec(
         run=run_id,

@@ -200,6 +200,8 @@ class RemoteFleet:
         for stats in self.agent_stats.values():
             total.update(stats)
         total.update(self.counts)
+        if self.bus.oversized:
+            total["rejected_oversized"] += self.bus.oversized
         return dict(total), list(self.events)
 
     # -- the readiness barrier ---------------------------------------------------------------

@@ -108,13 +108,19 @@ class Measurement(_Msg, frozen=True, tag="measurement"):
 
 
 class WireAssumed(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
-    """An :class:`~flotilla.control.base.AssumedControl` on the wire."""
+    """An :class:`~flotilla.control.base.AssumedControl` on the wire.
+
+    A family's message that subclasses it with extra scalar fields travels with its
+    class (``cls``, ``module:qualname``, a flotilla class only) and those fields (``extra``).
+    """
 
     sender: str
     t0: float
     dt: float
     controls: list[list[float]]
     seq: int
+    cls: str = ""
+    extra: dict[str, float | int | bool | str | list[float]] = {}
 
 
 class PlanMessage(_Msg, frozen=True, tag="plan"):
@@ -259,6 +265,13 @@ def _assumed(m: WireAssumed, exp: Expectations) -> None:
         raise _Bad("bad_shape", "no controls")
     for row in m.controls:
         _vector(row, exp.n_u, "controls")
+    if m.cls:
+        try:
+            message_class(m.cls)
+        except ValueError as e:
+            raise _Bad("malformed", str(e)) from None
+        for v in m.extra.values():
+            _finite(v if isinstance(v, list) else [v] if isinstance(v, float) else [], "extra")
 
 
 def _check(msg: Wire, exp: Expectations) -> None:
@@ -292,16 +305,46 @@ def _check(msg: Wire, exp: Expectations) -> None:
 
 
 # -- conversions ---------------------------------------------------------------------------------
+_BASE_FIELDS = ("sender", "t0", "dt", "controls", "seq")
+
+
+def message_class(path: str) -> type[AssumedControl]:
+    """The :class:`AssumedControl` subclass named ``module:qualname`` (flotilla's own only)."""
+    import importlib
+
+    module, _, name = path.partition(":")
+    if not (module == "flotilla" or module.startswith("flotilla.")) or not name.isidentifier():
+        raise ValueError(f"message class {path[:80]!r} is not one of flotilla's")
+    try:
+        cls = getattr(importlib.import_module(module), name)
+    except (ImportError, AttributeError):
+        raise ValueError(f"unknown message class {path[:80]!r}") from None
+    if not (isinstance(cls, type) and issubclass(cls, AssumedControl)):
+        raise ValueError(f"{path[:80]!r} is not an AssumedControl")
+    return cls
+
+
 def wire_assumed(m: AssumedControl) -> WireAssumed:
-    """An assumed control for the wire."""
+    """An assumed control for the wire (a subclass keeps its class and extra fields)."""
+    cls, extra = "", {}
+    if type(m) is not AssumedControl:
+        cls = f"{type(m).__module__}:{type(m).__qualname__}"
+        for name in getattr(m, "__dataclass_fields__", {}):
+            if name not in _BASE_FIELDS:
+                value = getattr(m, name)
+                if isinstance(value, np.ndarray):
+                    value = value.astype(float).ravel().tolist()
+                extra[name] = value.item() if isinstance(value, np.generic) else value
     return WireAssumed(
-        m.sender, float(m.t0), float(m.dt), np.asarray(m.controls).tolist(), int(m.seq)
+        m.sender, float(m.t0), float(m.dt), np.asarray(m.controls).tolist(), int(m.seq), cls, extra
     )
 
 
 def assumed(m: WireAssumed) -> AssumedControl:
-    """An assumed control from the wire."""
-    return AssumedControl(m.sender, m.t0, m.dt, np.array(m.controls, dtype=float), m.seq)
+    """An assumed control from the wire (of its own class when it names one)."""
+    cls = message_class(m.cls) if m.cls else AssumedControl
+    extra = {k: np.array(v, dtype=float) if isinstance(v, list) else v for k, v in m.extra.items()}
+    return cls(m.sender, m.t0, m.dt, np.array(m.controls, dtype=float), m.seq, **extra)
 
 
 def measurement(

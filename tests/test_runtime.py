@@ -1,0 +1,350 @@
+"""``flotilla agents``: one process per controller over Zenoh, on loopback only.
+
+Every test starts real processes and cleans them up (a fixture kills anything whose
+command line names the test's folder); every wait is bounded. No timing asserts.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from flotilla import scenario
+from flotilla.build import simulate
+from flotilla.control.base import Observation
+from flotilla.runtime import schema
+from flotilla.runtime.schema import SCHEMA_VERSION, Expectations
+from flotilla.runtime.transport import Keys, zenoh_config
+from flotilla.sim.result import Result
+
+BASE = "wang2011-sim1-relative"
+TIMEOUT = 120
+
+
+def _procs_naming(text: str) -> list[int]:
+    out = []
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit() or int(d.name) == os.getpid():
+            continue
+        try:
+            cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+        except OSError:
+            continue
+        if text in cmd:
+            out.append(int(d.name))
+    return out
+
+
+@pytest.fixture
+def workdir(tmp_path: Path) -> Iterator[Path]:
+    """A folder for one run; whatever process still names it at the end is killed."""
+    try:
+        yield tmp_path
+    finally:
+        for pid in _procs_naming(str(tmp_path)):
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+
+
+def agents(
+    out: Path, name: str, *args: str, timeout: float = TIMEOUT
+) -> subprocess.CompletedProcess[str]:
+    cmd = [
+        sys.executable,
+        "-m",
+        "flotilla.cli",
+        "agents",
+        name,
+        "--out",
+        str(out),
+        "-q",
+        "--no-figures",
+        *args,
+    ]
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
+
+
+def in_process(name: str, overrides: list[str]) -> Result:
+    return simulate(scenario.load(name, overrides))
+
+
+def _cases() -> list[tuple[str, list[str]]]:
+    """One built-in scenario per controller family (type, model), shortened; and the sequential schedule."""
+    seen: dict[tuple[str, str], tuple[str, list[str]]] = {}
+    for n in scenario.builtin_names():
+        sc = scenario.load(n)
+        fam = (sc.controller.type, sc.controller.model if sc.controller.type == "drhc" else "")
+        if fam in seen or n == "scale":
+            continue
+        dur = min(sc.duration, 15 * sc.controller.update_period)
+        seen[fam] = (n, [f"duration={dur!r}"])
+    cases = list(seen.values())
+    cases.append((BASE, ["duration=3.0", "controller.type=centralized"]))
+    cases.append((BASE, ["duration=3.0", "sim.schedule=sequential"]))
+    return cases
+
+
+def _sets(overrides: list[str]) -> list[str]:
+    return [x for o in overrides for x in ("--set", o)]
+
+
+@pytest.mark.parametrize(
+    ("name", "overrides"), _cases(), ids=lambda v: v if isinstance(v, str) else "+".join(v)
+)
+def test_same_trajectory_as_flotilla_run(workdir: Path, name: str, overrides: list[str]) -> None:
+    p = agents(workdir, name, *_sets(overrides))
+    assert p.returncode == 0, p.stderr[-2000:]
+    a = Result.load(workdir)
+    b = in_process(name, overrides)
+    assert a.states.shape == b.states.shape
+    np.testing.assert_allclose(a.states, b.states, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(a.inputs, b.inputs, rtol=0, atol=1e-9)
+    m = json.loads((workdir / "metrics.json").read_text())
+    assert m["runtime"]["processes"] == len(a.controllers) + 1
+    assert m["faults"]["updates_missed"] == 0
+
+
+def test_under_30_percent_loss_the_run_completes_and_fallbacks_are_counted(workdir: Path) -> None:
+    faults = ["--loss", "0.3", "--jitter", "0.1", "--duplicate", "0.2", "--reorder", "0.2"]
+    p = agents(workdir, BASE, "--set", "duration=4.0", *faults)
+    assert p.returncode == 0, p.stderr[-2000:]
+    m = json.loads((workdir / "metrics.json").read_text())
+    assert m["faults"]["message_lost"] > 0 and m["network"]["stale_uses"] > 0
+    assert m["faults"]["stale_assumed"] == m["network"]["stale_uses"]
+    assert m["faults"]["duplicate_discarded"] + m["faults"]["stale_discarded"] > 0
+    # the fault model is the in-process one, seeded alike: the same trajectory
+    ref = in_process(
+        BASE,
+        [
+            "duration=4.0",
+            "network.loss=0.3",
+            "network.jitter=0.1",
+            "network.duplicate=0.2",
+            "network.reorder=0.2",
+        ],
+    )
+    np.testing.assert_allclose(Result.load(workdir).states, ref.states, rtol=0, atol=1e-9)
+
+
+def test_killed_and_restarted_vehicle_rejoins_and_the_formation_recovers(workdir: Path) -> None:
+    p = agents(workdir, BASE, "--kill", "2@2.0:4.0")
+    assert p.returncode == 0, p.stderr[-2000:]
+    m = json.loads((workdir / "metrics.json").read_text())
+    f = m["faults"]
+    assert f["vehicle_down"] == 1 and f["vehicle_restart"] == 1 and f["updates_down"] == 10
+    log = (workdir / "runtime" / "logs" / "agent-2.log").read_text()
+    assert "incarnation 0 ready" in log and "incarnation 1 ready" in log  # a new process
+    r = Result.load(workdir)
+    assert (r.statuses[10:20, 1] == "down").all() and (r.statuses[20:, 1] == "optimal").all()
+    # the formation recovers: error back under 0.1 m by the end (it is ~0.06 m without the kill)
+    assert m["formation_error_final"] < 0.1
+    ref = in_process(BASE, ['network.outages=[{vehicle = "2", start = 2.0, end = 4.0}]'])
+    np.testing.assert_allclose(r.states, ref.states, rtol=0, atol=1e-9)
+
+
+def _wait_for(path: Path, timeout: float) -> bool:
+    until = time.monotonic() + timeout
+    while time.monotonic() < until:
+        if path.exists():
+            return True
+        time.sleep(0.05)
+    return False
+
+
+def _listening(ports: set[int]) -> dict[int, str]:
+    """Local address of every listening TCP socket on ``ports`` (from /proc/net/tcp*)."""
+    out: dict[int, str] = {}
+    for f in ("/proc/net/tcp", "/proc/net/tcp6"):
+        try:
+            lines = Path(f).read_text().splitlines()[1:]
+        except OSError:
+            continue
+        for line in lines:
+            cols = line.split()
+            addr, port = cols[1].split(":")
+            if cols[3] == "0A" and int(port, 16) in ports:  # LISTEN
+                out[int(port, 16)] = addr
+    return out
+
+
+def test_malformed_and_foreign_messages_are_dropped_and_counted(workdir: Path) -> None:
+    import zenoh
+
+    cmd = [
+        sys.executable,
+        "-m",
+        "flotilla.cli",
+        "agents",
+        BASE,
+        "--out",
+        str(workdir),
+        "-q",
+        "--no-figures",
+    ]
+    cmd += ["--set", "duration=3.0", "--realtime", "--run-id", "inject"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert _wait_for(workdir / "runtime" / "runtime.json", 60)
+        spec = json.loads((workdir / "runtime" / "runtime.json").read_text())
+        ports = {spec["plant_port"], *spec["ports"].values()}
+        keys = Keys("inject")
+        plant_ep = f"tcp/127.0.0.1:{spec['plant_port']}"
+        a2_ep = f"tcp/127.0.0.1:{spec['ports']['2']}"
+        s = zenoh.open(zenoh_config([], [plant_ep, a2_ep], 1 << 20))
+        ok = schema.PlanMessage(
+            SCHEMA_VERSION,
+            "inject",
+            "1",
+            0,
+            0,
+            0.0,
+            schema.WireAssumed("1", 0.2, 0.2, [[0.0]] * 10, 1),
+        )
+        nan = schema.PlanMessage(
+            SCHEMA_VERSION,
+            "inject",
+            "1",
+            0,
+            0,
+            0.0,
+            schema.WireAssumed("1", 0.2, 0.2, [[math.nan]] * 10, 1),
+        )
+        bad = [
+            (keys.measurement("2"), b"\x93garbage"),  # malformed
+            (keys.plan("1"), schema.encode(nan)),  # non-finite
+            (
+                keys.plan("1"),
+                schema.encode(
+                    schema.PlanMessage(SCHEMA_VERSION, "other-run", "1", 0, 0, 0.0, ok.message)
+                ),
+            ),
+            (
+                keys.plan("1"),
+                schema.encode(schema.Ping(SCHEMA_VERSION, "inject", "intruder")),
+            ),  # unknown sender
+            (
+                keys.plan("1"),
+                schema.encode(schema.Ping(SCHEMA_VERSION + 1, "inject", "1")),
+            ),  # version
+            (keys.plan("1"), b"\x00" * ((1 << 20) + 1000)),  # oversized
+            (keys.control("2"), b"not msgpack at all"),  # to the plant
+        ]
+        seen: dict[int, str] = {}
+        until = time.monotonic() + 2.5
+        while time.monotonic() < until and proc.poll() is None:
+            for key, payload in bad:
+                s.put(key, payload)
+            seen.update(_listening(ports))
+            time.sleep(0.1)
+        s.close()
+        _, err = proc.communicate(timeout=TIMEOUT)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err[-2000:]
+    # nothing listens beyond loopback: every listening socket of the run is 127.0.0.1
+    assert seen and all(addr == "0100007F" for addr in seen.values()), seen
+    m = json.loads((workdir / "metrics.json").read_text())
+    net = m["network"]
+    for reason in (
+        "malformed",
+        "non_finite",
+        "foreign_run",
+        "unknown_sender",
+        "version",
+        "oversized",
+    ):
+        assert net.get(f"rejected_{reason}", 0) > 0, (reason, net)
+    assert m["faults"]["message_rejected"] > 0
+    # and none of it changed the run
+    np.testing.assert_allclose(
+        Result.load(workdir).states, in_process(BASE, ["duration=3.0"]).states, atol=1e-9
+    )
+
+
+def test_ctrl_c_stops_every_process_and_still_writes_results(workdir: Path) -> None:
+    cmd = [
+        sys.executable,
+        "-m",
+        "flotilla.cli",
+        "agents",
+        BASE,
+        "--out",
+        str(workdir),
+        "-q",
+        "--no-figures",
+        "--realtime",
+    ]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert _wait_for(workdir / "runtime" / "runtime.json", 60)
+        until = time.monotonic() + 60
+        while (
+            time.monotonic() < until and len(_procs_naming(str(workdir))) < 5
+        ):  # plant + 3 agents + us
+            time.sleep(0.1)
+        time.sleep(2.0)
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=TIMEOUT)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, err[-2000:]
+    assert _procs_naming(str(workdir)) == []
+    m = json.loads((workdir / "metrics.json").read_text())
+    assert 0 < m["stopped_at"] < 10.0
+    r = Result.load(workdir)
+    assert r.times[-1] == pytest.approx(m["stopped_at"])
+    assert (workdir / "trajectory.csv").exists()
+
+
+def test_schema_rejects_every_kind_of_bad_message() -> None:
+    exp = Expectations("r", frozenset({"plant", "1", "2"}), n_x=2, n_u=1, max_bytes=4096)
+    good = schema.measurement("r", 3, scenario_obs(), [("1", 2, 1)])
+    assert schema.decode(schema.encode(good), exp, "plant") == good
+    cases = {
+        "oversized": b"\x00" * 5000,
+        "malformed": b"\xc1",
+        "version": schema.encode(schema.Ping(SCHEMA_VERSION + 1, "r", "plant")),
+        "foreign_run": schema.encode(schema.Ping(SCHEMA_VERSION, "x", "plant")),
+        "unknown_sender": schema.encode(schema.Ping(SCHEMA_VERSION, "r", "9")),
+        "non_finite": schema.encode(
+            schema.Measurement(SCHEMA_VERSION, "r", "plant", 0, 0.0, {"1": [0.0, math.inf]}, [], [])
+        ),
+        "bad_shape": schema.encode(
+            schema.Measurement(SCHEMA_VERSION, "r", "plant", 0, 0.0, {"1": [0.0]}, [], [])
+        ),
+    }
+    for reason, payload in cases.items():
+        got = schema.decode(payload, exp)
+        assert isinstance(got, schema.Rejected) and got.reason == reason, (reason, got)
+    # a message whose key names another sender is rejected too
+    assert (
+        schema.decode(schema.encode(schema.Ping(SCHEMA_VERSION, "r", "1")), exp, "2").reason
+        == "unknown_sender"
+    )
+
+
+def scenario_obs() -> Observation:
+    return Observation(0.6, {"1": np.array([1.0, 0.5])}, {("2", "1"): np.array([-4.0, 0.1])})
+
+
+def test_zenoh_config_is_peer_mode_with_explicit_endpoints_and_no_scouting() -> None:
+    conf = zenoh_config(["tcp/127.0.0.1:7000"], ["tcp/127.0.0.1:7001"], 1 << 20)
+    assert json.loads(conf.get_json("mode")) == "peer"
+    assert json.loads(conf.get_json("listen/endpoints")) == ["tcp/127.0.0.1:7000"]
+    assert json.loads(conf.get_json("connect/endpoints")) == ["tcp/127.0.0.1:7001"]
+    assert json.loads(conf.get_json("scouting/multicast/enabled")) is False
+    assert json.loads(conf.get_json("scouting/gossip/enabled")) is False
