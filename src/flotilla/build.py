@@ -176,12 +176,19 @@ def make_network(sc: Scenario) -> Network:
 def build(sc: Scenario) -> Run:
     """Build the simulator of a scenario (nothing runs yet).
 
-    Every family's simulator gets the scenario's network (``[network]``) and
-    schedule (``sim.schedule``) here, so a family's own builder need not know them.
+    Every family's simulator gets the scenario's network (``[network]``),
+    schedule (``sim.schedule``) and plant (``plant``, ``[mujoco]``) here, so a
+    family's own builder need not know them.
     """
     run = _build_family(sc)
     run.simulator.network = make_network(sc)
     run.simulator.schedule = sc.sim.schedule
+    if sc.plant == "mujoco":
+        from flotilla.sim.mujoco_plant import describe, plant_factory
+
+        factory = plant_factory(sc)
+        run.simulator.plant_factory = factory
+        run.simulator.meta["plant"] = describe(factory.settings)
     return run
 
 

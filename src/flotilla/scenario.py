@@ -289,6 +289,27 @@ class ObstacleSpec(_Strict):
     size: list[float] | None = None
 
 
+class MujocoSpec(_Strict):
+    """``[mujoco]``: the physics plant (``plant = "mujoco"``), see ``docs/physics.md``."""
+
+    timestep: float = Field(0.001, gt=0.0)  # physics and PID period, s
+    kp: float = Field(1.5, gt=0.0)  # N·m·s/rad
+    ki: float = Field(20.0, ge=0.0)  # N·m/rad
+    kd: float = Field(0.0, ge=0.0)  # N·m·s²/rad
+    torque_max: float = Field(2.5, gt=0.0)  # N·m at the wheel
+    wheel_speed_max: float = Field(12.6, gt=0.0)  # rad/s
+    accel_max: float = Field(2.0, gt=0.0)  # m/s² at the rim (set-point ramp)
+    wheel_radius: float = Field(0.095, gt=0.0)  # m
+    half_axle: float = Field(0.16, gt=0.0)  # m
+    mass: float = Field(9.0, gt=0.0)  # kg
+    friction: float = Field(0.9, gt=0.0)
+    encoder_noise_std: float = Field(0.0, ge=0.0)  # rad/s
+    pose_noise_std: float = Field(0.0, ge=0.0)  # m
+    heading_noise_std: float = Field(0.0, ge=0.0)  # rad
+    obstacle_height: float = Field(0.5, gt=0.0)  # m
+    robot_collisions: bool = True
+
+
 class FleetSpec(_Strict):
     """``[vehicles]`` as a table: a generated leader and ``count`` followers."""
 
@@ -358,6 +379,16 @@ class Scenario(_Strict):
     obstacles: list[ObstacleSpec] = Field(default_factory=list)
     #: the generator a ``[vehicles]`` table gave (the vehicles list is its expansion)
     fleet: FleetSpec | None = None
+    #: the plant the vehicles are: the kinematic model, or robots in MuJoCo (``[mujoco]``)
+    plant: Literal["kinematic", "mujoco"] = "kinematic"
+    mujoco: MujocoSpec | None = None
+
+    @model_validator(mode="after")
+    def _plant_defaults(self) -> Scenario:
+        # the physics plant's defaults are written out in a resolved scenario
+        if self.plant == "mujoco" and self.mujoco is None:
+            self.mujoco = MujocoSpec.model_validate({})
+        return self
 
     @model_validator(mode="before")
     @classmethod
@@ -676,6 +707,7 @@ def check(sc: Scenario) -> None:
     _check_consensus(sc)
     _check_wheeled(sc)
     _check_network(sc)
+    _check_plant(sc)
     nx, nu = sc.n_x, sc.n_u
     for key, vec, size in (("Q", c.Q, nx), ("Q_rel", c.Q_rel, nx), ("P", c.P, nx), ("R", c.R, nu)):
         if vec is None:
@@ -1066,6 +1098,90 @@ def make_obstacles(sc: Scenario) -> list[Any]:
             assert ob.size is not None
             out.append(Box(c, np.asarray(ob.size, float)))
     return out
+
+
+def _check_plant(sc: Scenario) -> None:
+    """Checks of ``plant`` and ``[mujoco]``: values, timestep, PID stability, start poses."""
+    if sc.plant != "mujoco":
+        if sc.mujoco is not None:
+            raise ScenarioError("mujoco", f"only used with plant = 'mujoco' (got {sc.plant!r})")
+        return
+    if sc.model.type != "unicycle":
+        raise ScenarioError(
+            "plant",
+            f"'mujoco' drives differential-drive robots: needs model.type = 'unicycle' (got {sc.model.type!r})",
+        )
+    m = sc.mujoco if sc.mujoco is not None else MujocoSpec.model_validate({})
+    for key in MujocoSpec.model_fields:
+        value = getattr(m, key)
+        if isinstance(value, float) and not math.isfinite(value):
+            raise ScenarioError(f"mujoco.{key}", f"must be finite, got {value}")
+    if m.timestep > 0.005:
+        raise ScenarioError(
+            "mujoco.timestep",
+            f"at most 0.005 s (the contacts and the wheel PIDs need a fine step), got {m.timestep}",
+        )
+    ps = sc.plant_step
+    ratio = ps / m.timestep
+    if abs(ratio - round(ratio)) > 1e-6:
+        raise ScenarioError(
+            "mujoco.timestep", f"must divide the plant step sim.plant_step ({ps:g} s), got {m.timestep}"
+        )
+    if not 0.02 <= m.wheel_radius <= 0.5:
+        raise ScenarioError("mujoco.wheel_radius", f"must be within [0.02, 0.5] m, got {m.wheel_radius}")
+    if not 0.05 <= m.half_axle <= 2.0:
+        raise ScenarioError("mujoco.half_axle", f"must be within [0.05, 2] m, got {m.half_axle}")
+    import numpy as np
+
+    from flotilla.sim.mujoco_plant import (
+        footprint_clearance,
+        footprints_overlap,
+        settings_from_scenario,
+    )
+
+    rb = settings_from_scenario(sc).robot
+    J = rb.wheel_inertia()
+    if m.kp * m.timestep / J > 1.0:
+        raise ScenarioError(
+            "mujoco.kp",
+            f"too large for mujoco.timestep: kp·timestep/J = {m.kp * m.timestep / J:.3g} > 1 "
+            f"(J = {J:.3g} kg·m² per wheel); the discrete speed loop would go unstable",
+        )
+    if m.kd / (m.timestep * J) > 0.5:
+        raise ScenarioError(
+            "mujoco.kd",
+            f"too large for mujoco.timestep: kd/(timestep·J) = {m.kd / (m.timestep * J):.3g} > 0.5 "
+            f"(J = {J:.3g} kg·m² per wheel); the derivative term would go unstable",
+        )
+    back, front, hw = rb.footprint()
+    R = math.hypot(max(-back, front), hw)  # circumscribed circle about the axle midpoint
+    obstacles = make_obstacles(sc)
+    poses: list[Any] = []
+    for i, v in enumerate(sc.vehicles):
+        p = np.array([*v.position, 0.0 if v.heading is None else v.heading], float)
+        poses.append(p)
+        if v.heading is not None:
+            gap = footprint_clearance(p, rb, obstacles)
+        else:
+            gap = min((float(o.distance(p[:2])) - R for o in obstacles), default=math.inf)
+        if gap <= 0:
+            raise ScenarioError(
+                f"vehicles[{i}].position",
+                f"vehicle {v.id!r} starts touching an obstacle in the physics plant "
+                f"(robot outline {front - back:.2f} m × {2 * hw:.2f} m)",
+            )
+        for j in range(i if m.robot_collisions else 0):
+            w = sc.vehicles[j]
+            if v.heading is not None and w.heading is not None:
+                hit = footprints_overlap(p, poses[j], rb)
+            else:
+                hit = bool(np.hypot(*(p[:2] - poses[j][:2])) < 2 * R)
+            if hit:
+                raise ScenarioError(
+                    f"vehicles[{i}].position",
+                    f"vehicle {v.id!r} starts overlapping vehicle {w.id!r} in the physics plant "
+                    f"(robot outline {front - back:.2f} m × {2 * hw:.2f} m)",
+                )
 
 
 def _check_network(sc: Scenario) -> None:

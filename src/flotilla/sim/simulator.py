@@ -46,6 +46,28 @@ class ErrorModel(Protocol):
         ...
 
 
+class PlantLike(Protocol):
+    """What the simulator needs of a plant: the true states and a step.
+
+    :class:`~flotilla.sim.plant.Plant` is one (the kinematic model);
+    :class:`~flotilla.sim.mujoco_plant.MujocoPlant` is another (robots in physics).
+    A plant may also offer ``diagnostics() -> dict``, copied into ``meta["plant_stats"]``.
+    """
+
+    @property
+    def x(self) -> Array:
+        """True states, shape (n_vehicles, n_x)."""
+        ...
+
+    def advance(self, u: Array) -> Array:
+        """Hold inputs ``u`` (n_vehicles, n_u) for one plant step; return the new states."""
+        ...
+
+
+#: ``factory(model, x0, plant_step) -> plant``: how a :class:`Simulator` builds its plant
+PlantFactory = Callable[[VehicleModel, Array, float], PlantLike]
+
+
 #: Statuses of a controller that did not plan at an update (not solver outcomes).
 NOT_PLANNED = ("idle", "down", "missed")
 SCHEDULES = ("synchronous", "sequential")
@@ -150,6 +172,9 @@ class Simulator:
         Copied into the result.
     schedule : {"synchronous", "sequential"}
         Every controller at every update, or one controller per update in turn.
+    plant_factory : callable, optional
+        ``plant_factory(model, x0, plant_step)`` builds the plant of each run
+        (default: the kinematic :class:`~flotilla.sim.plant.Plant`).
     """
 
     def __init__(
@@ -166,6 +191,7 @@ class Simulator:
         plant_step: float,
         meta: dict[str, Any] | None = None,
         schedule: str = "synchronous",
+        plant_factory: PlantFactory | None = None,
     ) -> None:
         self.model = model
         self.formation = formation
@@ -180,6 +206,7 @@ class Simulator:
         if schedule not in SCHEDULES:
             raise ValueError(f"schedule must be one of {SCHEDULES}, got {schedule!r}")
         self.schedule = schedule
+        self.plant_factory = plant_factory
         commanded = [v for c in self.controllers for v in c.vehicles]
         if sorted(commanded) != sorted(self.vehicles):
             raise ValueError("the controllers must command every vehicle exactly once")
@@ -209,7 +236,11 @@ class Simulator:
         V, K, S = len(self.vehicles), self.n_updates, self.substeps
         C = len(self.controllers)
         index = {v: k for k, v in enumerate(self.vehicles)}
-        plant = Plant(self.model, self.x0, self.plant_step)
+        plant: PlantLike = (
+            Plant(self.model, self.x0, self.plant_step)
+            if self.plant_factory is None
+            else self.plant_factory(self.model, self.x0, self.plant_step)
+        )
         fleet = fleet if fleet is not None else LocalFleet(self)
         # each controller's last plan (update index, controls (N, n_vehicles, n_u)), held when it does not plan
         held: list[tuple[int, Array] | None] = [None] * C
@@ -312,6 +343,9 @@ class Simulator:
         net_stats, net_events = fleet.report()
         meta["network"] = net_stats
         meta["schedule"] = self.schedule
+        diagnostics = getattr(plant, "diagnostics", None)
+        if diagnostics is not None:
+            meta["plant_stats"] = diagnostics()
         if stopped_at is not None:
             meta["stopped_at"] = stopped_at
         if net_events:
