@@ -82,10 +82,11 @@ def in_process(name: str, overrides: list[str]) -> Result:
 
 def _cases() -> list[tuple[str, list[str]]]:
     """One built-in scenario per controller family (type, model), shortened; and the sequential schedule."""
-    seen: dict[tuple[str, str], tuple[str, list[str]]] = {}
+    seen: dict[tuple[str, str, bool], tuple[str, list[str]]] = {}
     for n in scenario.builtin_names():
         sc = scenario.load(n)
-        fam = (sc.controller.type, sc.controller.model if sc.controller.type == "drhc" else "")
+        c = sc.controller
+        fam = (c.type, c.model if c.type == "drhc" else "", getattr(c, "apf", None) is not None)
         if fam in seen or n == "scale":
             continue
         dur = min(sc.duration, 15 * sc.controller.update_period)

@@ -309,7 +309,12 @@ class Mailbox:
             elif t_sent == held[0]:
                 st.discarded_duplicate += 1
                 self.events.append(
-                    {"t": due, "kind": "duplicate_discarded", "sender": s, "receiver": self.receiver}
+                    {
+                        "t": due,
+                        "kind": "duplicate_discarded",
+                        "sender": s,
+                        "receiver": self.receiver,
+                    }
                 )
             else:
                 st.discarded_stale += 1
