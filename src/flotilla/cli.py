@@ -126,6 +126,31 @@ def _cmd_agents(args: argparse.Namespace) -> int:
     return code
 
 
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    from flotilla import scenario, sweep
+
+    grid = sweep.parse_grid(args.grid)
+    sc = scenario.load(args.scenario, args.set)
+    all_jobs = sweep.jobs(args.scenario, grid, args.seeds, base=args.set)
+    out = Path(args.out) if args.out else Path("out") / f"{sc.name}-sweep"
+    try:
+        table = sweep.run_sweep(
+            all_jobs,
+            out,
+            executor=args.executor,
+            workers=args.workers,
+            ray_address=args.ray_address,
+            progress=not args.quiet,
+            figure=not args.no_figures,
+        )
+    except KeyboardInterrupt:
+        print(f"flotilla: interrupted; finished runs are kept in {out}/runs/ (rerun to resume)", file=sys.stderr)
+        return 130
+    if not args.quiet:
+        print(f"{len(all_jobs)} runs; wrote {table}")
+    return 0
+
+
 def _cmd_bench(args: argparse.Namespace) -> int:
     from flotilla import bench
 
@@ -233,6 +258,27 @@ def parser() -> argparse.ArgumentParser:
     sp.add_argument("--no-figures", action="store_true", help="do not draw the PNG figures")
     sp.add_argument("-q", "--quiet", action="store_true", help="print nothing on success")
     sp.set_defaults(func=_cmd_agents)
+
+    sp = sub.add_parser(
+        "sweep",
+        help="run a parameter sweep (process pool or Ray)",
+        description=(
+            "Run a scenario over the Cartesian product of --grid values times --seeds; write "
+            "runs/<id>.json per run, results.csv (one row per run) and summary.png. Finished "
+            "runs are skipped on rerun, so an interrupted sweep resumes where it stopped."
+        ),
+    )
+    sp.add_argument("scenario", help="built-in scenario name or path to a TOML file")
+    sp.add_argument("--grid", action="append", default=[], required=True, metavar="KEY=V1,V2,...", help="a scenario key and its values (repeatable; values are TOML)")
+    sp.add_argument("--seeds", type=int, help="seeds 0..N-1 for every grid point (default: the scenario's seed)")
+    sp.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a scenario key for every run (repeatable)")
+    sp.add_argument("--executor", choices=["local", "ray"], default="local", help="process pool on this machine (default) or Ray")
+    sp.add_argument("--workers", type=int, help="local pool size (default: every core); CPUs of a local Ray")
+    sp.add_argument("--ray-address", dest="ray_address", help="Ray cluster address, as ray.init(address=...) (default: a local Ray)")
+    sp.add_argument("--out", help="sweep folder (default out/<scenario name>-sweep)")
+    sp.add_argument("--no-figures", action="store_true", help="do not draw summary.png")
+    sp.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    sp.set_defaults(func=_cmd_sweep)
     return p
 
 

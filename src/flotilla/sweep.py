@@ -1,0 +1,432 @@
+"""Parameter sweeps: the Cartesian product of a grid times seeds, on a process pool or on Ray.
+
+``flotilla sweep SCENARIO --grid key=v1,v2,... [--grid ...] [--seeds N]
+[--executor local|ray] [--out DIR]`` runs, for every combination of the grid's
+values and every seed, the scenario in process (:func:`flotilla.build.simulate`,
+with the scenario's network faults) and keeps its metrics. The sweep folder holds:
+
+- ``runs/<id>.json``: one finished run (its parameters and all its metrics), written
+  atomically the moment it finishes. A run's id is a hash of the scenario, its
+  overrides and its seed, so a rerun of the same sweep skips what is already there,
+  and an interrupted sweep loses no finished run;
+- ``results.csv``: one row per run (in grid order), parameters then metrics as
+  columns (nested metrics flattened with dots). Wall-time metrics (solve times) vary
+  from run to run and are left out of the table (they stay in ``runs/``), so a
+  sweep interrupted and resumed gives the same table as one run through;
+- ``summary.png``: the main metrics against the first grid key, mean ± standard
+  deviation over seeds, one line per value of the second key.
+
+Executors: ``local`` is a process pool on every core, with a progress bar;
+``ray`` submits each run as a Ray task, to the cluster at ``--ray-address`` (as
+``ray.init(address=...)``) or to a local Ray started for the sweep.
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import itertools
+import json
+import os
+import signal
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+from flotilla.errors import ScenarioError
+
+#: Metric keys (after flattening) left out of the table: they measure wall time.
+WALL_TIME_PREFIXES = ("solve_time_ms", "runtime")
+
+
+@dataclass(frozen=True)
+class Job:
+    """One run of a sweep.
+
+    Parameters
+    ----------
+    scenario : str
+        Built-in name or path of the scenario.
+    overrides : tuple of str
+        ``key=value`` overrides of this run (the grid point).
+    seed : int or None
+        Replaces the scenario's seed (None: keep it).
+    params : dict
+        The grid point and the seed, for the table.
+    """
+
+    scenario: str
+    overrides: tuple[str, ...]
+    seed: int | None
+    params: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def id(self) -> str:
+        """A stable id: a hash of the scenario, the overrides and the seed."""
+        text = json.dumps([self.scenario, sorted(self.overrides), self.seed])
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def split_values(text: str) -> list[str]:
+    """Split ``v1,v2,...`` on the commas outside brackets, braces and quotes.
+
+    Examples
+    --------
+    >>> split_values("0.1,0.2")
+    ['0.1', '0.2']
+    >>> split_values("[1.0, 2.0],[3.0, 4.0]")
+    ['[1.0, 2.0]', '[3.0, 4.0]']
+    """
+    out, depth, quote, cur = [], 0, "", ""
+    for ch in text:
+        if quote:
+            quote = "" if ch == quote else quote
+        elif ch in "\"'":
+            quote = ch
+        elif ch in "[{":
+            depth += 1
+        elif ch in "]}":
+            depth -= 1
+        elif ch == "," and depth == 0:
+            out.append(cur.strip())
+            cur = ""
+            continue
+        cur += ch
+    out.append(cur.strip())
+    return [v for v in out if v]
+
+
+def parse_grid(items: Sequence[str]) -> list[tuple[str, list[str]]]:
+    """``["key=v1,v2", ...]`` → ``[(key, [v1, v2]), ...]`` (values kept as TOML text).
+
+    Raises
+    ------
+    ScenarioError
+        For an item without ``=`` or without values, or a key given twice.
+    """
+    grid: list[tuple[str, list[str]]] = []
+    for item in items:
+        key, sep, values = item.partition("=")
+        key = key.strip()
+        if not sep or not key:
+            raise ScenarioError("--grid", f"expected key=v1,v2,..., got {item!r}")
+        vals = split_values(values)
+        if not vals:
+            raise ScenarioError("--grid", f"no values for {key!r}")
+        if any(k == key for k, _ in grid):
+            raise ScenarioError("--grid", f"{key!r} given twice")
+        grid.append((key, vals))
+    return grid
+
+
+def jobs(
+    scenario: str,
+    grid: Sequence[tuple[str, list[str]]],
+    seeds: int | None = None,
+    base: Sequence[str] = (),
+) -> list[Job]:
+    """The Cartesian product of the grid times the seeds (``0 … seeds−1``; None: the scenario's).
+
+    Every job's scenario is validated here, so a bad grid value stops the sweep
+    before anything runs.
+    """
+    from flotilla import scenario as scenario_mod
+
+    out: list[Job] = []
+    keys = [k for k, _ in grid]
+    seed_list: list[int | None] = list(range(seeds)) if seeds is not None else [None]
+    for values in itertools.product(*(v for _, v in grid)):
+        overrides = (*base, *(f"{k}={v}" for k, v in zip(keys, values)))
+        sc = scenario_mod.load(scenario, list(overrides))  # validates the point
+        for s in seed_list:
+            params: dict[str, Any] = {k: scenario_mod.parse_value(v) for k, v in zip(keys, values)}
+            params["seed"] = sc.seed if s is None else s
+            out.append(Job(scenario, tuple(overrides), s, params))
+    return out
+
+
+def flatten(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    """Nested metrics as one level with dotted keys; only numbers, booleans, strings and None."""
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, dict):
+            out.update(flatten(v, key + "."))
+        elif v is None or isinstance(v, bool | int | float | str):
+            out[key] = v
+    return out
+
+
+def run_job(job: Job) -> dict[str, Any]:
+    """Run one job in this process: ``{"id", "job", "metrics"}`` (metrics flattened)."""
+    from flotilla import metrics, scenario
+    from flotilla.build import simulate
+
+    sc = scenario.load(job.scenario, list(job.overrides), job.seed)
+    m = metrics.compute(simulate(sc))
+    return {"id": job.id, "job": asdict(job), "metrics": flatten(m)}
+
+
+def _worker_init() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C
+
+
+class Store:
+    """The ``runs/`` folder of a sweep: one JSON per finished run, written atomically.
+
+    Parameters
+    ----------
+    out : str or Path
+        The sweep folder.
+    """
+
+    def __init__(self, out: str | Path) -> None:
+        self.out = Path(out)
+        self.runs = self.out / "runs"
+        self.runs.mkdir(parents=True, exist_ok=True)
+
+    def done(self) -> set[str]:
+        """Ids of the runs already finished."""
+        return {p.stem for p in self.runs.glob("*.json")}
+
+    def save(self, record: dict[str, Any]) -> None:
+        """Keep a finished run."""
+        from flotilla.runio import write_json
+
+        write_json(self.runs / f"{record['id']}.json", record)
+
+    def load(self, job_id: str) -> dict[str, Any]:
+        """A finished run's record."""
+        return dict(json.loads((self.runs / f"{job_id}.json").read_text()))
+
+
+def run_sweep(
+    all_jobs: Sequence[Job],
+    out: str | Path,
+    executor: str = "local",
+    workers: int | None = None,
+    ray_address: str | None = None,
+    progress: bool = True,
+    figure: bool = True,
+) -> Path:
+    """Run the jobs not yet finished in ``out``; write the table and the figure; the table's path.
+
+    Parameters
+    ----------
+    all_jobs : sequence of Job
+    out : str or Path
+    executor : {"local", "ray"}
+    workers : int, optional
+        Local pool size (default: every core).
+    ray_address : str, optional
+        Ray cluster address (default: a local Ray).
+    progress : bool
+    figure : bool
+
+    Notes
+    -----
+    A KeyboardInterrupt stops the sweep; every run finished by then is kept (and
+    the table written with them) before it propagates.
+    """
+    from tqdm import tqdm
+
+    store = Store(out)
+    done = store.done()
+    todo = [j for j in all_jobs if j.id not in done]
+    try:
+        with tqdm(
+            total=len(all_jobs),
+            initial=len(all_jobs) - len(todo),
+            desc="sweep",
+            unit="run",
+            disable=not progress,
+        ) as bar:
+            if todo:
+                runner = _run_ray if executor == "ray" else _run_local
+                runner(todo, store, bar.update, workers, ray_address)
+    finally:
+        table = write_table(all_jobs, store)
+    if figure:
+        write_figure(all_jobs, store, Path(out) / "summary.png")
+    return table
+
+
+def _run_local(
+    todo: Sequence[Job],
+    store: Store,
+    tick: Callable[[int], Any],
+    workers: int | None,
+    ray_address: str | None,
+) -> None:
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+
+    n = workers or os.cpu_count() or 1
+    if n == 1 or len(todo) == 1:
+        for j in todo:
+            store.save(run_job(j))
+            tick(1)
+        return
+    pool = ProcessPoolExecutor(max_workers=min(n, len(todo)), initializer=_worker_init)
+    try:
+        pending = {pool.submit(run_job, j) for j in todo}
+        while pending:
+            finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+            for f in finished:
+                store.save(f.result())
+                tick(1)
+    except BaseException:
+        procs = list(getattr(pool, "_processes", {}).values())
+        pool.shutdown(wait=False, cancel_futures=True)
+        for p in procs:
+            p.terminate()
+        raise
+    pool.shutdown(wait=True)
+
+
+def _run_ray(
+    todo: Sequence[Job],
+    store: Store,
+    tick: Callable[[int], Any],
+    workers: int | None,
+    ray_address: str | None,
+) -> None:
+    try:
+        import ray
+    except ImportError:
+        raise ScenarioError(
+            "--executor", "ray is not installed (pip install 'flotilla[distributed]')"
+        ) from None
+    started = False
+    if not ray.is_initialized():
+        kwargs: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False}
+        if ray_address:
+            kwargs["address"] = ray_address
+        elif workers:
+            kwargs["num_cpus"] = workers
+        ray.init(**kwargs)
+        started = True
+    try:
+        task = ray.remote(run_job)
+        refs = {task.remote(j): j for j in todo}
+        pending = list(refs)
+        while pending:
+            ready, pending = ray.wait(pending, num_returns=1)
+            for r in ready:
+                store.save(ray.get(r))
+                tick(1)
+    finally:
+        if started:
+            ray.shutdown()
+
+
+def rows(all_jobs: Iterable[Job], store: Store) -> tuple[list[str], list[dict[str, Any]]]:
+    """The table: header and one row per finished job (in job order)."""
+    done = store.done()
+    records = [store.load(j.id) for j in all_jobs if j.id in done]
+    params: list[str] = []
+    metric_keys: list[str] = []
+    for rec in records:
+        for k in rec["job"]["params"]:
+            if k not in params:
+                params.append(k)
+        for k in rec["metrics"]:
+            if k not in metric_keys and not k.startswith(WALL_TIME_PREFIXES):
+                metric_keys.append(k)
+    header = ["id", *params, *metric_keys]
+    out = []
+    for rec in records:
+        row = {"id": rec["id"], **rec["job"]["params"]}
+        row.update({k: rec["metrics"].get(k) for k in metric_keys})
+        out.append(row)
+    return header, out
+
+
+def write_table(all_jobs: Sequence[Job], store: Store) -> Path:
+    """Write ``results.csv`` atomically; its path."""
+    from flotilla.sim.result import atomic_write
+
+    header, table = rows(all_jobs, store)
+    path = store.out / "results.csv"
+    with atomic_write(path) as fh:
+        w = csv.DictWriter(fh, fieldnames=header)
+        w.writeheader()
+        for row in table:
+            w.writerow({k: _cell(row.get(k)) for k in header})
+    return path
+
+
+def _cell(v: Any) -> Any:
+    if isinstance(v, float):
+        return f"{v:.10g}"
+    if isinstance(v, list | dict):
+        return json.dumps(v)
+    return "" if v is None else v
+
+
+def write_figure(
+    all_jobs: Sequence[Job],
+    store: Store,
+    path: Path,
+    metrics: Sequence[str] = ("formation_error_rms", "closed_loop_cost", "network.stale_uses"),
+) -> Path | None:
+    """``summary.png``: metrics against the first grid key, mean ± std over seeds."""
+    header, table = rows(all_jobs, store)
+    keys = [k for k in header[1:] if k in (all_jobs[0].params if all_jobs else {}) and k != "seed"]
+    if not table or not keys:
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    x_key = keys[0]
+    line_key = keys[1] if len(keys) > 1 else None
+    shown = [m for m in metrics if m in header] or [
+        h for h in header if h not in keys and h not in ("id", "seed")
+    ][:3]
+    fig, axes = plt.subplots(1, len(shown), figsize=(4.2 * len(shown), 3.4), squeeze=False)
+    lines = sorted({json.dumps(r.get(line_key)) for r in table}) if line_key else ["null"]
+    for ax, metric in zip(axes[0], shown):
+        for lv in lines:
+            sel = [r for r in table if line_key is None or json.dumps(r.get(line_key)) == lv]
+            xs = sorted({json.dumps(r[x_key]) for r in sel}, key=_sort_key)
+            mean, std, xv = [], [], []
+            for x in xs:
+                vals = [
+                    r[metric]
+                    for r in sel
+                    if json.dumps(r[x_key]) == x and isinstance(r[metric], int | float)
+                ]
+                if vals:
+                    xv.append(json.loads(x))
+                    mean.append(float(np.mean(vals)))
+                    std.append(float(np.std(vals)))
+            if not xv:
+                continue
+            label = None if line_key is None else f"{line_key} = {json.loads(lv)}"
+            numeric = all(isinstance(v, int | float) for v in xv)
+            pos = xv if numeric else list(range(len(xv)))
+            ax.errorbar(pos, mean, yerr=std, marker="o", capsize=3, label=label)
+            if not numeric:
+                ax.set_xticks(pos, [str(v) for v in xv])
+        ax.set_xlabel(x_key)
+        ax.set_title(metric)
+        ax.grid(alpha=0.3)
+        if line_key is not None:
+            ax.legend(fontsize=7)
+    fig.tight_layout()
+    tmp = path.with_name(f".{path.name}.tmp.png")
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    os.replace(tmp, path)
+    return path
+
+
+def _sort_key(text: str) -> Any:
+    v = json.loads(text)
+    return (0, v, "") if isinstance(v, int | float) else (1, 0, text)
+
+
+__all__ = ["Job", "Store", "flatten", "jobs", "parse_grid", "run_job", "run_sweep", "split_values"]
