@@ -171,6 +171,40 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_animate(args: argparse.Namespace) -> int:
+    from flotilla.viz.animate import animate
+
+    try:
+        w, h = (int(x) for x in args.size.lower().split("x"))
+        if w < 64 or h < 64:
+            raise ValueError
+    except ValueError:
+        raise FlotillaError(f"--size must be WIDTHxHEIGHT, at least 64x64 pixels, got {args.size!r}") from None
+    if not (args.fps > 0 and args.speed > 0):
+        raise FlotillaError("--fps and --speed must be positive")
+    a = animate(
+        args.run_dir, args.out, fps=args.fps, speed=args.speed, max_frames=args.max_frames,
+        width=w, height=h, dpi=args.dpi, at=args.at, progress=not args.quiet,
+    )  # fmt: skip
+    if not args.quiet:
+        if a.note:
+            print(f"note: {a.note}")
+        what = "1 frame" if a.format == "png" else f"{a.frames} frames at {a.fps:g} fps, {a.speed:.3g}x real time"
+        print(f"wrote {a.path} ({what})")
+    return 0
+
+
+def _cmd_export(args: argparse.Namespace) -> int:
+    from flotilla.export import export_mcap
+
+    e = export_mcap(args.run_dir, args.mcap, rate=args.rate)
+    if not args.quiet:
+        for topic, n in e.counts.items():
+            print(f"{topic:<28} {e.schemas[topic]:<26} {n:>7}")
+        print(f"wrote {e.path} ({e.messages} messages)")
+    return 0
+
+
 def parser() -> argparse.ArgumentParser:
     """The argument parser (exposed for documentation and tests)."""
     p = argparse.ArgumentParser(
@@ -279,6 +313,40 @@ def parser() -> argparse.ArgumentParser:
     sp.add_argument("--no-figures", action="store_true", help="do not draw summary.png")
     sp.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     sp.set_defaults(func=_cmd_sweep)
+
+    sp = sub.add_parser(
+        "animate",
+        help="animate a run folder (MP4, GIF or one PNG frame)",
+        description=(
+            "Top-down animation of a run folder: vehicles, formation links, obstacles, each "
+            "vehicle's predicted horizon and a time stamp. MP4 through the ffmpeg of "
+            "imageio-ffmpeg (a GIF when it is missing); .gif for a GIF; .png for one frame (--at)."
+        ),
+    )
+    sp.add_argument("run_dir", metavar="RUN_DIR", help="a folder written by flotilla run (or agents, reproduce)")
+    sp.add_argument("--out", metavar="FILE", help="FILE.mp4, FILE.gif or FILE.png (default RUN_DIR/animation.mp4)")
+    sp.add_argument("--fps", type=float, default=20.0, help="frames per second (default 20)")
+    sp.add_argument("--speed", type=float, default=1.0, help="simulated seconds per second of video (default 1; raised to keep --max-frames)")
+    sp.add_argument("--max-frames", dest="max_frames", type=int, help="at most this many frames (default 1000 for MP4, 300 for GIF)")
+    sp.add_argument("--size", default="960x720", help="frame size WIDTHxHEIGHT in pixels (default 960x720)")
+    sp.add_argument("--dpi", type=int, default=120, help="dots per inch: larger draws bigger text (default 120)")
+    sp.add_argument("--at", type=float, help="time of the frame of a .png, s (default: the end)")
+    sp.add_argument("-q", "--quiet", action="store_true", help="no progress bar, print nothing")
+    sp.set_defaults(func=_cmd_animate)
+
+    sp = sub.add_parser(
+        "export",
+        help="export a run folder (MCAP for Foxglove)",
+        description=(
+            "Write a run folder's poses, plans (predicted horizons), obstacles and formation "
+            "links to an MCAP file with Foxglove's protobuf schemas, to open in Foxglove."
+        ),
+    )
+    sp.add_argument("run_dir", metavar="RUN_DIR", help="a folder written by flotilla run (or agents, reproduce)")
+    sp.add_argument("--mcap", metavar="FILE", required=True, help="the MCAP file to write")
+    sp.add_argument("--rate", type=float, help="at most this many log times per simulated second, Hz (default: every log time)")
+    sp.add_argument("-q", "--quiet", action="store_true", help="print nothing on success")
+    sp.set_defaults(func=_cmd_export)
     return p
 
 
