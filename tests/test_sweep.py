@@ -95,3 +95,13 @@ def test_ray_executor_runs_a_tiny_sweep_on_a_local_ray(tmp_path: Path) -> None:
     sweep.run_sweep(jobs, tmp_path / "local", workers=1, progress=False, figure=False)
     assert table(tmp_path / "ray") == table(tmp_path / "local")
     assert len(table(tmp_path / "ray")) == 2
+
+
+def test_reproduce_network_study_small(tmp_path: Path) -> None:
+    assert main(["reproduce", "network", "--out", str(tmp_path), "--seeds", "1", "-q"]) == 0
+    report = (tmp_path / "report.md").read_text()
+    assert "## Against loss" in report and "## Against delay" in report
+    s = __import__("json").loads((tmp_path / "summary.json").read_text())
+    rel = s["loss"]["relative"]
+    assert rel["0.5"]["network.stale_uses"]["mean"] > rel["0.0"]["network.stale_uses"]["mean"] == 0
+    assert (tmp_path / "network_faults.png").stat().st_size > 0

@@ -68,6 +68,14 @@ def _wheeled(quick: bool) -> list[Record]:
     return records
 
 
+def _runtime(quick: bool) -> list[Record]:
+    """Message latency on loopback and time per update with 3, 30, 100 agent processes."""
+    from flotilla.runtime.bench import suite
+
+    records: list[Record] = suite(quick)
+    return records
+
+
 #: suite name -> function(quick) -> records
 def _lazy(name: str) -> Callable[[bool], list[Record]]:
     def suite(quick: bool) -> list[Record]:
@@ -87,6 +95,7 @@ SUITES: dict[str, Callable[[bool], list[Record]]] = {
     "peers": _lazy("peers"),
     "centralized": _lazy("centralized"),
     "wheeled": _wheeled,
+    "runtime": _runtime,
 }
 
 
