@@ -202,6 +202,11 @@ def _build_family(sc: Scenario) -> Run:
         from flotilla.wheeled import build_wheeled
 
         return build_wheeled(sc)
+    if sc.controller.type == "fukushima":
+        from flotilla.control.fukushima import build_fukushima
+
+        run: Run = build_fukushima(sc)
+        return run
     model = make_model(sc)
     formation = make_formation(sc)
     controllers = make_controllers(sc, model, formation)

@@ -110,6 +110,7 @@ def lyapunov_check(r: Result) -> dict[str, Any]:
 FAMILY_METRICS: dict[str, str] = {
     "consensus": "flotilla.control.consensus:consensus_metrics",
     "wheeled": "flotilla.wheeled:wheeled_metrics",
+    "fukushima": "flotilla.control.fukushima:fukushima_metrics",
 }
 
 

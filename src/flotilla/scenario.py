@@ -207,6 +207,44 @@ class NMPCSpec(_Strict):
     tol: float = Field(1e-8, gt=0.0)
 
 
+class FukushimaLeaderSpec(_Strict):
+    """``[controller.fukushima.leader]``: the virtual leader (a fixed pose, or a path)."""
+
+    position: list[float] = Field(default_factory=lambda: [0.0, 0.0])
+    heading: float = 0.0
+    path: (
+        FigureEightPathSpec | CirclePathSpec | EllipsePathSpec | LinePathSpec | SplinePathSpec | None
+    ) = Field(None, discriminator="type")
+
+
+class FukushimaSpec(_Strict):
+    """``[controller.fukushima]``: distributed MPC with MIQP collision avoidance (Fukushima et al. 2005)."""
+
+    horizon: int = Field(3, ge=1)  # N, steps
+    lam: float = Field(0.3, gt=0.0)  # λ of ė = −λe + w, 1/s
+    eta: float = Field(0.6, gt=0.0)  # ‖e‖∞ ≤ η at every predicted sample, m
+    terminal_bound: float | None = Field(None, gt=0.0)  # ‖e(t+T)‖∞ ≤ η_T, m (default η)
+    psi: float = Field(0.45, gt=0.0)  # ψ, m
+    big_m: float = Field(30.0, gt=0.0)  # Ψ, m
+    d: float = 0.15  # offset point ahead of the axle, m
+    R: list[float] = Field(default_factory=lambda: [1.0, 1.0])
+    w_max: float | None = Field(None, gt=0.0)  # ‖w‖∞ ≤ w_max, m/s
+    collision: bool = True
+    encoding: Literal["paper", "log"] = "paper"
+    solver: Literal["daqp", "scip", "enumerate"] = "daqp"
+    hold: Literal["exact", "linearizing"] = "exact"
+    allow_unsafe: bool = False  # run (and warn) when Assumption 1 fails
+    leader: FukushimaLeaderSpec = Field(default_factory=FukushimaLeaderSpec)  # type: ignore[arg-type]
+    offsets: dict[str, list[float]] = Field(default_factory=dict)  # μ_i = (r_i, l_i), m
+
+    @field_validator("offsets", mode="before")
+    @classmethod
+    def _offset_ids_as_text(cls, v: Any) -> Any:
+        if isinstance(v, dict):
+            return {str(k): x for k, x in v.items()}
+        return v
+
+
 #: controller types of the wheeled family (unicycles)
 WHEELED = ("fblin_mpc", "nmpc")
 
@@ -214,7 +252,7 @@ WHEELED = ("fblin_mpc", "nmpc")
 class ControllerSpec(_Strict):
     """``[controller]``: the controller family and its settings."""
 
-    type: Literal["drhc", "centralized", "consensus", "fblin_mpc", "nmpc"] = "drhc"
+    type: Literal["drhc", "centralized", "consensus", "fblin_mpc", "nmpc", "fukushima"] = "drhc"
     model: Literal["relative", "absolute"] = "relative"
     update_period: float = Field(gt=0.0)
     horizon: float | None = Field(None, gt=0.0)
@@ -236,6 +274,7 @@ class ControllerSpec(_Strict):
     fblin: FBLinSpec | None = None
     apf: APFSpec | None = None
     nmpc: NMPCSpec | None = None
+    fukushima: FukushimaSpec | None = None
 
 
 class SensorSpec(_Strict):
@@ -706,6 +745,7 @@ def check(sc: Scenario) -> None:
     _check_obstacles(sc)
     _check_consensus(sc)
     _check_wheeled(sc)
+    _check_fukushima(sc)
     _check_network(sc)
     _check_plant(sc)
     nx, nu = sc.n_x, sc.n_u
@@ -859,6 +899,8 @@ def _check_wheeled(sc: Scenario) -> None:
                     f"controller.{key}",
                     f"only used with controller.type = 'fblin_mpc' or 'nmpc' (got {c.type!r})",
                 )
+        if c.type == "fukushima":
+            return  # unicycles of the fukushima family: see _check_fukushima
         if uni:
             raise ScenarioError(
                 "model.type",
@@ -1031,6 +1073,128 @@ def _check_wheeled(sc: Scenario) -> None:
                         f"vehicles[{i}].position",
                         f"vehicle {v.id!r} (body radius {r} m) starts touching obstacles[{j}]",
                     )
+
+
+def _check_fukushima(sc: Scenario) -> None:
+    """Checks of the fukushima family, Assumption 1 included (unless ``allow_unsafe``)."""
+    c = sc.controller
+    if c.type != "fukushima":
+        if c.fukushima is not None:
+            raise ScenarioError(
+                "controller.fukushima", f"only used with controller.type = 'fukushima' (got {c.type!r})"
+            )
+        return
+    spec = c.fukushima
+    key = "controller.fukushima"
+    if spec is None:
+        raise ScenarioError(key, "required table is missing (controller.type = 'fukushima')")
+    if sc.model.type != "unicycle" or sc.model.dimension != 2:
+        raise ScenarioError(
+            "model", "the fukushima family needs model.type = 'unicycle', model.dimension = 2"
+        )
+    for name in ("v_max", "omega_max"):
+        if getattr(sc.model, name) is not None:
+            raise ScenarioError(
+                f"model.{name}",
+                "not used by the fukushima family ((v, ω) follow from w; bound w with controller.fukushima.w_max)",
+            )
+    for name in ("model", "horizon", "kappa", "Q", "Q_rel", "R", "terminal_cost", "P",
+                 "terminal_set", "u_max", "padding", "compatibility", "preview", "solver"):  # fmt: skip
+        if name in c.model_fields_set:
+            raise ScenarioError(
+                f"controller.{name}", f"not used by controller.type = 'fukushima' (see [{key}])"
+            )
+    if sc.leaders:
+        raise ScenarioError(
+            f"leaders.{next(iter(sc.leaders))}", f"the leader is virtual: set it in [{key}.leader]"
+        )
+    for k, ph in enumerate(sc.formation.phases):
+        if ph.offsets or ph.leader_velocity or k:
+            raise ScenarioError(
+                f"formation.phases[{k}]", f"not used by the fukushima family (offsets: {key}.offsets)"
+            )
+    ids = [v.id for v in sc.vehicles]
+    for i, v in enumerate(sc.vehicles):
+        if v.leader is not None:
+            raise ScenarioError(
+                f"vehicles[{i}].leader", f"the leader is virtual ([{key}.leader]); remove the key"
+            )
+        if v.velocity is not None:
+            raise ScenarioError(f"vehicles[{i}].velocity", "a unicycle has no velocity state")
+        if v.heading is not None and not math.isfinite(v.heading):
+            raise ScenarioError(f"vehicles[{i}].heading", "must be finite")
+        if v.id not in spec.offsets:
+            raise ScenarioError(
+                f"{key}.offsets.{v.id}", f"follower {v.id!r} needs its offset (r, l) in the leader's frame"
+            )
+    for vid, off in spec.offsets.items():
+        if vid not in ids:
+            raise ScenarioError(f"{key}.offsets.{vid}", f"vehicle {vid!r} does not exist")
+        if len(off) != 2:
+            raise ScenarioError(f"{key}.offsets.{vid}", f"needs 2 values, got {len(off)}")
+        _finite(f"{key}.offsets.{vid}", off)
+    if not (math.isfinite(spec.d) and spec.d != 0.0):
+        raise ScenarioError(f"{key}.d", f"must be finite and non-zero (G(θ) is singular at d = 0), got {spec.d}")
+    if len(spec.R) != 2 or any(not (x > 0 and math.isfinite(x)) for x in spec.R):
+        raise ScenarioError(f"{key}.R", "needs 2 positive finite diagonal entries")
+    for name in ("lam", "eta", "psi", "big_m", "terminal_bound", "w_max"):
+        val = getattr(spec, name)
+        if val is not None and not math.isfinite(val):
+            raise ScenarioError(f"{key}.{name}", f"must be finite, got {val}")
+    eta_t = spec.eta if spec.terminal_bound is None else spec.terminal_bound
+    if eta_t > spec.eta:
+        raise ScenarioError(f"{key}.terminal_bound", f"must not exceed eta ({spec.eta} m), got {eta_t}")
+    ld = spec.leader
+    if len(ld.position) != 2:
+        raise ScenarioError(f"{key}.leader.position", f"needs 2 values, got {len(ld.position)}")
+    _finite(f"{key}.leader.position", ld.position)
+    _finite(f"{key}.leader.heading", [ld.heading])
+    if ld.path is not None:
+        _check_path(f"{key}.leader.path", ld.path, sc.duration)
+    if spec.solver == "enumerate" and spec.collision:
+        groups = spec.horizon * (len(ids) - 1) * (4 if spec.encoding == "paper" else 2)
+        if groups > 16:
+            raise ScenarioError(
+                f"{key}.solver",
+                f"'enumerate' would solve 2^{groups} QPs per update (the oracle is for short horizons and few followers)",
+            )
+    import numpy as np
+
+    from flotilla.control.fukushima import ASSUMPTION_1, assumption1, leader_of_spec
+
+    leader = leader_of_spec(ld)
+    n_upd = max(int(round(sc.duration / c.update_period)), 1)
+    times = c.update_period * np.arange(n_upd + spec.horizon + len(ids) + 1)
+    headings = leader.headings(times)
+    offsets = {vid: spec.offsets[vid] for vid in ids}
+    # a disjunct that is switched off must never bind: Ψ above any |Δ| that can occur
+    e0 = 0.0
+    for v in sc.vehicles:
+        th = leader.heading if v.heading is None else v.heading
+        z = np.asarray(v.position, float) + spec.d * np.array([math.cos(th), math.sin(th)])
+        zr, _ = leader.reference(np.zeros(1), spec.offsets[v.id])
+        e0 = max(e0, float(np.abs(z - zr[0]).max()))
+    spread = max(
+        (float(np.hypot(*(np.asarray(offsets[a], float) - np.asarray(offsets[b], float))))
+         for a in ids for b in ids), default=0.0,
+    )  # fmt: skip
+    need = spec.psi + spread + 2.0 * max(spec.eta, e0)
+    if spec.collision and spec.big_m < need:
+        raise ScenarioError(
+            f"{key}.big_m",
+            f"must be at least ψ + max‖μ_i − μ_j‖₂ + 2 max(η, ‖e(0)‖∞) = {need:.4g} m so that a switched-off disjunct never binds, got {spec.big_m}",
+        )
+    if spec.allow_unsafe or not spec.collision:
+        return
+    for r in assumption1(offsets, spec.psi, eta_t, headings):
+        if not r["holds"]:
+            i, j = r["pair"]
+            raise ScenarioError(
+                key,
+                f"Assumption 1 ({ASSUMPTION_1}) fails for followers {i!r} and {j!r}: "
+                f"{r['lhs']:.4g} > {r['rhs']:.4g} (η_T = {eta_t:g} m, ψ = {spec.psi:g} m); "
+                f"set {key}.allow_unsafe = true to run anyway",
+            )
 
 
 def _check_path(key: str, path: Any, duration: float) -> None:

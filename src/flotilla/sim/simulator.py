@@ -8,7 +8,8 @@ An infeasible or failed local solve does not stop the run: the controller falls
 back to its assumed control, and the event is logged and counted.
 
 Who plans at an update is the *schedule* (``"synchronous"``: every controller;
-``"sequential"``: controller ``k mod C`` at update ``k``) minus the controllers
+``"sequential"``: controller ``k mod C`` at update ``k``, and at update 0 also every
+controller whose ``plans_at_start`` attribute is true) minus the controllers
 whose process is down (the network's outages). A vehicle whose controller does
 not plan at an update (not its turn, its process is down, or, in the
 multi-process runtime, its control missed the deadline) keeps executing its last
@@ -397,7 +398,11 @@ class Simulator:
                     events.append(
                         {"t": t, "kind": "restart_failed", "vehicles": list(ctrl.vehicles)}
                     )
-        turn = range(C) if self.schedule == "synchronous" else (k % C,)
+        turn: Sequence[int] = range(C) if self.schedule == "synchronous" else (k % C,)
+        if k == 0 and self.schedule == "sequential":
+            # the initial round: a controller that declares ``plans_at_start`` also plans at
+            # update 0 (e.g. Fukushima et al.'s followers initialize and send a first prediction)
+            turn = [c for c, ctl in enumerate(self.controllers) if c == 0 or getattr(ctl, "plans_at_start", False)]
         active = [c for c in turn if not down[c]]
         if any(down):
             # a neighbour that is down: the controller relies on its last message, shifted

@@ -210,6 +210,8 @@ _BACKENDS = {
     "daqp": "flotilla.solvers.daqp_backend:DAQPSolver",
     "osqp": "flotilla.solvers.osqp_backend:OSQPSolver",
     "clarabel": "flotilla.solvers.clarabel_backend:ClarabelSolver",
+    "scip": "flotilla.solvers.scip_backend:SCIPSolver",
+    "enumerate": "flotilla.solvers.enumerate_backend:EnumerateSolver",
 }
 
 
