@@ -152,6 +152,7 @@ def reproduce(out: str | Path, progress: bool = True, seeds: int = 3, bench: boo
     report = out / "report.md"
     with atomic_write(report) as fh:
         fh.write(_report(summary, figs, seeds, records))
+    _physics_comparison(out, results, summary, report, progress)
     return report
 
 
@@ -592,3 +593,198 @@ measured position, seeds 1–{seeds}):
 Per-run folders (resolved scenario, metrics, trajectory) are in `runs/`; every metric is in
 `summary.json`.
 """
+
+
+# -- kinematic vs physics (MuJoCo) --------------------------------------------------------
+def _physics_comparison(
+    out: Path, results: dict[str, Result], summary: dict[str, Any], report: Path, progress: bool
+) -> None:
+    """Run the triangle and the ten squares on MuJoCo robots and append kinematic vs physics.
+
+    Runs ``kamel2015-triangle-mujoco`` (robots pass through each other), the same with
+    robot-robot contacts, the same with encoder and read-back noise, and
+    ``kamel2015-obstacles-mujoco``; compares each with its kinematic run in ``results``
+    (formation error, follower-leader distances, clearance, the deviation of the
+    physical trajectory from the kinematic one), writes ``physics_*.png`` and the run
+    folders, adds the runs to ``summary.json`` and a section to ``report``.
+    """
+    import matplotlib.pyplot as plt
+    from tqdm import tqdm
+
+    from flotilla.viz.figures import save_figure
+
+    noisy = ["mujoco.encoder_noise_std=0.05", "mujoco.pose_noise_std=0.002", "mujoco.heading_noise_std=0.005"]
+    jobs = {
+        "triangle-mujoco": ("kamel2015-triangle-mujoco", [], "triangle"),
+        "triangle-mujoco-contacts": ("kamel2015-triangle-mujoco", ["mujoco.robot_collisions=true"], "triangle"),
+        "triangle-mujoco-noisy": ("kamel2015-triangle-mujoco", noisy, "triangle"),
+        "obstacles-mujoco": ("kamel2015-obstacles-mujoco", [], "obstacles"),
+    }  # fmt: skip
+    phys: dict[str, Result] = {}
+    for label, (name, ov, base) in tqdm(jobs.items(), desc="kamel2015 physics", unit="run", disable=not progress):
+        if base not in results:
+            results[base] = _run(RUNS[base][0], RUNS[base][1])[1]
+        sc, r, m, _ = _run(name, ov)
+        m["plant_stats"] = r.meta.get("plant_stats", {})
+        kin = results[base]
+        dev = np.linalg.norm(r.states[:, :, :2] - kin.states[:, :, :2], axis=2)
+        m["deviation_from_kinematic_max"] = float(dev.max())
+        m["deviation_from_kinematic_final"] = float(dev[-1].max())
+        summary[label] = m
+        phys[label] = r
+        write_run(out / "runs" / label, sc, r, m, figures=False)
+    write_json(out / "summary.json", summary)
+
+    def settled(r: Result) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        half = r.times >= float(r.meta.get("settle_time", 0.0)) - 1e-9
+        fol = [r.vehicles.index(f) for f, _ in r.meta["pairs"]]
+        e = np.linalg.norm(r.errors[:, fol, :2], axis=2)
+        return half, e, follower_distances(r)
+
+    styles = {"kinematic": "-", "triangle-mujoco": "--", "triangle-mujoco-contacts": ":", "triangle-mujoco-noisy": "-.", "obstacles-mujoco": "--"}  # fmt: skip
+    names: dict[str, str] = {}
+    for key, labels in (
+        ("triangle", ["triangle-mujoco", "triangle-mujoco-contacts"]),
+        ("obstacles", ["obstacles-mujoco"]),
+    ):
+        kin = results[key]
+        fig, axes = plt.subplots(3, 1, figsize=(8, 8), sharex=True)
+        for label, r in (("kinematic", kin), *((lb, phys[lb]) for lb in labels)):
+            _, e, fd = settled(r)
+            for k, (f, j) in enumerate(r.meta["pairs"]):
+                c = _COLORS.get(f)
+                axes[0].semilogy(r.times, np.maximum(e[:, k], 1e-6), styles[label], color=c, lw=1.1, label=f"follower {f}, {label}")
+                axes[1].plot(r.times, fd[:, k], styles[label], color=c, lw=1.1, label=f"‖p_{f} − p_{j}‖, {label}")
+            if label == "kinematic":
+                continue
+            if key == "obstacles":
+                cl_k, cl_p = obstacle_clearance(kin), obstacle_clearance(r)
+                for v, vid in enumerate(r.vehicles):
+                    axes[2].plot(r.times, cl_k[:, v], "-", color=_COLORS.get(vid), lw=1.0, label=f"{_label(r, vid)}, kinematic")
+                    axes[2].plot(r.times, cl_p[:, v], "--", color=_COLORS.get(vid), lw=1.0, label=f"{_label(r, vid)}, physics")
+                axes[2].axhline(0.0, color="k", lw=0.8)
+                axes[2].set_ylim(-0.1, 3.0)
+                axes[2].set_ylabel("body clearance (m)")
+            else:
+                dev = np.linalg.norm(r.states[:, :, :2] - kin.states[:, :, :2], axis=2)
+                for v, vid in enumerate(r.vehicles):
+                    axes[2].semilogy(r.times, np.maximum(dev[:, v], 1e-6), styles[label], color=_COLORS.get(vid), lw=1.0, label=f"{_label(r, vid)}, {label}")
+                axes[2].set_ylabel("‖p_physics − p_kinematic‖ (m)")
+        axes[0].set_ylabel("formation error (m)")
+        axes[0].set_title(f"{key}: kinematic (solid) vs MuJoCo robots (dashed; dotted: with robot-robot contacts)" if key == "triangle" else f"{key}: kinematic (solid) vs MuJoCo robots (dashed)", fontsize=10)
+        axes[1].set_ylabel("distance to leader (m)")
+        axes[-1].set_xlabel("t (s)")
+        for ax in axes:
+            ax.grid(True, alpha=0.3, which="both")
+            ax.legend(fontsize=6, ncol=2)
+        names[key] = save_figure(fig, out / f"physics_{key}.png").name
+    fig, axes = plt.subplots(1, 2, figsize=(13, 5), gridspec_kw={"width_ratios": [1, 2]})
+    for ax, key, labels in ((axes[0], "triangle", ["triangle-mujoco", "triangle-mujoco-contacts"]), (axes[1], "obstacles", ["obstacles-mujoco"])):
+        kin = results[key]
+        _draw_obstacles(ax, kin)
+        for label, r in (("kinematic", kin), *((lb, phys[lb]) for lb in labels)):
+            for v, vid in enumerate(r.vehicles):
+                ax.plot(r.states[:, v, 0], r.states[:, v, 1], styles[label], color=_COLORS.get(vid), lw=1.1, label=f"{_label(r, vid)}, {label}")
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("y (m)")
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=6, ncol=2)
+        ax.set_title(f"{key}: kinematic vs physics", fontsize=10)
+    names["xy"] = save_figure(fig, out / "physics_xy.png").name
+
+    rows = []
+    for label, base in (
+        ("triangle", "triangle"), ("triangle-mujoco", "triangle"), ("triangle-mujoco-contacts", "triangle"),
+        ("triangle-mujoco-noisy", "triangle"), ("obstacles", "obstacles"), ("obstacles-mujoco", "obstacles"),
+    ):  # fmt: skip
+        r = results[label] if label in results else phys[label]
+        m = summary[label]
+        half, e, fd = settled(r)
+        ps = m.get("plant_stats") or {}
+        rows.append(
+            [
+                label,
+                "kinematic" if label == base else "MuJoCo",
+                _f(m["formation_error_rms_settled"], 4),
+                _f(float(e[half].max()), 4),
+                f"{_f(float(fd[half].min()), 3)}–{_f(float(fd[half].max()), 3)}",
+                _f(m["tracking_error_rms_settled"], 4),
+                _f(m.get("deviation_from_kinematic_max"), 3),
+                _f(m["min_obstacle_clearance"], 3),
+                str(m["collisions"]),
+                f"{_f(ps.get('wheel_speed_error_rms'), 3)} / {_f(ps.get('wheel_speed_error_max'), 2)}" if ps else "–",
+                f"{_f(ps.get('speed_error_rms'), 3)} / {_f(ps.get('turn_rate_error_rms'), 3)}" if ps else "–",
+                str(ps.get("robot_contact_steps", "–")),
+                str(ps.get("obstacle_contact_steps", "–")),
+            ]
+        )
+    pm = phys["triangle-mujoco"].meta["plant"]
+    tm, tc, om = summary["triangle-mujoco"], summary["triangle-mujoco-contacts"], summary["obstacles-mujoco"]
+    tcs = tc["plant_stats"]
+    _, e_c, _ = settled(phys["triangle-mujoco-contacts"])
+    t_c = phys["triangle-mujoco-contacts"].times
+    above = np.nonzero(e_c.max(axis=1) > 0.01)[0]
+    back_in = float(t_c[above[-1] + 1]) if above.size and above[-1] + 1 < len(t_c) else None
+    again = (
+        f"the formation error is back below 1 cm from t = {back_in:.1f} s"
+        if back_in is not None
+        else f"at the end the formation error is still {_f(float(e_c[-1].max()), 3)} m (follower 2 "
+        "is held against the leader's body, short of its place)"
+    )
+    fp = pm["footprint"]
+    section = f"""
+
+## Kinematic vs physics: the slides' 3-D simulation on MuJoCo robots
+
+The slides' authors drove three Pioneer 3-DX robots in a 3-D physics simulator through a
+wheel-speed PID (PAPERS.md §5). Here every robot is a Pioneer 3-DX-like differential-drive robot
+in MuJoCo (`plant = "mujoco"`, docs/physics.md): a {pm["mass"]:g} kg body ({pm["chassis_mass"]:.2f} kg
+box chassis {fp["front"] - fp["back"]:.2f} m × {2 * fp["half_width"]:.2f} m outline, two
+{pm["wheel_mass"]:.2f} kg driven wheels of radius {pm["wheel_radius"]:g} m at ±{pm["half_axle"]:g} m,
+a frictionless {pm["caster_mass"]:.2f} kg ball caster), wheel-floor friction {pm["friction"]:g},
+motors limited to {pm["torque_max"]:g} N·m and {pm["wheel_speed_max"]:g} rad/s, set-points ramped at
+{pm["accel_max"]:g} m/s²; the controllers are unchanged: each (v, ω) becomes wheel-speed
+set-points tracked by a PID per wheel (kp = {pm["pid"]["kp"]:g}, ki = {pm["pid"]["ki"]:g},
+kd = {pm["pid"]["kd"]:g}) at the physics step of {1e3 * pm["timestep"]:g} ms, and the pose is read
+back from the physics. Same scenarios, same controllers, same plant step (5 ms) as the kinematic
+runs above.
+
+{md_table(["run", "plant", "formation rms after half-time (m)", "formation error max after half-time (m)", "distance to leader after half-time (m)", "leader rms after half-time (m)", "max deviation from kinematic (m)", "body clearance min (m)", "collisions", "wheel-speed error rms / max (rad/s)", "speed / turn-rate error rms (m/s, rad/s)", "robot contact steps", "obstacle contact steps"], rows)}
+
+- **Triangle.** With robots that pass through each other (the built-in
+  `kamel2015-triangle-mujoco`), the physics run keeps the formation to
+  {_f(tm["formation_error_rms_settled"], 4)} m rms after half-time (kinematic
+  {_f(summary["triangle"]["formation_error_rms_settled"], 4)} m), the distances within
+  {_f(tm["formation_distance_min_settled"], 4)}–{_f(tm["formation_distance_max_settled"], 4)} m of the
+  desired 0.5 m; the physical trajectories stay within {_f(tm["deviation_from_kinematic_max"], 3)} m of
+  the kinematic ones. The wheels lag their ramped set-points by {_f(tm["plant_stats"]["wheel_speed_error_rms"], 3)} rad/s
+  rms; the body's turn rate differs from the command by {_f(tm["plant_stats"]["turn_rate_error_rms"], 3)} rad/s rms,
+  mostly while the commanded ω jumps faster than the ramp allows.
+- **Robot-robot contacts.** The formation as given cannot be flown by bodies of this size: on
+  the unit circle follower 2's outline overlaps the leader's at its desired place, and on the
+  way in the kinematic robots pass within {_f(summary["triangle"]["min_pair_distance"], 2)} m of each other.
+  With contacts on, the robots touch first at t = {_f(tcs["first_robot_contact"], 2)} s and are in contact
+  during {tcs["robot_contact_steps"]} of {tcs["plant_steps"]} plant steps; they push each other off the
+  formation (formation rms after half-time {_f(tc["formation_error_rms_settled"], 3)} m), and
+  {again}.
+- **Ten squares.** The potential fields steer the physical robots as they steer the kinematic
+  ones: {om["collisions"]} collisions (body radius 0.2 m), body clearance ≥
+  {_f(om["min_obstacle_clearance"], 3)} m (kinematic {_f(summary["obstacles"]["min_obstacle_clearance"], 3)} m), no
+  physical contact with a box ({om["plant_stats"]["obstacle_contact_steps"]} plant steps), formation rms after
+  half-time {_f(om["formation_error_rms_settled"], 3)} m (kinematic {_f(summary["obstacles"]["formation_error_rms_settled"], 3)} m),
+  trajectories within {_f(om["deviation_from_kinematic_max"], 3)} m of the kinematic ones.
+- **Noise.** With white noise of 0.05 rad/s on the encoders the PIDs read and of 2 mm / 5 mrad on
+  the pose read back (what the controllers measure and the log records), the triangle's
+  formation rms after half-time is {_f(summary["triangle-mujoco-noisy"]["formation_error_rms_settled"], 4)} m.
+
+![physics x-y]({names["xy"]})
+![physics triangle]({names["triangle"]})
+![physics obstacles]({names["obstacles"]})
+
+`flotilla animate runs/triangle-mujoco` and `flotilla export runs/triangle-mujoco --mcap
+triangle.mcap` turn any of these run folders into an MP4 or a file for Foxglove.
+"""
+    text = report.read_text() + section
+    with atomic_write(report) as fh:
+        fh.write(text)
