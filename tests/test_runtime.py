@@ -349,3 +349,54 @@ def test_zenoh_config_is_peer_mode_with_explicit_endpoints_and_no_scouting() -> 
     assert json.loads(conf.get_json("connect/endpoints")) == ["tcp/127.0.0.1:7001"]
     assert json.loads(conf.get_json("scouting/multicast/enabled")) is False
     assert json.loads(conf.get_json("scouting/gossip/enabled")) is False
+
+
+def test_a_stalled_agent_misses_the_deadline_and_its_vehicle_holds_its_plan(workdir: Path) -> None:
+    cmd = [
+        sys.executable,
+        "-m",
+        "flotilla.cli",
+        "agents",
+        BASE,
+        "--out",
+        str(workdir),
+        "-q",
+        "--no-figures",
+    ]
+    cmd += ["--set", "duration=4.0", "--realtime", "--deadline", "0.4"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    stalled: list[int] = []
+    try:
+        assert _wait_for(workdir / "runtime" / "runtime.json", 60)
+        spec_path = str(workdir / "runtime" / "runtime.json")
+        until = time.monotonic() + 60
+        while time.monotonic() < until and not stalled:
+            stalled = [p for p in _procs_naming(spec_path + " 3 0")]
+            time.sleep(0.05)
+        assert stalled
+        time.sleep(1.5)  # the run is under way (realtime: 0.2 s per update)
+        os.kill(stalled[0], signal.SIGSTOP)
+        time.sleep(1.2)
+        os.kill(stalled[0], signal.SIGCONT)
+        _, err = proc.communicate(timeout=TIMEOUT)
+    finally:
+        for pid in stalled:
+            try:
+                os.kill(pid, signal.SIGCONT)
+            except ProcessLookupError:
+                pass
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err[-2000:]
+    m = json.loads((workdir / "metrics.json").read_text())
+    assert (
+        m["faults"]["updates_missed"] > 0
+        and m["faults"]["deadline_miss"] == m["faults"]["updates_missed"]
+    )
+    r = Result.load(workdir)
+    missed = np.flatnonzero(r.statuses[:, 2] == "missed")
+    assert missed.size and np.isfinite(r.states).all()
+    # while it missed, vehicle 3 executed its last plan, shifted
+    k0 = missed[0] - 1
+    row = int(round(r.update_times[missed[0]] / 0.2 * 10))
+    assert r.inputs[row, 2, 0] == pytest.approx(r.plans[k0, 2, 1, 0])
