@@ -53,6 +53,7 @@ sampled version of the continuous law, with a small model mismatch).
 
 from __future__ import annotations
 
+import itertools
 import math
 import time
 from collections.abc import Mapping, Sequence
@@ -136,7 +137,7 @@ class FukushimaSettings:
     encoding: Literal["paper", "log"] = "paper"
     solver: str = "daqp"
     hold: Literal["exact", "linearizing"] = "exact"
-    binary_weight: float = 1e-5
+    binary_weight: float = 1e-7
     solver_settings: Mapping[str, Any] = field(default_factory=dict)
 
     @property
@@ -201,8 +202,9 @@ class LocalMIQP:
     -----
     Variables ``x = (w_0x, w_0y, …, w_{N−1,y}, binaries)``; rows (in this order): the
     path bound (2N), the terminal bound (2), the big-M rows (4 per step and other
-    follower, step-major), the binary rows (identity rows with bounds [0, 1]) and, for
-    ``encoding = "paper"``, one ``Σ k ≤ 3`` row per step and other follower.
+    follower, step-major) and, for ``encoding = "paper"``, one ``Σ k ≤ 3`` row per step
+    and other follower. The binaries are variables with bounds [0, 1] marked in
+    ``QP.binary_vars`` (DAQP branches on simple bounds far more robustly than on rows).
     """
 
     def __init__(self, settings: FukushimaSettings, n_others: int) -> None:
@@ -241,9 +243,6 @@ class LocalMIQP:
                     else:
                         C[k, j, m, base : base + 2] = s.big_m * _LOG_COEF[m]
         rows.append(C.reshape(n_col, n))
-        B = np.zeros((nb, n))
-        B[:, nw:] = np.eye(nb)
-        rows.append(B)
         n_sum = N * self.J if s.encoding == "paper" else 0
         S = np.zeros((n_sum, n))
         for g in range(n_sum):
@@ -255,25 +254,24 @@ class LocalMIQP:
             "path": slice(0, 2 * N),
             "terminal": slice(2 * N, 2 * N + 2),
             "collision": slice(2 * N + 2, 2 * N + 2 + n_col),
-            "binary": slice(2 * N + 2 + n_col, 2 * N + 2 + n_col + nb),
-            "sum": slice(2 * N + 2 + n_col + nb, self.m),
+            "sum": slice(2 * N + 2 + n_col, self.m),
         }
         lower = np.full(self.m, -np.inf)
         upper = np.full(self.m, np.inf)
-        lower[self._sl["binary"]] = 0.0
-        upper[self._sl["binary"]] = 1.0
         upper[self._sl["sum"]] = 3.0
-        binary = np.zeros(self.m, dtype=bool)
-        binary[self._sl["binary"]] = True
+        binary_vars = np.zeros(n, dtype=bool)
+        binary_vars[nw:] = True
         H = np.zeros((n, n))
         Rd = 2.0 * s.update_period * np.asarray(s.R, float)
         for k in range(N):
             H[2 * k : 2 * k + 2, 2 * k : 2 * k + 2] = Rd
         H[nw:, nw:] = 2.0 * s.binary_weight * np.eye(nb)
         wm = math.inf if s.w_max is None else float(s.w_max)
-        lb = np.concatenate([np.full(nw, -wm), np.full(nb, -np.inf)])
-        ub = np.concatenate([np.full(nw, wm), np.full(nb, np.inf)])
-        self.qp = QP(H, np.zeros(n), lb, ub, A, lower, upper, binary=binary if nb else None)
+        lb = np.concatenate([np.full(nw, -wm), np.zeros(nb)])
+        ub = np.concatenate([np.full(nw, wm), np.ones(nb)])
+        self.qp = QP(
+            H, np.zeros(n), lb, ub, A, lower, upper, binary_vars=binary_vars if nb else None
+        )
         self._lower = lower
         self._upper = upper
         # constant part of the collision rows' lower bounds: ψ − Ψ const_m
@@ -962,7 +960,7 @@ def _cost_decrease(r: Any, solved: NDArray[np.bool_]) -> dict[str, Any]:
     inc = raw = checked = 0
     for c in range(J.shape[1]):
         ks = np.flatnonzero(ok[:, c])
-        for k0, k1 in zip(ks[:-1], ks[1:]):
+        for k0, k1 in itertools.pairwise(ks):
             a, b = J[k0, c], J[k1, c]
             tol = 1e-7 * max(1.0, abs(a))
             checked += 1

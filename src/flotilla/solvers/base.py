@@ -81,6 +81,9 @@ class QP:
         Second-order cone constraints.
     binary : ndarray of bool, shape (m,), optional
         Rows of ``A`` of which one bound must hold with equality (for MIQPs).
+    binary_vars : ndarray of bool, shape (n,), optional
+        Variables that must sit at one of their (finite) simple bounds, ``x_i ∈ {lb_i, ub_i}``
+        (binary variables of MIQPs; DAQP branches on these more robustly than on rows).
     """
 
     H: Any
@@ -92,6 +95,7 @@ class QP:
     upper: Array | None = None
     soc: tuple[SOC, ...] = field(default_factory=tuple)
     binary: NDArray[np.bool_] | None = None
+    binary_vars: NDArray[np.bool_] | None = None
 
     @property
     def n(self) -> int:
@@ -151,7 +155,10 @@ class QPSolver(ABC):
         """Store the problem structure and prepare the backend."""
         if qp.soc and not self.supports_soc:
             raise SolverError(f"solver {self.name!r} does not support second-order cones")
-        if qp.binary is not None and qp.binary.any() and not self.supports_binary:
+        has_binary = (qp.binary is not None and qp.binary.any()) or (
+            qp.binary_vars is not None and qp.binary_vars.any()
+        )
+        if has_binary and not self.supports_binary:
             raise SolverError(f"solver {self.name!r} does not support binary constraints")
         self.qp = qp
         self._setup(qp)

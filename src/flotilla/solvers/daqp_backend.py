@@ -26,8 +26,8 @@ class DAQPSolver(QPSolver):
     """Dense QP through a reused ``daqp.Model`` workspace.
 
     Simple bounds are passed as DAQP's simple bounds (the first ``n`` entries of
-    its bound vectors), general rows after them. Binary rows (``QP.binary``) use
-    DAQP's built-in branch and bound.
+    its bound vectors), general rows after them. Binary rows (``QP.binary``) and binary
+    variables (``QP.binary_vars``) use DAQP's built-in branch and bound.
 
     Parameters
     ----------
@@ -61,6 +61,8 @@ class DAQPSolver(QPSolver):
         sense = np.zeros(n + self._m, dtype=np.intc)
         if qp.binary is not None:
             sense[n:][qp.binary] = 16
+        if qp.binary_vars is not None:
+            sense[:n][qp.binary_vars] = 16
         self._model = self._daqp.Model()
         flag, _ = self._model.setup(
             H, np.asarray(qp.f, float), np.ascontiguousarray(A), self._bu, self._bl, sense

@@ -3,7 +3,8 @@
 The QP is passed as a mixed-integer program with one convex quadratic constraint: the
 objective ``½ xᵀ H x + fᵀ x`` becomes ``t + fᵀ x`` with ``t ≥ ½ xᵀ H x``. A binary row
 ``A_r x ∈ {lower_r, upper_r}`` becomes ``A_r x = lower_r + (upper_r − lower_r) β_r`` with a
-binary ``β_r``. The model is built once in :meth:`SCIPSolver.setup`; an update changes
+binary ``β_r``, and a binary variable ``x_j ∈ {lb_j, ub_j}`` gets
+``x_j = lb_j + (ub_j − lb_j) β_j``. The model is built once in :meth:`SCIPSolver.setup`; an update changes
 the sides of the rows, the bounds and the objective in place (after freeing SCIP's
 transformed problem), as the shared interface requires.
 """
@@ -105,9 +106,27 @@ class SCIPSolver(QPSolver):
                 )
             else:
                 rows.append(m.addCons(expr >= 0.0, name=f"r{r}"))
+        # a binary variable x_j ∈ {lb_j, ub_j}: x_j − (ub_j − lb_j) β_j = lb_j
+        bvars = (
+            np.zeros(n, bool) if qp.binary_vars is None else np.asarray(qp.binary_vars, bool)
+        )
+        self._bvar: dict[int, tuple[Any, Any]] = {}
+        for j in np.flatnonzero(bvars):
+            b = m.addVar(f"bv{j}", vtype="B")
+            cons = m.addCons(x[j] - b == 0.0, name=f"bv{j}")
+            self._bvar[int(j)] = (cons, b)
         self._m, self._x, self._t, self._rows, self._betas = m, x, t, rows, betas
         self._binary = binary
         self._set_sides(qp)
+        self._set_binary_vars(qp)
+
+    def _set_binary_vars(self, qp: QP) -> None:
+        m = self._m
+        for j, (cons, b) in self._bvar.items():
+            lo, up = float(qp.lb[j]), float(qp.ub[j])
+            m.chgCoefLinear(cons, b, -(up - lo))
+            m.chgLhs(cons, lo)
+            m.chgRhs(cons, lo)
 
     def _set_sides(self, qp: QP) -> None:
         m = self._m
@@ -144,6 +163,7 @@ class SCIPSolver(QPSolver):
             for i, v in enumerate(self._x):
                 m.chgVarLb(v, _side(qp.lb[i]))
                 m.chgVarUb(v, _side(qp.ub[i]))
+            self._set_binary_vars(qp)
         if lower is not None or upper is not None:
             self._set_sides(qp)
 
