@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -153,6 +153,18 @@ class Run:
     simulator: Simulator
 
 
+def make_sensors(sc: Scenario, model: VehicleModel, vehicles: Sequence[str]) -> Sensors:
+    """The sensors of a scenario (``[sensors]``), each vehicle's noise seeded from ``seed``."""
+    s = sc.sensors
+    return Sensors(
+        model,
+        vehicles,
+        absolute=NoiseSpec(s.absolute_position_std, s.absolute_velocity_std),
+        relative=NoiseSpec(s.relative_position_std, s.relative_velocity_std),
+        seed=sc.seed,
+    )
+
+
 def make_network(sc: Scenario) -> Network:
     """The network of a scenario: ``[network]`` faults, fates seeded by the run's seed."""
     from flotilla.sim.network import FaultModel, Outage
@@ -210,14 +222,7 @@ def _build_family(sc: Scenario) -> Run:
     model = make_model(sc)
     formation = make_formation(sc)
     controllers = make_controllers(sc, model, formation)
-    s = sc.sensors
-    sensors = Sensors(
-        model,
-        formation.graph.vehicles,
-        absolute=NoiseSpec(s.absolute_position_std, s.absolute_velocity_std),
-        relative=NoiseSpec(s.relative_position_std, s.relative_velocity_std),
-        seed=sc.seed,
-    )
+    sensors = make_sensors(sc, model, formation.graph.vehicles)
     settings = drhc_settings(sc)
     meta = {
         "scenario": sc.name,

@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from flotilla.build import Run
+from flotilla.build import Run, make_sensors
 from flotilla.control.apf import APFSettings
 from flotilla.control.base import Controller
 from flotilla.control.fblin_mpc import FBLinMPCController, FBLinMPCSettings
@@ -25,7 +25,6 @@ from flotilla.models.unicycle import Unicycle
 from flotilla.scenario import FBLinSpec, NMPCSpec, Scenario, make_obstacles
 from flotilla.sim.network import Network
 from flotilla.sim.result import Result
-from flotilla.sim.sensors import NoiseSpec, Sensors
 from flotilla.sim.simulator import Simulator
 from flotilla.world import Box
 from flotilla.world import Circle as CircleObstacle
@@ -214,15 +213,8 @@ def build_wheeled(sc: Scenario) -> Run:
     model = make_model(sc)
     formation = make_formation(sc)
     controllers = make_controllers(sc, model, formation)
-    s = sc.sensors
     ids = formation.vehicles
-    sensors = Sensors(
-        model,
-        ids,
-        absolute=NoiseSpec(s.absolute_position_std, s.absolute_velocity_std),
-        relative=NoiseSpec(s.relative_position_std, s.relative_velocity_std),
-        seed=sc.seed,
-    )
+    sensors = make_sensors(sc, model, ids)
     c = sc.controller
     if c.type == "nmpc":
         nm = c.nmpc if c.nmpc is not None else NMPCSpec.model_validate({})

@@ -418,9 +418,8 @@ def make_law(sc: Scenario) -> ConsensusLaw:
 
 def build_consensus(sc: Scenario) -> Run:
     """Build the simulator of a consensus scenario (one controller per agent)."""
-    from flotilla.build import Run, initial_states, make_model
+    from flotilla.build import Run, initial_states, make_model, make_sensors
     from flotilla.sim.network import Network
-    from flotilla.sim.sensors import NoiseSpec, Sensors
     from flotilla.sim.simulator import Simulator
 
     law = make_law(sc)
@@ -448,14 +447,7 @@ def build_consensus(sc: Scenario) -> Run:
         )
         for i, v in enumerate(ids)
     ]
-    s = sc.sensors
-    sensors = Sensors(
-        model,
-        ids,
-        absolute=NoiseSpec(s.absolute_position_std, s.absolute_velocity_std),
-        relative=NoiseSpec(s.relative_position_std, s.relative_velocity_std),
-        seed=sc.seed,
-    )
+    sensors = make_sensors(sc, model, ids)
     assert sc.controller.consensus is not None
     meta: dict[str, Any] = {
         "scenario": sc.name,
