@@ -146,11 +146,32 @@ class Agent:
                 Hello(SCHEMA_VERSION, self.spec.run, self.name, self.incarnation, dict(self.heard))
             )
         elif isinstance(msg, Measurement):
+            if self._newer_waiting(msg.k):  # the plant has moved on: catch up
+                self.counts["skipped_measurement"] += 1
+                return
             self._update(msg)
         elif isinstance(msg, Stop):
             self.stopping = True
         else:
             self._reject(Rejected("unexpected", type(msg).__name__), key)
+
+    def _newer_waiting(self, k: int) -> bool:
+        """True when a measurement of a later update is already queued (after a stall)."""
+        while True:
+            item = self.bus.recv(0.0)
+            if item is None:
+                break
+            if item[0] in self._plan_keys:
+                self._handle(*item)  # neighbours' messages are buffered at once
+            else:
+                self._deferred.append(item)
+        mine = self.keys.measurement(self.name)
+        for key, payload in self._deferred:
+            if key == mine:
+                m = schema.decode(payload, self.exp, "plant")
+                if isinstance(m, Measurement) and m.k > k:
+                    return True
+        return False
 
     def _reject(self, r: Rejected, key: str) -> None:
         self.counts[f"rejected_{r.reason}"] += 1
