@@ -152,6 +152,9 @@ class Supervisor:
             env=self.env,
             pass_fds=(rep_r, req_w),
             start_new_session=True,
+            # SIGINT ignored until the plant installs its own handler (a Ctrl-C during its
+            # imports must not kill it: the launcher repeats the request until it is heard)
+            preexec_fn=_ignore_sigint,
         )
         os.close(rep_r)
         os.close(req_w)
@@ -201,6 +204,10 @@ def portable_toml(sc: Scenario) -> str:
     if back.model_copy(update={"fleet": sc.fleet}) != sc:
         raise ScenarioError("", "the scenario does not survive a TOML round trip")
     return text
+
+
+def _ignore_sigint() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def prepare(sc: Scenario, out: Path, options: AgentOptions) -> RunSpec:
@@ -296,11 +303,15 @@ def _serve(sup: Supervisor, req_r: int, rep_w: int, interrupted: list[int]) -> i
     by_chunk = {chunk(a): a for a in sup.spec.agents}
     buf = b""
     hard_deadline: float | None = None
+    last_forward = 0.0
     with os.fdopen(rep_w, "w") as reply:
         try:
             while sup.plant.poll() is None:
                 if interrupted[0] and hard_deadline is None:
                     hard_deadline = time.monotonic() + 60.0
+                if interrupted[0] == 1 and time.monotonic() - last_forward > 1.0:
+                    sup.plant.send_signal(signal.SIGINT)  # repeated until the plant is done
+                    last_forward = time.monotonic()
                 if hard_deadline is not None and time.monotonic() > hard_deadline:
                     sup.plant.kill()
                     break
