@@ -1332,7 +1332,7 @@ def _check_plant(sc: Scenario) -> None:
             raise ScenarioError(
                 f"vehicles[{i}].position",
                 f"vehicle {v.id!r} starts touching an obstacle in the physics plant "
-                f"(robot outline {front - back:.2f} m × {2 * hw:.2f} m)",
+                f"(robot outline {front - back:.3g} m × {2 * hw:.3g} m)",
             )
         for j in range(i if m.robot_collisions else 0):
             w = sc.vehicles[j]
@@ -1344,7 +1344,7 @@ def _check_plant(sc: Scenario) -> None:
                 raise ScenarioError(
                     f"vehicles[{i}].position",
                     f"vehicle {v.id!r} starts overlapping vehicle {w.id!r} in the physics plant "
-                    f"(robot outline {front - back:.2f} m × {2 * hw:.2f} m)",
+                    f"(robot outline {front - back:.3g} m × {2 * hw:.3g} m)",
                 )
 
 

@@ -740,7 +740,7 @@ def _physics_comparison(
 The slides' authors drove three Pioneer 3-DX robots in a 3-D physics simulator through a
 wheel-speed PID (PAPERS.md §5). Here every robot is a Pioneer 3-DX-like differential-drive robot
 in MuJoCo (`plant = "mujoco"`, docs/physics.md): a {pm["mass"]:g} kg body ({pm["chassis_mass"]:.2f} kg
-box chassis {fp["front"] - fp["back"]:.2f} m × {2 * fp["half_width"]:.2f} m outline, two
+box chassis, {fp["front"] - fp["back"]:.3g} m × {2 * fp["half_width"]:.3g} m outline with the wheels, two
 {pm["wheel_mass"]:.2f} kg driven wheels of radius {pm["wheel_radius"]:g} m at ±{pm["half_axle"]:g} m,
 a frictionless {pm["caster_mass"]:.2f} kg ball caster), wheel-floor friction {pm["friction"]:g},
 motors limited to {pm["torque_max"]:g} N·m and {pm["wheel_speed_max"]:g} rad/s, set-points ramped at
