@@ -363,7 +363,7 @@ def test_a_stalled_agent_misses_the_deadline_and_its_vehicle_holds_its_plan(work
         "-q",
         "--no-figures",
     ]
-    cmd += ["--set", "duration=4.0", "--realtime", "--deadline", "0.4"]
+    cmd += ["--set", "duration=6.0", "--realtime", "--deadline", "0.4"]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     stalled: list[int] = []
     try:
@@ -374,7 +374,11 @@ def test_a_stalled_agent_misses_the_deadline_and_its_vehicle_holds_its_plan(work
             stalled = [p for p in _procs_naming(spec_path + " 3 0")]
             time.sleep(0.05)
         assert stalled
-        time.sleep(1.5)  # the run is under way (realtime: 0.2 s per update)
+        log = workdir / "runtime" / "logs" / "agent-3.log"
+        until = time.monotonic() + 60
+        while time.monotonic() < until and "ready" not in (log.read_text() if log.exists() else ""):
+            time.sleep(0.05)
+        time.sleep(1.5)  # past the barrier, the run is under way (realtime: 0.2 s per update)
         os.kill(stalled[0], signal.SIGSTOP)
         time.sleep(1.2)
         os.kill(stalled[0], signal.SIGCONT)
