@@ -290,3 +290,28 @@ def test_fukushima_keys_belong_to_the_family() -> None:
 def test_enumeration_is_refused_for_large_problems() -> None:
     with pytest.raises(ScenarioError, match="2\\^36"):
         scenario.load("fukushima2005-four", ["controller.fukushima.solver=enumerate"])
+
+
+# -- the reproduction and the benchmark -------------------------------------------------------
+@pytest.mark.slow
+def test_reproduce_fukushima2005_writes_the_report(tmp_path) -> None:
+    from flotilla.reproduce import fukushima2005
+
+    report = fukushima2005.reproduce(tmp_path, progress=False, seeds=1, bench=False)
+    text = report.read_text()
+    assert "Assumption 1" in text and "ψ" in text
+    for fig in ("xy.png", "distance.png", "w.png"):
+        assert (tmp_path / fig).stat().st_size > 10_000
+    assert (tmp_path / "runs" / "swap" / "metrics.json").is_file()
+
+
+def test_bench_suite_records_every_backend() -> None:
+    from flotilla.bench import SUITES
+
+    recs = SUITES["fukushima"](True)
+    names = {(r.name, r.metric, r.unit) for r in recs}
+    for backend in ("daqp", "scip"):
+        for n in ("n2", "n4"):
+            assert (f"fukushima.miqp.{backend}.{n}", "median", "ms") in names
+            assert (f"fukushima.miqp.{backend}.{n}", "p95", "ms") in names
+    assert ("fukushima.miqp.enumerate.n2", "median", "ms") in names

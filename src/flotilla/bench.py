@@ -60,6 +60,14 @@ def _drhc(quick: bool) -> list[Record]:
     return out
 
 
+def _fukushima(quick: bool) -> list[Record]:
+    """MIQP solve times per backend (DAQP, SCIP, enumeration) for 2 and 4 followers."""
+    from flotilla.control.fukushima import bench_miqp
+
+    records: list[Record] = bench_miqp(quick)
+    return records
+
+
 def _wheeled(quick: bool) -> list[Record]:
     """FL + linear MPC and NMPC steps on Kamel & Zhang's tracking scenario."""
     from flotilla.wheeled import bench_steps
@@ -95,6 +103,7 @@ SUITES: dict[str, Callable[[bool], list[Record]]] = {
     "peers": _lazy("peers"),
     "centralized": _lazy("centralized"),
     "wheeled": _wheeled,
+    "fukushima": _fukushima,
     "runtime": _runtime,
 }
 

@@ -14,6 +14,7 @@ PAPERS: dict[str, str] = {
     "wang2011": "flotilla.reproduce.wang2011",
     "elkamel2009": "flotilla.reproduce.elkamel2009",
     "kamel2015": "flotilla.reproduce.kamel2015",
+    "fukushima2005": "flotilla.reproduce.fukushima2005",
     "network": "flotilla.reproduce.network",
 }
 
