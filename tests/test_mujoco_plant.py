@@ -202,6 +202,17 @@ def test_resolved_physics_scenario_writes_the_plant_out(tmp_path: Path) -> None:
     assert 'plant = "mujoco"' in text and "[mujoco]" in text
 
 
+def test_a_physics_run_repeats_from_its_resolved_scenario(tmp_path: Path) -> None:
+    a, b = tmp_path / "a", tmp_path / "b"
+    assert main(["run", "kamel2015-triangle-mujoco", "--out", str(a), "-q", "--no-figures", "--set", "duration=1.0"]) == 0
+    assert main(["run", str(a / "scenario.toml"), "--out", str(b), "-q", "--no-figures"]) == 0
+    from flotilla.sim.result import Result
+
+    ra, rb = Result.load(a), Result.load(b)
+    np.testing.assert_array_equal(ra.states, rb.states)  # MuJoCo is deterministic
+    assert ra.meta["plant"] == rb.meta["plant"]
+
+
 TRI = "kamel2015-triangle-mujoco"
 OBS = "kamel2015-obstacles-mujoco"
 BAD = [

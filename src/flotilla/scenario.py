@@ -948,7 +948,8 @@ def _check_wheeled(sc: Scenario) -> None:
         "solver",
     )
     for key in drhc_only:
-        if key in c.model_fields_set:
+        # a resolved scenario.toml writes defaults out: only a non-default value is an error
+        if key in c.model_fields_set and getattr(c, key) != ControllerSpec.model_fields[key].default:
             raise ScenarioError(
                 f"controller.{key}",
                 f"not used by controller.type = {c.type!r} (see [controller.{table}])",
