@@ -292,11 +292,12 @@ def test_ctrl_c_stops_every_process_and_still_writes_results(workdir: Path) -> N
     try:
         assert _wait_for(workdir / "runtime" / "runtime.json", 60)
         until = time.monotonic() + 60
-        while (
-            time.monotonic() < until and len(_procs_naming(str(workdir))) < 5
-        ):  # plant + 3 agents + us
-            time.sleep(0.1)
-        time.sleep(2.0)
+        logs = [workdir / "runtime" / "logs" / f"agent-{a}.log" for a in "123"]
+        while time.monotonic() < until and not all(
+            f.exists() and "ready" in f.read_text() for f in logs
+        ):
+            time.sleep(0.05)
+        time.sleep(2.0)  # past the barrier: the run is under way (realtime, 10 s)
         proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=TIMEOUT)
     finally:
