@@ -22,12 +22,14 @@ import signal
 import sys
 import time
 from collections import Counter
+from collections.abc import Sequence
 from pathlib import Path
 from types import FrameType
 from typing import IO, Any
 
 import numpy as np
 
+from flotilla.control.base import Plan
 from flotilla.models.base import Array
 from flotilla.runtime import schema
 from flotilla.runtime.schema import (
@@ -116,7 +118,7 @@ class RemoteFleet:
         self._t0_wall: float | None = None
 
     # -- the Fleet protocol ------------------------------------------------------------------
-    def plan(self, k: int, t: float, x: Array, active: Any) -> dict[int, Any]:
+    def plan(self, k: int, t: float, x: Array, active: Sequence[int]) -> dict[int, Plan]:
         """Publish observations to the active agents, collect their plans (up to the deadline)."""
         spec, sim = self.spec, self.sim
         if spec.realtime:
@@ -132,7 +134,7 @@ class RemoteFleet:
             meas = schema.measurement(spec.run, k, obs, expect)
             self.bus.put(self.keys.measurement(name), schema.encode(meas))
             pending[name] = c
-        got: dict[int, Any] = {}
+        got: dict[int, Plan] = {}
         until = deadline_after(spec.deadline)
         while pending and not self.stop_requested:
             item = self.bus.recv(min(remaining(until), 0.2))
