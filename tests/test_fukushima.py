@@ -315,3 +315,10 @@ def test_bench_suite_records_every_backend() -> None:
             assert (f"fukushima.miqp.{backend}.{n}", "median", "ms") in names
             assert (f"fukushima.miqp.{backend}.{n}", "p95", "ms") in names
     assert ("fukushima.miqp.enumerate.n2", "median", "ms") in names
+
+
+def test_the_resolved_scenario_repeats_the_run(tmp_path) -> None:
+    a, b = tmp_path / "a", tmp_path / "b"
+    assert main(["run", "fukushima2005-swap", "--out", str(a), "-q", "--set", "duration=1.0", "--no-figures"]) == 0
+    assert main(["run", str(a / "scenario.toml"), "--out", str(b), "-q", "--no-figures"]) == 0
+    np.testing.assert_array_equal(Result.load(a).states, Result.load(b).states)

@@ -1101,7 +1101,8 @@ def _check_fukushima(sc: Scenario) -> None:
             )
     for name in ("model", "horizon", "kappa", "Q", "Q_rel", "R", "terminal_cost", "P",
                  "terminal_set", "u_max", "padding", "compatibility", "preview", "solver"):  # fmt: skip
-        if name in c.model_fields_set:
+        # a resolved scenario.toml writes defaults out: only a non-default value is an error
+        if name in c.model_fields_set and getattr(c, name) != ControllerSpec.model_fields[name].default:
             raise ScenarioError(
                 f"controller.{name}", f"not used by controller.type = 'fukushima' (see [{key}])"
             )

@@ -191,7 +191,7 @@ def _figures(res: dict[str, Result], out: Path) -> dict[str, str]:
     for ax, (key, title) in zip(
         axes.ravel(),
         (
-            ("swap", "Swap, |w| ≤ 1 m/s (first 4 s; × = reference)"),
+            ("swap", "Swap, ‖w‖∞ ≤ 1 m/s (first 4 s; × = reference)"),
             ("unconstrained", "Swap without the input bound (first 4 s)"),
             ("nocollision", "Swap without collision constraints (first 4 s)"),
             ("four", "Four followers, leader at 0.1 m/s along x (35 s)"),
@@ -228,9 +228,9 @@ def _figures(res: dict[str, Result], out: Path) -> dict[str, str]:
     fig, axes = plt.subplots(2, 1, figsize=(8, 5.5), sharex=True)
     dt = float(res["swap"].meta["update_period"])
     for key, style, lab in (
-        ("swap", "-", "|w| ≤ 1.0 (swap)"),
+        ("swap", "-", "‖w‖∞ ≤ 1.0 (swap)"),
         ("unconstrained", ":", "no bound"),
-        ("wmax-0.9", "--", "|w| ≤ 0.9"),
+        ("wmax-0.9", "--", "‖w‖∞ ≤ 0.9"),
     ):
         r = res[key]
         w = realized_w(r)
@@ -302,7 +302,7 @@ def _report(
 ) -> str:
     rows = []
     for label, what in (
-        ("swap", "swap, |w| ≤ 1.0 m/s"),
+        ("swap", "swap, ‖w‖∞ ≤ 1.0 m/s"),
         ("unconstrained", "swap, no bound on w"),
         ("nocollision", "swap, collision constraints off"),
         ("four", "four followers, moving leader"),
