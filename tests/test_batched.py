@@ -88,6 +88,14 @@ def test_batched_run_equals_per_vehicle_run(extra: list[str]) -> None:
     assert ma["compat_violations"] == mn["compat_violations"] == 0
 
 
+def test_sequential_schedule_is_never_batched() -> None:
+    """One vehicle per update: a batch would make the whole fleet one 'vehicle' of the schedule."""
+    ctrls = build.build(
+        scenario.load("scale", ["vehicles.count=200", 'sim.schedule="sequential"'])
+    ).simulator.controllers
+    assert not any(isinstance(c, BatchedDRHC) for c in ctrls)
+
+
 def test_auto_picks_the_batched_path_for_large_fleets() -> None:
     small = build.build(scenario.load("scale", ["vehicles.count=5"])).simulator.controllers
     large = build.build(scenario.load("scale", ["vehicles.count=200"])).simulator.controllers
@@ -133,6 +141,8 @@ def test_sparse_centralized_equals_condensed_centralized() -> None:
 def test_centralized_no_worse_than_distributed_on_a_generated_fleet() -> None:
     costs = {}
     for typ in ("drhc", "centralized"):
-        sc = scenario.load("scale", ["vehicles.count=30", f'controller.type="{typ}"', "duration=3.0"])
+        sc = scenario.load(
+            "scale", ["vehicles.count=30", f'controller.type="{typ}"', "duration=3.0"]
+        )
         costs[typ] = metrics.compute(build.simulate(sc))["closed_loop_cost"]
     assert costs["centralized"] <= costs["drhc"]

@@ -262,3 +262,10 @@ def test_controller_contract_replay_is_deterministic() -> None:
     fresh = build.build(sc).simulator.controllers[1]
     for k, (t, obs, inbox) in enumerate(log):
         np.testing.assert_array_equal(fresh.plan(t, obs, inbox).controls[:, 0], r.plans[k, 1])
+
+
+def test_sequential_schedule_keeps_the_compatibility_constraint() -> None:
+    """Under the sequential schedule a vehicle's own assumed input is shifted by the updates it skipped."""
+    _, m = _sim("wang2011-sim1-relative", 'sim.schedule="sequential"', "controller.kappa=5.0")
+    assert m["compat_violations"] == 0
+    assert m["compat_max_excess"] is not None and m["compat_max_excess"] > -1e-6  # the bound binds

@@ -107,6 +107,19 @@ class BatchedDRHC(Controller):
         self._assumed[:] = 0.0
         self._warm = None
         self._k = 0
+        self._assumed_t0 = 0.0
+
+    def _shift_assumed(self, t: float) -> None:
+        """Align the assumed inputs with ``t`` after skipped updates (zero beyond the horizon)."""
+        shift = int(round((t - self._assumed_t0) / self.update_period))
+        if shift <= 0:
+            return
+        a = np.zeros_like(self._assumed)
+        if shift < self._N:
+            a[:, : self._N - shift] = self._assumed[:, shift:]
+        self._assumed = a
+        self._warm = None
+        self._assumed_t0 = t
 
     def _offsets(self, t: float) -> Array:
         k = self.offsets.phase_at(t)
@@ -132,6 +145,8 @@ class BatchedDRHC(Controller):
         t_start = time.perf_counter()
         tm = self.template
         B, N, m, nz, n = len(self.vehicles), self._N, self._m, self._nz, self._n
+        if self._k and abs(t - self._assumed_t0) > 1e-9 * max(1.0, abs(t)):
+            self._shift_assumed(t)
         Q = self._Q
         if self.s.model == "relative":
             rel = observation.relative
@@ -174,6 +189,7 @@ class BatchedDRHC(Controller):
         up_next[:, :-1], lo_next[:, :-1] = up3[:, 1:], lo3[:, 1:]
         self._warm = (up_next.reshape(B, N * m), lo_next.reshape(B, N * m))
         self._assumed = assumed
+        self._assumed_t0 = t + self.update_period
         self._k += 1
         t1 = t + self.update_period
         dt = self.update_period

@@ -257,12 +257,27 @@ class DRHCController(Controller):
     def reset(self) -> None:
         self._assumed = np.zeros((self._N, self._m))
         self._assumed_flat = self._assumed.reshape(-1)
+        self._assumed_t0 = 0.0
         self._k = 0
+
+    def _shift_assumed(self, t: float) -> None:
+        """Align the own assumed input with ``t`` (zero beyond the old horizon), as the neighbours do."""
+        shift = int(round((t - self._assumed_t0) / self.update_period))
+        a = np.zeros_like(self._assumed)
+        if 0 < shift < self._N:
+            a[: self._N - shift] = self._assumed[shift:]
+        elif shift <= 0:
+            a = self._assumed
+        self._assumed = a
+        self._assumed_flat = a.reshape(-1)
+        self._assumed_t0 = t
 
     def plan(self, t: float, observation: Observation, inbox: Inbox) -> Plan:
         t_start = time.perf_counter()
         N, m, dt, pr = self._N, self._m, self.update_period, self.problem
         q = self._fill_parameters(t, observation, inbox)
+        if self._k and abs(t - self._assumed_t0) > 1e-9 * max(1.0, abs(t)):
+            self._shift_assumed(t)  # skipped updates (sequential schedule, outage): shift own plan
         if self._k == 0 or not self.s.compatibility:
             lb, ub = self._lb0, self._ub0
         else:
@@ -307,6 +322,7 @@ class DRHCController(Controller):
             assumed[-1] = 0.0
         self._assumed = assumed
         self._assumed_flat = assumed.reshape(-1)
+        self._assumed_t0 = t + dt
         self._k += 1
         msg = AssumedControl(self.vehicle, t + dt, dt, assumed, self._k)
         elapsed = time.perf_counter() - t_start

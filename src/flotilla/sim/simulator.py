@@ -263,8 +263,9 @@ class Simulator:
         compat = np.full((K, V), np.nan)
         plans_arr: Array | None = None
         events: list[dict[str, Any]] = []
-        # each vehicle's own last assumed input for the next update (to check compatibility)
-        own_assumed = np.zeros((V, m))
+        # each vehicle's own last assumed inputs and their start time (to check compatibility)
+        own_assumed: Array | None = None  # (V, N, m), allocated at the first message
+        own_t0 = np.zeros(V)
         have_assumed = np.zeros(V, dtype=bool)
         rows_of = [np.array([index[v] for v in c.vehicles], dtype=int) for c in self.controllers]
         row = 0
@@ -305,15 +306,25 @@ class Simulator:
                 u[vi] = plan.controls[0]
                 plans_arr[k, vi] = plan.controls.transpose(1, 0, 2)
                 bound = ctrl.compatibility_bound
-                if np.isfinite(bound):
+                if np.isfinite(bound) and own_assumed is not None:
                     had = vi[have_assumed[vi]]
                     if had.size:
-                        dev = np.abs(u[had] - own_assumed[had]).max(axis=1)
+                        # the assumed input for t: the message's row at t (zero beyond its horizon)
+                        shift = np.rint((t - own_t0[had]) / self.dt).astype(int)
+                        n_a = own_assumed.shape[1]
+                        rows = own_assumed[had, np.clip(shift, 0, n_a - 1)]
+                        rows[(shift < 0) | (shift >= n_a)] = 0.0
+                        dev = np.abs(u[had] - rows).max(axis=1)
                         compat[k, had] = dev - bound
             for plan in plans:
                 for msg in plan.messages:
                     j = index[msg.sender]
-                    own_assumed[j] = msg.controls[0]
+                    if own_assumed is None:
+                        own_assumed = np.zeros((V, *msg.controls.shape))
+                    if msg.controls.shape != own_assumed.shape[1:]:
+                        continue  # a family whose messages are not input sequences of one shape
+                    own_assumed[j] = msg.controls
+                    own_t0[j] = msg.t0
                     have_assumed[j] = True
             for _ in range(S):
                 times[row] = t + (row - k * S) * self.plant_step
