@@ -194,6 +194,8 @@ class Controller(ABC):
     update_period: float
     #: Bound on ‖u(s) − û(s)‖∞ after the first update (``inf`` when unconstrained).
     compatibility_bound: float = float("inf")
+    #: Under the sequential schedule, also plan at update 0 (not only at one's turn).
+    plans_at_start: bool = False
 
     @abstractmethod
     def measurements(self) -> tuple[MeasurementRequest, ...]:

@@ -413,7 +413,7 @@ class Simulator:
         if k == 0 and self.schedule == "sequential":
             # the initial round: a controller that declares ``plans_at_start`` also plans at
             # update 0 (e.g. Fukushima et al.'s followers initialize and send a first prediction)
-            turn = [c for c, ctl in enumerate(self.controllers) if c == 0 or getattr(ctl, "plans_at_start", False)]
+            turn = [c for c, ctl in enumerate(self.controllers) if c == 0 or ctl.plans_at_start]
         active = [c for c in turn if not down[c]]
         if any(down):
             # a neighbour that is down: the controller relies on its last message, shifted
