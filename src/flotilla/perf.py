@@ -12,7 +12,6 @@
 
 from __future__ import annotations
 
-import json
 import subprocess
 import sys
 import time
@@ -395,8 +394,3 @@ def plot_scale(records: list[Record], path: str) -> None:
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
     save_figure(fig, path)
-
-
-def records_json(records: list[Record]) -> str:
-    """Records as JSON text."""
-    return json.dumps([r.__dict__ for r in records], indent=1)

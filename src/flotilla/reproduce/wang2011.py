@@ -147,22 +147,9 @@ def _figures(
     ax.grid(True, alpha=0.3)
     names["fig1"] = save_figure(fig, out / "fig1_trajectories.png").name
     # Fig. 2: relative positions
-    fig, axes = plt.subplots(3, 1, figsize=(7, 6), sharex=True)
-    for ax, (i, j) in zip(axes, (("2", "1"), ("3", "1"), ("3", "2"))):
-        for r, style, case in ((a, ":", "A"), (b, "-", "B")):
-            idx = {v: k for k, v in enumerate(r.vehicles)}
-            ax.plot(
-                r.times,
-                r.states[:, idx[i], 0] - r.states[:, idx[j], 0],
-                style,
-                lw=2 if case == "A" else 1.2,
-                label=f"p{i}{j}({case})",
-            )
-        ax.set_ylabel(f"p{i}{j} (m)")
-        ax.grid(True, alpha=0.3)
-        ax.legend(fontsize=8, loc="upper right")
-    axes[-1].set_xlabel("Time (s)")
-    axes[0].set_title("Fig. 2: relative positions in Sim. 1")
+    fig = _relative_panels(
+        [(a, ":", "A", 2.0), (b, "-", "B", 1.2)], "Fig. 2: relative positions in Sim. 1"
+    )
     names["fig2"] = save_figure(fig, out / "fig2_relative_positions.png").name
     # Fig. 3: computation time
     fig, ax = plt.subplots(figsize=(7, 3.5))
@@ -176,26 +163,13 @@ def _figures(
     ax.grid(True, alpha=0.3)
     names["fig3"] = save_figure(fig, out / "fig3_computation_time.png").name
     # Fig. 4: relative positions under noise
-    fig, axes = plt.subplots(3, 1, figsize=(7, 6), sharex=True)
-    for ax, (i, j) in zip(axes, (("2", "1"), ("3", "1"), ("3", "2"))):
-        for label, style, case in (
-            ("wang2011-sim2-absolute", "r-", "A"),
-            ("wang2011-sim2-relative", "b-", "B"),
-        ):
-            r = results[label]
-            idx = {v: k for k, v in enumerate(r.vehicles)}
-            ax.plot(
-                r.times,
-                r.states[:, idx[i], 0] - r.states[:, idx[j], 0],
-                style,
-                lw=0.9,
-                label=f"p{i}{j}({case})",
-            )
-        ax.set_ylabel(f"p{i}{j} (m)")
-        ax.grid(True, alpha=0.3)
-        ax.legend(fontsize=8, loc="upper right")
-    axes[-1].set_xlabel("Time (s)")
-    axes[0].set_title("Fig. 4: relative positions in Sim. 2 (noise seed 0, true states)")
+    fig = _relative_panels(
+        [
+            (results["wang2011-sim2-absolute"], "r-", "A", 0.9),
+            (results["wang2011-sim2-relative"], "b-", "B", 0.9),
+        ],
+        "Fig. 4: relative positions in Sim. 2 (noise seed 0, true states)",
+    )
     names["fig4"] = save_figure(fig, out / "fig4_relative_positions_noise.png").name
     # Fig. 5: optimal cost
     fig, ax = plt.subplots(figsize=(7, 3.5))
@@ -217,6 +191,24 @@ def _figures(
     ax.grid(True, alpha=0.3)
     names["fig5"] = save_figure(fig, out / "fig5_optimal_cost.png").name
     return names
+
+
+def _relative_panels(runs: list[tuple[Result, str, str, float]], title: str) -> Any:
+    """Three panels p21, p31, p32 over time, one line per (run, style, case, line width)."""
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(3, 1, figsize=(7, 6), sharex=True)
+    for ax, (i, j) in zip(axes, (("2", "1"), ("3", "1"), ("3", "2"))):
+        for r, style, case, lw in runs:
+            idx = {v: k for k, v in enumerate(r.vehicles)}
+            rel = r.states[:, idx[i], 0] - r.states[:, idx[j], 0]
+            ax.plot(r.times, rel, style, lw=lw, label=f"p{i}{j}({case})")
+        ax.set_ylabel(f"p{i}{j} (m)")
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=8, loc="upper right")
+    axes[-1].set_xlabel("Time (s)")
+    axes[0].set_title(title)
+    return fig
 
 
 def _fmt(x: float, nd: int = 3) -> str:
