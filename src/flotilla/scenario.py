@@ -46,6 +46,8 @@ class VehicleSpec(_Strict):
     leader: str | None = None
     heading: float | None = None  # rad, unicycles only
     offset: list[float] | None = None  # desired q_i - q_leader in the first phase (generated fleets)
+    #: m; the vehicle is a disc (ball in 3-D) of this radius for collision counts and keep-out
+    radius: float = Field(0.25, gt=0.0)
 
     @field_validator("id", "leader", mode="before")
     @classmethod
@@ -359,6 +361,7 @@ class FleetSpec(_Strict):
     spacing: float = Field(1.0, gt=0.0)
     jitter: float = Field(0.0, ge=0.0)
     leader_position: list[float] | None = None
+    radius: float = Field(0.25, gt=0.0)  # m, every generated vehicle's ``radius``
 
 
 def _expand_fleet(data: Any) -> Any:
@@ -390,7 +393,7 @@ def _expand_fleet(data: Any) -> Any:
         raise ScenarioError("vehicles.shape", str(exc)) from None
     vehicles = []
     for k, vid in enumerate(fleet.ids):
-        v: dict[str, Any] = {"id": vid, "position": fleet.positions[k].tolist()}
+        v: dict[str, Any] = {"id": vid, "position": fleet.positions[k].tolist(), "radius": spec.radius}
         if fleet.leaders[k] is not None:
             v["leader"] = fleet.leaders[k]
             v["offset"] = fleet.offset(k).tolist()
@@ -462,6 +465,11 @@ class Scenario(_Strict):
     @property
     def n_u(self) -> int:
         return self.model.dimension
+
+    @property
+    def radii(self) -> list[float]:
+        """Each vehicle's ``radius`` (m), in the order of ``vehicles``."""
+        return [v.radius for v in self.vehicles]
 
     def to_toml(self) -> str:
         """The fully resolved scenario as TOML (defaults written out)."""
