@@ -4,19 +4,20 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from flotilla.control.base import Controller
 from flotilla.control.batched import BatchedDRHC, batchable
 from flotilla.control.centralized import CentralizedMPC, SparseCentralizedMPC
-from flotilla.control.drhc import DRHCController, DRHCSettings
+from flotilla.control.drhc import DRHCController, DRHCSettings, build_structure
 from flotilla.formation.graph import LeaderFollowerGraph
 from flotilla.formation.reference import OffsetSchedule, PiecewiseLinearReference, Reference
 from flotilla.formation.spec import Formation
 from flotilla.models.base import Array, LinearModel, VehicleModel
 from flotilla.models.integrators import DoubleIntegrator, SingleIntegrator
-from flotilla.scenario import WHEELED, Scenario
+from flotilla.scenario import WHEELED, ControllerSpec, Scenario
 from flotilla.sim.network import Network
 from flotilla.sim.result import Result
 from flotilla.sim.sensors import NoiseSpec, Sensors
@@ -90,7 +91,20 @@ def drhc_settings(sc: Scenario) -> DRHCSettings:
         compatibility=c.compatibility,
         preview=c.preview,
         solver=c.solver,
+        **string_settings(c),
     )
+
+
+def string_settings(c: ControllerSpec) -> dict[str, Any]:
+    """The string-stability keys of ``[controller]`` as DRHCSettings fields."""
+    return {
+        "topology": c.topology,
+        "Q_leader": None if c.Q_leader is None else np.diag(np.asarray(c.Q_leader, float)),
+        "move_weight": c.move_weight,
+        "spacing": c.spacing,
+        "headway": c.headway,
+        "input_reference": c.input_reference,
+    }
 
 
 def make_controllers(sc: Scenario, model: LinearModel, formation: Formation) -> list[Controller]:
@@ -116,27 +130,66 @@ def make_controllers(sc: Scenario, model: LinearModel, formation: Formation) -> 
         raise ScenarioError("controller.batch", "'always' cannot be combined with sim.schedule = 'sequential'")
     if sc.sim.schedule == "sequential":
         batch = "never"  # the schedule updates one vehicle at a time
+    try:
+        structures = {
+            True: build_structure(model, settings, leader=True),
+            False: build_structure(model, settings, leader=False),
+        }
+    except ValueError as exc:
+        from flotilla.errors import ScenarioError
+
+        raise ScenarioError("controller", str(exc)) from None
+    roots, places = string_wiring(settings, g, formation)
     if followers and batchable(settings) and (batch == "always" or (batch == "auto" and len(followers) >= BATCH_MIN)):
         out = [
-            DRHCController(v, model, settings, reference=formation.references[v])
+            DRHCController(v, model, settings, reference=formation.references[v], structure=structures[True])
             for v in g.roots
         ]
-        out.append(BatchedDRHC(followers, model, settings, formation.offsets))
+        out.append(
+            BatchedDRHC(
+                followers, model, settings, formation.offsets,
+                roots=None if roots is None else [roots[v] for v, _ in followers],
+                place_offsets=places, structure=structures[False],
+            )
+        )
         return out
-    like: dict[bool, DRHCController] = {}
     for v in g.vehicles:
         if g.is_leader(v):
             c = DRHCController(
-                v, model, settings, reference=formation.references[v], like=like.get(True)
+                v, model, settings, reference=formation.references[v], structure=structures[True]
             )
         else:
             c = DRHCController(
                 v, model, settings, leader=g.leader_of[v], offsets=formation.offsets,
-                like=like.get(False),
+                structure=structures[False],
+                root=None if roots is None else roots[v], place_offsets=places,
             )
-        like.setdefault(g.is_leader(v), c)
         out.append(c)
     return out
+
+
+def string_wiring(
+    settings: DRHCSettings, g: LeaderFollowerGraph, formation: Formation
+) -> tuple[dict[str, str] | None, OffsetSchedule | None]:
+    """Root leader and place offsets of every follower (``topology = "predecessor-leader"``)."""
+    if settings.topology != "predecessor-leader":
+        return None, None
+    from flotilla.control.drhc_terms import place_offsets
+
+    lf = dict(g.leader_of)
+    roots: dict[str, str] = {}
+    for v in g.vehicles:  # iterative: deep chains would exceed the recursion limit
+        if v in roots or v not in lf:
+            continue
+        path = []
+        j = v
+        while j in lf and j not in roots:
+            path.append(j)
+            j = lf[j]
+        r = roots.get(j, j) if j in lf else j
+        for u in path:
+            roots[u] = r
+    return roots, place_offsets(formation.offsets, lf)
 
 
 def initial_states(sc: Scenario, model: LinearModel) -> Array:
@@ -199,6 +252,7 @@ def build(sc: Scenario) -> Run:
     family's own builder need not know them.
     """
     run = _build_family(sc)
+    run.simulator.meta.setdefault("radii", sc.radii)  # collisions and min_pair_distance
     run.simulator.network = make_network(sc)
     run.simulator.schedule = sc.sim.schedule
     if sc.plant == "mujoco":

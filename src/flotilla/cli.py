@@ -40,10 +40,19 @@ def _cmd_run(args: argparse.Namespace) -> int:
         result = run.simulator.run(lambda k, total: bar.update(1))
     m = metrics.compute(result)
     write_run(out, sc, result, m, figures=not args.no_figures)
+    from flotilla.formation_metrics import warnings
+
+    for line in warnings(m):
+        print(f"flotilla: warning: {line}", file=sys.stderr)
     if not args.quiet:
         keys = (
             "formation_error_final",
             "formation_error_rms",
+            "place_error_final",
+            "place_error_max",
+            "string_gain",
+            "min_pair_distance",
+            "collisions",
             "cost_mean",
             "fallbacks",
             "compat_violations",

@@ -128,14 +128,9 @@ def compute(r: Result) -> dict[str, Any]:
 
 def common(r: Result) -> dict[str, Any]:
     """Metrics every run has."""
+    from flotilla.formation_metrics import formation_metrics
+
     fe = formation_errors(r)
-    pos = list(r.position_indices)
-    P = r.states[:, :, pos]
-    V = P.shape[1]
-    dmin = float("inf")
-    for i in range(V):
-        for j in range(i + 1, V):
-            dmin = min(dmin, float(np.sqrt(((P[:, i] - P[:, j]) ** 2).sum(axis=1)).min()))
     excess = r.compat_excess[np.isfinite(r.compat_excess)]
     statuses = r.statuses.ravel()
     planned = ~np.isin(statuses, NOT_PLANNED)  # updates at which the controller did not plan
@@ -151,8 +146,8 @@ def common(r: Result) -> dict[str, Any]:
         "fallbacks": int(r.fallbacks.sum()),
         "compat_violations": int(np.sum(excess > COMPAT_TOL)),
         "compat_max_excess": float(excess.max()) if excess.size else None,
-        "min_pair_distance": dmin if np.isfinite(dmin) else None,
     }
+    out.update(formation_metrics(r))  # place errors, string gain, collisions, min_pair_distance
     if r.meta.get("family") in ("drhc", "centralized"):
         out.update(lyapunov_check(r))
     out.update(network_metrics(r))

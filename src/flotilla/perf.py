@@ -68,7 +68,7 @@ def scale(quick: bool) -> list[Record]:
     from tqdm import tqdm
 
     sizes = (10, 100, 1000, 10000)
-    duration = 1.0 if quick else 4.0
+    duration = 1.0 if quick else 60.0  # the default (string-stable) scheme over a minute
     cases: list[tuple[str, int, int, str]] = []
     for n in sizes:
         cases.append(("chain", 1, n, "always"))
@@ -84,12 +84,12 @@ def scale(quick: bool) -> list[Record]:
             "tree" if topo.startswith("tree") else "chain",
             dim,
             batch,
-            duration if n < 10000 or batch == "always" else 1.0,
+            duration if batch == "always" else min(duration, 4.0 if n < 10000 else 1.0),
         )
         mid = "" if batch == "always" else "per_vehicle."
         out.append(Record(f"scale.{topo}.{mid}n{n}.update", "median", res["median"], "s"))
         out.append(Record(f"scale.{topo}.{mid}n{n}.update", "max", res["max"], "s"))
-    out.append(Record("scale.n10000.peak_rss", "max", _peak_rss_mb(10000, duration), "MB"))
+    out.append(Record("scale.n10000.peak_rss", "max", _peak_rss_mb(10000, min(duration, 4.0)), "MB"))
     return out
 
 

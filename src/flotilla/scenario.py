@@ -272,6 +272,13 @@ class ControllerSpec(_Strict):
     solver: Literal["auto", "daqp", "osqp", "clarabel", "casadi"] = "auto"
     batch: Literal["auto", "always", "never"] = "auto"
     formulation: Literal["auto", "condensed", "sparse"] = "auto"
+    # string stability of DRHC chains and trees (flotilla.control.drhc_terms, docs/scenarios.md)
+    topology: Literal["predecessor", "predecessor-leader"] = "predecessor"
+    Q_leader: list[float] | None = None
+    move_weight: float = Field(0.0, ge=0.0)
+    spacing: Literal["distance", "headway"] = "distance"
+    headway: float = Field(0.0, ge=0.0)
+    input_reference: Literal["none", "predecessor", "leader"] = "none"
     consensus: ConsensusSpec | None = None
     fblin: FBLinSpec | None = None
     apf: APFSpec | None = None
@@ -364,6 +371,48 @@ class FleetSpec(_Strict):
     radius: float = Field(0.25, gt=0.0)  # m, every generated vehicle's ``radius``
 
 
+#: the DRHC scheme generated fleets default to (string stable, see docs/scenarios.md)
+GENERATED_SCHEME: dict[str, Any] = {
+    "topology": "predecessor-leader",
+    "input_reference": "leader",
+    "move_weight": 0.0,
+}
+#: the controller keys of the string-stable DRHC options (their defaults are the paper's scheme)
+STRING_KEYS = ("topology", "Q_leader", "move_weight", "spacing", "headway", "input_reference")
+
+
+def _check_string(sc: Scenario) -> None:
+    """The string-stability keys of ``[controller]``: only DRHC's relative model uses them."""
+    c = sc.controller
+    changed = [
+        k for k in STRING_KEYS
+        if k in c.model_fields_set and getattr(c, k) != ControllerSpec.model_fields[k].default
+    ]
+    if not changed:
+        return
+    key = f"controller.{changed[0]}"
+    if c.type != "drhc":
+        raise ScenarioError(key, f"not used by controller.type = {c.type!r} (DRHC only)")
+    paper = (
+        c.topology == "predecessor" and c.move_weight == 0 and c.spacing == "distance"
+        and c.input_reference == "none"
+    )
+    if paper:
+        return
+    if c.model != "relative":
+        raise ScenarioError(key, "needs controller.model = 'relative'")
+    if c.preview:
+        raise ScenarioError(key, "needs controller.preview = false")
+    if c.solver == "casadi":
+        raise ScenarioError(key, "needs a QP solver (not 'casadi')")
+    if c.spacing == "headway" and c.headway <= 0:
+        raise ScenarioError("controller.headway", "must be positive with controller.spacing = 'headway'")
+    if c.spacing == "headway" and sc.model.type == "single_integrator":
+        raise ScenarioError("controller.spacing", "a time headway needs velocities (model.type = 'double_integrator')")
+    if c.input_reference == "leader" and c.topology != "predecessor-leader":
+        raise ScenarioError("controller.input_reference", "'leader' needs controller.topology = 'predecessor-leader'")
+
+
 def _expand_fleet(data: Any) -> Any:
     """Before validation: replace a ``[vehicles]`` generator table by the vehicles it makes."""
     if not isinstance(data, dict):
@@ -398,7 +447,12 @@ def _expand_fleet(data: Any) -> Any:
             v["leader"] = fleet.leaders[k]
             v["offset"] = fleet.offset(k).tolist()
         vehicles.append(v)
-    return {**data, "vehicles": vehicles, "fleet": spec.model_dump()}
+    out = {**data, "vehicles": vehicles, "fleet": spec.model_dump()}
+    ctrl = data.get("controller")
+    if isinstance(ctrl, dict) and ctrl.get("type", "drhc") == "drhc" and ctrl.get("model", "relative") == "relative":
+        # generated fleets default to a string-stable scheme (the paper's diverges on long chains)
+        out["controller"] = {**GENERATED_SCHEME, **ctrl}
+    return out
 
 
 class Scenario(_Strict):
@@ -756,8 +810,11 @@ def check(sc: Scenario) -> None:
     _check_fukushima(sc)
     _check_network(sc)
     _check_plant(sc)
+    _check_string(sc)
     nx, nu = sc.n_x, sc.n_u
-    for key, vec, size in (("Q", c.Q, nx), ("Q_rel", c.Q_rel, nx), ("P", c.P, nx), ("R", c.R, nu)):
+    for key, vec, size in (
+        ("Q", c.Q, nx), ("Q_rel", c.Q_rel, nx), ("Q_leader", c.Q_leader, nx), ("P", c.P, nx), ("R", c.R, nu)
+    ):
         if vec is None:
             continue
         if len(vec) != size:

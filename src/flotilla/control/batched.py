@@ -24,7 +24,7 @@ from flotilla.control.base import (
     Observation,
     Plan,
 )
-from flotilla.control.drhc import DRHCController, DRHCSettings
+from flotilla.control.drhc import DRHCSettings, DRHCStructure, build_structure
 from flotilla.formation.reference import OffsetSchedule
 from flotilla.models.base import Array, LinearModel
 from flotilla.solvers.base import SolveStatus
@@ -57,6 +57,12 @@ class BatchedDRHC(Controller):
     offsets : OffsetSchedule
     threads : int
         Threads for the batched solve.
+    roots : sequence of str, optional
+        Each follower's root leader (``topology = "predecessor-leader"``).
+    place_offsets : OffsetSchedule, optional
+        Desired ``q_i − q_root`` (``topology = "predecessor-leader"``).
+    structure : DRHCStructure, optional
+        The followers' shared structure (built from the settings if not given).
     """
 
     def __init__(
@@ -66,39 +72,56 @@ class BatchedDRHC(Controller):
         settings: DRHCSettings,
         offsets: OffsetSchedule,
         threads: int = 2,
+        roots: Sequence[str] | None = None,
+        place_offsets: OffsetSchedule | None = None,
+        structure: DRHCStructure | None = None,
     ) -> None:
         if not followers:
             raise ValueError("a batch needs at least one follower")
         if not batchable(settings):
             raise ValueError("these settings cannot be batched (terminal set, CasADi or preview)")
-        self.template = DRHCController(
-            followers[0][0], base, settings, leader=followers[0][1], offsets=offsets
-        )
-        t = self.template
+        st = structure if structure is not None else build_structure(base, settings, leader=False)
+        self.structure = st
+        lay = st.layout
+        assert lay is not None
+        self.layout = lay
         self.s = settings
         self.base = base
         self.offsets = offsets
+        self.place_offsets = place_offsets
         self.vehicles = tuple(v for v, _ in followers)
         self.leaders = tuple(j for _, j in followers)
-        self.neighbors = tuple(dict.fromkeys(self.leaders))
+        self.terms = not lay.paper
+        self.roots: tuple[str, ...] = ()
+        if "leader" in lay.terms:
+            if roots is None or place_offsets is None:
+                raise ValueError("topology 'predecessor-leader' needs the root leaders and place offsets")
+            self.roots = tuple(roots)
+        self.neighbors = tuple(dict.fromkeys([*self.leaders, *self.roots]))
         self.update_period = settings.update_period
-        self.compatibility_bound = t.compatibility_bound
-        self._N, self._m, self._n = t._N, t._m, t._n
+        self.compatibility_bound = settings.compatibility_bound if settings.compatibility else np.inf
+        self._n, self._m, self._N = base.n_x, base.n_u, settings.horizon_steps
         B, N, m = len(self.vehicles), self._N, self._m
-        self._nz, nq = t.pm.nz, t._T.shape[1]
+        self._nz, nq = st.pm.nz, st.T.shape[1]
         self._nr = len(base.position_indices)
         self._Q = np.zeros((B, nq))
-        self._qp = BatchedBoxQP(t.problem.H, threads=threads)
+        self._qp = BatchedBoxQP(st.problem.H, threads=threads)
         self._assumed = np.zeros((B, N, m))
         self._warm: tuple[np.ndarray, np.ndarray] | None = None
         self._k = 0
-        self._phase_tables: dict[int, Array] = {}
+        self._phase_tables: dict[tuple[int, int], Array] = {}
         self._rel_keys = [(v, j) for v, j in followers]
+        self._root_keys = [(v, r) for v, r, j in zip(self.vehicles, self.roots, self.leaders) if r != j]
+        self._root_is_leader = np.array([r == j for r, j in zip(self.roots, self.leaders)], dtype=bool)
 
     def measurements(self) -> tuple[MeasurementRequest, ...]:
         if self.s.model == "relative":
-            return tuple(MeasurementRequest("relative", v, j) for v, j in self._rel_keys)
-        out: list[MeasurementRequest] = []
+            out = [MeasurementRequest("relative", v, j) for v, j in self._rel_keys]
+            out += [MeasurementRequest("relative", v, r) for v, r in self._root_keys]
+            if self.layout.headway:
+                out += [MeasurementRequest("absolute", v) for v in self.vehicles]
+            return tuple(out)
+        out = []
         for v, j in self._rel_keys:
             out += [MeasurementRequest("absolute", v), MeasurementRequest("absolute", j)]
         return tuple(out)
@@ -121,44 +144,77 @@ class BatchedDRHC(Controller):
         self._warm = None
         self._assumed_t0 = t
 
-    def _offsets(self, t: float) -> Array:
-        k = self.offsets.phase_at(t)
-        table = self._phase_tables.get(k)
+    def _offsets(self, t: float, which: int = 0) -> Array:
+        sched = self.offsets if which == 0 else self.place_offsets
+        assert sched is not None
+        k = sched.phase_at(t)
+        table = self._phase_tables.get((which, k))
         if table is None:
-            table = np.array([self.offsets.offsets[k][v] for v in self.vehicles], float)
-            self._phase_tables[k] = table
+            table = np.array([sched.offsets[k][v] for v in self.vehicles], float)
+            self._phase_tables[(which, k)] = table
         return table
 
-    def _leader_controls(self, inbox: Inbox, t: float) -> Array:
+    def _controls_of(self, senders: Sequence[str], inbox: Inbox, t: float) -> Array:
         N, m = self._N, self._m
         msgs = inbox.messages
+        cache: dict[str, Array] = {}
         rows = []
-        for j in self.leaders:
-            msg = msgs.get(j)
-            if msg is not None and abs(msg.t0 - t) < 1e-9 and msg.controls.shape == (N, m):
-                rows.append(msg.controls)
-            else:
-                rows.append(inbox.assumed_controls(j, t, N, m))
+        for j in senders:
+            c = cache.get(j)
+            if c is None:
+                msg = msgs.get(j)
+                if msg is not None and abs(msg.t0 - t) < 1e-9 and msg.controls.shape == (N, m):
+                    c = msg.controls
+                else:
+                    c = inbox.assumed_controls(j, t, N, m)
+                cache[j] = c
+            rows.append(c)
         return np.asarray(rows).reshape(len(rows), N * m)
+
+    def _fill(self, t: float, observation: Observation, inbox: Inbox) -> Array:
+        """Every follower's ``q = (z0, r, w)``, one row each."""
+        Q, nz, n = self._Q, self._nz, self._n
+        if not self.terms:
+            if self.s.model == "relative":
+                rel = observation.relative
+                Q[:, :nz] = np.asarray([rel[key] for key in self._rel_keys])
+            else:
+                ab = observation.absolute
+                Q[:, :n] = np.asarray([ab[v] for v in self.vehicles])
+                Q[:, n:nz] = np.asarray([ab[j] for j in self.leaders])
+            Q[:, nz : nz + self._nr] = self._offsets(t)
+            Q[:, nz + self._nr :] = self._controls_of(self.leaders, inbox, t)
+            return Q
+        lay, rel = self.layout, observation.relative
+        pred = np.asarray([rel[key] for key in self._rel_keys])
+        Q[:, lay.z0("predecessor")] = pred
+        Q[:, lay.r("predecessor")] = self._offsets(t)
+        Q[:, lay.w("predecessor")] = self._controls_of(self.leaders, inbox, t)
+        if "leader" in lay.terms:
+            zr = Q[:, lay.z0("leader")]
+            zr[self._root_is_leader] = pred[self._root_is_leader]
+            if self._root_keys:
+                zr[~self._root_is_leader] = np.asarray([rel[key] for key in self._root_keys])
+            Q[:, lay.z0("leader")] = zr
+            Q[:, lay.r("leader")] = self._offsets(t, 1)
+            Q[:, lay.w("leader")] = self._controls_of(self.roots, inbox, t)
+        if "move" in lay.terms:
+            Q[:, lay.z0("move")] = 0.0
+            Q[:, lay.w("move")] = self._assumed.reshape(len(self.vehicles), -1)
+        if lay.headway:
+            ab = observation.absolute
+            Q[:, lay.own_state] = np.asarray([ab[v] for v in self.vehicles])
+        return Q
 
     def plan(self, t: float, observation: Observation, inbox: Inbox) -> Plan:
         t_start = time.perf_counter()
-        tm = self.template
-        B, N, m, nz, n = len(self.vehicles), self._N, self._m, self._nz, self._n
+        st = self.structure
+        B, N, m = len(self.vehicles), self._N, self._m
         if self._k and abs(t - self._assumed_t0) > 1e-9 * max(1.0, abs(t)):
             self._shift_assumed(t)
-        Q = self._Q
-        if self.s.model == "relative":
-            rel = observation.relative
-            Q[:, :nz] = np.asarray([rel[key] for key in self._rel_keys])
-        else:
-            ab = observation.absolute
-            Q[:, :n] = np.asarray([ab[v] for v in self.vehicles])
-            Q[:, n:nz] = np.asarray([ab[j] for j in self.leaders])
-        Q[:, nz : nz + self._nr] = self._offsets(t)
-        Q[:, nz + self._nr :] = self._leader_controls(inbox, t)
-        f = Q @ tm._F.T
-        lb0, ub0 = tm._lb0[None, :], tm._ub0[None, :]
+        Q = self._fill(t, observation, inbox)
+        f = Q @ st.F.T
+        lb0, ub0 = st.lb0[None, :], st.ub0[None, :]
         if self._k == 0 or not self.s.compatibility:
             lb = np.broadcast_to(lb0, f.shape).copy()
             ub = np.broadcast_to(ub0, f.shape).copy()
@@ -175,8 +231,8 @@ class BatchedDRHC(Controller):
         assumed = np.empty((B, N, m))
         assumed[:, :-1] = U3[:, 1:]
         if self.s.padding == "terminal":
-            eN = U @ tm._EN_U.T + Q @ tm._EN_p.T
-            pad = eN @ tm.terminal.K.T
+            eN = U @ st.EN_U.T + Q @ st.EN_p.T
+            pad = eN[:, st.pad_rows] @ st.terminal.K.T
             if self.s.u_max is not None:
                 pad = np.clip(pad, -self.s.u_max, self.s.u_max)
             assumed[:, -1] = pad
@@ -197,13 +253,13 @@ class BatchedDRHC(Controller):
         msgs = tuple([AssumedControl(v, t1, dt, a, k) for v, a in zip(self.vehicles, assumed)])
         elapsed = time.perf_counter() - t_start
         # diagnostics for the metrics (not part of computing the control)
-        P = Q @ tm._T.T
-        pr = tm.problem
+        P = Q @ st.T.T
+        pr = st.problem
         costs = (((0.5 * U) @ pr.H + f) * U).sum() + ((P @ pr.K) * P).sum()
         UP = np.hstack([U, P])
-        Y = UP[:, tm._h0_idx]
-        stage = ((Y @ tm._h0) * Y).sum()
-        E = (UP @ pr._E.T).reshape(B, N + 1, -1)
+        Y = UP[:, st.h0_idx]
+        stage = ((Y @ st.h0) * Y).sum()
+        E = (UP @ pr.E.T).reshape(B, N + 1, -1)
         enorm = float(np.sqrt((E * E).sum(axis=2).max()))
         bad = np.flatnonzero(~ok)
         status = sol.status[bad[0]] if bad.size else SolveStatus.OPTIMAL

@@ -42,8 +42,14 @@ class DiscreteInterval:
     Rd: Array
 
 
-def discretize_interval(pm: PredictionModel, Q: Array, R: Array, dt: float) -> DiscreteInterval:
-    """Discretize a prediction model and its running cost over one interval ``dt`` (s)."""
+def discretize_interval(
+    pm: PredictionModel, Q: Array, R: Array, dt: float, u_ref: Array | None = None
+) -> DiscreteInterval:
+    """Discretize a prediction model and its running cost over one interval ``dt`` (s).
+
+    With ``u_ref`` (shape (m, mw)) the input cost is ``‖u − u_ref w‖²_R`` (an input
+    reference taken from the neighbours' assumed inputs), else ``‖u‖²_R``.
+    """
     nz, ne, m, mw = pm.nz, pm.ne, pm.m, pm.mw
     nzeta, nv = nz + ne, m + mw
     A = np.zeros((nzeta, nzeta))
@@ -56,6 +62,9 @@ def discretize_interval(pm: PredictionModel, Q: Array, R: Array, dt: float) -> D
     Qz = S.T @ Q @ S
     Rv = np.zeros((nv, nv))
     Rv[:m, :m] = R
+    if u_ref is not None:
+        Sv = np.hstack([np.eye(m), -np.asarray(u_ref, float)])
+        Rv = Sv.T @ R @ Sv
     Ad, Bd, Qd, Md, Rd = zoh_cost(A, B, Qz, Rv, dt)
     return DiscreteInterval(Ad[:nz, :nz], Bd[:nz, :m], Bd[:nz, m:], Qd, Md, Rd)
 
@@ -76,6 +85,8 @@ class CondensedProblem:
         Interval (update period δ), s.
     N : int
         Number of intervals (horizon T = N dt).
+    u_ref : ndarray, shape (m, mw), optional
+        Input reference ``u_ref = u_ref · w`` of the input cost (see :func:`discretize_interval`).
 
     Attributes
     ----------
@@ -91,13 +102,22 @@ class CondensedProblem:
         Terminal error ``e_N = EN y``.
     H0 : ndarray, shape (N m + n_p, N m + n_p)
         First interval's cost ``yᵀ H0 y``.
+    E : ndarray, shape ((N+1) ne, N m + n_p)
+        Predicted errors ``(e_0, …, e_N) = E y``.
     """
 
     def __init__(
-        self, pm: PredictionModel, Q: Array, R: Array, P: Array, dt: float, N: int
+        self,
+        pm: PredictionModel,
+        Q: Array,
+        R: Array,
+        P: Array,
+        dt: float,
+        N: int,
+        u_ref: Array | None = None,
     ) -> None:
         self.pm, self.dt, self.N = pm, float(dt), int(N)
-        self.interval = iv = discretize_interval(pm, Q, R, dt)
+        self.interval = iv = discretize_interval(pm, Q, R, dt, u_ref)
         nz, ne, m, mw = pm.nz, pm.ne, pm.m, pm.mw
         nu = N * m
         self.nu = nu
@@ -139,7 +159,8 @@ class CondensedProblem:
         self.H = 2.0 * Hfull[:nu, :nu]
         self.F = 2.0 * Hfull[:nu, nu:]
         self.K = Hfull[nu:, nu:]
-        self._E = np.vstack([pm.C @ z - sel(i_c + k * ne, ne) for k, z in enumerate(Zs)])
+        #: predicted errors ``(e_0, …, e_N) = E y``
+        self.E = np.vstack([pm.C @ z - sel(i_c + k * ne, ne) for k, z in enumerate(Zs)])
 
     def parameters(self, z0: Array, c: Array, w: Array | None) -> Array:
         """Stack ``p = (z0, c_0..c_N, w_0..w_{N−1})``.
@@ -162,7 +183,7 @@ class CondensedProblem:
 
     def errors(self, U: Array, p: Array) -> Array:
         """Predicted errors ``e_0..e_N``, shape (N+1, ne)."""
-        return (self._E @ np.concatenate([U, p])).reshape(self.N + 1, self.pm.ne)
+        return (self.E @ np.concatenate([U, p])).reshape(self.N + 1, self.pm.ne)
 
     def states(self, U: Array, p: Array) -> Array:
         """Predicted states ``z_0..z_N``, shape (N+1, nz)."""

@@ -22,9 +22,10 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
+from scipy.linalg import block_diag
 
 from flotilla.control.base import (
     AssumedControl,
@@ -35,8 +36,16 @@ from flotilla.control.base import (
     Plan,
 )
 from flotilla.control.condensed import CondensedProblem
+from flotilla.control.drhc_terms import (
+    TermLayout,
+    composite_model,
+    input_reference_map,
+    make_layout,
+    reduction_map,
+    term_weights,
+)
 from flotilla.control.prediction import PredictionModel
-from flotilla.control.terminal import terminal_ingredients
+from flotilla.control.terminal import TerminalIngredients, terminal_ingredients
 from flotilla.errors import SolverError
 from flotilla.formation.reference import OffsetSchedule, Reference
 from flotilla.models.base import Array, LinearModel
@@ -80,6 +89,19 @@ class DRHCSettings:
     solver : str
         ``"auto"`` (DAQP, or Clarabel with a terminal set), ``"daqp"``, ``"osqp"``,
         ``"clarabel"`` or ``"casadi"`` (IPOPT on the model's CasADi expression).
+    topology : {"predecessor", "predecessor-leader"}
+        Information a follower uses: its leader only (the paper), or also its root
+        leader's state and broadcast plan (:mod:`flotilla.control.drhc_terms`).
+    Q_leader : ndarray, shape (n_x, n_x), optional
+        Weight of the error to the root leader (default ``Q_rel``).
+    move_weight : float
+        Weight of the deviation of the own prediction from the own assumed trajectory.
+    spacing : {"distance", "headway"}
+        Constant distance (the paper) or constant time headway ``headway`` (s).
+    headway : float
+        Time headway h, s.
+    input_reference : {"none", "predecessor", "leader"}
+        Penalize ``u − u_ref`` with the predecessor's or root leader's assumed input.
     """
 
     update_period: float
@@ -97,11 +119,168 @@ class DRHCSettings:
     compatibility: bool = True
     preview: bool = False
     solver: str = "auto"
+    topology: Literal["predecessor", "predecessor-leader"] = "predecessor"
+    Q_leader: Array | None = None
+    move_weight: float = 0.0
+    spacing: Literal["distance", "headway"] = "distance"
+    headway: float = 0.0
+    input_reference: Literal["none", "predecessor", "leader"] = "none"
 
     @property
     def compatibility_bound(self) -> float:
         """``δ² κ``."""
         return self.update_period**2 * self.kappa
+
+
+@dataclass(frozen=True)
+class DRHCStructure:
+    """The read-only structure of one role's local problem, shared by every controller of that role.
+
+    A large fleet builds it once (:func:`build_structure`) and every follower (and
+    :class:`~flotilla.control.batched.BatchedDRHC`) reads it.
+
+    Attributes
+    ----------
+    leader : bool
+        True for a leader's (tracking) problem, False for a follower's.
+    pm : PredictionModel
+    Q, R, P : ndarray
+        Running error weight, input weight and terminal weight of the condensed problem.
+    terminal : TerminalIngredients
+        Terminal feedback and Riccati weight of the vehicle model (``K`` pads the tail).
+    problem : CondensedProblem
+    lb0, ub0 : ndarray, shape (N m,)
+        Input bounds (``±u_max`` or ``±inf``).
+    soc_F, soc_G : ndarray or None
+        Terminal cone ``‖soc_F U + soc_G q‖ ≤ √ε`` (None without a terminal set).
+    nlp : LocalNLP or None
+        The CasADi problem (``solver = "casadi"``).
+    reduced : bool
+        True when references are held over the horizon (no preview): ``p = T q``.
+    T : ndarray, shape (n_p, n_q)
+        ``p = T q`` (identity with preview).
+    F : ndarray, shape (N m, n_q)
+        Linear term ``f = F q``.
+    EN_U, EN_p : ndarray
+        Terminal error ``e_N = EN_U U + EN_p q``.
+    h0_idx, h0 : ndarray
+        Support and block of the first interval's cost.
+    layout : TermLayout or None
+        A follower's cost terms and where they sit in ``q`` (None for a leader).
+    """
+
+    leader: bool
+    pm: PredictionModel
+    Q: Array
+    R: Array
+    P: Array
+    terminal: TerminalIngredients
+    problem: CondensedProblem
+    lb0: Array
+    ub0: Array
+    soc_F: Array | None
+    soc_G: Array | None
+    nlp: Any
+    reduced: bool
+    T: Array
+    F: Array
+    EN_U: Array
+    EN_p: Array
+    h0_idx: Array
+    h0: Array
+    layout: TermLayout | None
+
+    @property
+    def pad_rows(self) -> slice:
+        """Rows of ``e_N`` the terminal feedback acts on (the predecessor error)."""
+        return slice(0, self.terminal.K.shape[1])
+
+
+def build_structure(base: LinearModel, settings: DRHCSettings, leader: bool) -> DRHCStructure:
+    """Condensed problem, terminal ingredients and parameter maps of one role."""
+    n, m, N = base.n_x, base.n_u, settings.horizon_steps
+    layout: TermLayout | None = None
+    u_ref = None
+    if leader:
+        pm = PredictionModel.leader(base)
+        Q = settings.Q if settings.Q is not None else np.eye(n)
+    else:
+        Q = settings.Q_rel if settings.Q_rel is not None else np.eye(n)
+        layout = make_layout(base, settings)
+        if settings.model == "relative" and layout.paper:
+            pm = PredictionModel.relative(base)
+        elif settings.model == "absolute" and layout.paper:
+            pm = PredictionModel.absolute(base)
+        elif settings.model not in ("relative", "absolute"):
+            raise ValueError(f"unknown DRHC model {settings.model!r}")
+        elif settings.model == "absolute":
+            raise ValueError("the topology, move, headway and input-reference options need model = 'relative'")
+        else:
+            if settings.preview:
+                raise ValueError("the topology, move, headway and input-reference options need preview = false")
+            pm = composite_model(base, layout)
+            QL = settings.Q_leader if settings.Q_leader is not None else Q
+            Q = term_weights(layout, np.asarray(Q, float), np.asarray(QL, float), settings.move_weight)
+            u_ref = input_reference_map(layout)
+    R = np.asarray(settings.R if settings.R is not None else np.eye(m), float)
+    Q = np.asarray(Q, float)
+    dt = settings.update_period
+    Q_model = Q[:n, :n]  # the predecessor's (or the leader's tracking) weight
+    terminal = terminal_ingredients(base.A, base.B, Q_model, R, dt)
+    if settings.terminal_cost == "riccati":
+        P1 = terminal.P_riccati
+    else:
+        P1 = settings.P if settings.P is not None else np.eye(n)
+    P1 = np.asarray(P1, float)
+    ne = pm.ne
+    if ne == n:
+        P = P1
+    else:  # one terminal block per term, scaled like its running weight
+        P = np.asarray(block_diag(*[P1] * (ne // n)), float)
+        assert layout is not None
+        for k, t in enumerate(layout.terms):
+            if t == "move":
+                P[k * n : (k + 1) * n, k * n : (k + 1) * n] *= settings.move_weight
+    problem = CondensedProblem(pm, Q, R, P, dt, N, u_ref)
+    pr = problem
+    umax = np.inf if settings.u_max is None else float(settings.u_max)
+    lb0 = np.full(N * m, -umax)
+    ub0 = np.full(N * m, umax)
+    soc_F: Array | None = None
+    soc_G: Array | None = None
+    if settings.terminal_epsilon is not None:
+        Lc = np.linalg.cholesky(P)
+        soc_F = Lc.T @ pr.EN[:, : pr.nu]
+        soc_G = Lc.T @ pr.EN[:, pr.nu :]
+    nlp = None
+    if settings.solver == "casadi":
+        if layout is not None and not layout.paper:
+            raise ValueError("the topology, move, headway and input-reference options need a QP solver")
+        from flotilla.control.local_nlp import LocalNLP
+
+        nlp = LocalNLP(pm, Q, R, P, dt, N, settings.terminal_epsilon)
+    # Without preview the references over the horizon are a linear map of one vector r
+    # (the leader's reference position and velocity at t, or the follower's offsets):
+    # fold that map into the QP data, so per update only q = (z0, r, w) is assembled.
+    reduced = not settings.preview
+    if not reduced:
+        T = np.eye(pr.np_)
+    elif layout is not None and not layout.paper:
+        T = reduction_map(layout, base, pr.np_)
+    else:
+        T = _reduction_map(base, pr, pm, N, dt, leader)
+    F = pr.F @ T
+    EN_U = pr.EN[:, : pr.nu]
+    EN_p = pr.EN[:, pr.nu :] @ T
+    if soc_G is not None:
+        soc_G = soc_G @ T
+    # the first interval's cost involves only z0, c0, u0, w0: keep that block of H0
+    h0_idx = np.flatnonzero(np.abs(pr.H0).sum(axis=0) > 0)
+    h0 = pr.H0[np.ix_(h0_idx, h0_idx)]
+    return DRHCStructure(
+        leader, pm, Q, R, P, terminal, problem, lb0, ub0, soc_F, soc_G, nlp, reduced, T, F,
+        EN_U, EN_p, h0_idx, h0, layout,
+    )
 
 
 class DRHCController(Controller):
@@ -121,8 +300,14 @@ class DRHCController(Controller):
     offsets : OffsetSchedule, optional
         Required for a follower: desired ``q_i − q_leader`` in time.
     like : DRHCController, optional
-        A controller of the same role and settings whose (read-only) matrices to share,
+        A controller of the same role and settings whose (read-only) structure to share,
         so that a large fleet builds its condensed problem once.
+    root : str, optional
+        The root leader of the follower's tree (``topology = "predecessor-leader"``).
+    place_offsets : OffsetSchedule, optional
+        Desired ``q_i − q_root`` in time (``topology = "predecessor-leader"``).
+    structure : DRHCStructure, optional
+        The structure to use (built from the settings if not given and no ``like``).
     """
 
     def __init__(
@@ -134,6 +319,9 @@ class DRHCController(Controller):
         leader: str | None = None,
         offsets: OffsetSchedule | None = None,
         like: DRHCController | None = None,
+        root: str | None = None,
+        place_offsets: OffsetSchedule | None = None,
+        structure: DRHCStructure | None = None,
     ) -> None:
         if (reference is None) == (leader is None):
             raise ValueError("give a leader vehicle a reference, or a follower a leader (not both)")
@@ -147,78 +335,47 @@ class DRHCController(Controller):
         self.reference = reference
         self.leader = leader
         self.offsets = offsets
-        self.neighbors = () if leader is None else (leader,)
         self.compatibility_bound = (
             settings.compatibility_bound if settings.compatibility else np.inf
         )
         n, m, N = base.n_x, base.n_u, settings.horizon_steps
         self._n, self._m, self._N = n, m, N
-        if like is not None and like.s == settings and (like.leader is None) == (leader is None):
-            # the same local problem structure: share the matrices (read-only), own the solver
-            for name in _SHARED:
-                setattr(self, name, getattr(like, name))
-        else:
-            self._build_structure()
+        if structure is None and like is not None and like.s == settings and (like.leader is None) == (leader is None):
+            structure = like.structure  # the same local problem: share the matrices (read-only)
+        if structure is None:
+            structure = build_structure(base, settings, leader is None)
+        self.structure = structure
+        lay = structure.layout
+        self.root = None
+        self.place_offsets = place_offsets
+        if lay is not None and "leader" in lay.terms:
+            if root is None or place_offsets is None:
+                raise ValueError("topology 'predecessor-leader' needs the root leader and place offsets")
+            self.root = root
+        nb = [] if leader is None else [leader]
+        if self.root is not None and self.root != leader:
+            nb.append(self.root)
+        self.neighbors = tuple(nb)
         self._build_solver()
         self.reset()
 
-    def _build_structure(self) -> None:
-        """Condensed problem, terminal ingredients and parameter maps (shareable, read-only)."""
-        base, settings, leader = self.base, self.s, self.leader
-        n, m, N = self._n, self._m, self._N
-        if leader is None:
-            self.pm = PredictionModel.leader(base)
-            Q = settings.Q if settings.Q is not None else np.eye(n)
-        elif settings.model == "relative":
-            self.pm = PredictionModel.relative(base)
-            Q = settings.Q_rel if settings.Q_rel is not None else np.eye(n)
-        elif settings.model == "absolute":
-            self.pm = PredictionModel.absolute(base)
-            Q = settings.Q_rel if settings.Q_rel is not None else np.eye(n)
-        else:
-            raise ValueError(f"unknown DRHC model {settings.model!r}")
-        R = settings.R if settings.R is not None else np.eye(m)
-        self.Q, self.R = np.asarray(Q, float), np.asarray(R, float)
-        dt = settings.update_period
-        self.terminal = terminal_ingredients(base.A, base.B, self.Q, self.R, dt)
-        if settings.terminal_cost == "riccati":
-            P = self.terminal.P_riccati
-        else:
-            P = settings.P if settings.P is not None else np.eye(n)
-        self.P = np.asarray(P, float)
-        self.problem = CondensedProblem(self.pm, self.Q, self.R, self.P, dt, N)
-        pr = self.problem
-        umax = np.inf if settings.u_max is None else float(settings.u_max)
-        self._lb0 = np.full(N * m, -umax)
-        self._ub0 = np.full(N * m, umax)
-        self._soc_F: Array | None = None
-        self._soc_G: Array | None = None
-        if settings.terminal_epsilon is not None:
-            L = np.linalg.cholesky(self.P)
-            self._soc_F = L.T @ pr.EN[:, : pr.nu]
-            self._soc_G = L.T @ pr.EN[:, pr.nu :]  # replaced by its reduced form below
-        self._nlp = None
-        if settings.solver == "casadi":
-            from flotilla.control.local_nlp import LocalNLP
+    # -- structure, read through public attributes of DRHCStructure ------------------------
+    @property
+    def pm(self) -> PredictionModel:
+        return self.structure.pm
 
-            self._nlp = LocalNLP(self.pm, self.Q, self.R, self.P, dt, N, settings.terminal_epsilon)
-        # Without preview the references over the horizon are a linear map of one vector r
-        # (the leader's reference position and velocity at t, or the follower's offset):
-        # fold that map into the QP data, so per update only (z0, r, w) is assembled.
-        self._reduced = not settings.preview
-        self._T = self._reduction_map() if self._reduced else np.eye(pr.np_)
-        self._F = pr.F @ self._T
-        self._EN_U = pr.EN[:, : pr.nu]
-        self._EN_p = pr.EN[:, pr.nu :] @ self._T
-        if self._soc_G is not None:
-            self._soc_G = self._soc_G @ self._T
-        # the first interval's cost involves only z0, c0, u0, w0: keep that block of H0
-        self._h0_idx = np.flatnonzero(np.abs(pr.H0).sum(axis=0) > 0)
-        self._h0 = pr.H0[np.ix_(self._h0_idx, self._h0_idx)]
+    @property
+    def problem(self) -> CondensedProblem:
+        return self.structure.problem
+
+    @property
+    def terminal(self) -> TerminalIngredients:
+        return self.structure.terminal
 
     def _build_solver(self) -> None:
         """This vehicle's own solver workspace and buffers."""
-        settings, pr, N, m = self.s, self.problem, self._N, self._m
+        st, settings, N, m = self.structure, self.s, self._N, self._m
+        pr = st.problem
         solver = settings.solver
         if solver == "auto":
             solver = "clarabel" if settings.terminal_epsilon is not None else "daqp"
@@ -226,19 +383,19 @@ class DRHCController(Controller):
         self._qp_solver = None
         if solver != "casadi":
             soc: tuple[SOC, ...] = ()
-            if self._soc_F is not None:
+            if st.soc_F is not None:
                 assert settings.terminal_epsilon is not None
                 eps = float(np.sqrt(settings.terminal_epsilon))
-                soc = (SOC(self._soc_F, np.zeros(self._soc_F.shape[0]), eps),)
+                soc = (SOC(st.soc_F, np.zeros(st.soc_F.shape[0]), eps),)
             self._qp_solver = make_solver(solver)
             if soc and not self._qp_solver.supports_soc:
                 raise SolverError(f"solver {solver!r} cannot impose the terminal set (needs cones)")
-            self._qp = QP(pr.H, np.zeros(pr.nu), self._lb0.copy(), self._ub0.copy(), soc=soc)
+            self._qp = QP(pr.H, np.zeros(pr.nu), st.lb0.copy(), st.ub0.copy(), soc=soc)
             self._qp_solver.setup(self._qp)
         self._pos = _as_index(self.base.position_indices)
         self._vel = _as_index(self.base.velocity_indices)
         self._c = np.zeros((N + 1, self.pm.ne))  # velocities of follower references stay zero
-        self._pr = np.zeros(self._T.shape[1])
+        self._pr = np.zeros(st.T.shape[1])
         self._y = np.zeros(pr.nu + pr.np_)
         self._lb = np.empty(N * m)
         self._ub = np.empty(N * m)
@@ -248,7 +405,13 @@ class DRHCController(Controller):
         if self.leader is None:
             return (MeasurementRequest("absolute", self.vehicle),)
         if self.s.model == "relative":
-            return (MeasurementRequest("relative", self.vehicle, self.leader),)
+            out = [MeasurementRequest("relative", self.vehicle, self.leader)]
+            if self.root is not None and self.root != self.leader:
+                out.append(MeasurementRequest("relative", self.vehicle, self.root))
+            lay = self.structure.layout
+            if lay is not None and lay.headway:
+                out.append(MeasurementRequest("absolute", self.vehicle))
+            return tuple(out)
         return (
             MeasurementRequest("absolute", self.vehicle),
             MeasurementRequest("absolute", self.leader),
@@ -274,21 +437,22 @@ class DRHCController(Controller):
 
     def plan(self, t: float, observation: Observation, inbox: Inbox) -> Plan:
         t_start = time.perf_counter()
-        N, m, dt, pr = self._N, self._m, self.update_period, self.problem
-        q = self._fill_parameters(t, observation, inbox)
+        st = self.structure
+        N, m, dt, pr = self._N, self._m, self.update_period, st.problem
         if self._k and abs(t - self._assumed_t0) > 1e-9 * max(1.0, abs(t)):
             self._shift_assumed(t)  # skipped updates (sequential schedule, outage): shift own plan
+        q = self._fill_parameters(t, observation, inbox)
         if self._k == 0 or not self.s.compatibility:
-            lb, ub = self._lb0, self._ub0
+            lb, ub = st.lb0, st.ub0
         else:
             b = self.compatibility_bound
-            lb = np.maximum(self._lb0, self._assumed_flat - b, out=self._lb)
-            ub = np.minimum(self._ub0, self._assumed_flat + b, out=self._ub)
-        if self._nlp is not None:
+            lb = np.maximum(st.lb0, self._assumed_flat - b, out=self._lb)
+            ub = np.minimum(st.ub0, self._assumed_flat + b, out=self._ub)
+        if st.nlp is not None:
             sl = pr.slices
-            p = self._T @ q
+            p = st.T @ q
             w = p[sl["w"]].reshape(N, self.pm.mw) if self.pm.mw else None
-            sol = self._nlp.solve(
+            sol = st.nlp.solve(
                 p[sl["z0"]],
                 p[sl["c"]].reshape(N + 1, self.pm.ne),
                 w,
@@ -298,15 +462,15 @@ class DRHCController(Controller):
             )
         else:
             assert self._qp_solver is not None
-            f = self._F @ q
-            soc_g = None if self._soc_G is None else (self._soc_G @ q,)
+            f = st.F @ q
+            soc_g = None if st.soc_G is None else (st.soc_G @ q,)
             self._qp_solver.update(f=f, lb=lb, ub=ub, soc_g=soc_g)
             sol = self._qp_solver.solve()
         status = sol.status
         fallback = not status.ok
         if fallback:
             U = self._assumed_flat.copy()
-        elif self._nlp is not None:
+        elif st.nlp is not None:
             U = np.minimum(np.maximum(sol.x, lb), ub)
         else:
             U = sol.x
@@ -314,7 +478,8 @@ class DRHCController(Controller):
         assumed = np.empty((N, m))
         assumed[:-1] = controls[1:]
         if self.s.padding == "terminal":
-            pad = self.terminal.K @ (self._EN_U @ U + self._EN_p @ q)
+            eN = st.EN_U @ U + st.EN_p @ q
+            pad = self.terminal.K @ eN[st.pad_rows]
             if self.s.u_max is not None:
                 pad = np.clip(pad, -self.s.u_max, self.s.u_max)
             assumed[-1] = pad
@@ -327,18 +492,18 @@ class DRHCController(Controller):
         msg = AssumedControl(self.vehicle, t + dt, dt, assumed, self._k)
         elapsed = time.perf_counter() - t_start
         # diagnostics for the metrics (not part of computing the control)
-        p = self._T @ q
+        p = st.T @ q
         y = self._y
         y[: pr.nu] = U
         y[pr.nu :] = p
         const = float(p @ (pr.K @ p))
-        if fallback or self._nlp is not None:
+        if fallback or st.nlp is not None:
             cost = float(0.5 * U @ (pr.H @ U) + (pr.F @ p) @ U) + const
         else:
             cost = sol.cost + const
-        ys = y[self._h0_idx]
-        stage = float(ys @ (self._h0 @ ys))
-        E = (pr._E @ y).reshape(N + 1, self.pm.ne)
+        ys = y[st.h0_idx]
+        stage = float(ys @ (st.h0 @ ys))
+        E = (pr.E @ y).reshape(N + 1, self.pm.ne)
         enorm = float(np.sqrt((E * E).sum(axis=1).max()))
         return Plan(
             self.vehicles,
@@ -355,36 +520,13 @@ class DRHCController(Controller):
         )
 
     # -- pieces ----------------------------------------------------------------------------
-    def _reduction_map(self) -> Array:
-        """``p = T (z0, r, w)`` when references are held over the horizon (no preview)."""
-        pr, N, ne = self.problem, self._N, self.pm.ne
-        d = len(self.base.position_indices)
-        pos = list(self.base.position_indices)
-        vel = list(self.base.velocity_indices)
-        nr = 2 * d if self.leader is None else d
-        G = np.zeros(((N + 1) * ne, nr))
-        for j in range(N + 1):
-            rows = j * ne
-            for a, i in enumerate(pos):
-                G[rows + i, a] = 1.0
-                if self.leader is None:
-                    G[rows + i, d + a] = (
-                        j * self.update_period
-                    )  # position moves with the held velocity
-            if self.leader is None:
-                for a, i in enumerate(vel):
-                    G[rows + i, d + a] = 1.0
-        nz, nw = self.pm.nz, N * self.pm.mw
-        T = np.zeros((pr.np_, nz + nr + nw))
-        T[:nz, :nz] = np.eye(nz)
-        T[nz : nz + (N + 1) * ne, nz : nz + nr] = G
-        T[nz + (N + 1) * ne :, nz + nr :] = np.eye(nw)
-        return T
-
     def _fill_parameters(self, t: float, obs: Observation, inbox: Inbox) -> Array:
-        """The parameter vector of this update: ``(z0, r, w)`` (no preview) or the full ``p``."""
+        """The parameter vector of this update: ``q = (z0, r, w)`` (no preview) or the full ``p``."""
         N, n, m, nz = self._N, self._n, self._m, self.pm.nz
         q = self._pr
+        lay = self.structure.layout
+        if lay is not None and not lay.paper:
+            return self._fill_terms(t, obs, inbox, lay)
         if self.leader is None:
             q[:nz] = obs.absolute[self.vehicle]
         elif self.s.model == "relative":
@@ -394,7 +536,7 @@ class DRHCController(Controller):
             q[n:nz] = obs.absolute[self.leader]
         if self.leader is not None:
             q[q.shape[0] - N * m :] = inbox.assumed_controls(self.leader, t, N, m).reshape(-1)
-        if self._reduced:
+        if self.structure.reduced:
             if self.leader is None:
                 assert self.reference is not None
                 r = self.reference.state(t)
@@ -418,16 +560,57 @@ class DRHCController(Controller):
         q[nz : nz + c.size] = c.reshape(-1)
         return q
 
+    def _fill_terms(self, t: float, obs: Observation, inbox: Inbox, lay: TermLayout) -> Array:
+        """``q`` of a follower with the string-stable terms (:mod:`flotilla.control.drhc_terms`)."""
+        N, m, v = self._N, self._m, self.vehicle
+        assert self.leader is not None and self.offsets is not None
+        q = self._pr
+        rel = obs.relative[(v, self.leader)]
+        q[lay.z0("predecessor")] = rel
+        q[lay.r("predecessor")] = self.offsets.offset(v, t)
+        q[lay.w("predecessor")] = inbox.assumed_controls(self.leader, t, N, m).reshape(-1)
+        if "leader" in lay.terms:
+            assert self.root is not None and self.place_offsets is not None
+            q[lay.z0("leader")] = rel if self.root == self.leader else obs.relative[(v, self.root)]
+            q[lay.r("leader")] = self.place_offsets.offset(v, t)
+            q[lay.w("leader")] = inbox.assumed_controls(self.root, t, N, m).reshape(-1)
+        if "move" in lay.terms:
+            q[lay.z0("move")] = 0.0
+            q[lay.w("move")] = self._assumed_flat
+        if lay.headway:
+            q[lay.own_state] = obs.absolute[v]
+        return q
+
     def __repr__(self) -> str:
         role = "leader" if self.leader is None else f"follower of {self.leader!r}"
         return f"DRHCController({self.vehicle!r}, {role}, model={self.s.model!r}, solver={self.solver_name!r})"
 
 
-#: attributes a controller with the same settings and role can share (read-only)
-_SHARED = (
-    "pm", "Q", "R", "terminal", "P", "problem", "_lb0", "_ub0", "_soc_F", "_soc_G", "_nlp",
-    "_reduced", "_T", "_F", "_EN_U", "_EN_p", "_h0_idx", "_h0",
-)
+def _reduction_map(
+    base: LinearModel, pr: CondensedProblem, pm: PredictionModel, N: int, dt: float, leader: bool
+) -> Array:
+    """``p = T (z0, r, w)`` when references are held over the horizon (no preview)."""
+    ne = pm.ne
+    d = len(base.position_indices)
+    pos = list(base.position_indices)
+    vel = list(base.velocity_indices)
+    nr = 2 * d if leader else d
+    G = np.zeros(((N + 1) * ne, nr))
+    for j in range(N + 1):
+        rows = j * ne
+        for a, i in enumerate(pos):
+            G[rows + i, a] = 1.0
+            if leader:
+                G[rows + i, d + a] = j * dt  # position moves with the held velocity
+        if leader:
+            for a, i in enumerate(vel):
+                G[rows + i, d + a] = 1.0
+    nz, nw = pm.nz, N * pm.mw
+    T = np.zeros((pr.np_, nz + nr + nw))
+    T[:nz, :nz] = np.eye(nz)
+    T[nz : nz + (N + 1) * ne, nz : nz + nr] = G
+    T[nz + (N + 1) * ne :, nz + nr :] = np.eye(nw)
+    return T
 
 
 def _as_index(indices: tuple[int, ...]) -> slice | Array:
@@ -437,4 +620,4 @@ def _as_index(indices: tuple[int, ...]) -> slice | Array:
     return np.asarray(indices, dtype=int)
 
 
-__all__ = ["DRHCController", "DRHCSettings", "SolveStatus"]
+__all__ = ["DRHCController", "DRHCSettings", "DRHCStructure", "SolveStatus", "build_structure"]

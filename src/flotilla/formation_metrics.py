@@ -1,0 +1,179 @@
+"""Metrics of a formation as a whole: place errors along the tree, string gain, collisions.
+
+- ``place_error_*``: each follower against its place relative to its root leader.
+  The desired ``q_i − q_root`` is the sum of the desired offsets along the path to
+  the root, so the place error is the sum of the link (per-pair) errors along the
+  path: what a user means by "the formation holds".
+- ``string_gain``: how link errors grow along the tree. Per follower, the peak (and
+  ℓ2) norm of its link error over the run; the gain is ``exp(b)`` with ``b`` the
+  least-squares slope of ``log(peak)`` against the depth in the tree, so
+  ``string_gain ** depth`` is the fitted growth from the first followers to the
+  last. ``> 1`` means errors grow along the chain (string instability).
+  ``string_growth`` is that fitted head-to-tail factor.
+- ``collisions`` / ``min_pair_distance``: pairs of vehicles closer than the sum of
+  their radii (counted once per pair over the run) and the smallest centre distance,
+  found with a KD-tree at each log time (never over all pairs).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from flotilla.sim.result import Result
+
+#: the fitted head-to-tail growth of link errors above which ``flotilla run`` warns
+GROWTH_WARN = 2.0
+
+
+def tree_order(r: Result) -> tuple[list[int], list[int], list[int]]:
+    """Followers in an order in which every leader comes before its followers.
+
+    Returns
+    -------
+    order : list of int
+        Vehicle indices of followers, leaders first.
+    parent : list of int
+        Index of each vehicle's leader (−1 for roots).
+    depth : list of int
+        Edges to the root (0 for roots).
+    """
+    index = {v: k for k, v in enumerate(r.vehicles)}
+    V = len(r.vehicles)
+    parent = [-1] * V
+    for f, j in r.meta.get("pairs", []):
+        parent[index[f]] = index[j]
+    depth = [-1] * V
+    order: list[int] = []
+    for v in range(V):
+        path = []
+        j = v
+        while j >= 0 and depth[j] < 0:
+            path.append(j)
+            j = parent[j]
+        d = -1 if j < 0 else depth[j]
+        for u in reversed(path):
+            d += 1
+            depth[u] = d
+            if parent[u] >= 0:
+                order.append(u)
+    return order, parent, depth
+
+
+def place_errors(r: Result) -> np.ndarray:
+    """Per log time and follower, ‖q_i − q_root − D_i‖ (m), in the order of ``meta["pairs"]``.
+
+    Returns
+    -------
+    ndarray, shape (T, n_pairs)
+    """
+    order, parent, _ = tree_order(r)
+    pos = list(r.position_indices)
+    T = len(r.times)
+    link = r.errors[:, :, pos]
+    place = np.zeros_like(link)
+    for u in order:  # leaders first: compose along the tree
+        p = parent[u]
+        place[:, u] = link[:, u] + place[:, p]
+    index = {v: k for k, v in enumerate(r.vehicles)}
+    followers = [index[f] for f, _ in r.meta.get("pairs", [])]
+    if not followers:
+        return np.zeros((T, 0))
+    e = place[:, followers]
+    return np.sqrt((e * e).sum(axis=2))
+
+
+def string_gain(r: Result) -> dict[str, Any]:
+    """``string_gain`` (peak), ``string_gain_l2`` and ``string_growth`` (see the module docstring)."""
+    order, parent, depth = tree_order(r)
+    if len(order) < 2:
+        return {"string_gain": None, "string_gain_l2": None, "string_growth": None}
+    pos = list(r.position_indices)
+    e = r.errors[:, order][:, :, pos]
+    norm = np.sqrt((e * e).sum(axis=2))
+    dt = np.diff(r.times)
+    peak = norm.max(axis=0)
+    l2 = np.sqrt((dt[:, None] * norm[:-1] ** 2).sum(axis=0)) if dt.size else peak
+    d = np.asarray([depth[u] for u in order], float)
+    out: dict[str, Any] = {}
+    for name, values in (("string_gain", peak), ("string_gain_l2", l2)):
+        out[name] = _fit_gain(d, values)
+    dmax = float(d.max() - d.min())
+    g = out["string_gain"]
+    out["string_growth"] = None if g is None else float(g**dmax)
+    return out
+
+
+def _fit_gain(depth: np.ndarray, values: np.ndarray) -> float | None:
+    """``exp`` of the least-squares slope of ``log(values)`` against depth."""
+    if np.ptp(depth) == 0:
+        return None
+    floor = max(float(values.max()) * 1e-12, 1e-300)
+    y = np.log(np.maximum(values, floor))
+    x = depth - depth.mean()
+    b = float((x * (y - y.mean())).sum() / (x * x).sum())
+    return float(np.exp(b))
+
+
+def pair_distances(r: Result, radii: list[float] | None = None) -> dict[str, Any]:
+    """``min_pair_distance`` (m, centres) and ``collisions`` (pairs closer than r_i + r_j)."""
+    pos = list(r.position_indices)
+    P = r.states[:, :, pos]
+    V = P.shape[1]
+    if V < 2:
+        return {"min_pair_distance": None, "collisions": 0}
+    rad = np.asarray(radii if radii is not None else r.meta.get("radii", [0.0] * V), float)
+    if rad.shape != (V,):
+        rad = np.full(V, float(rad.ravel()[0]) if rad.size else 0.0)
+    reach = 2.0 * float(rad.max())
+    dmin = np.inf
+    hit: set[tuple[int, int]] = set()
+    for k in range(P.shape[0]):
+        pts = P[k]
+        if not np.all(np.isfinite(pts)):
+            continue
+        tree = cKDTree(pts)
+        dist, _ = tree.query(pts, k=2)
+        dmin = min(dmin, float(dist[:, 1].min()))
+        if reach > 0:
+            pairs = tree.query_pairs(reach, output_type="ndarray")
+            if pairs.size:
+                dd = np.sqrt(((pts[pairs[:, 0]] - pts[pairs[:, 1]]) ** 2).sum(axis=1))
+                close = pairs[dd < rad[pairs[:, 0]] + rad[pairs[:, 1]]]
+                hit.update(map(tuple, close.tolist()))
+    return {
+        "min_pair_distance": float(dmin) if np.isfinite(dmin) else None,
+        "collisions": len(hit),
+    }
+
+
+def formation_metrics(r: Result) -> dict[str, Any]:
+    """Place errors, string gain and pair distances of a run with a leader-follower formation."""
+    out: dict[str, Any] = {}
+    if r.meta.get("pairs"):
+        pe = place_errors(r)
+        out["place_error_final"] = float(pe[-1].max()) if pe.size else 0.0
+        out["place_error_rms"] = float(np.sqrt(np.mean(pe**2))) if pe.size else 0.0
+        out["place_error_max"] = float(pe.max()) if pe.size else 0.0
+        out.update(string_gain(r))
+    out.update(pair_distances(r))
+    return out
+
+
+def warnings(m: dict[str, Any]) -> list[str]:
+    """One-line warnings about a run's metrics (string instability, collisions)."""
+    out = []
+    g, growth = m.get("string_gain"), m.get("string_growth")
+    if g is not None and g > 1.0 and growth is not None and growth > GROWTH_WARN:
+        out.append(
+            f"string_gain {g:.3g} > 1: link errors grow along the formation "
+            f"(x{growth:.3g} from the first followers to the last; see docs/scenarios.md)"
+        )
+    if m.get("collisions"):
+        out.append(
+            f"{m['collisions']} pairs of vehicles came closer than their radii "
+            f"(min_pair_distance {m.get('min_pair_distance', 0.0):.3g} m)"
+        )
+    return out
