@@ -5,11 +5,15 @@
   the root, so the place error is the sum of the link (per-pair) errors along the
   path: what a user means by "the formation holds".
 - ``string_gain``: how link errors grow along the tree. Per follower, the peak (and
-  ℓ2) norm of its link error over the run; the gain is ``exp(b)`` with ``b`` the
-  least-squares slope of ``log(peak)`` against the depth in the tree, so
-  ``string_gain ** depth`` is the fitted growth from the first followers to the
-  last. ``> 1`` means errors grow along the chain (string instability).
-  ``string_growth`` is that fitted head-to-tail factor.
+  ℓ2) norm of its link error over the run, divided by ``|e_i(0)| + median_j |e_j(0)|``
+  (so that a follower's own initial error, e.g. the jitter of a generated fleet,
+  does not count as amplification); the gain is ``exp(b)`` with ``b`` the
+  least-squares slope of the logarithm of that ratio against the depth in the tree,
+  over the depths the leader's motion can reach during the run (one link per
+  update). ``> 1`` means errors grow along the chain (string instability).
+  ``string_growth = string_gain ** (depth range)`` is the fitted growth from the
+  first followers to the last; ``flotilla run`` warns when ``string_gain > 1`` and
+  ``string_growth > GROWTH_WARN`` (a fit over jittered fleets has noise).
 - ``collisions`` / ``min_pair_distance``: pairs of vehicles closer than the sum of
   their radii (counted once per pair over the run) and the smallest centre distance,
   found with a KD-tree at each log time (never over all pairs).
@@ -97,9 +101,16 @@ def string_gain(r: Result) -> dict[str, Any]:
     peak = norm.max(axis=0)
     l2 = np.sqrt((dt[:, None] * norm[:-1] ** 2).sum(axis=0)) if dt.size else peak
     d = np.asarray([depth[u] for u in order], float)
+    e0 = norm[0]
+    m0 = float(np.median(e0))
+    scale = e0 + (m0 if m0 > 0 else 1.0)
+    reach = max(2, len(r.update_times))
+    keep = d <= reach
+    d = d[keep]
     out: dict[str, Any] = {}
-    for name, values in (("string_gain", peak), ("string_gain_l2", l2)):
-        out[name] = _fit_gain(d, values)
+    span = float(np.sqrt(r.times[-1] - r.times[0])) if r.times.size > 1 else 1.0
+    for name, values in (("string_gain", peak / scale), ("string_gain_l2", l2 / (scale * span))):
+        out[name] = _fit_gain(d, values[keep])
     dmax = float(d.max() - d.min())
     g = out["string_gain"]
     out["string_growth"] = None if g is None else float(g**dmax)

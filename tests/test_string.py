@@ -1,0 +1,106 @@
+"""String stability: the DRHC options, formation metrics and the link-map analysis."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from flotilla import build, metrics, scenario
+from flotilla.control.batched import BatchedDRHC
+from flotilla.control.string_stability import (
+    SCHEMES,
+    analyze,
+    measured_amplification,
+    unconstrained,
+)
+from flotilla.formation_metrics import pair_distances, place_errors, tree_order, warnings
+
+OPTIONS = {
+    "predecessor-leader": ['controller.topology="predecessor-leader"', 'controller.input_reference="none"'],
+    "leader-input": ['controller.topology="predecessor-leader"', 'controller.input_reference="leader"'],
+    "move": ["controller.move_weight=2.0", 'controller.padding="terminal"'],
+    "headway": ['controller.spacing="headway"', "controller.headway=0.4", 'controller.topology="predecessor"',
+                'controller.input_reference="predecessor"'],
+    "tree2d": [
+        'vehicles.topology="tree"', "model.dimension=2", 'vehicles.shape="v"', "controller.move_weight=0.5",
+        "controller.Q_leader=[2.0, 2.0, 1.0, 1.0]",
+        'formation.phases=[{start=0.0, leader_velocity={"0"=[1.0,0.5]}}, {start=1.5, leader_velocity={"0"=[0.5,1.0]}}]',
+    ],
+}
+
+
+@pytest.mark.parametrize("name", list(OPTIONS))
+def test_batched_equals_per_vehicle_for_every_option(name: str) -> None:
+    base = ["vehicles.count=70", "duration=3.0", *OPTIONS[name]]
+    runs = {}
+    for batch in ("never", "always"):
+        sc = scenario.load("scale", [*base, f'controller.batch="{batch}"'])
+        b = build.build(sc)
+        assert any(isinstance(c, BatchedDRHC) for c in b.simulator.controllers) == (batch == "always")
+        runs[batch] = b.simulator.run()
+    np.testing.assert_allclose(runs["always"].plans, runs["never"].plans, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(runs["always"].states, runs["never"].states, rtol=0, atol=1e-9)
+    ma, mn = metrics.compute(runs["always"]), metrics.compute(runs["never"])
+    assert ma["cost_mean"] == pytest.approx(mn["cost_mean"], rel=1e-9)
+
+
+def test_place_errors_against_the_generated_places() -> None:
+    """Composed along the tree = measured directly against each vehicle's place relative to the root."""
+    from flotilla.formation.generate import generate_fleet
+
+    sc = scenario.load("scale", ["vehicles.count=12", "duration=2.0", 'vehicles.topology="tree"',
+                                 "model.dimension=2", 'vehicles.shape="grid"', "vehicles.branching=3",
+                                 'formation.phases=[{start=0.0, leader_velocity={"0"=[1.0,0.5]}}]'])
+    r = build.simulate(sc)
+    fleet = generate_fleet(12, "tree", 3, "grid", 2, sc.fleet.spacing)  # type: ignore[union-attr]
+    pos = r.states[:, :, list(r.position_indices)]
+    direct = pos[:, 1:] - pos[:, :1] - (fleet.places[1:] - fleet.places[0])[None]
+    np.testing.assert_allclose(place_errors(r), np.linalg.norm(direct, axis=2), atol=1e-9)
+    _, _, depth = tree_order(r)
+    assert depth == [0, 1, 1, 1, 2, 2, 2, 2, 2, 2, 2, 2, 2]
+
+
+def test_pair_distances_match_all_pairs() -> None:
+    sc = scenario.load("scale", ["vehicles.count=30", "duration=3.0", "vehicles.spacing=0.4", "vehicles.jitter=0.3",
+                                 'controller.topology="predecessor"', 'controller.input_reference="none"'])
+    r = build.simulate(sc)
+    P = r.states[:, :, list(r.position_indices)]
+    D = np.linalg.norm(P[:, :, None] - P[:, None, :], axis=3)
+    iu = np.triu_indices(P.shape[1], 1)
+    brute = D[:, iu[0], iu[1]]
+    got = pair_distances(r, [0.25] * P.shape[1])
+    assert got["min_pair_distance"] == pytest.approx(brute.min(), abs=1e-12)
+    assert got["collisions"] == int((brute < 0.5).any(axis=0).sum()) > 0
+    assert any("closer than their radii" in w for w in warnings(metrics.compute(r)))
+
+
+def test_paper_scheme_is_string_unstable_and_warned() -> None:
+    """Seiler, Pant & Hedrick: predecessor following with constant spacing amplifies link errors."""
+    sc = scenario.load("scale", ["vehicles.count=60", "duration=20.0",
+                                 'controller.topology="predecessor"', 'controller.input_reference="none"'])
+    m = metrics.compute(build.simulate(sc))
+    assert m["string_gain"] > 1.0
+    assert any("string_gain" in w for w in warnings(m))
+    default = metrics.compute(build.simulate(scenario.load("scale", ["vehicles.count=60", "duration=20.0"])))
+    assert default["place_error_final"] < 0.05 < m["place_error_final"]
+    assert not any("string_gain" in w for w in warnings(default))
+
+
+@pytest.mark.parametrize("name", list(SCHEMES))
+def test_analysis_predicts_the_amplification_along_a_50_vehicle_chain(name: str) -> None:
+    """Predicted per-link factor (spectral radius peak of the link map) within 10 % of the simulated one."""
+    sets = ["vehicles.count=50", "duration=40", "vehicles.jitter=0.0", "sim.plant_step=0.2",
+            "controller.compatibility=false"]
+    for k, v in SCHEMES[name].items():
+        sets.append(f'controller.{k}="{v}"' if isinstance(v, str) else f"controller.{k}={v}")
+    sc = scenario.load("scale", sets)
+    sc.controller.u_max = None  # the analysis is of the unconstrained law
+    r = build.simulate(sc)
+    predicted = analyze(build.make_model(sc), unconstrained(build.drhc_settings(sc)), n_freq=200)
+    order, _, _ = tree_order(r)
+    e = r.errors[:, order][:, :, list(r.position_indices)]
+    l2 = np.sqrt((e**2).sum(axis=2).sum(axis=0))
+    measured = measured_amplification(l2)
+    assert measured is not None
+    assert measured == pytest.approx(predicted["rho_peak"], rel=0.10)
+    assert predicted["local_radius"] < 1.0
