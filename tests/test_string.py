@@ -2,6 +2,12 @@
 
 from __future__ import annotations
 
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -14,6 +20,7 @@ from flotilla.control.string_stability import (
     unconstrained,
 )
 from flotilla.formation_metrics import pair_distances, place_errors, tree_order, warnings
+from flotilla.sim.result import Result
 
 OPTIONS = {
     "predecessor-leader": ['controller.topology="predecessor-leader"', 'controller.input_reference="none"'],
@@ -104,3 +111,23 @@ def test_analysis_predicts_the_amplification_along_a_50_vehicle_chain(name: str)
     assert measured is not None
     assert measured == pytest.approx(predicted["rho_peak"], rel=0.10)
     assert predicted["local_radius"] < 1.0
+
+
+def test_string_options_run_the_same_under_flotilla_agents(tmp_path: Path) -> None:
+    """Every follower's root-leader plan and relative state reach it across processes too."""
+    sets = ["vehicles.count=4", "duration=1.6", "controller.move_weight=0.5", 'vehicles.topology="chain"']
+    cmd = [sys.executable, "-m", "flotilla.cli", "agents", "scale", "--out", str(tmp_path), "-q", "--no-figures"]
+    cmd += [x for s in sets for x in ("--set", s)]
+    try:
+        p = subprocess.run(cmd, capture_output=True, text=True, timeout=180)
+    finally:
+        for d in Path("/proc").iterdir():  # leave nothing naming this folder behind
+            try:
+                if d.name.isdigit() and str(tmp_path) in (d / "cmdline").read_bytes().decode(errors="replace"):
+                    os.kill(int(d.name), signal.SIGKILL)
+            except (OSError, ProcessLookupError):
+                pass
+    assert p.returncode == 0, p.stderr[-2000:]
+    a = Result.load(tmp_path)
+    b = build.simulate(scenario.load("scale", sets))
+    np.testing.assert_allclose(a.states, b.states, rtol=0, atol=1e-9)

@@ -62,6 +62,25 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_analyze(args: argparse.Namespace) -> int:
+    from flotilla import scenario
+    from flotilla.analyze import write_string_analysis
+
+    if args.what != "string":
+        raise ScenarioError("analyze", f"unknown analysis {args.what!r} (choose from string)")
+    sc = scenario.load(args.scenario, args.set, None)
+    out = Path(args.out) if args.out else Path("out") / f"{sc.name}-string"
+    js, png = write_string_analysis(sc, out)
+    if not args.quiet:
+        res = json.loads(js.read_text())
+        width = max(len(k) for k in res["schemes"])
+        print(f"{'this scenario':<{width}}  rho_peak {res['this']['rho_peak']:.4f}  hinf {res['this']['hinf']:.4f}")
+        for name, a in res["schemes"].items():
+            print(f"{name:<{width}}  rho_peak {a['rho_peak']:.4f}  hinf {a['hinf']:.4f}")
+        print(f"wrote {js} and {png}")
+    return 0
+
+
 def _cmd_reproduce(args: argparse.Namespace) -> int:
     from flotilla import reproduce
 
@@ -245,6 +264,22 @@ def parser() -> argparse.ArgumentParser:
     sp.add_argument("--no-figures", action="store_true", help="do not draw the PNG figures")
     sp.add_argument("-q", "--quiet", action="store_true", help="print nothing on success")
     sp.set_defaults(func=_cmd_run)
+
+    sp = sub.add_parser(
+        "analyze",
+        help="analyze a scenario (string stability of DRHC chains)",
+        description=(
+            "string: the closed-loop map from a leader's link error to its follower's under the "
+            "scenario's unconstrained DRHC law, for its scheme and the alternatives; writes "
+            "string.json and string.png."
+        ),
+    )
+    sp.add_argument("what", choices=["string"], help="the analysis")
+    sp.add_argument("scenario", help="built-in scenario name or path to a TOML file")
+    sp.add_argument("--out", help="output folder (default out/<scenario name>-string)")
+    sp.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a scenario key (repeatable)")
+    sp.add_argument("-q", "--quiet", action="store_true", help="print nothing on success")
+    sp.set_defaults(func=_cmd_analyze)
 
     sp = sub.add_parser(
         "reproduce",

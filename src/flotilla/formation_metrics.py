@@ -35,20 +35,26 @@ GROWTH_WARN = 2.0
 def tree_order(r: Result) -> tuple[list[int], list[int], list[int]]:
     """Followers in an order in which every leader comes before its followers.
 
+    A follower of a leader that is not a vehicle of the run (a virtual leader) is
+    at depth 1 with no parent.
+
     Returns
     -------
     order : list of int
         Vehicle indices of followers, leaders first.
     parent : list of int
-        Index of each vehicle's leader (−1 for roots).
+        Index of each vehicle's leader (−1 for roots and followers of a virtual leader).
     depth : list of int
         Edges to the root (0 for roots).
     """
     index = {v: k for k, v in enumerate(r.vehicles)}
     V = len(r.vehicles)
     parent = [-1] * V
+    follower = [False] * V
     for f, j in r.meta.get("pairs", []):
-        parent[index[f]] = index[j]
+        if f in index:
+            follower[index[f]] = True
+            parent[index[f]] = index.get(j, -1)
     depth = [-1] * V
     order: list[int] = []
     for v in range(V):
@@ -59,9 +65,9 @@ def tree_order(r: Result) -> tuple[list[int], list[int], list[int]]:
             j = parent[j]
         d = -1 if j < 0 else depth[j]
         for u in reversed(path):
-            d += 1
+            d = d + 1 if (d >= 0 or not follower[u]) else 1
             depth[u] = d
-            if parent[u] >= 0:
+            if follower[u]:
                 order.append(u)
     return order, parent, depth
 
@@ -80,9 +86,9 @@ def place_errors(r: Result) -> np.ndarray:
     place = np.zeros_like(link)
     for u in order:  # leaders first: compose along the tree
         p = parent[u]
-        place[:, u] = link[:, u] + place[:, p]
+        place[:, u] = link[:, u] + place[:, p] if p >= 0 else link[:, u]
     index = {v: k for k, v in enumerate(r.vehicles)}
-    followers = [index[f] for f, _ in r.meta.get("pairs", [])]
+    followers = [index[f] for f, _ in r.meta.get("pairs", []) if f in index]
     if not followers:
         return np.zeros((T, 0))
     e = place[:, followers]
@@ -188,3 +194,15 @@ def warnings(m: dict[str, Any]) -> list[str]:
             f"(min_pair_distance {m.get('min_pair_distance', 0.0):.3g} m)"
         )
     return out
+
+
+def head_tail_peaks(r: Result, k: int = 10) -> tuple[float, float]:
+    """Largest peak place error (m) among the first ``k`` and among the last ``k`` followers.
+
+    Followers are taken in the order of ``meta["pairs"]`` (breadth first in a generated fleet).
+    """
+    pe = place_errors(r)
+    if pe.shape[1] == 0:
+        return 0.0, 0.0
+    peak = pe.max(axis=0)
+    return float(peak[:k].max()), float(peak[-k:].max())
