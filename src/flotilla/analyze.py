@@ -62,7 +62,7 @@ def write_string_analysis(sc: Scenario, out: Path) -> tuple[Path, Path]:
     res = string_analysis(sc)
     out.mkdir(parents=True, exist_ok=True)
     fig, ax = plt.subplots(figsize=(7.5, 4.5))
-    rows = [("this scenario", res["this"], "k", 2.5)]
+    rows: list[tuple[str, Any, str | None, float]] = [("this scenario", res["this"], "k", 2.5)]
     rows += [(name, a, None, 1.2) for name, a in res["schemes"].items()]
     for label, a, color, lw in rows:
         w = a["response"]["omega"][1:]

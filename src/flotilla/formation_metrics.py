@@ -97,7 +97,7 @@ def place_errors(r: Result) -> np.ndarray:
 
 def string_gain(r: Result) -> dict[str, Any]:
     """``string_gain`` (peak), ``string_gain_l2`` and ``string_growth`` (see the module docstring)."""
-    order, parent, depth = tree_order(r)
+    order, _, depth = tree_order(r)
     if len(order) < 2:
         return {"string_gain": None, "string_gain_l2": None, "string_growth": None}
     pos = list(r.position_indices)

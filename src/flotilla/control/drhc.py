@@ -25,6 +25,7 @@ from dataclasses import dataclass
 from typing import Any, Literal
 
 import numpy as np
+from numpy.typing import NDArray
 from scipy.linalg import block_diag
 
 from flotilla.control.base import (
@@ -186,7 +187,7 @@ class DRHCStructure:
     F: Array
     EN_U: Array
     EN_p: Array
-    h0_idx: Array
+    h0_idx: NDArray[np.intp]
     h0: Array
     layout: TermLayout | None
 
@@ -344,7 +345,7 @@ class DRHCController(Controller):
             structure = like.structure  # the same local problem: share the matrices (read-only)
         if structure is None:
             structure = build_structure(base, settings, leader is None)
-        self.structure = structure
+        self.structure: DRHCStructure = structure
         lay = structure.layout
         self.root = None
         self.place_offsets = place_offsets

@@ -178,7 +178,7 @@ def input_reference_map(layout: TermLayout) -> Array | None:
 
 def reduction_map(layout: TermLayout, base: LinearModel, n_p: int) -> Array:
     """``p = T q``: the full parameter vector of the condensed problem from ``q = (z0, r, w)``."""
-    N, n, L, d = layout.N, layout.n, len(layout.terms), layout.d
+    N, n, L = layout.N, layout.n, len(layout.terms)
     ne = L * n
     pos = list(base.position_indices)
     T = np.zeros((n_p, layout.nq))

@@ -130,7 +130,7 @@ def reproduce(out: str | Path, progress: bool = True, sizes: tuple[int, ...] = S
     }
     runs: list[dict[str, Any]] = []
     bar = tqdm(total=len(cases) + len(done_when) + len(SCHEMES), desc="string", disable=not progress)
-    for scheme, topo, n, sets in cases:
+    for scheme, topo, _n, sets in cases:
         rec = {"scheme": scheme, "topology": topo, **_run(sets)}
         runs.append(rec)
         bar.update(1)
