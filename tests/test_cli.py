@@ -102,6 +102,8 @@ def test_run_every_builtin(name: str, tmp_path: Path) -> None:
         "compat_violations",
         "min_pair_distance",
     ):
+        if key == "lyapunov_increases" and scenario.load(name).controller.type in ("fblin_mpc", "nmpc"):
+            continue  # the wheeled theorem holds on the nominal model only: not counted on the plant
         assert key in m, key
     assert set(m["solve_time_ms"]) == {"median", "p95", "max", "total"}
 

@@ -314,30 +314,27 @@ def obstacle_clearance(r: Result) -> np.ndarray:
 
 
 def _lyapunov(r: Result) -> dict[str, Any]:
-    """Updates at which a controller's J* rose by more than the theorem allows.
+    """How often a controller's J* rose; the theorem's count is left out on the plant.
 
-    With the terminal weight and set, the nominal closed loop satisfies
-    ``J*(k+1) − J*(k) ≤ −ℓ(k)`` (ℓ the first interval's cost); the plant differs
-    from the nominal model (input hold, guard, potential field, leader motion), so
-    this is a diagnostic, not a guarantee, for every other setting.
+    With the terminal weight and set, the *nominal* closed loop satisfies
+    ``J*(k+1) − J*(k) ≤ −ℓ(k)`` (ℓ the first interval's cost); the tests check that
+    on the nominal error model. On the plant (input hold, guard, potential field,
+    leader motion) the premise fails and a count of "violations" fired on nearly
+    every update of plain tracking, so it is not reported: only ``cost_increases``.
     """
-    J, st = r.costs, r.stage_costs
-    inc = raw = checked = 0
+    J = r.costs
+    raw = checked = 0
     for c in range(J.shape[1]):
         for k in range(J.shape[0] - 1):
             a, b = J[k, c], J[k + 1, c]
             if not (math.isfinite(a) and math.isfinite(b)):
                 continue
             checked += 1
-            tol = 1e-9 * max(1.0, abs(a))
-            s = st[k, c] if math.isfinite(st[k, c]) else 0.0
-            raw += int(b - a > tol)
-            inc += int(b - a > -s + tol)
+            raw += int(b - a > 1e-9 * max(1.0, abs(a)))
     return {
-        "lyapunov_increases": inc,
         "cost_increases": raw,
         "lyapunov_bound": {
-            "form": "J*(k+1) - J*(k) <= -stage_cost(k), per controller",
+            "form": "J*(k+1) - J*(k) <= -stage_cost(k) holds on the nominal model only; not counted on the plant",
             "updates_checked": checked,
         },
     }

@@ -519,8 +519,8 @@ theorem; it costs a second-order cone, so it is solved with Clarabel. The set is
 so the first {s["tracking-terminal-set"]["fallbacks"]} updates are infeasible and apply the nominal
 controller (the theorem assumes feasibility at the start); from then on the QP is feasible at
 every update. On the nominal error model the optimal cost decreases by at least the stage cost
-at every update (checked in the tests); on the unicycle, hold and guard effects leave increases
-at the level of the tracking noise floor (`lyapunov_increases` in `summary.json`).
+at every update (checked in the tests); on the unicycle, hold and guard effects break the premise,
+so the run metrics count only `cost_increases` (no theorem count).
 
 ## Benchmark (`flotilla bench wheeled`, this machine)
 
