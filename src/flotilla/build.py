@@ -299,6 +299,7 @@ def _build_family(sc: Scenario) -> Run:
         "Q_rel": (settings.Q_rel if settings.Q_rel is not None else np.eye(model.n_x)).tolist(),
         "R": (settings.R if settings.R is not None else np.eye(model.n_u)).tolist(),
         "phase_starts": list(formation.offsets.starts),
+        "string_scheme": {k: v for k, v in string_settings(sc.controller).items() if k != "Q_leader"},
     }
     sim = Simulator(
         model,

@@ -150,6 +150,10 @@ def common(r: Result) -> dict[str, Any]:
     out.update(formation_metrics(r))  # place errors, string gain, collisions, min_pair_distance
     if r.meta.get("family") in ("drhc", "centralized"):
         out.update(lyapunov_check(r))
+        scheme = r.meta.get("string_scheme")
+        if scheme and (scheme.get("topology") != "predecessor" or scheme.get("move_weight")
+                       or scheme.get("spacing") != "distance" or scheme.get("input_reference") != "none"):
+            out["lyapunov_bound"]["note"] = "Lemma 2 is proved for the paper's scheme; this run uses other cost terms"
     out.update(network_metrics(r))
     return out
 
