@@ -28,6 +28,9 @@ OPTIONS = {
     "move": ["controller.move_weight=2.0", 'controller.padding="terminal"'],
     "headway": ['controller.spacing="headway"', "controller.headway=0.4", 'controller.topology="predecessor"',
                 'controller.input_reference="predecessor"'],
+    "bidirectional": ['controller.topology="bidirectional"', 'controller.input_reference="predecessor"'],
+    "bidirectional-tree": ['controller.topology="bidirectional"', 'vehicles.topology="tree"', "vehicles.branching=3",
+                           "controller.move_weight=0.3"],
     "tree2d": [
         'vehicles.topology="tree"', "model.dimension=2", 'vehicles.shape="v"', "controller.move_weight=0.5",
         "controller.Q_leader=[2.0, 2.0, 1.0, 1.0]",

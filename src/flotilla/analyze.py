@@ -40,7 +40,7 @@ def string_analysis(sc: Scenario, n_freq: int = 400) -> dict[str, Any]:
                 "topology": own.topology, "input_reference": own.input_reference,
                 "move_weight": own.move_weight, "spacing": own.spacing, "headway": own.headway,
             },
-            "this": analyze(base, own, n_freq),
+            "this": None if own.topology == "bidirectional" else analyze(base, own, n_freq),
             "schemes": {},
         }
         for name in SCHEMES:
@@ -62,7 +62,9 @@ def write_string_analysis(sc: Scenario, out: Path) -> tuple[Path, Path]:
     res = string_analysis(sc)
     out.mkdir(parents=True, exist_ok=True)
     fig, ax = plt.subplots(figsize=(7.5, 4.5))
-    rows: list[tuple[str, Any, str | None, float]] = [("this scenario", res["this"], "k", 2.5)]
+    rows: list[tuple[str, Any, str | None, float]] = []
+    if res["this"] is not None:
+        rows.append(("this scenario", res["this"], "k", 2.5))
     rows += [(name, a, None, 1.2) for name, a in res["schemes"].items()]
     for label, a, color, lw in rows:
         w = a["response"]["omega"][1:]

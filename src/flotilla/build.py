@@ -11,7 +11,7 @@ import numpy as np
 from flotilla.control.base import Controller
 from flotilla.control.batched import BatchedDRHC, batchable
 from flotilla.control.centralized import CentralizedMPC, SparseCentralizedMPC
-from flotilla.control.drhc import DRHCController, DRHCSettings, build_structure
+from flotilla.control.drhc import DRHCController, DRHCSettings, DRHCStructure, build_structure
 from flotilla.formation.graph import LeaderFollowerGraph
 from flotilla.formation.reference import OffsetSchedule, PiecewiseLinearReference, Reference
 from flotilla.formation.spec import Formation
@@ -130,41 +130,58 @@ def make_controllers(sc: Scenario, model: LinearModel, formation: Formation) -> 
         raise ScenarioError("controller.batch", "'always' cannot be combined with sim.schedule = 'sequential'")
     if sc.sim.schedule == "sequential":
         batch = "never"  # the schedule updates one vehicle at a time
-    try:
-        structures = {
-            True: build_structure(model, settings, leader=True),
-            False: build_structure(model, settings, leader=False),
-        }
-    except ValueError as exc:
-        from flotilla.errors import ScenarioError
-
-        raise ScenarioError("controller", str(exc)) from None
     roots, places = string_wiring(settings, g, formation)
+    children: dict[str, list[str]] = {}
+    if settings.topology == "bidirectional":
+        for f, j in g.leader_of.items():
+            children.setdefault(j, []).append(f)
+    structures: dict[tuple[bool, int], DRHCStructure] = {}
+
+    def structure(leader: bool, n_succ: int = 0) -> DRHCStructure:
+        key = (leader, n_succ)
+        if key not in structures:
+            try:
+                structures[key] = build_structure(model, settings, leader, n_succ)
+            except ValueError as exc:
+                from flotilla.errors import ScenarioError
+
+                raise ScenarioError("controller", str(exc)) from None
+        return structures[key]
+
+    leaders_out = [
+        DRHCController(v, model, settings, reference=formation.references[v], structure=structure(True))
+        for v in g.roots
+    ]
+    if not followers:
+        structure(False)  # validate the follower settings all the same
     if followers and batchable(settings) and (batch == "always" or (batch == "auto" and len(followers) >= BATCH_MIN)):
-        out = [
-            DRHCController(v, model, settings, reference=formation.references[v], structure=structures[True])
-            for v in g.roots
-        ]
-        out.append(
-            BatchedDRHC(
-                followers, model, settings, formation.offsets,
-                roots=None if roots is None else [roots[v] for v, _ in followers],
-                place_offsets=places, structure=structures[False],
+        groups: dict[int, list[tuple[str, str]]] = {}
+        for v, j in followers:  # one batch per number of successors (one structure each)
+            groups.setdefault(len(children.get(v, ())), []).append((v, j))
+        out = list(leaders_out)
+        for n_succ, group in sorted(groups.items()):
+            out.append(
+                BatchedDRHC(
+                    group, model, settings, formation.offsets,
+                    roots=None if roots is None else [roots[v] for v, _ in group],
+                    place_offsets=places, structure=structure(False, n_succ),
+                    successors=[children.get(v, []) for v, _ in group],
+                )
             )
-        )
         return out
+    by_id = {c.vehicle: c for c in leaders_out}
     for v in g.vehicles:
         if g.is_leader(v):
-            c = DRHCController(
-                v, model, settings, reference=formation.references[v], structure=structures[True]
-            )
-        else:
-            c = DRHCController(
+            out.append(by_id[v])
+            continue
+        kids = children.get(v, [])
+        out.append(
+            DRHCController(
                 v, model, settings, leader=g.leader_of[v], offsets=formation.offsets,
-                structure=structures[False],
-                root=None if roots is None else roots[v], place_offsets=places,
+                structure=structure(False, len(kids)),
+                root=None if roots is None else roots[v], place_offsets=places, successors=kids,
             )
-        out.append(c)
+        )
     return out
 
 

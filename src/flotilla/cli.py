@@ -74,7 +74,10 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
     if not args.quiet:
         res = json.loads(js.read_text())
         width = max(len(k) for k in res["schemes"])
-        print(f"{'this scenario':<{width}}  rho_peak {res['this']['rho_peak']:.4f}  hinf {res['this']['hinf']:.4f}")
+        if res["this"] is None:
+            print("this scenario: bidirectional, not a cascade of links (compare the schemes below)")
+        else:
+            print(f"{'this scenario':<{width}}  rho_peak {res['this']['rho_peak']:.4f}  hinf {res['this']['hinf']:.4f}")
         for name, a in res["schemes"].items():
             print(f"{name:<{width}}  rho_peak {a['rho_peak']:.4f}  hinf {a['hinf']:.4f}")
         print(f"wrote {js} and {png}")

@@ -273,7 +273,7 @@ class ControllerSpec(_Strict):
     batch: Literal["auto", "always", "never"] = "auto"
     formulation: Literal["auto", "condensed", "sparse"] = "auto"
     # string stability of DRHC chains and trees (flotilla.control.drhc_terms, docs/scenarios.md)
-    topology: Literal["predecessor", "predecessor-leader"] = "predecessor"
+    topology: Literal["predecessor", "predecessor-leader", "bidirectional"] = "predecessor"
     Q_leader: list[float] | None = None
     move_weight: float = Field(0.0, ge=0.0)
     spacing: Literal["distance", "headway"] = "distance"
@@ -451,7 +451,10 @@ def _expand_fleet(data: Any) -> Any:
     ctrl = data.get("controller")
     if isinstance(ctrl, dict) and ctrl.get("type", "drhc") == "drhc" and ctrl.get("model", "relative") == "relative":
         # generated fleets default to a string-stable scheme (the paper's diverges on long chains)
-        out["controller"] = {**GENERATED_SCHEME, **ctrl}
+        scheme = dict(GENERATED_SCHEME)
+        if ctrl.get("topology", scheme["topology"]) != "predecessor-leader":
+            scheme["input_reference"] = "none"  # the leader's input needs the leader's broadcast
+        out["controller"] = {**scheme, **ctrl}
     return out
 
 

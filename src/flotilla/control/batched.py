@@ -25,6 +25,7 @@ from flotilla.control.base import (
     Plan,
 )
 from flotilla.control.drhc import DRHCSettings, DRHCStructure, build_structure
+from flotilla.control.drhc_terms import successor_terms
 from flotilla.formation.reference import OffsetSchedule
 from flotilla.models.base import Array, LinearModel
 from flotilla.solvers.base import SolveStatus
@@ -63,6 +64,8 @@ class BatchedDRHC(Controller):
         Desired ``q_i − q_root`` (``topology = "predecessor-leader"``).
     structure : DRHCStructure, optional
         The followers' shared structure (built from the settings if not given).
+    successors : sequence of sequence of str, optional
+        Each follower's own followers, the same number for all (``topology = "bidirectional"``).
     """
 
     def __init__(
@@ -75,12 +78,19 @@ class BatchedDRHC(Controller):
         roots: Sequence[str] | None = None,
         place_offsets: OffsetSchedule | None = None,
         structure: DRHCStructure | None = None,
+        successors: Sequence[Sequence[str]] | None = None,
     ) -> None:
         if not followers:
             raise ValueError("a batch needs at least one follower")
         if not batchable(settings):
             raise ValueError("these settings cannot be batched (terminal set, CasADi or preview)")
-        st = structure if structure is not None else build_structure(base, settings, leader=False)
+        succ = [tuple(c) for c in successors] if successors is not None else [() for _ in followers]
+        if settings.topology != "bidirectional":
+            succ = [() for _ in followers]
+        if len(succ) != len(followers) or len({len(c) for c in succ}) > 1:
+            raise ValueError("a batch needs one successor list per follower, all of the same length")
+        n_succ = len(succ[0])
+        st = structure if structure is not None else build_structure(base, settings, False, n_succ)
         self.structure = st
         lay = st.layout
         assert lay is not None
@@ -97,7 +107,12 @@ class BatchedDRHC(Controller):
             if roots is None or place_offsets is None:
                 raise ValueError("topology 'predecessor-leader' needs the root leaders and place offsets")
             self.roots = tuple(roots)
-        self.neighbors = tuple(dict.fromkeys([*self.leaders, *self.roots]))
+        self.successors = succ
+        self._succ_terms = successor_terms(lay)
+        if len(self._succ_terms) != n_succ:
+            raise ValueError("the structure has a different number of successors")
+        self._succ_cols = [tuple(c[k] for c in succ) for k in range(n_succ)]
+        self.neighbors = tuple(dict.fromkeys([*self.leaders, *self.roots, *(c for s in succ for c in s)]))
         self.update_period = settings.update_period
         self.compatibility_bound = settings.compatibility_bound if settings.compatibility else np.inf
         self._n, self._m, self._N = base.n_x, base.n_u, settings.horizon_steps
@@ -118,6 +133,7 @@ class BatchedDRHC(Controller):
         if self.s.model == "relative":
             out = [MeasurementRequest("relative", v, j) for v, j in self._rel_keys]
             out += [MeasurementRequest("relative", v, r) for v, r in self._root_keys]
+            out += [MeasurementRequest("relative", v, c) for v, cs in zip(self.vehicles, self.successors) for c in cs]
             if self.layout.headway:
                 out += [MeasurementRequest("absolute", v) for v in self.vehicles]
             return tuple(out)
@@ -153,6 +169,10 @@ class BatchedDRHC(Controller):
             table = np.array([sched.offsets[k][v] for v in self.vehicles], float)
             self._phase_tables[(which, k)] = table
         return table
+
+    def _successor_offsets(self, t: float, col: Sequence[str]) -> Array:
+        k = self.offsets.phase_at(t)
+        return np.array([self.offsets.offsets[k][c] for c in col], float)
 
     def _controls_of(self, senders: Sequence[str], inbox: Inbox, t: float) -> Array:
         N, m = self._N, self._m
@@ -198,6 +218,10 @@ class BatchedDRHC(Controller):
             Q[:, lay.z0("leader")] = zr
             Q[:, lay.r("leader")] = self._offsets(t, 1)
             Q[:, lay.w("leader")] = self._controls_of(self.roots, inbox, t)
+        for term, col in zip(self._succ_terms, self._succ_cols):
+            Q[:, lay.z0(term)] = np.asarray([rel[(v, c)] for v, c in zip(self.vehicles, col)])
+            Q[:, lay.r(term)] = -self._successor_offsets(t, col)
+            Q[:, lay.w(term)] = self._controls_of(col, inbox, t)
         if "move" in lay.terms:
             Q[:, lay.z0("move")] = 0.0
             Q[:, lay.w("move")] = self._assumed.reshape(len(self.vehicles), -1)

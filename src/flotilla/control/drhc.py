@@ -21,6 +21,7 @@ Inputs are piecewise constant over the update period δ, the horizon is
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -43,6 +44,7 @@ from flotilla.control.drhc_terms import (
     input_reference_map,
     make_layout,
     reduction_map,
+    successor_terms,
     term_weights,
 )
 from flotilla.control.prediction import PredictionModel
@@ -90,9 +92,10 @@ class DRHCSettings:
     solver : str
         ``"auto"`` (DAQP, or Clarabel with a terminal set), ``"daqp"``, ``"osqp"``,
         ``"clarabel"`` or ``"casadi"`` (IPOPT on the model's CasADi expression).
-    topology : {"predecessor", "predecessor-leader"}
-        Information a follower uses: its leader only (the paper), or also its root
-        leader's state and broadcast plan (:mod:`flotilla.control.drhc_terms`).
+    topology : {"predecessor", "predecessor-leader", "bidirectional"}
+        Information a follower uses: its leader only (the paper), also its root
+        leader's state and broadcast plan, or also its own followers' states and plans
+        (:mod:`flotilla.control.drhc_terms`).
     Q_leader : ndarray, shape (n_x, n_x), optional
         Weight of the error to the root leader (default ``Q_rel``).
     move_weight : float
@@ -120,7 +123,7 @@ class DRHCSettings:
     compatibility: bool = True
     preview: bool = False
     solver: str = "auto"
-    topology: Literal["predecessor", "predecessor-leader"] = "predecessor"
+    topology: Literal["predecessor", "predecessor-leader", "bidirectional"] = "predecessor"
     Q_leader: Array | None = None
     move_weight: float = 0.0
     spacing: Literal["distance", "headway"] = "distance"
@@ -197,8 +200,13 @@ class DRHCStructure:
         return slice(0, self.terminal.K.shape[1])
 
 
-def build_structure(base: LinearModel, settings: DRHCSettings, leader: bool) -> DRHCStructure:
-    """Condensed problem, terminal ingredients and parameter maps of one role."""
+def build_structure(
+    base: LinearModel, settings: DRHCSettings, leader: bool, successors: int = 0
+) -> DRHCStructure:
+    """Condensed problem, terminal ingredients and parameter maps of one role.
+
+    ``successors``: the number of followers of a follower (``topology = "bidirectional"``).
+    """
     n, m, N = base.n_x, base.n_u, settings.horizon_steps
     layout: TermLayout | None = None
     u_ref = None
@@ -207,7 +215,7 @@ def build_structure(base: LinearModel, settings: DRHCSettings, leader: bool) -> 
         Q = settings.Q if settings.Q is not None else np.eye(n)
     else:
         Q = settings.Q_rel if settings.Q_rel is not None else np.eye(n)
-        layout = make_layout(base, settings)
+        layout = make_layout(base, settings, successors)
         if settings.model == "relative" and layout.paper:
             pm = PredictionModel.relative(base)
         elif settings.model == "absolute" and layout.paper:
@@ -309,6 +317,8 @@ class DRHCController(Controller):
         Desired ``q_i − q_root`` in time (``topology = "predecessor-leader"``).
     structure : DRHCStructure, optional
         The structure to use (built from the settings if not given and no ``like``).
+    successors : sequence of str
+        The vehicle's own followers (``topology = "bidirectional"``).
     """
 
     def __init__(
@@ -323,6 +333,7 @@ class DRHCController(Controller):
         root: str | None = None,
         place_offsets: OffsetSchedule | None = None,
         structure: DRHCStructure | None = None,
+        successors: Sequence[str] = (),
     ) -> None:
         if (reference is None) == (leader is None):
             raise ValueError("give a leader vehicle a reference, or a follower a leader (not both)")
@@ -341,10 +352,14 @@ class DRHCController(Controller):
         )
         n, m, N = base.n_x, base.n_u, settings.horizon_steps
         self._n, self._m, self._N = n, m, N
-        if structure is None and like is not None and like.s == settings and (like.leader is None) == (leader is None):
+        self.successors = tuple(successors) if leader is not None and settings.topology == "bidirectional" else ()
+        if (
+            structure is None and like is not None and like.s == settings
+            and (like.leader is None) == (leader is None) and len(like.successors) == len(self.successors)
+        ):
             structure = like.structure  # the same local problem: share the matrices (read-only)
         if structure is None:
-            structure = build_structure(base, settings, leader is None)
+            structure = build_structure(base, settings, leader is None, len(self.successors))
         self.structure: DRHCStructure = structure
         lay = structure.layout
         self.root = None
@@ -356,6 +371,9 @@ class DRHCController(Controller):
         nb = [] if leader is None else [leader]
         if self.root is not None and self.root != leader:
             nb.append(self.root)
+        nb += [c for c in self.successors if c not in nb]
+        if lay is not None and len(successor_terms(lay)) != len(self.successors):
+            raise ValueError(f"vehicle {vehicle!r}: the structure has a different number of successors")
         self.neighbors = tuple(nb)
         self._build_solver()
         self.reset()
@@ -409,6 +427,7 @@ class DRHCController(Controller):
             out = [MeasurementRequest("relative", self.vehicle, self.leader)]
             if self.root is not None and self.root != self.leader:
                 out.append(MeasurementRequest("relative", self.vehicle, self.root))
+            out += [MeasurementRequest("relative", self.vehicle, c) for c in self.successors]
             lay = self.structure.layout
             if lay is not None and lay.headway:
                 out.append(MeasurementRequest("absolute", self.vehicle))
@@ -575,6 +594,10 @@ class DRHCController(Controller):
             q[lay.z0("leader")] = rel if self.root == self.leader else obs.relative[(v, self.root)]
             q[lay.r("leader")] = self.place_offsets.offset(v, t)
             q[lay.w("leader")] = inbox.assumed_controls(self.root, t, N, m).reshape(-1)
+        for term, c in zip(successor_terms(lay), self.successors):
+            q[lay.z0(term)] = obs.relative[(v, c)]
+            q[lay.r(term)] = -self.offsets.offset(c, t)
+            q[lay.w(term)] = inbox.assumed_controls(c, t, N, m).reshape(-1)
         if "move" in lay.terms:
             q[lay.z0("move")] = 0.0
             q[lay.w("move")] = self._assumed_flat

@@ -8,6 +8,9 @@ state ``z_l`` driven by the own input and a neighbour's assumed input::
     z_l' = A z_l + B u − B w_l,        e_l = z_l − c_l   (weight Q_l)
 
 - ``predecessor``: ``z = x_i − x_j`` (measured), ``w = û_j``, ``c = (d_ij, 0)``; always present;
+- ``successor0``, ``successor1``, … (``topology = "bidirectional"``): one per follower
+  ``s`` of the vehicle, ``z = x_i − x_s`` (measured), ``w = û_s``, ``c = (−d_si, 0)``,
+  weight ``Q_rel``;
 - ``leader`` (``topology = "predecessor-leader"``): ``z = x_i − x_r`` with the root
   leader ``r`` of the follower's tree (measured), ``w = û_r`` (its broadcast plan),
   ``c = (D_i, 0)`` with ``D_i`` the place offset composed along the tree;
@@ -38,7 +41,7 @@ from flotilla.control.prediction import PredictionModel
 from flotilla.formation.reference import OffsetSchedule
 from flotilla.models.base import Array, LinearModel
 
-TOPOLOGIES = ("predecessor", "predecessor-leader")
+TOPOLOGIES = ("predecessor", "predecessor-leader", "bidirectional")
 INPUT_REFERENCES = ("none", "predecessor", "leader")
 SPACINGS = ("distance", "headway")
 
@@ -49,7 +52,7 @@ class TermLayout:
 
     Parameters
     ----------
-    terms : tuple of {"predecessor", "leader", "move"}
+    terms : tuple of {"predecessor", "successor0", "successor1", …, "leader", "move"}
         In the order of the blocks of ``z``, ``c`` and ``w``.
     headway : float
         ``h`` of the constant time headway, s (0: constant distance).
@@ -109,11 +112,21 @@ class TermLayout:
         return slice(s, s + self.N * self.m)
 
 
-def make_layout(base: LinearModel, settings: Any) -> TermLayout:
-    """The follower layout of DRHC settings (:class:`~flotilla.control.drhc.DRHCSettings`)."""
+def successor_terms(layout: TermLayout) -> tuple[str, ...]:
+    """The successor terms of a layout, in the order of the vehicle's followers."""
+    return tuple(t for t in layout.terms if t.startswith("successor"))
+
+
+def make_layout(base: LinearModel, settings: Any, successors: int = 0) -> TermLayout:
+    """The follower layout of DRHC settings (:class:`~flotilla.control.drhc.DRHCSettings`).
+
+    ``successors``: the number of followers of the vehicle (``topology = "bidirectional"``).
+    """
     terms = ["predecessor"]
     if settings.topology == "predecessor-leader":
         terms.append("leader")
+    elif settings.topology == "bidirectional":
+        terms += [f"successor{k}" for k in range(successors)]
     elif settings.topology != "predecessor":
         raise ValueError(f"unknown DRHC topology {settings.topology!r}")
     if settings.move_weight > 0:
@@ -156,7 +169,7 @@ def term_weights(layout: TermLayout, Q_pred: Array, Q_leader: Array, move_weight
     """Block-diagonal running weight of the error ``e = (e_pred, e_leader, e_move)``."""
     blocks = []
     for t in layout.terms:
-        if t == "predecessor":
+        if t == "predecessor" or t.startswith("successor"):
             blocks.append(Q_pred)
         elif t == "leader":
             blocks.append(Q_leader)

@@ -96,6 +96,9 @@ def link_model(base: LinearModel, settings: DRHCSettings, st: DRHCStructure | No
         raise ValueError("the string analysis covers the relative model (controller.model = 'relative')")
     if settings.preview:
         raise ValueError("the string analysis needs preview = false")
+    if settings.topology == "bidirectional":
+        raise ValueError("a bidirectional chain is not a cascade of links: the link analysis covers "
+                         "topology = 'predecessor' and 'predecessor-leader'")
     st = st if st is not None else build_structure(base, settings, leader=False)
     lay = st.layout
     assert lay is not None
