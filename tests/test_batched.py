@@ -121,9 +121,9 @@ def test_scale_scenario_keeps_the_generator_in_the_resolved_file() -> None:
 
 
 def test_sparse_centralized_equals_condensed_centralized() -> None:
-    from flotilla.build import drhc_settings
     from flotilla.control.base import Inbox, Observation
     from flotilla.control.centralized import CentralizedMPC, SparseCentralizedMPC
+    from flotilla.families.drhc import drhc_settings
 
     for extra in ([], ['controller.terminal_cost="riccati"', "controller.u_max=0.5"]):
         sc = scenario.load("scale", ["vehicles.count=6", 'vehicles.topology="tree"', *extra])

@@ -235,7 +235,7 @@ def test_examples_folder_runs(tmp_path: Path) -> None:
 
 def test_bench_perf_suites_smoke(monkeypatch: pytest.MonkeyPatch) -> None:
     """Tiny versions of the scale, peers and centralized suites (no timing asserted)."""
-    from flotilla import perf
+    from flotilla.bench import perf
 
     monkeypatch.setattr(perf, "_peak_rss_mb", lambda count, duration: 1.0)
     recs = perf.centralized(True)

@@ -31,7 +31,6 @@ from flotilla.control.consensus import (
     ConsensusSettings,
     TargetMotion,
     lyapunov,
-    make_law,
     random_starts,
     regulation,
     saturate,
@@ -41,6 +40,7 @@ from flotilla.control.consensus import (
     sweep,
 )
 from flotilla.errors import ScenarioError
+from flotilla.families.consensus import make_law
 from flotilla.formation.digraph import TARGET, TargetDigraph, decay_rate, lyapunov_weights
 from flotilla.sim.result import Result
 from flotilla.sim.sensors import true_observation

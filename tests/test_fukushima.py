@@ -25,13 +25,11 @@ from flotilla.control.fukushima import (
     PredictedTrajectory,
     VirtualLeader,
     assumption1,
-    continuous_offset_points,
-    offset_points,
     predicted_positions,
-    realized_w,
     rotated_inf_norm,
 )
 from flotilla.errors import ScenarioError
+from flotilla.families.fukushima import continuous_offset_points, offset_points, realized_w
 from flotilla.formation.paths import Circle
 from flotilla.models.discretize import rk4_step
 from flotilla.models.offset_point import OffsetPoint, error_model

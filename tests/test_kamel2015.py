@@ -11,9 +11,9 @@ import pytest
 from flotilla import metrics, scenario
 from flotilla.build import simulate
 from flotilla.cli import main
+from flotilla.families.wheeled import follower_distances, obstacle_clearance
 from flotilla.reproduce.kamel2015 import ELLIPSE_MIXED
 from flotilla.sim.result import Result
-from flotilla.wheeled import follower_distances, obstacle_clearance
 
 NAMES = (
     "kamel2015-tracking",

@@ -16,8 +16,10 @@ import numpy as np
 import pytest
 
 from flotilla import scenario
-from flotilla.control.fukushima import FukushimaSettings, LocalMIQP, build_fukushima
+from flotilla.build import build
+from flotilla.control.fukushima import FukushimaSettings, LocalMIQP
 from flotilla.errors import SolverError
+from flotilla.families.fukushima import fukushima_parts
 from flotilla.solvers import QP, SolveStatus, make_solver
 
 pytest.importorskip("pyscipopt")
@@ -29,7 +31,7 @@ TOL = 1e-6
 def recorded(name: str, duration: float = 3.0) -> tuple[FukushimaSettings, list]:
     """Local problems of a built-in run: (settings, [(e0, z_ref, others), ...])."""
     sc = scenario.load(name, [f"duration={duration}"])
-    run = build_fukushima(sc, record=True)
+    run = build(sc, fukushima_parts(sc, record=True))
     run.simulator.run()
     inst = [p for c in run.simulator.controllers for p in c.recorded]  # type: ignore[attr-defined]
     return run.simulator.controllers[0].settings, inst  # type: ignore[attr-defined]

@@ -174,7 +174,7 @@ def test_triangle_keeps_its_formation_in_physics() -> None:
     followers = [r.vehicles.index(f) for f, _ in r.meta["pairs"]]
     e = np.linalg.norm(r.errors[half][:, followers, :2], axis=2)
     assert e.max() <= 0.005
-    from flotilla.wheeled import follower_distances
+    from flotilla.families.wheeled import follower_distances
 
     fd = follower_distances(r)[half]
     assert np.abs(fd - 0.5).max() <= 0.005

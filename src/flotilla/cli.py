@@ -155,10 +155,11 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     from flotilla import bench
 
     suites = list(args.suite) or None
+    known = bench.suites()
     for name in args.suite:
-        if name not in bench.SUITES:
+        if name not in known:
             raise ScenarioError(
-                "suite", f"unknown suite {name!r} (choose from {', '.join(bench.SUITES)})"
+                "suite", f"unknown suite {name!r} (choose from {', '.join(known)})"
             )
     records = bench.run(suites, quick=args.quick, progress=not args.quiet)
     print(bench.table(records))

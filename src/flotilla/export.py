@@ -33,8 +33,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from flotilla.errors import FlotillaError
 from flotilla.models.base import Array
 from flotilla.sim.result import Result
+from flotilla.viz.animate import predicted_states, run_model, run_obstacles
 
 #: vehicle colours (tab10), RGBA in [0, 1]
 _TAB10 = (
@@ -91,8 +93,6 @@ def export_mcap(directory: str | Path, out: str | Path, rate: float | None = Non
     import os
     import tempfile
 
-    from flotilla.errors import FlotillaError
-
     d = Path(directory)
     if not (d / "result.json").is_file() or not (d / "result.npz").is_file():
         raise FlotillaError(f"{d} is not a run folder (no result.json / result.npz)")
@@ -104,7 +104,6 @@ def export_mcap(directory: str | Path, out: str | Path, rate: float | None = Non
         raise FlotillaError(
             f"flotilla export --mcap needs the foxglove extra (pip install 'flotilla[foxglove]'): {exc}"
         ) from None
-    from flotilla.viz.animate import predicted_states, run_model, run_obstacles
 
     r = Result.load(d)
     rows = _rows(r.times, rate)

@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+from collections import Counter
 from typing import Any
 
 import numpy as np
 
+from flotilla import registry
 from flotilla.sim.result import Result
+from flotilla.sim.simulator import NOT_PLANNED
 
 #: Tolerance on the compatibility bound (solver feasibility tolerance), m/s².
 COMPAT_TOL = 1e-6
@@ -58,71 +61,20 @@ def closed_loop_cost(r: Result) -> float:
     return total
 
 
-def lyapunov_check(r: Result) -> dict[str, Any]:
-    """Updates where Σ J* rose by more than Lemma 2 of Wang et al. allows.
-
-    Lemma 2: ``J*(t_{k+1}) − J*(t_k) ≤ −∫_{t_k}^{t_{k+1}} Σ L_i ds + ξ δ²`` with
-    ``ξ = 2 T N max λ_max(Q) ρ_max κ``; ρ_max is taken a posteriori as the largest
-    predicted error norm of the run. Updates whose horizon sees a phase change
-    (new offsets or leader velocity) are excluded: the lemma assumes a fixed
-    target. ``cost_increases`` counts every rise of Σ J* (no allowance).
-    """
-    J = np.nansum(r.costs, axis=1)
-    stage = np.nansum(r.stage_costs, axis=1)
-    dt = float(r.meta["update_period"])
-    T = float(r.meta.get("horizon", 0.0))
-    kappa = float(r.meta.get("kappa", 0.0))
-    Q = np.asarray(r.meta["Q"])
-    Qr = np.asarray(r.meta["Q_rel"])
-    lam = max(np.linalg.eigvalsh(Q).max(), np.linalg.eigvalsh(Qr).max())
-    rho = float(np.nanmax(r.error_norms)) if r.error_norms.size else 0.0
-    n_veh = len(r.vehicles)
-    xi = 2 * T * n_veh * lam * rho * kappa
-    starts = [s for s in r.meta.get("phase_starts", [0.0]) if s > 0]
-    increases = 0
-    raw = 0
-    checked = 0
-    for k in range(len(J) - 1):
-        t0, t1 = r.update_times[k], r.update_times[k + 1]
-        if any(t0 - T - 1e-9 <= s <= t1 + T + 1e-9 for s in starts):
-            continue
-        checked += 1
-        dJ = J[k + 1] - J[k]
-        if dJ > 1e-9 * max(1.0, abs(J[k])):
-            raw += 1
-        if dJ > -stage[k] + xi * dt**2 + 1e-9 * max(1.0, abs(J[k])):
-            increases += 1
-    return {
-        "lyapunov_increases": increases,
-        "cost_increases": raw,
-        "lyapunov_bound": {
-            "form": "J*(k+1) - J*(k) <= -stage_cost(k) + xi*delta^2, xi = 2 T N lambda_max(Q) rho_max kappa",
-            "xi": xi,
-            "xi_delta2": xi * dt**2,
-            "rho_max": rho,
-            "updates_checked": checked,
-        },
-    }
-
-
-#: controller family (``meta["family"]``) -> "module:function" adding that family's metrics.
-#: The function takes the Result and returns a dict merged into (and overriding) the common ones.
-FAMILY_METRICS: dict[str, str] = {
-    "consensus": "flotilla.control.consensus:consensus_metrics",
-    "wheeled": "flotilla.wheeled:wheeled_metrics",
-    "fukushima": "flotilla.control.fukushima:fukushima_metrics",
-}
-
-
 def compute(r: Result) -> dict[str, Any]:
-    """All metrics of a run (see ``docs/scenarios.md`` for their meaning and units)."""
-    out = common(r)
-    target = FAMILY_METRICS.get(str(r.meta.get("family", "")))
-    if target is not None:
-        import importlib
+    """All metrics of a run (see ``docs/scenarios.md`` for their meaning and units).
 
-        module, func = target.split(":")
-        out.update(getattr(importlib.import_module(module), func)(r))
+    The common ones (:func:`common`), then those of the run's family
+    (``meta["family"]``, looked up in :mod:`flotilla.registry`), which override them.
+    """
+    out = common(r)
+    name = str(r.meta.get("family", ""))
+    if name:
+        try:
+            family = registry.get(name)
+        except KeyError:
+            return out  # a family that is not installed here: the common metrics only
+        out.update(family.metrics(r))
     return out
 
 
@@ -153,14 +105,10 @@ def common(r: Result) -> dict[str, Any]:
         "compat_max_excess": float(excess.max()) if excess.size else None,
         "min_pair_distance": dmin if np.isfinite(dmin) else None,
     }
-    if r.meta.get("family") in ("drhc", "centralized"):
-        out.update(lyapunov_check(r))
     out.update(network_metrics(r))
     return out
 
 
-#: statuses of a controller that did not plan at an update (see flotilla.sim.simulator)
-NOT_PLANNED = ("idle", "down", "missed")
 #: event kinds counted in ``faults`` (network faults, process faults and their fallbacks)
 FAULT_KINDS = (
     "message_lost",
@@ -185,8 +133,6 @@ def network_metrics(r: Result) -> dict[str, Any]:
     ``faults`` also counts ``updates_down`` and ``updates_missed``: controller updates
     skipped because the process was down, or because its control missed the deadline.
     """
-    from collections import Counter
-
     kinds = Counter(str(e.get("kind")) for e in r.events)
     faults: dict[str, int] = {k: int(kinds.get(k, 0)) for k in FAULT_KINDS}
     faults["updates_down"] = int(np.sum(r.statuses == "down"))

@@ -13,13 +13,14 @@ from importlib import resources
 from pathlib import Path
 from typing import Any, Literal
 
+import numpy as np
 import tomli_w
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from flotilla import registry
 from flotilla.errors import ScenarioError
-
-#: controller types that need ``controller.horizon`` and ``controller.kappa``
-RECEDING_HORIZON = ("drhc", "centralized")
+from flotilla.formation.generate import generate_fleet
+from flotilla.world import Box, Circle, Obstacle
 
 
 class _Strict(BaseModel):
@@ -247,14 +248,12 @@ class FukushimaSpec(_Strict):
         return v
 
 
-#: controller types of the wheeled family (unicycles)
-WHEELED = ("fblin_mpc", "nmpc")
-
-
 class ControllerSpec(_Strict):
     """``[controller]``: the controller family and its settings."""
 
-    type: Literal["drhc", "centralized", "consensus", "fblin_mpc", "nmpc", "fukushima"] = "drhc"
+    #: the controller family's type (``flotilla.registry.types()``: drhc, centralized, consensus,
+    #: fblin_mpc, nmpc, fukushima, and those of registered families)
+    type: str = Field("drhc", min_length=1)
     model: Literal["relative", "absolute"] = "relative"
     update_period: float = Field(gt=0.0)
     horizon: float | None = Field(None, gt=0.0)
@@ -372,8 +371,6 @@ def _expand_fleet(data: Any) -> Any:
         raise ScenarioError("fleet", "is set by flotilla from a [vehicles] generator table; remove it")
     if not isinstance(data.get("vehicles"), dict):
         return data
-    from flotilla.formation.generate import generate_fleet
-
     try:
         spec = FleetSpec.model_validate(data["vehicles"])
     except ValidationError as exc:
@@ -607,12 +604,12 @@ def check(sc: Scenario) -> None:
     """Checks that involve several keys. Raises ScenarioError naming the key."""
     c = sc.controller
     d = sc.model.dimension
-    if c.type in RECEDING_HORIZON:
-        for key in ("horizon", "kappa"):
-            if getattr(c, key) is None:
-                raise ScenarioError(
-                    f"controller.{key}", f"required key is missing (controller.type = {c.type!r})"
-                )
+    family = _family(c.type)
+    for key in family.requires:
+        if getattr(c, key) is None:
+            raise ScenarioError(
+                f"controller.{key}", f"required key is missing (controller.type = {c.type!r})"
+            )
     if c.horizon is not None:
         _check_horizon(c.horizon, c.update_period)
     if sc.duration < c.update_period:
@@ -649,7 +646,7 @@ def check(sc: Scenario) -> None:
                     f"vehicles[{i}].velocity",
                     f"has {len(v.velocity)} components, model.dimension is {d}",
                 )
-        _finite(f"vehicles[{i}].position", v.position)
+        check_finite(f"vehicles[{i}].position", v.position)
     for i, v in enumerate(sc.vehicles):
         if v.leader is not None:
             if v.leader not in seen:
@@ -719,7 +716,7 @@ def check(sc: Scenario) -> None:
                     f"formation.phases[{k}].offsets.{vid}",
                     f"has {len(off)} components, model.dimension is {d}",
                 )
-            _finite(f"formation.phases[{k}].offsets.{vid}", off)
+            check_finite(f"formation.phases[{k}].offsets.{vid}", off)
         for vid, vel in ph.leader_velocity.items():
             if vid not in roots:
                 raise ScenarioError(
@@ -751,11 +748,11 @@ def check(sc: Scenario) -> None:
                 f"follower {vid!r} needs a desired offset in the first phase",
             )
     _check_obstacles(sc)
-    _check_consensus(sc)
-    _check_wheeled(sc)
-    _check_fukushima(sc)
+    _check_owned_keys(sc)
+    family.check(sc)
     _check_network(sc)
     _check_plant(sc)
+    family.check_plant(sc)
     nx, nu = sc.n_x, sc.n_u
     for key, vec, size in (("Q", c.Q, nx), ("Q_rel", c.Q_rel, nx), ("P", c.P, nx), ("R", c.R, nu)):
         if vec is None:
@@ -775,9 +772,42 @@ def check(sc: Scenario) -> None:
             "controller.solver",
             f"{c.solver!r} cannot impose controller.terminal_set (use 'clarabel', 'casadi' or 'auto')",
         )
-    if c.type == "centralized" and c.terminal_set is not None:
+
+
+def _family(kind: str) -> Any:
+    """The registered family of ``controller.type``."""
+    try:
+        return registry.get(kind)
+    except KeyError:
+        known = ", ".join(repr(t) for t in registry.types())
+        raise ScenarioError("controller.type", f"unknown controller type {kind!r} (known: {known})") from None
+
+
+def _check_owned_keys(sc: Scenario) -> None:
+    """Keys that belong to another family than the scenario's are errors."""
+    c = sc.controller
+    for fam in registry.families():
+        if c.type in fam.controller_types:
+            continue
+        for key in fam.owns:
+            node: Any = sc
+            for part in key.split("."):
+                node = getattr(node, part, None)
+            if node is not None:
+                kinds = " or ".join(repr(t) for t in fam.controller_types)
+                raise ScenarioError(key, f"only used with controller.type = {kinds} (got {c.type!r})")
+
+
+def _check_plant(sc: Scenario) -> None:
+    """``plant`` and ``[mujoco]`` together; the plant's own checks are the family's (``check_plant``)."""
+    if sc.plant != "mujoco":
+        if sc.mujoco is not None:
+            raise ScenarioError("mujoco", f"only used with plant = 'mujoco' (got {sc.plant!r})")
+        return
+    if sc.model.type != "unicycle":
         raise ScenarioError(
-            "controller.terminal_set", "not supported by the centralized controller"
+            "plant",
+            f"'mujoco' drives differential-drive robots: needs model.type = 'unicycle' (got {sc.model.type!r})",
         )
 
 
@@ -804,465 +834,16 @@ def _check_obstacles(sc: Scenario) -> None:
             if ob.radius is not None:
                 raise ScenarioError(f"{key}.radius", "a box has a size, not a radius")
     for i, v in enumerate(sc.vehicles):
-        for j, ob in enumerate(make_obstacles(sc)):
-            import numpy as np
-
-            if float(ob.distance(np.asarray(v.position[:2], float))) <= 0.0:
+        for j, shape in enumerate(make_obstacles(sc)):
+            if float(shape.distance(np.asarray(v.position[:2], float))) <= 0.0:
                 raise ScenarioError(
                     f"vehicles[{i}].position", f"vehicle {v.id!r} starts inside obstacles[{j}]"
                 )
 
 
-def _check_consensus(sc: Scenario) -> None:
-    """Checks of the consensus family: graph, configuration, target and obstacles."""
-    import numpy as np
-
-    from flotilla.formation.digraph import TARGET, TargetDigraph
-
-    c = sc.controller
-    if c.type != "consensus":
-        if c.consensus is not None:
-            raise ScenarioError("controller.consensus", f"only used with controller.type = 'consensus' (got {c.type!r})")
-        if sc.target is not None:
-            raise ScenarioError("target", f"only used with controller.type = 'consensus' (got {c.type!r})")
-        return
-    if sc.model.type != "single_integrator" or sc.model.dimension != 2:
-        raise ScenarioError("model", "the consensus family needs model.type = 'single_integrator', model.dimension = 2")
-    spec, tgt = c.consensus, sc.target
-    if spec is None:
-        raise ScenarioError("controller.consensus", "required table is missing (controller.type = 'consensus')")
-    if tgt is None:
-        raise ScenarioError("target", "required table is missing (controller.type = 'consensus')")
-    if c.u_max is not None:
-        raise ScenarioError("controller.u_max", "not used by the consensus family; bound the speed with controller.consensus.speed_max")
-    for key, vec in (("target.position", tgt.position), ("target.velocity", tgt.velocity)):
-        if len(vec) != 2:
-            raise ScenarioError(key, f"needs 2 values, got {len(vec)}")
-        _finite(key, vec)
-    ids = [v.id for v in sc.vehicles]
-    for i, v in enumerate(sc.vehicles):
-        if v.id == TARGET:
-            raise ScenarioError(f"vehicles[{i}].id", f"{TARGET!r} names the target node; choose another id")
-        if v.leader is not None:
-            raise ScenarioError(f"vehicles[{i}].leader", "not used by the consensus family (the graph is controller.consensus.neighbors)")
-    phases = sc.formation.phases
-    if len(phases) > 1 or phases[0].offsets or phases[0].leader_velocity:
-        raise ScenarioError("formation", "not used by the consensus family (the configuration is controller.consensus.configuration)")
-    for me, nbrs in spec.neighbors.items():
-        key = f"controller.consensus.neighbors.{me}"
-        if me not in ids:
-            raise ScenarioError(key, f"vehicle {me!r} does not exist")
-        for nb in nbrs:
-            if nb == me:
-                raise ScenarioError(key, f"vehicle {me!r} cannot listen to itself")
-            if nb != TARGET and nb not in ids:
-                raise ScenarioError(key, f"{nb!r} is neither a vehicle nor {TARGET!r}")
-        if len(set(nbrs)) != len(nbrs):
-            raise ScenarioError(key, "lists a neighbour twice")
-    missing = TargetDigraph(tuple(ids), spec.neighbors).unreached()
-    if missing:
-        who = ", ".join(repr(m) for m in missing)
-        raise ScenarioError(
-            "controller.consensus.neighbors",
-            f"no directed spanning tree rooted at the target: {who} "
-            f"{'gets' if len(missing) == 1 else 'get'} no information from it, directly or through neighbours",
-        )
-    for vid, k in spec.configuration.items():
-        key = f"controller.consensus.configuration.{vid}"
-        if vid not in ids:
-            raise ScenarioError(key, f"vehicle {vid!r} does not exist")
-        if len(k) != 2:
-            raise ScenarioError(key, f"needs 2 values, got {len(k)}")
-        _finite(key, k)
-    for vid in ids:
-        if vid not in spec.configuration:
-            raise ScenarioError(f"controller.consensus.configuration.{vid}", f"vehicle {vid!r} needs its desired offset k from the target")
-    c0, vel = np.asarray(tgt.position, float), np.asarray(tgt.velocity, float)
-    for j, ob in enumerate(sc.obstacles):
-        if ob.shape != "circle" or ob.radius is None:
-            raise ScenarioError(f"obstacles[{j}].shape", "the consensus family avoids circles only (circumscribe a box by a circle)")
-        o, r = np.asarray(ob.center, float), float(ob.radius)
-        if np.linalg.norm(c0 - o) <= r:
-            raise ScenarioError("target.position", f"the target starts inside obstacles[{j}]")
-        for vid in ids:
-            a = c0 + np.asarray(spec.configuration[vid], float)
-            d = vel * sc.duration
-            tau = float(np.clip((o - a) @ d / (d @ d), 0.0, 1.0)) if d @ d > 0 else 0.0
-            if np.linalg.norm(a + tau * d - o) <= r:
-                where = "is inside" if tau == 0.0 else f"enters, at t = {tau * sc.duration:.3g} s,"
-                raise ScenarioError(
-                    f"controller.consensus.configuration.{vid}",
-                    f"the desired place of vehicle {vid!r} (target + k = ({a[0]:g}, {a[1]:g})) {where} obstacles[{j}]",
-                )
-
-
-def _check_wheeled(sc: Scenario) -> None:
-    """Checks of the wheeled family (unicycles; ``fblin_mpc`` and ``nmpc``)."""
-    c = sc.controller
-    uni = sc.model.type == "unicycle"
-    if c.type not in WHEELED:
-        for key in ("fblin", "apf", "nmpc"):
-            if getattr(c, key) is not None:
-                raise ScenarioError(
-                    f"controller.{key}",
-                    f"only used with controller.type = 'fblin_mpc' or 'nmpc' (got {c.type!r})",
-                )
-        if c.type == "fukushima":
-            return  # unicycles of the fukushima family: see _check_fukushima
-        if uni:
-            raise ScenarioError(
-                "model.type",
-                f"a unicycle needs controller.type = 'fblin_mpc' or 'nmpc' (got {c.type!r})",
-            )
-        for key in ("v_max", "omega_max", "body_radius"):
-            # a resolved scenario.toml writes defaults out: only a non-default value is an error
-            if getattr(sc.model, key) != ModelSpec.model_fields[key].default:
-                raise ScenarioError(f"model.{key}", "only used with model.type = 'unicycle'")
-        if sc.formation.frame != "world":
-            raise ScenarioError("formation.frame", "'leader' needs model.type = 'unicycle'")
-        for i, v in enumerate(sc.vehicles):
-            if v.heading is not None:
-                raise ScenarioError(f"vehicles[{i}].heading", "only unicycles have a heading")
-        for key, spec in sc.leaders.items():
-            if spec.path is not None:
-                raise ScenarioError(
-                    f"leaders.{key}.path",
-                    "paths are for unicycle leaders (use waypoints or phase velocities)",
-                )
-        return
-    table = "fblin" if c.type == "fblin_mpc" else "nmpc"
-    if not uni:
-        raise ScenarioError(
-            "model.type", f"controller.type = {c.type!r} needs model.type = 'unicycle'"
-        )
-    if sc.model.dimension != 2:
-        raise ScenarioError(
-            "model.dimension", f"a unicycle moves in the plane: needs 2, got {sc.model.dimension}"
-        )
-    drhc_only = (
-        "model",
-        "horizon",
-        "kappa",
-        "Q",
-        "Q_rel",
-        "R",
-        "terminal_cost",
-        "P",
-        "terminal_set",
-        "u_max",
-        "padding",
-        "compatibility",
-        "preview",
-        "solver",
-    )
-    for key in drhc_only:
-        # a resolved scenario.toml writes defaults out: only a non-default value is an error
-        if key in c.model_fields_set and getattr(c, key) != ControllerSpec.model_fields[key].default:
-            raise ScenarioError(
-                f"controller.{key}",
-                f"not used by controller.type = {c.type!r} (see [controller.{table}])",
-            )
-    if sc.sim.schedule != "synchronous":
-        raise ScenarioError(
-            "sim.schedule",
-            "the wheeled family updates every vehicle every period (use 'synchronous')",
-        )
-    other = "nmpc" if table == "fblin" else "fblin"
-    if getattr(c, other) is not None:
-        raise ScenarioError(f"controller.{other}", f"not used by controller.type = {c.type!r}")
-    if c.type == "fblin_mpc":
-        fb = c.fblin if c.fblin is not None else FBLinSpec.model_validate({})
-        p, ch = fb.prediction_horizon, fb.control_horizon
-        for key, vec, size in (
-            ("Q", fb.Q, 4),
-            ("R", fb.R, 2),
-            ("Q_follower", fb.Q_follower, 4),
-            ("R_follower", fb.R_follower, 2),
-        ):
-            if vec is None:
-                continue
-            if len(vec) != size:
-                raise ScenarioError(
-                    f"controller.fblin.{key}", f"needs {size} diagonal entries, got {len(vec)}"
-                )
-            if any(x < 0 or not math.isfinite(x) for x in vec):
-                raise ScenarioError(
-                    f"controller.fblin.{key}", "entries must be finite and non-negative"
-                )
-            if key.startswith("R") and min(vec) <= 0:
-                raise ScenarioError(f"controller.fblin.{key}", "entries must be positive")
-            if key.startswith("Q") and min(vec[:2]) <= 0:
-                raise ScenarioError(
-                    f"controller.fblin.{key}", "the position weights (first two) must be positive"
-                )
-        if ch is not None and ch > p:
-            raise ScenarioError(
-                "controller.fblin.control_horizon",
-                f"must not exceed prediction_horizon ({p}), got {ch}",
-            )
-        if fb.terminal != "none" and ch is not None and ch != p:
-            raise ScenarioError(
-                "controller.fblin.terminal",
-                "the terminal ingredients need control_horizon = prediction_horizon",
-            )
-        if fb.terminal == "set":
-            if fb.u_max is None:
-                raise ScenarioError(
-                    "controller.fblin.terminal", "'set' needs the bound controller.fblin.u_max"
-                )
-            if fb.solver in ("daqp", "osqp"):
-                raise ScenarioError(
-                    "controller.fblin.solver",
-                    f"{fb.solver!r} cannot impose the terminal set (use 'auto' or 'clarabel')",
-                )
-    else:
-        nm = c.nmpc if c.nmpc is not None else NMPCSpec.model_validate({})
-        if nm.control_horizon is not None and nm.control_horizon > nm.prediction_horizon:
-            raise ScenarioError(
-                "controller.nmpc.control_horizon",
-                f"must not exceed prediction_horizon ({nm.prediction_horizon}), got {nm.control_horizon}",
-            )
-        for key, vec in (("Q_position", nm.Q_position), ("Q_velocity", nm.Q_velocity), ("R", nm.R)):
-            if len(vec) != 2:
-                raise ScenarioError(
-                    f"controller.nmpc.{key}", f"needs 2 diagonal entries, got {len(vec)}"
-                )
-            if any(x < 0 or not math.isfinite(x) for x in vec):
-                raise ScenarioError(
-                    f"controller.nmpc.{key}", "entries must be finite and non-negative"
-                )
-        for i, v in enumerate(sc.vehicles):
-            if v.leader is not None:
-                raise ScenarioError(
-                    f"vehicles[{i}].leader",
-                    "the nmpc baseline tracks paths only (no followers); use controller.type = 'fblin_mpc'",
-                )
-    if c.apf is not None and c.apf.d_min >= c.apf.d_max:
-        raise ScenarioError(
-            "controller.apf.d_min", f"must be below d_max ({c.apf.d_max}), got {c.apf.d_min}"
-        )
-    for i, v in enumerate(sc.vehicles):
-        if v.velocity is not None:
-            raise ScenarioError(
-                f"vehicles[{i}].velocity",
-                "a unicycle's speed is the controller's; give a heading instead",
-            )
-        if v.heading is not None and not math.isfinite(v.heading):
-            raise ScenarioError(f"vehicles[{i}].heading", "must be finite")
-    followers = {v.id for v in sc.vehicles if v.leader is not None}
-    for v in sc.vehicles:
-        if v.id in followers:
-            continue
-        lspec = sc.leaders.get(v.id)
-        if lspec is None or lspec.path is None:
-            raise ScenarioError(f"leaders.{v.id}.path", f"unicycle leader {v.id!r} needs a path")
-    for key, spec in sc.leaders.items():
-        if spec.start is not None or spec.waypoints is not None:
-            bad = "start" if spec.start is not None else "waypoints"
-            raise ScenarioError(
-                f"leaders.{key}.{bad}", "unicycle leaders follow a path (leaders.<id>.path)"
-            )
-        if spec.path is not None:
-            _check_path(f"leaders.{key}.path", spec.path, sc.duration)
-    for k, ph in enumerate(sc.formation.phases):
-        if ph.leader_velocity:
-            raise ScenarioError(
-                f"formation.phases[{k}].leader_velocity",
-                "unicycle leaders follow a path (leaders.<id>.path)",
-            )
-    r = sc.model.body_radius
-    if r > 0:
-        import numpy as np
-
-        obstacles = make_obstacles(sc)
-        for i, v in enumerate(sc.vehicles):
-            for j, ob in enumerate(obstacles):
-                if float(ob.distance(np.asarray(v.position, float))) <= r:
-                    raise ScenarioError(
-                        f"vehicles[{i}].position",
-                        f"vehicle {v.id!r} (body radius {r} m) starts touching obstacles[{j}]",
-                    )
-
-
-def _check_fukushima(sc: Scenario) -> None:
-    """Checks of the fukushima family, Assumption 1 included (unless ``allow_unsafe``)."""
-    c = sc.controller
-    if c.type != "fukushima":
-        if c.fukushima is not None:
-            raise ScenarioError(
-                "controller.fukushima", f"only used with controller.type = 'fukushima' (got {c.type!r})"
-            )
-        return
-    spec = c.fukushima
-    key = "controller.fukushima"
-    if spec is None:
-        raise ScenarioError(key, "required table is missing (controller.type = 'fukushima')")
-    if sc.model.type != "unicycle" or sc.model.dimension != 2:
-        raise ScenarioError(
-            "model", "the fukushima family needs model.type = 'unicycle', model.dimension = 2"
-        )
-    for name in ("v_max", "omega_max"):
-        if getattr(sc.model, name) is not None:
-            raise ScenarioError(
-                f"model.{name}",
-                "not used by the fukushima family ((v, ω) follow from w; bound w with controller.fukushima.w_max)",
-            )
-    for name in ("model", "horizon", "kappa", "Q", "Q_rel", "R", "terminal_cost", "P",
-                 "terminal_set", "u_max", "padding", "compatibility", "preview", "solver"):  # fmt: skip
-        # a resolved scenario.toml writes defaults out: only a non-default value is an error
-        if name in c.model_fields_set and getattr(c, name) != ControllerSpec.model_fields[name].default:
-            raise ScenarioError(
-                f"controller.{name}", f"not used by controller.type = 'fukushima' (see [{key}])"
-            )
-    if sc.leaders:
-        raise ScenarioError(
-            f"leaders.{next(iter(sc.leaders))}", f"the leader is virtual: set it in [{key}.leader]"
-        )
-    for k, ph in enumerate(sc.formation.phases):
-        if ph.offsets or ph.leader_velocity or k:
-            raise ScenarioError(
-                f"formation.phases[{k}]", f"not used by the fukushima family (offsets: {key}.offsets)"
-            )
-    ids = [v.id for v in sc.vehicles]
-    for i, v in enumerate(sc.vehicles):
-        if v.leader is not None:
-            raise ScenarioError(
-                f"vehicles[{i}].leader", f"the leader is virtual ([{key}.leader]); remove the key"
-            )
-        if v.velocity is not None:
-            raise ScenarioError(f"vehicles[{i}].velocity", "a unicycle has no velocity state")
-        if v.heading is not None and not math.isfinite(v.heading):
-            raise ScenarioError(f"vehicles[{i}].heading", "must be finite")
-        if v.id not in spec.offsets:
-            raise ScenarioError(
-                f"{key}.offsets.{v.id}", f"follower {v.id!r} needs its offset (r, l) in the leader's frame"
-            )
-    for vid, off in spec.offsets.items():
-        if vid not in ids:
-            raise ScenarioError(f"{key}.offsets.{vid}", f"vehicle {vid!r} does not exist")
-        if len(off) != 2:
-            raise ScenarioError(f"{key}.offsets.{vid}", f"needs 2 values, got {len(off)}")
-        _finite(f"{key}.offsets.{vid}", off)
-    if not (math.isfinite(spec.d) and spec.d != 0.0):
-        raise ScenarioError(f"{key}.d", f"must be finite and non-zero (G(θ) is singular at d = 0), got {spec.d}")
-    if len(spec.R) != 2 or any(not (x > 0 and math.isfinite(x)) for x in spec.R):
-        raise ScenarioError(f"{key}.R", "needs 2 positive finite diagonal entries")
-    for name in ("lam", "eta", "psi", "big_m", "terminal_bound", "w_max"):
-        val = getattr(spec, name)
-        if val is not None and not math.isfinite(val):
-            raise ScenarioError(f"{key}.{name}", f"must be finite, got {val}")
-    eta_t = spec.eta if spec.terminal_bound is None else spec.terminal_bound
-    if eta_t > spec.eta:
-        raise ScenarioError(f"{key}.terminal_bound", f"must not exceed eta ({spec.eta} m), got {eta_t}")
-    ld = spec.leader
-    if len(ld.position) != 2:
-        raise ScenarioError(f"{key}.leader.position", f"needs 2 values, got {len(ld.position)}")
-    _finite(f"{key}.leader.position", ld.position)
-    _finite(f"{key}.leader.heading", [ld.heading])
-    if ld.path is not None:
-        _check_path(f"{key}.leader.path", ld.path, sc.duration)
-    if spec.solver == "enumerate" and spec.collision:
-        groups = spec.horizon * (len(ids) - 1) * (4 if spec.encoding == "paper" else 2)
-        if groups > 16:
-            raise ScenarioError(
-                f"{key}.solver",
-                f"'enumerate' would solve 2^{groups} QPs per update (the oracle is for short horizons and few followers)",
-            )
-    import numpy as np
-
-    from flotilla.control.fukushima import ASSUMPTION_1, assumption1, leader_of_spec
-
-    leader = leader_of_spec(ld)
-    n_upd = max(int(round(sc.duration / c.update_period)), 1)
-    times = c.update_period * np.arange(n_upd + spec.horizon + len(ids) + 1)
-    headings = leader.headings(times)
-    offsets = {vid: spec.offsets[vid] for vid in ids}
-    # a disjunct that is switched off must never bind: Ψ above any |Δ| that can occur
-    e0 = 0.0
-    for v in sc.vehicles:
-        th = leader.heading if v.heading is None else v.heading
-        z = np.asarray(v.position, float) + spec.d * np.array([math.cos(th), math.sin(th)])
-        zr, _ = leader.reference(np.zeros(1), spec.offsets[v.id])
-        e0 = max(e0, float(np.abs(z - zr[0]).max()))
-    spread = max(
-        (float(np.hypot(*(np.asarray(offsets[a], float) - np.asarray(offsets[b], float))))
-         for a in ids for b in ids), default=0.0,
-    )  # fmt: skip
-    need = spec.psi + spread + 2.0 * max(spec.eta, e0)
-    if spec.collision and spec.big_m < need:
-        raise ScenarioError(
-            f"{key}.big_m",
-            f"must be at least ψ + max‖μ_i − μ_j‖₂ + 2 max(η, ‖e(0)‖∞) = {need:.4g} m so that a switched-off disjunct never binds, got {spec.big_m}",
-        )
-    if spec.allow_unsafe or not spec.collision:
-        return
-    for r in assumption1(offsets, spec.psi, eta_t, headings):
-        if not r["holds"]:
-            i, j = r["pair"]
-            raise ScenarioError(
-                key,
-                f"Assumption 1 ({ASSUMPTION_1}) fails for followers {i!r} and {j!r}: "
-                f"{r['lhs']:.4g} > {r['rhs']:.4g} (η_T = {eta_t:g} m, ψ = {spec.psi:g} m); "
-                f"set {key}.allow_unsafe = true to run anyway",
-            )
-
-
-def _check_path(key: str, path: Any, duration: float) -> None:
-    """Geometry of one ``[leaders.<id>.path]``."""
-    vectors: dict[str, list[float]] = {}
-    for name in ("center", "amplitude", "radii", "start", "velocity"):
-        if hasattr(path, name):
-            vectors[name] = getattr(path, name)
-    for name, vec in vectors.items():
-        if len(vec) != 2:
-            raise ScenarioError(f"{key}.{name}", f"needs 2 values, got {len(vec)}")
-        _finite(f"{key}.{name}", vec)
-    if path.type == "ellipse" and min(path.radii) <= 0:
-        raise ScenarioError(f"{key}.radii", "semi-axes must be positive")
-    if path.type in ("circle", "ellipse") and path.rate == 0:
-        raise ScenarioError(
-            f"{key}.rate", "must not be 0 (a unicycle cannot track a standing point)"
-        )
-    if path.type == "line" and path.velocity[0] == 0 and path.velocity[1] == 0:
-        raise ScenarioError(
-            f"{key}.velocity", "must not be zero (a unicycle cannot track a standing point)"
-        )
-    if path.type == "figure_eight" and path.amplitude[0] == 0 and path.amplitude[1] == 0:
-        raise ScenarioError(f"{key}.amplitude", "must not be zero")
-    if path.type == "spline":
-        rows = path.waypoints
-        if len(rows) < 2:
-            raise ScenarioError(f"{key}.waypoints", f"needs at least 2 waypoints, got {len(rows)}")
-        last = -math.inf
-        for r, row in enumerate(rows):
-            if len(row) != 3:
-                raise ScenarioError(f"{key}.waypoints[{r}]", "must be [t, x, y]")
-            _finite(f"{key}.waypoints[{r}]", row)
-            if row[0] <= last:
-                raise ScenarioError(f"{key}.waypoints[{r}]", "times must increase")
-            last = row[0]
-        if rows[0][0] > 0:
-            raise ScenarioError(
-                f"{key}.waypoints[0]", f"the first time must be <= 0, got {rows[0][0]}"
-            )
-        if rows[-1][0] < duration:
-            raise ScenarioError(
-                f"{key}.waypoints[{len(rows) - 1}]",
-                f"the last time must be >= duration ({duration} s), got {rows[-1][0]}",
-            )
-        if path.boundary == "periodic" and rows[0][1:] != rows[-1][1:]:
-            raise ScenarioError(
-                f"{key}.boundary", "'periodic' needs the first and last positions equal"
-            )
-
-
-def make_obstacles(sc: Scenario) -> list[Any]:
+def make_obstacles(sc: Scenario) -> list[Obstacle]:
     """The scenario's obstacles as :mod:`flotilla.world` objects."""
-    import numpy as np
-
-    from flotilla.world import Box, Circle
-
-    out: list[Any] = []
+    out: list[Obstacle] = []
     for ob in sc.obstacles:
         c = np.asarray(ob.center, float)
         if ob.shape == "circle":
@@ -1272,90 +853,6 @@ def make_obstacles(sc: Scenario) -> list[Any]:
             assert ob.size is not None
             out.append(Box(c, np.asarray(ob.size, float)))
     return out
-
-
-def _check_plant(sc: Scenario) -> None:
-    """Checks of ``plant`` and ``[mujoco]``: values, timestep, PID stability, start poses."""
-    if sc.plant != "mujoco":
-        if sc.mujoco is not None:
-            raise ScenarioError("mujoco", f"only used with plant = 'mujoco' (got {sc.plant!r})")
-        return
-    if sc.model.type != "unicycle":
-        raise ScenarioError(
-            "plant",
-            f"'mujoco' drives differential-drive robots: needs model.type = 'unicycle' (got {sc.model.type!r})",
-        )
-    m = sc.mujoco if sc.mujoco is not None else MujocoSpec.model_validate({})
-    for key in MujocoSpec.model_fields:
-        value = getattr(m, key)
-        if isinstance(value, float) and not math.isfinite(value):
-            raise ScenarioError(f"mujoco.{key}", f"must be finite, got {value}")
-    if m.timestep > 0.005:
-        raise ScenarioError(
-            "mujoco.timestep",
-            f"at most 0.005 s (the contacts and the wheel PIDs need a fine step), got {m.timestep}",
-        )
-    ps = sc.plant_step
-    ratio = ps / m.timestep
-    if abs(ratio - round(ratio)) > 1e-6:
-        raise ScenarioError(
-            "mujoco.timestep", f"must divide the plant step sim.plant_step ({ps:g} s), got {m.timestep}"
-        )
-    if not 0.02 <= m.wheel_radius <= 0.5:
-        raise ScenarioError("mujoco.wheel_radius", f"must be within [0.02, 0.5] m, got {m.wheel_radius}")
-    if not 0.05 <= m.half_axle <= 2.0:
-        raise ScenarioError("mujoco.half_axle", f"must be within [0.05, 2] m, got {m.half_axle}")
-    import numpy as np
-
-    from flotilla.sim.mujoco_plant import (
-        footprint_clearance,
-        footprints_overlap,
-        settings_from_scenario,
-    )
-
-    rb = settings_from_scenario(sc).robot
-    J = rb.wheel_inertia()
-    if m.kp * m.timestep / J > 1.0:
-        raise ScenarioError(
-            "mujoco.kp",
-            f"too large for mujoco.timestep: kp·timestep/J = {m.kp * m.timestep / J:.3g} > 1 "
-            f"(J = {J:.3g} kg·m² per wheel); the discrete speed loop would go unstable",
-        )
-    if m.kd / (m.timestep * J) > 0.5:
-        raise ScenarioError(
-            "mujoco.kd",
-            f"too large for mujoco.timestep: kd/(timestep·J) = {m.kd / (m.timestep * J):.3g} > 0.5 "
-            f"(J = {J:.3g} kg·m² per wheel); the derivative term would go unstable",
-        )
-    back, front, hw = rb.footprint()
-    R = math.hypot(max(-back, front), hw)  # circumscribed circle about the axle midpoint
-    obstacles = make_obstacles(sc)
-    poses: list[Any] = []
-    for i, v in enumerate(sc.vehicles):
-        p = np.array([*v.position, 0.0 if v.heading is None else v.heading], float)
-        poses.append(p)
-        if v.heading is not None:
-            gap = footprint_clearance(p, rb, obstacles)
-        else:
-            gap = min((float(o.distance(p[:2])) - R for o in obstacles), default=math.inf)
-        if gap <= 0:
-            raise ScenarioError(
-                f"vehicles[{i}].position",
-                f"vehicle {v.id!r} starts touching an obstacle in the physics plant "
-                f"(robot outline {front - back:.3g} m × {2 * hw:.3g} m)",
-            )
-        for j in range(i if m.robot_collisions else 0):
-            w = sc.vehicles[j]
-            if v.heading is not None and w.heading is not None:
-                hit = footprints_overlap(p, poses[j], rb)
-            else:
-                hit = bool(np.hypot(*(p[:2] - poses[j][:2])) < 2 * R)
-            if hit:
-                raise ScenarioError(
-                    f"vehicles[{i}].position",
-                    f"vehicle {v.id!r} starts overlapping vehicle {w.id!r} in the physics plant "
-                    f"(robot outline {front - back:.3g} m × {2 * hw:.3g} m)",
-                )
 
 
 def _check_network(sc: Scenario) -> None:
@@ -1394,6 +891,7 @@ def _check_horizon(horizon: float, update_period: float) -> None:
         )
 
 
-def _finite(key: str, values: list[float]) -> None:
+def check_finite(key: str, values: list[float]) -> None:
+    """Raise ScenarioError naming ``key`` unless every value is finite."""
     if not all(math.isfinite(x) for x in values):
         raise ScenarioError(key, "values must be finite")

@@ -34,7 +34,12 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+from flotilla import metrics
+from flotilla import scenario as scenario_mod
+from flotilla.build import simulate
 from flotilla.errors import ScenarioError
+from flotilla.runio import write_json
+from flotilla.sim.result import atomic_write
 
 #: Metric keys (after flattening) left out of the table: they measure wall time.
 WALL_TIME_PREFIXES = ("solve_time_ms", "runtime")
@@ -131,7 +136,6 @@ def jobs(
     Every job's scenario is validated here, so a bad grid value stops the sweep
     before anything runs.
     """
-    from flotilla import scenario as scenario_mod
 
     out: list[Job] = []
     keys = [k for k, _ in grid]
@@ -160,10 +164,8 @@ def flatten(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
 
 def run_job(job: Job) -> dict[str, Any]:
     """Run one job in this process: ``{"id", "job", "metrics"}`` (metrics flattened)."""
-    from flotilla import metrics, scenario
-    from flotilla.build import simulate
 
-    sc = scenario.load(job.scenario, list(job.overrides), job.seed)
+    sc = scenario_mod.load(job.scenario, list(job.overrides), job.seed)
     m = metrics.compute(simulate(sc))
     return {"id": job.id, "job": asdict(job), "metrics": flatten(m)}
 
@@ -192,7 +194,6 @@ class Store:
 
     def save(self, record: dict[str, Any]) -> None:
         """Keep a finished run."""
-        from flotilla.runio import write_json
 
         write_json(self.runs / f"{record['id']}.json", record)
 
@@ -344,7 +345,6 @@ def rows(all_jobs: Iterable[Job], store: Store) -> tuple[list[str], list[dict[st
 
 def write_table(all_jobs: Sequence[Job], store: Store) -> Path:
     """Write ``results.csv`` atomically; its path."""
-    from flotilla.sim.result import atomic_write
 
     header, table = rows(all_jobs, store)
     path = store.out / "results.csv"

@@ -20,7 +20,7 @@ import numpy as np
 from scipy.linalg import block_diag
 
 from flotilla.control.base import Controller, Inbox, MeasurementRequest, Observation, Plan
-from flotilla.control.condensed import CondensedProblem
+from flotilla.control.condensed import CondensedProblem, discretize_interval
 from flotilla.control.drhc import DRHCSettings
 from flotilla.control.prediction import PredictionModel
 from flotilla.control.terminal import terminal_ingredients
@@ -28,6 +28,7 @@ from flotilla.formation.graph import LeaderFollowerGraph
 from flotilla.formation.reference import OffsetSchedule, Reference
 from flotilla.models.base import Array, LinearModel
 from flotilla.solvers.base import QP, SolveStatus, make_solver
+from flotilla.solvers.osqp_backend import STATUS
 
 
 class CentralizedMPC(Controller):
@@ -190,8 +191,6 @@ class SparseCentralizedMPC(Controller):
         solver_settings: dict[str, Any] | None = None,
     ) -> None:
         import scipy.sparse as sp
-
-        from flotilla.control.condensed import discretize_interval
 
         self.graph, self.base, self.s = graph, base, settings
         self.vehicles = graph.vehicles
@@ -391,9 +390,8 @@ class SparseCentralizedMPC(Controller):
         self._u[: V * n] = x0
         self._osqp.update(q=q, l=self._l, u=self._u)
         res = self._osqp.solve(raise_error=False)
-        from flotilla.solvers.osqp_backend import _STATUS
 
-        status = _STATUS.get(str(res.info.status), SolveStatus.ERROR)
+        status = STATUS.get(str(res.info.status), SolveStatus.ERROR)
         fallback = not status.ok
         y = np.zeros(V * self._nb) if fallback or res.x is None else np.asarray(res.x)
         controls = y[self._uidx]

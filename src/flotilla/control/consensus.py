@@ -45,7 +45,6 @@ from __future__ import annotations
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -53,11 +52,6 @@ from flotilla.control.base import Controller, Inbox, MeasurementRequest, Observa
 from flotilla.formation.digraph import TARGET, TargetDigraph, decay_rate, lyapunov_weights
 from flotilla.models.base import Array, VehicleModel
 from flotilla.solvers.base import SolveStatus
-
-if TYPE_CHECKING:
-    from flotilla.build import Run
-    from flotilla.scenario import Scenario
-    from flotilla.sim.result import Result
 
 #: Smallest distance to a circle used in ``1 / d`` (m), so the law stays finite on the circle.
 MIN_DISTANCE = 1e-9
@@ -399,105 +393,6 @@ class ConsensusErrors:
         return np.asarray(x, float) - self.target.at(t) - self.offsets
 
 
-# -- from a scenario ---------------------------------------------------------------------------
-def make_law(sc: Scenario) -> ConsensusLaw:
-    """The fleet's :class:`ConsensusLaw` from a validated consensus scenario."""
-    spec = sc.controller.consensus
-    assert spec is not None and sc.target is not None  # guaranteed by scenario.check
-    ids = tuple(v.id for v in sc.vehicles)
-    graph = TargetDigraph(ids, {i: tuple(n) for i, n in spec.neighbors.items()})
-    offsets = np.array([spec.configuration[i] for i in ids], float)
-    target = TargetMotion(
-        np.asarray(sc.target.position, float), np.asarray(sc.target.velocity, float)
-    )
-    centers = np.array([ob.center for ob in sc.obstacles], float).reshape(-1, 2)
-    radii = np.array([ob.radius for ob in sc.obstacles], float)
-    settings = ConsensusSettings(spec.gain, spec.influence, spec.speed_max, spec.side_line)
-    return ConsensusLaw(graph, offsets, target, centers, radii, settings)
-
-
-def build_consensus(sc: Scenario) -> Run:
-    """Build the simulator of a consensus scenario (one controller per agent)."""
-    from flotilla.build import Run, initial_states, make_model, make_sensors
-    from flotilla.sim.network import Network
-    from flotilla.sim.simulator import Simulator
-
-    law = make_law(sc)
-    model = make_model(sc)
-    g = law.graph
-    x0 = initial_states(sc, model)
-    sides = law.sides(x0)
-    M = law.M
-    p = lyapunov_weights(M)
-    ids = g.agents
-    k = {v: law.offsets[i] for i, v in enumerate(ids)}
-    controllers: list[Controller] = [
-        ConsensusController(
-            v,
-            g.neighbors_of(v),
-            g.listens_to_target(v),
-            k,
-            law.target,
-            law.centers,
-            law.radii,
-            sides[i],
-            law.settings,
-            sc.controller.update_period,
-            float(p[i]),
-        )
-        for i, v in enumerate(ids)
-    ]
-    sensors = make_sensors(sc, model, ids)
-    assert sc.controller.consensus is not None
-    meta: dict[str, Any] = {
-        "scenario": sc.name,
-        "seed": sc.seed,
-        "controller": "consensus",
-        "family": "consensus",
-        "update_period": sc.controller.update_period,
-        # for the common metrics: no leader-follower pairs; closed_loop_cost = ∫ Σ ‖e‖² + ‖u‖²
-        "pairs": [],
-        "leaders": [],
-        "Q": np.eye(2).tolist(),
-        "Q_rel": np.eye(2).tolist(),
-        "R": np.eye(2).tolist(),
-        "consensus": {
-            "agents": list(ids),
-            "in_neighbors": {v: list(g.in_neighbors.get(v, ())) for v in ids},
-            "configuration": law.offsets.tolist(),
-            "target": {
-                "position": law.target.position.tolist(),
-                "velocity": law.target.velocity.tolist(),
-            },
-            "obstacles": [
-                {"center": c.tolist(), "radius": float(r)} for c, r in zip(law.centers, law.radii)
-            ],
-            "sides": sides.tolist(),
-            "weights": p.tolist(),
-            "decay_rate": decay_rate(M, p),
-            "gain": law.settings.gain,
-            "influence": law.settings.influence,
-            "speed_max": law.settings.speed_max,
-            "side_line": law.settings.side_line,
-            "capture_radius": sc.controller.consensus.capture_radius,
-        },
-    }
-    sim = Simulator(
-        model,
-        ConsensusErrors(law.offsets, law.target),
-        ids,
-        x0,
-        controllers,
-        sensors,
-        Network(),
-        sc.duration,
-        sc.controller.update_period,
-        sc.plant_step,
-        meta=meta,
-    )
-    return Run(sc, model, sim.formation, sim)
-
-
 # -- metrics, from arrays (so sweeps and saved Results share them) ----------------------------------
 def lyapunov(errors: Array, weights: Array) -> Array:
     """``V = ½ Σ_i p_i ‖e_i‖²`` for errors (..., n, 2), shape (...)."""
@@ -623,81 +518,6 @@ def capture_time(times: Array, errors: Array, radius: float) -> Array:
     inside = worst <= radius
     first = np.argmax(inside, axis=0)
     return np.where(inside.any(axis=0), np.asarray(times)[first], np.nan)
-
-
-def update_rows(r: Result) -> np.ndarray:
-    """Indices of the log rows at update times (where the held input changes)."""
-    S = (
-        int(round(float(r.meta["update_period"]) / float(r.times[1] - r.times[0])))
-        if len(r.times) > 1
-        else 1
-    )
-    return np.arange(0, len(r.times), max(S, 1))
-
-
-def consensus_metrics(r: Result) -> dict[str, Any]:
-    """The consensus family's metrics (``metrics.json``), from a Result alone.
-
-    ``formation_error_final`` / ``formation_error_rms`` (m): each agent's distance to its
-    place ``c(t) + k_i`` (largest at the end / rms over time and agents);
-    ``min_obstacle_clearance`` (m, to the circle along the held-input path, negative
-    inside, null without obstacles); ``obstacle_touches`` (agents whose clearance
-    reached 0); ``side_switches`` (agents that crossed their target–obstacle line
-    beyond the obstacle's near edge); ``lyapunov_increases`` (update intervals where
-    ``V`` rose beyond the zero-order-hold term ½Σp‖Δe‖² and rounding, i.e. where
-    ``∇V·u`` was positive); ``lyapunov_raw_increases`` (intervals where ``V`` rose at
-    all); ``time_to_capture`` (s, first time all agents are within the capture radius,
-    5 cm by default, of their places; null if never); ``V_initial``, ``V_final``,
-    ``decay_rate`` (μ of the guaranteed ``V(t) ≤ V(0) e^{−μt}``, 1/s), ``max_speed`` (m/s).
-    """
-    m = r.meta["consensus"]
-    p = np.asarray(m["weights"], float)
-    pos = r.states[:, :, list(r.position_indices)]
-    e = r.errors[:, :, list(r.position_indices)]
-    norms = np.sqrt((e * e).sum(axis=-1))
-    centers = np.array([o["center"] for o in m["obstacles"]], float).reshape(-1, 2)
-    radii = np.array([o["radius"] for o in m["obstacles"]], float)
-    rows = update_rows(r)
-    eu = e[rows]
-    V = lyapunov(eu, p)
-    out: dict[str, Any] = {
-        "formation_error_final": float(norms[-1].max()),
-        "formation_error_rms": float(np.sqrt(np.mean(norms**2))),
-        "lyapunov_increases": int(lyapunov_increase_count(eu, p)),
-        "lyapunov_raw_increases": int(np.sum(np.diff(V) > 1e-12 * np.maximum(V[:-1], 1e-300))),
-        "V_initial": float(V[0]),
-        "V_final": float(V[-1]),
-        "decay_rate": float(m["decay_rate"]),
-        "max_speed": float(np.sqrt((r.inputs[:-1] ** 2).sum(axis=-1)).max())
-        if len(r.times) > 1
-        else 0.0,
-    }
-    cap = capture_time(r.times, e, float(m["capture_radius"]))
-    out["time_to_capture"] = None if np.isnan(cap) else float(cap)
-    if centers.shape[0]:
-        clear = segment_clearance(pos, centers, radii)  # (K, n, O)
-        out["min_obstacle_clearance"] = float(clear.min())
-        out["obstacle_touches"] = int(np.sum(clear.min(axis=(0, 2)) <= 0.0))
-        tgt = TargetMotion(np.asarray(m["target"]["position"]), np.asarray(m["target"]["velocity"]))
-        sw = side_switches(pos, tgt.at(r.times), centers, radii)
-        out["side_switches"] = int(sw.sum())
-        out["side_switch_agents"] = [a for a, s in zip(m["agents"], sw) if s]
-    else:
-        out["min_obstacle_clearance"] = None
-        out["obstacle_touches"] = 0
-        out["side_switches"] = 0
-        out["side_switch_agents"] = []
-    return out
-
-
-def obstacle_distances(r: Result) -> Array:
-    """Distance of each agent to each circle at each log time (m), shape (T, n, n_obstacles)."""
-    m = r.meta["consensus"]
-    pos = r.states[:, :, list(r.position_indices)]
-    centers = np.array([o["center"] for o in m["obstacles"]], float).reshape(-1, 2)
-    radii = np.array([o["radius"] for o in m["obstacles"]], float)
-    diff = pos[:, :, None, :] - centers
-    return np.asarray(np.sqrt((diff * diff).sum(axis=-1)) - radii)
 
 
 # -- random start layouts --------------------------------------------------------------------------
@@ -859,9 +679,6 @@ __all__ = [
     "ConsensusSettings",
     "SweepResult",
     "TargetMotion",
-    "build_consensus",
-    "consensus_metrics",
-    "make_law",
     "regulation",
     "start_sides",
     "sweep",

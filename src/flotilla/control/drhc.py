@@ -35,6 +35,7 @@ from flotilla.control.base import (
     Plan,
 )
 from flotilla.control.condensed import CondensedProblem
+from flotilla.control.local_nlp import LocalNLP
 from flotilla.control.prediction import PredictionModel
 from flotilla.control.terminal import terminal_ingredients
 from flotilla.errors import SolverError
@@ -199,8 +200,6 @@ class DRHCController(Controller):
             self._soc_G = L.T @ pr.EN[:, pr.nu :]  # replaced by its reduced form below
         self._nlp = None
         if settings.solver == "casadi":
-            from flotilla.control.local_nlp import LocalNLP
-
             self._nlp = LocalNLP(self.pm, self.Q, self.R, self.P, dt, N, settings.terminal_epsilon)
         # Without preview the references over the horizon are a linear map of one vector r
         # (the leader's reference position and velocity at t, or the follower's offset):

@@ -21,6 +21,7 @@ import numpy as np
 from scipy.linalg import block_diag
 
 from flotilla.models.base import Array, LinearModel
+from flotilla.models.relative import RelativePairModel
 
 
 @dataclass(frozen=True)
@@ -81,7 +82,6 @@ class PredictionModel:
     @classmethod
     def relative(cls, base: LinearModel) -> PredictionModel:
         """Follower with the relative model ``x_ij' = A x_ij + B u_i − B û_j``."""
-        from flotilla.models.relative import RelativePairModel
 
         pair = RelativePairModel(base)
         n = base.n_x

@@ -17,16 +17,12 @@ import numpy as np
 from flotilla import metrics as metrics_mod
 from flotilla import scenario
 from flotilla.build import simulate
-from flotilla.control.consensus import (
-    SweepResult,
-    make_law,
-    obstacle_distances,
-    random_starts,
-    sweep,
-)
+from flotilla.control.consensus import SweepResult, random_starts, sweep
+from flotilla.families.consensus import make_law, obstacle_distances
 from flotilla.reproduce.common import md_table
 from flotilla.runio import write_json, write_run
 from flotilla.sim.result import Result, atomic_write
+from flotilla.viz.figures import save_figure
 
 NAME = "elkamel2009"
 DESCRIPTION = (
@@ -208,8 +204,6 @@ def _figures(
     results: dict[str, Result], sweeps: dict[str, SweepResult], out: Path
 ) -> dict[str, str]:
     import matplotlib.pyplot as plt
-
-    from flotilla.viz.figures import save_figure
 
     names: dict[str, str] = {}
     free, obs = results["elkamel2009-free"], results["elkamel2009-obstacle"]

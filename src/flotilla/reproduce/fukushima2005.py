@@ -19,16 +19,20 @@ import numpy as np
 
 from flotilla import metrics as metrics_mod
 from flotilla import scenario
+from flotilla.bench import bench_miqp
 from flotilla.build import build
-from flotilla.control.fukushima import (
+from flotilla.control.fukushima import FukushimaFollower, pair_distances_inf
+from flotilla.families.fukushima import (
     continuous_offset_points,
+    fukushima_parts,
+    leader_from_meta,
     offset_points,
-    pair_distances_inf,
     realized_w,
 )
 from flotilla.reproduce.common import md_table
 from flotilla.runio import write_json, write_run
 from flotilla.sim.result import Result, atomic_write
+from flotilla.viz.figures import save_figure
 
 NAME = "fukushima2005"
 DESCRIPTION = "Fukushima 2005: distributed MPC, MIQP collision avoidance, sequential updates"
@@ -104,8 +108,6 @@ def reproduce(
             write_run(out / "runs" / label, sc, r, m, figures=False)
     records: list[Any] = []
     if bench:
-        from flotilla.control.fukushima import bench_miqp
-
         records = bench_miqp(quick=False)
         summary["bench"] = [
             {"name": b.name, "metric": b.metric, "value": b.value, "unit": b.unit} for b in records
@@ -121,9 +123,8 @@ def reproduce(
 
 def _planned_peak() -> float:
     """Largest |w| of the followers' first plans in the swap without a bound, m/s."""
-    from flotilla.control.fukushima import FukushimaFollower, build_fukushima
-
-    run = build_fukushima(scenario.load("fukushima2005-unconstrained", ["duration=0.5"]), record=True)
+    sc = scenario.load("fukushima2005-unconstrained", ["duration=0.5"])
+    run = build(sc, fukushima_parts(sc, record=True))
     run.simulator.run()
     peak = 0.0
     for c in run.simulator.controllers:
@@ -135,16 +136,12 @@ def _planned_peak() -> float:
 
 # -- figures --------------------------------------------------------------------------------
 def _leader_xy(r: Result) -> np.ndarray:
-    from flotilla.control.fukushima import _leader_from_meta
-
-    ld = _leader_from_meta(r.meta)
+    ld = leader_from_meta(r.meta)
     return np.array([ld.state(float(t))[:2] for t in r.times])
 
 
 def _references(r: Result) -> dict[str, np.ndarray]:
-    from flotilla.control.fukushima import _leader_from_meta
-
-    ld = _leader_from_meta(r.meta)
+    ld = leader_from_meta(r.meta)
     return {v: ld.reference(r.times, r.meta["offsets"][v])[0] for v in r.vehicles}
 
 
@@ -182,8 +179,6 @@ def _min_distance(r: Result) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.nda
 
 def _figures(res: dict[str, Result], out: Path) -> dict[str, str]:
     import matplotlib.pyplot as plt
-
-    from flotilla.viz.figures import save_figure
 
     names: dict[str, str] = {}
     psi = float(res["swap"].meta["settings"]["psi"])

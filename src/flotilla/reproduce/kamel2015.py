@@ -19,15 +19,17 @@ import numpy as np
 
 from flotilla import metrics as metrics_mod
 from flotilla import scenario
+from flotilla.bench import bench_steps
 from flotilla.build import build
 from flotilla.control.fblin_mpc import error_model, terminal_ingredients
+from flotilla.families.wheeled import follower_distances, make_path, obstacle_clearance
 from flotilla.formation.paths import Path as RefPath
 from flotilla.formation.paths import feedforward_array
 from flotilla.reproduce.common import md_table
 from flotilla.runio import write_json, write_run
 from flotilla.scenario import LeaderSpec
 from flotilla.sim.result import Result, atomic_write
-from flotilla.wheeled import follower_distances, make_path, obstacle_clearance
+from flotilla.viz.figures import save_figure
 
 NAME = "kamel2015"
 DESCRIPTION = (
@@ -141,8 +143,6 @@ def reproduce(out: str | Path, progress: bool = True, seeds: int = 3, bench: boo
     ).epsilon
     records = []
     if bench:
-        from flotilla.wheeled import bench_steps
-
         records = bench_steps(quick=False)
         summary["bench"] = [
             {"name": b.name, "metric": b.metric, "value": b.value, "unit": b.unit} for b in records
@@ -258,8 +258,6 @@ def _formation_panels(axes: Any, r: Result, title: str) -> None:
 
 def _figures(res: dict[str, Result], out: Path) -> dict[str, str]:
     import matplotlib.pyplot as plt
-
-    from flotilla.viz.figures import save_figure
 
     names: dict[str, str] = {}
     fl, nm = res["tracking"], res["tracking-nmpc"]
@@ -610,8 +608,6 @@ def _physics_comparison(
     """
     import matplotlib.pyplot as plt
     from tqdm import tqdm
-
-    from flotilla.viz.figures import save_figure
 
     noisy = ["mujoco.encoder_noise_std=0.05", "mujoco.pose_noise_std=0.002", "mujoco.heading_noise_std=0.005"]
     jobs = {

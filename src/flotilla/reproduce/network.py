@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from flotilla import sweep
+from flotilla import scenario, sweep
 from flotilla.reproduce.common import md_table
 from flotilla.runio import write_json
 from flotilla.sim.result import atomic_write
@@ -51,8 +51,6 @@ def reproduce(
     Path
         The report.
     """
-    from flotilla import scenario
-
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     delta = scenario.load("wang2011-sim2-relative").controller.update_period

@@ -20,6 +20,7 @@ from flotilla.build import simulate
 from flotilla.reproduce.common import aggregate, md_table
 from flotilla.runio import write_json, write_run
 from flotilla.sim.result import Result, atomic_write
+from flotilla.viz.figures import save_figure
 
 NAME = "wang2011"
 DESCRIPTION = "Wang, He & Han 2011: relative vs absolute DRHFC (Sims. 1 and 2)"
@@ -121,8 +122,6 @@ def _figures(
     results: dict[str, Result], sim2_costs: dict[str, list[np.ndarray]], out: Path
 ) -> dict[str, str]:
     import matplotlib.pyplot as plt
-
-    from flotilla.viz.figures import save_figure
 
     a, b = results["wang2011-sim1-absolute"], results["wang2011-sim1-relative"]
     names: dict[str, str] = {}

@@ -12,7 +12,7 @@ without faults, the trajectory is the one ``flotilla run`` gives.
 Modules: :mod:`~flotilla.runtime.schema` (the versioned wire messages),
 :mod:`~flotilla.runtime.transport` (Zenoh configuration, key space),
 :mod:`~flotilla.runtime.agent`, :mod:`~flotilla.runtime.plant`,
-:mod:`~flotilla.runtime.launcher`, :mod:`~flotilla.runtime.bench`. See ``docs/runtime.md``.
+:mod:`~flotilla.runtime.launcher` (its benchmarks: :mod:`flotilla.bench.runtime`). See ``docs/runtime.md``.
 """
 
 from flotilla.runtime.launcher import AgentOptions, run_agents

@@ -32,6 +32,8 @@ from collections import Counter
 from types import FrameType
 from typing import Any
 
+from flotilla import scenario
+from flotilla.build import build
 from flotilla.runtime import schema
 from flotilla.runtime.schema import (
     SCHEMA_VERSION,
@@ -46,6 +48,8 @@ from flotilla.runtime.schema import (
 )
 from flotilla.runtime.spec import RunSpec
 from flotilla.runtime.transport import Bus, Keys, chunk, deadline_after, remaining
+from flotilla.sim.network import Mailbox
+from flotilla.sim.simulator import controller_name
 
 
 class Agent:
@@ -61,11 +65,6 @@ class Agent:
     """
 
     def __init__(self, spec: RunSpec, name: str, incarnation: int) -> None:
-        from flotilla import scenario
-        from flotilla.build import build
-        from flotilla.sim.network import Mailbox
-        from flotilla.sim.simulator import controller_name
-
         self.spec, self.name, self.incarnation = spec, name, incarnation
         sc = scenario.load(spec.scenario)
         run = build(sc)

@@ -23,11 +23,15 @@ from pathlib import Path
 from types import FrameType
 from typing import IO, Any
 
+from flotilla import scenario
+from flotilla.build import build
 from flotilla.errors import ScenarioError
 from flotilla.runtime.schema import MAX_MESSAGE_BYTES
 from flotilla.runtime.spec import RunSpec
 from flotilla.runtime.transport import chunk, free_ports
 from flotilla.scenario import Scenario
+from flotilla.sim.result import atomic_write
+from flotilla.sim.simulator import controller_name
 
 
 @dataclass(frozen=True)
@@ -195,8 +199,6 @@ def portable_toml(sc: Scenario) -> str:
     """
     import tomli_w
 
-    from flotilla import scenario
-
     data = sc.model_dump(exclude_none=True, exclude_defaults=True)
     data.pop("fleet", None)
     text = tomli_w.dumps(data)
@@ -212,8 +214,6 @@ def _ignore_sigint() -> None:
 
 def prepare(sc: Scenario, out: Path, options: AgentOptions) -> RunSpec:
     """Check the scenario, choose ports and write ``runtime/`` (scenario, spec)."""
-    from flotilla.build import build
-    from flotilla.sim.simulator import controller_name
 
     run = build(sc)
     ctrls = run.simulator.controllers
@@ -227,7 +227,6 @@ def prepare(sc: Scenario, out: Path, options: AgentOptions) -> RunSpec:
         ports = free_ports(len(names) + 1, options.host)
     rt = out / "runtime"
     rt.mkdir(parents=True, exist_ok=True)
-    from flotilla.sim.result import atomic_write
 
     with atomic_write(rt / "scenario.toml") as fh:
         fh.write(portable_toml(sc))

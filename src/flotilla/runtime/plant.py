@@ -29,8 +29,11 @@ from typing import IO, Any
 
 import numpy as np
 
+from flotilla import metrics, scenario
+from flotilla.build import build
 from flotilla.control.base import Plan
 from flotilla.models.base import Array
+from flotilla.runio import write_json, write_run
 from flotilla.runtime import schema
 from flotilla.runtime.schema import (
     SCHEMA_VERSION,
@@ -294,10 +297,6 @@ def runtime_metrics(fleet: RemoteFleet) -> dict[str, Any]:
 def serve(spec: RunSpec, supervisor: PipeSupervisor | None, progress: bool) -> int:
     """Run the plant of a multi-process run and write its results; the exit status."""
     from tqdm import tqdm
-
-    from flotilla import metrics, scenario
-    from flotilla.build import build
-    from flotilla.runio import write_json, write_run
 
     sc = scenario.load(spec.scenario)
     run = build(sc)

@@ -6,6 +6,7 @@ import json
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+from flotilla.files import write_json
 from flotilla.runtime.schema import MAX_MESSAGE_BYTES
 from flotilla.runtime.transport import endpoint
 
@@ -87,7 +88,6 @@ class RunSpec:
 
     def save(self, path: str | Path) -> None:
         """Write as JSON."""
-        from flotilla.runio import write_json
 
         write_json(path, asdict(self))
 

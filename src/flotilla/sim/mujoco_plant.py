@@ -755,41 +755,6 @@ class MujocoPlantFactory:
         return MujocoPlant(x0, step, self.settings, self.obstacles, self.names)
 
 
-def settings_from_scenario(sc: Any) -> MujocoSettings:
-    """The :class:`MujocoSettings` of a scenario's ``[mujoco]`` table (defaults without one)."""
-    from flotilla.scenario import MujocoSpec
-
-    m = sc.mujoco if sc.mujoco is not None else MujocoSpec.model_validate({})
-    robot = RobotSpec(
-        wheel_radius=m.wheel_radius,
-        half_axle=m.half_axle,
-        mass=m.mass,
-        friction=m.friction,
-        torque_max=m.torque_max,
-        wheel_speed_max=m.wheel_speed_max,
-    )
-    return MujocoSettings(
-        robot=robot,
-        pid=PIDGains(m.kp, m.ki, m.kd),
-        timestep=m.timestep,
-        encoder_noise_std=m.encoder_noise_std,
-        pose_noise_std=m.pose_noise_std,
-        heading_noise_std=m.heading_noise_std,
-        obstacle_height=m.obstacle_height,
-        robot_collisions=m.robot_collisions,
-        seed=sc.seed,
-    )
-
-
-def plant_factory(sc: Any) -> MujocoPlantFactory:
-    """The plant factory of a scenario with ``plant = "mujoco"``."""
-    from flotilla.scenario import make_obstacles
-
-    return MujocoPlantFactory(
-        settings_from_scenario(sc), make_obstacles(sc), [v.id for v in sc.vehicles]
-    )
-
-
 def describe(settings: MujocoSettings) -> dict[str, Any]:
     """The plant's parameters as a JSON-ready dict (for a run's ``meta["plant"]``)."""
     rb = settings.robot
@@ -832,7 +797,5 @@ __all__ = [
     "footprint_clearance",
     "footprints_overlap",
     "mjcf",
-    "plant_factory",
-    "settings_from_scenario",
     "wheel_setpoints",
 ]

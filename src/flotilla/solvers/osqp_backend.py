@@ -10,7 +10,8 @@ import scipy.sparse as sp
 
 from flotilla.solvers.base import QP, Array, QPSolver, Solution, SolveStatus
 
-_STATUS = {
+#: OSQP status text -> SolveStatus (the centralized MPC reads it too)
+STATUS = {
     "solved": SolveStatus.OPTIMAL,
     "solved inaccurate": SolveStatus.INACCURATE,
     "primal infeasible": SolveStatus.INFEASIBLE,
@@ -94,7 +95,7 @@ class OSQPSolver(QPSolver):
         t0 = time.perf_counter()
         res = self._solver.solve(raise_error=False)
         elapsed = time.perf_counter() - t0
-        status = _STATUS.get(str(res.info.status), SolveStatus.ERROR)
+        status = STATUS.get(str(res.info.status), SolveStatus.ERROR)
         x = np.array(res.x, dtype=float) if res.x is not None else np.full(qp.n, np.nan)
         if status.ok and not np.all(np.isfinite(x)):
             status = SolveStatus.NUMERICAL

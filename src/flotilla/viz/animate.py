@@ -29,7 +29,11 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from flotilla.errors import FlotillaError
 from flotilla.models.base import Array, LinearModel, VehicleModel
+from flotilla.models.discretize import rk4_step
+from flotilla.models.integrators import DoubleIntegrator, SingleIntegrator
+from flotilla.models.unicycle import Unicycle
 from flotilla.sim.result import Result
 
 #: default frame size, pixels (both multiples of 16, as H.264 likes them)
@@ -105,8 +109,6 @@ def run_model(r: Result) -> VehicleModel | None:
     >>> type(run_model(r)).__name__
     'DoubleIntegrator'
     """
-    from flotilla.models.integrators import DoubleIntegrator, SingleIntegrator
-    from flotilla.models.unicycle import Unicycle
 
     states, inputs = tuple(r.state_names), tuple(r.input_names)
     if states == Unicycle.state_names and inputs == Unicycle.input_names:
@@ -180,8 +182,6 @@ def predicted_states(r: Result, model: VehicleModel) -> Array | None:
             x = x @ Ad.T + r.plans[:, :, j] @ Bd.T
             out[:, :, j + 1] = x
     else:
-        from flotilla.models.discretize import rk4_step
-
         for j in range(N):
             x = rk4_step(model.f, x, r.plans[:, :, j].astype(float), dt, 4)
             out[:, :, j + 1] = x
@@ -542,7 +542,6 @@ def animate(
     -------
     Animation
     """
-    from flotilla.errors import FlotillaError
 
     d = Path(directory)
     if not (d / "result.json").is_file() or not (d / "result.npz").is_file():

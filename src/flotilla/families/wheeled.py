@@ -1,11 +1,9 @@
-"""The wheeled family: unicycle scenarios into simulators, and their metrics.
+"""The wheeled family: unicycles with FL + linear MPC (Kamel & Zhang 2015) or the NMPC baseline.
 
 ``controller.type = "fblin_mpc"`` (feedback linearization + linear MPC, optionally
-with potential-field obstacle avoidance, Kamel & Zhang 2015) or ``"nmpc"`` (the
-nonlinear MPC baseline). :func:`build_wheeled` is what :func:`flotilla.build.build`
-calls for them; :func:`wheeled_metrics` is registered in
-:data:`flotilla.metrics.FAMILY_METRICS` under ``"wheeled"`` and needs nothing but
-a saved :class:`~flotilla.sim.result.Result` (everything it uses is in ``meta``).
+with potential-field obstacle avoidance) or ``"nmpc"`` (the nonlinear MPC baseline,
+CasADi/IPOPT). Its metrics need nothing but a saved
+:class:`~flotilla.sim.result.Result` (everything they use is in ``meta``).
 """
 
 from __future__ import annotations
@@ -15,17 +13,17 @@ from typing import Any
 
 import numpy as np
 
-from flotilla.build import Run, make_sensors
 from flotilla.control.apf import APFSettings
 from flotilla.control.base import Controller
 from flotilla.control.fblin_mpc import FBLinMPCController, FBLinMPCSettings
+from flotilla.control.nmpc import NMPCController, NMPCSettings
+from flotilla.errors import ScenarioError
+from flotilla.families.base import DRHC_KEYS, Family, FleetParts, check_path, controller_keys_unused
 from flotilla.formation.leader_frame import LeaderFrameFormation, OffsetPhases
 from flotilla.formation.paths import Circle, Ellipse, FigureEight, Line, Path, WaypointSpline
 from flotilla.models.unicycle import Unicycle
 from flotilla.scenario import FBLinSpec, NMPCSpec, Scenario, make_obstacles
-from flotilla.sim.network import Network
 from flotilla.sim.result import Result
-from flotilla.sim.simulator import Simulator
 from flotilla.world import Box
 from flotilla.world import Circle as CircleObstacle
 
@@ -118,8 +116,6 @@ def make_controllers(
     out: list[Controller] = []
     obstacles = make_obstacles(sc)
     if sc.controller.type == "nmpc":
-        from flotilla.control.nmpc import NMPCController, NMPCSettings
-
         nm = sc.controller.nmpc if sc.controller.nmpc is not None else NMPCSpec.model_validate({})
         ns = NMPCSettings(
             update_period=sc.controller.update_period,
@@ -208,13 +204,12 @@ def _obstacles_meta(sc: Scenario) -> list[dict[str, Any]]:
     return out
 
 
-def build_wheeled(sc: Scenario) -> Run:
-    """Build the simulator of a wheeled-family scenario (nothing runs yet)."""
+def wheeled_parts(sc: Scenario) -> FleetParts:
+    """Unicycles, the leader-frame formation, one controller per vehicle."""
     model = make_model(sc)
     formation = make_formation(sc)
     controllers = make_controllers(sc, model, formation)
     ids = formation.vehicles
-    sensors = make_sensors(sc, model, ids)
     c = sc.controller
     if c.type == "nmpc":
         nm = c.nmpc if c.nmpc is not None else NMPCSpec.model_validate({})
@@ -227,21 +222,9 @@ def build_wheeled(sc: Scenario) -> Run:
         Qf = fb.Q_follower if fb.Q_follower is not None else fb.Q
         Wf = np.diag([Qf[0], Qf[1], 0.0])
         settings_meta = fb.model_dump()
-    pairs = [[f, j] for f, j in formation.leader_of.items()]
+    pairs = [(f, j) for f, j in formation.leader_of.items()]
     pairs.sort(key=lambda p: ids.index(p[0]))
     meta: dict[str, Any] = {
-        "scenario": sc.name,
-        "seed": sc.seed,
-        "controller": c.type,
-        "family": "wheeled",
-        "update_period": c.update_period,
-        "duration": sc.duration,
-        "pairs": pairs,
-        "leaders": [v for v in ids if v not in formation.leader_of],
-        # position weights only: common() integrates the position error with them
-        "Q": Wl.tolist(),
-        "Q_rel": Wf.tolist(),
-        "R": np.zeros((2, 2)).tolist(),
         "frame": sc.formation.frame,
         "offsets": {
             f: [[float(t), *o] for t, o in zip(ph.starts, ph.offsets)]
@@ -258,20 +241,20 @@ def build_wheeled(sc: Scenario) -> Run:
         "apf": c.apf.model_dump() if c.apf is not None else None,
         "settle_time": 0.5 * sc.duration,
     }
-    sim = Simulator(
-        model,
-        formation,
-        ids,
-        initial_states(sc, formation),
-        controllers,
-        sensors,
-        Network(),
-        sc.duration,
-        c.update_period,
-        sc.plant_step,
+    return FleetParts(
+        model=model,
+        errors=formation,
+        vehicles=tuple(ids),
+        x0=initial_states(sc, formation),
+        controllers=controllers,
+        pairs=pairs,
+        leaders=[v for v in ids if v not in formation.leader_of],
+        # position weights only: the common closed_loop_cost integrates the position error with them
+        Q=Wl,
+        Q_rel=Wf,
+        R=np.zeros((2, 2)),
         meta=meta,
     )
-    return Run(sc, model, formation, sim)
 
 
 # -- metrics ------------------------------------------------------------------------------
@@ -384,83 +367,169 @@ def wheeled_metrics(r: Result) -> dict[str, Any]:
     return out
 
 
+def check_wheeled(sc: Scenario) -> None:
+    """Checks of the wheeled family (unicycles; ``fblin_mpc`` and ``nmpc``)."""
+    c = sc.controller
+    table = "fblin" if c.type == "fblin_mpc" else "nmpc"
+    if sc.model.type != "unicycle":
+        raise ScenarioError(
+            "model.type", f"controller.type = {c.type!r} needs model.type = 'unicycle'"
+        )
+    if sc.model.dimension != 2:
+        raise ScenarioError(
+            "model.dimension", f"a unicycle moves in the plane: needs 2, got {sc.model.dimension}"
+        )
+    controller_keys_unused(sc, DRHC_KEYS, f"see [controller.{table}]")
+    if sc.sim.schedule != "synchronous":
+        raise ScenarioError(
+            "sim.schedule",
+            "the wheeled family updates every vehicle every period (use 'synchronous')",
+        )
+    other = "nmpc" if table == "fblin" else "fblin"
+    if getattr(c, other) is not None:
+        raise ScenarioError(f"controller.{other}", f"not used by controller.type = {c.type!r}")
+    if c.type == "fblin_mpc":
+        fb = c.fblin if c.fblin is not None else FBLinSpec.model_validate({})
+        p, ch = fb.prediction_horizon, fb.control_horizon
+        for key, vec, size in (
+            ("Q", fb.Q, 4),
+            ("R", fb.R, 2),
+            ("Q_follower", fb.Q_follower, 4),
+            ("R_follower", fb.R_follower, 2),
+        ):
+            if vec is None:
+                continue
+            if len(vec) != size:
+                raise ScenarioError(
+                    f"controller.fblin.{key}", f"needs {size} diagonal entries, got {len(vec)}"
+                )
+            if any(x < 0 or not math.isfinite(x) for x in vec):
+                raise ScenarioError(
+                    f"controller.fblin.{key}", "entries must be finite and non-negative"
+                )
+            if key.startswith("R") and min(vec) <= 0:
+                raise ScenarioError(f"controller.fblin.{key}", "entries must be positive")
+            if key.startswith("Q") and min(vec[:2]) <= 0:
+                raise ScenarioError(
+                    f"controller.fblin.{key}", "the position weights (first two) must be positive"
+                )
+        if ch is not None and ch > p:
+            raise ScenarioError(
+                "controller.fblin.control_horizon",
+                f"must not exceed prediction_horizon ({p}), got {ch}",
+            )
+        if fb.terminal != "none" and ch is not None and ch != p:
+            raise ScenarioError(
+                "controller.fblin.terminal",
+                "the terminal ingredients need control_horizon = prediction_horizon",
+            )
+        if fb.terminal == "set":
+            if fb.u_max is None:
+                raise ScenarioError(
+                    "controller.fblin.terminal", "'set' needs the bound controller.fblin.u_max"
+                )
+            if fb.solver in ("daqp", "osqp"):
+                raise ScenarioError(
+                    "controller.fblin.solver",
+                    f"{fb.solver!r} cannot impose the terminal set (use 'auto' or 'clarabel')",
+                )
+    else:
+        nm = c.nmpc if c.nmpc is not None else NMPCSpec.model_validate({})
+        if nm.control_horizon is not None and nm.control_horizon > nm.prediction_horizon:
+            raise ScenarioError(
+                "controller.nmpc.control_horizon",
+                f"must not exceed prediction_horizon ({nm.prediction_horizon}), got {nm.control_horizon}",
+            )
+        for key, vec in (("Q_position", nm.Q_position), ("Q_velocity", nm.Q_velocity), ("R", nm.R)):
+            if len(vec) != 2:
+                raise ScenarioError(
+                    f"controller.nmpc.{key}", f"needs 2 diagonal entries, got {len(vec)}"
+                )
+            if any(x < 0 or not math.isfinite(x) for x in vec):
+                raise ScenarioError(
+                    f"controller.nmpc.{key}", "entries must be finite and non-negative"
+                )
+        for i, v in enumerate(sc.vehicles):
+            if v.leader is not None:
+                raise ScenarioError(
+                    f"vehicles[{i}].leader",
+                    "the nmpc baseline tracks paths only (no followers); use controller.type = 'fblin_mpc'",
+                )
+    if c.apf is not None and c.apf.d_min >= c.apf.d_max:
+        raise ScenarioError(
+            "controller.apf.d_min", f"must be below d_max ({c.apf.d_max}), got {c.apf.d_min}"
+        )
+    for i, v in enumerate(sc.vehicles):
+        if v.velocity is not None:
+            raise ScenarioError(
+                f"vehicles[{i}].velocity",
+                "a unicycle's speed is the controller's; give a heading instead",
+            )
+        if v.heading is not None and not math.isfinite(v.heading):
+            raise ScenarioError(f"vehicles[{i}].heading", "must be finite")
+    followers = {v.id for v in sc.vehicles if v.leader is not None}
+    for v in sc.vehicles:
+        if v.id in followers:
+            continue
+        lspec = sc.leaders.get(v.id)
+        if lspec is None or lspec.path is None:
+            raise ScenarioError(f"leaders.{v.id}.path", f"unicycle leader {v.id!r} needs a path")
+    for key, spec in sc.leaders.items():
+        if spec.start is not None or spec.waypoints is not None:
+            bad = "start" if spec.start is not None else "waypoints"
+            raise ScenarioError(
+                f"leaders.{key}.{bad}", "unicycle leaders follow a path (leaders.<id>.path)"
+            )
+        if spec.path is not None:
+            check_path(f"leaders.{key}.path", spec.path, sc.duration)
+    for k, ph in enumerate(sc.formation.phases):
+        if ph.leader_velocity:
+            raise ScenarioError(
+                f"formation.phases[{k}].leader_velocity",
+                "unicycle leaders follow a path (leaders.<id>.path)",
+            )
+    r = sc.model.body_radius
+    if r > 0:
+        obstacles = make_obstacles(sc)
+        for i, v in enumerate(sc.vehicles):
+            for j, ob in enumerate(obstacles):
+                if float(ob.distance(np.asarray(v.position, float))) <= r:
+                    raise ScenarioError(
+                        f"vehicles[{i}].position",
+                        f"vehicle {v.id!r} (body radius {r} m) starts touching obstacles[{j}]",
+                    )
+
+
+class WheeledFamily(Family):
+    """Unicycles: FL + linear MPC (with potential fields) and the NMPC baseline."""
+
+    name = "wheeled"
+    controller_types = ("fblin_mpc", "nmpc")
+    owns = ("controller.fblin", "controller.apf", "controller.nmpc")
+
+    def check(self, sc: Scenario) -> None:
+        """:func:`check_wheeled`."""
+        check_wheeled(sc)
+
+    def parts(self, sc: Scenario) -> FleetParts:
+        """:func:`wheeled_parts`."""
+        return wheeled_parts(sc)
+
+    def metrics(self, r: Result) -> dict[str, Any]:
+        """:func:`wheeled_metrics`."""
+        return wheeled_metrics(r)
+
+
+FAMILY = WheeledFamily()
+
 __all__ = [
-    "build_wheeled",
+    "FAMILY",
+    "WheeledFamily",
+    "check_wheeled",
     "follower_distances",
     "make_formation",
     "make_path",
     "obstacle_clearance",
     "wheeled_metrics",
+    "wheeled_parts",
 ]
-
-
-# -- benchmark ----------------------------------------------------------------------------
-def bench_steps(quick: bool) -> list[Any]:
-    """Per-update times of FL + linear MPC and of the NMPC baseline (``flotilla bench wheeled``).
-
-    Both run ``kamel2015-tracking`` (figure-eight, Ts = 0.05 s, p = c = 5): the controller's
-    own update time (measurement to applied input, diagnostics excluded), and the whole
-    ``plan`` call timed from outside.
-
-    Returns
-    -------
-    list of flotilla.bench.Record
-        ``fblin_mpc.step``, ``fblin_mpc.step_daqp`` (the backend solves every update),
-        ``fblin_mpc.plan_call``, ``fblin_mpc.terminal_set.step`` and ``nmpc.step``
-        (metrics ``median``, ``p95``; unit ``us``).
-    """
-    import gc
-    import time
-
-    from flotilla import scenario
-    from flotilla.bench import Record
-    from flotilla.build import build
-
-    def timed(name: str, overrides: list[str], reps: int) -> tuple[np.ndarray, np.ndarray]:
-        inner: list[np.ndarray] = []
-        outer: list[float] = []
-        for _ in range(reps + 1):  # the first run warms up
-            run = build(scenario.load(name, overrides))
-            ctrl = run.simulator.controllers[0]
-            plan = ctrl.plan
-            calls: list[float] = []
-
-            def wrapped(
-                t: float, obs: Any, inbox: Any, plan: Any = plan, calls: Any = calls
-            ) -> Any:
-                t0 = time.perf_counter()
-                out = plan(t, obs, inbox)
-                calls.append(time.perf_counter() - t0)
-                return out
-
-            ctrl.plan = wrapped  # type: ignore[method-assign,assignment]
-            gc.disable()
-            try:
-                r = run.simulator.run()
-            finally:
-                gc.enable()
-            inner.append(r.solve_times.ravel())
-            outer.extend(calls)
-        return 1e6 * np.concatenate(inner[1:]), 1e6 * np.asarray(outer[len(outer) // (reps + 1) :])
-
-    out: list[Any] = []
-    short = ["duration=5.0"] if quick else []
-    reps = 1 if quick else 5
-    fl, call = timed("kamel2015-tracking", short, reps)
-    dq, _ = timed("kamel2015-tracking", [*short, "controller.fblin.interior_shortcut=false"], reps)
-    ts, _ = timed(
-        "kamel2015-tracking",
-        [*short, "controller.fblin.discretization=zoh", "controller.fblin.terminal=set"],
-        1,
-    )
-    nm, _ = timed("kamel2015-tracking-nmpc", short, 1 if quick else 2)
-    for name, t in (
-        ("fblin_mpc.step", fl),
-        ("fblin_mpc.step_daqp", dq),
-        ("fblin_mpc.plan_call", call),
-        ("fblin_mpc.terminal_set.step", ts),
-        ("nmpc.step", nm),
-    ):
-        out.append(Record(name, "median", float(np.median(t)), "us"))
-        out.append(Record(name, "p95", float(np.percentile(t, 95)), "us"))
-    return out

@@ -18,16 +18,22 @@ import time
 from typing import Any
 
 import numpy as np
+from tqdm import tqdm
 
-from flotilla.bench import Record
+from flotilla import metrics, scenario
+from flotilla.bench.record import Record
+from flotilla.build import build, simulate
+from flotilla.control.base import Inbox, Observation
+from flotilla.control.drhc import DRHCController, DRHCSettings
+from flotilla.formation.reference import OffsetSchedule
+from flotilla.models.discretize import zoh_cost
+from flotilla.models.integrators import DoubleIntegrator
+from flotilla.viz.figures import save_figure
 
 
 def _scale_run(
     count: int, topology: str, dimension: int, batch: str, duration: float
 ) -> dict[str, Any]:
-    from flotilla import scenario
-    from flotilla.build import build
-
     overrides = [
         f"vehicles.count={count}",
         f'vehicles.topology="{topology}"',
@@ -65,8 +71,6 @@ def _peak_rss_mb(count: int, duration: float) -> float:
 
 def scale(quick: bool) -> list[Record]:
     """Time per update against fleet size; see the module docstring."""
-    from tqdm import tqdm
-
     sizes = (10, 100, 1000, 10000)
     duration = 1.0 if quick else 4.0
     cases: list[tuple[str, int, int, str]] = []
@@ -107,9 +111,6 @@ FAMILY_SCENARIOS: dict[str, str | tuple[str, list[str]]] = {
 
 def families(quick: bool) -> list[Record]:
     """Median time of one local update (one controller, one vehicle) of each family."""
-    from flotilla import scenario
-    from flotilla.build import simulate
-
     out: list[Record] = []
     for family, spec in FAMILY_SCENARIOS.items():
         name, extra = (spec, list[str]()) if isinstance(spec, str) else spec
@@ -129,8 +130,6 @@ def families(quick: bool) -> list[Record]:
 # -- peers ----------------------------------------------------------------------------------
 def _peer_problem() -> dict[str, Any]:
     """One follower's local problem: 1-D double integrator, N = 10, δ = 0.2 s, box on u."""
-    from flotilla.models import DoubleIntegrator, zoh_cost
-
     base = DoubleIntegrator(1)
     dt, N = 0.2, 10
     Ad, Bd, Qd, Md, Rd = zoh_cost(base.A, base.B, np.eye(2), np.eye(1), dt)
@@ -152,10 +151,6 @@ def _peer_problem() -> dict[str, Any]:
 
 
 def _flotilla_solver(pp: dict[str, Any], solver: str) -> Any:
-    from flotilla.control import DRHCController, DRHCSettings
-    from flotilla.control.base import Inbox, Observation
-    from flotilla.formation import OffsetSchedule
-
     s = DRHCSettings(
         update_period=pp["dt"],
         horizon_steps=pp["N"],
@@ -329,9 +324,6 @@ def peers(quick: bool) -> list[Record]:
 # -- centralized vs distributed ---------------------------------------------------------------
 def centralized(quick: bool) -> list[Record]:
     """Centralized sparse MPC (OSQP) vs distributed DRHC on the scale scenario."""
-    from flotilla import metrics, scenario
-    from flotilla.build import build
-
     sizes = (10, 100) if quick else (10, 100, 1000)
     out: list[Record] = []
     for n in sizes:
@@ -367,8 +359,6 @@ def plot_scale(records: list[Record], path: str) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    from flotilla.viz.figures import save_figure
 
     series: dict[str, list[tuple[int, float]]] = {}
     for r in records:

@@ -1,6 +1,6 @@
 """Benchmarks of the runtime: message latency on loopback, time per update with N processes.
 
-``python -m flotilla.runtime.bench receive ENDPOINT KEY N`` is the receiving end of
+``python -m flotilla.bench.runtime receive ENDPOINT KEY N`` is the receiving end of
 the latency benchmark (a separate process, as an agent would be).
 """
 
@@ -16,8 +16,11 @@ from typing import Any
 
 import numpy as np
 
+from flotilla import scenario
+from flotilla.bench.record import Record
 from flotilla.models.base import Array
 from flotilla.runtime import schema
+from flotilla.runtime.launcher import AgentOptions, run_agents
 from flotilla.runtime.schema import SCHEMA_VERSION, PlanMessage, WireAssumed
 from flotilla.runtime.transport import Bus, endpoint, free_ports
 
@@ -43,7 +46,7 @@ def latency(n: int = 2000, gap: float = 0.001, warmup: int = 200) -> Array:
     key = f"flotilla/{_RUN}/1/plan"
     total = n + warmup
     proc = subprocess.Popen(
-        [sys.executable, "-m", "flotilla.runtime.bench", "receive", recv_ep, key, str(total)],
+        [sys.executable, "-m", "flotilla.bench.runtime", "receive", recv_ep, key, str(total)],
         stdout=subprocess.PIPE,
         stdin=subprocess.DEVNULL,
         text=True,
@@ -98,10 +101,8 @@ def _receive(ep: str, key: str, n: int) -> None:
     bus.close()
 
 
-def chain_scenario(n: int, duration: float) -> Any:
+def chain_scenario(n: int, duration: float) -> scenario.Scenario:
     """A chain of ``n`` 1-D double integrators under relative DRHC (Wang et al.'s settings)."""
-    from flotilla import scenario
-
     vehicles: list[dict[str, Any]] = [{"id": "0", "position": [0.0], "velocity": [0.0]}]
     offsets: dict[str, list[float]] = {}
     for i in range(1, n):
@@ -130,8 +131,6 @@ def update_time(n: int, duration: float = 4.0) -> dict[str, Any]:
     The time per update is measured by the plant: from publishing the observations
     to having every plan (the controllers' work plus the network, on this machine's cores).
     """
-    from flotilla.runtime.launcher import AgentOptions, run_agents
-
     sc = chain_scenario(n, duration)
     with tempfile.TemporaryDirectory(prefix="flotilla-bench-") as d:
         options = AgentOptions(
@@ -152,18 +151,16 @@ if __name__ == "__main__":  # pragma: no cover
     if len(sys.argv) == 5 and sys.argv[1] == "receive":
         _receive(sys.argv[2], sys.argv[3], int(sys.argv[4]))
     else:
-        print("usage: python -m flotilla.runtime.bench receive ENDPOINT KEY N", file=sys.stderr)
+        print("usage: python -m flotilla.bench.runtime receive ENDPOINT KEY N", file=sys.stderr)
         sys.exit(2)
 
 
-def suite(quick: bool) -> list[Any]:
+def suite(quick: bool) -> list[Record]:
     """The ``runtime`` suite of ``flotilla bench``: ``runtime.latency`` and ``runtime.n<N>.update``.
 
     ``--quick``: 500 messages and 3 and 30 vehicle processes; otherwise 2000 messages
     and 3, 30 and 100 processes.
     """
-    from flotilla.bench import Record
-
     lat = latency(500 if quick else 2000)
     out = [
         Record("runtime.latency", "median", float(np.median(lat)), "ms"),

@@ -1,0 +1,85 @@
+"""Benchmarks behind ``flotilla bench``: suites of records ``{name, metric, value, unit}``.
+
+A suite is a function ``suite(quick: bool) -> list[Record]``. The built-in ones are
+in :data:`SUITES` (one module each in this package); a registered family adds its
+own through :meth:`flotilla.families.Family.bench_suites` (see :func:`suites`).
+Later suites add records without changing the format.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+
+from tqdm import tqdm
+
+from flotilla import registry
+from flotilla.bench.drhc import drhc
+from flotilla.bench.fukushima import bench_miqp
+from flotilla.bench.perf import centralized, families, peers, plot_scale, scale
+from flotilla.bench.record import Record, read_json, table, write_json
+from flotilla.bench.runtime import suite as runtime_suite
+from flotilla.bench.wheeled import bench_steps
+from flotilla.sim.result import atomic_write
+
+Suite = Callable[[bool], list[Record]]
+
+#: the built-in suites: name -> function(quick) -> records
+SUITES: dict[str, Suite] = {
+    "drhc": drhc,
+    "families": families,
+    "scale": scale,
+    "peers": peers,
+    "centralized": centralized,
+    "wheeled": bench_steps,
+    "fukushima": bench_miqp,
+    "runtime": runtime_suite,
+}
+
+
+def suites() -> dict[str, Suite]:
+    """The built-in suites, then those of every registered family (a family's may not shadow one)."""
+    out = dict(SUITES)
+    for fam in registry.families():
+        for name, fn in fam.bench_suites().items():
+            out.setdefault(name, fn)
+    return out
+
+
+def run(
+    names: list[str] | None = None, quick: bool = False, progress: bool = True
+) -> list[Record]:
+    """Run the named suites (all when ``None``)."""
+    known = suites()
+    chosen = names or list(known)
+    records: list[Record] = []
+    for name in tqdm(chosen, desc="bench", unit="suite", disable=not progress):
+        records.extend(known[name](quick))
+    return records
+
+
+def write_report(records: list[Record], directory: str | Path) -> list[Path]:
+    """Write ``bench.json``, ``bench.md`` and, when there are per-update records, ``scale.png``."""
+    d = Path(directory)
+    d.mkdir(parents=True, exist_ok=True)
+    write_json(records, d / "bench.json")
+    with atomic_write(d / "bench.md") as fh:
+        fh.write(table(records) + "\n")
+    written = [d / "bench.json", d / "bench.md"]
+    if any(r.name.endswith(".update") for r in records):
+        plot_scale(records, str(d / "scale.png"))
+        written.append(d / "scale.png")
+    return written
+
+
+__all__ = [
+    "SUITES",
+    "Record",
+    "Suite",
+    "read_json",
+    "run",
+    "suites",
+    "table",
+    "write_json",
+    "write_report",
+]

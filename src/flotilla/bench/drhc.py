@@ -1,0 +1,43 @@
+"""The ``drhc`` suite: local solve times of DRHC on Wang et al.'s Simulation 1."""
+
+from __future__ import annotations
+
+import gc
+
+import numpy as np
+
+from flotilla import scenario
+from flotilla.bench.record import Record
+from flotilla.build import simulate
+
+
+def drhc(quick: bool) -> list[Record]:
+    """Local solve times of DRHC on Wang et al.'s Simulation 1 (150 local solves per run)."""
+    reps = 3 if quick else 20
+    out: list[Record] = []
+    for case in ("relative", "absolute"):
+        sc = scenario.load(f"wang2011-sim1-{case}")
+        simulate(sc)  # warm-up: imports, caches
+        times: list[np.ndarray] = []
+        totals: list[float] = []
+        gc.disable()
+        try:
+            for _ in range(reps):
+                r = simulate(sc)
+                times.append(r.solve_times.ravel())
+                totals.append(float(r.solve_times.sum()))
+        finally:
+            gc.enable()
+        t = np.concatenate(times) * 1e6
+        out.append(Record(f"drhc.{case}.local_solve", "median", float(np.median(t)), "us"))
+        out.append(Record(f"drhc.{case}.local_solve", "p95", float(np.percentile(t, 95)), "us"))
+        out.append(
+            Record(
+                f"drhc.sim1.{case}.controller_total", "total", 1e3 * float(np.median(totals)), "ms"
+            )
+        )
+        if case == "relative":
+            out.append(
+                Record("drhc.sim1.controller_total", "total", 1e3 * float(np.median(totals)), "ms")
+            )
+    return out

@@ -1,0 +1,359 @@
+"""The family interface: what a controller family gives :func:`flotilla.build.build`.
+
+A family turns a validated :class:`~flotilla.scenario.Scenario` into
+:class:`FleetParts` (model, error model, vehicles, initial states, controllers and the
+family's part of ``meta``); :func:`flotilla.build.build` adds what every family shares
+(sensors, network, schedule, plant) and makes one
+:class:`~flotilla.sim.simulator.Simulator`. The family also checks the scenario keys
+that only it reads (:meth:`Family.check`, run by :func:`flotilla.scenario.check`), adds
+its metrics to the common ones (:meth:`Family.metrics`, run by
+:func:`flotilla.metrics.compute` from a saved Result alone) and may name benchmark
+suites (:meth:`Family.bench_suites`, run by ``flotilla bench``).
+
+A family is registered once (:func:`flotilla.registry.register`, or an entry point in
+the group ``flotilla.families``); ``controller.type`` picks it.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from flotilla.control.base import Controller
+from flotilla.errors import ScenarioError
+from flotilla.models.base import Array, VehicleModel
+from flotilla.scenario import ControllerSpec, MujocoSpec, Scenario, check_finite, make_obstacles
+from flotilla.sim.mujoco_plant import (
+    MujocoSettings,
+    PIDGains,
+    RobotSpec,
+    footprint_clearance,
+    footprints_overlap,
+)
+from flotilla.sim.result import Result
+from flotilla.sim.simulator import ErrorModel
+
+
+@dataclass
+class FleetParts:
+    """What a family builds from a scenario; :func:`flotilla.build.build` does the rest.
+
+    Parameters
+    ----------
+    model : VehicleModel
+        Every vehicle's dynamics.
+    errors : ErrorModel
+        The true error of each vehicle, for the log (a
+        :class:`~flotilla.formation.spec.Formation` for leader-follower families).
+    vehicles : tuple of str
+        Vehicle ids in state order.
+    x0 : ndarray, shape (n_vehicles, n_x)
+        Initial states.
+    controllers : list of Controller
+        Together they command every vehicle exactly once.
+    pairs : list of (str, str)
+        ``(follower, leader)`` pairs whose relative error the formation metrics measure.
+    leaders : list of str
+        Vehicles weighted with ``Q`` (the others with ``Q_rel``) in ``closed_loop_cost``.
+    Q, Q_rel : ndarray, shape (n_e, n_e), optional
+        Weights of a leader's / a follower's error in ``closed_loop_cost`` (default:
+        the identity, ``n_e`` the size of an error row).
+    R : ndarray, shape (n_u, n_u), optional
+        Weight of the inputs in ``closed_loop_cost`` (default: the identity).
+    meta : dict
+        The family's own entries of the run's ``meta`` (JSON-ready), read back by its
+        metrics; they override the common ones.
+    family : str, optional
+        ``meta["family"]`` (default: the family's name).
+    """
+
+    model: VehicleModel
+    errors: ErrorModel
+    vehicles: tuple[str, ...]
+    x0: Array
+    controllers: list[Controller]
+    pairs: list[tuple[str, str]] = field(default_factory=list)
+    leaders: list[str] = field(default_factory=list)
+    Q: Array | None = None
+    Q_rel: Array | None = None
+    R: Array | None = None
+    meta: dict[str, Any] = field(default_factory=dict)
+    family: str | None = None
+
+
+def make_meta(sc: Scenario, family: Family, parts: FleetParts) -> dict[str, Any]:
+    """A run's ``meta``: the common entries from the scenario and the parts, then the family's.
+
+    Every metric of :mod:`flotilla.metrics` reads only this (and the Result's arrays),
+    so a run made by hand with :class:`~flotilla.sim.simulator.Simulator` gets the
+    same metrics when it is given ``make_meta`` of its parts.
+    """
+    n_e = int(np.asarray(parts.x0).shape[1])
+    n_u = int(parts.model.n_u)
+    eye_e, eye_u = np.eye(n_e), np.eye(n_u)
+
+    def weight(W: Array | None, eye: Array) -> list[list[float]]:
+        return (eye if W is None else np.asarray(W, float)).tolist()
+
+    meta: dict[str, Any] = {
+        "scenario": sc.name,
+        "seed": sc.seed,
+        "controller": sc.controller.type,
+        "family": parts.family if parts.family is not None else family.name,
+        "update_period": sc.controller.update_period,
+        "duration": sc.duration,
+        "pairs": [[f, j] for f, j in parts.pairs],
+        "leaders": list(parts.leaders),
+        "Q": weight(parts.Q, eye_e),
+        "Q_rel": weight(parts.Q_rel, eye_e),
+        "R": weight(parts.R, eye_u),
+    }
+    meta.update(parts.meta)
+    return meta
+
+
+class Family:
+    """A controller family: subclass it, set the class attributes, override what you need.
+
+    Attributes
+    ----------
+    name : str
+        The family's name (``meta["family"]`` of its runs by default).
+    controller_types : tuple of str
+        The ``controller.type`` values it builds.
+    owns : tuple of str
+        Dotted scenario keys only this family reads (``"controller.consensus"``,
+        ``"target"``): :func:`flotilla.scenario.check` rejects them, set, in a
+        scenario of another family.
+    requires : tuple of str
+        Keys of ``[controller]`` it needs (``"horizon"``): a missing one is an error
+        naming it.
+    """
+
+    name: str = ""
+    controller_types: tuple[str, ...] = ()
+    owns: tuple[str, ...] = ()
+    requires: tuple[str, ...] = ()
+
+    def check(self, sc: Scenario) -> None:
+        """Cross-key checks of a scenario of this family; raise ScenarioError naming the key."""
+
+    def check_plant(self, sc: Scenario) -> None:
+        """Checks of ``plant`` and ``[mujoco]`` (the MuJoCo plant's by default)."""
+        check_mujoco(sc)
+
+    def parts(self, sc: Scenario) -> FleetParts:
+        """Model, error model, vehicles, initial states, controllers and meta of a scenario."""
+        raise NotImplementedError(f"family {self.name!r} does not build runs")
+
+    def metrics(self, r: Result) -> dict[str, Any]:
+        """The family's metrics from a Result alone (merged into and overriding the common ones)."""
+        return {}
+
+    def bench_suites(self) -> Mapping[str, Callable[[bool], list[Any]]]:
+        """Benchmark suites ``name -> suite(quick) -> list of Record`` (none by default)."""
+        return {}
+
+
+# -- checks several families share ------------------------------------------------------------
+def controller_keys_unused(sc: Scenario, keys: Sequence[str], where: str) -> None:
+    """Reject ``[controller]`` keys given a non-default value that the family does not read.
+
+    A resolved ``scenario.toml`` writes defaults out: only a non-default value is an error.
+    """
+    c = sc.controller
+    for key in keys:
+        if key in c.model_fields_set and getattr(c, key) != ControllerSpec.model_fields[key].default:
+            raise ScenarioError(f"controller.{key}", f"not used by controller.type = {c.type!r} ({where})")
+
+
+#: ``[controller]`` keys of the receding-horizon (DRHC, centralized) family
+DRHC_KEYS = (
+    "model",
+    "horizon",
+    "kappa",
+    "Q",
+    "Q_rel",
+    "R",
+    "terminal_cost",
+    "P",
+    "terminal_set",
+    "u_max",
+    "padding",
+    "compatibility",
+    "preview",
+    "solver",
+)
+
+
+def check_path(key: str, path: Any, duration: float) -> None:
+    """Geometry of one ``[leaders.<id>.path]`` (or a virtual leader's path)."""
+    vectors: dict[str, list[float]] = {}
+    for name in ("center", "amplitude", "radii", "start", "velocity"):
+        if hasattr(path, name):
+            vectors[name] = getattr(path, name)
+    for name, vec in vectors.items():
+        if len(vec) != 2:
+            raise ScenarioError(f"{key}.{name}", f"needs 2 values, got {len(vec)}")
+        check_finite(f"{key}.{name}", vec)
+    if path.type == "ellipse" and min(path.radii) <= 0:
+        raise ScenarioError(f"{key}.radii", "semi-axes must be positive")
+    if path.type in ("circle", "ellipse") and path.rate == 0:
+        raise ScenarioError(
+            f"{key}.rate", "must not be 0 (a unicycle cannot track a standing point)"
+        )
+    if path.type == "line" and path.velocity[0] == 0 and path.velocity[1] == 0:
+        raise ScenarioError(
+            f"{key}.velocity", "must not be zero (a unicycle cannot track a standing point)"
+        )
+    if path.type == "figure_eight" and path.amplitude[0] == 0 and path.amplitude[1] == 0:
+        raise ScenarioError(f"{key}.amplitude", "must not be zero")
+    if path.type == "spline":
+        rows = path.waypoints
+        if len(rows) < 2:
+            raise ScenarioError(f"{key}.waypoints", f"needs at least 2 waypoints, got {len(rows)}")
+        last = -math.inf
+        for r, row in enumerate(rows):
+            if len(row) != 3:
+                raise ScenarioError(f"{key}.waypoints[{r}]", "must be [t, x, y]")
+            check_finite(f"{key}.waypoints[{r}]", row)
+            if row[0] <= last:
+                raise ScenarioError(f"{key}.waypoints[{r}]", "times must increase")
+            last = row[0]
+        if rows[0][0] > 0:
+            raise ScenarioError(
+                f"{key}.waypoints[0]", f"the first time must be <= 0, got {rows[0][0]}"
+            )
+        if rows[-1][0] < duration:
+            raise ScenarioError(
+                f"{key}.waypoints[{len(rows) - 1}]",
+                f"the last time must be >= duration ({duration} s), got {rows[-1][0]}",
+            )
+        if path.boundary == "periodic" and rows[0][1:] != rows[-1][1:]:
+            raise ScenarioError(
+                f"{key}.boundary", "'periodic' needs the first and last positions equal"
+            )
+
+
+def check_not_unicycle(sc: Scenario) -> None:
+    """Keys of unicycles (heading, paths, leader frame, speed limits) in a non-unicycle family."""
+    c = sc.controller
+    if sc.model.type == "unicycle":
+        raise ScenarioError(
+            "model.type",
+            f"a unicycle needs controller.type = 'fblin_mpc' or 'nmpc' (got {c.type!r})",
+        )
+    from_model = type(sc.model).model_fields
+    for key in ("v_max", "omega_max", "body_radius"):
+        # a resolved scenario.toml writes defaults out: only a non-default value is an error
+        if getattr(sc.model, key) != from_model[key].default:
+            raise ScenarioError(f"model.{key}", "only used with model.type = 'unicycle'")
+    if sc.formation.frame != "world":
+        raise ScenarioError("formation.frame", "'leader' needs model.type = 'unicycle'")
+    for i, v in enumerate(sc.vehicles):
+        if v.heading is not None:
+            raise ScenarioError(f"vehicles[{i}].heading", "only unicycles have a heading")
+    for key, spec in sc.leaders.items():
+        if spec.path is not None:
+            raise ScenarioError(
+                f"leaders.{key}.path",
+                "paths are for unicycle leaders (use waypoints or phase velocities)",
+            )
+
+
+# -- the MuJoCo plant ----------------------------------------------------------------------------
+def mujoco_settings(sc: Scenario) -> MujocoSettings:
+    """The :class:`~flotilla.sim.mujoco_plant.MujocoSettings` of ``[mujoco]`` (defaults without one)."""
+    m = sc.mujoco if sc.mujoco is not None else MujocoSpec.model_validate({})
+    robot = RobotSpec(
+        wheel_radius=m.wheel_radius,
+        half_axle=m.half_axle,
+        mass=m.mass,
+        friction=m.friction,
+        torque_max=m.torque_max,
+        wheel_speed_max=m.wheel_speed_max,
+    )
+    return MujocoSettings(
+        robot=robot,
+        pid=PIDGains(m.kp, m.ki, m.kd),
+        timestep=m.timestep,
+        encoder_noise_std=m.encoder_noise_std,
+        pose_noise_std=m.pose_noise_std,
+        heading_noise_std=m.heading_noise_std,
+        obstacle_height=m.obstacle_height,
+        robot_collisions=m.robot_collisions,
+        seed=sc.seed,
+    )
+
+
+def check_mujoco(sc: Scenario) -> None:
+    """Checks of ``[mujoco]``: values, timestep, PID stability, start poses (``plant = "mujoco"``)."""
+    if sc.plant != "mujoco":
+        return
+    m = sc.mujoco if sc.mujoco is not None else MujocoSpec.model_validate({})
+    for key in MujocoSpec.model_fields:
+        value = getattr(m, key)
+        if isinstance(value, float) and not math.isfinite(value):
+            raise ScenarioError(f"mujoco.{key}", f"must be finite, got {value}")
+    if m.timestep > 0.005:
+        raise ScenarioError(
+            "mujoco.timestep",
+            f"at most 0.005 s (the contacts and the wheel PIDs need a fine step), got {m.timestep}",
+        )
+    ps = sc.plant_step
+    ratio = ps / m.timestep
+    if abs(ratio - round(ratio)) > 1e-6:
+        raise ScenarioError(
+            "mujoco.timestep", f"must divide the plant step sim.plant_step ({ps:g} s), got {m.timestep}"
+        )
+    if not 0.02 <= m.wheel_radius <= 0.5:
+        raise ScenarioError("mujoco.wheel_radius", f"must be within [0.02, 0.5] m, got {m.wheel_radius}")
+    if not 0.05 <= m.half_axle <= 2.0:
+        raise ScenarioError("mujoco.half_axle", f"must be within [0.05, 2] m, got {m.half_axle}")
+    rb = mujoco_settings(sc).robot
+    J = rb.wheel_inertia()
+    if m.kp * m.timestep / J > 1.0:
+        raise ScenarioError(
+            "mujoco.kp",
+            f"too large for mujoco.timestep: kp·timestep/J = {m.kp * m.timestep / J:.3g} > 1 "
+            f"(J = {J:.3g} kg·m² per wheel); the discrete speed loop would go unstable",
+        )
+    if m.kd / (m.timestep * J) > 0.5:
+        raise ScenarioError(
+            "mujoco.kd",
+            f"too large for mujoco.timestep: kd/(timestep·J) = {m.kd / (m.timestep * J):.3g} > 0.5 "
+            f"(J = {J:.3g} kg·m² per wheel); the derivative term would go unstable",
+        )
+    back, front, hw = rb.footprint()
+    R = math.hypot(max(-back, front), hw)  # circumscribed circle about the axle midpoint
+    obstacles = make_obstacles(sc)
+    poses: list[Any] = []
+    for i, v in enumerate(sc.vehicles):
+        p = np.array([*v.position, 0.0 if v.heading is None else v.heading], float)
+        poses.append(p)
+        if v.heading is not None:
+            gap = footprint_clearance(p, rb, obstacles)
+        else:
+            gap = min((float(o.distance(p[:2])) - R for o in obstacles), default=math.inf)
+        if gap <= 0:
+            raise ScenarioError(
+                f"vehicles[{i}].position",
+                f"vehicle {v.id!r} starts touching an obstacle in the physics plant "
+                f"(robot outline {front - back:.3g} m × {2 * hw:.3g} m)",
+            )
+        for j in range(i if m.robot_collisions else 0):
+            w = sc.vehicles[j]
+            if v.heading is not None and w.heading is not None:
+                hit = footprints_overlap(p, poses[j], rb)
+            else:
+                hit = bool(np.hypot(*(p[:2] - poses[j][:2])) < 2 * R)
+            if hit:
+                raise ScenarioError(
+                    f"vehicles[{i}].position",
+                    f"vehicle {v.id!r} starts overlapping vehicle {w.id!r} in the physics plant "
+                    f"(robot outline {front - back:.3g} m × {2 * hw:.3g} m)",
+                )

@@ -1,0 +1,261 @@
+"""The receding-horizon family: DRHC (Wang et al. 2011) and the centralized MPC baseline.
+
+``controller.type = "drhc"``: one :class:`~flotilla.control.drhc.DRHCController` per
+vehicle (relative or absolute prediction model), or, for many followers, one
+:class:`~flotilla.control.batched.BatchedDRHC` for all of them; ``"centralized"``: one
+:class:`~flotilla.control.centralized.CentralizedMPC` (condensed) or
+:class:`~flotilla.control.centralized.SparseCentralizedMPC` for the whole fleet.
+Integrator models (``model.type = "single_integrator"`` / ``"double_integrator"``).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from flotilla.control.base import Controller
+from flotilla.control.batched import BatchedDRHC, batchable
+from flotilla.control.centralized import CentralizedMPC, SparseCentralizedMPC
+from flotilla.control.drhc import DRHCController, DRHCSettings
+from flotilla.errors import ScenarioError
+from flotilla.families.base import Family, FleetParts, check_not_unicycle
+from flotilla.formation.graph import LeaderFollowerGraph
+from flotilla.formation.reference import OffsetSchedule, PiecewiseLinearReference, Reference
+from flotilla.formation.spec import Formation
+from flotilla.models.base import Array, LinearModel
+from flotilla.models.integrators import DoubleIntegrator, SingleIntegrator
+from flotilla.scenario import Scenario
+from flotilla.sim.result import Result
+
+#: with ``controller.batch = "auto"``, followers are batched from this many on
+BATCH_MIN = 64
+#: with ``controller.formulation = "auto"``, the centralized MPC is sparse above this many vehicles
+SPARSE_MIN = 20
+
+
+def make_model(sc: Scenario) -> LinearModel:
+    """The integrator model of a scenario."""
+    if sc.model.type == "single_integrator":
+        return SingleIntegrator(sc.model.dimension)
+    return DoubleIntegrator(sc.model.dimension)
+
+
+def initial_states(sc: Scenario, model: LinearModel) -> Array:
+    """Initial states of integrators, shape (n_vehicles, n_x)."""
+    x0 = np.zeros((len(sc.vehicles), model.n_x))
+    for k, v in enumerate(sc.vehicles):
+        x0[k, list(model.position_indices)] = v.position
+        if v.velocity is not None:
+            x0[k, list(model.velocity_indices)] = v.velocity
+    return x0
+
+
+def make_formation(sc: Scenario) -> Formation:
+    """Graph, leader references and offset schedule of a scenario."""
+    ids = tuple(v.id for v in sc.vehicles)
+    graph = LeaderFollowerGraph(ids, {v.id: v.leader for v in sc.vehicles if v.leader is not None})
+    phases = sc.formation.phases
+    starts = tuple(p.start for p in phases)
+    d = sc.model.dimension
+    offsets: list[dict[str, Array]] = []
+    current: dict[str, Array] = {
+        v.id: np.asarray(v.offset, float) for v in sc.vehicles if v.offset is not None
+    }
+    for ph in phases:
+        current = {**current, **{k: np.asarray(v, float) for k, v in ph.offsets.items()}}
+        offsets.append(dict(current))
+    refs: dict[str, Reference] = {}
+    pos0 = {v.id: v.position for v in sc.vehicles}
+    for leader in graph.roots:
+        spec = sc.leaders.get(leader)
+        if spec is not None and spec.waypoints is not None:
+            w = np.asarray(spec.waypoints, float)
+            refs[leader] = PiecewiseLinearReference.from_waypoints(w[:, 0], w[:, 1:])
+            continue
+        vel = []
+        v = [0.0] * d
+        for ph in phases:
+            v = ph.leader_velocity.get(leader, v)
+            vel.append(v)
+        start = spec.start if spec is not None and spec.start is not None else pos0[leader]
+        refs[leader] = PiecewiseLinearReference.from_velocity_phases(start, starts, vel)
+    return Formation(graph, refs, OffsetSchedule(starts, tuple(offsets)))
+
+
+def drhc_settings(sc: Scenario) -> DRHCSettings:
+    """DRHC settings from ``[controller]``."""
+    c = sc.controller
+
+    def diag(v: list[float] | None) -> Array | None:
+        return None if v is None else np.diag(np.asarray(v, float))
+
+    return DRHCSettings(
+        update_period=c.update_period,
+        horizon_steps=sc.horizon_steps,
+        kappa=c.kappa if c.kappa is not None else 0.0,
+        model=c.model,
+        Q=diag(c.Q),
+        Q_rel=diag(c.Q_rel),
+        R=diag(c.R),
+        terminal_cost=c.terminal_cost,
+        P=diag(c.P),
+        terminal_epsilon=c.terminal_set,
+        u_max=c.u_max,
+        padding=c.padding,
+        compatibility=c.compatibility,
+        preview=c.preview,
+        solver=c.solver,
+    )
+
+
+def make_controllers(sc: Scenario, model: LinearModel, formation: Formation) -> list[Controller]:
+    """One DRHC controller per vehicle (followers batched when many), or one centralized controller."""
+    settings = drhc_settings(sc)
+    g = formation.graph
+    if sc.controller.type == "centralized":
+        form = sc.controller.formulation
+        if form == "sparse" or (form == "auto" and len(g.vehicles) > SPARSE_MIN):
+            return [SparseCentralizedMPC(g, model, settings, formation.references, formation.offsets)]
+        solver = "osqp" if sc.controller.solver == "auto" else sc.controller.solver
+        return [CentralizedMPC(g, model, settings, formation.references, formation.offsets, solver)]
+    out: list[Controller] = []
+    batch = sc.controller.batch
+    followers = [(v, g.leader_of[v]) for v in g.vehicles if not g.is_leader(v)]
+    if batch == "always" and not batchable(settings):
+        raise ScenarioError("controller.batch", "'always' needs no terminal set, a QP solver and no preview")
+    if batch == "always" and sc.sim.schedule == "sequential":
+        raise ScenarioError("controller.batch", "'always' cannot be combined with sim.schedule = 'sequential'")
+    if sc.sim.schedule == "sequential":
+        batch = "never"  # the schedule updates one vehicle at a time
+    if followers and batchable(settings) and (batch == "always" or (batch == "auto" and len(followers) >= BATCH_MIN)):
+        out = [
+            DRHCController(v, model, settings, reference=formation.references[v])
+            for v in g.roots
+        ]
+        out.append(BatchedDRHC(followers, model, settings, formation.offsets))
+        return out
+    like: dict[bool, DRHCController] = {}
+    for v in g.vehicles:
+        if g.is_leader(v):
+            c = DRHCController(
+                v, model, settings, reference=formation.references[v], like=like.get(True)
+            )
+        else:
+            c = DRHCController(
+                v, model, settings, leader=g.leader_of[v], offsets=formation.offsets,
+                like=like.get(False),
+            )
+        like.setdefault(g.is_leader(v), c)
+        out.append(c)
+    return out
+
+
+def lyapunov_check(r: Result) -> dict[str, Any]:
+    """Updates where Σ J* rose by more than Lemma 2 of Wang et al. allows.
+
+    Lemma 2: ``J*(t_{k+1}) − J*(t_k) ≤ −∫_{t_k}^{t_{k+1}} Σ L_i ds + ξ δ²`` with
+    ``ξ = 2 T N max λ_max(Q) ρ_max κ``; ρ_max is taken a posteriori as the largest
+    predicted error norm of the run. Updates whose horizon sees a phase change
+    (new offsets or leader velocity) are excluded: the lemma assumes a fixed
+    target. ``cost_increases`` counts every rise of Σ J* (no allowance).
+    """
+    J = np.nansum(r.costs, axis=1)
+    stage = np.nansum(r.stage_costs, axis=1)
+    dt = float(r.meta["update_period"])
+    T = float(r.meta.get("horizon", 0.0))
+    kappa = float(r.meta.get("kappa", 0.0))
+    Q = np.asarray(r.meta["Q"])
+    Qr = np.asarray(r.meta["Q_rel"])
+    lam = max(np.linalg.eigvalsh(Q).max(), np.linalg.eigvalsh(Qr).max())
+    rho = float(np.nanmax(r.error_norms)) if r.error_norms.size else 0.0
+    n_veh = len(r.vehicles)
+    xi = 2 * T * n_veh * lam * rho * kappa
+    starts = [s for s in r.meta.get("phase_starts", [0.0]) if s > 0]
+    increases = 0
+    raw = 0
+    checked = 0
+    for k in range(len(J) - 1):
+        t0, t1 = r.update_times[k], r.update_times[k + 1]
+        if any(t0 - T - 1e-9 <= s <= t1 + T + 1e-9 for s in starts):
+            continue
+        checked += 1
+        dJ = J[k + 1] - J[k]
+        if dJ > 1e-9 * max(1.0, abs(J[k])):
+            raw += 1
+        if dJ > -stage[k] + xi * dt**2 + 1e-9 * max(1.0, abs(J[k])):
+            increases += 1
+    return {
+        "lyapunov_increases": increases,
+        "cost_increases": raw,
+        "lyapunov_bound": {
+            "form": "J*(k+1) - J*(k) <= -stage_cost(k) + xi*delta^2, xi = 2 T N lambda_max(Q) rho_max kappa",
+            "xi": xi,
+            "xi_delta2": xi * dt**2,
+            "rho_max": rho,
+            "updates_checked": checked,
+        },
+    }
+
+
+class DRHCFamily(Family):
+    """DRHC and the centralized baseline on integrators (leader-follower trees)."""
+
+    name = "drhc"
+    controller_types = ("drhc", "centralized")
+    requires = ("horizon", "kappa")
+
+    def check(self, sc: Scenario) -> None:
+        """Unicycle keys are errors; the centralized MPC has no terminal set."""
+        check_not_unicycle(sc)
+        if sc.controller.type == "centralized" and sc.controller.terminal_set is not None:
+            raise ScenarioError(
+                "controller.terminal_set", "not supported by the centralized controller"
+            )
+
+    def parts(self, sc: Scenario) -> FleetParts:
+        """Integrators, the leader-follower formation, DRHC or centralized controllers."""
+        model = make_model(sc)
+        formation = make_formation(sc)
+        settings = drhc_settings(sc)
+        c = sc.controller
+        g = formation.graph
+        return FleetParts(
+            model=model,
+            errors=formation,
+            vehicles=g.vehicles,
+            x0=initial_states(sc, model),
+            controllers=make_controllers(sc, model, formation),
+            pairs=[(f, j) for f, j in g.pairs],
+            leaders=list(g.roots),
+            Q=settings.Q,
+            Q_rel=settings.Q_rel,
+            R=settings.R,
+            meta={
+                "model": c.model,
+                "kappa": c.kappa,
+                "horizon": c.horizon,
+                "phase_starts": list(formation.offsets.starts),
+            },
+            family=c.type,
+        )
+
+    def metrics(self, r: Result) -> dict[str, Any]:
+        """The Lyapunov check of Lemma 2 (Wang et al.)."""
+        return lyapunov_check(r)
+
+
+FAMILY = DRHCFamily()
+
+__all__ = [
+    "BATCH_MIN",
+    "FAMILY",
+    "SPARSE_MIN",
+    "DRHCFamily",
+    "drhc_settings",
+    "initial_states",
+    "lyapunov_check",
+    "make_controllers",
+    "make_formation",
+    "make_model",
+]
