@@ -13,6 +13,7 @@ import pytest
 
 from flotilla import build, metrics, scenario
 from flotilla.control.batched import BatchedDRHC
+from flotilla.families.drhc import drhc_settings, make_model
 from flotilla.control.string_stability import (
     SCHEMES,
     analyze,
@@ -106,7 +107,7 @@ def test_analysis_predicts_the_amplification_along_a_50_vehicle_chain(name: str)
     sc = scenario.load("scale", sets)
     sc.controller.u_max = None  # the analysis is of the unconstrained law
     r = build.simulate(sc)
-    predicted = analyze(build.make_model(sc), unconstrained(build.drhc_settings(sc)), n_freq=200)
+    predicted = analyze(make_model(sc), unconstrained(drhc_settings(sc)), n_freq=200)
     order, _, _ = tree_order(r)
     e = r.errors[:, order][:, :, list(r.position_indices)]
     l2 = np.sqrt((e**2).sum(axis=2).sum(axis=0))

@@ -47,6 +47,7 @@ from flotilla.control.drhc_terms import (
     successor_terms,
     term_weights,
 )
+from flotilla.control.local_nlp import LocalNLP
 from flotilla.control.prediction import PredictionModel
 from flotilla.control.terminal import TerminalIngredients, terminal_ingredients
 from flotilla.errors import SolverError
@@ -265,8 +266,6 @@ def build_structure(
     if settings.solver == "casadi":
         if layout is not None and not layout.paper:
             raise ValueError("the topology, move, headway and input-reference options need a QP solver")
-        from flotilla.control.local_nlp import LocalNLP
-
         nlp = LocalNLP(pm, Q, R, P, dt, N, settings.terminal_epsilon)
     # Without preview the references over the horizon are a linear map of one vector r
     # (the leader's reference position and velocity at t, or the follower's offsets):

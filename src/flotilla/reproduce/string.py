@@ -78,7 +78,8 @@ def _run(overrides: list[str]) -> dict[str, Any]:
 def _amplification(scheme: str, n: int = 50) -> dict[str, float | None]:
     """Measured per-link amplification on a jitter-free, unconstrained chain, and the prediction."""
     from flotilla import scenario
-    from flotilla.build import build, drhc_settings, make_model
+    from flotilla.build import build
+    from flotilla.families.drhc import drhc_settings, make_model
     from flotilla.control.string_stability import analyze, measured_amplification, unconstrained
     from flotilla.formation_metrics import tree_order
 
