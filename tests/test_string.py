@@ -13,13 +13,13 @@ import pytest
 
 from flotilla import build, metrics, scenario
 from flotilla.control.batched import BatchedDRHC
-from flotilla.families.drhc import drhc_settings, make_model
 from flotilla.control.string_stability import (
     SCHEMES,
     analyze,
     measured_amplification,
     unconstrained,
 )
+from flotilla.families.drhc import drhc_settings, make_model
 from flotilla.formation_metrics import pair_distances, place_errors, tree_order, warnings
 from flotilla.sim.result import Result
 

@@ -128,6 +128,10 @@ class BatchedDRHC(Controller):
         self._rel_keys = [(v, j) for v, j in followers]
         self._root_keys = [(v, r) for v, r, j in zip(self.vehicles, self.roots, self.leaders) if r != j]
         self._root_is_leader = np.array([r == j for r, j in zip(self.roots, self.leaders)], dtype=bool)
+        # the few distinct roots: read each one's broadcast once, then index
+        self._root_ids = tuple(dict.fromkeys(self.roots))
+        where = {r: k for k, r in enumerate(self._root_ids)}
+        self._root_index = np.array([where[r] for r in self.roots], dtype=int)
 
     def measurements(self) -> tuple[MeasurementRequest, ...]:
         if self.s.model == "relative":
@@ -217,7 +221,7 @@ class BatchedDRHC(Controller):
                 zr[~self._root_is_leader] = np.asarray([rel[key] for key in self._root_keys])
             Q[:, lay.z0("leader")] = zr
             Q[:, lay.r("leader")] = self._offsets(t, 1)
-            Q[:, lay.w("leader")] = self._controls_of(self.roots, inbox, t)
+            Q[:, lay.w("leader")] = self._controls_of(self._root_ids, inbox, t)[self._root_index]
         for term, col in zip(self._succ_terms, self._succ_cols):
             Q[:, lay.z0(term)] = np.asarray([rel[(v, c)] for v, c in zip(self.vehicles, col)])
             Q[:, lay.r(term)] = -self._successor_offsets(t, col)

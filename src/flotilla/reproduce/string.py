@@ -79,8 +79,8 @@ def _amplification(scheme: str, n: int = 50) -> dict[str, float | None]:
     """Measured per-link amplification on a jitter-free, unconstrained chain, and the prediction."""
     from flotilla import scenario
     from flotilla.build import build
-    from flotilla.families.drhc import drhc_settings, make_model
     from flotilla.control.string_stability import analyze, measured_amplification, unconstrained
+    from flotilla.families.drhc import drhc_settings, make_model
     from flotilla.formation_metrics import tree_order
 
     sets = [f"vehicles.count={n}", "duration=40", "vehicles.jitter=0.0", "sim.plant_step=0.2",
