@@ -24,7 +24,6 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from flotilla.sim.result import Result
 
@@ -136,6 +135,8 @@ def _fit_gain(depth: np.ndarray, values: np.ndarray) -> float | None:
 
 def pair_distances(r: Result, radii: list[float] | None = None) -> dict[str, Any]:
     """``min_pair_distance`` (m, centres) and ``collisions`` (pairs closer than r_i + r_j)."""
+    from scipy.spatial import cKDTree  # not at import: agents and the plant import metrics at start-up
+
     pos = list(r.position_indices)
     P = r.states[:, :, pos]
     V = P.shape[1]
