@@ -110,12 +110,8 @@ def make_controllers(sc: Scenario, model: LinearModel, formation: Formation) -> 
         from flotilla.errors import ScenarioError
 
         raise ScenarioError("controller.batch", "'always' needs no terminal set, a QP solver and no preview")
-    if batch == "always" and sc.sim.schedule == "sequential":
-        from flotilla.errors import ScenarioError
-
-        raise ScenarioError("controller.batch", "'always' cannot be combined with sim.schedule = 'sequential'")
-    if sc.sim.schedule == "sequential":
-        batch = "never"  # the schedule updates one vehicle at a time
+    if sc.sim.schedule == "sequential" and batch == "auto":
+        batch = "never"  # one vehicle per update: nothing to batch (a batch plans per member)
     if followers and batchable(settings) and (batch == "always" or (batch == "auto" and len(followers) >= BATCH_MIN)):
         out = [
             DRHCController(v, model, settings, reference=formation.references[v])

@@ -189,6 +189,7 @@ def network_metrics(r: Result) -> dict[str, Any]:
 
     kinds = Counter(str(e.get("kind")) for e in r.events)
     faults: dict[str, int] = {k: int(kinds.get(k, 0)) for k in FAULT_KINDS}
-    faults["updates_down"] = int(np.sum(r.statuses == "down"))
+    # counted per vehicle of a batched group by the simulator (statuses are per controller)
+    faults["updates_down"] = int(r.meta.get("updates_down", np.sum(r.statuses == "down")))
     faults["updates_missed"] = int(np.sum(r.statuses == "missed"))
     return {"network": dict(r.meta.get("network", {})), "faults": faults}

@@ -12,11 +12,15 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
 
 from flotilla.solvers.base import SolveStatus
+
+if TYPE_CHECKING:
+    from flotilla.control.blocks import MessageBlock
 
 Array = NDArray[np.float64]
 
@@ -158,6 +162,9 @@ class Plan:
         Local problems this plan solved (a batched controller solves one per vehicle).
     n_fallbacks : int, optional
         Local problems that fell back to their assumed control (default: ``int(fallback)``).
+    block : MessageBlock, optional
+        The outgoing messages as one array block (a batched controller driven with
+        arrays, :mod:`flotilla.control.blocks`); ``messages`` is then empty.
     """
 
     vehicles: tuple[str, ...]
@@ -173,6 +180,7 @@ class Plan:
     error_norm: float = 0.0
     n_solves: int = 1
     n_fallbacks: int | None = None
+    block: MessageBlock | None = None
 
     @property
     def fallback_count(self) -> int:

@@ -13,17 +13,18 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
+from dataclasses import replace
 
 import numpy as np
 
 from flotilla.control.base import (
-    AssumedControl,
     Controller,
     Inbox,
     MeasurementRequest,
     Observation,
     Plan,
 )
+from flotilla.control.blocks import BlockRequest, Index, MessageBlock
 from flotilla.control.drhc import DRHCController, DRHCSettings
 from flotilla.formation.reference import OffsetSchedule
 from flotilla.models.base import Array, LinearModel
@@ -90,8 +91,14 @@ class BatchedDRHC(Controller):
         self._Q = np.zeros((B, nq))
         self._qp = BatchedBoxQP(t.problem.H, threads=threads)
         self._assumed = np.zeros((B, N, m))
-        self._warm: tuple[np.ndarray, np.ndarray] | None = None
-        self._k = 0
+        # per member: last plan's active sets (the warm start), its assumed input's start
+        # time and its update counter, so that members can plan at different updates
+        self._up = np.zeros((B, N * m), dtype=bool)
+        self._lo = np.zeros((B, N * m), dtype=bool)
+        self._warm_ok = np.zeros(B, dtype=bool)
+        self._t0 = np.zeros(B)
+        self._kr = np.zeros(B, dtype=np.int64)
+        self._all = np.arange(B)
         self._phase_tables: dict[int, Array] = {}
         self._rel_keys = [(v, j) for v, j in followers]
 
@@ -103,23 +110,30 @@ class BatchedDRHC(Controller):
             out += [MeasurementRequest("absolute", v), MeasurementRequest("absolute", j)]
         return tuple(out)
 
-    def reset(self) -> None:
-        self._assumed[:] = 0.0
-        self._warm = None
-        self._k = 0
-        self._assumed_t0 = 0.0
+    # -- the array interface (flotilla.control.blocks) -------------------------------------
+    def block_request(self) -> BlockRequest:
+        """Relative states to the leaders, or absolute states of member and leader."""
+        kind = "relative" if self.s.model == "relative" else "absolute_pair"
+        return BlockRequest(kind, self.vehicles, self.leaders, (self._N, self._m))
 
-    def _shift_assumed(self, t: float) -> None:
-        """Align the assumed inputs with ``t`` after skipped updates (zero beyond the horizon)."""
-        shift = int(round((t - self._assumed_t0) / self.update_period))
-        if shift <= 0:
-            return
-        a = np.zeros_like(self._assumed)
-        if shift < self._N:
-            a[:, : self._N - shift] = self._assumed[:, shift:]
-        self._assumed = a
-        self._warm = None
-        self._assumed_t0 = t
+    def block_links(self) -> tuple[tuple[str, ...], tuple[str, ...]]:
+        """Each member listens to its leader."""
+        return self.vehicles, self.leaders
+
+    def reset(self) -> None:
+        self.reset_rows(self._all)
+
+    def reset_rows(self, rows: Index) -> None:
+        """Members ``rows`` forget their assumed inputs, warm starts and update counters."""
+        self._assumed[rows] = 0.0
+        self._warm_ok[rows] = False
+        self._t0[rows] = 0.0
+        self._kr[rows] = 0
+
+    @property
+    def _k(self) -> int:
+        """Updates planned so far (by the member that planned most)."""
+        return int(self._kr.max())
 
     def _offsets(self, t: float) -> Array:
         k = self.offsets.phase_at(t)
@@ -143,34 +157,76 @@ class BatchedDRHC(Controller):
 
     def plan(self, t: float, observation: Observation, inbox: Inbox) -> Plan:
         t_start = time.perf_counter()
-        tm = self.template
-        B, N, m, nz, n = len(self.vehicles), self._N, self._m, self._nz, self._n
-        if self._k and abs(t - self._assumed_t0) > 1e-9 * max(1.0, abs(t)):
-            self._shift_assumed(t)
-        Q = self._Q
+        n, nz = self._n, self._nz
         if self.s.model == "relative":
             rel = observation.relative
-            Q[:, :nz] = np.asarray([rel[key] for key in self._rel_keys])
+            meas = np.asarray([rel[key] for key in self._rel_keys])
         else:
             ab = observation.absolute
-            Q[:, :n] = np.asarray([ab[v] for v in self.vehicles])
-            Q[:, n:nz] = np.asarray([ab[j] for j in self.leaders])
-        Q[:, nz : nz + self._nr] = self._offsets(t)
-        Q[:, nz + self._nr :] = self._leader_controls(inbox, t)
+            meas = np.empty((len(self.vehicles), nz))
+            meas[:, :n] = np.asarray([ab[v] for v in self.vehicles])
+            meas[:, n:nz] = np.asarray([ab[j] for j in self.leaders])
+        plan = self._plan_rows(t, self._all, meas, self._leader_controls(inbox, t), t_start)
+        assert plan.block is not None
+        t_msgs = time.perf_counter()
+        msgs = plan.block.messages()  # one message object per vehicle
+        spent = plan.solve_time + time.perf_counter() - t_msgs
+        return replace(plan, messages=msgs, block=None, solve_time=spent)
+
+    def plan_block(self, t: float, rows: Index, measured: Array, assumed: Array) -> Plan:
+        """Plan for members ``rows`` from arrays (see :class:`~flotilla.control.blocks.BlockController`)."""
+        t_start = time.perf_counter()
+        return self._plan_rows(
+            t, rows, measured, assumed.reshape(len(rows), self._N * self._m), t_start
+        )
+
+    def _plan_rows(
+        self, t: float, rows: Index, meas: Array, leader_u: Array, t_start: float
+    ) -> Plan:
+        tm = self.template
+        B, N, m, nz = len(rows), self._N, self._m, self._nz
+        whole = B == len(self.vehicles)
+        kr, t0 = self._kr[rows], self._t0[rows]
+        # skipped updates (sequential schedule, outage): shift the own assumed inputs
+        skipped = (kr > 0) & (np.abs(t - t0) > 1e-9 * max(1.0, abs(t)))
+        if skipped.any():
+            sk = rows[skipped]
+            shift = np.rint((t - self._t0[sk]) / self.update_period).astype(int)
+            old = self._assumed[sk]
+            a = np.zeros_like(old)
+            for s in np.unique(shift):
+                sel = shift == s
+                if s <= 0:
+                    a[sel] = old[sel]
+                elif s < N:
+                    a[sel, : N - s] = old[sel, s:]
+            self._assumed[sk] = a
+            self._warm_ok[sk[shift > 0]] = False
+            self._t0[sk] = t
+        assumed_now = self._assumed[rows].reshape(B, N * m)
+        Q = self._Q if whole else np.empty((B, self._Q.shape[1]))
+        Q[:, :nz] = meas
+        Q[:, nz : nz + self._nr] = self._offsets(t)[rows]
+        Q[:, nz + self._nr :] = leader_u
         f = Q @ tm._F.T
         lb0, ub0 = tm._lb0[None, :], tm._ub0[None, :]
-        if self._k == 0 or not self.s.compatibility:
-            lb = np.broadcast_to(lb0, f.shape).copy()
-            ub = np.broadcast_to(ub0, f.shape).copy()
-        else:
-            a = self._assumed.reshape(B, N * m)
+        lb = np.broadcast_to(lb0, f.shape).copy()
+        ub = np.broadcast_to(ub0, f.shape).copy()
+        if self.s.compatibility:
+            # the first update of a member has no compatibility constraint
+            c = np.flatnonzero(self._kr[rows] > 0)
             b = self.compatibility_bound
-            lb = np.maximum(lb0, a - b)
-            ub = np.minimum(ub0, a + b)
-        warm = self._warm
-        sol = self._qp.solve(f, lb, ub, *(warm if warm is not None else (None, None)))
+            lb[c] = np.maximum(lb0, assumed_now[c] - b)
+            ub[c] = np.minimum(ub0, assumed_now[c] + b)
+        warm = self._warm_ok[rows]
+        if warm.any():
+            up = np.where(warm[:, None], self._up[rows], False)
+            lo = np.where(warm[:, None], self._lo[rows], False)
+            sol = self._qp.solve(f, lb, ub, up, lo)
+        else:
+            sol = self._qp.solve(f, lb, ub)
         ok = np.array([s.ok for s in sol.status]) if sol.fallbacks else np.ones(B, dtype=bool)
-        U = np.where(ok[:, None], sol.x, self._assumed.reshape(B, N * m))
+        U = np.where(ok[:, None], sol.x, assumed_now)
         U3 = U.reshape(B, N, m)
         assumed = np.empty((B, N, m))
         assumed[:, :-1] = U3[:, 1:]
@@ -187,14 +243,16 @@ class BatchedDRHC(Controller):
         up3, lo3 = up.reshape(B, N, m), lo.reshape(B, N, m)
         up_next, lo_next = np.zeros_like(up3), np.zeros_like(lo3)
         up_next[:, :-1], lo_next[:, :-1] = up3[:, 1:], lo3[:, 1:]
-        self._warm = (up_next.reshape(B, N * m), lo_next.reshape(B, N * m))
-        self._assumed = assumed
-        self._assumed_t0 = t + self.update_period
-        self._k += 1
+        self._up[rows] = up_next.reshape(B, N * m)
+        self._lo[rows] = lo_next.reshape(B, N * m)
+        self._warm_ok[rows] = True
+        self._assumed[rows] = assumed
         t1 = t + self.update_period
-        dt = self.update_period
-        k = self._k
-        msgs = tuple([AssumedControl(v, t1, dt, a, k) for v, a in zip(self.vehicles, assumed)])
+        self._t0[rows] = t1
+        self._kr[rows] += 1
+        block = MessageBlock(
+            self.vehicles, rows, t1, self.update_period, assumed, self._kr[rows].copy()
+        )
         elapsed = time.perf_counter() - t_start
         # diagnostics for the metrics (not part of computing the control)
         P = Q @ tm._T.T
@@ -207,8 +265,9 @@ class BatchedDRHC(Controller):
         enorm = float(np.sqrt((E * E).sum(axis=2).max()))
         bad = np.flatnonzero(~ok)
         status = sol.status[bad[0]] if bad.size else SolveStatus.OPTIMAL
+        vehicles = self.vehicles if whole else tuple(self.vehicles[int(i)] for i in rows)
         return Plan(
-            self.vehicles,
+            vehicles,
             t,
             U3.transpose(1, 0, 2),
             float(costs),
@@ -217,10 +276,11 @@ class BatchedDRHC(Controller):
             elapsed,
             sol.iterations,
             bool(bad.size),
-            msgs,
+            (),
             enorm,
             n_solves=B,
             n_fallbacks=int(bad.size),
+            block=block,
         )
 
     def __repr__(self) -> str:

@@ -36,13 +36,19 @@ from __future__ import annotations
 import heapq
 import math
 import zlib
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from dataclasses import asdict, dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from flotilla.control.base import AssumedControl, Inbox
+
+if TYPE_CHECKING:
+    from flotilla.control.blocks import MessageBlock
+
+Array = NDArray[np.float64]
 
 #: Tolerance on "due by t", s.
 TIME_TOL = 1e-12
@@ -342,6 +348,283 @@ class Mailbox:
         return Inbox(out)
 
 
+class LinkBlock:
+    """The mailboxes of a group of receivers as arrays: one row per (sender, receiver) link.
+
+    Receiver ``receivers[i]`` listens to ``senders[i]`` on link ``i``. Every link behaves
+    exactly as that receiver's :class:`Mailbox` does for that sender: the same fates
+    (drawn per link by :meth:`FaultModel.fate_detail`), the same delivery order, the same
+    newest-message rule and the same counters and events; only the bookkeeping is in
+    arrays, and a message is an array row instead of an object.
+
+    Parameters
+    ----------
+    receivers, senders : sequence of str
+        One entry per link.
+    faults : FaultModel
+    seed : int
+    stats : NetworkStats
+    events : list of dict
+    """
+
+    def __init__(
+        self,
+        receivers: Sequence[str],
+        senders: Sequence[str],
+        faults: FaultModel,
+        seed: int,
+        stats: NetworkStats,
+        events: list[dict[str, Any]],
+    ) -> None:
+        if len(receivers) != len(senders):
+            raise ValueError("a link block needs one sender per receiver")
+        self.receivers = tuple(receivers)
+        self.senders = tuple(senders)
+        self.faults, self.seed, self.stats, self.events = faults, int(seed), stats, events
+        L = len(self.receivers)
+        #: sender -> its links; receiver -> its links
+        self.links_of = _group(self.senders)
+        self.links_to = _group(self.receivers)
+        self.detached = np.zeros(L, dtype=bool)
+        self._from_group: dict[int, NDArray[np.intp]] = {}
+        self.clear(np.arange(L))
+
+    def clear(self, links: NDArray[np.intp]) -> None:
+        """Forget everything on ``links`` (their receivers restarted with empty mailboxes)."""
+        L = len(self.receivers)
+        if not hasattr(self, "_held_t"):
+            self._held_t = np.full(L, -np.inf)  # send time of the held message (-inf: none)
+            self._held_t0 = np.zeros(L)
+            self._held_dt = np.ones(L)
+            self._held_u: Array | None = None  # (L, N_msg, n_u), allocated at the first message
+            self._last_sent = np.full(L, -np.inf)
+            self._pending: list[dict[str, Any]] = []
+            self._n = 0
+        self._held_t[links] = -np.inf
+        self._last_sent[links] = -np.inf
+        if self._pending and len(links):
+            gone = np.zeros(L, dtype=bool)
+            gone[links] = True
+            self._pending = [_take(c, ~gone[c["link"]]) for c in self._pending]
+            self._pending = [c for c in self._pending if c["link"].size]
+
+    def group_links(self, group: tuple[str, ...]) -> NDArray[np.intp]:
+        """For each link, the index of its sender in ``group`` (-1: not a member)."""
+        key = id(group)
+        out = self._from_group.get(key)
+        if out is None:
+            pos = {v: i for i, v in enumerate(group)}
+            out = np.array([pos.get(s, -1) for s in self.senders], dtype=np.intp)
+            self._from_group[key] = out
+        return out
+
+    def post(
+        self,
+        links: NDArray[np.intp],
+        t_sent: float,
+        t0: float,
+        dt: float,
+        controls: Array,
+        rows: NDArray[np.intp],
+    ) -> None:
+        """Messages sent at ``t_sent`` enter ``links``; link ``links[i]`` carries ``controls[rows[i]]``."""
+        keep = ~self.detached[links]
+        links, rows = links[keep], rows[keep]
+        P = links.size
+        if P == 0:
+            return
+        st = self.stats
+        st.posted += P
+        np.maximum.at(self._last_sent, links, t_sent)
+        f = self.faults
+        if not f.random:
+            due = np.full(P, t_sent + f.delay)
+            copy = np.zeros(P, dtype=np.int64)
+            link_c, row_c = links, rows
+        else:
+            dues: list[float] = []
+            lc: list[int] = []
+            rc: list[int] = []
+            cc: list[int] = []
+            ev = self.events
+            for li, ri in zip(links.tolist(), rows.tolist()):
+                s, r = self.senders[li], self.receivers[li]
+                times, held_back = f.fate_detail(self.seed, s, r, t_sent)
+                if not times:
+                    st.dropped += 1
+                    ev.append({"t": t_sent, "kind": "message_lost", "sender": s, "receiver": r})
+                    continue
+                if held_back:
+                    st.held_back += 1
+                    ev.append(
+                        {"t": t_sent, "kind": "message_held_back", "sender": s, "receiver": r}
+                    )
+                if len(times) > 1:
+                    st.duplicated += 1
+                    ev.append(
+                        {"t": t_sent, "kind": "message_duplicated", "sender": s, "receiver": r}
+                    )
+                for k, due_k in enumerate(times):
+                    dues.append(due_k)
+                    lc.append(li)
+                    rc.append(ri)
+                    cc.append(k)
+            if not dues:
+                return
+            due = np.asarray(dues, float)
+            copy = np.asarray(cc, dtype=np.int64)
+            link_c = np.asarray(lc, dtype=np.intp)
+            row_c = np.asarray(rc, dtype=np.intp)
+        n = self._n + np.arange(due.size)
+        self._n += int(due.size)
+        self._pending.append(
+            {
+                "due": due,
+                "link": link_c,
+                "row": row_c,
+                "copy": copy,
+                "n": n,
+                "t_sent": t_sent,
+                "t0": t0,
+                "dt": dt,
+                "controls": controls,
+            }
+        )
+
+    def assumed(self, t: float, links: NDArray[np.intp], N: int, m: int) -> Array:
+        """Deliver what is due by ``t`` on ``links``; their assumed controls on ``[t, t + N dt)``.
+
+        Row ``i`` is what :meth:`Inbox.assumed_controls` gives the receiver of
+        ``links[i]`` for its sender (zeros when it has heard nothing), shape (len(links), N, m).
+        """
+        self._deliver(t, links)
+        out = np.zeros((links.size, N, m))
+        ht = self._held_t[links]
+        have = np.flatnonzero(ht > -np.inf)
+        if have.size and self._held_u is not None:
+            li = links[have]
+            shift = np.rint((t - self._held_t0[li]) / self._held_dt[li]).astype(np.intp)
+            held = self._held_u
+            Nm = held.shape[1]
+            for j in range(N):
+                src = shift + j
+                ok = (shift >= 0) & (src < Nm)  # a message from the future: zeros (as Inbox)
+                if ok.any():
+                    out[have[ok], j] = held[li[ok], src[ok]]
+        self._count_stale(t, links)
+        return out
+
+    def _deliver(self, t: float, links: NDArray[np.intp]) -> None:
+        if not self._pending:
+            return
+        active = np.zeros(len(self.receivers), dtype=bool)
+        active[links] = True
+        due_parts: list[dict[str, Any]] = []
+        rest: list[dict[str, Any]] = []
+        for c in self._pending:
+            now = (c["due"] <= t + TIME_TOL) & active[c["link"]]
+            if now.all():
+                due_parts.append(c)
+            elif now.any():
+                due_parts.append(_take(c, now))
+                rest.append(_take(c, ~now))
+            else:
+                rest.append(c)
+        self._pending = rest
+        if not due_parts:
+            return
+        cat = {k: np.concatenate([c[k] for c in due_parts]) for k in ("due", "link", "row", "copy", "n")}
+        sizes = [c["link"].size for c in due_parts]
+        part = np.repeat(np.arange(len(due_parts)), sizes)
+        ts = np.repeat([c["t_sent"] for c in due_parts], sizes)
+        order = np.lexsort((cat["n"], cat["copy"], ts, cat["due"], cat["link"]))
+        link, ts, part, row, due = cat["link"][order], ts[order], part[order], cat["row"][order], cat["due"][order]
+        st = self.stats
+        st.delivered += int(link.size)
+        # the j-th due message of every link in one pass (a link rarely has more than two)
+        first = np.r_[True, link[1:] != link[:-1]]
+        starts = np.flatnonzero(first)
+        pos = np.arange(link.size) - np.repeat(starts, np.diff(np.r_[starts, link.size]))
+        for j in range(int(pos.max()) + 1):
+            sel = np.flatnonzero(pos == j)
+            li, tj = link[sel], ts[sel]
+            held = self._held_t[li]
+            newer = tj > held
+            same = tj == held
+            for k in sel[same].tolist():
+                self.stats.discarded_duplicate += 1
+                self.events.append(
+                    {
+                        "t": float(due[k]),
+                        "kind": "duplicate_discarded",
+                        "sender": self.senders[link[k]],
+                        "receiver": self.receivers[link[k]],
+                    }
+                )
+            for k in sel[~newer & ~same].tolist():
+                self.stats.discarded_stale += 1
+                self.events.append(
+                    {
+                        "t": float(due[k]),
+                        "kind": "stale_discarded",
+                        "sender": self.senders[link[k]],
+                        "receiver": self.receivers[link[k]],
+                    }
+                )
+            acc = sel[newer]
+            if not acc.size:
+                continue
+            la = link[acc]
+            self._held_t[la] = ts[acc]
+            for p in np.unique(part[acc]).tolist():
+                c = due_parts[p]
+                ka = acc[part[acc] == p]
+                lk = link[ka]
+                ctrl = c["controls"]
+                if self._held_u is None:
+                    self._held_u = np.zeros((len(self.receivers), *ctrl.shape[1:]))
+                if ctrl.shape[1:] != self._held_u.shape[1:]:
+                    raise ValueError("a link block needs messages of one shape")
+                self._held_u[lk] = ctrl[row[ka]]
+                self._held_t0[lk] = c["t0"]
+                self._held_dt[lk] = c["dt"]
+
+    def _count_stale(self, t: float, links: NDArray[np.intp]) -> None:
+        last = self._last_sent[links]
+        stale = (last > -np.inf) & (last < t - TIME_TOL) & (self._held_t[links] < last)
+        idx = np.flatnonzero(stale)
+        if not idx.size:
+            return
+        self.stats.stale_uses += int(idx.size)
+        ht = self._held_t[links[idx]]
+        for i, h in zip(links[idx].tolist(), ht.tolist()):
+            self.events.append(
+                {
+                    "t": t,
+                    "kind": "stale_assumed",
+                    "sender": self.senders[i],
+                    "receiver": self.receivers[i],
+                    "age": None if h == -np.inf else t - h,
+                }
+            )
+
+
+def _group(names: Sequence[str]) -> dict[str, NDArray[np.intp]]:
+    """Indices of each distinct name."""
+    out: dict[str, list[int]] = {}
+    for i, s in enumerate(names):
+        out.setdefault(s, []).append(i)
+    return {s: np.asarray(v, dtype=np.intp) for s, v in out.items()}
+
+
+def _take(chunk: dict[str, Any], mask: NDArray[np.bool_]) -> dict[str, Any]:
+    """The entries ``mask`` of a pending chunk."""
+    out = dict(chunk)
+    for k in ("due", "link", "row", "copy", "n"):
+        out[k] = chunk[k][mask]
+    return out
+
+
 class Network:
     """The network of a run: one :class:`Mailbox` per receiver, fates from a :class:`FaultModel`.
 
@@ -369,6 +652,45 @@ class Network:
         self._listeners: dict[str, list[Mailbox]] = {}
         self._everyone: list[Mailbox] = []
         self._detached: set[str | None] = set()
+        self._blocks: list[LinkBlock] = []
+        self._group_sets: dict[int, frozenset[str]] = {}
+
+    def subscribe_block(self, receivers: Sequence[str], senders: Sequence[str]) -> LinkBlock:
+        """Declare links ``senders[i] -> receivers[i]`` kept as arrays (see :class:`LinkBlock`)."""
+        block = LinkBlock(receivers, senders, self.faults, self.seed, self.stats, self.events)
+        for r in block.links_to:
+            if r in self._detached:
+                block.detached[block.links_to[r]] = True
+        self._blocks.append(block)
+        return block
+
+    def send_block(self, block: MessageBlock, t: float) -> None:
+        """Hand the messages of a :class:`~flotilla.control.blocks.MessageBlock` sent at ``t`` to the network.
+
+        Every link's fate is drawn as for the per-vehicle messages the block stands for.
+        """
+        S = len(block)
+        if S == 0:
+            return
+        self.stats.sent += S
+        group = block.group
+        pos = np.full(len(group), -1, dtype=np.intp)
+        pos[block.rows] = np.arange(S)
+        for lb in self._blocks:
+            gl = lb.group_links(group)
+            member = np.flatnonzero(gl >= 0)
+            r = pos[gl[member]]
+            hit = r >= 0
+            if hit.any():
+                lb.post(member[hit], t, block.t0, block.dt, block.controls, r[hit])
+        # receivers with their own mailboxes that listen to members of the group
+        members = self._group_sets.get(id(group))
+        if members is None:
+            members = frozenset(group)
+            self._group_sets[id(group)] = members
+        if self._everyone or not members.isdisjoint(self._listeners):
+            for msg in block.messages():
+                self._post_boxes(msg, t)
 
     def subscribe(self, receiver: str | None, neighbors: Iterable[str] | None) -> Mailbox:
         """Declare that ``receiver`` listens to ``neighbors`` (everyone if None)."""
@@ -387,11 +709,22 @@ class Network:
         """Hand messages sent at time ``t`` to the network."""
         for msg in messages:
             self.stats.sent += 1
-            for box in self._listeners.get(msg.sender, ()):
-                if box.receiver not in self._detached:
-                    box.post(msg, t)
-            for box in self._everyone:
+            self._post_boxes(msg, t)
+            self._post_blocks(msg, t)
+
+    def _post_boxes(self, msg: AssumedControl, t: float) -> None:
+        for box in self._listeners.get(msg.sender, ()):
+            if box.receiver not in self._detached:
                 box.post(msg, t)
+        for box in self._everyone:
+            box.post(msg, t)
+
+    def _post_blocks(self, msg: AssumedControl, t: float) -> None:
+        for lb in self._blocks:
+            links = lb.links_of.get(msg.sender)
+            if links is not None:
+                rows = np.zeros(links.size, dtype=np.intp)
+                lb.post(links, t, msg.t0, msg.dt, msg.controls[None], rows)
 
     def inbox(
         self, receiver_neighbors: Iterable[str], t: float, receiver: str | None = None
@@ -413,6 +746,11 @@ class Network:
         box = self._boxes.get(receiver)
         if box is not None:
             box.clear()
+        for lb in self._blocks:
+            links = lb.links_to.get(receiver)
+            if links is not None:
+                lb.detached[links] = True
+                lb.clear(links)
 
     def attach(self, receiver: str) -> None:
         """``receiver``'s process is back, with an empty mailbox."""
@@ -420,6 +758,11 @@ class Network:
         box = self._boxes.get(receiver)
         if box is not None:
             box.clear()
+        for lb in self._blocks:
+            links = lb.links_to.get(receiver)
+            if links is not None:
+                lb.detached[links] = False
+                lb.clear(links)
 
 
-__all__ = ["FaultModel", "Mailbox", "Network", "NetworkStats", "Outage"]
+__all__ = ["FaultModel", "LinkBlock", "Mailbox", "Network", "NetworkStats", "Outage"]

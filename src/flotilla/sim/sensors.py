@@ -6,6 +6,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import NDArray
 
 from flotilla.control.base import MeasurementRequest, Observation
 from flotilla.models.base import Array, VehicleModel
@@ -103,6 +104,43 @@ class Sensors:
             else:
                 absolute[r.vehicle] = value
         return Observation(t, absolute, relative)
+
+    def observe_rows(
+        self, kind: str, owners: NDArray[np.intp], others: NDArray[np.intp], x: Array
+    ) -> Array:
+        """The rows of a :class:`~flotilla.control.blocks.BlockRequest`, as arrays.
+
+        Parameters
+        ----------
+        kind : {"relative", "absolute_pair"}
+        owners, others : ndarray of int, shape (B,)
+            State rows of the members (whose generators draw the noise) and of their others.
+        x : ndarray, shape (n_vehicles, n_x)
+            True states.
+
+        Returns
+        -------
+        ndarray, shape (B, n_x) or (B, 2 n_x)
+            What :meth:`observe` measures for each member's requests, in the same order
+            (the same noise draws from each member's generator).
+        """
+        if kind == "relative":
+            value = x[owners] - x[others]
+            parts = 1
+        elif kind == "absolute_pair":
+            value = np.hstack([x[owners], x[others]])
+            parts = 2
+        else:
+            raise ValueError(f"unknown block measurement {kind!r}")
+        if self.noisy:
+            std = self._std["relative" if kind == "relative" else "absolute"]
+            n = std.shape[0]
+            names = self.vehicles
+            for i, o in enumerate(owners.tolist()):
+                rng = self._rng[names[o]]
+                for p in range(parts):
+                    value[i, p * n : (p + 1) * n] += std * rng.standard_normal(n)
+        return value
 
 
 def true_observation(t: float, x: Mapping[str, Array]) -> Observation:

@@ -25,13 +25,18 @@ from collections.abc import Callable, Sequence
 from typing import Any, Protocol
 
 import numpy as np
+from numpy.typing import NDArray
 
-from flotilla.control.base import Controller, Plan
+from flotilla.control.base import Controller, MeasurementRequest, Plan
+from flotilla.control.blocks import BlockController
 from flotilla.models.base import Array, VehicleModel
-from flotilla.sim.network import Network
+from flotilla.sim.network import LinkBlock, Network
 from flotilla.sim.plant import Plant
 from flotilla.sim.result import Result
 from flotilla.sim.sensors import Sensors
+
+Ix = NDArray[np.intp]
+Mask = NDArray[np.bool_]
 
 
 class ErrorModel(Protocol):
@@ -106,6 +111,12 @@ class Fleet(Protocol):
 class LocalFleet:
     """The simulator's own controllers, called in this process, talking through its network.
 
+    A controller that is a :class:`~flotilla.control.blocks.BlockController` (a batched
+    group) is driven with arrays: its members' links are a
+    :class:`~flotilla.sim.network.LinkBlock`, its measurements one array, its messages
+    one :class:`~flotilla.control.blocks.MessageBlock` per update; each member may
+    plan, go down or restart on its own (:meth:`plan_members`).
+
     Parameters
     ----------
     sim : Simulator
@@ -114,31 +125,80 @@ class LocalFleet:
     def __init__(self, sim: Simulator) -> None:
         self.sim = sim
         self.names = [controller_name(c) for c in sim.controllers]
-        self.requests = [c.measurements() for c in sim.controllers]
-        for name, ctrl in zip(self.names, sim.controllers):
+        self.requests: list[tuple[MeasurementRequest, ...]] = []
+        #: controller index -> (links, owner rows, other rows, measurement kind, (N, n_u))
+        self.groups: dict[int, tuple[LinkBlock, Ix, Ix, str, tuple[int, int]]] = {}
+        index = {v: k for k, v in enumerate(sim.vehicles)}
+        for c, (name, ctrl) in enumerate(zip(self.names, sim.controllers)):
+            if isinstance(ctrl, BlockController):
+                receivers, senders = ctrl.block_links()
+                if tuple(receivers) != tuple(ctrl.vehicles):
+                    raise ValueError("a block controller needs one link per member")
+                req = ctrl.block_request()
+                owners = np.array([index[v] for v in req.vehicles], dtype=np.intp)
+                others = np.array([index[v] for v in req.others], dtype=np.intp)
+                links = sim.network.subscribe_block(receivers, senders)
+                self.groups[c] = (links, owners, others, req.kind, req.assumed_shape)
+                self.requests.append(())
+                continue
+            self.requests.append(ctrl.measurements())
             sim.network.subscribe(name, ctrl.neighbors)
 
     def plan(self, k: int, t: float, x: Array, active: Sequence[int]) -> dict[int, Plan]:
         """Read inboxes, measure and plan for every active controller; then send."""
+        return self.plan_members(k, t, x, active, {})
+
+    def plan_members(
+        self, k: int, t: float, x: Array, active: Sequence[int], members: dict[int, Ix]
+    ) -> dict[int, Plan]:
+        """:meth:`plan`, with only the members ``members[c]`` of group ``c`` planning (default all)."""
         sim = self.sim
         out: dict[int, Plan] = {}
         for c in active:
             ctrl = sim.controllers[c]
+            group = self.groups.get(c)
+            if group is not None:
+                assert isinstance(ctrl, BlockController)
+                links, owners, others, kind, (N, m) = group
+                rows = members.get(c, np.arange(len(ctrl.vehicles)))
+                assumed = links.assumed(t, rows, N, m)
+                measured = sim.sensors.observe_rows(kind, owners[rows], others[rows], x)
+                out[c] = ctrl.plan_block(t, rows, measured, assumed)
+                continue
             inbox = sim.network.inbox(ctrl.neighbors, t, self.names[c])
             obs = sim.sensors.observe(ctrl.vehicles[0], t, x, self.requests[c])
             out[c] = ctrl.plan(t, obs, inbox)
         for c in active:
             sim.network.send(out[c].messages, t)
+            block = out[c].block
+            if block is not None:
+                sim.network.send_block(block, t)
         return out
 
     def down(self, c: int, t: float) -> None:
         """The controller stops; its mailbox is emptied and hears nothing."""
-        self.sim.network.detach(self.names[c])
+        ctrl = self.sim.controllers[c]
+        for v in ctrl.vehicles if c in self.groups else (self.names[c],):
+            self.sim.network.detach(v)
 
     def restart(self, c: int, t: float) -> bool:
         """The controller forgets its past (like a new process) and listens again."""
-        self.sim.controllers[c].reset()
-        self.sim.network.attach(self.names[c])
+        ctrl = self.sim.controllers[c]
+        ctrl.reset()
+        for v in ctrl.vehicles if c in self.groups else (self.names[c],):
+            self.sim.network.attach(v)
+        return True
+
+    def down_member(self, c: int, r: int, t: float) -> None:
+        """Member ``r`` of group ``c`` stops (as its own controller would)."""
+        self.sim.network.detach(self.sim.controllers[c].vehicles[r])
+
+    def restart_member(self, c: int, r: int, t: float) -> bool:
+        """Member ``r`` of group ``c`` forgets its past and listens again."""
+        ctrl = self.sim.controllers[c]
+        assert isinstance(ctrl, BlockController)
+        ctrl.reset_rows(np.array([r], dtype=np.intp))
+        self.sim.network.attach(ctrl.vehicles[r])
         return True
 
     def report(self) -> tuple[dict[str, int], list[dict[str, Any]]]:
@@ -243,9 +303,13 @@ class Simulator:
             else self.plant_factory(self.model, self.x0, self.plant_step)
         )
         fleet = fleet if fleet is not None else LocalFleet(self)
-        # each controller's last plan (update index, controls (N, n_vehicles, n_u)), held when it does not plan
-        held: list[tuple[int, Array] | None] = [None] * C
-        down = [False] * C
+        units = self._units(fleet)
+        # each vehicle's last plan (its update index, -1: none; controls (V, N, n_u)), held
+        # when its controller does not plan
+        last_k = np.full(V, -1, dtype=np.int64)
+        last_plan: Array | None = None
+        down = np.zeros(len(units[0]), dtype=bool)
+        units_down = 0  # controller updates skipped because the process was down
         stopped_at: float | None = None
         T = K * S + 1
         times = np.empty(T)
@@ -276,16 +340,34 @@ class Simulator:
             if stop is not None and stop():
                 stopped_at, K = t, k
                 break
-            active = self._active(k, t, fleet, down, events)
-            got = fleet.plan(k, t, x, active)
-            plans: list[Plan] = []
+            active, members, was_down = self._active(k, t, fleet, units, down, events)
+            units_down += int(down.sum())
+            if members:
+                assert isinstance(fleet, LocalFleet)
+                got = fleet.plan_members(k, t, x, active, members)
+            else:
+                got = fleet.plan(k, t, x, active)
+            plans: list[tuple[int, Plan]] = []
+            active_set = set(active)
             for c, ctrl in enumerate(self.controllers):
                 plan = got.get(c)
                 if plan is None:
-                    self._hold(k, t, c, c in active, down[c], held, rows_of[c], u, events, statuses)
+                    self._hold(k, rows_of[c], u, last_k, last_plan)
+                    if c in active_set:
+                        statuses[k, c] = "missed"
+                        events.append(
+                            {"t": t, "kind": "deadline_miss", "vehicles": list(ctrl.vehicles)}
+                        )
+                    else:
+                        statuses[k, c] = "down" if was_down[c] else "idle"
                     continue
-                held[c] = (k, plan.controls)
-                plans.append(plan)
+                vi = rows_of[c]
+                if c in members:  # a group of which only some members planned
+                    planned = np.zeros(vi.size, dtype=bool)
+                    planned[members[c]] = True
+                    self._hold(k, vi[~planned], u, last_k, last_plan)
+                    vi = vi[planned]
+                plans.append((c, plan))
                 costs[k, c], stage[k, c] = plan.cost, plan.stage_cost
                 stimes[k, c], iters[k, c] = plan.solve_time, plan.iterations
                 fallbacks[k, c], statuses[k, c] = plan.fallback_count, plan.status.value
@@ -300,11 +382,14 @@ class Simulator:
                             "status": plan.status.value,
                         }
                     )
-                if plans_arr is None:
+                if plans_arr is None or last_plan is None:
                     plans_arr = np.zeros((K, V, plan.controls.shape[0], m))
-                vi = rows_of[c]
+                    last_plan = np.zeros((V, plan.controls.shape[0], m))
                 u[vi] = plan.controls[0]
-                plans_arr[k, vi] = plan.controls.transpose(1, 0, 2)
+                controls = plan.controls.transpose(1, 0, 2)
+                plans_arr[k, vi] = controls
+                last_plan[vi] = controls
+                last_k[vi] = k
                 bound = ctrl.compatibility_bound
                 if np.isfinite(bound) and own_assumed is not None:
                     had = vi[have_assumed[vi]]
@@ -316,7 +401,16 @@ class Simulator:
                         rows[(shift < 0) | (shift >= n_a)] = 0.0
                         dev = np.abs(u[had] - rows).max(axis=1)
                         compat[k, had] = dev - bound
-            for plan in plans:
+            for c, plan in plans:
+                block = plan.block
+                if block is not None and len(block):
+                    if own_assumed is None:
+                        own_assumed = np.zeros((V, *block.controls.shape[1:]))
+                    if block.controls.shape[1:] == own_assumed.shape[1:]:
+                        jb = rows_of[c][block.rows]
+                        own_assumed[jb] = block.controls
+                        own_t0[jb] = block.t0
+                        have_assumed[jb] = True
                 for msg in plan.messages:
                     j = index[msg.sender]
                     if own_assumed is None:
@@ -355,6 +449,7 @@ class Simulator:
         net_stats, net_events = fleet.report()
         meta["network"] = net_stats
         meta["schedule"] = self.schedule
+        meta["updates_down"] = units_down
         diagnostics = getattr(plant, "diagnostics", None)
         if diagnostics is not None:
             meta["plant_stats"] = diagnostics()
@@ -388,75 +483,138 @@ class Simulator:
         )
 
     # -- schedule and faults -----------------------------------------------------------------
-    def _active(
-        self, k: int, t: float, fleet: Fleet, down: list[bool], events: list[dict[str, Any]]
-    ) -> list[int]:
-        """Controllers that plan at update ``k``: the schedule's, minus those down (updates ``down``)."""
-        C = len(self.controllers)
-        for c, ctrl in enumerate(self.controllers):
-            now_down = any(self.network.down(v, t) for v in ctrl.vehicles)
-            if now_down and not down[c]:
-                fleet.down(c, t)
-                down[c] = True
-                events.append({"t": t, "kind": "vehicle_down", "vehicles": list(ctrl.vehicles)})
-            elif down[c] and not now_down:
-                if fleet.restart(c, t):
-                    down[c] = False
-                    events.append(
-                        {"t": t, "kind": "vehicle_restart", "vehicles": list(ctrl.vehicles)}
-                    )
-                else:
-                    events.append(
-                        {"t": t, "kind": "restart_failed", "vehicles": list(ctrl.vehicles)}
-                    )
-        turn: Sequence[int] = range(C) if self.schedule == "synchronous" else (k % C,)
-        if k == 0 and self.schedule == "sequential":
-            # the initial round: a controller that declares ``plans_at_start`` also plans at
-            # update 0 (e.g. Fukushima et al.'s followers initialize and send a first prediction)
-            turn = [c for c, ctl in enumerate(self.controllers) if c == 0 or ctl.plans_at_start]
-        active = [c for c in turn if not down[c]]
-        if any(down):
-            # a neighbour that is down: the controller relies on its last message, shifted
-            silent = {v for c, d in enumerate(down) if d for v in self.controllers[c].vehicles}
-            for c in active:
-                ctrl = self.controllers[c]
-                for j in ctrl.neighbors:
-                    if j in silent:
-                        events.append(
-                            {
-                                "t": t,
-                                "kind": "silent_neighbor",
-                                "receiver": controller_name(ctrl),
-                                "sender": j,
-                            }
-                        )
-        return active
+    def _units(self, fleet: Fleet) -> tuple[Ix, Ix]:
+        """What the schedule and outages act on: ``(controller, member)`` per unit.
 
-    def _hold(
+        A controller is one unit (member -1); a batched group driven with arrays by a
+        :class:`LocalFleet` is one unit per member, so that the schedule, outages and
+        restarts treat its vehicles exactly as if each had its own controller.
+        """
+        groups = fleet.groups if isinstance(fleet, LocalFleet) else {}
+        uc: list[int] = []
+        ur: list[int] = []
+        for c, ctrl in enumerate(self.controllers):
+            if c in groups:
+                B = len(ctrl.vehicles)
+                uc += [c] * B
+                ur += range(B)
+            else:
+                uc.append(c)
+                ur.append(-1)
+        return np.asarray(uc, dtype=np.intp), np.asarray(ur, dtype=np.intp)
+
+    def _active(
         self,
         k: int,
         t: float,
-        c: int,
-        was_active: bool,
-        is_down: bool,
-        held: list[tuple[int, Array] | None],
-        rows: Array,
-        u: Array,
+        fleet: Fleet,
+        units: tuple[Ix, Ix],
+        down: Mask,
         events: list[dict[str, Any]],
-        statuses: Array,
+    ) -> tuple[list[int], dict[int, Ix], Mask]:
+        """Who plans at update ``k``: the schedule's units, minus those down (updates ``down``).
+
+        Returns
+        -------
+        active : list of int
+            Controllers with at least one unit planning.
+        members : dict of int to ndarray of int
+            For groups of which only some members plan: those members.
+        was_down : ndarray of bool, shape (n_controllers,)
+            Controllers with a unit down.
+        """
+        C = len(self.controllers)
+        uc, ur = units
+        U = uc.size
+        outages = getattr(self.network, "faults", None)
+        if outages is None or outages.outages or down.any():
+            for i in range(U):
+                c, r = int(uc[i]), int(ur[i])
+                ctrl = self.controllers[c]
+                vs = ctrl.vehicles if r < 0 else (ctrl.vehicles[r],)
+                now_down = any(self.network.down(v, t) for v in vs)
+                if now_down and not down[i]:
+                    if r < 0:
+                        fleet.down(c, t)
+                    else:
+                        assert isinstance(fleet, LocalFleet)
+                        fleet.down_member(c, r, t)
+                    down[i] = True
+                    events.append({"t": t, "kind": "vehicle_down", "vehicles": list(vs)})
+                elif down[i] and not now_down:
+                    back = (
+                        fleet.restart(c, t)
+                        if r < 0
+                        else fleet.restart_member(c, r, t)  # type: ignore[attr-defined]
+                    )
+                    if back:
+                        down[i] = False
+                        events.append({"t": t, "kind": "vehicle_restart", "vehicles": list(vs)})
+                    else:
+                        events.append({"t": t, "kind": "restart_failed", "vehicles": list(vs)})
+        if self.schedule == "synchronous":
+            turn = np.ones(U, dtype=bool)
+        elif k == 0:
+            # the initial round: a controller that declares ``plans_at_start`` also plans at
+            # update 0 (e.g. Fukushima et al.'s followers initialize and send a first prediction)
+            starts = np.array([c.plans_at_start for c in self.controllers], dtype=bool)
+            turn = starts[uc]
+            turn[0] = True
+        else:
+            turn = np.zeros(U, dtype=bool)
+            turn[k % U] = True
+        on = turn & ~down
+        was_down = np.zeros(C, dtype=bool)
+        np.logical_or.at(was_down, uc, down)
+        act = np.flatnonzero(on)
+        active = sorted(set(uc[act].tolist()))
+        members: dict[int, Ix] = {}
+        for c in active:
+            sel = act[uc[act] == c]
+            if ur[sel[0]] >= 0 and sel.size < len(self.controllers[c].vehicles):
+                members[c] = ur[sel]
+        if down.any():
+            # a neighbour that is down: the controller relies on its last message, shifted
+            dv = np.flatnonzero(down)
+            silent = {
+                v
+                for i in dv.tolist()
+                for v in (
+                    self.controllers[uc[i]].vehicles
+                    if ur[i] < 0
+                    else (self.controllers[uc[i]].vehicles[ur[i]],)
+                )
+            }
+            for i in act.tolist():
+                c, r = int(uc[i]), int(ur[i])
+                ctrl = self.controllers[c]
+                if r < 0:
+                    name, nbrs = controller_name(ctrl), ctrl.neighbors
+                else:
+                    assert isinstance(ctrl, BlockController)
+                    rec, snd = ctrl.block_links()
+                    name, nbrs = rec[r], (snd[r],)
+                for j in nbrs:
+                    if j in silent:
+                        events.append(
+                            {"t": t, "kind": "silent_neighbor", "receiver": name, "sender": j}
+                        )
+        return active, members, was_down
+
+    @staticmethod
+    def _hold(
+        k: int, rows: Ix, u: Array, last_k: NDArray[np.int64], last_plan: Array | None
     ) -> None:
-        """Controller ``c`` did not plan at ``k``: its vehicles keep executing their last plan."""
-        last = held[c]
-        if last is None:
+        """Vehicles ``rows`` did not plan at ``k``: they keep executing their last plan, shifted."""
+        if rows.size == 0:
+            return
+        if last_plan is None:
             u[rows] = 0.0
-        else:
-            k0, controls = last
-            i = k - k0
-            u[rows] = controls[i] if i < controls.shape[0] else 0.0
-        if was_active:
-            statuses[k, c] = "missed"
-            events.append(
-                {"t": t, "kind": "deadline_miss", "vehicles": list(self.controllers[c].vehicles)}
-            )
-        else:
-            statuses[k, c] = "down" if is_down else "idle"
+            return
+        k0 = last_k[rows]
+        i = k - k0
+        ok = (k0 >= 0) & (i < last_plan.shape[1])
+        u[rows] = 0.0
+        if ok.any():
+            r = rows[ok]
+            u[r] = last_plan[r, i[ok]]
