@@ -6,6 +6,7 @@ from typing import Any
 
 import numpy as np
 
+from flotilla.pairs import min_pair_distance
 from flotilla.sim.result import Result
 
 #: Tolerance on the compatibility bound (solver feasibility tolerance), m/s².
@@ -47,14 +48,16 @@ def closed_loop_cost(r: Result) -> float:
     R = np.asarray(r.meta["R"])
     leaders = set(r.meta.get("leaders", []))
     dt = np.diff(r.times)
+    lead = np.array([vid in leaders for vid in r.vehicles], dtype=bool)
     total = 0.0
-    for v, vid in enumerate(r.vehicles):
-        W = Q if vid in leaders else Qr
-        e = r.errors[:-1, v]
-        u = r.inputs[:-1, v]
-        total += float(
-            np.sum(dt * (np.einsum("ti,ij,tj->t", e, W, e) + np.einsum("ti,ij,tj->t", u, R, u)))
-        )
+    for W, sel in ((Q, lead), (Qr, ~lead)):
+        if not sel.any():
+            continue
+        e = r.errors[:-1, sel]
+        u = r.inputs[:-1, sel]
+        # per log step: Σ_i e_iᵀ W e_i + u_iᵀ R u_i (vectorized over the fleet)
+        per_t = ((e @ W) * e).sum(axis=(1, 2)) + ((u @ R) * u).sum(axis=(1, 2))
+        total += float(np.sum(dt * per_t))
     return total
 
 
@@ -130,12 +133,7 @@ def common(r: Result) -> dict[str, Any]:
     """Metrics every run has."""
     fe = formation_errors(r)
     pos = list(r.position_indices)
-    P = r.states[:, :, pos]
-    V = P.shape[1]
-    dmin = float("inf")
-    for i in range(V):
-        for j in range(i + 1, V):
-            dmin = min(dmin, float(np.sqrt(((P[:, i] - P[:, j]) ** 2).sum(axis=1)).min()))
+    dmin = min_pair_distance(r.states[:, :, pos])  # KD-tree per log step, O(N log N)
     excess = r.compat_excess[np.isfinite(r.compat_excess)]
     statuses = r.statuses.ravel()
     planned = ~np.isin(statuses, NOT_PLANNED)  # updates at which the controller did not plan
@@ -151,7 +149,7 @@ def common(r: Result) -> dict[str, Any]:
         "fallbacks": int(r.fallbacks.sum()),
         "compat_violations": int(np.sum(excess > COMPAT_TOL)),
         "compat_max_excess": float(excess.max()) if excess.size else None,
-        "min_pair_distance": dmin if np.isfinite(dmin) else None,
+        "min_pair_distance": dmin,
     }
     if r.meta.get("family") in ("drhc", "centralized"):
         out.update(lyapunov_check(r))

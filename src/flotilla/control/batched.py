@@ -186,7 +186,8 @@ class BatchedDRHC(Controller):
         tm = self.template
         B, N, m, nz = len(rows), self._N, self._m, self._nz
         whole = B == len(self.vehicles)
-        kr, t0 = self._kr[rows], self._t0[rows]
+        sel: slice | Index = slice(None) if whole else rows  # views for the whole group
+        kr, t0 = self._kr[sel], self._t0[sel]
         # skipped updates (sequential schedule, outage): shift the own assumed inputs
         skipped = (kr > 0) & (np.abs(t - t0) > 1e-9 * max(1.0, abs(t)))
         if skipped.any():
@@ -203,10 +204,10 @@ class BatchedDRHC(Controller):
             self._assumed[sk] = a
             self._warm_ok[sk[shift > 0]] = False
             self._t0[sk] = t
-        assumed_now = self._assumed[rows].reshape(B, N * m)
+        assumed_now = self._assumed[sel].reshape(B, N * m)
         Q = self._Q if whole else np.empty((B, self._Q.shape[1]))
         Q[:, :nz] = meas
-        Q[:, nz : nz + self._nr] = self._offsets(t)[rows]
+        Q[:, nz : nz + self._nr] = self._offsets(t)[sel]
         Q[:, nz + self._nr :] = leader_u
         f = Q @ tm._F.T
         lb0, ub0 = tm._lb0[None, :], tm._ub0[None, :]
@@ -214,19 +215,25 @@ class BatchedDRHC(Controller):
         ub = np.broadcast_to(ub0, f.shape).copy()
         if self.s.compatibility:
             # the first update of a member has no compatibility constraint
-            c = np.flatnonzero(self._kr[rows] > 0)
             b = self.compatibility_bound
-            lb[c] = np.maximum(lb0, assumed_now[c] - b)
-            ub[c] = np.minimum(ub0, assumed_now[c] + b)
-        warm = self._warm_ok[rows]
-        if warm.any():
-            up = np.where(warm[:, None], self._up[rows], False)
-            lo = np.where(warm[:, None], self._lo[rows], False)
+            if bool((kr > 0).all()):
+                np.maximum(lb0, assumed_now - b, out=lb)
+                np.minimum(ub0, assumed_now + b, out=ub)
+            else:
+                c = np.flatnonzero(kr > 0)
+                lb[c] = np.maximum(lb0, assumed_now[c] - b)
+                ub[c] = np.minimum(ub0, assumed_now[c] + b)
+        warm = self._warm_ok[sel]
+        if warm.all():
+            sol = self._qp.solve(f, lb, ub, self._up[sel], self._lo[sel])
+        elif warm.any():
+            up = np.where(warm[:, None], self._up[sel], False)
+            lo = np.where(warm[:, None], self._lo[sel], False)
             sol = self._qp.solve(f, lb, ub, up, lo)
         else:
             sol = self._qp.solve(f, lb, ub)
         ok = np.array([s.ok for s in sol.status]) if sol.fallbacks else np.ones(B, dtype=bool)
-        U = np.where(ok[:, None], sol.x, assumed_now)
+        U = sol.x if bool(ok.all()) else np.where(ok[:, None], sol.x, assumed_now)
         U3 = U.reshape(B, N, m)
         assumed = np.empty((B, N, m))
         assumed[:, :-1] = U3[:, 1:]
@@ -241,17 +248,18 @@ class BatchedDRHC(Controller):
         # next update's warm start: the active sets shifted by one interval
         up, lo = BatchedBoxQP.active_sets(U, lb, ub)
         up3, lo3 = up.reshape(B, N, m), lo.reshape(B, N, m)
-        up_next, lo_next = np.zeros_like(up3), np.zeros_like(lo3)
+        up_next = np.zeros((B, N, m), dtype=bool)
+        lo_next = np.zeros((B, N, m), dtype=bool)
         up_next[:, :-1], lo_next[:, :-1] = up3[:, 1:], lo3[:, 1:]
-        self._up[rows] = up_next.reshape(B, N * m)
-        self._lo[rows] = lo_next.reshape(B, N * m)
-        self._warm_ok[rows] = True
-        self._assumed[rows] = assumed
+        self._up[sel] = up_next.reshape(B, N * m)
+        self._lo[sel] = lo_next.reshape(B, N * m)
+        self._warm_ok[sel] = True
+        self._assumed[sel] = assumed
         t1 = t + self.update_period
-        self._t0[rows] = t1
-        self._kr[rows] += 1
+        self._t0[sel] = t1
+        self._kr[sel] += 1
         block = MessageBlock(
-            self.vehicles, rows, t1, self.update_period, assumed, self._kr[rows].copy()
+            self.vehicles, rows, t1, self.update_period, assumed, self._kr[sel].copy()
         )
         elapsed = time.perf_counter() - t_start
         # diagnostics for the metrics (not part of computing the control)
