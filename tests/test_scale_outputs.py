@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 import pytest
 
@@ -9,9 +11,14 @@ from flotilla import metrics, scenario
 from flotilla.build import simulate
 from flotilla.pairs import min_pair_distance, nearest_distances
 
+if TYPE_CHECKING:
+    from pathlib import Path
+
+    from flotilla.sim.result import Result
+
 
 def _brute_min(P: np.ndarray) -> float:
-    T, V, _ = P.shape
+    V = P.shape[1]
     best = np.inf
     for i in range(V):
         for j in range(i + 1, V):
@@ -39,5 +46,47 @@ def test_vectorized_closed_loop_cost_equals_per_vehicle_sum() -> None:
     for v, vid in enumerate(r.vehicles):
         W = Q if vid in r.meta["leaders"] else Qr
         e, u = r.errors[:-1, v], r.inputs[:-1, v]
-        total += float(np.sum(dt * (np.einsum("ti,ij,tj->t", e, W, e) + np.einsum("ti,ij,tj->t", u, R, u))))
+        total += float(
+            np.sum(dt * (np.einsum("ti,ij,tj->t", e, W, e) + np.einsum("ti,ij,tj->t", u, R, u)))
+        )
     assert metrics.closed_loop_cost(r) == pytest.approx(total, rel=1e-12)
+
+
+def _same_result(a: Result, b: Result) -> None:
+    for name in ("times", "states", "inputs", "errors", "plans", "costs", "compat_excess"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+    assert list(a.statuses.ravel()) == list(b.statuses.ravel())
+    assert a.vehicles == b.vehicles and a.meta == b.meta
+
+
+@pytest.mark.parametrize("large", [False, True])
+def test_run_folder_round_trip_csv_and_parquet(
+    large: bool, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import json
+
+    from flotilla.sim import result as result_mod
+    from flotilla.sim.result import Result, read_table
+
+    if large:  # the layout of a big run, on a small one
+        monkeypatch.setattr(result_mod, "CSV_MAX_ROWS", 10)
+    r = simulate(scenario.load("scale", ["vehicles.count=7", "duration=1.0"]))
+    r.meta = json.loads(json.dumps(r.meta))  # what a round trip through JSON gives
+    r.save(tmp_path)
+    assert (tmp_path / "trajectory.parquet").exists() and (tmp_path / "updates.parquet").exists()
+    assert (tmp_path / "trajectory.csv").exists() == (not large)
+    _same_result(Result.load(tmp_path), r)
+    traj = read_table(tmp_path / "trajectory")
+    T, V, _ = r.states.shape
+    assert len(traj["t"]) == T * V
+    np.testing.assert_array_equal(traj["x"].reshape(T, V), r.states[:, :, 0])
+    np.testing.assert_array_equal(traj["e_vx"].reshape(T, V), r.errors[:, :, 1])
+    assert list(traj["vehicle"][:V]) == list(r.vehicles)
+    upd = read_table(tmp_path / "updates.parquet")
+    np.testing.assert_array_equal(upd["cost"].reshape(r.costs.shape), r.costs)
+    if not large:  # the CSV tables say the same, to their printed precision
+        csv_traj = read_table(tmp_path / "trajectory.csv")
+        np.testing.assert_allclose(csv_traj["x"], traj["x"], rtol=1e-9)
+        assert list(csv_traj["vehicle"]) == list(traj["vehicle"])
+        csv_upd = read_table(tmp_path / "updates.csv")
+        assert list(csv_upd["status"]) == list(upd["status"])

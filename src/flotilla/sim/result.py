@@ -110,47 +110,55 @@ class Result:
 
     # -- persistence -------------------------------------------------------------------------
     def save(self, directory: str | Path) -> None:
-        """Write ``trajectory.csv``, ``updates.csv``, ``result.npz`` and ``result.json`` atomically."""
+        """Write the run's files atomically.
+
+        - ``trajectory.parquet`` and ``updates.parquet`` always (the tidy tables of
+          :meth:`table` and :meth:`updates_table`; the trajectory also has the errors,
+          ``e_<state>``);
+        - ``trajectory.csv`` and ``updates.csv`` beside them while the trajectory has at
+          most :data:`CSV_MAX_ROWS` rows (log times × vehicles);
+        - ``result.npz`` (every array, so that :meth:`load` restores the run exactly) and
+          ``result.json``. Above :data:`CSV_MAX_ROWS` the trajectory arrays live only in
+          ``trajectory.parquet`` and the npz is not compressed (it is mostly the plans).
+        """
         d = Path(directory)
         d.mkdir(parents=True, exist_ok=True)
-        header, rows = self.table()
-        with atomic_write(d / "trajectory.csv") as fh:
-            w = csv.writer(fh)
-            w.writerow(header)
-            w.writerows([[f"{x:.10g}" if isinstance(x, float) else x for x in r] for r in rows])
-        with atomic_write(d / "updates.csv") as fh:
-            w = csv.writer(fh)
-            w.writerow(
-                [
-                    "t",
-                    "controller",
-                    "cost",
-                    "stage_cost",
-                    "status",
-                    "fallback",
-                    "solve_time_ms",
-                    "iterations",
-                ]
-            )
-            for k, t in enumerate(self.update_times):
-                for c, vs in enumerate(self.controllers):
-                    w.writerow(
-                        [
-                            f"{t:.10g}",
-                            "+".join(vs),
-                            f"{self.costs[k, c]:.10g}",
-                            f"{self.stage_costs[k, c]:.10g}",
-                            self.statuses[k, c],
-                            int(self.fallbacks[k, c]),
-                            f"{1e3 * self.solve_times[k, c]:.6g}",
-                            int(self.iterations[k, c]),
-                        ]
-                    )
-        arrays = {name: getattr(self, name) for name in _ARRAYS}
+        large = self.states.shape[0] * self.states.shape[1] > CSV_MAX_ROWS
+        write_parquet(d / "trajectory.parquet", self.trajectory_columns())
+        write_parquet(d / "updates.parquet", self.updates_table())
+        if not large:
+            header, rows = self.table()
+            with atomic_write(d / "trajectory.csv") as fh:
+                w = csv.writer(fh)
+                w.writerow(header)
+                w.writerows([[f"{x:.10g}" if isinstance(x, float) else x for x in r] for r in rows])
+            with atomic_write(d / "updates.csv") as fh:
+                w = csv.writer(fh)
+                w.writerow(list(UPDATE_COLUMNS))
+                for k, t in enumerate(self.update_times):
+                    for c, vs in enumerate(self.controllers):
+                        w.writerow(
+                            [
+                                f"{t:.10g}",
+                                "+".join(vs),
+                                f"{self.costs[k, c]:.10g}",
+                                f"{self.stage_costs[k, c]:.10g}",
+                                self.statuses[k, c],
+                                int(self.fallbacks[k, c]),
+                                f"{1e3 * self.solve_times[k, c]:.6g}",
+                                int(self.iterations[k, c]),
+                            ]
+                        )
+        else:
+            for name in ("trajectory.csv", "updates.csv"):  # a stale table of an earlier run
+                (d / name).unlink(missing_ok=True)
+        arrays = {
+            name: getattr(self, name) for name in _ARRAYS if not (large and name in _TRAJECTORY)
+        }
         arrays["statuses"] = self.statuses.astype(str)
         tmp = d / ".result.npz.tmp"
         with open(tmp, "wb") as fh:
-            np.savez_compressed(fh, **arrays)
+            (np.savez if large else np.savez_compressed)(fh, **arrays)
         os.replace(tmp, d / "result.npz")
         info = {
             "vehicles": list(self.vehicles),
@@ -165,13 +173,52 @@ class Result:
         with atomic_write(d / "result.json") as fh:
             json.dump(info, fh, indent=1, default=_json_default)
 
+    def trajectory_columns(self) -> dict[str, Any]:
+        """The trajectory table as columns: ``t``, ``vehicle``, states, ``u_<input>``, ``e_<state>``."""
+        T, V, _ = self.states.shape
+        cols: dict[str, Any] = {
+            "t": np.repeat(self.times, V),
+            "vehicle": (np.tile(np.arange(V), T), list(self.vehicles)),  # codes, names
+        }
+        for i, name in enumerate(self.state_names):
+            cols[name] = self.states[:, :, i].ravel()
+        for i, name in enumerate(self.input_names):
+            cols[f"u_{name}"] = self.inputs[:, :, i].ravel()
+        for i, name in enumerate(self.state_names):
+            cols[f"e_{name}"] = self.errors[:, :, i].ravel()
+        return cols
+
+    def updates_table(self) -> dict[str, Any]:
+        """The updates table as columns (one row per update and controller), as ``updates.csv``."""
+        K, C = self.costs.shape
+        names = ["+".join(vs) for vs in self.controllers]
+        return {
+            "t": np.repeat(self.update_times, C),
+            "controller": (np.tile(np.arange(C), K), names),
+            "cost": self.costs.ravel(),
+            "stage_cost": self.stage_costs.ravel(),
+            "status": self.statuses.astype(str).ravel().tolist(),
+            "fallback": self.fallbacks.astype(np.int64).ravel(),
+            "solve_time_ms": 1e3 * self.solve_times.ravel(),
+            "iterations": self.iterations.astype(np.int64).ravel(),
+        }
+
     @classmethod
     def load(cls, directory: str | Path) -> Result:
-        """Read a run written by :meth:`save`."""
+        """Read a run written by :meth:`save` (small or large: npz, or npz and Parquet)."""
         d = Path(directory)
         info = json.loads((d / "result.json").read_text())
         with np.load(d / "result.npz") as z:
             arrays = {k: z[k] for k in z.files}
+        if "states" not in arrays:  # a large run: the trajectory arrays are in the Parquet file
+            arrays.update(
+                _trajectory_arrays(
+                    d / "trajectory.parquet",
+                    len(info["vehicles"]),
+                    info["state_names"],
+                    info["input_names"],
+                )
+            )
         return cls(
             vehicles=tuple(info["vehicles"]),
             state_names=tuple(info["state_names"]),
@@ -183,6 +230,119 @@ class Result:
             meta=info["meta"],
             **arrays,
         )
+
+
+#: above this many trajectory rows (log times × vehicles) a run folder has no CSV tables,
+#: only Parquet (at 10,000 vehicles and 21 log times the CSV took seconds and ~40 MB)
+CSV_MAX_ROWS = 100_000
+#: columns of ``updates.csv`` / ``updates.parquet``
+UPDATE_COLUMNS = (
+    "t",
+    "controller",
+    "cost",
+    "stage_cost",
+    "status",
+    "fallback",
+    "solve_time_ms",
+    "iterations",
+)
+#: columns that are names, even when they look like numbers (vehicle "12")
+_TEXT_COLUMNS = ("vehicle", "controller", "status")
+#: arrays kept in ``trajectory.parquet`` only, for a large run
+_TRAJECTORY = ("times", "states", "inputs", "errors")
+
+
+def write_parquet(path: str | Path, columns: dict[str, Any]) -> Path:
+    """Write columns as a Parquet file (zstd), atomically.
+
+    A column given as ``(codes, names)`` is written as a dictionary-encoded string column.
+    """
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    arrays = {}
+    for name, col in columns.items():
+        if isinstance(col, tuple):
+            codes, names = col
+            arrays[name] = pa.DictionaryArray.from_arrays(
+                pa.array(np.asarray(codes, dtype=np.int32)), pa.array(list(names), pa.string())
+            )
+        else:
+            arrays[name] = pa.array(col)
+    table = pa.table(arrays)
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", dir=p.parent)
+    os.close(fd)
+    try:
+        pq.write_table(table, tmp, compression="zstd")
+        os.replace(tmp, p)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    return p
+
+
+def read_table(path: str | Path) -> dict[str, np.ndarray]:
+    """A run table (``trajectory`` or ``updates``) as columns, from ``.parquet`` or ``.csv``.
+
+    ``path`` may name either file, or the table without suffix (Parquet is preferred).
+    String columns come back as arrays of str, numbers as float or int arrays.
+    """
+    p = Path(path)
+    if p.suffix not in (".parquet", ".csv"):
+        p = (
+            p.with_suffix(".parquet")
+            if p.with_suffix(".parquet").exists()
+            else p.with_suffix(".csv")
+        )
+    if p.suffix == ".parquet":
+        import pyarrow.parquet as pq
+
+        table = pq.read_table(p)
+        out: dict[str, np.ndarray] = {}
+        for name in table.column_names:
+            col = table.column(name)
+            if str(col.type).startswith("dictionary") or str(col.type) == "string":
+                out[name] = np.asarray(col.to_pylist(), dtype=str)
+            else:
+                out[name] = col.to_numpy()
+        return out
+    with open(p, newline="") as fh:
+        rows = list(csv.reader(fh))
+    header, body = rows[0], rows[1:]
+    out = {}
+    for i, name in enumerate(header):
+        values = [r[i] for r in body]
+        if name in _TEXT_COLUMNS:
+            out[name] = np.asarray(values, dtype=str)
+            continue
+        try:
+            out[name] = np.asarray(values, dtype=float)
+        except ValueError:
+            out[name] = np.asarray(values, dtype=str)
+    return out
+
+
+def _trajectory_arrays(
+    path: Path, V: int, state_names: list[str], input_names: list[str]
+) -> dict[str, np.ndarray]:
+    import pyarrow.parquet as pq
+
+    table = pq.read_table(path)
+    t = table.column("t").to_numpy()
+    T = t.size // V if V else 0
+
+    def stack(names: list[str]) -> np.ndarray:
+        cols = [table.column(n).to_numpy().reshape(T, V) for n in names]
+        return np.stack(cols, axis=2) if cols else np.zeros((T, V, 0))
+
+    return {
+        "times": t.reshape(T, V)[:, 0].copy(),
+        "states": stack(state_names),
+        "inputs": stack([f"u_{n}" for n in input_names]),
+        "errors": stack([f"e_{n}" for n in state_names]),
+    }
 
 
 def _json_default(o: Any) -> Any:
