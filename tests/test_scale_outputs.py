@@ -90,3 +90,36 @@ def test_run_folder_round_trip_csv_and_parquet(
         assert list(csv_traj["vehicle"]) == list(traj["vehicle"])
         csv_upd = read_table(tmp_path / "updates.csv")
         assert list(csv_upd["status"]) == list(upd["status"])
+
+
+def test_e2e_suite_reports_every_phase(monkeypatch: pytest.MonkeyPatch) -> None:
+    from flotilla import bench_e2e
+
+    monkeypatch.setattr(bench_e2e, "QUICK_CASES", ((20, 0.6),))
+    recs = {r.name: r for r in bench_e2e.e2e(True)}
+    for phase in (*bench_e2e.PHASES, "wall", "controller", "peak_rss"):
+        assert recs[f"e2e.n20.t0.6s.{phase}"].value > 0
+    parts = sum(recs[f"e2e.n20.t0.6s.{p}"].value for p in bench_e2e.PHASES)
+    assert parts < recs["e2e.n20.t0.6s.wall"].value  # the phases happen inside the process
+
+
+def test_large_fleet_figures_have_a_fixed_size_and_few_legend_entries(tmp_path: "Path") -> None:
+    from PIL import Image
+
+    from flotilla.viz import figures
+
+    sizes = set()
+    for count in (3, 40):
+        r = simulate(scenario.load("scale", [f"vehicles.count={count}", "duration=0.6"]))
+        for fig in (
+            figures.positions(r),
+            figures.formation_error(r),
+            figures.inputs(r),
+            figures.costs(r),
+        ):
+            legend = fig.axes[0].get_legend()
+            assert legend is not None and len(legend.get_texts()) <= figures.MAX_SERIES
+            figures.plt.close(fig)
+        for p in figures.run_figures(r, tmp_path / str(count)):
+            sizes.add(Image.open(p).size)
+    assert sizes == {(840, 420)}

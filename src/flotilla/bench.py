@@ -84,6 +84,13 @@ def _runtime(quick: bool) -> list[Record]:
     return records
 
 
+def _e2e(quick: bool) -> list[Record]:
+    """``flotilla run scale`` end to end at 1,000 to 100,000 followers, by phase, with peak RSS."""
+    from flotilla.bench_e2e import e2e
+
+    return e2e(quick)
+
+
 #: suite name -> function(quick) -> records
 def _lazy(name: str) -> Callable[[bool], list[Record]]:
     def suite(quick: bool) -> list[Record]:
@@ -105,6 +112,7 @@ SUITES: dict[str, Callable[[bool], list[Record]]] = {
     "wheeled": _wheeled,
     "fukushima": _fukushima,
     "runtime": _runtime,
+    "e2e": _e2e,
 }
 
 

@@ -67,12 +67,12 @@ def scale(quick: bool) -> list[Record]:
     """Time per update against fleet size; see the module docstring."""
     from tqdm import tqdm
 
-    sizes = (10, 100, 1000, 10000)
+    sizes = (10, 100, 1000, 10000) if quick else (10, 100, 1000, 10000, 100000)
     duration = 1.0 if quick else 4.0
     cases: list[tuple[str, int, int, str]] = []
     for n in sizes:
         cases.append(("chain", 1, n, "always"))
-        if not quick or n == 10000:
+        if not quick or n == 10000:  # (and at 100,000: only the batched paths)
             cases.append(("tree", 1, n, "always"))
             cases.append(("tree2d", 2, n, "always"))
         if n <= (1000 if quick else 10000):
