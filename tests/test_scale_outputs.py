@@ -103,7 +103,7 @@ def test_e2e_suite_reports_every_phase(monkeypatch: pytest.MonkeyPatch) -> None:
     assert parts < recs["e2e.n20.t0.6s.wall"].value  # the phases happen inside the process
 
 
-def test_large_fleet_figures_have_a_fixed_size_and_few_legend_entries(tmp_path: "Path") -> None:
+def test_large_fleet_figures_have_a_fixed_size_and_few_legend_entries(tmp_path: Path) -> None:
     from PIL import Image
 
     from flotilla.viz import figures
