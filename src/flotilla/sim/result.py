@@ -265,11 +265,13 @@ def write_parquet(path: str | Path, columns: dict[str, Any]) -> Path:
         if isinstance(col, tuple):
             codes, names = col
             arrays[name] = pa.DictionaryArray.from_arrays(
-                pa.array(np.asarray(codes, dtype=np.int32)), pa.array(list(names), pa.string())
+                _arrow(np.asarray(codes, dtype=np.int32)), _arrow_strings(list(names))
             )
+        elif isinstance(col, list):
+            arrays[name] = _arrow_strings(col)
         else:
-            arrays[name] = pa.array(col)
-    table = pa.table(arrays)
+            arrays[name] = _arrow(np.asarray(col))
+    table = pa.Table.from_arrays(list(arrays.values()), names=list(arrays))
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", dir=p.parent)
@@ -281,6 +283,32 @@ def write_parquet(path: str | Path, columns: dict[str, Any]) -> Path:
         if os.path.exists(tmp):
             os.unlink(tmp)
     return p
+
+
+def _arrow(a: np.ndarray) -> Any:
+    """A numeric NumPy array as an Arrow array, zero-copy (``pa.array`` would import pandas)."""
+    import pyarrow as pa
+
+    types = {"f8": pa.float64(), "i8": pa.int64(), "i4": pa.int32()}
+    a = np.ascontiguousarray(a)
+    kind = f"{a.dtype.kind}{a.dtype.itemsize}"
+    if kind not in types:
+        a = a.astype(np.float64)
+        kind = "f8"
+    return pa.Array.from_buffers(types[kind], a.size, [None, pa.py_buffer(a)])
+
+
+def _arrow_strings(values: list[str]) -> Any:
+    """A list of str as an Arrow string array (offsets and UTF-8 bytes)."""
+    import pyarrow as pa
+
+    encoded = [v.encode("utf-8") for v in values]
+    offsets = np.zeros(len(encoded) + 1, dtype=np.int32)
+    offsets[1:] = np.cumsum([len(e) for e in encoded])
+    data = b"".join(encoded)
+    return pa.Array.from_buffers(
+        pa.string(), len(encoded), [None, pa.py_buffer(offsets), pa.py_buffer(data)]
+    )
 
 
 def read_table(path: str | Path) -> dict[str, np.ndarray]:

@@ -54,10 +54,9 @@ class Sensors:
     ) -> None:
         self.vehicles = tuple(vehicles)
         self.index = {v: k for k, v in enumerate(self.vehicles)}
-        ss = np.random.SeedSequence(seed)
-        self._rng = {
-            v: np.random.default_rng(s) for v, s in zip(self.vehicles, ss.spawn(len(self.vehicles)))
-        }
+        # vehicle k's generator is child k of SeedSequence(seed) (what ``spawn`` gives),
+        # made at its first draw: a noise-free fleet of 100,000 never builds one
+        self._rng = _LazyGenerators(seed, self.index)
         self._std = {}
         for kind, spec in (("absolute", absolute), ("relative", relative)):
             std = np.zeros(model.n_x)
@@ -141,6 +140,20 @@ class Sensors:
                 for p in range(parts):
                     value[i, p * n : (p + 1) * n] += std * rng.standard_normal(n)
         return value
+
+
+class _LazyGenerators(dict[str, np.random.Generator]):
+    """``{vehicle: Generator}`` whose entries are made on first use, as ``SeedSequence.spawn``'s children."""
+
+    def __init__(self, seed: int, index: dict[str, int]) -> None:
+        super().__init__()
+        self._seed, self._index = seed, index
+
+    def __missing__(self, vehicle: str) -> np.random.Generator:
+        ss = np.random.SeedSequence(self._seed, spawn_key=(self._index[vehicle],))
+        rng = np.random.default_rng(ss)
+        self[vehicle] = rng
+        return rng
 
 
 def true_observation(t: float, x: Mapping[str, Array]) -> Observation:
