@@ -43,6 +43,13 @@ FAULTS = {
         'network.outages=[{vehicle="5", start=0.4, end=1.4}]',
     ],
     "sequential": ['sim.schedule="sequential"'],
+    "absolute+noise+loss": [
+        'controller.model="absolute"',
+        "controller.kappa=5.0",
+        "network.loss=0.3",
+        "sensors.absolute_position_std=0.05",
+    ],
+    "noise": ["sensors.relative_position_std=0.05", "sensors.relative_velocity_std=0.02"],
     "sequential+loss": ['sim.schedule="sequential"', "network.loss=0.3", "network.jitter=0.2"],
 }
 
