@@ -128,6 +128,7 @@ class LocalFleet:
         self.requests: list[tuple[MeasurementRequest, ...]] = []
         #: controller index -> (links, owner rows, other rows, measurement kind, (N, n_u))
         self.groups: dict[int, tuple[LinkBlock, Ix, Ix, str, tuple[int, int]]] = {}
+        self._pools: Any = None  # threadpoolctl's controller, made at the first group plan
         index = {v: k for k, v in enumerate(sim.vehicles)}
         for c, (name, ctrl) in enumerate(zip(self.names, sim.controllers)):
             if isinstance(ctrl, BlockController):
@@ -163,7 +164,8 @@ class LocalFleet:
                 rows = members.get(c, np.arange(len(ctrl.vehicles)))
                 assumed = links.assumed(t, rows, N, m)
                 measured = sim.sensors.observe_rows(kind, owners[rows], others[rows], x)
-                out[c] = ctrl.plan_block(t, rows, measured, assumed)
+                with self._one_blas_thread():
+                    out[c] = ctrl.plan_block(t, rows, measured, assumed)
                 continue
             inbox = sim.network.inbox(ctrl.neighbors, t, self.names[c])
             obs = sim.sensors.observe(ctrl.vehicles[0], t, x, self.requests[c])
@@ -174,6 +176,19 @@ class LocalFleet:
             if block is not None:
                 sim.network.send_block(block, t)
         return out
+
+    def _one_blas_thread(self) -> Any:
+        """BLAS single-threaded while a group plans.
+
+        Its matrix products are tall and thin (one row per member) and its batched QP
+        already splits the group over threads: OpenBLAS's own threads on top of those
+        made an update at 100,000 followers 5x slower on a loaded 2-core machine.
+        """
+        if self._pools is None:
+            from threadpoolctl import ThreadpoolController
+
+            self._pools = ThreadpoolController()
+        return self._pools.limit(limits=1, user_api="blas")
 
     def down(self, c: int, t: float) -> None:
         """The controller stops; its mailbox is emptied and hears nothing."""
