@@ -48,16 +48,19 @@ def closed_loop_cost(r: Result) -> float:
     R = np.asarray(r.meta["R"])
     leaders = set(r.meta.get("leaders", []))
     dt = np.diff(r.times)
-    lead = np.array([vid in leaders for vid in r.vehicles], dtype=bool)
-    total = 0.0
-    for W, sel in ((Q, lead), (Qr, ~lead)):
-        if not sel.any():
-            continue
-        e = r.errors[:-1, sel]
-        u = r.inputs[:-1, sel]
-        # per log step: Σ_i e_iᵀ W e_i + u_iᵀ R u_i (vectorized over the fleet)
-        per_t = ((e @ W) * e).sum(axis=(1, 2)) + ((u @ R) * u).sum(axis=(1, 2))
-        total += float(np.sum(dt * per_t))
+    lead = np.flatnonzero([vid in leaders for vid in r.vehicles])
+
+    def gram(X: np.ndarray) -> np.ndarray:
+        """``Σ_t dt_t Σ_i x_ti x_tiᵀ`` over the log steps (no copy of the whole log)."""
+        G = np.zeros((X.shape[2], X.shape[2]))
+        for k in range(dt.size):
+            G += dt[k] * (X[k].T @ X[k])
+        return G
+
+    Ge, Gu = gram(r.errors), gram(r.inputs)  # every vehicle
+    Gel = gram(r.errors[:, lead])  # the leaders
+    # Σ e_iᵀ W e_i = Σ W ∘ (e eᵀ): leaders weigh Q, followers Q_rel; every input R
+    total = float(np.sum(Q * Gel) + np.sum(Qr * (Ge - Gel)) + np.sum(R * Gu))
     return total
 
 

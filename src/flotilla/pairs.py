@@ -47,9 +47,11 @@ def min_pair_distance(P: NDArray[np.float64]) -> float | None:
     float or None
         None for a fleet of one.
     """
-    T, V, _ = P.shape
+    T, V, d = P.shape
     if V < 2 or T == 0:
         return None
+    if d == 1:  # every log step at once: the smallest gap between sorted positions
+        return float(np.diff(np.sort(P[:, :, 0], axis=1), axis=1).min())
     return float(min(nearest_distances(P[k]).min() for k in range(T)))
 
 

@@ -64,10 +64,14 @@ def bands(
 
     Four legend entries; NaN series (e.g. idle controllers) are ignored.
     """
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN rows
-        q = np.nanpercentile(Y, [5, 25, 50, 75, 95], axis=1)
-        top = np.nanmax(Y, axis=1)
+    if not np.isnan(Y).any():  # nanpercentile is several times slower
+        q = np.percentile(Y, [5, 25, 50, 75, 95], axis=1)
+        top = Y.max(axis=1)
+    else:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN rows
+            q = np.nanpercentile(Y, [5, 25, 50, 75, 95], axis=1)
+            top = np.nanmax(Y, axis=1)
     kw = {"step": "post"} if step else {}
     ax.fill_between(t, q[0], q[4], color=color, alpha=0.18, lw=0, label=f"{label}: 5–95 %", **kw)  # type: ignore[arg-type]
     ax.fill_between(t, q[1], q[3], color=color, alpha=0.35, lw=0, label=f"{label}: 25–75 %", **kw)  # type: ignore[arg-type]
