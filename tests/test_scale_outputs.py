@@ -93,7 +93,7 @@ def test_run_folder_round_trip_csv_and_parquet(
 
 
 def test_e2e_suite_reports_every_phase(monkeypatch: pytest.MonkeyPatch) -> None:
-    from flotilla import bench_e2e
+    from flotilla.bench import e2e as bench_e2e  # the module (the suite is e2e_suite)
 
     monkeypatch.setattr(bench_e2e, "QUICK_CASES", ((20, 0.6),))
     recs = {r.name: r for r in bench_e2e.e2e(True)}

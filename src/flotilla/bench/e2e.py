@@ -17,7 +17,7 @@ import tempfile
 import time
 from typing import Any
 
-from flotilla.bench import Record
+from flotilla.bench.record import Record
 
 #: (followers, simulated seconds) of the full suite; ``quick`` keeps the 4 s runs up to 10,000
 CASES = ((1000, 4.0), (10000, 4.0), (100000, 4.0), (1000, 60.0), (10000, 60.0), (100000, 60.0))
@@ -63,7 +63,7 @@ def _child() -> None:
 
 def run_case(count: int, duration: float, extra: list[str] | None = None) -> dict[str, Any]:
     """One case in a fresh process; adds ``wall`` (the whole process, s)."""
-    code = "import sys; from flotilla.bench_e2e import _child; _child()"
+    code = "from flotilla.bench.e2e import _child; _child()"
     with tempfile.TemporaryDirectory(prefix="flotilla-e2e-") as out:
         t0 = time.perf_counter()
         proc = subprocess.run(
