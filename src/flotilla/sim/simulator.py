@@ -17,6 +17,12 @@ plan, shifted by the updates elapsed, with zero input beyond its horizon: exactl
 the assumed input its neighbours use for it. How the planning is done is a
 :class:`Fleet`: :class:`LocalFleet` calls the controllers in this process;
 :mod:`flotilla.runtime` supplies one that talks to controller processes.
+
+A batched group of vehicles (a :class:`~flotilla.control.blocks.BlockController`) is
+driven with arrays by :class:`LocalFleet`, and the schedule, outages and restarts act
+on each of its members as if it had its own controller, so a batched run equals the
+per-vehicle run under every fault and schedule. The log (states, inputs, errors,
+plans and per-update statistics) is preallocated as arrays.
 """
 
 from __future__ import annotations
