@@ -4,7 +4,8 @@ Each case runs in a fresh process (so that its peak memory is its own) and times
 phases of ``flotilla run``: ``build`` (scenario to simulator), ``simulate``, ``metrics``,
 ``write`` (run folder without figures) and ``figures``; ``wall`` is the whole process,
 interpreter start and imports included, as a user sees it. ``controller`` is the median
-controller wall time of one update of the whole fleet.
+controller wall time of one update of the whole fleet. Each phase also has its CPU time
+(metric ``cpu``: this process's threads), which a loaded machine inflates less than wall time.
 """
 
 from __future__ import annotations
@@ -37,19 +38,26 @@ def measure(
     from flotilla.viz.figures import run_figures
 
     times: dict[str, float] = {}
-    t0 = time.perf_counter()
+    marks = [(time.perf_counter(), time.process_time())]
+
+    def mark() -> None:
+        marks.append((time.perf_counter(), time.process_time()))
+
     sc = scenario.load("scale", [f"vehicles.count={count}", f"duration={duration}", *(extra or [])])
     run = build(sc)
-    t1 = time.perf_counter()
+    mark()
     result = run.simulator.run()
-    t2 = time.perf_counter()
+    mark()
     m = metrics.compute(result)
-    t3 = time.perf_counter()
+    mark()
     write_run(out, sc, result, m, figures=False)
-    t4 = time.perf_counter()
+    mark()
     run_figures(result, out)
-    t5 = time.perf_counter()
-    times.update(build=t1 - t0, simulate=t2 - t1, metrics=t3 - t2, write=t4 - t3, figures=t5 - t4)
+    mark()
+    for k, phase in enumerate(PHASES):
+        times[phase] = marks[k + 1][0] - marks[k][0]
+        # CPU seconds of this process (all threads): less sensitive to a loaded machine
+        times[f"{phase}_cpu"] = marks[k + 1][1] - marks[k][1]
     per_update = result.solve_times.sum(axis=1)
     times["controller"] = float(np.median(per_update))
     times["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
@@ -89,6 +97,7 @@ def e2e(quick: bool) -> list[Record]:
         out.append(Record(f"{name}.wall", "total", res["wall"], "s"))
         for phase in PHASES:
             out.append(Record(f"{name}.{phase}", "total", res[phase], "s"))
+            out.append(Record(f"{name}.{phase}", "cpu", res[f"{phase}_cpu"], "s"))
         out.append(Record(f"{name}.controller", "median", res["controller"], "s"))
         out.append(Record(f"{name}.peak_rss", "max", res["peak_rss_mb"], "MB"))
     return out
