@@ -114,6 +114,8 @@ def _cmd_agents(args: argparse.Namespace) -> int:
         realtime=args.realtime,
         figures=not args.no_figures,
         progress=not args.quiet,
+        insecure=args.insecure,
+        respawn=args.respawn,
     )
     code = run_agents(sc, out, options)
     if code not in (0, 130):
@@ -289,6 +291,8 @@ def parser() -> argparse.ArgumentParser:
     g.add_argument("--port-base", dest="port_base", type=int, help="plant on PORT_BASE, agents on the next ports (default: free ports)")
     g.add_argument("--run-id", dest="run_id", help="run id in the key space (default random)")
     g.add_argument("--realtime", action="store_true", help="pace updates at δ of wall time")
+    g.add_argument("--insecure", action="store_true", help="plain TCP links, no certificates or access control (debugging; messages are still signed)")
+    g.add_argument("--respawn", action="store_true", help="restart an agent process that dies unasked")
     sp.add_argument("--no-figures", action="store_true", help="do not draw the PNG figures")
     sp.add_argument("-q", "--quiet", action="store_true", help="print nothing on success")
     sp.set_defaults(func=_cmd_agents)

@@ -17,8 +17,13 @@ plant says stop (or goes silent, or the launcher dies):
    model, exactly as in process); read the inbox, plan, publish the plan's messages,
    then the plan to the plant.
 
-A message that fails validation (see :func:`flotilla.runtime.schema.decode`) is
-dropped and counted; a repeated one (same sender and update) is dropped and counted.
+Every payload is sealed and opened by the :class:`~flotilla.runtime.transport.Bus`
+(:mod:`flotilla.runtime.security`); a message that fails validation (see
+:func:`flotilla.runtime.schema.decode`) is dropped and counted; a repeated one (same
+sender and update) is dropped and counted. Counters only: nothing an agent received
+travels on in its own messages. The agent exits when the plant says stop, when the
+plant is silent for ``idle_timeout``, or, checked twice a second whatever the
+traffic, when its launcher is gone.
 """
 
 from __future__ import annotations
@@ -44,8 +49,15 @@ from flotilla.runtime.schema import (
     Rejected,
     Stop,
 )
-from flotilla.runtime.spec import RunSpec
-from flotilla.runtime.transport import Bus, Keys, chunk, deadline_after, remaining
+from flotilla.runtime.spec import PORT_IN_USE, PortInUse, RunSpec
+from flotilla.runtime.transport import (
+    QUEUE_SIZE,
+    Bus,
+    Keys,
+    chunk,
+    deadline_after,
+    remaining,
+)
 
 
 class Agent:
@@ -83,7 +95,7 @@ class Agent:
         )
         peers = {owner[v] for v in self.neighbors if owner.get(v) not in (None, name)}
         connect = [spec.plant_endpoint, *sorted(spec.agent_endpoint(a) for a in peers)]
-        self.bus = Bus([spec.agent_endpoint(name)], connect, spec.max_bytes)
+        self.bus: Bus = spec.bus(name, spec.ports[name], connect, epoch=incarnation)
         self.bus.subscribe(self.keys.measurement(name))
         # the key of each neighbour's plan, and the agent that must have sent it
         self._plan_keys = {self.keys.plan(v): (v, owner.get(v, v)) for v in self.neighbors}
@@ -93,34 +105,36 @@ class Agent:
         self.buffer: dict[tuple[str, int, int], PlanMessage] = {}
         self.received: set[tuple[str, int, int]] = set()
         self.counts: Counter[str] = Counter()
-        self.events: list[dict[str, Any]] = []
+        self.events: list[dict[str, Any]] = []  # this agent's own (message_late)
         self.last_k = -1
         self.last_t = 0.0
         self._deferred: list[tuple[str, bytes]] = []
         self.last_plant = time.monotonic()
         self.stopping = False
         self._parent = os.getppid()
+        self._checked = time.monotonic()
 
     # -- the loop ----------------------------------------------------------------------------
     def run(self) -> int:
         """Serve until stopped; the exit status."""
         try:
             while not self.stopping:
-                item = self._deferred.pop(0) if self._deferred else self.bus.recv(0.5)
-                if item is None:
-                    if (
-                        self._orphaned()
-                        or time.monotonic() - self.last_plant > self.spec.idle_timeout
-                    ):
-                        return 1
-                    continue
-                self._handle(*item)
+                item = self._deferred.pop(0) if self._deferred else self.bus.recv(0.25)
+                if self._gone():
+                    return 1
+                if item is not None:
+                    self._handle(*item)
             return 0
         finally:
             self.bus.close()
 
-    def _orphaned(self) -> bool:
-        return os.getppid() != self._parent
+    def _gone(self) -> bool:
+        """The launcher is gone, or the plant silent too long (checked at most 4 times a second)."""
+        now = time.monotonic()
+        if now - self._checked < 0.25:
+            return False
+        self._checked = now
+        return os.getppid() != self._parent or now - self.last_plant > self.spec.idle_timeout
 
     def _handle(self, key: str, payload: bytes) -> None:
         if key in self._plan_keys:
@@ -164,7 +178,7 @@ class Agent:
             if item[0] in self._plan_keys:
                 self._handle(*item)  # neighbours' messages are buffered at once
             else:
-                self._deferred.append(item)
+                self._defer(item)
         mine = self.keys.measurement(self.name)
         for key, payload in self._deferred:
             if key == mine:
@@ -173,17 +187,16 @@ class Agent:
                     return True
         return False
 
+    def _defer(self, item: tuple[str, bytes]) -> None:
+        """Keep a message for after this update (bounded: the oldest is dropped, counted)."""
+        if len(self._deferred) >= QUEUE_SIZE:
+            self._deferred.pop(0)
+            self.counts["rejected_queue_full"] += 1
+        self._deferred.append(item)
+
     def _reject(self, r: Rejected, key: str) -> None:
+        """Count (never log: a flood must not grow anything but a counter)."""
         self.counts[f"rejected_{r.reason}"] += 1
-        self.events.append(
-            {
-                "t": self.last_t,
-                "kind": "message_rejected",
-                "receiver": self.name,
-                "reason": r.reason,
-                "key": key[:120],
-            }
-        )
 
     def _probe(self) -> None:
         for v in self.ctrl.vehicles:
@@ -217,7 +230,7 @@ class Agent:
         )
         for ident in ready:
             pm = self.buffer.pop(ident)
-            self.mailbox.post(schema.assumed(pm.message), pm.t)
+            self.mailbox.post(schema.assumed(pm.message), pm.t)  # checked by decode
         self.received = {i for i in self.received if i[1] >= m.k - 2} | set(self.buffer)
         inbox = self.mailbox.inbox(self.neighbors, m.t)
         obs = schema.observation(m)
@@ -241,8 +254,8 @@ class Agent:
         self.counts["sent"] += len(plan.messages)
         stats = {**self.mailbox.stats.as_dict(), **self.counts}
         stats["sent"] = self.counts["sent"]
-        if self.bus.oversized:
-            stats["rejected_oversized"] = self.counts["rejected_oversized"] + self.bus.oversized
+        for reason, n in self.bus.counts.items():
+            stats[reason] = stats.get(reason, 0) + n
         events = self.mailbox.events + self.events
         self._send_control(
             schema.control(self.spec.run, self.name, self.incarnation, m.k, plan, stats, events)
@@ -269,7 +282,7 @@ class Agent:
             if key in self._plan_keys:
                 self._handle(key, payload)
             else:
-                self._deferred.append((key, payload))  # handled after this update
+                self._defer((key, payload))  # handled after this update
             missing = {x for x in missing if not have(*x)}
         for s, k in sorted(missing):
             self.counts["late"] += 1
@@ -300,7 +313,11 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, _sigterm)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the launcher stops us (via the plant)
     spec = RunSpec.load(args[0])
-    agent = Agent(spec, args[1], int(args[2]))
+    try:
+        agent = Agent(spec, args[1], int(args[2]))
+    except PortInUse as e:
+        print(f"agent {chunk(args[1])}: {e}", file=sys.stderr)
+        return PORT_IN_USE
     print(
         f"agent {chunk(args[1])} incarnation {args[2]} ready (pid {os.getpid()})", file=sys.stderr
     )

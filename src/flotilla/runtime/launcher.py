@@ -7,6 +7,13 @@ serves the plant's requests to kill and restart agents (the scenario's outages).
 On Ctrl-C (SIGINT) or SIGTERM it tells the plant to stop: the plant ends the run
 at the next update, writes the results of what ran, and tells the agents to
 stop; whatever is still running after a grace period is terminated, then killed.
+
+Security (:mod:`flotilla.runtime.security`): before starting anything the launcher
+makes the run's private folder ``runtime/private`` (0700) with a certificate authority,
+one certificate per process and each process's topic keys; it removes the folder
+when the run ends. It watches its children: an agent that ends unasked is reported
+to the plant at once (``died``); a child that cannot listen on its port ends the run
+with one line naming the port; a plant that dies takes the agents with it.
 """
 
 from __future__ import annotations
@@ -23,10 +30,11 @@ from pathlib import Path
 from types import FrameType
 from typing import IO, Any
 
-from flotilla.errors import ScenarioError
+from flotilla.errors import FlotillaError, ScenarioError
+from flotilla.runtime import security
 from flotilla.runtime.schema import MAX_MESSAGE_BYTES
-from flotilla.runtime.spec import RunSpec
-from flotilla.runtime.transport import chunk, free_ports
+from flotilla.runtime.spec import PORT_IN_USE, RunSpec
+from flotilla.runtime.transport import chunk, free_ports, port_in_use
 from flotilla.scenario import Scenario
 
 
@@ -53,6 +61,12 @@ class AgentOptions:
     figures : bool
     progress : bool
     max_bytes : int
+    env : dict
+        Extra environment variables of the children.
+    insecure : bool
+        Plain TCP without certificates or access control (messages are still sealed).
+    respawn : bool
+        Restart an agent process that dies unasked.
     """
 
     host: str = "127.0.0.1"
@@ -66,6 +80,8 @@ class AgentOptions:
     progress: bool = True
     max_bytes: int = MAX_MESSAGE_BYTES
     env: dict[str, str] = field(default_factory=dict)
+    insecure: bool = False
+    respawn: bool = False
 
 
 class Supervisor:
@@ -95,6 +111,24 @@ class Supervisor:
         self.retired: list[subprocess.Popen[bytes]] = []
         self.plant: subprocess.Popen[bytes] | None = None
         self._logs: list[IO[bytes]] = []
+        #: one line saying why the run could not go on (a port in use), or empty
+        self.failure = ""
+
+    def reap(self) -> list[tuple[str, int]]:
+        """Agents whose process ended unasked since the last call, with their exit status."""
+        out = []
+        for agent, p in list(self.agents.items()):
+            rc = p.poll()
+            if rc is not None:
+                del self.agents[agent]
+                self.retired.append(p)
+                out.append((agent, rc))
+                if rc == PORT_IN_USE and not self.failure:
+                    self.failure = (
+                        f"port {self.spec.ports[agent]} on {self.spec.host} is in use "
+                        f"(agent {agent})"
+                    )
+        return out
 
     def _log(self, name: str) -> IO[bytes]:
         fh = open(self.logs / f"{name}.log", "ab")
@@ -162,6 +196,11 @@ class Supervisor:
 
     def stop_all(self, grace: float = 5.0) -> None:
         """Terminate whatever still runs (SIGTERM, then SIGKILL after ``grace``)."""
+        if self.plant is not None and self.plant.poll() not in (None, 0, 130):
+            grace = min(grace, 1.0)  # the plant died: nobody will tell the agents to stop
+        self._stop_all(grace)
+
+    def _stop_all(self, grace: float) -> None:
         procs = [p for p in [self.plant, *self.agents.values()] if p is not None]
         until = time.monotonic() + grace
         for p in procs:
@@ -223,10 +262,20 @@ def prepare(sc: Scenario, out: Path, options: AgentOptions) -> RunSpec:
         raise ScenarioError("run-id", f"not usable as a key chunk: {run_id!r}")
     if options.port_base is not None:
         ports = [options.port_base + i for i in range(len(names) + 1)]
+        for p in ports:
+            if port_in_use(options.host, p):
+                raise ScenarioError("port-base", f"port {p} on {options.host} is in use")
     else:
         ports = free_ports(len(names) + 1, options.host)
     rt = out / "runtime"
     rt.mkdir(parents=True, exist_ok=True)
+    private = security.private_folder(rt / "private")
+    vehicles = {a: list(c.vehicles) for a, c in zip(names, ctrls)}
+    neighbors = {a: list(c.neighbors) for a, c in zip(names, ctrls)}
+    table = security.topics(run_id, names, vehicles, neighbors)
+    if not options.insecure:
+        security.make_pki(private, run_id, [security.PLANT, *names], [options.host])
+    security.write_keys(private, security.new_secret(), table)
     from flotilla.sim.result import atomic_write
 
     with atomic_write(rt / "scenario.toml") as fh:
@@ -240,8 +289,8 @@ def prepare(sc: Scenario, out: Path, options: AgentOptions) -> RunSpec:
         plant_port=ports[0],
         ports={a: ports[i + 1] for i, a in enumerate(names)},
         agents=names,
-        vehicles={a: list(c.vehicles) for a, c in zip(names, ctrls)},
-        neighbors={a: list(c.neighbors) for a, c in zip(names, ctrls)},
+        vehicles=vehicles,
+        neighbors=neighbors,
         deadline=options.deadline,
         start_timeout=options.start_timeout
         if options.start_timeout is not None
@@ -250,6 +299,9 @@ def prepare(sc: Scenario, out: Path, options: AgentOptions) -> RunSpec:
         idle_timeout=max(300.0, 10 * options.deadline),
         max_bytes=options.max_bytes,
         realtime=options.realtime,
+        tls=not options.insecure,
+        private=str(private.resolve()),
+        respawn=options.respawn,
         extra={"no_figures": "" if options.figures else "1"},
     )
     spec.save(rt / "runtime.json")
@@ -290,10 +342,15 @@ def run_agents(sc: Scenario, out: str | Path, options: AgentOptions | None = Non
             sup.start_agent(a, 0)
         req_r, rep_w = sup.start_plant(quiet=not options.progress)
         code = _serve(sup, req_r, rep_w, interrupted)
+        if code == PORT_IN_USE and not sup.failure:
+            sup.failure = f"port {spec.plant_port} on {spec.host} is in use (plant)"
     finally:
         sup.stop_all()
+        security.remove_private(Path(spec.private))
         for s, h in old.items():
             signal.signal(s, h)
+    if sup.failure:
+        raise FlotillaError(sup.failure)
     return code
 
 
@@ -315,8 +372,14 @@ def _serve(sup: Supervisor, req_r: int, rep_w: int, interrupted: list[int]) -> i
                 if hard_deadline is not None and time.monotonic() > hard_deadline:
                     sup.plant.kill()
                     break
+                for agent, rc in sup.reap():
+                    if sup.failure:
+                        sup.plant.kill()
+                        break
+                    reply.write(f"died {chunk(agent)} {rc}\n")
+                    reply.flush()
                 try:
-                    ready, _, _ = select.select([req_r], [], [], 0.2)
+                    ready, _, _ = select.select([req_r], [], [], 0.1)
                 except InterruptedError:
                     continue
                 if not ready:

@@ -11,7 +11,14 @@ only to speak the measurement and control keys.
 
 Killing and restarting agent processes (the scenario's outages) is asked of the
 launcher over a pipe (``R``/``W`` are its file descriptors): one line per request,
-``kill <agent>`` or ``start <agent> <incarnation>``, answered by one line.
+``kill <agent>`` or ``start <agent> <incarnation>``, answered by one line. The
+launcher also writes, unasked, ``died <agent> <status>`` when an agent process ends
+by itself: from then on the plant does not wait for it (its vehicle holds its last
+plan; a ``process_died`` event), and with ``respawn`` it starts a new one.
+
+A control is used only if it is the one expected: from the agent the key names,
+of its current incarnation and update, for the agent's vehicles, with the plan
+length of every other plan and assumed controls of its own vehicles only.
 """
 
 from __future__ import annotations
@@ -41,7 +48,8 @@ from flotilla.runtime.schema import (
     Rejected,
     Stop,
 )
-from flotilla.runtime.spec import RunSpec
+from flotilla.runtime.security import PLANT
+from flotilla.runtime.spec import PORT_IN_USE, PortInUse, RunSpec
 from flotilla.runtime.transport import Bus, Keys, chunk, deadline_after, remaining
 from flotilla.sim.simulator import Simulator, controller_name
 
@@ -51,17 +59,67 @@ class PipeSupervisor:
 
     Parameters
     ----------
-    rfile, wfile : text files
-        Replies from, and requests to, the launcher.
+    rfd : int
+        Replies (and ``died`` notices) from the launcher.
+    wfile : text file
+        Requests to the launcher.
     """
 
-    def __init__(self, rfile: IO[str], wfile: IO[str]) -> None:
-        self.rfile, self.wfile = rfile, wfile
+    def __init__(self, rfd: int, wfile: IO[str]) -> None:
+        self.rfd, self.wfile = rfd, wfile
+        self._buf = b""
+        self._eof = False
+        #: agent (chunk) → exit status, for processes that ended unasked (not yet taken)
+        self.died: dict[str, int] = {}
+
+    def _lines(self, timeout: float | None) -> list[str]:
+        """Lines that are complete after waiting up to ``timeout`` s (None: until one is)."""
+        import select
+
+        while b"\n" not in self._buf and not self._eof:
+            ready, _, _ = select.select([self.rfd], [], [], timeout)
+            if not ready:
+                break
+            data = os.read(self.rfd, 4096)
+            if not data:
+                self._eof = True
+                break
+            self._buf += data
+            if timeout is not None:
+                timeout = 0.0
+        *lines, self._buf = self._buf.split(b"\n")
+        return [x.decode(errors="replace").strip() for x in lines]
+
+    def _note(self, line: str) -> bool:
+        parts = line.split()
+        if len(parts) == 3 and parts[0] == "died":
+            try:
+                self.died[parts[1]] = int(parts[2])
+            except ValueError:
+                pass
+            return True
+        return False
+
+    @property
+    def orphaned(self) -> bool:
+        """The launcher closed its end (it is gone)."""
+        return self._eof
+
+    def poll(self) -> dict[str, int]:
+        """Agents (chunks) whose process died unasked since the last poll → exit status."""
+        for line in self._lines(0.0):
+            self._note(line)
+        out, self.died = self.died, {}
+        return out
 
     def _ask(self, line: str) -> str:
         self.wfile.write(line + "\n")
         self.wfile.flush()
-        return self.rfile.readline().strip()
+        while not self._eof:
+            for reply in self._lines(None):
+                if not self._note(reply):
+                    return reply
+        return "error"
 
     def kill(self, agent: str) -> bool:
         """Kill the agent's process (SIGKILL) and wait for it; True when done."""
@@ -81,7 +139,7 @@ class RemoteFleet:
         Its sensors measure; its controllers are not used.
     spec : RunSpec
     bus : Bus
-        The plant's Zenoh session (subscribed to every control key).
+        The plant's Zenoh session (subscribed here to every agent's control key).
     supervisor : PipeSupervisor, optional
         Needed when the scenario has outages.
     """
@@ -91,7 +149,8 @@ class RemoteFleet:
     ) -> None:
         self.sim, self.spec, self.bus, self.supervisor = sim, spec, bus, supervisor
         self.keys = Keys(spec.run)
-        bus.subscribe(self.keys.all_controls())
+        for a in spec.agents:  # one key each: access rules match exact keys, not wildcards
+            bus.subscribe(self.keys.control(a))
         self.names = [controller_name(c) for c in sim.controllers]
         if self.names != list(spec.agents):
             raise RuntimeError("the run spec's agents do not match the scenario's controllers")
@@ -116,6 +175,9 @@ class RemoteFleet:
         self.update_wall: list[float] = []
         self.stop_requested = False
         self._t0_wall: float | None = None
+        self.dead: set[str] = set()  # processes that ended unasked
+        self.steps: int | None = None  # plan length (the first accepted plan's)
+        self.vehicles = {a: tuple(c.vehicles) for a, c in zip(self.names, sim.controllers)}
 
     # -- the Fleet protocol ------------------------------------------------------------------
     def plan(self, k: int, t: float, x: Array, active: Sequence[int]) -> dict[int, Plan]:
@@ -126,9 +188,18 @@ class RemoteFleet:
                 self._t0_wall = time.monotonic() - t
             time.sleep(max(0.0, self._t0_wall + t - time.monotonic()))
         start = time.perf_counter()
+        self._check_deaths(t)
+        if spec.respawn:
+            for name in sorted(self.dead):
+                c = self.names.index(name)
+                if c in active and self.supervisor is not None and self.restart(c, t):
+                    self.dead.discard(name)
+                    self.events.append({"t": t, "kind": "process_respawned", "vehicles": [name]})
         pending: dict[str, int] = {}
         for c in active:
             name = self.names[c]
+            if name in self.dead:
+                continue  # not waited for: its vehicle holds its last plan
             obs = sim.sensors.observe(sim.controllers[c].vehicles[0], t, x, self.requests[c])
             expect, self.expect[name] = self.expect[name], []
             meas = schema.measurement(spec.run, k, obs, expect)
@@ -136,8 +207,12 @@ class RemoteFleet:
             pending[name] = c
         got: dict[int, Plan] = {}
         until = deadline_after(spec.deadline)
-        while pending and not self.stop_requested:
-            item = self.bus.recv(min(remaining(until), 0.2))
+        # an interrupt does not cut an update short: the run stops before the next one
+        while pending:
+            item = self.bus.recv(min(remaining(until), 0.1))
+            if self._check_deaths(t):
+                for name in self.dead:
+                    pending.pop(name, None)
             if item is None:
                 if remaining(until) <= 0:
                     break
@@ -150,11 +225,13 @@ class RemoteFleet:
                 self.counts["late_control"] += 1
                 continue
             c = pending[name]
-            p = schema.plan(msg)
-            ctrl = sim.controllers[c]
-            if p.vehicles != tuple(ctrl.vehicles) or p.controls.ndim != 3:
-                self._count_reject(Rejected("bad_shape", "plan vehicles"), name)
+            bad = self._bad_control(name, msg)
+            if bad:
+                self._count_reject(Rejected("bad_shape", bad), name)
                 continue
+            p = schema.plan(msg)
+            if self.steps is None:
+                self.steps = len(msg.controls)
             del pending[name]
             got[c] = p
             self.agent_stats[(name, msg.incarnation)] = dict(msg.stats)
@@ -166,6 +243,35 @@ class RemoteFleet:
         self.update_wall.append(time.perf_counter() - start)
         return got
 
+    def _bad_control(self, name: str, msg: Control) -> str:
+        """Why a (decoded) control cannot be this agent's plan; empty when it can."""
+        mine = self.vehicles[name]
+        if tuple(msg.vehicles) != mine:
+            return "plan vehicles"
+        if self.steps is not None and len(msg.controls) != self.steps:
+            return f"plan length {len(msg.controls)}, expected {self.steps}"
+        if any(m.sender not in mine for m in msg.messages):
+            return "assumed control of another vehicle"
+        return ""
+
+    def _check_deaths(self, t: float) -> bool:
+        """Take the launcher's ``died`` notices; True when there was one."""
+        if self.supervisor is None:
+            return False
+        died = self.supervisor.poll()
+        if self.supervisor.orphaned:
+            self.stop_requested = True  # the launcher is gone: end the run
+        for ch, status in sorted(died.items()):
+            name = self.by_chunk.get(ch)
+            if name is None or not self.alive[name]:
+                continue
+            self.dead.add(name)
+            self.counts["process_died"] += 1
+            self.events.append(
+                {"t": t, "kind": "process_died", "vehicles": [name], "status": float(status)}
+            )
+        return bool(died)
+
     def down(self, c: int, t: float) -> None:
         """Ask the launcher to kill controller ``c``'s process."""
         name = self.names[c]
@@ -173,6 +279,7 @@ class RemoteFleet:
             raise RuntimeError("outages need the launcher (flotilla agents)")
         self.supervisor.kill(name)
         self.alive[name] = False
+        self.dead.discard(name)
         self.expect[name] = []
         self.hello.pop(name, None)
 
@@ -202,8 +309,7 @@ class RemoteFleet:
         for stats in self.agent_stats.values():
             total.update(stats)
         total.update(self.counts)
-        if self.bus.oversized:
-            total["rejected_oversized"] += self.bus.oversized
+        total.update(self.bus.counts)
         return dict(total), list(self.events)
 
     # -- the readiness barrier ---------------------------------------------------------------
@@ -230,6 +336,9 @@ class RemoteFleet:
         while not self.stop_requested and remaining(until) > 0:
             if all(self._ready(a) for a in required):
                 return True
+            self._check_deaths(0.0)
+            if self.dead & required:
+                return False
             now = time.monotonic()
             if now - last > 0.1:
                 for a in sorted(ping_to):
@@ -264,16 +373,8 @@ class RemoteFleet:
         return msg
 
     def _count_reject(self, r: Rejected, name: str | None) -> None:
+        """Count (never log: a flood must not grow anything but a counter)."""
         self.counts[f"rejected_{r.reason}"] += 1
-        self.events.append(
-            {
-                "t": float(len(self.update_wall) * self.sim.dt),
-                "kind": "message_rejected",
-                "receiver": "plant",
-                "sender": name,
-                "reason": r.reason,
-            }
-        )
 
 
 def runtime_metrics(fleet: RemoteFleet) -> dict[str, Any]:
@@ -302,7 +403,11 @@ def serve(spec: RunSpec, supervisor: PipeSupervisor | None, progress: bool) -> i
     sc = scenario.load(spec.scenario)
     run = build(sc)
     sim = run.simulator
-    bus = Bus([spec.plant_endpoint], [], spec.max_bytes)
+    try:
+        bus = spec.bus(PLANT, spec.plant_port, [], epoch=0)
+    except PortInUse as e:
+        print(f"plant: {e}", file=sys.stderr)
+        return PORT_IN_USE
     fleet = RemoteFleet(sim, spec, bus, supervisor)
 
     def on_signal(signum: int, frame: FrameType | None) -> None:
@@ -356,7 +461,7 @@ def main(argv: list[str] | None = None) -> int:
     supervisor = None
     if args.fds:
         r, w = (int(x) for x in args.fds.split(","))
-        supervisor = PipeSupervisor(os.fdopen(r, "r"), os.fdopen(w, "w"))
+        supervisor = PipeSupervisor(r, os.fdopen(w, "w"))
     return serve(spec, supervisor, progress=not args.quiet)
 
 

@@ -22,7 +22,14 @@ an observation or a plan arrives bit for bit.
 :func:`decode` never raises on bad input: it returns a :class:`Rejected` with the
 reason (``oversized``, ``malformed``, ``version``, ``foreign_run``,
 ``unknown_sender``, ``non_finite``, ``bad_shape``), which the receiver counts and
-drops.
+drops. Every field a receiver uses is checked here: shapes against the scenario's
+dimensions, every float finite, senders known, and a message class only one of the
+:class:`~flotilla.control.base.AssumedControl` subclasses this process has loaded
+(its families' message types: nothing is imported by name). The receivers check
+what depends on who they are (the plant: a control's vehicles and plan length).
+
+On the wire each payload is sealed (:mod:`flotilla.runtime.security`); these are the
+sealed contents.
 """
 
 from __future__ import annotations
@@ -39,7 +46,8 @@ from flotilla.control.base import AssumedControl, Observation, Plan
 from flotilla.solvers.base import SolveStatus
 
 #: Version of this schema; a message of another version is rejected.
-SCHEMA_VERSION = 1
+#: 2: sealed payloads, checked scalars, registered message classes only.
+SCHEMA_VERSION = 2
 #: Default largest accepted payload, bytes.
 MAX_MESSAGE_BYTES = 1 << 20
 
@@ -111,7 +119,8 @@ class WireAssumed(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """An :class:`~flotilla.control.base.AssumedControl` on the wire.
 
     A family's message that subclasses it with extra scalar fields travels with its
-    class (``cls``, ``module:qualname``, a flotilla class only) and those fields (``extra``).
+    class (``cls``, ``module:qualname`` of a registered message type, see
+    :func:`message_types`) and those fields (``extra``).
     """
 
     sender: str
@@ -265,13 +274,35 @@ def _assumed(m: WireAssumed, exp: Expectations) -> None:
         raise _Bad("bad_shape", "no controls")
     for row in m.controls:
         _vector(row, exp.n_u, "controls")
+    if m.seq < 0:
+        raise _Bad("bad_shape", "seq")
+    if m.extra and not m.cls:
+        raise _Bad("bad_shape", "extra fields without a message class")
     if m.cls:
         try:
-            message_class(m.cls)
+            cls = message_class(m.cls)
         except ValueError as e:
             raise _Bad("malformed", str(e)) from None
-        for v in m.extra.values():
+        fields = getattr(cls, "__dataclass_fields__", {})
+        for name, v in m.extra.items():
+            if name in _BASE_FIELDS or name not in fields:
+                raise _Bad("bad_shape", f"{m.cls[:60]} has no field {name[:40]!r}")
+            default = fields[name].default
+            if isinstance(default, bool | int | float | str) and not _same_kind(v, default):
+                raise _Bad("bad_shape", f"{m.cls[:60]}.{name[:40]}: {type(v).__name__}")
             _finite(v if isinstance(v, list) else [v] if isinstance(v, float) else [], "extra")
+        try:
+            assumed(m)
+        except (TypeError, ValueError) as e:
+            raise _Bad("bad_shape", f"{m.cls[:60]}: {str(e)[:100]}") from None
+
+
+def _same_kind(value: object, default: object) -> bool:
+    if isinstance(default, bool) or isinstance(value, bool):
+        return isinstance(value, bool) and isinstance(default, bool)
+    if isinstance(default, float):
+        return isinstance(value, int | float)
+    return type(value) is type(default)
 
 
 def _check(msg: Wire, exp: Expectations) -> None:
@@ -296,31 +327,48 @@ def _check(msg: Wire, exp: Expectations) -> None:
                 raise _Bad("bad_shape", "controls per vehicle")
             for row in step:
                 _vector(row, exp.n_u, "controls")
+        _finite(
+            (msg.cost, msg.stage_cost, msg.solve_time, msg.error_norm), "cost/stage_cost/times"
+        )
+        if msg.iterations < 0 or msg.n_solves < 0 or msg.incarnation < 0:
+            raise _Bad("bad_shape", "negative counter")
         try:
             SolveStatus(msg.status)
         except ValueError:
             raise _Bad("malformed", f"status {msg.status[:40]!r}") from None
         for m in msg.messages:
             _assumed(m, exp)
+        for e in msg.events:
+            for v in e.values():
+                if isinstance(v, float) and not math.isfinite(v):
+                    raise _Bad("non_finite", "events")
 
 
 # -- conversions ---------------------------------------------------------------------------------
 _BASE_FIELDS = ("sender", "t0", "dt", "controls", "seq")
 
 
-def message_class(path: str) -> type[AssumedControl]:
-    """The :class:`AssumedControl` subclass named ``module:qualname`` (flotilla's own only)."""
-    import importlib
+def message_types() -> dict[str, type[AssumedControl]]:
+    """The registered message types: flotilla's :class:`AssumedControl` subclasses loaded here.
 
-    module, _, name = path.partition(":")
-    if not (module == "flotilla" or module.startswith("flotilla.")) or not name.isidentifier():
-        raise ValueError(f"message class {path[:80]!r} is not one of flotilla's")
-    try:
-        cls = getattr(importlib.import_module(module), name)
-    except (ImportError, AttributeError):
-        raise ValueError(f"unknown message class {path[:80]!r}") from None
-    if not (isinstance(cls, type) and issubclass(cls, AssumedControl)):
-        raise ValueError(f"{path[:80]!r} is not an AssumedControl")
+    A process that built a scenario has loaded its family's controllers and so their
+    message classes; nothing is imported because a message names it.
+    """
+    out: dict[str, type[AssumedControl]] = {}
+    todo = list(AssumedControl.__subclasses__())
+    while todo:
+        cls = todo.pop()
+        todo.extend(cls.__subclasses__())
+        if cls.__module__.split(".")[0] == "flotilla":
+            out[f"{cls.__module__}:{cls.__qualname__}"] = cls
+    return out
+
+
+def message_class(path: str) -> type[AssumedControl]:
+    """The registered message type named ``module:qualname`` (see :func:`message_types`)."""
+    cls = message_types().get(path)
+    if cls is None:
+        raise ValueError(f"message class {path[:80]!r} is not a registered message type")
     return cls
 
 

@@ -7,7 +7,14 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from flotilla.runtime.schema import MAX_MESSAGE_BYTES
-from flotilla.runtime.transport import endpoint
+from flotilla.runtime.transport import Bus, endpoint, port_in_use
+
+#: Exit status of a process whose port is taken.
+PORT_IN_USE = 4
+
+
+class PortInUse(RuntimeError):
+    """A process of the run cannot listen on its port."""
 
 
 @dataclass(frozen=True)
@@ -45,6 +52,13 @@ class RunSpec:
         Largest accepted message, bytes.
     realtime : bool
         Pace updates at δ of wall time (default: as fast as the controllers allow).
+    tls : bool
+        Mutual-TLS links and access control (False: ``--insecure``, plain TCP; messages
+        are sealed either way).
+    private : str
+        The run's private folder (mode 0700): certificates, keys, topic keys.
+    respawn : bool
+        Restart an agent process that died unasked (at the next update, incarnation + 1).
     """
 
     run: str
@@ -62,16 +76,43 @@ class RunSpec:
     idle_timeout: float = 300.0
     max_bytes: int = MAX_MESSAGE_BYTES
     realtime: bool = False
+    tls: bool = True
+    private: str = ""
+    respawn: bool = False
     extra: dict[str, str] = field(default_factory=dict)
 
     @property
     def plant_endpoint(self) -> str:
         """The plant's listening endpoint."""
-        return endpoint(self.host, self.plant_port)
+        return endpoint(self.host, self.plant_port, self.tls)
 
     def agent_endpoint(self, agent: str) -> str:
         """An agent's listening endpoint."""
-        return endpoint(self.host, self.ports[agent])
+        return endpoint(self.host, self.ports[agent], self.tls)
+
+    def bus(self, process: str, listen_port: int, connect: list[str], epoch: int) -> Bus:
+        """The Zenoh session of one process of this run, with its credentials.
+
+        Before opening it, checks that ``listen_port`` is free and raises
+        :class:`PortInUse` (one line naming it) when it is not.
+        """
+        from flotilla.runtime import security
+
+        if port_in_use(self.host, listen_port):
+            raise PortInUse(f"port {listen_port} on {self.host} is in use ({process})")
+        cred = security.Credentials(Path(self.private), process, self.tls)
+        table = security.topics(self.run, self.agents, self.vehicles, self.neighbors)
+        tls = cred.zenoh_tls() if self.tls else None
+        acl = security.access_control(self.run, process, table) if self.tls else None
+        listen = [endpoint(self.host, listen_port, self.tls)]
+        try:
+            return Bus(listen, connect, self.max_bytes, tls=tls, acl=acl, sealer=cred.sealer(epoch))
+        except Exception as e:
+            if "in use" in str(e).lower():
+                raise PortInUse(
+                    f"port {listen_port} on {self.host} is in use ({process})"
+                ) from None
+            raise
 
     def owner(self) -> dict[str, str]:
         """Vehicle → the agent that commands it."""

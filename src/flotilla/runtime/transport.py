@@ -14,10 +14,14 @@ the plant. The key space of a run is::
 
 from __future__ import annotations
 
+import errno
 import json
 import queue
+import random
 import socket
+import threading
 import time
+from collections import Counter
 from dataclasses import dataclass
 from typing import Any
 from urllib.parse import quote
@@ -76,28 +80,61 @@ class Keys:
         return parts[2] if len(parts) == 4 else ""
 
 
-def free_ports(n: int, host: str = "127.0.0.1") -> list[int]:
-    """``n`` distinct TCP ports free on ``host`` right now."""
-    socks = []
+def _ephemeral_range() -> tuple[int, int]:
     try:
-        for _ in range(n):
-            s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-            s.bind((host, 0))
-            socks.append(s)
-        return [s.getsockname()[1] for s in socks]
-    finally:
-        for s in socks:
-            s.close()
+        lo, hi = (int(x) for x in open("/proc/sys/net/ipv4/ip_local_port_range").read().split())
+        return lo, hi
+    except (OSError, ValueError):
+        return 32768, 60999
 
 
-def endpoint(host: str, port: int) -> str:
-    """A Zenoh TCP endpoint."""
+def port_in_use(host: str, port: int) -> bool:
+    """True when a TCP socket cannot bind ``host:port`` now (another process listens there)."""
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    with socket.socket(family, socket.SOCK_STREAM) as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            s.bind((host, port))
+        except OSError as e:
+            return e.errno in (errno.EADDRINUSE, errno.EACCES)
+    return False
+
+
+def free_ports(n: int, host: str = "127.0.0.1", seed: int | None = None) -> list[int]:
+    """``n`` distinct TCP ports free on ``host`` now, outside the kernel's ephemeral range.
+
+    The kernel hands out ephemeral ports to outgoing connections and to ``bind(0)``; a
+    port below that range cannot be taken by either between this choice and the moment
+    the run's processes listen on it (only another program choosing the same port could).
+    """
+    lo, _ = _ephemeral_range()
+    top = max(lo - 1, 2048)
+    rng = random.Random(seed)
+    out: list[int] = []
+    tries = 0
+    while len(out) < n:
+        tries += 1
+        if tries > 50 * n + 1000:
+            raise RuntimeError(f"no {n} free ports below {top} on {host}")
+        p = rng.randint(max(1024, top // 2), top)
+        if p not in out and not port_in_use(host, p):
+            out.append(p)
+    return out
+
+
+def endpoint(host: str, port: int, tls: bool = False) -> str:
+    """A Zenoh TCP (or TLS over TCP) endpoint."""
     h = f"[{host}]" if ":" in host else host
-    return f"tcp/{h}:{port}"
+    return f"{'tls' if tls else 'tcp'}/{h}:{port}"
 
 
-def zenoh_config(listen: list[str], connect: list[str], max_bytes: int) -> Any:
+def zenoh_config(
+    listen: list[str],
+    connect: list[str],
+    max_bytes: int,
+    tls: dict[str, Any] | None = None,
+    acl: dict[str, Any] | None = None,
+) -> Any:
     """A peer-mode Zenoh configuration with explicit endpoints and no scouting.
 
     Parameters
@@ -108,6 +145,11 @@ def zenoh_config(listen: list[str], connect: list[str], max_bytes: int) -> Any:
         Endpoints to connect to (retried until they answer).
     max_bytes : int
         Largest message the transport reassembles (larger ones are dropped by Zenoh).
+    tls : dict, optional
+        ``transport/link/tls`` settings (certificates, mutual authentication); with it
+        only the ``tls`` protocol is enabled.
+    acl : dict, optional
+        ``access_control`` settings.
     """
     import zenoh
 
@@ -125,13 +167,51 @@ def zenoh_config(listen: list[str], connect: list[str], max_bytes: int) -> Any:
         "adminspace/enabled": False,
         "transport/link/rx/max_message_size": int(max_bytes) * 2,
     }
+    if tls is not None:
+        settings["transport/link/protocols"] = ["tls"]
+        settings["transport/link/tls"] = tls
+    if acl is not None:
+        settings["access_control"] = acl
     for key, value in settings.items():
         conf.insert_json5(key, json.dumps(value))
     return conf
 
 
+class RateLimit:
+    """A token bucket: at most ``burst`` at once, refilled at ``rate`` per second.
+
+    Examples
+    --------
+    >>> r = RateLimit(rate=0.0, burst=2)
+    >>> [r.take(0.0) for _ in range(3)]
+    [True, True, False]
+    """
+
+    __slots__ = ("burst", "last", "rate", "tokens")
+
+    def __init__(self, rate: float, burst: float) -> None:
+        self.rate, self.burst = float(rate), float(burst)
+        self.tokens, self.last = float(burst), -1.0
+
+    def take(self, now: float) -> bool:
+        """Spend a token if there is one."""
+        if self.last >= 0:
+            self.tokens = min(self.burst, self.tokens + (now - self.last) * self.rate)
+        self.last = now
+        if self.tokens >= 1.0:
+            self.tokens -= 1.0
+            return True
+        return False
+
+
+#: Default bound of a receive queue, messages.
+QUEUE_SIZE = 10_000
+#: Default per-topic rate limit, messages per second (and burst).
+TOPIC_RATE = 5_000.0
+
+
 class Bus:
-    """A Zenoh session whose subscriptions feed one receive queue.
+    """A Zenoh session whose subscriptions feed one bounded receive queue.
 
     Parameters
     ----------
@@ -139,32 +219,97 @@ class Bus:
         Endpoints (see :func:`zenoh_config`).
     max_bytes : int
         Payloads larger than this are counted and dropped before decoding.
+    tls, acl : dict, optional
+        Zenoh TLS and access-control settings (see :mod:`flotilla.runtime.security`).
+    sealer : Sealer, optional
+        Seals every published payload and opens every received one (a payload that
+        does not open is counted and dropped here); None: payloads travel as they are.
+    queue_size : int
+        Bound of the receive queue (a message past it is counted and dropped).
+    rate : float
+        Per-topic rate limit, messages/s (burst of the same size).
+
+    Attributes
+    ----------
+    counts : Counter
+        ``rejected_<reason>`` of what was dropped before the queue (bounded: counters only).
     """
 
-    def __init__(self, listen: list[str], connect: list[str], max_bytes: int) -> None:
+    def __init__(
+        self,
+        listen: list[str],
+        connect: list[str],
+        max_bytes: int,
+        *,
+        tls: dict[str, Any] | None = None,
+        acl: dict[str, Any] | None = None,
+        sealer: Any = None,
+        queue_size: int = QUEUE_SIZE,
+        rate: float = TOPIC_RATE,
+    ) -> None:
         import zenoh
 
         self._zenoh = zenoh
         self.max_bytes = int(max_bytes)
-        self.session = zenoh.open(zenoh_config(listen, connect, max_bytes))
-        self.queue: queue.SimpleQueue[tuple[str, bytes]] = queue.SimpleQueue()
+        self.sealer = sealer
+        self._overhead = 0 if sealer is None else 64
+        self.queue: queue.Queue[tuple[str, bytes]] = queue.Queue(maxsize=queue_size)
         self._subs: list[Any] = []
         self._pubs: dict[str, Any] = {}
-        self.oversized = 0
+        self._limits: dict[str, RateLimit] = {}
+        self._rate = float(rate)
+        self._lock = threading.Lock()
+        self._counts: Counter[str] = Counter()
+        self.session = zenoh.open(zenoh_config(listen, connect, max_bytes, tls, acl))
+
+    @property
+    def oversized(self) -> int:
+        """Payloads dropped for their size."""
+        return self._counts["rejected_oversized"]
+
+    @property
+    def counts(self) -> Counter[str]:
+        """Everything dropped before the queue, by reason (a copy)."""
+        with self._lock:
+            out = Counter(self._counts)
+        if self.sealer is not None:
+            out.update(self.sealer.counts)
+        return +out
 
     def subscribe(self, key: str) -> None:
         """Receive samples of ``key`` (a key expression) into :attr:`queue`."""
         self._subs.append(self.session.declare_subscriber(key, self._on_sample))
 
+    def _count(self, what: str) -> None:
+        with self._lock:
+            self._counts[what] += 1
+
     def _on_sample(self, sample: Any) -> None:
         payload = sample.payload
-        if len(payload) > self.max_bytes:
-            self.oversized += 1
+        if len(payload) > self.max_bytes + self._overhead:
+            self._count("rejected_oversized")
             return
-        self.queue.put((str(sample.key_expr), payload.to_bytes()))
+        key = str(sample.key_expr)
+        data: bytes | None = payload.to_bytes()
+        if self.sealer is not None:
+            data = self.sealer.open(key, data)
+            if data is None:
+                return
+        with self._lock:
+            limit = self._limits.get(key)
+            if limit is None:
+                limit = self._limits[key] = RateLimit(self._rate, self._rate)
+            ok = limit.take(time.monotonic())
+        if not ok:
+            self._count("rejected_rate")
+            return
+        try:
+            self.queue.put_nowait((key, data))  # type: ignore[arg-type]
+        except queue.Full:
+            self._count("rejected_queue_full")
 
     def put(self, key: str, payload: bytes) -> None:
-        """Publish reliably (blocking rather than dropping under congestion)."""
+        """Publish reliably (blocking rather than dropping under congestion), sealed."""
         pub = self._pubs.get(key)
         if pub is None:
             z = self._zenoh
@@ -175,12 +320,14 @@ class Bus:
                 express=True,
             )
             self._pubs[key] = pub
-        pub.put(payload)
+        pub.put(payload if self.sealer is None else self.sealer.seal(key, payload))
 
     def recv(self, timeout: float) -> tuple[str, bytes] | None:
         """The next (key, payload), or None after ``timeout`` seconds."""
         try:
-            return self.queue.get(timeout=max(timeout, 0.0))
+            if timeout <= 0:
+                return self.queue.get_nowait()
+            return self.queue.get(timeout=timeout)
         except queue.Empty:
             return None
 
@@ -206,4 +353,13 @@ def remaining(deadline: float) -> float:
     return max(0.0, deadline - time.monotonic())
 
 
-__all__ = ["Bus", "Keys", "chunk", "endpoint", "free_ports", "zenoh_config"]
+__all__ = [
+    "Bus",
+    "Keys",
+    "RateLimit",
+    "chunk",
+    "endpoint",
+    "free_ports",
+    "port_in_use",
+    "zenoh_config",
+]
