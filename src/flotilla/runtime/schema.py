@@ -327,9 +327,11 @@ def _check(msg: Wire, exp: Expectations) -> None:
                 raise _Bad("bad_shape", "controls per vehicle")
             for row in step:
                 _vector(row, exp.n_u, "controls")
-        _finite(
-            (msg.cost, msg.stage_cost, msg.solve_time, msg.error_norm), "cost/stage_cost/times"
-        )
+        # NaN means "not reported" (a family without a stage cost); an infinity is never valid
+        _finite((msg.solve_time,), "solve_time")
+        for x in (msg.cost, msg.stage_cost, msg.error_norm):
+            if math.isinf(x):
+                raise _Bad("non_finite", "cost/stage_cost/error_norm")
         if msg.iterations < 0 or msg.n_solves < 0 or msg.incarnation < 0:
             raise _Bad("bad_shape", "negative counter")
         try:

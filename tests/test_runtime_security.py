@@ -1,0 +1,529 @@
+"""Issue 16: a runtime no foreign process can read or steer (loopback only, bounded waits).
+
+Each test reproduces one finding of the attack on the unsecured runtime: a foreign
+Zenoh peer that listens and forges, schema-valid messages that crashed a process,
+floods, and liveness faults (a killed agent, a killed plant, a port in use, Ctrl-C).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from flotilla import scenario
+from flotilla.build import simulate
+from flotilla.runtime import schema, security
+from flotilla.runtime.schema import SCHEMA_VERSION, Expectations
+from flotilla.runtime.transport import Keys, RateLimit, zenoh_config
+from flotilla.sim.result import Result
+
+BASE = "wang2011-sim1-relative"
+TIMEOUT = 150
+FORGED = 77.0  # the input every forged control and plan carries
+
+
+def _procs_naming(text: str) -> list[int]:
+    out = []
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit() or int(d.name) == os.getpid():
+            continue
+        try:
+            cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+        except OSError:
+            continue
+        if text in cmd:
+            out.append(int(d.name))
+    return out
+
+
+@pytest.fixture
+def workdir(tmp_path: Path) -> Iterator[Path]:
+    """A folder for one run; whatever process still names it at the end is killed."""
+    try:
+        yield tmp_path
+    finally:
+        for pid in _procs_naming(str(tmp_path)):
+            try:
+                os.kill(pid, signal.SIGCONT)
+                os.kill(pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+
+
+def _cmd(out: Path, *args: str) -> list[str]:
+    flags = ["--out", str(out), "-q", "--no-figures"]
+    return [sys.executable, "-m", "flotilla.cli", "agents", BASE, *flags, *args]
+
+
+def _start(out: Path, *args: str) -> subprocess.Popen[str]:
+    return subprocess.Popen(
+        _cmd(out, *args), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
+
+
+def _wait_for(pred: Any, timeout: float) -> bool:
+    until = time.monotonic() + timeout
+    while time.monotonic() < until:
+        if pred():
+            return True
+        time.sleep(0.05)
+    return False
+
+
+def _spec(out: Path) -> dict[str, Any]:
+    path = out / "runtime" / "runtime.json"
+    assert _wait_for(path.exists, 60)
+    time.sleep(0.1)
+    return dict(json.loads(path.read_text()))
+
+
+def _under_way(out: Path, agents: str = "123", after: float = 1.0) -> None:
+    """Wait until every agent has said ready, then ``after`` s more (past the barrier)."""
+    logs = [out / "runtime" / "logs" / f"agent-{a}.log" for a in agents]
+    assert _wait_for(lambda: all(f.exists() and "ready" in f.read_text() for f in logs), 90)
+    time.sleep(after)
+
+
+def _reference(*overrides: str) -> Result:
+    return simulate(scenario.load(BASE, list(overrides)))
+
+
+def _forgeries(run: str, n_u: int, steps: int) -> list[tuple[str, bytes]]:
+    """Every forged message of the attack, as (key, unsealed payload)."""
+    keys = Keys(run)
+    v = SCHEMA_VERSION
+    plan = [[[FORGED] * n_u] for _ in range(steps)]
+    assumed = schema.WireAssumed("2", 0.2, 0.2, [[FORGED] * n_u] * steps, 1)
+    out: list[tuple[str, bytes]] = []
+    for k in range(40):
+        ctl = schema.Control(
+            v, run, "2", 0, k, 0.2 * k, ["2"], plan, 0.0, 0.0, "optimal", 0.0, 1, False, 1, 0,
+            0.0, [], {}, [],
+        )  # fmt: skip
+        out.append((keys.control("2"), schema.encode(ctl)))
+        pm = schema.PlanMessage(v, run, "2", 0, k, 0.2 * k, assumed)
+        out.append((keys.plan("2"), schema.encode(pm)))
+        meas = schema.Measurement(v, run, "plant", k + 1, 0.2 * k, {}, [("3", "2", [9.0] * 4)], [])
+        out.append((keys.measurement("3"), schema.encode(meas)))
+    big = schema.Measurement(v, run, "plant", 10**9, 0.0, {}, [], [])
+    out.append((keys.measurement("3"), schema.encode(big)))
+    out.append((keys.measurement("2"), schema.encode(schema.Stop(v, run, "plant", "forged"))))
+    return out
+
+
+def _foreign_session(connect: list[str], tls: dict[str, Any] | None = None) -> Any:
+    import zenoh
+
+    conf = zenoh_config([], connect, 1 << 20, tls)
+    conf.insert_json5("connect/timeout_ms", "1500")
+    if tls is not None:  # a foreign peer may also try plain TCP: allow every protocol
+        conf.insert_json5("transport/link/protocols", '["tcp", "tls"]')
+    return zenoh.open(conf)
+
+
+def _foreign_ca(folder: Path, run: str) -> dict[str, Any]:
+    """A certificate of *another* CA claiming to be agent 2 of the run."""
+    folder.mkdir()
+    security.make_pki(folder, run, ["2"], ["127.0.0.1"])
+    stem = security.process_file("2")
+    return {
+        "root_ca_certificate": str(folder / "ca.pem"),
+        "connect_certificate": str(folder / f"{stem}.crt"),
+        "connect_private_key": str(folder / f"{stem}.key"),
+        "enable_mtls": True,
+        "verify_name_on_connect": False,
+    }
+
+
+def _check_run_untouched(out: Path, ref: Result) -> dict[str, Any]:
+    m = json.loads((out / "metrics.json").read_text())
+    r = Result.load(out)
+    np.testing.assert_allclose(r.states, ref.states, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(r.inputs, ref.inputs, rtol=0, atol=1e-9)
+    assert m["faults"]["updates_missed"] == 0
+    assert not np.isclose(r.inputs, FORGED).any()
+    return dict(m)
+
+
+# -- 1. authentication -------------------------------------------------------------------------
+def test_a_foreign_peer_sees_no_traffic_and_changes_nothing(workdir: Path, tmp_path_factory: Any) -> None:
+    """No certificate, the run's CA only, another CA's certificate: no session, no effect."""
+    proc = _start(workdir, "--set", "duration=4.0", "--realtime")
+    seen: list[str] = []
+    try:
+        spec = _spec(workdir)
+        run = spec["run"]
+        ports = [spec["plant_port"], *spec["ports"].values()]
+        tcp = [f"tcp/127.0.0.1:{p}" for p in ports]
+        tls = [f"tls/127.0.0.1:{p}" for p in ports]
+        private = Path(spec["private"])
+        assert private.stat().st_mode & 0o777 == 0o700
+        ca_only = {"root_ca_certificate": str(private / "ca.pem"), "verify_name_on_connect": False}
+        other = _foreign_ca(tmp_path_factory.mktemp("foreign") / "pki", run)
+        _under_way(workdir, after=0.5)
+        forged = _forgeries(run, 2, 10)
+        sessions = [
+            _foreign_session(tcp),
+            _foreign_session(tls, ca_only),
+            _foreign_session(tls, other),
+        ]
+        mine = {p for _, p in forged}
+        assert [list(s.info.peers_zid()) for s in sessions] == [[], [], []]  # no session opened
+        for s in sessions:
+            s.declare_subscriber(
+                "flotilla/**",
+                lambda sample: None
+                if sample.payload.to_bytes() in mine
+                else seen.append(str(sample.key_expr)),
+            )
+        until = time.monotonic() + 2.0
+        while time.monotonic() < until and proc.poll() is None:
+            for s in sessions:
+                for key, payload in forged:
+                    s.put(key, payload)
+            time.sleep(0.05)
+        for s in sessions:
+            s.close()
+        _, err = proc.communicate(timeout=TIMEOUT)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err[-2000:]
+    assert seen == []  # not one sample of the run reached a foreign peer
+    _check_run_untouched(workdir, _reference("duration=4.0"))
+    assert not (workdir / "runtime" / "private").exists()  # keys removed at the end
+
+
+def test_an_agent_of_the_run_cannot_speak_for_another(workdir: Path) -> None:
+    """With agent 3's own certificate and keys: agent 2's controls, the plant's measurements
+    and Stop are refused by the access rules (and could not be sealed)."""
+    proc = _start(workdir, "--set", "duration=4.0", "--realtime")
+    try:
+        spec = _spec(workdir)
+        run = spec["run"]
+        private = Path(spec["private"])
+        _under_way(workdir, after=0.5)
+        cred = security.Credentials(private, "3", True)
+        sealer = cred.sealer(epoch=99)
+        tls = cred.zenoh_tls()
+        eps = [f"tls/127.0.0.1:{p}" for p in [spec["plant_port"], spec["ports"]["2"]]]
+        s = _foreign_session(eps, tls)
+        assert _wait_for(lambda: len(list(s.info.peers_zid())) == 2, 10)  # it is let in
+        forged = _forgeries(run, 2, 10)
+        until = time.monotonic() + 2.0
+        while time.monotonic() < until and proc.poll() is None:
+            for key, payload in forged:
+                # sealed with agent 3's key of its own measurement where it has one
+                k3 = Keys(run).measurement("3")
+                s.put(key, sealer.seal(k3, payload) if key == k3 else payload)
+            time.sleep(0.05)
+        s.close()
+        _, err = proc.communicate(timeout=TIMEOUT)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err[-2000:]
+    _check_run_untouched(workdir, _reference("duration=4.0"))
+
+
+def test_insecure_mode_still_drops_forged_and_replayed_messages(workdir: Path) -> None:
+    """Plain TCP: a foreign peer hears sealed traffic; its forgeries and replays are dropped."""
+    proc = _start(workdir, "--set", "duration=4.0", "--realtime", "--insecure")
+    captured: list[tuple[str, bytes]] = []
+    try:
+        spec = _spec(workdir)
+        run = spec["run"]
+        assert spec["tls"] is False
+        ports = [spec["plant_port"], *spec["ports"].values()]
+        _under_way(workdir, after=0.5)
+        s = _foreign_session([f"tcp/127.0.0.1:{p}" for p in ports])
+        forged = _forgeries(run, 2, 10)
+        mine = {p for _, p in forged}
+        s.declare_subscriber(
+            "flotilla/**",
+            lambda x: None
+            if x.payload.to_bytes() in mine or len(captured) > 2000
+            else captured.append((str(x.key_expr), x.payload.to_bytes())),
+        )
+        until = time.monotonic() + 2.0
+        while time.monotonic() < until and proc.poll() is None:
+            for key, payload in [*forged, *captured[-50:]]:
+                s.put(key, payload)
+            time.sleep(0.05)
+        s.close()
+        _, err = proc.communicate(timeout=TIMEOUT)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err[-2000:]
+    assert captured  # plain TCP: the traffic can be heard (this is what TLS prevents)
+    m = _check_run_untouched(workdir, _reference("duration=4.0"))
+    net = m["network"]
+    assert net.get("rejected_signature", 0) + net.get("rejected_unsigned", 0) > 0, net
+    assert net.get("rejected_replay", 0) > 0, net
+
+
+def test_seals_drop_tampering_replays_and_old_epochs() -> None:
+    key = {"t": b"k" * 32}
+    a, b = security.Sealer(key, epoch=1), security.Sealer(key, epoch=0)
+    m1, m2 = a.seal("t", b"one"), a.seal("t", b"two")
+    assert b.open("t", m2) == b"two" and b.open("t", m1) == b"one"  # out of order is fine
+    assert b.open("t", m1) is None  # replay
+    assert b.open("t", m1[:-1] + b"X") is None  # tampered
+    assert b.open("t", b"short") is None
+    assert b.open("other", m1) is None  # a topic it has no key for
+    assert b.open("t", security.Sealer(key, epoch=0).seal("t", b"old")) is None  # older epoch
+    assert security.Sealer({"t": b"x" * 32}, 2).seal("t", b"z") and b.counts["rejected_replay"] == 2
+    assert b.counts["rejected_signature"] == 1 and b.counts["rejected_unsigned"] == 1
+
+
+def test_access_rules_name_each_peer_by_certificate_and_allow_only_its_keys() -> None:
+    table = security.topics("r", ["1", "2"], {"1": ["1"], "2": ["2"]}, {"1": [], "2": ["1"]})
+    acl = security.access_control("r", "plant", table)
+    assert acl["enabled"] and acl["default_permission"] == "deny"
+    by_id = {r["id"]: r for r in acl["rules"]}
+    assert by_id["in-s-agent-2"]["key_exprs"] == ["flotilla/r/2/control"]
+    assert by_id["out-s-agent-2"]["key_exprs"] == ["flotilla/r/2/measurement"]
+    subj = {s["id"]: s["cert_common_names"] for s in acl["subjects"]}
+    assert subj["s-agent-1"] == ["flotilla-r-agent-1"]
+    a2 = {r["id"]: r for r in security.access_control("r", "2", table)["rules"]}
+    assert a2["in-s-agent-1"]["key_exprs"] == ["flotilla/r/1/plan"]  # 2 reads 1's plan only
+    assert "out-s-agent-1" not in a2  # and tells agent 1 nothing
+
+
+# -- 2. every decoded field checked ----------------------------------------------------------
+def _exp() -> Expectations:
+    return Expectations("r", frozenset({"plant", "1", "2"}), n_x=4, n_u=2)
+
+
+def _control(**kw: Any) -> schema.Control:
+    base: dict[str, Any] = dict(
+        v=SCHEMA_VERSION, run="r", sender="2", incarnation=0, k=1, t=0.2, vehicles=["2"],
+        controls=[[[0.0, 0.0]]] * 10, cost=1.0, stage_cost=1.0, status="optimal",
+        solve_time=0.0, iterations=1, fallback=False, n_solves=1, n_fallbacks=0,
+        error_norm=0.0, messages=[], stats={}, events=[],
+    )  # fmt: skip
+    base.update(kw)
+    return schema.Control(**base)
+
+
+def test_a_message_with_extra_fields_and_no_class_is_rejected_not_a_crash() -> None:
+    w = schema.WireAssumed("1", 0.2, 0.2, [[0.0, 0.0]] * 10, 1, "", {"speed": 1.0})
+    pm = schema.PlanMessage(SCHEMA_VERSION, "r", "1", 0, 0, 0.0, w)
+    got = schema.decode(schema.encode(pm), _exp(), "1")
+    assert isinstance(got, schema.Rejected) and got.reason == "bad_shape"
+
+
+@pytest.mark.parametrize("field", ["cost", "stage_cost", "solve_time", "error_norm"])
+def test_a_control_with_a_non_finite_scalar_is_rejected(field: str) -> None:
+    for bad in (math.inf, -math.inf) if field != "solve_time" else (math.nan, math.inf):
+        got = schema.decode(schema.encode(_control(**{field: bad})), _exp(), "2")
+        assert isinstance(got, schema.Rejected) and got.reason == "non_finite"
+
+
+def test_a_message_class_is_never_imported_because_a_message_names_it() -> None:
+    code = (
+        "import sys\n"
+        "from flotilla.runtime import schema\n"
+        "exp = schema.Expectations('r', frozenset({'1'}), 4, 2)\n"
+        "w = schema.WireAssumed('1', 0.2, 0.2, [[0.0, 0.0]], 1, 'flotilla.sweep:run', {})\n"
+        "m = schema.PlanMessage(schema.SCHEMA_VERSION, 'r', '1', 0, 0, 0.0, w)\n"
+        "r = schema.decode(schema.encode(m), exp, '1')\n"
+        "print(type(r).__name__, getattr(r, 'reason', ''), 'flotilla.sweep' in sys.modules)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert out.stdout.split() == ["Rejected", "malformed", "False"], out.stderr[-2000:]
+
+
+def test_the_plant_refuses_a_short_plan_and_an_assumed_control_of_another_sender() -> None:
+    from flotilla.build import build
+    from flotilla.runtime.plant import RemoteFleet
+    from flotilla.runtime.spec import RunSpec
+
+    class _Bus:
+        counts: dict[str, int] = {}  # noqa: RUF012
+
+        def subscribe(self, key: str) -> None:
+            pass
+
+    sc = scenario.load(BASE, ["duration=1.0"])
+    sim = build(sc).simulator
+    names = [c.vehicles[0] for c in sim.controllers]
+    spec = RunSpec(
+        "r", "", "", "127.0.0.1", 1, {a: 2 + i for i, a in enumerate(names)}, names,
+        {a: list(c.vehicles) for a, c in zip(names, sim.controllers)},
+        {a: list(c.neighbors) for a, c in zip(names, sim.controllers)},
+    )  # fmt: skip
+    fleet = RemoteFleet(sim, spec, _Bus())  # type: ignore[arg-type]
+    fleet.steps = 10
+    assert fleet._bad_control("2", _control()) == ""
+    assert "length" in fleet._bad_control("2", _control(controls=[[[0.0, 0.0]]] * 5))
+    plant_msg = schema.WireAssumed("plant", 0.2, 0.2, [[0.0, 0.0]] * 10, 1)
+    assert fleet._bad_control("2", _control(messages=[plant_msg]))
+    assert fleet._bad_control("2", _control(vehicles=["3"]))
+
+
+def test_rate_limit_and_bounded_queue() -> None:
+    r = RateLimit(rate=10.0, burst=5)
+    assert sum(r.take(0.0) for _ in range(100)) == 5
+    assert sum(r.take(1.0) for _ in range(100)) == 5  # refilled at 10/s, capped at the burst
+    assert sum(r.take(1.25) for _ in range(100)) == 2
+
+
+# -- 3. floods -------------------------------------------------------------------------------
+def test_a_flood_grows_counters_not_results(workdir: Path) -> None:
+    """Thousands of bad messages a second (insecure mode, so they reach the processes)."""
+    proc = _start(workdir, "--set", "duration=4.0", "--realtime", "--insecure")
+    sent = 0
+    try:
+        spec = _spec(workdir)
+        ports = [spec["plant_port"], *spec["ports"].values()]
+        _under_way(workdir, after=0.5)
+        s = _foreign_session([f"tcp/127.0.0.1:{p}" for p in ports])
+        keys = Keys(spec["run"])
+        targets = [keys.control("2"), keys.plan("2"), keys.measurement("3"), keys.plan("1")]
+        until = time.monotonic() + 2.5
+        while time.monotonic() < until and proc.poll() is None:
+            for key in targets:
+                for _ in range(50):
+                    s.put(key, b"\x00" * 60)
+                    sent += 1
+        s.close()
+        _, err = proc.communicate(timeout=TIMEOUT)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err[-2000:]
+    assert sent > 5000
+    m = _check_run_untouched(workdir, _reference("duration=4.0"))
+    assert m["network"].get("rejected_signature", 0) > 1000
+    size = (workdir / "result.json").stat().st_size
+    ref = _reference("duration=4.0")
+    assert not any(e.get("kind") == "message_rejected" for e in Result.load(workdir).events)
+    assert size < 4 * max(len(json.dumps(ref.events)), 1) + 200_000
+
+
+# -- 4. liveness -------------------------------------------------------------------------------
+def _agent_pid(out: Path, agent: str, incarnation: int = 0) -> int:
+    spec_path = str(out / "runtime" / "runtime.json")
+    pids: list[int] = []
+    assert _wait_for(lambda: bool(pids.extend(_procs_naming(f"{spec_path} {agent} {incarnation}")) or pids), 60)
+    return pids[0]
+
+
+def test_an_agent_killed_from_outside_is_recorded_down_at_once(workdir: Path) -> None:
+    proc = _start(workdir, "--set", "duration=6.0", "--realtime")
+    try:
+        _spec(workdir)
+        pid = _agent_pid(workdir, "3")
+        _under_way(workdir, after=1.0)
+        os.kill(pid, signal.SIGKILL)
+        _, err = proc.communicate(timeout=TIMEOUT)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err[-2000:]
+    r = Result.load(workdir)
+    died = [e for e in r.events if e["kind"] == "process_died"]
+    assert len(died) == 1 and died[0]["vehicles"] == ["3"]
+    m = json.loads((workdir / "metrics.json").read_text())
+    assert m["network"]["process_died"] == 1
+    # not one update waited for the dead agent up to the 5 s deadline
+    assert m["runtime"]["update_ms"]["max"] < 2500
+    assert (r.statuses[:, 2] == "missed").sum() > 0 and np.isfinite(r.states).all()
+
+
+def test_a_dead_agent_is_restarted_when_asked(workdir: Path) -> None:
+    proc = _start(workdir, "--set", "duration=6.0", "--realtime", "--respawn")
+    try:
+        _spec(workdir)
+        pid = _agent_pid(workdir, "2")
+        _under_way(workdir, after=1.0)
+        os.kill(pid, signal.SIGKILL)
+        _, err = proc.communicate(timeout=TIMEOUT)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err[-2000:]
+    r = Result.load(workdir)
+    kinds = [e["kind"] for e in r.events]
+    assert "process_died" in kinds and "process_respawned" in kinds
+    log = (workdir / "runtime" / "logs" / "agent-2.log").read_text()
+    assert "incarnation 1 ready" in log
+    assert (r.statuses[-5:, 1] == "optimal").all()  # planning again by the end
+
+
+def test_a_dead_plant_ends_every_agent_within_two_seconds(workdir: Path) -> None:
+    proc = _start(workdir, "--set", "duration=20.0", "--realtime", "--insecure")
+    try:
+        spec = _spec(workdir)
+        _under_way(workdir, after=1.0)
+        plant = _procs_naming("flotilla.runtime.plant " + str(workdir))
+        assert len(plant) == 1
+        ports = [spec["plant_port"], *spec["ports"].values()]
+        s = _foreign_session([f"tcp/127.0.0.1:{p}" for p in ports])  # traffic meanwhile
+        keys = Keys(spec["run"])
+        for _ in range(300):
+            s.put(keys.measurement("2"), b"\x00" * 60)
+        os.kill(plant[0], signal.SIGKILL)
+        t0 = time.monotonic()
+        gone = _wait_for(lambda: not _procs_naming("flotilla.runtime.agent " + str(workdir)), 10)
+        elapsed = time.monotonic() - t0
+        s.close()
+        _, err = proc.communicate(timeout=TIMEOUT)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert gone and elapsed < 2.0, elapsed
+    assert proc.returncode not in (0, None)
+    assert len([x for x in err.strip().splitlines() if "error" in x]) == 1, err[-2000:]
+    assert _procs_naming(str(workdir)) == []
+
+
+def test_a_port_in_use_is_reported_in_one_line_naming_it(workdir: Path) -> None:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        t0 = time.monotonic()
+        p = subprocess.run(
+            _cmd(workdir, "--port-base", str(port - 2)), capture_output=True, text=True, timeout=60
+        )
+        elapsed = time.monotonic() - t0
+    assert p.returncode == 2
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1 and f"port {port} on 127.0.0.1 is in use" in lines[0], p.stderr
+    assert elapsed < 30  # today: 13-75 s and no cause; here: before any process starts
+    assert _procs_naming(str(workdir)) == []
+
+
+def test_ctrl_c_is_not_a_deadline_miss(workdir: Path) -> None:
+    proc = _start(workdir, "--realtime")
+    try:
+        _spec(workdir)
+        _under_way(workdir, after=2.0)
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=TIMEOUT)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, err[-2000:]
+    m = json.loads((workdir / "metrics.json").read_text())
+    assert 0 < m["stopped_at"] < 10.0
+    assert m["faults"]["deadline_miss"] == 0 and m["faults"]["updates_missed"] == 0
+    ref = _reference()
+    r = Result.load(workdir)
+    n = len(r.times)  # what ran is the beginning of the uninterrupted run
+    np.testing.assert_allclose(r.states, ref.states[:n], rtol=0, atol=1e-9)
