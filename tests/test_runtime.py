@@ -194,7 +194,9 @@ def test_malformed_and_foreign_messages_are_dropped_and_counted(workdir: Path) -
         "-q",
         "--no-figures",
     ]
-    cmd += ["--set", "duration=3.0", "--realtime", "--run-id", "inject"]
+    # plain TCP, so that the foreign peer gets a session (with TLS it cannot connect at all:
+    # tests/test_runtime_security.py); its unsealed messages are dropped before decoding
+    cmd += ["--set", "duration=3.0", "--realtime", "--run-id", "inject", "--insecure"]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         assert _wait_for(workdir / "runtime" / "runtime.json", 60)
@@ -259,16 +261,9 @@ def test_malformed_and_foreign_messages_are_dropped_and_counted(workdir: Path) -
     assert seen and all(addr == "0100007F" for addr in seen.values()), seen
     m = json.loads((workdir / "metrics.json").read_text())
     net = m["network"]
-    for reason in (
-        "malformed",
-        "non_finite",
-        "foreign_run",
-        "unknown_sender",
-        "version",
-        "oversized",
-    ):
+    for reason in ("unsigned", "signature", "oversized"):
         assert net.get(f"rejected_{reason}", 0) > 0, (reason, net)
-    assert m["faults"]["message_rejected"] > 0
+    assert m["faults"]["message_rejected"] == 0  # counters, not events
     # and none of it changed the run
     np.testing.assert_allclose(
         Result.load(workdir).states, in_process(BASE, ["duration=3.0"]).states, atol=1e-9

@@ -527,3 +527,83 @@ def test_ctrl_c_is_not_a_deadline_miss(workdir: Path) -> None:
     r = Result.load(workdir)
     n = len(r.times)  # what ran is the beginning of the uninterrupted run
     np.testing.assert_allclose(r.states, ref.states[:n], rtol=0, atol=1e-9)
+
+
+# -- 5. the fault and attack soak ----------------------------------------------------------------
+def _invariants(out: Path, proc: subprocess.Popen[str], err: str) -> dict[str, Any] | None:
+    """Results written or the failure in one line; no orphan; counters consistent; nothing forged."""
+    assert _wait_for(lambda: _procs_naming(str(out)) == [], 5), "orphan processes"
+    if proc.returncode != 0:
+        lines = [x for x in err.strip().splitlines() if x.startswith("flotilla:")]
+        assert len(lines) == 1, err[-2000:]
+        return None
+    m = json.loads((out / "metrics.json").read_text())
+    r = Result.load(out)
+    f = m["faults"]
+    assert f["deadline_miss"] == f["updates_missed"] == int((r.statuses == "missed").sum())
+    assert all(isinstance(v, int) and v >= 0 for v in m["network"].values()), m["network"]
+    assert not np.isclose(r.inputs, FORGED).any() and np.isfinite(r.states).all()
+    assert not (out / "runtime" / "private").exists()
+    return dict(m)
+
+
+def _attack(spec: dict[str, Any], seconds: float, stop: Any) -> None:
+    """Every forged message, from a peer without the run's certificate, for ``seconds``."""
+    ports = [spec["plant_port"], *spec["ports"].values()]
+    s = _foreign_session([f"tls/127.0.0.1:{p}" for p in ports], {"verify_name_on_connect": False})
+    forged = _forgeries(spec["run"], 2, 10)
+    until = time.monotonic() + seconds
+    while time.monotonic() < until and not stop():
+        for key, payload in forged:
+            s.put(key, payload)
+        time.sleep(0.05)
+    s.close()
+
+
+@pytest.mark.slow
+def test_fault_and_attack_soak(tmp_path: Path) -> None:
+    """Random kills, stalls, losses and forgeries during runs; the invariants after each."""
+    rng = np.random.default_rng(16)
+    faults = ["kill_agent", "stall_agent", "loss_and_forgeries", "kill_plant"]
+    rounds = [*faults, *rng.choice(faults, size=2)]
+    for i, fault in enumerate(rounds):
+        out = tmp_path / f"round{i}-{fault}"
+        victim = str(rng.choice(["1", "2", "3"]))
+        args = ["--set", "duration=4.0", "--realtime", "--deadline", "0.5", "--respawn"]
+        if fault == "loss_and_forgeries":
+            args += ["--loss", "0.3"]
+        proc = _start(out, *args)
+        try:
+            spec = _spec(out)
+            pid = _agent_pid(out, victim)
+            _under_way(out, after=float(rng.uniform(0.3, 1.5)))
+            if fault == "kill_agent":
+                os.kill(pid, signal.SIGKILL)
+            elif fault == "stall_agent":
+                os.kill(pid, signal.SIGSTOP)
+                time.sleep(float(rng.uniform(0.6, 1.2)))
+                os.kill(pid, signal.SIGCONT)
+            elif fault == "loss_and_forgeries":
+                _attack(spec, 2.0, lambda p=proc: p.poll() is not None)
+            else:
+                plant = _procs_naming("flotilla.runtime.plant " + str(out))
+                os.kill(plant[0], signal.SIGKILL)
+            _, err = proc.communicate(timeout=TIMEOUT)
+        finally:
+            for p in _procs_naming(str(out)):
+                try:
+                    os.kill(p, signal.SIGCONT)
+                except ProcessLookupError:
+                    pass
+            if proc.poll() is None:
+                proc.kill()
+        m = _invariants(out, proc, err)
+        if fault == "kill_plant":
+            assert m is None  # the plant's death is a failure, reported in one line
+        else:
+            assert m is not None, (fault, err[-2000:])
+        if fault == "kill_agent":
+            assert m is not None and m["network"]["process_died"] == 1
+        if fault == "loss_and_forgeries":
+            ref = _reference("duration=4.0", "network.loss=0.3")
+            np.testing.assert_allclose(Result.load(out).states, ref.states, rtol=0, atol=1e-9)

@@ -176,6 +176,7 @@ class RemoteFleet:
         self.stop_requested = False
         self._t0_wall: float | None = None
         self.dead: set[str] = set()  # processes that ended unasked
+        self._gave_up: set[str] = set()  # respawned in vain
         self.steps: int | None = None  # plan length (the first accepted plan's)
         self.vehicles = {a: tuple(c.vehicles) for a, c in zip(self.names, sim.controllers)}
 
@@ -189,12 +190,17 @@ class RemoteFleet:
             time.sleep(max(0.0, self._t0_wall + t - time.monotonic()))
         start = time.perf_counter()
         self._check_deaths(t)
-        if spec.respawn:
-            for name in sorted(self.dead):
+        if spec.respawn and self.supervisor is not None:
+            for name in sorted(self.dead - self._gave_up):
                 c = self.names.index(name)
-                if c in active and self.supervisor is not None and self.restart(c, t):
-                    self.dead.discard(name)
+                if c not in active:
+                    continue
+                self.dead.discard(name)
+                if self.restart(c, t):
                     self.events.append({"t": t, "kind": "process_respawned", "vehicles": [name]})
+                else:  # once: a process that cannot come back is not waited for again
+                    self.dead.add(name)
+                    self._gave_up.add(name)
         pending: dict[str, int] = {}
         for c in active:
             name = self.names[c]
