@@ -203,6 +203,11 @@ def test_malformed_and_foreign_messages_are_dropped_and_counted(workdir: Path) -
         spec = json.loads((workdir / "runtime" / "runtime.json").read_text())
         ports = {spec["plant_port"], *spec["ports"].values()}
         keys = Keys("inject")
+        seen: dict[int, str] = {}
+        until = time.monotonic() + 60
+        while time.monotonic() < until and len(seen) < len(ports):
+            seen.update(_listening(ports))
+            time.sleep(0.05)
         plant_ep = f"tcp/127.0.0.1:{spec['plant_port']}"
         a2_ep = f"tcp/127.0.0.1:{spec['ports']['2']}"
         s = zenoh.open(zenoh_config([], [plant_ep, a2_ep], 1 << 20))
@@ -244,7 +249,6 @@ def test_malformed_and_foreign_messages_are_dropped_and_counted(workdir: Path) -
             (keys.plan("1"), b"\x00" * ((1 << 20) + 1000)),  # oversized
             (keys.control("2"), b"not msgpack at all"),  # to the plant
         ]
-        seen: dict[int, str] = {}
         until = time.monotonic() + 2.5
         while time.monotonic() < until and proc.poll() is None:
             for key, payload in bad:

@@ -1,8 +1,9 @@
 """Zenoh transport of :mod:`flotilla.runtime`: session configuration, key space, a receive queue.
 
 Every process is a Zenoh **peer** that listens on exactly one explicit endpoint
-(``tcp/127.0.0.1:<port>`` by default: nothing listens beyond loopback unless the
-user gives another host) and connects explicitly to the endpoints it needs: an
+(``tls/127.0.0.1:<port>`` by default, ``tcp/`` with ``--insecure``: nothing listens
+beyond loopback unless the user gives another host) and connects explicitly to the
+endpoints it needs: an
 agent to the plant and to the agents whose messages it reads; multicast and gossip
 scouting are off, so the links are exactly the communication graph plus a star to
 the plant. The key space of a run is::
