@@ -607,3 +607,16 @@ def test_fault_and_attack_soak(tmp_path: Path) -> None:
         if fault == "loss_and_forgeries":
             ref = _reference("duration=4.0", "network.loss=0.3")
             np.testing.assert_allclose(Result.load(out).states, ref.states, rtol=0, atol=1e-9)
+
+
+def test_ports_are_chosen_where_no_outgoing_connection_can_take_them() -> None:
+    from flotilla.runtime.transport import free_ports, port_in_use
+
+    lo = int(Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split()[0])
+    ports = free_ports(20, seed=3)
+    assert len(set(ports)) == 20 and all(1024 <= p < lo for p in ports)
+    assert not any(port_in_use("127.0.0.1", p) for p in ports)
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", ports[0]))
+        s.listen()
+        assert port_in_use("127.0.0.1", ports[0])

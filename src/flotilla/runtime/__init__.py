@@ -9,8 +9,13 @@ learns of the others only through messages, which pass through the same seeded
 fault model (:class:`flotilla.sim.network.Mailbox`) as in process. Hence, with or
 without faults, the trajectory is the one ``flotilla run`` gives.
 
+Links are mutual TLS with a certificate authority made for the run, Zenoh access
+control by certificate name, and every message sealed (HMAC-SHA256 per topic, replays
+dropped): :mod:`~flotilla.runtime.security`.
+
 Modules: :mod:`~flotilla.runtime.schema` (the versioned wire messages),
 :mod:`~flotilla.runtime.transport` (Zenoh configuration, key space),
+:mod:`~flotilla.runtime.security` (certificates, access rules, seals),
 :mod:`~flotilla.runtime.agent`, :mod:`~flotilla.runtime.plant`,
 :mod:`~flotilla.runtime.launcher`, :mod:`~flotilla.runtime.bench`. See ``docs/runtime.md``.
 """

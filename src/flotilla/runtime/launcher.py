@@ -196,13 +196,14 @@ class Supervisor:
 
     def stop_all(self, grace: float = 5.0) -> None:
         """Terminate whatever still runs (SIGTERM, then SIGKILL after ``grace``)."""
+        first = grace
         if self.plant is not None and self.plant.poll() not in (None, 0, 130):
-            grace = min(grace, 1.0)  # the plant died: nobody will tell the agents to stop
-        self._stop_all(grace)
+            first, grace = 0.0, min(grace, 1.0)  # the plant died: nobody tells the agents to stop
+        self._stop_all(first, grace)
 
-    def _stop_all(self, grace: float) -> None:
+    def _stop_all(self, first: float, grace: float) -> None:
         procs = [p for p in [self.plant, *self.agents.values()] if p is not None]
-        until = time.monotonic() + grace
+        until = time.monotonic() + first
         for p in procs:
             while p.poll() is None and time.monotonic() < until:
                 time.sleep(0.02)
