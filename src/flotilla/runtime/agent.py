@@ -37,6 +37,8 @@ from collections import Counter
 from types import FrameType
 from typing import Any
 
+from flotilla import scenario
+from flotilla.build import build
 from flotilla.runtime import schema
 from flotilla.runtime.schema import (
     SCHEMA_VERSION,
@@ -58,6 +60,8 @@ from flotilla.runtime.transport import (
     deadline_after,
     remaining,
 )
+from flotilla.sim.network import Mailbox
+from flotilla.sim.simulator import controller_name
 
 
 class Agent:
@@ -73,11 +77,6 @@ class Agent:
     """
 
     def __init__(self, spec: RunSpec, name: str, incarnation: int) -> None:
-        from flotilla import scenario
-        from flotilla.build import build
-        from flotilla.sim.network import Mailbox
-        from flotilla.sim.simulator import controller_name
-
         self.spec, self.name, self.incarnation = spec, name, incarnation
         sc = scenario.load(spec.scenario)
         run = build(sc)

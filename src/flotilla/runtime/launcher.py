@@ -30,12 +30,16 @@ from pathlib import Path
 from types import FrameType
 from typing import IO, Any
 
+from flotilla import scenario
+from flotilla.build import build
 from flotilla.errors import FlotillaError, ScenarioError
 from flotilla.runtime import security
 from flotilla.runtime.schema import MAX_MESSAGE_BYTES
 from flotilla.runtime.spec import PORT_IN_USE, RunSpec
 from flotilla.runtime.transport import chunk, free_ports, port_in_use
 from flotilla.scenario import Scenario
+from flotilla.sim.result import atomic_write
+from flotilla.sim.simulator import controller_name
 
 
 @dataclass(frozen=True)
@@ -235,8 +239,6 @@ def portable_toml(sc: Scenario) -> str:
     """
     import tomli_w
 
-    from flotilla import scenario
-
     data = sc.model_dump(exclude_none=True, exclude_defaults=True)
     data.pop("fleet", None)
     text = tomli_w.dumps(data)
@@ -252,9 +254,6 @@ def _ignore_sigint() -> None:
 
 def prepare(sc: Scenario, out: Path, options: AgentOptions) -> RunSpec:
     """Check the scenario, choose ports and write ``runtime/`` (scenario, spec)."""
-    from flotilla.build import build
-    from flotilla.sim.simulator import controller_name
-
     run = build(sc)
     ctrls = run.simulator.controllers
     names = [controller_name(c) for c in ctrls]
@@ -277,7 +276,6 @@ def prepare(sc: Scenario, out: Path, options: AgentOptions) -> RunSpec:
     if not options.insecure:
         security.make_pki(private, run_id, [security.PLANT, *names], [options.host])
     security.write_keys(private, security.new_secret(), table)
-    from flotilla.sim.result import atomic_write
 
     with atomic_write(rt / "scenario.toml") as fh:
         fh.write(portable_toml(sc))

@@ -6,6 +6,7 @@ import json
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+from flotilla.files import write_json
 from flotilla.runtime.schema import MAX_MESSAGE_BYTES
 from flotilla.runtime.transport import Bus, endpoint, port_in_use
 
@@ -128,7 +129,6 @@ class RunSpec:
 
     def save(self, path: str | Path) -> None:
         """Write as JSON."""
-        from flotilla.runio import write_json
 
         write_json(path, asdict(self))
 
