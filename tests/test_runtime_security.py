@@ -90,9 +90,9 @@ def _spec(out: Path) -> dict[str, Any]:
 
 
 def _under_way(out: Path, agents: str = "123", after: float = 1.0) -> None:
-    """Wait until every agent has said ready, then ``after`` s more (past the barrier)."""
+    """Wait until every agent has had its first update (past the barrier), then ``after`` s."""
     logs = [out / "runtime" / "logs" / f"agent-{a}.log" for a in agents]
-    assert _wait_for(lambda: all(f.exists() and "ready" in f.read_text() for f in logs), 90)
+    assert _wait_for(lambda: all(f.exists() and "first update" in f.read_text() for f in logs), 120)
     time.sleep(after)
 
 

@@ -221,6 +221,12 @@ class Agent:
         if m.k <= self.last_k:
             self.counts["stale_measurement"] += 1
             return
+        if self.last_k < 0:  # one line in the log: past the barrier, the run is under way
+            print(
+                f"agent {chunk(self.name)} incarnation {self.incarnation}: first update k={m.k}",
+                file=sys.stderr,
+                flush=True,
+            )
         self.last_k, self.last_t = m.k, m.t
         self._await(m)
         # messages sent before this update enter the mailbox (which decides their fate)

@@ -351,18 +351,18 @@ _BASE_FIELDS = ("sender", "t0", "dt", "controls", "seq")
 
 
 def message_types() -> dict[str, type[AssumedControl]]:
-    """The registered message types: flotilla's :class:`AssumedControl` subclasses loaded here.
+    """The registered message types: the :class:`AssumedControl` subclasses loaded here.
 
-    A process that built a scenario has loaded its family's controllers and so their
-    message classes; nothing is imported because a message names it.
+    A process that built a scenario has loaded its families' controllers (flotilla's, or a
+    registered family of another package) and so their message classes; nothing is
+    imported because a message names it.
     """
     out: dict[str, type[AssumedControl]] = {}
     todo = list(AssumedControl.__subclasses__())
     while todo:
         cls = todo.pop()
         todo.extend(cls.__subclasses__())
-        if cls.__module__.split(".")[0] == "flotilla":
-            out[f"{cls.__module__}:{cls.__qualname__}"] = cls
+        out[f"{cls.__module__}:{cls.__qualname__}"] = cls
     return out
 
 
