@@ -290,13 +290,13 @@ def test_ctrl_c_stops_every_process_and_still_writes_results(workdir: Path) -> N
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         assert _wait_for(workdir / "runtime" / "runtime.json", 60)
-        until = time.monotonic() + 60
+        until = time.monotonic() + 120
         logs = [workdir / "runtime" / "logs" / f"agent-{a}.log" for a in "123"]
         while time.monotonic() < until and not all(
-            f.exists() and "ready" in f.read_text() for f in logs
+            f.exists() and "first update" in f.read_text() for f in logs
         ):
             time.sleep(0.05)
-        time.sleep(2.0)  # past the barrier: the run is under way (realtime, 10 s)
+        time.sleep(1.0)  # the run is under way (realtime, 10 s)
         proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=TIMEOUT)
     finally:
@@ -375,10 +375,12 @@ def test_a_stalled_agent_misses_the_deadline_and_its_vehicle_holds_its_plan(work
             time.sleep(0.05)
         assert stalled
         log = workdir / "runtime" / "logs" / "agent-3.log"
-        until = time.monotonic() + 60
-        while time.monotonic() < until and "ready" not in (log.read_text() if log.exists() else ""):
+        until = time.monotonic() + 120
+        while time.monotonic() < until and "first update" not in (
+            log.read_text() if log.exists() else ""
+        ):
             time.sleep(0.05)
-        time.sleep(1.5)  # past the barrier, the run is under way (realtime: 0.2 s per update)
+        time.sleep(1.0)  # the run is under way (realtime: 0.2 s per update)
         os.kill(stalled[0], signal.SIGSTOP)
         time.sleep(1.2)
         os.kill(stalled[0], signal.SIGCONT)
