@@ -620,3 +620,27 @@ def test_ports_are_chosen_where_no_outgoing_connection_can_take_them() -> None:
         s.bind(("127.0.0.1", ports[0]))
         s.listen()
         assert port_in_use("127.0.0.1", ports[0])
+
+
+def test_a_port_taken_after_it_was_chosen_is_named_by_the_process_that_needed_it(
+    workdir: Path,
+) -> None:
+    from flotilla.runtime.launcher import AgentOptions, prepare
+    from flotilla.runtime.spec import PORT_IN_USE
+
+    sc = scenario.load(BASE, ["duration=1.0", "controller.batch=never"])
+    spec = prepare(sc, workdir, AgentOptions())
+    with socket.socket() as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        s.bind(("127.0.0.1", spec.ports["2"]))
+        s.listen()
+        cmd = [sys.executable, "-m", "flotilla.runtime.agent"]
+        p = subprocess.run(
+            [*cmd, str(workdir / "runtime" / "runtime.json"), "2", "0"],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+    assert p.returncode == PORT_IN_USE
+    assert p.stderr.strip() == f"agent 2: port {spec.ports['2']} on 127.0.0.1 is in use (2)"
+    security.remove_private(Path(spec.private))

@@ -319,6 +319,7 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the launcher stops us (via the plant)
     spec = RunSpec.load(args[0])
     try:
+        spec.check_port(args[1], spec.ports[args[1]])  # before the (slower) build
         agent = Agent(spec, args[1], int(args[2]))
     except PortInUse as e:
         print(f"agent {chunk(args[1])}: {e}", file=sys.stderr)

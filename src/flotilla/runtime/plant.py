@@ -463,6 +463,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--quiet", action="store_true")
     args = p.parse_args(argv)
     spec = RunSpec.load(args.spec)
+    try:
+        spec.check_port(PLANT, spec.plant_port)  # before the (slower) build
+    except PortInUse as e:
+        print(f"plant: {e}", file=sys.stderr)
+        return PORT_IN_USE
     supervisor = None
     if args.fds:
         r, w = (int(x) for x in args.fds.split(","))

@@ -91,6 +91,11 @@ class RunSpec:
         """An agent's listening endpoint."""
         return endpoint(self.host, self.ports[agent], self.tls)
 
+    def check_port(self, process: str, port: int) -> None:
+        """Raise :class:`PortInUse` (one line naming it) when ``port`` is taken on the host."""
+        if port_in_use(self.host, port):
+            raise PortInUse(f"port {port} on {self.host} is in use ({process})")
+
     def bus(self, process: str, listen_port: int, connect: list[str], epoch: int) -> Bus:
         """The Zenoh session of one process of this run, with its credentials.
 
@@ -99,8 +104,7 @@ class RunSpec:
         """
         from flotilla.runtime import security
 
-        if port_in_use(self.host, listen_port):
-            raise PortInUse(f"port {listen_port} on {self.host} is in use ({process})")
+        self.check_port(process, listen_port)
         cred = security.Credentials(Path(self.private), process, self.tls)
         table = security.topics(self.run, self.agents, self.vehicles, self.neighbors)
         tls = cred.zenoh_tls() if self.tls else None
