@@ -15,8 +15,9 @@
   first followers to the last; ``flotilla run`` warns when ``string_gain > 1`` and
   ``string_growth > GROWTH_WARN`` (a fit over jittered fleets has noise).
 - ``collisions`` / ``min_pair_distance``: pairs of vehicles closer than the sum of
-  their radii (counted once per pair over the run) and the smallest centre distance,
-  found with a KD-tree at each log time (never over all pairs).
+  their radii (counted once per pair over the run, a KD-tree at each log time, only
+  when some pair comes within twice the largest radius) and the smallest centre
+  distance (:func:`flotilla.pairs.min_pair_distance`); never over all pairs.
 """
 
 from __future__ import annotations
@@ -135,7 +136,7 @@ def _fit_gain(depth: np.ndarray, values: np.ndarray) -> float | None:
 
 def pair_distances(r: Result, radii: list[float] | None = None) -> dict[str, Any]:
     """``min_pair_distance`` (m, centres) and ``collisions`` (pairs closer than r_i + r_j)."""
-    from scipy.spatial import cKDTree  # not at import: agents and the plant import metrics at start-up
+    from flotilla.pairs import min_pair_distance
 
     pos = list(r.position_indices)
     P = r.states[:, :, pos]
@@ -145,26 +146,21 @@ def pair_distances(r: Result, radii: list[float] | None = None) -> dict[str, Any
     rad = np.asarray(radii if radii is not None else r.meta.get("radii", [0.0] * V), float)
     if rad.shape != (V,):
         rad = np.full(V, float(rad.ravel()[0]) if rad.size else 0.0)
+    finite = np.all(np.isfinite(P), axis=(1, 2))
+    dmin = min_pair_distance(P[finite]) if finite.any() else None
     reach = 2.0 * float(rad.max())
-    dmin = np.inf
     hit: set[tuple[int, int]] = set()
-    for k in range(P.shape[0]):
-        pts = P[k]
-        if not np.all(np.isfinite(pts)):
-            continue
-        tree = cKDTree(pts)
-        dist, _ = tree.query(pts, k=2)
-        dmin = min(dmin, float(dist[:, 1].min()))
-        if reach > 0:
-            pairs = tree.query_pairs(reach, output_type="ndarray")
+    if reach > 0 and dmin is not None and dmin < reach:  # else no pair can touch
+        from scipy.spatial import cKDTree  # not at import: agents and the plant import metrics
+
+        for k in np.flatnonzero(finite):
+            pts = P[k]
+            pairs = cKDTree(pts).query_pairs(reach, output_type="ndarray")
             if pairs.size:
                 dd = np.sqrt(((pts[pairs[:, 0]] - pts[pairs[:, 1]]) ** 2).sum(axis=1))
                 close = pairs[dd < rad[pairs[:, 0]] + rad[pairs[:, 1]]]
                 hit.update(map(tuple, close.tolist()))
-    return {
-        "min_pair_distance": float(dmin) if np.isfinite(dmin) else None,
-        "collisions": len(hit),
-    }
+    return {"min_pair_distance": dmin, "collisions": len(hit)}
 
 
 def formation_metrics(r: Result) -> dict[str, Any]:

@@ -51,14 +51,19 @@ def closed_loop_cost(r: Result) -> float:
     R = np.asarray(r.meta["R"])
     leaders = set(r.meta.get("leaders", []))
     dt = np.diff(r.times)
-    total = 0.0
-    for v, vid in enumerate(r.vehicles):
-        W = Q if vid in leaders else Qr
-        e = r.errors[:-1, v]
-        u = r.inputs[:-1, v]
-        total += float(
-            np.sum(dt * (np.einsum("ti,ij,tj->t", e, W, e) + np.einsum("ti,ij,tj->t", u, R, u)))
-        )
+    lead = np.flatnonzero([vid in leaders for vid in r.vehicles])
+
+    def gram(X: np.ndarray) -> np.ndarray:
+        """``Σ_t dt_t Σ_i x_ti x_tiᵀ`` over the log steps (no copy of the whole log)."""
+        G = np.zeros((X.shape[2], X.shape[2]))
+        for k in range(dt.size):
+            G += dt[k] * (X[k].T @ X[k])
+        return G
+
+    Ge, Gu = gram(r.errors), gram(r.inputs)  # every vehicle
+    Gel = gram(r.errors[:, lead])  # the leaders
+    # Σ e_iᵀ W e_i = Σ W ∘ (e eᵀ): leaders weigh Q, followers Q_rel; every input R
+    total = float(np.sum(Q * Gel) + np.sum(Qr * (Ge - Gel)) + np.sum(R * Gu))
     return total
 
 
@@ -129,6 +134,7 @@ def network_metrics(r: Result) -> dict[str, Any]:
     """
     kinds = Counter(str(e.get("kind")) for e in r.events)
     faults: dict[str, int] = {k: int(kinds.get(k, 0)) for k in FAULT_KINDS}
-    faults["updates_down"] = int(np.sum(r.statuses == "down"))
+    # counted per vehicle of a batched group by the simulator (statuses are per controller)
+    faults["updates_down"] = int(r.meta.get("updates_down", np.sum(r.statuses == "down")))
     faults["updates_missed"] = int(np.sum(r.statuses == "missed"))
     return {"network": dict(r.meta.get("network", {})), "faults": faults}

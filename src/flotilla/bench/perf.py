@@ -71,12 +71,12 @@ def _peak_rss_mb(count: int, duration: float) -> float:
 
 def scale(quick: bool) -> list[Record]:
     """Time per update against fleet size; see the module docstring."""
-    sizes = (10, 100, 1000, 10000)
+    sizes = (10, 100, 1000, 10000) if quick else (10, 100, 1000, 10000, 100000)
     duration = 1.0 if quick else 60.0  # the default (string-stable) scheme over a minute
     cases: list[tuple[str, int, int, str]] = []
     for n in sizes:
         cases.append(("chain", 1, n, "always"))
-        if not quick or n == 10000:
+        if not quick or n == 10000:  # (and at 100,000: only the batched paths)
             cases.append(("tree", 1, n, "always"))
             cases.append(("tree2d", 2, n, "always"))
         if n <= (1000 if quick else 10000):
@@ -88,7 +88,9 @@ def scale(quick: bool) -> list[Record]:
             "tree" if topo.startswith("tree") else "chain",
             dim,
             batch,
-            duration if batch == "always" else min(duration, 4.0 if n < 10000 else 1.0),
+            # 60 s of the default scheme up to 10,000 followers; 4 s at 100,000 (memory, time)
+            (duration if n <= 10000 else min(duration, 4.0))
+            if batch == "always" else min(duration, 4.0 if n < 10000 else 1.0),
         )
         mid = "" if batch == "always" else "per_vehicle."
         out.append(Record(f"scale.{topo}.{mid}n{n}.update", "median", res["median"], "s"))

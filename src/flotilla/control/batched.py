@@ -7,23 +7,31 @@ all box-constrained QPs of an update with :class:`~flotilla.solvers.batched_box.
 It is the same algorithm as one :class:`~flotilla.control.drhc.DRHCController` per
 follower (same measurements, same messages, same compatibility constraint and
 assumed-control tail), and the tests check that both give the same inputs.
+
+:class:`BatchedDRHC` (the paper's follower: one link per member) also talks to the
+simulator in arrays (:mod:`flotilla.control.blocks`); with the string-stability terms
+(:mod:`flotilla.control.drhc_terms`: root leader, successors, own assumed trajectory,
+own velocity) a member reads several links, so :class:`BatchedDRHCTerms` takes the
+per-vehicle observation and inbox. :func:`make_batch` picks the class.
 """
 
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from dataclasses import replace
+from typing import Any
 
 import numpy as np
 
 from flotilla.control.base import (
-    AssumedControl,
     Controller,
     Inbox,
     MeasurementRequest,
     Observation,
     Plan,
 )
+from flotilla.control.blocks import BlockRequest, Index, MessageBlock
 from flotilla.control.drhc import DRHCSettings, DRHCStructure, build_structure
 from flotilla.control.drhc_terms import successor_terms
 from flotilla.formation.reference import OffsetSchedule
@@ -45,8 +53,8 @@ def batchable(settings: DRHCSettings) -> bool:
     )
 
 
-class BatchedDRHC(Controller):
-    """The DRHC local problems of a group of followers, solved together.
+class BatchedDRHCBase(Controller):
+    """The DRHC local problems of a group of followers, solved together (see :func:`make_batch`).
 
     Parameters
     ----------
@@ -122,8 +130,14 @@ class BatchedDRHC(Controller):
         self._Q = np.zeros((B, nq))
         self._qp = BatchedBoxQP(st.problem.H, threads=threads)
         self._assumed = np.zeros((B, N, m))
-        self._warm: tuple[np.ndarray, np.ndarray] | None = None
-        self._k = 0
+        # per member: last plan's active sets (the warm start), its assumed input's start
+        # time and its update counter, so that members can plan at different updates
+        self._up = np.zeros((B, N * m), dtype=bool)
+        self._lo = np.zeros((B, N * m), dtype=bool)
+        self._warm_ok = np.zeros(B, dtype=bool)
+        self._t0 = np.zeros(B)
+        self._kr = np.zeros(B, dtype=np.int64)
+        self._all = np.arange(B)
         self._phase_tables: dict[tuple[int, int], Array] = {}
         self._rel_keys = [(v, j) for v, j in followers]
         self._root_keys = [(v, r) for v, r, j in zip(self.vehicles, self.roots, self.leaders) if r != j]
@@ -147,22 +161,19 @@ class BatchedDRHC(Controller):
         return tuple(out)
 
     def reset(self) -> None:
-        self._assumed[:] = 0.0
-        self._warm = None
-        self._k = 0
-        self._assumed_t0 = 0.0
+        self.reset_rows(self._all)
 
-    def _shift_assumed(self, t: float) -> None:
-        """Align the assumed inputs with ``t`` after skipped updates (zero beyond the horizon)."""
-        shift = int(round((t - self._assumed_t0) / self.update_period))
-        if shift <= 0:
-            return
-        a = np.zeros_like(self._assumed)
-        if shift < self._N:
-            a[:, : self._N - shift] = self._assumed[:, shift:]
-        self._assumed = a
-        self._warm = None
-        self._assumed_t0 = t
+    def reset_rows(self, rows: Index) -> None:
+        """Members ``rows`` forget their assumed inputs, warm starts and update counters."""
+        self._assumed[rows] = 0.0
+        self._warm_ok[rows] = False
+        self._t0[rows] = 0.0
+        self._kr[rows] = 0
+
+    @property
+    def _k(self) -> int:
+        """Updates planned so far (by the member that planned most)."""
+        return int(self._kr.max())
 
     def _offsets(self, t: float, which: int = 0) -> Array:
         sched = self.offsets if which == 0 else self.place_offsets
@@ -195,9 +206,9 @@ class BatchedDRHC(Controller):
             rows.append(c)
         return np.asarray(rows).reshape(len(rows), N * m)
 
-    def _fill(self, t: float, observation: Observation, inbox: Inbox) -> Array:
-        """Every follower's ``q = (z0, r, w)``, one row each."""
-        Q, nz, n = self._Q, self._nz, self._n
+    def _fill(self, Q: Array, t: float, observation: Observation, inbox: Inbox, assumed_now: Array) -> None:
+        """Every follower's ``q = (z0, r, w)``, one row each (the dict path: all members)."""
+        nz, n = self._nz, self._n
         if not self.terms:
             if self.s.model == "relative":
                 rel = observation.relative
@@ -208,7 +219,7 @@ class BatchedDRHC(Controller):
                 Q[:, n:nz] = np.asarray([ab[j] for j in self.leaders])
             Q[:, nz : nz + self._nr] = self._offsets(t)
             Q[:, nz + self._nr :] = self._controls_of(self.leaders, inbox, t)
-            return Q
+            return
         lay, rel = self.layout, observation.relative
         pred = np.asarray([rel[key] for key in self._rel_keys])
         Q[:, lay.z0("predecessor")] = pred
@@ -228,39 +239,83 @@ class BatchedDRHC(Controller):
             Q[:, lay.w(term)] = self._controls_of(col, inbox, t)
         if "move" in lay.terms:
             Q[:, lay.z0("move")] = 0.0
-            Q[:, lay.w("move")] = self._assumed.reshape(len(self.vehicles), -1)
+            Q[:, lay.w("move")] = assumed_now
         if lay.headway:
             ab = observation.absolute
             Q[:, lay.own_state] = np.asarray([ab[v] for v in self.vehicles])
-        return Q
 
     def plan(self, t: float, observation: Observation, inbox: Inbox) -> Plan:
         t_start = time.perf_counter()
-        st = self.structure
-        B, N, m = len(self.vehicles), self._N, self._m
-        if self._k and abs(t - self._assumed_t0) > 1e-9 * max(1.0, abs(t)):
-            self._shift_assumed(t)
-        Q = self._fill(t, observation, inbox)
-        f = Q @ st.F.T
-        lb0, ub0 = st.lb0[None, :], st.ub0[None, :]
-        if self._k == 0 or not self.s.compatibility:
-            lb = np.broadcast_to(lb0, f.shape).copy()
-            ub = np.broadcast_to(ub0, f.shape).copy()
-        else:
-            a = self._assumed.reshape(B, N * m)
+
+        def fill(Q: Array, assumed_now: Array, sel: slice | Index) -> None:
+            self._fill(Q, t, observation, inbox, assumed_now)
+
+        plan = self._plan_rows(t, self._all, fill, t_start)
+        assert plan.block is not None
+        t_msgs = time.perf_counter()
+        msgs = plan.block.messages()  # one message object per vehicle
+        spent = plan.solve_time + time.perf_counter() - t_msgs
+        return replace(plan, messages=msgs, block=None, solve_time=spent)
+
+    def _plan_rows(
+        self, t: float, rows: Index, fill: Callable[[Array, Array, slice | Index], None], t_start: float
+    ) -> Plan:
+        """Plan for members ``rows``; ``fill(Q, assumed_now, sel)`` writes their parameter rows."""
+        tm = self.structure
+        B, N, m = len(rows), self._N, self._m
+        whole = B == len(self.vehicles)
+        sel: slice | Index = slice(None) if whole else rows  # views for the whole group
+        kr, t0 = self._kr[sel], self._t0[sel]
+        # skipped updates (sequential schedule, outage): shift the own assumed inputs
+        skipped = (kr > 0) & (np.abs(t - t0) > 1e-9 * max(1.0, abs(t)))
+        if skipped.any():
+            sk = rows[skipped]
+            shift = np.rint((t - self._t0[sk]) / self.update_period).astype(int)
+            old = self._assumed[sk]
+            a = np.zeros_like(old)
+            for s in np.unique(shift):
+                sel = shift == s
+                if s <= 0:
+                    a[sel] = old[sel]
+                elif s < N:
+                    a[sel, : N - s] = old[sel, s:]
+            self._assumed[sk] = a
+            self._warm_ok[sk[shift > 0]] = False
+            self._t0[sk] = t
+        assumed_now = self._assumed[sel].reshape(B, N * m)
+        Q = self._Q if whole else np.empty((B, self._Q.shape[1]))
+        fill(Q, assumed_now, sel)
+        f = Q @ tm.F.T
+        lb0, ub0 = tm.lb0[None, :], tm.ub0[None, :]
+        lb = np.broadcast_to(lb0, f.shape).copy()
+        ub = np.broadcast_to(ub0, f.shape).copy()
+        if self.s.compatibility:
+            # the first update of a member has no compatibility constraint
             b = self.compatibility_bound
-            lb = np.maximum(lb0, a - b)
-            ub = np.minimum(ub0, a + b)
-        warm = self._warm
-        sol = self._qp.solve(f, lb, ub, *(warm if warm is not None else (None, None)))
+            if bool((kr > 0).all()):
+                np.maximum(lb0, assumed_now - b, out=lb)
+                np.minimum(ub0, assumed_now + b, out=ub)
+            else:
+                c = np.flatnonzero(kr > 0)
+                lb[c] = np.maximum(lb0, assumed_now[c] - b)
+                ub[c] = np.minimum(ub0, assumed_now[c] + b)
+        warm = self._warm_ok[sel]
+        if warm.all():
+            sol = self._qp.solve(f, lb, ub, self._up[sel], self._lo[sel])
+        elif warm.any():
+            up = np.where(warm[:, None], self._up[sel], False)
+            lo = np.where(warm[:, None], self._lo[sel], False)
+            sol = self._qp.solve(f, lb, ub, up, lo)
+        else:
+            sol = self._qp.solve(f, lb, ub)
         ok = np.array([s.ok for s in sol.status]) if sol.fallbacks else np.ones(B, dtype=bool)
-        U = np.where(ok[:, None], sol.x, self._assumed.reshape(B, N * m))
+        U = sol.x if bool(ok.all()) else np.where(ok[:, None], sol.x, assumed_now)
         U3 = U.reshape(B, N, m)
         assumed = np.empty((B, N, m))
         assumed[:, :-1] = U3[:, 1:]
         if self.s.padding == "terminal":
-            eN = U @ st.EN_U.T + Q @ st.EN_p.T
-            pad = eN[:, st.pad_rows] @ st.terminal.K.T
+            eN = U @ tm.EN_U.T + Q @ tm.EN_p.T
+            pad = eN[:, tm.pad_rows] @ tm.terminal.K.T
             if self.s.u_max is not None:
                 pad = np.clip(pad, -self.s.u_max, self.s.u_max)
             assumed[:, -1] = pad
@@ -269,30 +324,34 @@ class BatchedDRHC(Controller):
         # next update's warm start: the active sets shifted by one interval
         up, lo = BatchedBoxQP.active_sets(U, lb, ub)
         up3, lo3 = up.reshape(B, N, m), lo.reshape(B, N, m)
-        up_next, lo_next = np.zeros_like(up3), np.zeros_like(lo3)
+        up_next = np.zeros((B, N, m), dtype=bool)
+        lo_next = np.zeros((B, N, m), dtype=bool)
         up_next[:, :-1], lo_next[:, :-1] = up3[:, 1:], lo3[:, 1:]
-        self._warm = (up_next.reshape(B, N * m), lo_next.reshape(B, N * m))
-        self._assumed = assumed
-        self._assumed_t0 = t + self.update_period
-        self._k += 1
+        self._up[sel] = up_next.reshape(B, N * m)
+        self._lo[sel] = lo_next.reshape(B, N * m)
+        self._warm_ok[sel] = True
+        self._assumed[sel] = assumed
         t1 = t + self.update_period
-        dt = self.update_period
-        k = self._k
-        msgs = tuple([AssumedControl(v, t1, dt, a, k) for v, a in zip(self.vehicles, assumed)])
+        self._t0[sel] = t1
+        self._kr[sel] += 1
+        block = MessageBlock(
+            self.vehicles, rows, t1, self.update_period, assumed, self._kr[sel].copy()
+        )
         elapsed = time.perf_counter() - t_start
         # diagnostics for the metrics (not part of computing the control)
-        P = Q @ st.T.T
-        pr = st.problem
+        P = Q @ tm.T.T
+        pr = tm.problem
         costs = (((0.5 * U) @ pr.H + f) * U).sum() + ((P @ pr.K) * P).sum()
         UP = np.hstack([U, P])
-        Y = UP[:, st.h0_idx]
-        stage = ((Y @ st.h0) * Y).sum()
+        Y = UP[:, tm.h0_idx]
+        stage = ((Y @ tm.h0) * Y).sum()
         E = (UP @ pr.E.T).reshape(B, N + 1, -1)
         enorm = float(np.sqrt((E * E).sum(axis=2).max()))
         bad = np.flatnonzero(~ok)
         status = sol.status[bad[0]] if bad.size else SolveStatus.OPTIMAL
+        vehicles = self.vehicles if whole else tuple(self.vehicles[int(i)] for i in rows)
         return Plan(
-            self.vehicles,
+            vehicles,
             t,
             U3.transpose(1, 0, 2),
             float(costs),
@@ -301,11 +360,73 @@ class BatchedDRHC(Controller):
             elapsed,
             sol.iterations,
             bool(bad.size),
-            msgs,
+            (),
             enorm,
             n_solves=B,
             n_fallbacks=int(bad.size),
+            block=block,
         )
 
     def __repr__(self) -> str:
-        return f"BatchedDRHC({len(self.vehicles)} followers, model={self.s.model!r})"
+        return f"{type(self).__name__}({len(self.vehicles)} followers, model={self.s.model!r})"
+
+
+class BatchedDRHC(BatchedDRHCBase):
+    """The paper's followers (one link each), also driven in arrays by the simulator.
+
+    See :class:`BatchedDRHCBase` for the parameters; the settings must use no
+    string-stability term (:attr:`~flotilla.control.drhc_terms.TermLayout.paper`).
+    """
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        if self.terms:
+            raise ValueError("a follower with string-stability terms reads several links: use BatchedDRHCTerms")
+
+    # -- the array interface (flotilla.control.blocks) -------------------------------------
+    def block_request(self) -> BlockRequest:
+        """Relative states to the leaders, or absolute states of member and leader."""
+        kind = "relative" if self.s.model == "relative" else "absolute_pair"
+        return BlockRequest(kind, self.vehicles, self.leaders, (self._N, self._m))
+
+    def block_links(self) -> tuple[tuple[str, ...], tuple[str, ...]]:
+        """Each member listens to its leader."""
+        return self.vehicles, self.leaders
+
+    def plan_block(self, t: float, rows: Index, measured: Array, assumed: Array) -> Plan:
+        """Plan for members ``rows`` from arrays (see :class:`~flotilla.control.blocks.BlockController`)."""
+        t_start = time.perf_counter()
+        nz, nr = self._nz, self._nr
+        leader_u = assumed.reshape(len(rows), self._N * self._m)
+
+        def fill(Q: Array, assumed_now: Array, sel: slice | Index) -> None:
+            Q[:, :nz] = measured
+            Q[:, nz : nz + nr] = self._offsets(t)[sel]
+            Q[:, nz + nr :] = leader_u
+
+        return self._plan_rows(t, rows, fill, t_start)
+
+
+class BatchedDRHCTerms(BatchedDRHCBase):
+    """Followers with the string-stability terms: several links each, read from the inbox."""
+
+
+def make_batch(
+    followers: Sequence[tuple[str, str]],
+    base: LinearModel,
+    settings: DRHCSettings,
+    offsets: OffsetSchedule,
+    threads: int = 2,
+    **kwargs: Any,
+) -> BatchedDRHCBase:
+    """The batch class for these settings: :class:`BatchedDRHC` or :class:`BatchedDRHCTerms`."""
+    st = kwargs.get("structure")
+    if st is None:
+        succ = kwargs.get("successors")
+        n_succ = len(succ[0]) if succ and settings.topology == "bidirectional" else 0
+        st = kwargs["structure"] = build_structure(base, settings, False, n_succ)
+    cls = BatchedDRHC if st.layout is None or st.layout.paper else BatchedDRHCTerms
+    return cls(followers, base, settings, offsets, threads, **kwargs)
+
+
+__all__ = ["BatchedDRHC", "BatchedDRHCBase", "BatchedDRHCTerms", "batchable", "make_batch"]

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from flotilla.control.base import Controller
-from flotilla.control.batched import BatchedDRHC, batchable
+from flotilla.control.batched import batchable, make_batch
 from flotilla.control.centralized import CentralizedMPC, SparseCentralizedMPC
 from flotilla.control.drhc import DRHCController, DRHCSettings, DRHCStructure, build_structure
 from flotilla.control.drhc_terms import place_offsets
@@ -138,10 +138,8 @@ def make_controllers(sc: Scenario, model: LinearModel, formation: Formation) -> 
     followers = [(v, g.leader_of[v]) for v in g.vehicles if not g.is_leader(v)]
     if batch == "always" and not batchable(settings):
         raise ScenarioError("controller.batch", "'always' needs no terminal set, a QP solver and no preview")
-    if batch == "always" and sc.sim.schedule == "sequential":
-        raise ScenarioError("controller.batch", "'always' cannot be combined with sim.schedule = 'sequential'")
-    if sc.sim.schedule == "sequential":
-        batch = "never"  # the schedule updates one vehicle at a time
+    if sc.sim.schedule == "sequential" and batch == "auto":
+        batch = "never"  # one vehicle per update: nothing to batch (a batch plans per member)
     roots, places = string_wiring(settings, g, formation)
     children: dict[str, list[str]] = {}
     if settings.topology == "bidirectional":
@@ -162,8 +160,18 @@ def make_controllers(sc: Scenario, model: LinearModel, formation: Formation) -> 
         DRHCController(v, model, settings, reference=formation.references[v], structure=structure(True))
         for v in g.roots
     ]
-    if not followers:
-        structure(False)  # validate the follower settings all the same
+    lay = structure(False).layout  # validates the follower settings, followers or not
+    terms = lay is not None and not lay.paper
+    if terms and (sc.sim.schedule == "sequential" or sc.network.outages):
+        # a batch with these options reads several links per member through one inbox: it
+        # plans as one controller, so it cannot let members plan or go down on their own
+        if batch == "always":
+            raise ScenarioError(
+                "controller.batch",
+                "'always' with the string-stability options cannot be combined with "
+                "sim.schedule = 'sequential' or network.outages",
+            )
+        batch = "never"
     if followers and batchable(settings) and (batch == "always" or (batch == "auto" and len(followers) >= BATCH_MIN)):
         groups: dict[int, list[tuple[str, str]]] = {}
         for v, j in followers:  # one batch per number of successors (one structure each)
@@ -171,7 +179,7 @@ def make_controllers(sc: Scenario, model: LinearModel, formation: Formation) -> 
         out = list(leaders_out)
         for n_succ, group in sorted(groups.items()):
             out.append(
-                BatchedDRHC(
+                make_batch(
                     group, model, settings, formation.offsets,
                     roots=None if roots is None else [roots[v] for v, _ in group],
                     place_offsets=places, structure=structure(False, n_succ),
