@@ -117,3 +117,22 @@ def test_a_lossy_link_is_drawn_per_link() -> None:
             got = {f for f in fs if (t, j, f) in lost}
             split += 0 < len(got) < len(fs)
     assert split > 0
+
+
+def test_a_second_run_of_the_same_simulator_counts_like_the_per_vehicle_one() -> None:
+    """Links declared again reuse their block (as mailboxes are reused): no double counting."""
+    nets = {}
+    for batch in ("never", "always"):
+        sc = scenario.load(
+            "scale",
+            [
+                "vehicles.count=30",
+                "duration=1.0",
+                "network.loss=0.2",
+                f'controller.batch="{batch}"',
+            ],
+        )
+        sim = build(sc).simulator
+        sim.run()
+        nets[batch] = sim.run().meta["network"]
+    assert nets["always"] == nets["never"]

@@ -656,7 +656,13 @@ class Network:
         self._group_sets: dict[int, frozenset[str]] = {}
 
     def subscribe_block(self, receivers: Sequence[str], senders: Sequence[str]) -> LinkBlock:
-        """Declare links ``senders[i] -> receivers[i]`` kept as arrays (see :class:`LinkBlock`)."""
+        """Declare links ``senders[i] -> receivers[i]`` kept as arrays (see :class:`LinkBlock`).
+
+        The same links declared again give the same block (as :meth:`subscribe` does).
+        """
+        for known in self._blocks:
+            if known.receivers == tuple(receivers) and known.senders == tuple(senders):
+                return known
         block = LinkBlock(receivers, senders, self.faults, self.seed, self.stats, self.events)
         for r in block.links_to:
             if r in self._detached:
