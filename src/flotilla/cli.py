@@ -1,15 +1,21 @@
 """The ``flotilla`` command line.
 
-Errors a user can cause (bad scenario keys or values, unknown names) print one
-line ``flotilla: error: ...`` on stderr and exit with status 2.
+Errors a user can cause (bad scenario keys or values, unknown names, bad options,
+output paths that cannot be written) print one line ``flotilla: error: ...`` on
+stderr and exit with status 2. Output folders are written whole or not at all
+(:mod:`flotilla.fsio`): an existing flotilla folder at ``--out`` is replaced whole,
+any other existing folder is refused.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
+import threading
 from pathlib import Path
+from typing import Any, NoReturn
 
 from flotilla.errors import FlotillaError, ScenarioError
 
@@ -25,21 +31,34 @@ def _cmd_list(args: argparse.Namespace) -> int:
     return 0
 
 
+def _default_out(name: str, suffix: str = "") -> Path:
+    """``out/<name><suffix>`` with the name slugged (a scenario name cannot leave ``out/``)."""
+    from flotilla.fsio import slug
+
+    return Path("out") / f"{slug(name)}{suffix}"
+
+
+def _at_least(value: int | None, low: int, flag: str) -> None:
+    if value is not None and value < low:
+        raise ScenarioError(flag, f"must be at least {low}, got {value}")
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from flotilla import metrics, scenario
     from flotilla.build import build
-    from flotilla.runio import write_run
+    from flotilla.runio import run_folder, write_run
 
-    sc = scenario.load(args.scenario, args.set, args.seed)
-    out = Path(args.out) if args.out else Path("out") / sc.name
-    run = build(sc)
-    n = run.simulator.n_updates
-    with tqdm(total=n, desc=sc.name, unit="update", disable=args.quiet or n < 200) as bar:
-        result = run.simulator.run(lambda k, total: bar.update(1))
-    m = metrics.compute(result)
-    write_run(out, sc, result, m, figures=not args.no_figures)
+    sc = scenario.load(args.scenario, args.set, args.seed, allow_large=args.allow_large)
+    out = Path(args.out) if args.out else _default_out(sc.name)
+    with run_folder(out) as tmp:  # checks --out before the run; renamed into place whole at the end
+        run = build(sc)
+        n = run.simulator.n_updates
+        with tqdm(total=n, desc=sc.name, unit="update", disable=args.quiet or n < 200) as bar:
+            result = run.simulator.run(lambda k, total: bar.update(1))
+        m = metrics.compute(result)
+        write_run(tmp, sc, result, m, figures=not args.no_figures)
     if not args.quiet:
         keys = (
             "formation_error_final",
@@ -60,13 +79,17 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
         raise ScenarioError(
             "paper", f"unknown paper {args.paper!r} (choose from {', '.join(reproduce.PAPERS)})"
         )
+    from flotilla.fsio import OutputFolder
+
+    _at_least(args.seeds, 1, "--seeds")
     mod = reproduce.get(args.paper)
     out = Path(args.out) if args.out else Path("out") / args.paper
     kwargs = {}
     if args.seeds is not None:
         kwargs["seeds"] = args.seeds
-    report = mod.reproduce(out, progress=not args.quiet, **kwargs)
-    print(f"report: {report}")
+    with OutputFolder(out, kind="reproduction") as tmp:
+        report = Path(mod.reproduce(tmp, progress=not args.quiet, **kwargs))
+    print(f"report: {out / report.relative_to(tmp)}")
     return 0
 
 
@@ -104,7 +127,10 @@ def _cmd_agents(args: argparse.Namespace) -> int:
     sc = scenario.load(args.scenario, [*args.set, *_fault_overrides(args)], args.seed)
     if args.schedule:
         sc = scenario.load(args.scenario, [*args.set, *_fault_overrides(args), f"sim.schedule={args.schedule}"], args.seed)
-    out = Path(args.out) if args.out else Path("out") / f"{sc.name}-agents"
+    out = Path(args.out) if args.out else _default_out(sc.name, "-agents")
+    from flotilla.fsio import check_target
+
+    check_target(out, "--out", "folder")
     options = AgentOptions(
         host=args.host,
         port_base=args.port_base,
@@ -129,10 +155,12 @@ def _cmd_agents(args: argparse.Namespace) -> int:
 def _cmd_sweep(args: argparse.Namespace) -> int:
     from flotilla import scenario, sweep
 
+    _at_least(args.seeds, 1, "--seeds")
+    _at_least(args.workers, 1, "--workers")
     grid = sweep.parse_grid(args.grid)
-    sc = scenario.load(args.scenario, args.set)
-    all_jobs = sweep.jobs(args.scenario, grid, args.seeds, base=args.set)
-    out = Path(args.out) if args.out else Path("out") / f"{sc.name}-sweep"
+    sc = scenario.load(args.scenario, args.set, allow_large=args.allow_large)
+    all_jobs = sweep.jobs(args.scenario, grid, args.seeds, base=args.set, allow_large=args.allow_large)
+    out = Path(args.out) if args.out else _default_out(sc.name, "-sweep")
     try:
         table = sweep.run_sweep(
             all_jobs,
@@ -153,6 +181,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
 
 def _cmd_bench(args: argparse.Namespace) -> int:
     from flotilla import bench
+    from flotilla.fsio import OutputFolder, check_target, kind_of
 
     suites = list(args.suite) or None
     for name in args.suite:
@@ -160,28 +189,49 @@ def _cmd_bench(args: argparse.Namespace) -> int:
             raise ScenarioError(
                 "suite", f"unknown suite {name!r} (choose from {', '.join(bench.SUITES)})"
             )
+    if args.json:
+        check_target(args.json, "--json", "file")
+    if args.out:  # checked before the benchmarks run
+        check_target(args.out, "--out", "folder")
+        if Path(args.out).exists() and kind_of(args.out) not in ("bench", "empty"):
+            raise ScenarioError("--out", f"{args.out!r} exists and is not a flotilla bench folder; it is never written into")
     records = bench.run(suites, quick=args.quick, progress=not args.quiet)
     print(bench.table(records))
     if args.json:
         bench.write_json(records, args.json)
         print(f"wrote {args.json}")
     if args.out:
-        written = bench.write_report(records, args.out)
-        print(f"wrote {', '.join(str(p) for p in written)}")
+        with OutputFolder(args.out, kind="bench") as tmp:
+            written = bench.write_report(records, tmp)
+        print(f"wrote {', '.join(str(Path(args.out) / p.relative_to(tmp)) for p in written)}")
     return 0
 
 
 def _cmd_animate(args: argparse.Namespace) -> int:
+    import math
+
+    from flotilla.fsio import check_target
     from flotilla.viz.animate import animate
 
     try:
         w, h = (int(x) for x in args.size.lower().split("x"))
-        if w < 64 or h < 64:
+        if not (64 <= w <= 7680 and 64 <= h <= 4320):
             raise ValueError
     except ValueError:
-        raise FlotillaError(f"--size must be WIDTHxHEIGHT, at least 64x64 pixels, got {args.size!r}") from None
-    if not (args.fps > 0 and args.speed > 0):
-        raise FlotillaError("--fps and --speed must be positive")
+        raise FlotillaError(f"--size must be WIDTHxHEIGHT, from 64x64 to 7680x4320 pixels, got {args.size!r}") from None
+    if not (0 < args.fps <= 240 and math.isfinite(args.fps)):
+        raise ScenarioError("--fps", f"must be in (0, 240] frames per second, got {args.fps}")
+    if not (args.speed > 0 and math.isfinite(args.speed)):
+        raise ScenarioError("--speed", f"must be a positive number, got {args.speed}")
+    if not 1 <= args.dpi <= 1200:
+        raise ScenarioError("--dpi", f"must be within [1, 1200], got {args.dpi}")
+    _at_least(args.max_frames, 1, "--max-frames")
+    if args.at is not None and not math.isfinite(args.at):
+        raise ScenarioError("--at", f"must be a time within the run, got {args.at}")
+    if not Path(args.run_dir).is_dir():
+        raise ScenarioError("RUN_DIR", f"{args.run_dir!r} is not a folder")
+    if args.out:
+        check_target(args.out, "--out", "file")
     a = animate(
         args.run_dir, args.out, fps=args.fps, speed=args.speed, max_frames=args.max_frames,
         width=w, height=h, dpi=args.dpi, at=args.at, progress=not args.quiet,
@@ -196,7 +246,11 @@ def _cmd_animate(args: argparse.Namespace) -> int:
 
 def _cmd_export(args: argparse.Namespace) -> int:
     from flotilla.export import export_mcap
+    from flotilla.fsio import check_target
 
+    if not Path(args.run_dir).is_dir():
+        raise ScenarioError("RUN_DIR", f"{args.run_dir!r} is not a folder")
+    check_target(args.mcap, "--mcap", "file")
     e = export_mcap(args.run_dir, args.mcap, rate=args.rate)
     if not args.quiet:
         for topic, n in e.counts.items():
@@ -205,9 +259,16 @@ def _cmd_export(args: argparse.Namespace) -> int:
     return 0
 
 
+class _Parser(argparse.ArgumentParser):
+    """An argument parser whose errors are one line, like every other flotilla error."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"flotilla: error: {self.prog.removeprefix('flotilla ') or 'flotilla'}: {message} (see --help)\n")
+
+
 def parser() -> argparse.ArgumentParser:
     """The argument parser (exposed for documentation and tests)."""
-    p = argparse.ArgumentParser(
+    p = _Parser(
         prog="flotilla",
         description="Distributed receding-horizon formation control: run scenarios, reproduce papers, benchmark.",
     )
@@ -234,6 +295,7 @@ def parser() -> argparse.ArgumentParser:
         help="override a scenario key, e.g. controller.kappa=20 (repeatable)",
     )
     sp.add_argument("--no-figures", action="store_true", help="do not draw the PNG figures")
+    sp.add_argument("--allow-large", dest="allow_large", action="store_true", help=_ALLOW_LARGE)
     sp.add_argument("-q", "--quiet", action="store_true", help="print nothing on success")
     sp.set_defaults(func=_cmd_run)
 
@@ -311,6 +373,7 @@ def parser() -> argparse.ArgumentParser:
     sp.add_argument("--ray-address", dest="ray_address", help="Ray cluster address, as ray.init(address=...) (default: a local Ray)")
     sp.add_argument("--out", help="sweep folder (default out/<scenario name>-sweep)")
     sp.add_argument("--no-figures", action="store_true", help="do not draw summary.png")
+    sp.add_argument("--allow-large", dest="allow_large", action="store_true", help=_ALLOW_LARGE)
     sp.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     sp.set_defaults(func=_cmd_sweep)
 
@@ -350,20 +413,37 @@ def parser() -> argparse.ArgumentParser:
     return p
 
 
+_ALLOW_LARGE = "run even when the memory estimate is over half this machine's memory"
+
+
+def _terminated(signum: int, frame: Any) -> None:
+    raise SystemExit(128 + signum)  # unwinds like Ctrl-C: temporary folders are removed
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``flotilla`` console script."""
     args = parser().parse_args(argv)
+    previous = signal.getsignal(signal.SIGTERM)
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, _terminated)
     try:
         code: int = args.func(args)
-    except ScenarioError as exc:
-        print(f"flotilla: error: {exc}", file=sys.stderr)
-        return 2
-    except FlotillaError as exc:
+    except (ScenarioError, FlotillaError) as exc:
         print(f"flotilla: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("flotilla: interrupted", file=sys.stderr)
         return 130
+    except MemoryError:
+        print("flotilla: error: out of memory (make the run smaller: vehicles, duration, horizon)", file=sys.stderr)
+        return 2
+    except OSError as exc:  # the file system said no (disk full, permissions changed mid-run...)
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"flotilla: error: {where}{exc.strerror or exc}", file=sys.stderr)
+        return 2
+    finally:
+        if threading.current_thread() is threading.main_thread():
+            signal.signal(signal.SIGTERM, previous)
     return code
 
 

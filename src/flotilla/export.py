@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from flotilla.fsio import publish
 from flotilla.models.base import Array
 from flotilla.sim.result import Result
 
@@ -133,7 +134,7 @@ def export_mcap(directory: str | Path, out: str | Path, rate: float | None = Non
             if pred is not None:
                 _write_plans(r, pred, put, writer)
             writer.finish()
-        os.replace(tmp, target)
+        publish(tmp, target)
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)

@@ -15,6 +15,7 @@ from typing import Any, Literal
 
 import tomli_w
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic_core import PydanticCustomError
 
 from flotilla.errors import ScenarioError
 
@@ -22,8 +23,30 @@ from flotilla.errors import ScenarioError
 RECEDING_HORIZON = ("drhc", "centralized")
 
 
+#: every number of a scenario is at most this in magnitude (m, s, weights...; see docs/scenarios.md)
+MAX_MAGNITUDE = 1e9
+
+
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", strict=True)
+    # every float must be finite (no key documents inf or NaN), and at most MAX_MAGNITUDE in size
+    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False)
+
+    @field_validator("*", mode="after")
+    @classmethod
+    def _bounded(cls, v: Any) -> Any:
+        _check_magnitude(v)
+        return v
+
+
+def _check_magnitude(v: Any) -> None:
+    if isinstance(v, float) and abs(v) > MAX_MAGNITUDE:
+        raise PydanticCustomError("too_large", f"must be at most {MAX_MAGNITUDE:g} in magnitude, got {v!r}")
+    if isinstance(v, list | tuple):
+        for x in v:
+            _check_magnitude(x)
+    elif isinstance(v, dict):
+        for x in v.values():
+            _check_magnitude(x)
 
 
 class ModelSpec(_Strict):
@@ -377,8 +400,7 @@ def _expand_fleet(data: Any) -> Any:
     try:
         spec = FleetSpec.model_validate(data["vehicles"])
     except ValidationError as exc:
-        err = exc.errors()[0]
-        raise ScenarioError(_loc(("vehicles", *err["loc"])), _explain(dict(err))) from None
+        raise _error(exc, ("vehicles",)) from None
     model = data.get("model", {}) if isinstance(data.get("model"), dict) else {}
     dim = model.get("dimension", 1)
     if spec.leader_position is not None and len(spec.leader_position) != dim:
@@ -491,29 +513,59 @@ def _loc(loc: tuple[Any, ...]) -> str:
     return out
 
 
+def quote(value: Any, width: int = 60) -> str:
+    """``repr(value)``, cut to ``width`` characters (error lines quote a value, never a whole table)."""
+    text = repr(value)
+    return text if len(text) <= width else text[: width - 1] + "…"
+
+
 def _explain(err: dict[str, Any]) -> str:
     kind = err["type"]
     if kind == "extra_forbidden":
         return "unknown key"
     if kind == "missing":
         return "required key is missing"
+    msg = f"{err['msg'][0].lower()}{err['msg'][1:]}"
+    if kind == "too_large":
+        return msg
     got = err.get("input")
-    return f"{err['msg'][0].lower()}{err['msg'][1:]} (got {got!r})"
+    if isinstance(got, dict):
+        return f"{msg} (got a table)"
+    return f"{msg} (got {quote(got)})"
 
 
-def from_dict(data: dict[str, Any]) -> Scenario:
+def _error(exc: ValidationError, prefix: tuple[Any, ...] = ()) -> ScenarioError:
+    """The first error of a ValidationError as one ScenarioError line."""
+    err = exc.errors()[0]
+    inner = (err.get("ctx") or {}).get("error")
+    if isinstance(inner, ScenarioError):  # raised by a validator of ours
+        return ScenarioError(inner.key, inner.message)
+    return ScenarioError(_loc((*prefix, *err["loc"])), _explain(dict(err)))
+
+
+def from_dict(data: dict[str, Any], allow_large: bool = False) -> Scenario:
     """Validate a scenario given as a dict (as parsed from TOML).
+
+    Parameters
+    ----------
+    data : dict
+    allow_large : bool
+        Skip the memory estimate (:func:`flotilla.limits.check`), as ``--allow-large``.
 
     Raises
     ------
     ScenarioError
         Naming the first offending key.
     """
+    from flotilla import limits
+
+    if not isinstance(data, dict):
+        raise ScenarioError("", f"a scenario is a table of keys, got {quote(data)}")
+    limits.check(data, allow_large)  # before the vehicles of a generator are made
     try:
         sc = Scenario.model_validate(data)
     except ValidationError as exc:
-        err = exc.errors()[0]
-        raise ScenarioError(_loc(tuple(err["loc"])), _explain(dict(err))) from None
+        raise _error(exc) from None
     check(sc)
     return sc
 
@@ -534,6 +586,8 @@ def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any
         key, text = item.split("=", 1)
         key = key.strip()
         parts = key.split(".")
+        if not all(p.strip() for p in parts):
+            raise ScenarioError("--set", f"an override must look like key=value with a dotted key, got {quote(item)}")
         node: Any = data
         for i, part in enumerate(parts):
             last = i == len(parts) - 1
@@ -568,12 +622,19 @@ def read_dict(source: str | Path) -> dict[str, Any]:
         origin = src
     else:
         path = Path(src)
+        if path.is_dir():
+            raise ScenarioError("", f"{src!r} is a folder, not a scenario file")
         if not path.is_file():
             raise ScenarioError(
                 "", f"no built-in scenario or file named {src!r} (see `flotilla list`)"
             )
-        text = path.read_text()
         origin = str(path)
+        try:
+            text = path.read_bytes().decode("utf-8")
+        except UnicodeDecodeError as exc:
+            raise ScenarioError("", f"{origin}: not UTF-8 text (byte {exc.start}); save it as UTF-8") from None
+        except OSError as exc:
+            raise ScenarioError("", f"{origin}: cannot read: {exc.strerror or exc}") from None
     try:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
@@ -581,7 +642,10 @@ def read_dict(source: str | Path) -> dict[str, Any]:
 
 
 def load(
-    source: str | Path, overrides: list[str] | None = None, seed: int | None = None
+    source: str | Path,
+    overrides: list[str] | None = None,
+    seed: int | None = None,
+    allow_large: bool = False,
 ) -> Scenario:
     """Read, override and validate a scenario.
 
@@ -593,13 +657,15 @@ def load(
         ``key=value`` items.
     seed : int, optional
         Replaces ``seed``.
+    allow_large : bool
+        Skip the memory estimate (``--allow-large``).
     """
     data = read_dict(source)
     if overrides:
         apply_overrides(data, overrides)
     if seed is not None:
         data["seed"] = seed
-    return from_dict(data)
+    return from_dict(data, allow_large)
 
 
 # -- cross-field checks ------------------------------------------------------------------------

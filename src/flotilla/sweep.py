@@ -6,15 +6,22 @@ values and every seed, the scenario in process (:func:`flotilla.build.simulate`,
 with the scenario's network faults) and keeps its metrics. The sweep folder holds:
 
 - ``runs/<id>.json``: one finished run (its parameters and all its metrics), written
-  atomically the moment it finishes. A run's id is a hash of the scenario, its
-  overrides and its seed, so a rerun of the same sweep skips what is already there,
-  and an interrupted sweep loses no finished run;
+  atomically the moment it finishes. A run's id is a hash of the resolved scenario it
+  runs (the file's content with the overrides and the seed applied, every default
+  written out) and of flotilla's version, so a rerun of the same sweep skips what is
+  already there, an interrupted sweep loses no finished run, and a run whose scenario
+  was edited (or that an older flotilla computed) is run again. A job file that is
+  empty or not a valid record is run again too;
 - ``results.csv``: one row per run (in grid order), parameters then metrics as
   columns (nested metrics flattened with dots). Wall-time metrics (solve times) vary
   from run to run and are left out of the table (they stay in ``runs/``), so a
   sweep interrupted and resumed gives the same table as one run through;
 - ``summary.png``: the main metrics against the first grid key, mean ± standard
   deviation over seeds, one line per value of the second key.
+
+The sweep folder is created atomically (with a ``.flotilla`` marker) and locked while a
+sweep writes it: a second sweep on the same folder is refused in one line, and a folder
+that is not a flotilla sweep folder is never written into (:class:`flotilla.fsio.SweepFolder`).
 
 Executors: ``local`` is a process pool on every core, with a progress bar;
 ``ray`` submits each run as a Ray task, to the cluster at ``--ray-address`` (as
@@ -35,6 +42,7 @@ from pathlib import Path
 from typing import Any
 
 from flotilla.errors import ScenarioError
+from flotilla.fsio import SweepFolder, atomic_path, atomic_write
 
 #: Metric keys (after flattening) left out of the table: they measure wall time.
 WALL_TIME_PREFIXES = ("solve_time_ms", "runtime")
@@ -54,18 +62,29 @@ class Job:
         Replaces the scenario's seed (None: keep it).
     params : dict
         The grid point and the seed, for the table.
+    resolved : str
+        The resolved scenario (TOML, overrides and seed applied) that the job runs;
+        empty: resolve it from ``scenario`` when run.
     """
 
     scenario: str
     overrides: tuple[str, ...]
     seed: int | None
     params: dict[str, Any] = field(default_factory=dict)
+    resolved: str = field(default="", repr=False, compare=False)
 
     @property
     def id(self) -> str:
-        """A stable id: a hash of the scenario, the overrides and the seed."""
-        text = json.dumps([self.scenario, sorted(self.overrides), self.seed])
+        """A stable id: a hash of the resolved scenario's content and flotilla's version."""
+        from flotilla import __version__
+
+        content = self.resolved or json.dumps([self.scenario, sorted(self.overrides), self.seed])
+        text = json.dumps([__version__, content])
         return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+    def record(self) -> dict[str, Any]:
+        """The job as kept in its record (without the resolved scenario)."""
+        return {k: v for k, v in asdict(self).items() if k != "resolved"}
 
 
 def split_values(text: str) -> list[str]:
@@ -125,24 +144,27 @@ def jobs(
     grid: Sequence[tuple[str, list[str]]],
     seeds: int | None = None,
     base: Sequence[str] = (),
+    allow_large: bool = False,
 ) -> list[Job]:
     """The Cartesian product of the grid times the seeds (``0 … seeds−1``; None: the scenario's).
 
-    Every job's scenario is validated here, so a bad grid value stops the sweep
-    before anything runs.
+    Every job's scenario is validated and resolved here, so a bad grid value stops the
+    sweep before anything runs, and each job runs exactly the scenario its id hashes.
     """
     from flotilla import scenario as scenario_mod
 
+    if seeds is not None and seeds < 1:
+        raise ScenarioError("--seeds", f"must be at least 1, got {seeds}")
     out: list[Job] = []
     keys = [k for k, _ in grid]
     seed_list: list[int | None] = list(range(seeds)) if seeds is not None else [None]
     for values in itertools.product(*(v for _, v in grid)):
         overrides = (*base, *(f"{k}={v}" for k, v in zip(keys, values)))
-        sc = scenario_mod.load(scenario, list(overrides))  # validates the point
         for s in seed_list:
+            sc = scenario_mod.load(scenario, list(overrides), s, allow_large)  # validates the point
             params: dict[str, Any] = {k: scenario_mod.parse_value(v) for k, v in zip(keys, values)}
-            params["seed"] = sc.seed if s is None else s
-            out.append(Job(scenario, tuple(overrides), s, params))
+            params["seed"] = sc.seed
+            out.append(Job(scenario, tuple(overrides), s, params, sc.to_toml()))
     return out
 
 
@@ -160,16 +182,39 @@ def flatten(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
 
 def run_job(job: Job) -> dict[str, Any]:
     """Run one job in this process: ``{"id", "job", "metrics"}`` (metrics flattened)."""
+    import tomllib
+
     from flotilla import metrics, scenario
     from flotilla.build import simulate
 
-    sc = scenario.load(job.scenario, list(job.overrides), job.seed)
+    if job.resolved:  # validated (and its size accepted) when the job was made
+        sc = scenario.from_dict(tomllib.loads(job.resolved), allow_large=True)
+    else:
+        sc = scenario.load(job.scenario, list(job.overrides), job.seed)
     m = metrics.compute(simulate(sc))
-    return {"id": job.id, "job": asdict(job), "metrics": flatten(m)}
+    return {"id": job.id, "job": job.record(), "metrics": flatten(m)}
 
 
 def _worker_init() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    _die_with_parent()
+
+
+def _die_with_parent() -> None:
+    """Linux: SIGKILL this worker when the sweep process dies (no orphan keeps computing)."""
+    import ctypes
+    import sys
+
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, signal.SIGKILL, 0, 0, 0)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+    if os.getppid() == 1:  # the parent died before prctl
+        os._exit(1)
 
 
 class Store:
@@ -185,20 +230,54 @@ class Store:
         self.out = Path(out)
         self.runs = self.out / "runs"
         self.runs.mkdir(parents=True, exist_ok=True)
+        self._records: dict[str, dict[str, Any]] = {}
 
     def done(self) -> set[str]:
-        """Ids of the runs already finished."""
-        return {p.stem for p in self.runs.glob("*.json")}
+        """Ids of the runs already finished; a job file that is not a valid record is removed."""
+        ids = set()
+        for p in self.runs.glob("*.json"):
+            if p.stem in self._records:
+                ids.add(p.stem)
+                continue
+            rec = _read_record(p)
+            if rec is None:
+                p.unlink(missing_ok=True)  # empty or corrupt: the job runs again
+                continue
+            self._records[p.stem] = rec
+            ids.add(p.stem)
+        return ids
 
     def save(self, record: dict[str, Any]) -> None:
         """Keep a finished run."""
         from flotilla.runio import write_json
 
         write_json(self.runs / f"{record['id']}.json", record)
+        self._records.pop(str(record["id"]), None)
 
     def load(self, job_id: str) -> dict[str, Any]:
         """A finished run's record."""
-        return dict(json.loads((self.runs / f"{job_id}.json").read_text()))
+        if job_id not in self._records:
+            rec = _read_record(self.runs / f"{job_id}.json")
+            if rec is None:
+                raise ScenarioError("--out", f"{self.runs / job_id}.json is not a valid sweep record")
+            self._records[job_id] = rec
+        return dict(self._records[job_id])
+
+
+def _read_record(path: Path) -> dict[str, Any] | None:
+    """A job file's record, or None when it is empty, not JSON, or not a record of its id."""
+    try:
+        rec = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    ok = (
+        isinstance(rec, dict)
+        and rec.get("id") == path.stem
+        and isinstance(rec.get("metrics"), dict)
+        and isinstance(rec.get("job"), dict)
+        and isinstance(rec["job"].get("params"), dict)
+    )
+    return rec if ok else None
 
 
 def run_sweep(
@@ -231,24 +310,27 @@ def run_sweep(
     """
     from tqdm import tqdm
 
-    store = Store(out)
-    done = store.done()
-    todo = [j for j in all_jobs if j.id not in done]
-    try:
-        with tqdm(
-            total=len(all_jobs),
-            initial=len(all_jobs) - len(todo),
-            desc="sweep",
-            unit="run",
-            disable=not progress,
-        ) as bar:
-            if todo:
-                runner = _run_ray if executor == "ray" else _run_local
-                runner(todo, store, bar.update, workers, ray_address)
-    finally:
-        table = write_table(all_jobs, store)
-    if figure:
-        write_figure(all_jobs, store, Path(out) / "summary.png")
+    if workers is not None and workers < 1:
+        raise ScenarioError("--workers", f"must be at least 1, got {workers}")
+    with SweepFolder(out):
+        store = Store(out)
+        done = store.done()
+        todo = [j for j in all_jobs if j.id not in done]
+        try:
+            with tqdm(
+                total=len(all_jobs),
+                initial=len(all_jobs) - len(todo),
+                desc="sweep",
+                unit="run",
+                disable=not progress,
+            ) as bar:
+                if todo:
+                    runner = _run_ray if executor == "ray" else _run_local
+                    runner(todo, store, bar.update, workers, ray_address)
+        finally:
+            table = write_table(all_jobs, store)
+        if figure:
+            write_figure(all_jobs, store, Path(out) / "summary.png")
     return table
 
 
@@ -344,8 +426,6 @@ def rows(all_jobs: Iterable[Job], store: Store) -> tuple[list[str], list[dict[st
 
 def write_table(all_jobs: Sequence[Job], store: Store) -> Path:
     """Write ``results.csv`` atomically; its path."""
-    from flotilla.sim.result import atomic_write
-
     header, table = rows(all_jobs, store)
     path = store.out / "results.csv"
     with atomic_write(path) as fh:
@@ -417,10 +497,11 @@ def write_figure(
         if line_key is not None:
             ax.legend(fontsize=7)
     fig.tight_layout()
-    tmp = path.with_name(f".{path.name}.tmp.png")
-    fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    os.replace(tmp, path)
+    try:
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp, dpi=110)
+    finally:
+        plt.close(fig)
     return path
 
 

@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from flotilla.fsio import publish
 from flotilla.models.base import Array, LinearModel, VehicleModel
 from flotilla.sim.result import Result
 
@@ -554,6 +555,8 @@ def animate(
     r = Result.load(d)
     if len(r.times) == 0:
         raise FlotillaError(f"{d} holds no log times")
+    if at is not None and not (r.times[0] - 1e-9 <= at <= r.times[-1] + 1e-9):
+        raise FlotillaError(f"--at: must be within the run ({r.times[0]:g} to {r.times[-1]:g} s), got {at:g}")
     model = run_model(r)
     obstacles = run_obstacles(r, d)
     width, height = width + width % 2, height + height % 2  # H.264 with yuv420p needs even sizes
@@ -585,7 +588,7 @@ def animate(
     return Animation(target, fmt, n, fps, scene.speed, note)
 
 
-def _tmp(target: Path) -> Path:
+def _tmp(target: Path) -> Path:  # published with flotilla.fsio.publish: fsync, umask mode, rename
     target.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{target.stem}.", suffix=target.suffix, dir=target.parent)
     os.close(fd)
@@ -607,7 +610,7 @@ def _write_mp4(images: Any, target: Path, fps: float) -> None:
                 w.append_data(img)
         finally:
             w.close()
-        os.replace(tmp, target)
+        publish(tmp, target)
     finally:
         if tmp.exists():
             tmp.unlink()
@@ -623,7 +626,7 @@ def _write_gif(images: Any, target: Path, fps: float) -> None:
             tmp, format="GIF", save_all=True, append_images=pics[1:],
             duration=int(round(1000 / fps)), loop=0, optimize=False,
         )  # fmt: skip
-        os.replace(tmp, target)
+        publish(tmp, target)
     finally:
         if tmp.exists():
             tmp.unlink()
@@ -635,7 +638,7 @@ def _write_png(img: Array, target: Path) -> None:
     tmp = _tmp(target)
     try:
         Image.fromarray(img).save(tmp, format="PNG")
-        os.replace(tmp, target)
+        publish(tmp, target)
     finally:
         if tmp.exists():
             tmp.unlink()
