@@ -1,0 +1,198 @@
+"""Issue 15: interrupted and concurrent writers leave complete folders or none.
+
+``flotilla run`` and ``flotilla sweep`` are started as processes and sent SIGINT or
+SIGKILL at random moments (seeded); after every trial the output folder must be
+absent or complete, and a final run must leave no temporary sibling behind. Two
+writers on one folder at once must both finish (runs) or one be refused in one line
+(sweeps), never crash.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from flotilla import fsio
+from flotilla.sim.result import Result
+
+BASE = "wang2011-sim1-relative"
+RUN_FILES = ("scenario.toml", "metrics.json", "trajectory.csv", "updates.csv", "result.npz", "result.json")
+FIGURES = ("positions.png", "formation_error.png", "inputs.png", "cost.png")
+N_RUN_TRIALS = 20
+N_SWEEP_TRIALS = 12
+N_RUN_PAIRS = 6
+N_SWEEP_PAIRS = 4
+
+pytestmark = pytest.mark.slow
+
+
+def cli(*args: str) -> list[str]:
+    return [sys.executable, "-m", "flotilla.cli", *args]
+
+
+def run_args(out: Path) -> list[str]:
+    return cli("run", BASE, "--set", "duration=4.0", "--out", str(out), "-q")
+
+
+def sweep_args(out: Path) -> list[str]:
+    return cli("sweep", BASE, "--set", "duration=2.0", "--grid", "controller.kappa=20,50", "--seeds", "2",
+               "--workers", "2", "--out", str(out), "-q")  # fmt: skip
+
+
+def visible(parent: Path) -> list[str]:
+    return sorted(e for e in os.listdir(parent) if not e.startswith("."))
+
+
+def check_run(d: Path) -> None:
+    """``d`` is a complete run folder: every file there and readable."""
+    assert (d / fsio.MARKER).is_file()
+    for f in (*RUN_FILES, *FIGURES):
+        assert (d / f).is_file(), f
+    json.loads((d / "metrics.json").read_text())
+    r = Result.load(d)
+    assert len((d / "trajectory.csv").read_text().splitlines()) == 1 + len(r.times) * len(r.vehicles)
+    for f in FIGURES:
+        assert (d / f).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert not [e for e in os.listdir(d) if e.endswith(".tmp")]
+
+
+def check_sweep(d: Path) -> int:
+    """``d`` is a consistent sweep folder; the number of finished runs."""
+    assert (d / fsio.MARKER).is_file()
+    ids = set()
+    for p in (d / "runs").glob("*.json"):
+        rec = json.loads(p.read_text())
+        assert rec["id"] == p.stem and isinstance(rec["metrics"], dict)
+        ids.add(p.stem)
+    if (d / "results.csv").exists():
+        with open(d / "results.csv", newline="") as fh:
+            rows = list(csv.DictReader(fh))
+        assert {r["id"] for r in rows} <= ids
+    if (d / "summary.png").exists():
+        assert (d / "summary.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    return len(ids)
+
+
+def no_process_mentions(text: str) -> bool:
+    """True when no live process has ``text`` in its command line (orphaned pool workers)."""
+    for pid in os.listdir("/proc"):
+        if not pid.isdigit():
+            continue
+        try:
+            cmd = Path(f"/proc/{pid}/cmdline").read_bytes().decode(errors="replace")
+            state = Path(f"/proc/{pid}/stat").read_text().split(")")[-1].split()[0]
+        except OSError:
+            continue
+        if text in cmd and state != "Z":
+            return False
+    return True
+
+
+def timed(args: list[str], cwd: Path) -> float:
+    t0 = time.perf_counter()
+    subprocess.run(args, check=True, cwd=cwd)
+    return time.perf_counter() - t0
+
+
+def interrupt(args: list[str], sig: int, delay: float, cwd: Path) -> tuple[int, str, int]:
+    """Start ``args``, send ``sig`` after ``delay`` s (unless it finished): status, stderr, pid."""
+    p = subprocess.Popen(args, cwd=cwd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        p.wait(timeout=delay)
+    except subprocess.TimeoutExpired:
+        p.send_signal(sig)
+    _, err = p.communicate(timeout=120)
+    return p.returncode, err, p.pid
+
+
+def test_interrupted_runs_leave_a_complete_folder_or_none(tmp_path: Path) -> None:
+    rng = np.random.default_rng(15)
+    out = tmp_path / "o"
+    full = min(timed(run_args(out), tmp_path) for _ in range(2))  # the first one imports cold
+    check_run(out)
+    outcomes: dict[str, int] = {"interrupted": 0, "finished first": 0, "absent": 0}
+    for trial in range(N_RUN_TRIALS):
+        sig = signal.SIGINT if trial % 2 == 0 else signal.SIGKILL
+        if trial == N_RUN_TRIALS // 2:  # the second half starts without an earlier folder
+            shutil.rmtree(out)
+        delay = float(rng.uniform(0.2, full))
+        code, err, pid = interrupt(run_args(out), sig, delay, tmp_path)
+        outcomes["finished first" if code == 0 else "interrupted"] += 1
+        assert visible(tmp_path) in ([], ["o"]), visible(tmp_path)
+        if out.exists():
+            check_run(out)
+        else:
+            outcomes["absent"] += 1
+        outcomes.setdefault(f"{signal.Signals(sig).name} {'finished' if code == 0 else 'stopped'}", 0)
+        outcomes[f"{signal.Signals(sig).name} {'finished' if code == 0 else 'stopped'}"] += 1
+        if sig == signal.SIGINT:  # Ctrl-C removes its own temporary folder (a killed one's: the next run)
+            assert not [e for e in os.listdir(tmp_path) if f"-{pid}-" in e], (trial, delay, err)
+    subprocess.run(run_args(out), check=True, cwd=tmp_path)
+    check_run(out)
+    assert os.listdir(tmp_path) == ["o"], "the killed runs' temporary folders are gone"
+    assert outcomes["interrupted"] >= N_RUN_TRIALS // 2, outcomes
+    print(f"run trials: {N_RUN_TRIALS}, {outcomes}")
+
+
+def test_interrupted_sweeps_resume_to_the_same_table(tmp_path: Path) -> None:
+    rng = np.random.default_rng(16)
+    ref, out = tmp_path / "ref", tmp_path / "s"
+    timed(sweep_args(tmp_path / "warm"), tmp_path)
+    shutil.rmtree(tmp_path / "warm")
+    full = timed(sweep_args(ref), tmp_path)
+    assert check_sweep(ref) == 4
+    interrupted = 0
+    for trial in range(N_SWEEP_TRIALS):
+        sig = signal.SIGINT if trial % 2 == 0 else signal.SIGKILL
+        if trial % 4 == 0 and out.exists():  # now and then start over
+            shutil.rmtree(out)
+        code, _, _ = interrupt(sweep_args(out), sig, float(rng.uniform(0.2, full)), tmp_path)
+        interrupted += code != 0
+        assert visible(tmp_path) in (["ref"], ["ref", "s"])
+        if out.exists():
+            check_sweep(out)
+        deadline = time.monotonic() + 10
+        while not no_process_mentions(str(out)) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert no_process_mentions(str(out)), "no pool worker outlives a killed sweep"
+    subprocess.run(sweep_args(out), check=True, cwd=tmp_path)
+    assert check_sweep(out) == 4
+    assert (out / "results.csv").read_text() == (ref / "results.csv").read_text()
+    assert interrupted >= N_SWEEP_TRIALS // 2
+    print(f"sweep trials: {N_SWEEP_TRIALS}, interrupted {interrupted}")
+
+
+def test_two_writers_on_one_folder_never_crash(tmp_path: Path) -> None:
+    out = tmp_path / "o"
+    for _ in range(N_RUN_PAIRS):
+        ps = [subprocess.Popen(run_args(out), cwd=tmp_path, stderr=subprocess.PIPE, text=True) for _ in range(2)]
+        results = [(p.wait(timeout=300), p.communicate()[1]) for p in ps]
+        for code, err in results:
+            assert code == 0, err
+        check_run(out)
+        assert os.listdir(tmp_path) == ["o"]
+    s = tmp_path / "s"
+    refused = 0
+    for _ in range(N_SWEEP_PAIRS):
+        if s.exists():
+            shutil.rmtree(s)
+        ps = [subprocess.Popen(sweep_args(s), cwd=tmp_path, stderr=subprocess.PIPE, text=True) for _ in range(2)]
+        results = [(p.wait(timeout=300), p.communicate()[1]) for p in ps]
+        assert any(code == 0 for code, _ in results), results
+        for code, err in results:
+            assert "Traceback" not in err, err
+            if code != 0:
+                assert code == 2 and "another flotilla sweep" in err and len(err.strip().splitlines()) == 1, err
+                refused += 1
+        assert check_sweep(s) == 4
+    print(f"run pairs: {N_RUN_PAIRS}, sweep pairs: {N_SWEEP_PAIRS} ({refused} refused)")
