@@ -80,7 +80,7 @@ NON_FINITE = [
         ["--set", "leaders.1.waypoints=[[0.0, 10.0], [5.0, nan], [10.0, 20.0]]",
          "--set", "formation.phases.0.leader_velocity={}", "--set", "formation.phases.1.leader_velocity={}"],
         "leaders.1.waypoints",
-    ),  # fmt: skip
+    ),
 ]
 
 
