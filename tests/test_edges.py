@@ -426,3 +426,80 @@ def test_property_any_scenario_and_overrides_give_a_folder_or_one_line(
         assert code == 2, err
         one_line(err)
         assert sorted(os.listdir(tmp)) == ["s.toml"], "nothing is written for a rejected scenario"
+
+
+# -- sweeps --------------------------------------------------------------------------------
+SWEEP = ["--set", "duration=1.0", "--grid", "controller.kappa=20,50", "--workers", "1", "-q", "--no-figures"]
+
+
+def _records(out: Path) -> dict[str, dict]:
+    return {p.stem: json.loads(p.read_text()) for p in (out / "runs").glob("*.json")}
+
+
+def test_sweep_job_ids_follow_the_scenarios_content(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from flotilla import sweep
+
+    f = tmp_path / "s.toml"
+    f.write_text(tomli_w.dumps(scenario.read_dict(BASE)))
+    out = tmp_path / "sw"
+    assert run_cli(["sweep", str(f), "--out", str(out), *SWEEP])[0] == 0
+    first = _records(out)
+    assert len(first) == 2
+    # the same content under another name or path: the same ids, nothing rerun
+    g = tmp_path / "copy.toml"
+    g.write_text(f.read_text())
+    grid = sweep.parse_grid(["controller.kappa=20,50"])
+    assert {j.id for j in sweep.jobs(str(g), grid, base=["duration=1.0"])} == set(first)
+    # edit the scenario: new ids, the edited runs are computed, the table shows them
+    data = scenario.read_dict(str(f))
+    data["vehicles"][0]["position"] = [12.0]
+    f.write_text(tomli_w.dumps(data))
+    assert run_cli(["sweep", str(f), "--out", str(out), *SWEEP])[0] == 0
+    second = _records(out)
+    assert len(second) == 4 and set(first) < set(second)
+    import csv
+
+    with open(out / "results.csv", newline="") as fh:
+        ids = [r["id"] for r in csv.DictReader(fh)]
+    assert set(ids) == set(second) - set(first)
+    # another flotilla version: other ids
+    import flotilla
+
+    monkeypatch.setattr(flotilla, "__version__", "99.0")
+    assert {j.id for j in sweep.jobs(str(f), grid, base=["duration=1.0"])}.isdisjoint(second)
+
+
+@pytest.mark.parametrize("content", ["", "{", '{"id": "x"}', "[]", "\x00\x01"])
+def test_a_corrupt_or_empty_job_file_is_recomputed(content: str, tmp_path: Path) -> None:
+    out = tmp_path / "sw"
+    assert run_cli(["sweep", BASE, "--out", str(out), *SWEEP])[0] == 0
+    good = _records(out)
+    victim = out / "runs" / f"{sorted(good)[0]}.json"
+    victim.write_text(content)
+    code, err = run_cli(["sweep", BASE, "--out", str(out), *SWEEP])
+    assert code == 0, err
+    again = _records(out)
+    assert again.keys() == good.keys()
+    assert again[victim.stem]["metrics"]["formation_error_rms"] == good[victim.stem]["metrics"]["formation_error_rms"]
+
+
+def test_a_second_sweep_on_a_folder_is_refused(tmp_path: Path) -> None:
+    out = tmp_path / "sw"
+    with fsio.SweepFolder(out):  # a sweep at work on it
+        code, err = run_cli(["sweep", BASE, "--out", str(out), *SWEEP])
+        assert code == 2 and "another flotilla sweep" in one_line(err)
+        assert list((out / "runs").iterdir()) == []
+    assert run_cli(["sweep", BASE, "--out", str(out), *SWEEP])[0] == 0  # the lock went with it
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "data.csv").write_text("1")
+    code, err = run_cli(["sweep", BASE, "--out", str(mine), *SWEEP])
+    assert code == 2 and "not a flotilla folder" in one_line(err)
+    assert os.listdir(mine) == ["data.csv"]
+
+
+def test_agents_options_are_range_checked(tmp_path: Path) -> None:
+    for flag, value in (("--deadline", "0"), ("--start-timeout", "-1"), ("--port-base", "70000")):
+        code, err = run_cli(["agents", BASE, flag, value, "--out", str(tmp_path / "a"), "-q"])
+        assert code == 2 and flag in one_line(err)
+    assert os.listdir(tmp_path) == []

@@ -131,6 +131,11 @@ def _cmd_agents(args: argparse.Namespace) -> int:
     from flotilla.fsio import check_target
 
     check_target(out, "--out", "folder")
+    for flag, value in (("--deadline", args.deadline), ("--start-timeout", args.start_timeout)):
+        if value is not None and not 0 < value < 1e6:
+            raise ScenarioError(flag, f"must be a positive number of seconds, got {value}")
+    if args.port_base is not None and not 1 <= args.port_base <= 65535 - len(sc.vehicles):
+        raise ScenarioError("--port-base", f"must leave a port for the plant and each agent within 1..65535, got {args.port_base}")
     options = AgentOptions(
         host=args.host,
         port_base=args.port_base,
