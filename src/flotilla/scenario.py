@@ -528,6 +528,8 @@ def _explain(err: dict[str, Any]) -> str:
     msg = f"{err['msg'][0].lower()}{err['msg'][1:]}"
     if kind == "too_large":
         return msg
+    if kind == "finite_number":
+        return f"must be finite, got {quote(err.get('input'))}"
     got = err.get("input")
     if isinstance(got, dict):
         return f"{msg} (got a table)"
