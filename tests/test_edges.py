@@ -314,12 +314,12 @@ def test_a_killed_writers_temporary_folder_is_removed_by_the_next(tmp_path: Path
 
 
 def test_an_interrupted_run_leaves_nothing(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    from flotilla.viz import figures
+    from flotilla import runio
 
     def interrupted(*a: object, **k: object) -> None:
         raise KeyboardInterrupt  # Ctrl-C while drawing the figures
 
-    monkeypatch.setattr(figures, "run_figures", interrupted)
+    monkeypatch.setattr(runio, "run_figures", interrupted)
     out = tmp_path / "o"
     code, _ = run_cli(["run", BASE, "--set", "duration=1.0", "--out", str(out), "-q"])
     assert code == 130
@@ -463,9 +463,7 @@ def test_sweep_job_ids_follow_the_scenarios_content(tmp_path: Path, monkeypatch:
         ids = [r["id"] for r in csv.DictReader(fh)]
     assert set(ids) == set(second) - set(first)
     # another flotilla version: other ids
-    import flotilla
-
-    monkeypatch.setattr(flotilla, "__version__", "99.0")
+    monkeypatch.setattr(sweep, "__version__", "99.0")
     assert {j.id for j in sweep.jobs(str(f), grid, base=["duration=1.0"])}.isdisjoint(second)
 
 

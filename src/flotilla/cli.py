@@ -189,10 +189,11 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     from flotilla.fsio import OutputFolder, check_target, kind_of
 
     suites = list(args.suite) or None
+    known = bench.suites()
     for name in args.suite:
-        if name not in bench.SUITES:
+        if name not in known:
             raise ScenarioError(
-                "suite", f"unknown suite {name!r} (choose from {', '.join(bench.SUITES)})"
+                "suite", f"unknown suite {name!r} (choose from {', '.join(known)})"
             )
     if args.json:
         check_target(args.json, "--json", "file")

@@ -42,6 +42,7 @@ from pathlib import Path
 from types import TracebackType
 from typing import IO, Any
 
+from flotilla import __version__
 from flotilla.errors import ScenarioError
 
 #: name of the marker file in every folder flotilla writes
@@ -213,8 +214,6 @@ def kind_of(path: str | Path) -> str | None:
 
 
 def _marker(kind: str) -> str:
-    from flotilla import __version__
-
     return json.dumps({"kind": kind, "flotilla": __version__}) + "\n"
 
 

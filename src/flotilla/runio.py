@@ -9,35 +9,16 @@ TOML file is itself an atomic file (:func:`flotilla.fsio.atomic_write`).
 
 from __future__ import annotations
 
-import json
-import math
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
+from flotilla.files import write_json
 from flotilla.fsio import OutputFolder, atomic_write
+from flotilla.scenario import Scenario
+from flotilla.sim.result import Result
+from flotilla.viz.figures import run_figures
 
-if TYPE_CHECKING:
-    from flotilla.scenario import Scenario
-    from flotilla.sim.result import Result
-
-
-def write_json(path: str | Path, data: Any) -> None:
-    """Write JSON atomically (NaN and ±inf written as null)."""
-    with atomic_write(path) as fh:
-        json.dump(_clean(data), fh, indent=2, allow_nan=False)
-        fh.write("\n")
-
-
-def _clean(o: Any) -> Any:
-    if isinstance(o, float) and not math.isfinite(o):  # NaN, ±inf: JSON has neither
-        return None
-    if isinstance(o, dict):
-        return {str(k): _clean(v) for k, v in o.items()}
-    if isinstance(o, list | tuple):
-        return [_clean(v) for v in o]
-    if hasattr(o, "item") and hasattr(o, "dtype") and getattr(o, "ndim", 1) == 0:  # numpy scalar
-        return _clean(o.item())
-    return o
+__all__ = ["run_folder", "write_json", "write_run"]
 
 
 def run_folder(out: str | Path, kind: str = "run") -> OutputFolder:
@@ -61,7 +42,5 @@ def write_run(
     result.save(d)
     write_json(d / "metrics.json", metrics)
     if figures:
-        from flotilla.viz.figures import run_figures
-
         run_figures(result, d)
     return d

@@ -31,18 +31,25 @@ Executors: ``local`` is a process pool on every core, with a progress bar;
 from __future__ import annotations
 
 import csv
+import ctypes
 import hashlib
 import itertools
 import json
 import os
 import signal
+import sys
+import tomllib
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+from flotilla import __version__, metrics
+from flotilla import scenario as scenario_mod
+from flotilla.build import simulate
 from flotilla.errors import ScenarioError
 from flotilla.fsio import SweepFolder, atomic_path, atomic_write
+from flotilla.runio import write_json
 
 #: Metric keys (after flattening) left out of the table: they measure wall time.
 WALL_TIME_PREFIXES = ("solve_time_ms", "runtime")
@@ -76,8 +83,6 @@ class Job:
     @property
     def id(self) -> str:
         """A stable id: a hash of the resolved scenario's content and flotilla's version."""
-        from flotilla import __version__
-
         content = self.resolved or json.dumps([self.scenario, sorted(self.overrides), self.seed])
         text = json.dumps([__version__, content])
         return hashlib.sha256(text.encode()).hexdigest()[:16]
@@ -151,7 +156,6 @@ def jobs(
     Every job's scenario is validated and resolved here, so a bad grid value stops the
     sweep before anything runs, and each job runs exactly the scenario its id hashes.
     """
-    from flotilla import scenario as scenario_mod
 
     if seeds is not None and seeds < 1:
         raise ScenarioError("--seeds", f"must be at least 1, got {seeds}")
@@ -182,15 +186,10 @@ def flatten(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
 
 def run_job(job: Job) -> dict[str, Any]:
     """Run one job in this process: ``{"id", "job", "metrics"}`` (metrics flattened)."""
-    import tomllib
-
-    from flotilla import metrics, scenario
-    from flotilla.build import simulate
-
     if job.resolved:  # validated (and its size accepted) when the job was made
-        sc = scenario.from_dict(tomllib.loads(job.resolved), allow_large=True)
+        sc = scenario_mod.from_dict(tomllib.loads(job.resolved), allow_large=True)
     else:
-        sc = scenario.load(job.scenario, list(job.overrides), job.seed)
+        sc = scenario_mod.load(job.scenario, list(job.overrides), job.seed)
     m = metrics.compute(simulate(sc))
     return {"id": job.id, "job": job.record(), "metrics": flatten(m)}
 
@@ -203,9 +202,6 @@ def _worker_init() -> None:
 
 def _die_with_parent() -> None:
     """Linux: SIGKILL this worker when the sweep process dies (no orphan keeps computing)."""
-    import ctypes
-    import sys
-
     if not sys.platform.startswith("linux"):
         return
     try:
@@ -249,7 +245,6 @@ class Store:
 
     def save(self, record: dict[str, Any]) -> None:
         """Keep a finished run."""
-        from flotilla.runio import write_json
 
         write_json(self.runs / f"{record['id']}.json", record)
         self._records.pop(str(record["id"]), None)
