@@ -366,8 +366,11 @@ def _paths(d: object, prefix: str = "") -> list[str]:
     return out
 
 
-_BASE_DICT = scenario.apply_overrides(scenario.read_dict(BASE), ["duration=1.0"])
-KEYS = sorted(set(_paths(_BASE_DICT)) | set(EXTRA_KEYS))
+BASES = {
+    "listed": scenario.apply_overrides(scenario.read_dict(BASE), ["duration=1.0"]),
+    "generated": scenario.apply_overrides(scenario.read_dict("scale"), ["duration=1.0", "vehicles.count=4"]),
+}
+KEYS = sorted(set().union(*(_paths(b) for b in BASES.values())) | set(EXTRA_KEYS))
 values = st.one_of(
     st.floats(0.05, 20.0),  # plausible values, so that many examples run
     st.integers(1, 4),
@@ -396,17 +399,19 @@ def _set_in(data: dict, key: str, value: object) -> None:
         node[parts[-1]] = value
 
 
-@settings(max_examples=120, deadline=None, derandomize=True,
+@pytest.mark.parametrize("base", sorted(BASES))
+@settings(max_examples=80, deadline=None, derandomize=True,
           suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])  # fmt: skip
 @given(
     edits=st.lists(st.tuples(st.sampled_from(KEYS), values), max_size=2),
     sets=st.lists(st.tuples(st.sampled_from(KEYS), st.sampled_from(EDGE_TEXT)), max_size=2),
 )
 def test_property_any_scenario_and_overrides_give_a_folder_or_one_line(
-    edits: list[tuple[str, object]], sets: list[tuple[str, str]], tmp_path_factory: pytest.TempPathFactory
+    base: str, edits: list[tuple[str, object]], sets: list[tuple[str, str]], tmp_path_factory: pytest.TempPathFactory
 ) -> None:
+    """A listed fleet and a generated one, edited in the file and overridden with --set."""
     tmp = tmp_path_factory.mktemp("prop")
-    data = json.loads(json.dumps(_BASE_DICT))
+    data = json.loads(json.dumps(BASES[base]))
     for key, value in edits:
         _set_in(data, key, value)
     f = tmp / "s.toml"

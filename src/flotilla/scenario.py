@@ -397,15 +397,18 @@ def _expand_fleet(data: Any) -> Any:
         spec = FleetSpec.model_validate(data["vehicles"])
     except ValidationError as exc:
         raise _error(exc, ("vehicles",)) from None
-    model = data.get("model", {}) if isinstance(data.get("model"), dict) else {}
-    dim = model.get("dimension", 1)
+    try:  # the generator needs a valid dimension (the rest of [model] is validated later)
+        dim = ModelSpec.model_validate(data.get("model", {})).dimension
+    except ValidationError as exc:
+        raise _error(exc, ("model",)) from None
     if spec.leader_position is not None and len(spec.leader_position) != dim:
         raise ScenarioError("vehicles.leader_position", f"has {len(spec.leader_position)} components, model.dimension is {dim}")
+    seed = data.get("seed", 0)
     try:
         fleet = generate_fleet(
-            spec.count, spec.topology, spec.branching, spec.shape, int(dim), spec.spacing,
+            spec.count, spec.topology, spec.branching, spec.shape, dim, spec.spacing,
             spec.jitter, None if spec.leader_position is None else spec.leader_position,
-            int(data.get("seed", 0)) if isinstance(data.get("seed", 0), int) else 0,
+            seed if isinstance(seed, int) and not isinstance(seed, bool) and seed >= 0 else 0,
         )
     except ValueError as exc:
         raise ScenarioError("vehicles.shape", str(exc)) from None
