@@ -15,6 +15,7 @@ from tqdm import tqdm
 
 from flotilla import registry
 from flotilla.bench.drhc import drhc
+from flotilla.bench.e2e import e2e as e2e_suite
 from flotilla.bench.fukushima import bench_miqp
 from flotilla.bench.perf import centralized, families, peers, plot_scale, scale
 from flotilla.bench.record import Record, read_json, table, write_json
@@ -34,6 +35,7 @@ SUITES: dict[str, Suite] = {
     "wheeled": bench_steps,
     "fukushima": bench_miqp,
     "runtime": runtime_suite,
+    "e2e": e2e_suite,
 }
 
 

@@ -6,6 +6,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import NDArray
 
 from flotilla.control.base import MeasurementRequest, Observation
 from flotilla.models.base import Array, VehicleModel
@@ -53,10 +54,9 @@ class Sensors:
     ) -> None:
         self.vehicles = tuple(vehicles)
         self.index = {v: k for k, v in enumerate(self.vehicles)}
-        ss = np.random.SeedSequence(seed)
-        self._rng = {
-            v: np.random.default_rng(s) for v, s in zip(self.vehicles, ss.spawn(len(self.vehicles)))
-        }
+        # vehicle k's generator is child k of SeedSequence(seed) (what ``spawn`` gives),
+        # made at its first draw: a noise-free fleet of 100,000 never builds one
+        self._rng = _LazyGenerators(seed, self.index)
         self._std = {}
         for kind, spec in (("absolute", absolute), ("relative", relative)):
             std = np.zeros(model.n_x)
@@ -103,6 +103,57 @@ class Sensors:
             else:
                 absolute[r.vehicle] = value
         return Observation(t, absolute, relative)
+
+    def observe_rows(
+        self, kind: str, owners: NDArray[np.intp], others: NDArray[np.intp], x: Array
+    ) -> Array:
+        """The rows of a :class:`~flotilla.control.blocks.BlockRequest`, as arrays.
+
+        Parameters
+        ----------
+        kind : {"relative", "absolute_pair"}
+        owners, others : ndarray of int, shape (B,)
+            State rows of the members (whose generators draw the noise) and of their others.
+        x : ndarray, shape (n_vehicles, n_x)
+            True states.
+
+        Returns
+        -------
+        ndarray, shape (B, n_x) or (B, 2 n_x)
+            What :meth:`observe` measures for each member's requests, in the same order
+            (the same noise draws from each member's generator).
+        """
+        if kind == "relative":
+            value = x[owners] - x[others]
+            parts = 1
+        elif kind == "absolute_pair":
+            value = np.hstack([x[owners], x[others]])
+            parts = 2
+        else:
+            raise ValueError(f"unknown block measurement {kind!r}")
+        if self.noisy:
+            std = self._std["relative" if kind == "relative" else "absolute"]
+            n = std.shape[0]
+            names = self.vehicles
+            for i, o in enumerate(owners.tolist()):
+                rng = self._rng[names[o]]
+                for p in range(parts):
+                    value[i, p * n : (p + 1) * n] += std * rng.standard_normal(n)
+        return value
+
+
+class _LazyGenerators(dict[str, np.random.Generator]):
+    """``{vehicle: Generator}`` whose entries are made on first use, as ``SeedSequence.spawn``'s children."""
+
+    def __init__(self, seed: int, index: dict[str, int]) -> None:
+        super().__init__()
+        self._seed, self._index = seed, index
+
+    def __missing__(self, vehicle: str) -> np.random.Generator:
+        ss = np.random.SeedSequence(self._seed, spawn_key=(self._index[vehicle],))
+        rng = np.random.default_rng(ss)
+        self[vehicle] = rng
+        return rng
 
 
 def true_observation(t: float, x: Mapping[str, Array]) -> Observation:
