@@ -506,3 +506,9 @@ def test_agents_options_are_range_checked(tmp_path: Path) -> None:
         code, err = run_cli(["agents", BASE, flag, value, "--out", str(tmp_path / "a"), "-q"])
         assert code == 2 and flag in one_line(err)
     assert os.listdir(tmp_path) == []
+
+
+def test_the_estimate_knows_when_a_trajectory_csv_is_written() -> None:
+    from flotilla.sim import result
+
+    assert limits.CSV_MAX_ROWS == result.CSV_MAX_ROWS

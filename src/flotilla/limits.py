@@ -5,9 +5,10 @@
 big allocations of a run:
 
 - ``scenario``: the vehicles as Python objects (≈ 2 KB each);
-- ``log``: states, errors and inputs at every plant step, kept as arrays and formatted
-  into ``trajectory.csv`` (≈ 100 B per logged number: T × V × (2 n_x + n_u), with
-  T = duration / update_period × substeps + 1 and substeps = update_period / plant_step);
+- ``log``: states, errors and inputs at every plant step, kept as arrays and written to
+  ``trajectory.parquet`` (≈ 40 B per logged number: T × V × (2 n_x + n_u + 1), with
+  T = duration / update_period × substeps + 1 and substeps = update_period / plant_step),
+  plus ≈ 100 B per number of the ``trajectory.csv`` rows (at most 100 000 rows);
 - ``plans``: every controller's plan at every update (K × V × N × n_u numbers, and
   the per-update tables K × controllers × 14);
 - ``qp``: the condensed local problems, ≈ 4 dense (N n_x) × (N n_u) blocks per
@@ -33,8 +34,12 @@ from flotilla.errors import ScenarioError
 
 #: bytes per vehicle as Python objects (the scenario, its pydantic models, the TOML)
 BYTES_PER_VEHICLE = 2048
-#: bytes per logged number: the float64, its Python float in the table and its CSV text
-BYTES_PER_LOGGED = 100
+#: bytes per logged number: the float64 arrays (states, errors, inputs) and their Parquet columns
+BYTES_PER_LOGGED = 40
+#: bytes per number of a ``trajectory.csv`` row (its Python float and its text)
+BYTES_PER_CSV_NUMBER = 100
+#: rows above which no ``trajectory.csv`` is written (as ``flotilla.sim.result.CSV_MAX_ROWS``)
+CSV_MAX_ROWS = 100_000
 #: the keys each term grows with
 TERM_KEYS = {
     "scenario": "vehicles",
@@ -144,7 +149,8 @@ def estimate(data: dict[str, Any]) -> Estimate:
     per = V if ctype == "centralized" else 1  # vehicles per problem
     terms = {
         "scenario": float(BYTES_PER_VEHICLE * V),
-        "log": float(BYTES_PER_LOGGED) * T * V * (2 * n_x + n_u + 1),
+        "log": float(BYTES_PER_LOGGED) * T * V * (2 * n_x + n_u + 1)
+        + float(BYTES_PER_CSV_NUMBER) * min(T * V, CSV_MAX_ROWS) * (n_x + n_u + 2),
         "plans": 8.0 * K * V * N * n_u + 8.0 * K * (14 * C + V),
         "qp": 8.0 * 4 * C * (per * N * n_x) * (per * N * n_u),
     }

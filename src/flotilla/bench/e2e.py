@@ -43,7 +43,7 @@ def measure(
     def mark() -> None:
         marks.append((time.perf_counter(), time.process_time()))
 
-    sc = scenario.load("scale", [f"vehicles.count={count}", f"duration={duration}", *(extra or [])])
+    sc = scenario.load("scale", [f"vehicles.count={count}", f"duration={duration}", *(extra or [])], allow_large=True)
     run = build(sc)
     mark()
     result = run.simulator.run()
