@@ -9,7 +9,9 @@ import numpy as np
 
 from flotilla.control.base import Controller
 from flotilla.control.batched import BatchedDRHC, batchable
+from flotilla.control.avoid_fleet import avoiding_controllers
 from flotilla.control.centralized import CentralizedMPC, SparseCentralizedMPC
+from flotilla.control.constraints import AvoidanceSettings, Avoider
 from flotilla.control.drhc import DRHCController, DRHCSettings
 from flotilla.formation.graph import LeaderFollowerGraph
 from flotilla.formation.reference import OffsetSchedule, PiecewiseLinearReference, Reference
@@ -93,10 +95,49 @@ def drhc_settings(sc: Scenario) -> DRHCSettings:
     )
 
 
+def avoidance_settings(sc: Scenario) -> AvoidanceSettings | None:
+    """``[controller.avoidance]`` (soft obstacle keep-out by default when there are obstacles)."""
+    a = sc.controller.avoidance
+    if a is None:
+        if not sc.obstacles:
+            return None
+        from flotilla.scenario import AvoidanceSpec
+
+        a = AvoidanceSpec(vehicles=False)
+    if a.mode == "off":
+        return None
+    return AvoidanceSettings(
+        mode=a.mode, vehicles=a.vehicles, obstacles=a.obstacles, margin=a.margin,
+        sensing_radius=a.sensing_radius, max_neighbors=a.max_neighbors, penalty=a.penalty,
+        between_samples=a.between_samples, rotation=float(np.deg2rad(a.rotation)),
+        exact_steps=a.exact_steps, exact_neighbors=a.exact_neighbors, big_m=a.big_m,
+        u_max=sc.controller.u_max, double_integrator=sc.model.type == "double_integrator",
+    )
+
+
+def make_avoiders(sc: Scenario) -> dict[str, Avoider] | None:
+    """Each vehicle's keep-out rows (:mod:`flotilla.control.constraints`), or None without avoidance."""
+    s = avoidance_settings(sc)
+    if s is None:
+        return None
+    from flotilla.scenario import make_obstacles
+
+    radii = {v.id: v.radius for v in sc.vehicles}
+    obstacles = make_obstacles(sc)
+    d, dt = sc.model.dimension, sc.controller.update_period
+    return {v: Avoider(v, r, radii, obstacles, s, d, dt) for v, r in radii.items()}
+
+
 def make_controllers(sc: Scenario, model: LinearModel, formation: Formation) -> list[Controller]:
     """One DRHC controller per vehicle, or one centralized controller."""
     settings = drhc_settings(sc)
     g = formation.graph
+    avoiders = make_avoiders(sc) if sc.controller.type == "drhc" else None
+    if avoiders is not None:
+        batch = "never" if sc.sim.schedule == "sequential" else sc.controller.batch
+        return avoiding_controllers(
+            g, model, settings, formation.references, formation.offsets, avoiders, batch, BATCH_MIN
+        )
     if sc.controller.type == "centralized":
         form = sc.controller.formulation
         if form == "sparse" or (form == "auto" and len(g.vehicles) > SPARSE_MIN):

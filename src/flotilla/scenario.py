@@ -251,6 +251,23 @@ class FukushimaSpec(_Strict):
 WHEELED = ("fblin_mpc", "nmpc")
 
 
+class AvoidanceSpec(_Strict):
+    """``[controller.avoidance]``: keep-out of vehicles and obstacles (DRHC, see docs/avoidance.md)."""
+
+    mode: Literal["off", "soft", "hard", "exact"] = "soft"
+    vehicles: bool = True
+    obstacles: bool = True
+    margin: float = Field(0.05, ge=0.0)  # m, added to r_i + r_j
+    sensing_radius: float = Field(5.0, gt=0.0)  # m
+    max_neighbors: int = Field(8, ge=1)
+    penalty: float = Field(1e4, gt=0.0)  # ℓ1 weight of the slacks (soft)
+    between_samples: bool = True
+    rotation: float = 0.0  # degrees: every separating plane turned (passing side)
+    exact_steps: int = Field(2, ge=1)
+    exact_neighbors: int = Field(2, ge=1)
+    big_m: float = Field(100.0, gt=0.0)  # m
+
+
 class ControllerSpec(_Strict):
     """``[controller]``: the controller family and its settings."""
 
@@ -277,6 +294,7 @@ class ControllerSpec(_Strict):
     apf: APFSpec | None = None
     nmpc: NMPCSpec | None = None
     fukushima: FukushimaSpec | None = None
+    avoidance: AvoidanceSpec | None = None
 
 
 class SensorSpec(_Strict):
@@ -357,7 +375,8 @@ class FleetSpec(_Strict):
     count: int = Field(ge=1)
     topology: Literal["chain", "tree"] = "chain"
     branching: int = Field(2, ge=1)
-    shape: Literal["line", "grid", "v"] = "line"
+    #: "circle" / "sphere": ``count`` independent vehicles swapping to antipodal points
+    shape: Literal["line", "grid", "v", "circle", "sphere"] = "line"
     spacing: float = Field(1.0, gt=0.0)
     jitter: float = Field(0.0, ge=0.0)
     leader_position: list[float] | None = None
@@ -383,6 +402,8 @@ def _expand_fleet(data: Any) -> Any:
     dim = model.get("dimension", 1)
     if spec.leader_position is not None and len(spec.leader_position) != dim:
         raise ScenarioError("vehicles.leader_position", f"has {len(spec.leader_position)} components, model.dimension is {dim}")
+    if spec.shape in ("circle", "sphere"):
+        return _expand_swap(data, spec, int(dim))
     try:
         fleet = generate_fleet(
             spec.count, spec.topology, spec.branching, spec.shape, int(dim), spec.spacing,
@@ -399,6 +420,26 @@ def _expand_fleet(data: Any) -> Any:
             v["offset"] = fleet.offset(k).tolist()
         vehicles.append(v)
     return {**data, "vehicles": vehicles, "fleet": spec.model_dump()}
+
+
+def _expand_swap(data: dict[str, Any], spec: FleetSpec, dim: int) -> dict[str, Any]:
+    """``[vehicles]`` with ``shape = "circle" | "sphere"``: the antipodal swap (all leaders)."""
+    from flotilla.formation.generate import generate_swap
+
+    need = 2 if spec.shape == "circle" else 3
+    if dim != need:
+        raise ScenarioError("vehicles.shape", f"{spec.shape!r} needs model.dimension = {need}, got {dim}")
+    if spec.count < 2:
+        raise ScenarioError("vehicles.count", "a swap needs at least 2 vehicles")
+    seed = int(data.get("seed", 0)) if isinstance(data.get("seed", 0), int) else 0
+    fleet = generate_swap(spec.count, spec.shape, spec.spacing, spec.jitter, spec.leader_position, seed)
+    vehicles = [
+        {"id": vid, "position": fleet.positions[k].tolist(), "radius": spec.radius}
+        for k, vid in enumerate(fleet.ids)
+    ]
+    leaders = {vid: {"waypoints": [[0.0, *fleet.goals[k].tolist()]]} for k, vid in enumerate(fleet.ids)}
+    given = data.get("leaders") if isinstance(data.get("leaders"), dict) else {}
+    return {**data, "vehicles": vehicles, "leaders": {**leaders, **given}, "fleet": spec.model_dump()}
 
 
 class Scenario(_Strict):
@@ -477,6 +518,8 @@ class Scenario(_Strict):
         fleet = data.pop("fleet", None)
         if fleet is not None:
             data["vehicles"] = fleet  # write the generator, not its ten thousand vehicles
+            if fleet.get("shape") in ("circle", "sphere"):
+                data.pop("leaders", None)  # the swap's goals: regenerated from the generator
         return tomli_w.dumps(data)
 
 

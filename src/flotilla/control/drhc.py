@@ -35,6 +35,7 @@ from flotilla.control.base import (
     Plan,
 )
 from flotilla.control.condensed import CondensedProblem
+from flotilla.control.constraints import Avoider, LocalAvoidance, solve_with_rows
 from flotilla.control.prediction import PredictionModel
 from flotilla.control.terminal import terminal_ingredients
 from flotilla.errors import SolverError
@@ -134,6 +135,7 @@ class DRHCController(Controller):
         leader: str | None = None,
         offsets: OffsetSchedule | None = None,
         like: DRHCController | None = None,
+        avoider: Avoider | None = None,
     ) -> None:
         if (reference is None) == (leader is None):
             raise ValueError("give a leader vehicle a reference, or a follower a leader (not both)")
@@ -160,6 +162,10 @@ class DRHCController(Controller):
         else:
             self._build_structure()
         self._build_solver()
+        # keep-out rows (flotilla.control.constraints): listens to the vehicles it avoids
+        self._avoid = None if avoider is None else LocalAvoidance(self, avoider)
+        if avoider is not None:
+            self.neighbors = tuple(dict.fromkeys((*self.neighbors, *avoider.others)))
         self.reset()
 
     def _build_structure(self) -> None:
@@ -259,6 +265,8 @@ class DRHCController(Controller):
         self._assumed_flat = self._assumed.reshape(-1)
         self._assumed_t0 = 0.0
         self._k = 0
+        if getattr(self, "_avoid", None) is not None:
+            self._avoid.reset()
 
     def _shift_assumed(self, t: float) -> None:
         """Align the own assumed input with ``t`` (zero beyond the old horizon), as the neighbours do."""
@@ -299,9 +307,15 @@ class DRHCController(Controller):
         else:
             assert self._qp_solver is not None
             f = self._F @ q
-            soc_g = None if self._soc_G is None else (self._soc_G @ q,)
-            self._qp_solver.update(f=f, lb=lb, ub=ub, soc_g=soc_g)
-            sol = self._qp_solver.solve()
+            rows = None if self._avoid is None else self._avoid.rows(t, observation, inbox, q, self._assumed_flat)
+            if self._avoid is not None and self._k == 0 and self._avoid.avoider.others:
+                sol = self._avoid.initial_plan()  # a plan the neighbours can trust from the start
+            elif rows is not None and rows.count:
+                sol = solve_with_rows(pr.H, f, lb, ub, rows, self._avoid.avoider.s, self.solver_name)  # type: ignore[union-attr]
+            else:
+                soc_g = None if self._soc_G is None else (self._soc_G @ q,)
+                self._qp_solver.update(f=f, lb=lb, ub=ub, soc_g=soc_g)
+                sol = self._qp_solver.solve()
         status = sol.status
         fallback = not status.ok
         if fallback:
@@ -324,7 +338,10 @@ class DRHCController(Controller):
         self._assumed_flat = assumed.reshape(-1)
         self._assumed_t0 = t + dt
         self._k += 1
-        msg = AssumedControl(self.vehicle, t + dt, dt, assumed, self._k)
+        if self._avoid is None:
+            msg = AssumedControl(self.vehicle, t + dt, dt, assumed, self._k)
+        else:
+            msg = self._avoid.message(t, U, q, assumed[-1], assumed, self._k, inbox)
         elapsed = time.perf_counter() - t_start
         # diagnostics for the metrics (not part of computing the control)
         p = self._T @ q

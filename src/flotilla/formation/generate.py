@@ -123,3 +123,89 @@ def generate_fleet(
     rng = np.random.default_rng(np.random.SeedSequence([seed, 0x5CA1E]))
     positions = places + jitter * rng.standard_normal(places.shape)
     return GeneratedFleet(ids, leaders, places, positions)
+
+
+@dataclass(frozen=True)
+class SwapFleet:
+    """Vehicles on a circle (2-D) or a sphere (3-D), each going to its antipodal point.
+
+    Attributes
+    ----------
+    ids : list of str
+        ``"0"`` … ``"N−1"``.
+    positions : ndarray, shape (N, dimension)
+        Initial positions (places + jitter), m.
+    goals : ndarray, shape (N, dimension)
+        The antipodal points of the places, m.
+    radius : float
+        Of the circle or sphere, m.
+    """
+
+    ids: list[str]
+    positions: Array
+    goals: Array
+    radius: float
+
+
+def sphere_directions(count: int) -> Array:
+    """``count`` nearly even unit vectors (a Fibonacci lattice), shape (count, 3)."""
+    k = np.arange(count) + 0.5
+    z = 1.0 - 2.0 * k / count
+    phi = np.pi * (1.0 + np.sqrt(5.0)) * k
+    r = np.sqrt(1.0 - z * z)
+    return np.column_stack([r * np.cos(phi), r * np.sin(phi), z])
+
+
+def generate_swap(
+    count: int,
+    shape: str = "circle",
+    spacing: float = 1.0,
+    jitter: float = 0.0,
+    origin: Any = None,
+    seed: int = 0,
+) -> SwapFleet:
+    """``count`` vehicles on a circle or sphere sized so that neighbours start ``spacing`` apart.
+
+    Parameters
+    ----------
+    count : int
+        N ≥ 2.
+    shape : {"circle", "sphere"}
+        2-D or 3-D.
+    spacing : float
+        Smallest distance between two places, m (the circle's chord ``2R sin(π/N)``).
+    jitter : float
+        Standard deviation of the initial position perturbation, m (goals stay antipodal places).
+    origin : ndarray, optional
+        The centre (default the origin).
+    seed : int
+
+    Examples
+    --------
+    >>> f = generate_swap(4, "circle", spacing=1.0)
+    >>> round(f.radius, 4), f.goals[0].round(4).tolist()
+    (0.7071, [-0.7071, -0.0])
+    """
+    if count < 2:
+        raise ValueError("a swap needs at least 2 vehicles")
+    if shape == "circle":
+        a = 2 * np.pi * np.arange(count) / count
+        unit = np.column_stack([np.cos(a), np.sin(a)])
+        radius = spacing / (2 * np.sin(np.pi / count))
+    elif shape == "sphere":
+        unit = sphere_directions(count)
+        from scipy.spatial import cKDTree
+
+        dmin, _ = cKDTree(unit).query(unit, k=2)
+        radius = spacing / float(dmin[:, 1].min())
+    else:
+        raise ValueError(f"unknown swap shape {shape!r}")
+    places = radius * unit
+    if origin is not None:
+        places = places + np.asarray(origin, float)
+        centre = np.asarray(origin, float)
+    else:
+        centre = np.zeros(places.shape[1])
+    rng = np.random.default_rng(np.random.SeedSequence([seed, 0x5CA1E, 2]))
+    positions = places + jitter * rng.standard_normal(places.shape)
+    return SwapFleet([str(k) for k in range(count)], positions, 2 * centre - places, float(radius))

@@ -40,6 +40,8 @@ class Formation:
         object.__setattr__(self, "_li", [(index[v], v) for v in leaders])
         tables = [
             np.array([o[v] for v in followers], float).reshape(len(followers), -1)
+            if followers
+            else np.zeros((0, 0))  # only leaders (e.g. the antipodal swap)
             for o in self.offsets.offsets
         ]
         object.__setattr__(self, "_offset_tables", tables)

@@ -1,0 +1,687 @@
+"""Inter-vehicle and obstacle keep-out for the QP families, as linear rows of the local problem.
+
+Every vehicle sends, with its assumed control, the positions it predicts for itself
+(:class:`PredictedControl`). At an update a vehicle ``i``:
+
+1. finds the neighbours whose current predicted position lies within the sensing
+   radius (a :class:`scipy.spatial.cKDTree` query, nearest ``max_neighbors`` only), so
+   the size of its problem stays bounded as the fleet grows;
+2. for each such neighbour ``j`` and predicted step ``k = 1..N`` writes the separating
+   plane of the two predictions: with ``n = (p̄_i,k − p̂_j,k)/g`` (``p̄_i`` its own
+   previous prediction, ``p̂_j`` the neighbour's, ``g`` their distance) the half-plane
+   ``nᵀ p_i,k ≥ nᵀ p̂_j,k + (g + D)/2`` (Luis & Schoellig's linearization about the
+   communicated predictions). Vehicle ``j`` writes the same plane with ``−n``: if both
+   hold, ``‖p_i,k − p_j,k‖ ≥ nᵀ(p_i,k − p_j,k) ≥ D``. ``D = r_i + r_j + margin``;
+3. for each obstacle (circle or axis-aligned box) within the sensing radius writes the
+   half-plane tangent at the point of the obstacle closest to ``p̄_i,k``;
+4. solves its QP with the rows *soft* (one slack per row with the exact ℓ1 penalty
+   ``ρ Σ s``, so the local problem always has a solution, and for ``ρ`` above the
+   largest multiplier it is the hard solution whenever the hard problem is feasible),
+   *hard* (an infeasible problem falls back to the assumed control), or *exact* (the
+   keep-out of the nearest neighbours on the first steps as the ∞-norm disjunction of
+   the Fukushima family, with binaries on the same backends).
+
+Safe between samples
+--------------------
+The rows hold at the samples ``t + k δ``. Between two samples the relative position
+``r(τ)`` of two double integrators is the chord between ``r_k`` and ``r_{k+1}`` plus
+``½ a τ(τ − δ)``: a chord between two points at least ``D_s`` from the origin stays
+``√(D_s² − Δ²/4)`` away (``Δ = ‖r_{k+1} − r_k‖``), and the curvature term is at most
+``⅛ ‖a‖ δ²``. With ``between_samples`` the rows use
+``D_s = √((D + ⅛ a_max δ²)² + Δ²/4)``, ``a_max = 2 √d u_max`` (relative) and ``Δ`` from
+the predictions, so the keep-out holds at every time, not only at the samples, as
+long as the executed plan stays near the predictions (the compatibility constraint).
+Obstacles use the same bound with the inflated circle radius, or the corner radius
+``r_i + margin`` of an inflated box.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from flotilla.control.base import AssumedControl, Inbox
+from flotilla.models.base import Array
+from flotilla.solvers.base import QP, SolveStatus, make_solver
+
+Mode = Literal["soft", "hard", "exact"]
+
+
+@dataclass(frozen=True)
+class AvoidanceSettings:
+    """How a vehicle keeps out of its neighbours and the obstacles.
+
+    Parameters
+    ----------
+    mode : {"soft", "hard", "exact"}
+        ℓ1-softened half-planes, hard half-planes, or mixed-integer keep-out (see the module).
+    vehicles : bool
+        Keep out of the other vehicles (their communicated predictions).
+    obstacles : bool
+        Keep out of the obstacles.
+    margin : float
+        Added to the sum of the radii (and to the obstacle clearance), m.
+    sensing_radius : float
+        Neighbours and obstacles farther than this (from the current predicted position) are ignored, m.
+    max_neighbors : int
+        At most this many nearest neighbours get rows.
+    penalty : float
+        ρ of the exact ℓ1 penalty on the slacks (soft mode), per metre of violation.
+    between_samples : bool
+        Enlarge the keep-out so that it also holds between samples (see the module).
+    rotation : float
+        Turn every separating plane's normal by this angle (rad, about the z axis):
+        breaks the symmetry of head-on encounters (everybody passes on the same side)
+        and keeps the two vehicles' planes identical, so the guarantee stands.
+    exact_steps : int
+        Exact mode: predicted steps with binaries (later steps are convexified).
+    exact_neighbors : int
+        Exact mode: nearest neighbours with binaries.
+    big_m : float
+        Exact mode: the big-M of the disjunction, m.
+    u_max : float, optional
+        Bound on every input component (for the between-sample margin of double integrators).
+    double_integrator : bool
+        Positions are integrated twice (the curvature term of the between-sample margin).
+    """
+
+    mode: Mode = "soft"
+    vehicles: bool = True
+    obstacles: bool = True
+    margin: float = 0.05
+    sensing_radius: float = 5.0
+    max_neighbors: int = 8
+    penalty: float = 1e4
+    between_samples: bool = True
+    rotation: float = 0.0
+    exact_steps: int = 2
+    exact_neighbors: int = 2
+    big_m: float = 100.0
+    u_max: float | None = None
+    double_integrator: bool = True
+
+    def curvature_margin(self, dt: float, dimension: int, relative: bool) -> float:
+        """``⅛ a_max δ²``: how far a path bends away from its chord over one interval, m."""
+        if not (self.between_samples and self.double_integrator) or self.u_max is None:
+            return 0.0
+        a = self.u_max * math.sqrt(dimension) * (2.0 if relative else 1.0)
+        return a * dt * dt / 8.0
+
+
+# -- messages ---------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class PredictedControl(AssumedControl):
+    """An assumed control with the sender's predicted positions.
+
+    ``positions`` holds, flattened, the predicted positions at ``t0 + k dt``,
+    ``k = 0..N`` (shape ``(N + 1, dim)``): row 0 is where the sender expects to be at
+    the next update. Flattened so that the message travels over the multi-process
+    runtime as one of its plain extra fields.
+    """
+
+    positions: Array = field(default_factory=lambda: np.zeros(0))
+    dim: int = 0
+
+    def path(self) -> Array:
+        """The predicted positions, shape (N + 1, dim)."""
+        return np.asarray(self.positions, float).reshape(-1, self.dim)
+
+
+def predicted_path(msg: AssumedControl | None, t: float, n: int) -> Array | None:
+    """The sender's predicted positions at ``t + k dt``, ``k = 0..n``, shape (n + 1, dim).
+
+    Shifted by whole intervals; beyond its last row the last position is held. ``None``
+    for a sender never heard from or a message without positions.
+    """
+    if msg is None or not isinstance(msg, PredictedControl) or msg.dim == 0:
+        return None
+    P = msg.path()
+    shift = max(int(round((t - msg.t0) / msg.dt)), 0)
+    idx = np.minimum(shift + np.arange(n + 1), P.shape[0] - 1)
+    return P[idx]
+
+
+# -- geometry ---------------------------------------------------------------------------------
+def rotate_normals(n: Array, angle: float) -> Array:
+    """Turn normals ``n`` (..., d) by ``angle`` rad about the z axis (d ≥ 2)."""
+    if angle == 0.0 or n.shape[-1] < 2:
+        return n
+    c, s = math.cos(angle), math.sin(angle)
+    out = n.copy()
+    out[..., 0] = c * n[..., 0] - s * n[..., 1]
+    out[..., 1] = s * n[..., 0] + c * n[..., 1]
+    return out
+
+
+def _unit(v: Array, fallback: Array) -> tuple[Array, Array]:
+    """Unit vectors of ``v`` (..., d) and their norms; ``fallback`` where a norm is ~0."""
+    g = np.sqrt((v * v).sum(axis=-1))
+    small = g < 1e-9
+    safe = np.where(small, 1.0, g)
+    u = v / safe[..., None]
+    if np.any(small):
+        u = np.where(small[..., None], fallback, u)
+    return u, g
+
+
+def chord_steps(now: Array, path: Array) -> Array:
+    """Length of each predicted step, the larger of the two around each sample.
+
+    Parameters
+    ----------
+    now : ndarray, shape (..., d)
+        Position (or relative position) at the update.
+    path : ndarray, shape (..., N, d)
+        Predicted positions at steps 1..N.
+
+    Returns
+    -------
+    ndarray, shape (..., N)
+        ``max(‖p_k − p_{k−1}‖, ‖p_{k+1} − p_k‖)`` (the last step counts once).
+    """
+    full = np.concatenate([now[..., None, :], path], axis=-2)
+    step = np.sqrt((np.diff(full, axis=-2) ** 2).sum(axis=-1))
+    out = step.copy()
+    out[..., :-1] = np.maximum(step[..., :-1], step[..., 1:])
+    return out
+
+
+def sample_distance(D: Array | float, curvature: float, chord: Array) -> Array:
+    """``D_s = √((D + curvature)² + chord²/4)``: keep-out at the samples that holds in between."""
+    return np.sqrt((np.asarray(D, float) + curvature) ** 2 + 0.25 * np.asarray(chord, float) ** 2)
+
+
+def keepout_rows(
+    own_now: Array,
+    own: Array,
+    others_now: Array,
+    others: Array,
+    distance: Array,
+    settings: AvoidanceSettings,
+    dt: float,
+    order: Array | None = None,
+) -> tuple[Array, Array]:
+    """Separating half-planes ``nᵀ p_i,k ≥ b`` against neighbours' predictions.
+
+    Parameters
+    ----------
+    own_now : ndarray, shape (d,)
+        The vehicle's position at the update.
+    own : ndarray, shape (N, d)
+        Its previous prediction at steps 1..N.
+    others_now : ndarray, shape (M, d)
+    others : ndarray, shape (M, N, d)
+        The neighbours' predictions at steps 1..N.
+    distance : ndarray, shape (M,)
+        Keep-out ``r_i + r_j + margin``, m.
+    settings : AvoidanceSettings
+    dt : float
+        δ, s.
+    order : ndarray, shape (M,), optional
+        ``+1`` or ``−1`` per neighbour (the sign of the id order): the normal when the two
+        predictions coincide, so both vehicles still pick opposite sides.
+
+    Returns
+    -------
+    normals : ndarray, shape (M, N, d)
+    b : ndarray, shape (M, N)
+    """
+    M, N, d = others.shape
+    diff = own[None] - others
+    fb = np.zeros((M, 1, d))
+    fb[:, 0, 0] = 1.0 if order is None else order
+    n, _ = _unit(diff, fb)
+    n = rotate_normals(n, settings.rotation)
+    D = np.broadcast_to(np.asarray(distance, float)[:, None], (M, N))
+    if settings.between_samples:
+        rel_now = own_now[None] - others_now
+        chord = chord_steps(rel_now, diff)
+        D = sample_distance(D, settings.curvature_margin(dt, d, True), chord)
+    s = (n * diff).sum(axis=-1)  # separation along the (turned) normal
+    b = (n * others).sum(axis=-1) + 0.5 * (s + D)
+    return n, b
+
+
+def obstacle_rows(
+    own_now: Array,
+    own: Array,
+    obstacles: Sequence[Any],
+    radius: float,
+    settings: AvoidanceSettings,
+    dt: float,
+) -> tuple[Array, Array]:
+    """Half-planes tangent to each obstacle at the point closest to the own prediction.
+
+    Parameters
+    ----------
+    own_now : ndarray, shape (2,)
+    own : ndarray, shape (N, 2)
+        Previous prediction at steps 1..N.
+    obstacles : sequence of flotilla.world.Circle or flotilla.world.Box
+    radius : float
+        The vehicle's radius, m.
+    settings : AvoidanceSettings
+    dt : float
+
+    Returns
+    -------
+    normals : ndarray, shape (R, 2)
+    b : ndarray, shape (R,)
+    steps : ndarray of int, shape (R,)
+        Step ``k − 1`` of each row.
+    """
+    from flotilla.world import Circle
+
+    N = own.shape[0]
+    chord = chord_steps(own_now, own) if settings.between_samples else np.zeros(N)
+    curv = settings.curvature_margin(dt, own.shape[1], False)
+    normals, bs, steps = [], [], []
+    for ob in obstacles:
+        if float(ob.distance(own_now[:2])) > settings.sensing_radius:
+            continue
+        q = ob.closest_point(own[:, :2])
+        dist = ob.distance(own[:, :2])
+        v = np.where((dist >= 0)[:, None], own[:, :2] - q, q - own[:, :2])
+        if isinstance(ob, Circle):
+            fb = own[:, :2] - ob.center
+            fb = fb / np.maximum(np.sqrt((fb * fb).sum(axis=1)), 1e-12)[:, None]
+            inner, rho = float(ob.radius), float(ob.radius) + radius + settings.margin
+        else:
+            fb = np.tile(np.array([1.0, 0.0]), (N, 1))
+            inner, rho = 0.0, radius + settings.margin
+        n, _ = _unit(v, fb)
+        off = sample_distance(rho, curv, chord) - inner if settings.between_samples else rho - inner
+        full = np.zeros((N, own.shape[1]))
+        full[:, :2] = n
+        normals.append(full)
+        bs.append((n * q).sum(axis=1) + off)
+        steps.append(np.arange(N))
+    if not normals:
+        d = own.shape[1]
+        return np.zeros((0, d)), np.zeros(0), np.zeros(0, dtype=int)
+    return np.vstack(normals), np.concatenate(bs), np.concatenate(steps)
+
+
+def nearest_within(
+    center: Array, points: Array, radius: float, k: int
+) -> Array:
+    """Indices of at most ``k`` of ``points`` (M, d) within ``radius`` of ``center``, nearest first."""
+    if points.shape[0] == 0:
+        return np.zeros(0, dtype=int)
+    tree = cKDTree(points)
+    dist, idx = tree.query(center, k=min(k, points.shape[0]), distance_upper_bound=radius)
+    dist, idx = np.atleast_1d(dist), np.atleast_1d(idx)
+    return np.asarray(idx[np.isfinite(dist)], dtype=int)
+
+
+# -- the local problem with rows ------------------------------------------------------------------
+@dataclass(frozen=True)
+class Rows:
+    """Linear rows ``A U ≥ lower`` of a local problem, and where they came from.
+
+    Attributes
+    ----------
+    A : ndarray, shape (R, n_u N)
+    lower : ndarray, shape (R,)
+    vehicle_rows : int
+        How many of the rows keep out of vehicles (the rest: obstacles).
+    binary : tuple of (ndarray, ndarray, ndarray), optional
+        Exact mode: per disjunction the rows' ``A`` (4 or 6, one per face), ``lower``
+        and the steps, imposed with binaries.
+    """
+
+    A: Array
+    lower: Array
+    vehicle_rows: int = 0
+    binary: tuple[tuple[Array, Array], ...] = ()
+
+    @property
+    def count(self) -> int:
+        return int(self.A.shape[0])
+
+
+#: ``w`` of the slacks' ``½ w s²`` (see :func:`solve_with_rows`), per m²
+SLACK_WEIGHT = 1.0
+
+
+@dataclass(frozen=True)
+class RowSolution:
+    """A local problem solved with its rows."""
+
+    x: Array
+    status: SolveStatus
+    cost: float
+    iterations: int
+    slack: float  # Σ s, m (soft mode); 0 otherwise
+
+
+def solve_with_rows(
+    H: Array, f: Array, lb: Array, ub: Array, rows: Rows, settings: AvoidanceSettings,
+    solver: str = "daqp",
+) -> RowSolution:
+    """Solve ``min ½UᵀHU + fᵀU`` s.t. ``lb ≤ U ≤ ub`` and the rows (soft, hard or exact).
+
+    Soft: ``x = (U, s)``, rows ``A U + s ≥ lower``, ``s ≥ 0``, cost ``+ ρ Σ s + ½ w ‖s‖²``
+    (``w`` = :data:`SLACK_WEIGHT`, so DAQP sees a well-conditioned positive definite
+    Hessian). The quadratic term has zero slope at ``s = 0``, so the penalty stays exact:
+    with ``ρ`` above the largest multiplier of the hard problem, ``s = 0`` whenever that
+    problem is feasible. Exact: for each
+    disjunction, binaries ``β`` with ``Σ β = 1`` and rows ``a_f U ≥ lower_f − M (1 − β_f)``
+    (soft rows stay soft). The MIQP goes to the Fukushima family's backend (DAQP's branch
+    and bound), with its tight feasibility settings.
+    """
+    nu, R = f.shape[0], rows.count
+    soft = settings.mode in ("soft", "exact")
+    ns = R if soft else 0
+    groups = rows.binary
+    nb = sum(g[0].shape[0] for g in groups)
+    n = nu + ns + nb
+    Hx = np.zeros((n, n))
+    Hx[:nu, :nu] = H
+    fx = np.zeros(n)
+    fx[:nu] = f
+    lbx = np.concatenate([lb, np.zeros(ns + nb)])
+    ubx = np.concatenate([ub, np.full(ns, np.inf), np.ones(nb)])
+    if ns:
+        Hx[nu : nu + ns, nu : nu + ns] = SLACK_WEIGHT * np.eye(ns)
+        fx[nu : nu + ns] = settings.penalty
+    if nb:
+        Hx[nu + ns :, nu + ns :] = 1e-9 * np.eye(nb)
+    n_g = len(groups)
+    A = np.zeros((R + nb + n_g, n))
+    lower = np.full(R + nb + n_g, -np.inf)
+    upper = np.full(R + nb + n_g, np.inf)
+    A[:R, :nu] = rows.A
+    if ns:
+        A[:R, nu : nu + ns] = np.eye(R)
+    lower[:R] = rows.lower
+    r, col = R, nu + ns
+    for g, (Ag, lg) in enumerate(groups):
+        F = Ag.shape[0]
+        A[r : r + F, :nu] = Ag
+        A[r : r + F, col : col + F] = -settings.big_m * np.eye(F)
+        lower[r : r + F] = lg - settings.big_m
+        A[R + nb + g, col : col + F] = 1.0
+        lower[R + nb + g] = upper[R + nb + g] = 1.0
+        r += F
+        col += F
+    binary_vars = None
+    name = solver
+    opts: dict[str, Any] = {}
+    if nb:
+        from flotilla.control.fukushima import solver_defaults
+
+        binary_vars = np.zeros(n, dtype=bool)
+        binary_vars[nu + ns :] = True
+        name = "daqp"
+        opts = solver_defaults(name)
+    backend = make_solver(name, **opts)
+    keep = np.isfinite(lower) | np.isfinite(upper)
+    backend.setup(QP(Hx, fx, lbx, ubx, A[keep], lower[keep], upper[keep], binary_vars=binary_vars))
+    sol = backend.solve()
+    x = sol.x[:nu]
+    slack = float(sol.x[nu : nu + ns].sum()) if ns and sol.status.ok else 0.0
+    cost = float(0.5 * x @ (H @ x) + f @ x) if sol.status.ok else float("nan")
+    return RowSolution(x, sol.status, cost, sol.iterations, slack)
+
+
+# -- a vehicle's avoidance: rows from its inbox -------------------------------------------------
+class Avoider:
+    """One vehicle's keep-out rows, built from what it knows at an update.
+
+    Parameters
+    ----------
+    vehicle : str
+    radius : float
+        m.
+    radii : mapping of str to float
+        Every other vehicle's radius, m (its keys are the vehicles to keep out of).
+    obstacles : sequence of flotilla.world.Circle or Box
+    settings : AvoidanceSettings
+    dimension : int
+    dt : float
+        δ, s.
+    """
+
+    def __init__(
+        self,
+        vehicle: str,
+        radius: float,
+        radii: Mapping[str, float],
+        obstacles: Sequence[Any],
+        settings: AvoidanceSettings,
+        dimension: int,
+        dt: float,
+    ) -> None:
+        self.vehicle = vehicle
+        self.radius = float(radius)
+        self.others = tuple(v for v in radii if v != vehicle) if settings.vehicles else ()
+        self.radii = {v: float(r) for v, r in radii.items()}
+        self.obstacles = tuple(obstacles) if settings.obstacles else ()
+        self.s = settings
+        self.d = int(dimension)
+        self.dt = float(dt)
+        self.last_rows = 0
+        self.last_vehicle_rows = 0
+        self.last_neighbors: tuple[str, ...] = ()
+
+    def half_planes(
+        self, t: float, own_now: Array, own_prev: Array, inbox: Inbox, N: int
+    ) -> tuple[Array, Array, Array, int, list[tuple[Array, Array, Array]]]:
+        """All half-planes ``nᵀ p_k ≥ b`` of this update.
+
+        Parameters
+        ----------
+        t : float
+        own_now : ndarray, shape (d,)
+        own_prev : ndarray, shape (N, d)
+            The own previous prediction at steps 1..N.
+        inbox : Inbox
+        N : int
+            Predicted steps with rows (the controller's horizon + 1: the assumed tail's step).
+
+        Returns
+        -------
+        normals : ndarray, shape (R, d)
+        b : ndarray, shape (R,)
+        steps : ndarray of int, shape (R,)
+            ``k − 1`` of each row.
+        vehicle_rows : int
+            The first rows that keep out of vehicles.
+        exact : list of (normals (F, d), b (F,), steps (F,))
+            Exact mode: the disjunctions (one face must hold).
+        """
+        s = self.s
+        normals: list[Array] = []
+        bs: list[Array] = []
+        steps: list[Array] = []
+        exact: list[tuple[Array, Array, Array]] = []
+        nv = 0
+        names, nows, paths = [], [], []
+        if self.others:
+            for v in self.others:
+                path = predicted_path(inbox.messages.get(v), t, N)
+                if path is not None:
+                    names.append(v)
+                    nows.append(path[0])
+                    paths.append(path[1:])
+        self.last_neighbors = ()
+        if names:
+            pts = np.asarray(nows)
+            sel = nearest_within(own_now, pts, s.sensing_radius, s.max_neighbors)
+            if sel.size:
+                self.last_neighbors = tuple(names[i] for i in sel)
+                others = np.asarray([paths[i] for i in sel])
+                dist = np.array([self.radius + self.radii[names[i]] + s.margin for i in sel])
+                order = np.array([1.0 if self.vehicle > names[i] else -1.0 for i in sel])
+                n, b = keepout_rows(own_now, own_prev, pts[sel], others, dist, s, self.dt, order)
+                M = n.shape[0]
+                k_idx = np.tile(np.arange(N), M)
+                if s.mode == "exact":
+                    ex = np.zeros((M, N), dtype=bool)
+                    ex[: s.exact_neighbors, : s.exact_steps] = True
+                    for m_, k in zip(*np.nonzero(ex), strict=True):
+                        fn = np.vstack([np.eye(self.d), -np.eye(self.d)])
+                        fb = np.concatenate([others[m_, k], -others[m_, k]]) + dist[m_]
+                        exact.append((fn, fb, np.full(2 * self.d, k)))
+                    keep = ~ex.reshape(-1)
+                    normals.append(n.reshape(-1, self.d)[keep])
+                    bs.append(b.reshape(-1)[keep])
+                    steps.append(k_idx[keep])
+                else:
+                    normals.append(n.reshape(-1, self.d))
+                    bs.append(b.reshape(-1))
+                    steps.append(k_idx)
+                nv = int(sum(x.shape[0] for x in normals))
+        if self.obstacles:
+            n, b, k = obstacle_rows(own_now, own_prev, self.obstacles, self.radius, s, self.dt)
+            normals.append(n)
+            bs.append(b)
+            steps.append(k)
+        if not normals:
+            return np.zeros((0, self.d)), np.zeros(0), np.zeros(0, dtype=int), 0, exact
+        return np.vstack(normals), np.concatenate(bs), np.concatenate(steps), nv, exact
+
+
+class LocalAvoidance:
+    """The avoidance rows of one :class:`~flotilla.control.drhc.DRHCController`.
+
+    Maps the controller's condensed prediction onto its own absolute positions
+    ``p_k = PU[k] U + Pq[k] q (+ p̂_leader,k for the relative model)``, builds the rows of
+    each update from its :class:`Avoider`, solves with them, and writes the
+    :class:`PredictedControl` the controller sends.
+
+    Parameters
+    ----------
+    ctrl : DRHCController
+        Built (its condensed problem and reduction map exist).
+    avoider : Avoider
+    """
+
+    def __init__(self, ctrl: Any, avoider: Avoider) -> None:
+        pr = ctrl.problem
+        N, nz, nu = ctrl._N, ctrl.pm.nz, pr.nu
+        pos = list(ctrl.base.position_indices)
+        self.ctrl = ctrl
+        self.avoider = avoider
+        self.N = N
+        self.pos = pos
+        Zs = pr.Z.reshape(N + 1, nz, -1)
+        T = ctrl._T
+        self.Az = pr.interval.Az
+        self.Bu = pr.interval.Bu
+        # steps 1..N of the plan and N + 1 (the assumed tail's, with zero input)
+        Zx = np.concatenate([Zs[1:], (self.Az @ Zs[N])[None]], axis=0)
+        Zp = Zx[:, pos, :]
+        self.PU = np.ascontiguousarray(Zp[:, :, :nu])
+        self.Pq = np.ascontiguousarray(Zp[:, :, nu:] @ T)
+        self.ZN_U = Zs[N, :, :nu]
+        self.ZN_q = Zs[N, :, nu:] @ T
+        self.relative = ctrl.leader is not None and ctrl.s.model == "relative"
+        self.last: PredictedControl | None = None
+        self.rows_last = 0
+
+    def reset(self) -> None:
+        self.last = None
+
+    def initial_plan(self) -> RowSolution:
+        """Update 0 with neighbours to avoid: zero input, no solve.
+
+        Nobody has heard from anybody yet, so the first predictions must be safe on their
+        own: vehicles at rest and apart stay apart with zero input, and from then on each
+        vehicle's shifted previous plan satisfies the next update's rows (the separating
+        planes of two predictions that are apart), so the hard problem stays feasible.
+        """
+        nu = self.PU.shape[2]
+        return RowSolution(np.zeros(nu), SolveStatus.OPTIMAL, 0.0, 0, 0.0)
+
+    def _leader_path(self, t: float, inbox: Inbox) -> Array | None:
+        return predicted_path(inbox.messages.get(self.ctrl.leader), t, self.N + 1)
+
+    def offsets(self, t: float, observation: Any, inbox: Inbox, q: Array) -> tuple[Array, Array] | None:
+        """Current own position (d,) and ``c`` (N, d) of ``p_k = PU[k] U + c[k]``; None if unknown."""
+        c = self.Pq @ q
+        ctrl = self.ctrl
+        if self.relative:
+            lp = self._leader_path(t, inbox)
+            if lp is None:
+                return None
+            now = observation.relative[(ctrl.vehicle, ctrl.leader)][self.pos] + lp[0]
+            return now, c + lp[1 : self.N + 2]
+        return np.asarray(observation.absolute[ctrl.vehicle], float)[self.pos], c
+
+    def rows(self, t: float, observation: Any, inbox: Inbox, q: Array, assumed: Array) -> Rows | None:
+        """The rows of this update (None when the own position is not known yet)."""
+        oc = self.offsets(t, observation, inbox, q)
+        if oc is None:
+            return None
+        now, c = oc
+        prev = predicted_path(self.last, t, self.N + 1)
+        own_prev = prev[1:] if prev is not None else (self.PU @ assumed + c)
+        n, b, steps, nv, exact = self.avoider.half_planes(t, now, own_prev, inbox, self.N + 1)
+        A, lower = rows_on_inputs(n, b, steps, self.PU, c)
+        groups = tuple(rows_on_inputs(fn, fb, fk, self.PU, c) for fn, fb, fk in exact)
+        self.rows_last = A.shape[0] + len(groups)
+        return Rows(A, lower, nv, groups)
+
+    def message(
+        self, t: float, U: Array, q: Array, pad: Array, assumed: Array, seq: int, inbox: Inbox
+    ) -> PredictedControl:
+        """The assumed control with the positions predicted at ``t + δ … t + (N + 1) δ``."""
+        ctrl = self.ctrl
+        N, dt = self.N, ctrl.update_period
+        P = np.empty((N + 1, len(self.pos)))
+        P[:N] = np.einsum("kdu,u->kd", self.PU[:N], U) + self.Pq[:N] @ q
+        zN = self.ZN_U @ U + self.ZN_q @ q
+        P[N] = (self.Az @ zN + self.Bu @ pad)[self.pos]
+        dim = len(self.pos)
+        if self.relative:
+            lp = self._leader_path(t, inbox)
+            if lp is None:
+                dim, P = 0, np.zeros((0, 1))  # own absolute positions unknown: send none
+            else:
+                P += lp[1 : N + 2]
+        msg = PredictedControl(ctrl.vehicle, t + dt, dt, assumed, seq, P.reshape(-1).copy(), dim)
+        self.last = msg
+        return msg
+
+
+def rows_on_inputs(
+    normals: Array, b: Array, steps: Array, PU: Array, c: Array
+) -> tuple[Array, Array]:
+    """Half-planes on positions ``p_k = PU[k] U + c[k]`` as rows ``A U ≥ lower``.
+
+    Parameters
+    ----------
+    normals : ndarray, shape (R, d)
+    b : ndarray, shape (R,)
+    steps : ndarray of int, shape (R,)
+    PU : ndarray, shape (N, d, n_u N)
+    c : ndarray, shape (N, d)
+    """
+    A = np.einsum("rd,rdu->ru", normals, PU[steps])
+    lower = b - (normals * c[steps]).sum(axis=1)
+    return A, lower
+
+
+__all__ = [
+    "AvoidanceSettings",
+    "Avoider",
+    "LocalAvoidance",
+    "PredictedControl",
+    "RowSolution",
+    "Rows",
+    "chord_steps",
+    "keepout_rows",
+    "nearest_within",
+    "obstacle_rows",
+    "predicted_path",
+    "rows_on_inputs",
+    "sample_distance",
+    "solve_with_rows",
+]
