@@ -38,6 +38,7 @@ Obstacles use the same bound with the inflated circle radius, or the corner radi
 from __future__ import annotations
 
 import math
+import zlib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Literal
@@ -75,9 +76,10 @@ class AvoidanceSettings:
     between_samples : bool
         Enlarge the keep-out so that it also holds between samples (see the module).
     rotation : float
-        Turn every separating plane's normal by this angle (rad, about the z axis):
-        breaks the symmetry of head-on encounters (everybody passes on the same side)
-        and keeps the two vehicles' planes identical, so the guarantee stands.
+        Turn every separating plane's normal by about this angle (rad, about the z axis;
+        each pair by ``rotation`` times its :func:`pair_factor`): breaks the symmetry of
+        head-on encounters (everybody passes on the same side) and keeps the two vehicles'
+        planes identical, so the guarantee stands.
     exact_steps : int
         Exact mode: predicted steps with binaries (later steps are convexified).
     exact_neighbors : int
@@ -88,6 +90,12 @@ class AvoidanceSettings:
         Bound on every input component (for the between-sample margin of double integrators).
     double_integrator : bool
         Positions are integrated twice (the curvature term of the between-sample margin).
+    stuck_time, stuck_speed, goal_tolerance : float
+        A vehicle tracking its own goal, slower than ``stuck_speed`` (m/s), farther than
+        ``goal_tolerance`` (m) from its goal and with neighbours, for ``stuck_time`` s is
+        in a deadlock (``stuck_time = 0``: never; see :meth:`LocalAvoidance.steer`).
+    yield_distance, yield_time : float
+        A yielding vehicle's goal moves this far back (m) for this long (s).
     """
 
     mode: Mode = "soft"
@@ -104,6 +112,11 @@ class AvoidanceSettings:
     big_m: float = 100.0
     u_max: float | None = None
     double_integrator: bool = True
+    stuck_time: float = 1.0
+    stuck_speed: float = 0.05
+    goal_tolerance: float = 0.1
+    yield_distance: float = 1.0
+    yield_time: float = 2.0
 
     def curvature_margin(self, dt: float, dimension: int, relative: bool) -> float:
         """``⅛ a_max δ²``: how far a path bends away from its chord over one interval, m."""
@@ -147,11 +160,24 @@ def predicted_path(msg: AssumedControl | None, t: float, n: int) -> Array | None
 
 
 # -- geometry ---------------------------------------------------------------------------------
-def rotate_normals(n: Array, angle: float) -> Array:
-    """Turn normals ``n`` (..., d) by ``angle`` rad about the z axis (d ≥ 2)."""
-    if angle == 0.0 or n.shape[-1] < 2:
+def pair_factor(a: str, b: str) -> float:
+    """A number in [0.5, 1.5) that only the unordered pair ``{a, b}`` decides.
+
+    Scales the pair's plane rotation: both vehicles turn their common plane alike (the
+    guarantee stands), while pairs differ, so a ring of identical vehicles is not a
+    symmetric deadlock.
+    """
+    lo, hi = (a, b) if a < b else (b, a)
+    return 0.5 + zlib.crc32(f"{lo}\x00{hi}".encode()) / 2**32
+
+
+def rotate_normals(n: Array, angle: float | Array) -> Array:
+    """Turn normals ``n`` (..., d) by ``angle`` rad (scalar, or one per leading index) about z."""
+    a = np.asarray(angle, float)
+    if n.shape[-1] < 2 or not np.any(a):
         return n
-    c, s = math.cos(angle), math.sin(angle)
+    a = a.reshape(a.shape + (1,) * (n.ndim - 1 - a.ndim)) if a.ndim else a
+    c, s = np.cos(a), np.sin(a)
     out = n.copy()
     out[..., 0] = c * n[..., 0] - s * n[..., 1]
     out[..., 1] = s * n[..., 0] + c * n[..., 1]
@@ -205,6 +231,7 @@ def keepout_rows(
     settings: AvoidanceSettings,
     dt: float,
     order: Array | None = None,
+    angles: Array | None = None,
 ) -> tuple[Array, Array]:
     """Separating half-planes ``nᵀ p_i,k ≥ b`` against neighbours' predictions.
 
@@ -225,6 +252,8 @@ def keepout_rows(
     order : ndarray, shape (M,), optional
         ``+1`` or ``−1`` per neighbour (the sign of the id order): the normal when the two
         predictions coincide, so both vehicles still pick opposite sides.
+    angles : ndarray, shape (M,), optional
+        Each pair's plane rotation, rad (default ``settings.rotation`` for all).
 
     Returns
     -------
@@ -236,7 +265,7 @@ def keepout_rows(
     fb = np.zeros((M, 1, d))
     fb[:, 0, 0] = 1.0 if order is None else order
     n, _ = _unit(diff, fb)
-    n = rotate_normals(n, settings.rotation)
+    n = rotate_normals(n, settings.rotation if angles is None else angles)
     D = np.broadcast_to(np.asarray(distance, float)[:, None], (M, N))
     if settings.between_samples:
         rel_now = own_now[None] - others_now
@@ -471,7 +500,8 @@ class Avoider:
         self.last_neighbors: tuple[str, ...] = ()
 
     def half_planes(
-        self, t: float, own_now: Array, own_prev: Array, inbox: Inbox, N: int
+        self, t: float, own_now: Array, own_prev: Array, inbox: Inbox, N: int,
+        deviation: Array | None = None,
     ) -> tuple[Array, Array, Array, int, list[tuple[Array, Array, Array]]]:
         """All half-planes ``nᵀ p_k ≥ b`` of this update.
 
@@ -484,6 +514,10 @@ class Avoider:
         inbox : Inbox
         N : int
             Predicted steps with rows (the controller's horizon + 1: the assumed tail's step).
+        deviation : ndarray, shape (N,), optional
+            How far the new plan can move from the previous prediction at each step, m (from
+            the compatibility bound): rows with more slack than that cannot be active and
+            are dropped.
 
         Returns
         -------
@@ -513,15 +547,26 @@ class Avoider:
         self.last_neighbors = ()
         if names:
             pts = np.asarray(nows)
-            sel = nearest_within(own_now, pts, s.sensing_radius, s.max_neighbors)
+            sel = nearest_within(own_now, pts, s.sensing_radius, len(names))
             if sel.size:
-                self.last_neighbors = tuple(names[i] for i in sel)
                 others = np.asarray([paths[i] for i in sel])
                 dist = np.array([self.radius + self.radii[names[i]] + s.margin for i in sel])
                 order = np.array([1.0 if self.vehicle > names[i] else -1.0 for i in sel])
-                n, b = keepout_rows(own_now, own_prev, pts[sel], others, dist, s, self.dt, order)
+                ang = s.rotation * np.array([pair_factor(self.vehicle, names[i]) for i in sel])
+                n, b = keepout_rows(own_now, own_prev, pts[sel], others, dist, s, self.dt, order, ang)
+                # a row the own plan cannot reach within its deviation bound is inactive: drop it;
+                # keep the neighbours closest to a conflict (least slack), at most max_neighbors
+                slack = (n * own_prev[None]).sum(axis=-1) - b
+                live = slack <= (np.inf if deviation is None else deviation[None, :])
+                rank = np.where(live, slack, np.inf).min(axis=1)
+                keep = np.argsort(rank, kind="stable")[: s.max_neighbors]
+                keep = keep[np.isfinite(rank[keep])]
+                self.last_neighbors = tuple(names[sel[i]] for i in keep)
+                n, b, others, dist, live = n[keep], b[keep], others[keep], dist[keep], live[keep]
                 M = n.shape[0]
                 k_idx = np.tile(np.arange(N), M)
+                n, b = n.copy(), b.copy()
+                b[~live] = -np.inf  # dropped below (inactive)
                 if s.mode == "exact":
                     ex = np.zeros((M, N), dtype=bool)
                     ex[: s.exact_neighbors, : s.exact_steps] = True
@@ -529,14 +574,12 @@ class Avoider:
                         fn = np.vstack([np.eye(self.d), -np.eye(self.d)])
                         fb = np.concatenate([others[m_, k], -others[m_, k]]) + dist[m_]
                         exact.append((fn, fb, np.full(2 * self.d, k)))
-                    keep = ~ex.reshape(-1)
-                    normals.append(n.reshape(-1, self.d)[keep])
-                    bs.append(b.reshape(-1)[keep])
-                    steps.append(k_idx[keep])
+                    use = ~ex.reshape(-1) & live.reshape(-1)
                 else:
-                    normals.append(n.reshape(-1, self.d))
-                    bs.append(b.reshape(-1))
-                    steps.append(k_idx)
+                    use = live.reshape(-1)
+                normals.append(n.reshape(-1, self.d)[use])
+                bs.append(b.reshape(-1)[use])
+                steps.append(k_idx[use])
                 nv = int(sum(x.shape[0] for x in normals))
         if self.obstacles:
             n, b, k = obstacle_rows(own_now, own_prev, self.obstacles, self.radius, s, self.dt)
@@ -583,11 +626,67 @@ class LocalAvoidance:
         self.ZN_U = Zs[N, :, :nu]
         self.ZN_q = Zs[N, :, nu:] @ T
         self.relative = ctrl.leader is not None and ctrl.s.model == "relative"
+        # ‖p_k − p̄_k‖ ≤ deviation[k]: |u − û| ≤ b per component moves a double integrator at
+        # most √d b (kδ)²/2 (a single integrator √d b kδ) from the previous prediction
+        bound = ctrl.compatibility_bound
+        if ctrl.s.u_max is not None:
+            bound = min(bound, 2 * ctrl.s.u_max)
+        kdt = ctrl.update_period * np.arange(1, N + 2)
+        twice = len(ctrl.base.velocity_indices) > 0
+        dev = math.sqrt(len(pos)) * bound * (0.5 * kdt**2 if twice else kdt)
+        self.deviation = dev * (1 + 1e-6) + 1e-9
         self.last: PredictedControl | None = None
         self.rows_last = 0
+        self.reset()
 
     def reset(self) -> None:
         self.last = None
+        self.stuck = 0.0
+        self.attempt = 0
+        self.yield_until = -np.inf
+        self.yield_goal = np.zeros(len(self.pos))
+        self.yields = 0
+
+    def steer(self, t: float, observation: Any, q: Array) -> None:
+        """Deadlock resolution of a vehicle tracking its own goal (a leader): edit ``q``.
+
+        A vehicle stopped short of its goal with neighbours for ``stuck_time`` s is in a
+        deadlock (e.g. a ring of identical vehicles, each blocked by the separating planes of
+        the others). Each time it is, a number that only (vehicle, attempt) decides makes it
+        either keep its goal or *yield*: for ``yield_time`` s its goal is ``yield_distance``
+        back along the way it came. The yielding vehicles open the cells of the others, who
+        pass; identical vehicles no longer act alike, so the symmetric deadlock ends.
+        """
+        ctrl = self.ctrl
+        s = self.avoider.s
+        if ctrl.leader is not None or not ctrl._reduced or s.stuck_time <= 0:
+            return
+        nz, d = ctrl.pm.nz, len(self.pos)
+        x = np.asarray(observation.absolute[ctrl.vehicle], float)
+        p = x[self.pos]
+        if t < self.yield_until:
+            q[nz : nz + d] = self.yield_goal
+            q[nz + d : nz + 2 * d] = 0.0
+            return
+        goal = q[nz : nz + d]
+        vel = list(ctrl.base.velocity_indices)
+        speed = float(np.linalg.norm(x[vel])) if vel else 0.0
+        far = float(np.linalg.norm(goal - p)) > s.goal_tolerance
+        if far and speed < s.stuck_speed and self.avoider.last_neighbors:
+            self.stuck += ctrl.update_period
+        else:
+            self.stuck = 0.0
+        if self.stuck >= s.stuck_time - 1e-9:
+            self.stuck = 0.0
+            self.attempt += 1
+            if pair_factor(ctrl.vehicle, f"yield{self.attempt}") < 1.0:
+                away = p - goal
+                away /= max(float(np.linalg.norm(away)), 1e-9)
+                self.yield_goal = p + s.yield_distance * away
+                self.yield_until = t + s.yield_time
+                self.yields += 1
+                q[nz : nz + d] = self.yield_goal
+                q[nz + d : nz + 2 * d] = 0.0
 
     def initial_plan(self) -> RowSolution:
         """Update 0 with neighbours to avoid: zero input, no solve.
@@ -623,7 +722,8 @@ class LocalAvoidance:
         now, c = oc
         prev = predicted_path(self.last, t, self.N + 1)
         own_prev = prev[1:] if prev is not None else (self.PU @ assumed + c)
-        n, b, steps, nv, exact = self.avoider.half_planes(t, now, own_prev, inbox, self.N + 1)
+        dev = self.deviation if self.ctrl._k else None
+        n, b, steps, nv, exact = self.avoider.half_planes(t, now, own_prev, inbox, self.N + 1, dev)
         A, lower = rows_on_inputs(n, b, steps, self.PU, c)
         groups = tuple(rows_on_inputs(fn, fb, fk, self.PU, c) for fn, fb, fk in exact)
         self.rows_last = A.shape[0] + len(groups)

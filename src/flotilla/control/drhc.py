@@ -284,6 +284,8 @@ class DRHCController(Controller):
         t_start = time.perf_counter()
         N, m, dt, pr = self._N, self._m, self.update_period, self.problem
         q = self._fill_parameters(t, observation, inbox)
+        if self._avoid is not None:
+            self._avoid.steer(t, observation, q)  # deadlock resolution (may move the goal)
         if self._k and abs(t - self._assumed_t0) > 1e-9 * max(1.0, abs(t)):
             self._shift_assumed(t)  # skipped updates (sequential schedule, outage): shift own plan
         if self._k == 0 or not self.s.compatibility:
