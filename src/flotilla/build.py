@@ -112,7 +112,25 @@ def avoidance_settings(sc: Scenario) -> AvoidanceSettings | None:
         between_samples=a.between_samples, rotation=float(np.deg2rad(a.rotation)),
         exact_steps=a.exact_steps, exact_neighbors=a.exact_neighbors, big_m=a.big_m,
         u_max=sc.controller.u_max, double_integrator=sc.model.type == "double_integrator",
+        obstacle_rotation=float(np.deg2rad(a.obstacle_rotation)), stuck_time=a.stuck_time,
     )
+
+
+def keepout_meta(sc: Scenario) -> dict[str, object]:
+    """What the keep-out metrics need: radii, obstacles, and goals when every vehicle has one."""
+    out: dict[str, object] = {"radii": sc.radii}
+    if sc.obstacles:
+        out["obstacles"] = [o.model_dump(exclude_none=True) for o in sc.obstacles]
+    goals = []
+    for v in sc.vehicles:
+        spec = sc.leaders.get(v.id)
+        if v.leader is not None or spec is None or spec.waypoints is None:
+            return out
+        goals.append(spec.waypoints[-1][1:])
+    out["goals"] = goals
+    a = avoidance_settings(sc)
+    out["avoidance"] = None if a is None else a.mode
+    return out
 
 
 def make_avoiders(sc: Scenario) -> dict[str, Avoider] | None:
@@ -286,6 +304,7 @@ def _build_family(sc: Scenario) -> Run:
         "Q_rel": (settings.Q_rel if settings.Q_rel is not None else np.eye(model.n_x)).tolist(),
         "R": (settings.R if settings.R is not None else np.eye(model.n_u)).tolist(),
         "phase_starts": list(formation.offsets.starts),
+        **keepout_meta(sc),
     }
     sim = Simulator(
         model,

@@ -156,6 +156,9 @@ def common(r: Result) -> dict[str, Any]:
     if r.meta.get("family") in ("drhc", "centralized"):
         out.update(lyapunov_check(r))
     out.update(network_metrics(r))
+    from flotilla.collisions import avoidance_metrics
+
+    out.update(avoidance_metrics(r))  # collisions on the log step, success, deadlocks
     return out
 
 

@@ -263,6 +263,8 @@ class AvoidanceSpec(_Strict):
     penalty: float = Field(1e4, gt=0.0)  # ℓ1 weight of the slacks (soft)
     between_samples: bool = True
     rotation: float = 0.0  # degrees: every separating plane turned (passing side)
+    obstacle_rotation: float = 17.0  # degrees: obstacle half-planes turned (slide around)
+    stuck_time: float = Field(1.0, ge=0.0)  # s stopped short of the goal: deadlock, yield (0: never)
     exact_steps: int = Field(2, ge=1)
     exact_neighbors: int = Field(2, ge=1)
     big_m: float = Field(100.0, gt=0.0)  # m

@@ -90,6 +90,11 @@ class AvoidanceSettings:
         Bound on every input component (for the between-sample margin of double integrators).
     double_integrator : bool
         Positions are integrated twice (the curvature term of the between-sample margin).
+    obstacle_rotation : float
+        Turn each obstacle half-plane's normal by this angle (rad, about z) from the
+        direction to the closest point, so a vehicle heading straight at an obstacle
+        slides around it instead of stopping in front; the offset is the obstacle's
+        support function in that direction, so the keep-out stands.
     stuck_time, stuck_speed, goal_tolerance : float
         A vehicle tracking its own goal, slower than ``stuck_speed`` (m/s), farther than
         ``goal_tolerance`` (m) from its goal and with neighbours, for ``stuck_time`` s is
@@ -112,6 +117,7 @@ class AvoidanceSettings:
     big_m: float = 100.0
     u_max: float | None = None
     double_integrator: bool = True
+    obstacle_rotation: float = 0.3
     stuck_time: float = 1.0
     stuck_speed: float = 0.05
     goal_tolerance: float = 0.1
@@ -325,10 +331,17 @@ def obstacle_rows(
             inner, rho = 0.0, radius + settings.margin
         n, _ = _unit(v, fb)
         off = sample_distance(rho, curv, chord) - inner if settings.between_samples else rho - inner
+        # turned normals slide a vehicle heading straight at an obstacle around it; any unit
+        # normal is safe with the support function: nᵀp ≥ h(n) + off keeps p off away
+        n = rotate_normals(n, settings.obstacle_rotation)
+        if isinstance(ob, Circle):
+            support = n @ ob.center + float(ob.radius)
+        else:
+            support = n @ ob.center + 0.5 * np.abs(n) @ np.asarray(ob.size, float)
         full = np.zeros((N, own.shape[1]))
         full[:, :2] = n
         normals.append(full)
-        bs.append((n * q).sum(axis=1) + off)
+        bs.append(support + off)
         steps.append(np.arange(N))
     if not normals:
         d = own.shape[1]
