@@ -39,7 +39,7 @@ from flotilla.control.base import AssumedControl, Observation, Plan
 from flotilla.solvers.base import SolveStatus
 
 #: Version of this schema; a message of another version is rejected.
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # 2: DRHC messages may carry predicted positions (PredictedControl)
 #: Default largest accepted payload, bytes.
 MAX_MESSAGE_BYTES = 1 << 20
 

@@ -1,0 +1,152 @@
+"""Keep-out of vehicles and obstacles (flotilla.control.constraints).
+
+- geometry: two vehicles that both satisfy their separating planes are at least D apart;
+  a point on the safe side of an obstacle row is at least the keep-out from the obstacle;
+- between samples: a quadratic path whose samples keep ``D_s`` keeps ``D`` at every time;
+- the ℓ1 penalty is exact: the soft solution equals the hard one (and a second solver's);
+- closed loop, on the plant's log step: a small swap has no collision and arrives, a
+  formation crossing obstacles never touches one, and without avoidance both fail;
+- the fleet runner (one KD-tree per update) equals one controller per vehicle.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from flotilla import scenario as S
+from flotilla.build import build
+from flotilla.collisions import avoidance_metrics
+from flotilla.control.constraints import (
+    AvoidanceSettings,
+    Rows,
+    keepout_rows,
+    obstacle_rows,
+    sample_distance,
+    solve_with_rows,
+)
+from flotilla.solvers.base import QP, make_solver
+from flotilla.world import Box, Circle
+
+
+def test_two_vehicles_on_their_sides_of_the_plane_are_apart(rng: np.random.Generator) -> None:
+    s = AvoidanceSettings(between_samples=False)
+    D = 0.55
+    for _ in range(200):
+        a, b = rng.normal(size=2), rng.normal(size=2)
+        if np.linalg.norm(a - b) < D:
+            continue
+        ni, bi = keepout_rows(a, a[None], b[None], b[None, None], np.array([D]), s, 0.2)
+        nj, bj = keepout_rows(b, b[None], a[None], a[None, None], np.array([D]), s, 0.2)
+        assert ni[0, 0] @ a >= bi[0, 0] - 1e-12  # the previous predictions satisfy the rows
+        np.testing.assert_allclose(ni[0, 0], -nj[0, 0])  # one plane, two sides
+        p = a + rng.normal(scale=1.0, size=(500, 2))
+        q = b + rng.normal(scale=1.0, size=(500, 2))
+        ok = (p @ ni[0, 0] >= bi[0, 0]) & (q @ nj[0, 0] >= bj[0, 0])
+        assert np.all(np.linalg.norm(p[ok] - q[ok], axis=1) >= D - 1e-9)
+
+
+@pytest.mark.parametrize("ob", [Circle(np.array([1.0, 2.0]), 0.7), Box(np.array([-1.0, 0.5]), np.array([1.2, 0.6]))])
+def test_obstacle_rows_keep_the_clearance(ob: object, rng: np.random.Generator) -> None:
+    s = AvoidanceSettings(between_samples=False, margin=0.05, sensing_radius=50.0, obstacle_rotation=0.4)
+    r = 0.25
+    for _ in range(50):
+        own = rng.uniform(-4, 4, size=(3, 2))
+        if np.any(ob.distance(own) <= 0):  # type: ignore[attr-defined]
+            continue
+        n, b, k = obstacle_rows(own[0], own, [ob], r, s, 0.2)
+        pts = rng.uniform(-5, 5, size=(2000, 2))
+        for row in range(n.shape[0]):
+            safe = pts @ n[row] >= b[row]
+            assert np.all(ob.distance(pts[safe]) >= r + s.margin - 1e-9)  # type: ignore[attr-defined]
+
+
+def test_the_sample_margin_holds_between_samples(rng: np.random.Generator) -> None:
+    D, dt, amax = 0.55, 0.2, 2.0
+    tau = np.linspace(0.0, dt, 201)
+    for _ in range(2000):
+        r0 = rng.normal(size=2) * 2
+        v = rng.normal(size=2) * 2
+        a = rng.normal(size=2)
+        a *= amax * rng.uniform() / np.linalg.norm(a)
+        r1 = r0 + v * dt + 0.5 * a * dt**2
+        Ds = sample_distance(D, amax * dt * dt / 8, np.linalg.norm(r1 - r0))
+        if min(np.linalg.norm(r0), np.linalg.norm(r1)) < Ds:
+            continue
+        path = r0 + np.outer(tau, v) + 0.5 * np.outer(tau**2, a)
+        assert np.linalg.norm(path, axis=1).min() >= D - 1e-9
+
+
+def test_the_l1_penalty_is_exact(rng: np.random.Generator) -> None:
+    n = 6
+    M = rng.normal(size=(n, n))
+    H = M @ M.T + np.eye(n)
+    f = rng.normal(size=n)
+    lb, ub = -np.ones(n), np.ones(n)
+    A = rng.normal(size=(4, n))
+    lower = A @ rng.uniform(-0.5, 0.5, size=n) - 0.1  # feasible
+    rows = Rows(A, lower)
+    soft = solve_with_rows(H, f, lb, ub, rows, AvoidanceSettings(mode="soft", penalty=1e4))
+    hard = solve_with_rows(H, f, lb, ub, rows, AvoidanceSettings(mode="hard"))
+    other = make_solver("clarabel")
+    other.setup(QP(H, f, lb, ub, A, lower, np.full(4, np.inf)))
+    ref = other.solve()
+    assert soft.status.ok and hard.status.ok and ref.status.ok
+    assert soft.slack < 1e-7
+    np.testing.assert_allclose(soft.x, hard.x, atol=1e-6)
+    np.testing.assert_allclose(hard.x, ref.x, atol=1e-5)
+
+
+def _swap(n: int, *extra: str) -> dict[str, object]:
+    sc = S.load("swap-circle", [f"vehicles.count={n}", "duration=45", *extra])
+    return avoidance_metrics(build(sc).simulator.run())
+
+
+def test_a_small_swap_keeps_apart_on_the_log_step_and_arrives() -> None:
+    m = _swap(8)
+    assert m["vehicle_collisions"] == 0 and m["min_vehicle_clearance"] >= 0.05 - 1e-6  # type: ignore[operator]
+    assert m["success"] and m["deadlocks"] == 0
+    off = _swap(8, "controller.avoidance.mode=off")
+    assert off["vehicle_collisions"] > 0  # the antipodal swap without keep-out collides
+
+
+def test_a_formation_crossing_obstacles_never_touches_one() -> None:
+    sc = S.load("formation-through-obstacles", ["duration=24"])
+    m = avoidance_metrics(build(sc).simulator.run())
+    assert m["obstacle_collisions"] == 0 and m["min_obstacle_clearance"] >= 0.0
+    assert m["vehicle_collisions"] == 0
+    off = S.load("formation-through-obstacles", ["duration=24", "controller.avoidance.mode=off"])
+    assert avoidance_metrics(build(off).simulator.run())["obstacle_collisions"] > 0
+
+
+def test_the_fleet_runner_equals_one_controller_per_vehicle() -> None:
+    args = ["vehicles.count=6", "duration=6"]
+    a = build(S.load("swap-circle", [*args, "controller.batch=always"])).simulator
+    b = build(S.load("swap-circle", [*args, "controller.batch=never"])).simulator
+    assert len(a.controllers) == 1 and len(b.controllers) == 6
+    ra, rb = a.run(), b.run()
+    np.testing.assert_allclose(ra.states, rb.states, atol=1e-9)
+    counts = a.controllers[0].counts  # type: ignore[attr-defined]
+    assert counts["constrained_solves"] + counts["box_solves"] == 6 * 30
+    assert counts["constrained_solves"] > 0
+
+
+def test_flotilla_agents_on_a_swap_equals_flotilla_run(tmp_path: object) -> None:
+    """Predicted positions travel over the runtime's wire: the same trajectory to 1e-9."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from flotilla.build import simulate
+    from flotilla.sim.result import Result
+
+    pytest.importorskip("zenoh")
+    out = Path(str(tmp_path)) / "agents"
+    sets = ["vehicles.count=10", "duration=3.0"]
+    cmd = [sys.executable, "-m", "flotilla.cli", "agents", "swap-circle", "--out", str(out), "-q", "--no-figures"]
+    p = subprocess.run([*cmd, *[x for s in sets for x in ("--set", s)]], capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr[-2000:]
+    a = Result.load(out)
+    b = simulate(S.load("swap-circle", sets))
+    np.testing.assert_allclose(a.states, b.states, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(a.inputs, b.inputs, rtol=0, atol=1e-9)
