@@ -161,6 +161,8 @@ def predicted_path(msg: AssumedControl | None, t: float, n: int) -> Array | None
         return None
     P = msg.path()
     shift = max(int(round((t - msg.t0) / msg.dt)), 0)
+    if shift + n < P.shape[0]:
+        return P[shift : shift + n + 1]
     idx = np.minimum(shift + np.arange(n + 1), P.shape[0] - 1)
     return P[idx]
 
@@ -349,12 +351,29 @@ def obstacle_rows(
     return np.vstack(normals), np.concatenate(bs), np.concatenate(steps)
 
 
+def polygon_faces(dimension: int) -> Array:
+    """Unit normals of the faces of a polytope circumscribing the unit disc (ball): 8 in 2-D, 6 in 3-D.
+
+    Outside a face at distance ``D`` from a neighbour's prediction means at least ``D`` away:
+    the exact (mixed-integer) keep-out is "outside one face" (the octagon is at most 8 %
+    farther than the disc in its corners, the ∞-norm square of the Fukushima family 41 %).
+    """
+    if dimension == 2:
+        a = 2 * np.pi * np.arange(8) / 8
+        return np.column_stack([np.cos(a), np.sin(a)])
+    return np.vstack([np.eye(dimension), -np.eye(dimension)])
+
+
 def nearest_within(
     center: Array, points: Array, radius: float, k: int
 ) -> Array:
     """Indices of at most ``k`` of ``points`` (M, d) within ``radius`` of ``center``, nearest first."""
     if points.shape[0] == 0:
         return np.zeros(0, dtype=int)
+    if points.shape[0] <= 32:  # a few candidates (e.g. pre-selected by the fleet's tree): directly
+        d = np.sqrt(((points - center) ** 2).sum(axis=1))
+        order = np.argsort(d, kind="stable")[:k]
+        return np.asarray(order[d[order] <= radius], dtype=int)
     tree = cKDTree(points)
     dist, idx = tree.query(center, k=min(k, points.shape[0]), distance_upper_bound=radius)
     dist, idx = np.atleast_1d(dist), np.atleast_1d(idx)
@@ -372,15 +391,18 @@ class Rows:
     lower : ndarray, shape (R,)
     vehicle_rows : int
         How many of the rows keep out of vehicles (the rest: obstacles).
-    binary : tuple of (ndarray, ndarray, ndarray), optional
-        Exact mode: per disjunction the rows' ``A`` (4 or 6, one per face), ``lower``
-        and the steps, imposed with binaries.
+    binary : tuple of (ndarray, ndarray), optional
+        Exact mode: per disjunction the faces' ``A`` (4 or 6) and ``lower``, imposed with binaries.
+    groups : ndarray of int, shape (R,), optional
+        Rows of a group share one slack (one per neighbour or obstacle: the penalty is on
+        the largest violation of each); default one slack per row.
     """
 
     A: Array
     lower: Array
     vehicle_rows: int = 0
     binary: tuple[tuple[Array, Array], ...] = ()
+    groups: Array | None = None
 
     @property
     def count(self) -> int:
@@ -389,6 +411,8 @@ class Rows:
 
 #: ``w`` of the slacks' ``½ w s²`` (see :func:`solve_with_rows`), per m²
 SLACK_WEIGHT = 1.0
+#: ``ε`` of the binaries' ``ε β²`` (a positive definite Hessian for DAQP's branch and bound)
+BINARY_WEIGHT = 1e-6
 
 
 @dataclass(frozen=True)
@@ -419,33 +443,37 @@ def solve_with_rows(
     """
     nu, R = f.shape[0], rows.count
     soft = settings.mode in ("soft", "exact")
-    ns = R if soft else 0
+    grp = np.arange(R) if rows.groups is None or rows.groups.shape[0] != R else rows.groups
+    ns = (int(grp.max()) + 1 if R else 0) if soft else 0
     groups = rows.binary
     nb = sum(g[0].shape[0] for g in groups)
-    n = nu + ns + nb
+    ne = len(groups) if soft else 0  # one slack per disjunction (soft exact)
+    n = nu + ns + ne + nb
     Hx = np.zeros((n, n))
     Hx[:nu, :nu] = H
     fx = np.zeros(n)
     fx[:nu] = f
-    lbx = np.concatenate([lb, np.zeros(ns + nb)])
-    ubx = np.concatenate([ub, np.full(ns, np.inf), np.ones(nb)])
-    if ns:
-        Hx[nu : nu + ns, nu : nu + ns] = SLACK_WEIGHT * np.eye(ns)
-        fx[nu : nu + ns] = settings.penalty
+    lbx = np.concatenate([lb, np.zeros(ns + ne + nb)])
+    ubx = np.concatenate([ub, np.full(ns + ne, np.inf), np.ones(nb)])
+    if ns + ne:
+        Hx[nu : nu + ns + ne, nu : nu + ns + ne] = SLACK_WEIGHT * np.eye(ns + ne)
+        fx[nu : nu + ns + ne] = settings.penalty
     if nb:
-        Hx[nu + ns :, nu + ns :] = 1e-9 * np.eye(nb)
+        Hx[nu + ns + ne :, nu + ns + ne :] = BINARY_WEIGHT * np.eye(nb)
     n_g = len(groups)
     A = np.zeros((R + nb + n_g, n))
     lower = np.full(R + nb + n_g, -np.inf)
     upper = np.full(R + nb + n_g, np.inf)
     A[:R, :nu] = rows.A
     if ns:
-        A[:R, nu : nu + ns] = np.eye(R)
+        A[np.arange(R), nu + grp] = 1.0
     lower[:R] = rows.lower
-    r, col = R, nu + ns
+    r, col = R, nu + ns + ne
     for g, (Ag, lg) in enumerate(groups):
         F = Ag.shape[0]
         A[r : r + F, :nu] = Ag
+        if ne:
+            A[r : r + F, nu + ns + g] = 1.0
         A[r : r + F, col : col + F] = -settings.big_m * np.eye(F)
         lower[r : r + F] = lg - settings.big_m
         A[R + nb + g, col : col + F] = 1.0
@@ -459,7 +487,7 @@ def solve_with_rows(
         from flotilla.control.fukushima import solver_defaults
 
         binary_vars = np.zeros(n, dtype=bool)
-        binary_vars[nu + ns :] = True
+        binary_vars[nu + ns + ne :] = True
         name = "daqp"
         opts = solver_defaults(name)
     backend = make_solver(name, **opts)
@@ -511,6 +539,8 @@ class Avoider:
         self.last_rows = 0
         self.last_vehicle_rows = 0
         self.last_neighbors: tuple[str, ...] = ()
+        #: slack group of each row of the last update (one per neighbour, one per obstacle)
+        self.last_groups = np.zeros(0, dtype=int)
 
     def half_planes(
         self, t: float, own_now: Array, own_prev: Array, inbox: Inbox, N: int,
@@ -548,11 +578,15 @@ class Avoider:
         bs: list[Array] = []
         steps: list[Array] = []
         exact: list[tuple[Array, Array, Array]] = []
+        groups: list[Array] = []
+        n_groups = 0
         nv = 0
         names, nows, paths = [], [], []
         if self.others:
-            for v in self.others:
-                path = predicted_path(inbox.messages.get(v), t, N)
+            for v, msg in inbox.messages.items():
+                if v == self.vehicle or v not in self.radii:
+                    continue
+                path = predicted_path(msg, t, N)
                 if path is not None:
                     names.append(v)
                     nows.append(path[0])
@@ -583,22 +617,26 @@ class Avoider:
                 if s.mode == "exact":
                     ex = np.zeros((M, N), dtype=bool)
                     ex[: s.exact_neighbors, : s.exact_steps] = True
+                    fn = polygon_faces(self.d)
                     for m_, k in zip(*np.nonzero(ex), strict=True):
-                        fn = np.vstack([np.eye(self.d), -np.eye(self.d)])
-                        fb = np.concatenate([others[m_, k], -others[m_, k]]) + dist[m_]
-                        exact.append((fn, fb, np.full(2 * self.d, k)))
+                        fb = fn @ others[m_, k] + dist[m_]
+                        exact.append((fn, fb, np.full(fn.shape[0], k)))
                     use = ~ex.reshape(-1) & live.reshape(-1)
                 else:
                     use = live.reshape(-1)
                 normals.append(n.reshape(-1, self.d)[use])
                 bs.append(b.reshape(-1)[use])
                 steps.append(k_idx[use])
+                groups.append(np.repeat(np.arange(M), N)[use])
+                n_groups = M
                 nv = int(sum(x.shape[0] for x in normals))
         if self.obstacles:
             n, b, k = obstacle_rows(own_now, own_prev, self.obstacles, self.radius, s, self.dt)
             normals.append(n)
             bs.append(b)
             steps.append(k)
+            groups.append(n_groups + np.arange(k.shape[0]) // N)
+        self.last_groups = np.concatenate(groups) if groups else np.zeros(0, dtype=int)
         if not normals:
             return np.zeros((0, self.d)), np.zeros(0), np.zeros(0, dtype=int), 0, exact
         return np.vstack(normals), np.concatenate(bs), np.concatenate(steps), nv, exact
@@ -740,7 +778,7 @@ class LocalAvoidance:
         A, lower = rows_on_inputs(n, b, steps, self.PU, c)
         groups = tuple(rows_on_inputs(fn, fb, fk, self.PU, c) for fn, fb, fk in exact)
         self.rows_last = A.shape[0] + len(groups)
-        return Rows(A, lower, nv, groups)
+        return Rows(A, lower, nv, groups, self.avoider.last_groups)
 
     def message(
         self, t: float, U: Array, q: Array, pad: Array, assumed: Array, seq: int, inbox: Inbox
