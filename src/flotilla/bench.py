@@ -84,6 +84,14 @@ def _runtime(quick: bool) -> list[Record]:
     return records
 
 
+def _swap(quick: bool) -> list[Record]:
+    """Update time of the antipodal swap with keep-out at N = 1000 (flotilla.avoid_bench)."""
+    from flotilla.avoid_bench import swap_suite
+
+    records: list[Record] = swap_suite(quick)
+    return records
+
+
 #: suite name -> function(quick) -> records
 def _lazy(name: str) -> Callable[[bool], list[Record]]:
     def suite(quick: bool) -> list[Record]:
@@ -105,6 +113,7 @@ SUITES: dict[str, Callable[[bool], list[Record]]] = {
     "wheeled": _wheeled,
     "fukushima": _fukushima,
     "runtime": _runtime,
+    "swap": _swap,
 }
 
 

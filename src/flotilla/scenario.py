@@ -383,6 +383,8 @@ class FleetSpec(_Strict):
     jitter: float = Field(0.0, ge=0.0)
     leader_position: list[float] | None = None
     radius: float = Field(0.25, gt=0.0)  # m, every generated vehicle's ``radius``
+    #: m/s, "circle" / "sphere": each goal is approached along a straight reference at this speed
+    speed: float = Field(1.0, gt=0.0)
 
 
 def _expand_fleet(data: Any) -> Any:
@@ -426,6 +428,8 @@ def _expand_fleet(data: Any) -> Any:
 
 def _expand_swap(data: dict[str, Any], spec: FleetSpec, dim: int) -> dict[str, Any]:
     """``[vehicles]`` with ``shape = "circle" | "sphere"``: the antipodal swap (all leaders)."""
+    import numpy as np
+
     from flotilla.formation.generate import generate_swap
 
     need = 2 if spec.shape == "circle" else 3
@@ -439,7 +443,11 @@ def _expand_swap(data: dict[str, Any], spec: FleetSpec, dim: int) -> dict[str, A
         {"id": vid, "position": fleet.positions[k].tolist(), "radius": spec.radius}
         for k, vid in enumerate(fleet.ids)
     ]
-    leaders = {vid: {"waypoints": [[0.0, *fleet.goals[k].tolist()]]} for k, vid in enumerate(fleet.ids)}
+    leaders = {}
+    for k, vid in enumerate(fleet.ids):
+        start, goal = fleet.positions[k], fleet.goals[k]
+        arrive = float(np.linalg.norm(goal - start)) / spec.speed
+        leaders[vid] = {"waypoints": [[0.0, *start.tolist()], [max(arrive, 1e-3), *goal.tolist()]]}
     given = data.get("leaders") if isinstance(data.get("leaders"), dict) else {}
     return {**data, "vehicles": vehicles, "leaders": {**leaders, **given}, "fleet": spec.model_dump()}
 

@@ -63,6 +63,10 @@ class AvoidingFleet(Controller):
         self.sensing_radius = av.avoider.s.sensing_radius
         self._requests = tuple(dict.fromkeys(r for c in self.subs for r in c.measurements()))
         self.counts = {"updates": 0, "constrained_solves": 0, "box_solves": 0, "rows": 0}
+        #: wall time of the local problems with rows and without, s
+        self.times = {"constrained_s": 0.0, "box_s": 0.0}
+        #: per update: (the whole fleet in this process, the slowest vehicle), s
+        self.update_times: list[tuple[float, float]] = []
         self.reset()
 
     def measurements(self) -> tuple[MeasurementRequest, ...]:
@@ -100,10 +104,15 @@ class AvoidingFleet(Controller):
         self._messages = {m.sender: m for m in out_msgs}
         elapsed = time.perf_counter() - t_start
         self.counts["updates"] += 1
-        for c in self.subs:
+        slowest = 0.0
+        for c, p in zip(self.subs, plans, strict=True):
             rows = c._avoid.rows_last if c._avoid is not None else 0
             self.counts["rows"] += rows
-            self.counts["constrained_solves" if rows else "box_solves"] += 1
+            kind = "constrained" if rows else "box"
+            self.counts[f"{kind}_solves"] += 1
+            self.times[f"{kind}_s"] += p.solve_time
+            slowest = max(slowest, p.solve_time)
+        self.update_times.append((elapsed, slowest))
         bad = [p for p in plans if not p.status.ok]
         return Plan(
             self.vehicles,

@@ -16,6 +16,7 @@ PAPERS: dict[str, str] = {
     "kamel2015": "flotilla.reproduce.kamel2015",
     "fukushima2005": "flotilla.reproduce.fukushima2005",
     "network": "flotilla.reproduce.network",
+    "swap": "flotilla.reproduce.swap",
 }
 
 
