@@ -99,7 +99,7 @@ def avoidance_settings(sc: Scenario) -> AvoidanceSettings | None:
     """``[controller.avoidance]`` (soft obstacle keep-out by default when there are obstacles)."""
     a = sc.controller.avoidance
     if a is None:
-        if not sc.obstacles:
+        if not sc.obstacles or sc.controller.solver == "casadi" or sc.controller.terminal_set is not None:
             return None
         from flotilla.scenario import AvoidanceSpec
 

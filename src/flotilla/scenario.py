@@ -804,6 +804,7 @@ def check(sc: Scenario) -> None:
                 f"follower {vid!r} needs a desired offset in the first phase",
             )
     _check_obstacles(sc)
+    _check_avoidance(sc)
     _check_consensus(sc)
     _check_wheeled(sc)
     _check_fukushima(sc)
@@ -832,6 +833,20 @@ def check(sc: Scenario) -> None:
         raise ScenarioError(
             "controller.terminal_set", "not supported by the centralized controller"
         )
+
+
+def _check_avoidance(sc: Scenario) -> None:
+    """``[controller.avoidance]``: the DRHC family, with a QP solver and no terminal set."""
+    a = sc.controller.avoidance
+    if a is None or a.mode == "off":
+        return
+    c = sc.controller
+    if c.type != "drhc":
+        raise ScenarioError("controller.avoidance", f"keep-out rows are built for controller.type = 'drhc', not {c.type!r}")
+    if c.solver == "casadi":
+        raise ScenarioError("controller.solver", "'casadi' cannot impose controller.avoidance (use a QP solver)")
+    if c.terminal_set is not None:
+        raise ScenarioError("controller.terminal_set", "cannot be combined with controller.avoidance")
 
 
 def _check_obstacles(sc: Scenario) -> None:

@@ -184,7 +184,7 @@ def generate_swap(
     --------
     >>> f = generate_swap(4, "circle", spacing=1.0)
     >>> round(f.radius, 4), f.goals[0].round(4).tolist()
-    (0.7071, [-0.7071, -0.0])
+    (0.7071, [-0.7071, 0.0])
     """
     if count < 2:
         raise ValueError("a swap needs at least 2 vehicles")
