@@ -150,3 +150,41 @@ def test_flotilla_agents_on_a_swap_equals_flotilla_run(tmp_path: object) -> None
     b = simulate(S.load("swap-circle", sets))
     np.testing.assert_allclose(a.states, b.states, rtol=0, atol=1e-9)
     np.testing.assert_allclose(a.inputs, b.inputs, rtol=0, atol=1e-9)
+
+
+def test_the_centralized_mpc_keeps_apart_and_out_of_obstacles() -> None:
+    sc = S.load("swap-circle", ["vehicles.count=5", "duration=25", "controller.type=centralized"])
+    m = avoidance_metrics(build(sc).simulator.run())
+    assert m["vehicle_collisions"] == 0 and m["success"]
+    sc = S.load("formation-through-obstacles", ["duration=20", "controller.type=centralized"])
+    m = avoidance_metrics(build(sc).simulator.run())
+    assert m["obstacle_collisions"] == 0 and m["vehicle_collisions"] == 0
+
+
+def test_the_mixed_integer_keep_out_solves_its_disjunctions_exactly(rng: np.random.Generator) -> None:
+    """DAQP's branch and bound (the Fukushima family's backend) against every binary assignment."""
+    from flotilla.control.constraints import polygon_faces
+
+    n = 4
+    M = rng.normal(size=(n, n))
+    H = M @ M.T + np.eye(n)
+    f = rng.normal(size=n)
+    faces = polygon_faces(2)
+    groups = []
+    for _ in range(2):
+        Ag = faces @ rng.normal(size=(2, n))
+        groups.append((Ag, rng.uniform(-0.5, 0.5, size=faces.shape[0])))
+    rows = Rows(np.zeros((0, n)), np.zeros(0), 0, tuple(groups))
+    s = AvoidanceSettings(mode="exact", big_m=50.0, penalty=1e4)
+    sol = solve_with_rows(H, f, -np.ones(n), np.ones(n), rows, s)
+    assert sol.status.ok
+    best = np.inf
+    for a in range(faces.shape[0]):
+        for b in range(faces.shape[0]):
+            A = np.vstack([groups[0][0][a], groups[1][0][b]])
+            lo = np.array([groups[0][1][a], groups[1][1][b]])
+            ref = solve_with_rows(H, f, -np.ones(n), np.ones(n), Rows(A, lo), AvoidanceSettings(mode="soft", penalty=1e4))
+            if ref.status.ok and ref.slack < 1e-9:
+                best = min(best, ref.cost)
+    assert sol.slack < 1e-7
+    assert sol.cost == pytest.approx(best, abs=1e-5)

@@ -157,6 +157,18 @@ def make_controllers(sc: Scenario, model: LinearModel, formation: Formation) -> 
             g, model, settings, formation.references, formation.offsets, avoiders, batch, BATCH_MIN
         )
     if sc.controller.type == "centralized":
+        keep = avoidance_settings(sc)
+        if keep is not None:  # keep-out rows: the condensed problem (the rows act on its inputs)
+            from flotilla.scenario import make_obstacles
+
+            solver = "osqp" if sc.controller.solver == "auto" else sc.controller.solver
+            radii = {v.id: v.radius for v in sc.vehicles}
+            return [
+                CentralizedMPC(
+                    g, model, settings, formation.references, formation.offsets, solver,
+                    avoidance=(radii, make_obstacles(sc), keep),
+                )
+            ]
         form = sc.controller.formulation
         if form == "sparse" or (form == "auto" and len(g.vehicles) > SPARSE_MIN):
             return [SparseCentralizedMPC(g, model, settings, formation.references, formation.offsets)]

@@ -841,8 +841,8 @@ def _check_avoidance(sc: Scenario) -> None:
     if a is None or a.mode == "off":
         return
     c = sc.controller
-    if c.type != "drhc":
-        raise ScenarioError("controller.avoidance", f"keep-out rows are built for controller.type = 'drhc', not {c.type!r}")
+    if c.type not in ("drhc", "centralized"):
+        raise ScenarioError("controller.avoidance", f"keep-out rows are built for controller.type = 'drhc' or 'centralized', not {c.type!r}")
     if c.solver == "casadi":
         raise ScenarioError("controller.solver", "'casadi' cannot impose controller.avoidance (use a QP solver)")
     if c.terminal_set is not None:

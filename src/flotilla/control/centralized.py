@@ -21,6 +21,7 @@ from scipy.linalg import block_diag
 
 from flotilla.control.base import Controller, Inbox, MeasurementRequest, Observation, Plan
 from flotilla.control.condensed import CondensedProblem
+from flotilla.control.constraints import AvoidanceSettings, JointAvoidance, solve_with_rows
 from flotilla.control.drhc import DRHCSettings
 from flotilla.control.prediction import PredictionModel
 from flotilla.control.terminal import terminal_ingredients
@@ -55,6 +56,7 @@ class CentralizedMPC(Controller):
         references: Mapping[str, Reference],
         offsets: OffsetSchedule,
         solver: str = "osqp",
+        avoidance: tuple[Mapping[str, float], Any, AvoidanceSettings] | None = None,
     ) -> None:
         self.graph = graph
         self.vehicles = graph.vehicles
@@ -116,6 +118,12 @@ class CentralizedMPC(Controller):
         self._solver.setup(QP(pr.H, np.zeros(pr.nu), np.full(pr.nu, -umax), np.full(pr.nu, umax)))
         self._pos = np.asarray(base.position_indices)
         self._vel = np.asarray(base.velocity_indices, dtype=int)
+        # keep-out rows (flotilla.control.constraints): (radii, obstacles, settings)
+        self._avoid = None if avoidance is None else JointAvoidance(self, self.vehicles, *avoidance)
+
+    def reset(self) -> None:
+        if getattr(self, "_avoid", None) is not None:
+            self._avoid.reset()  # type: ignore[union-attr]
 
     def measurements(self) -> tuple[MeasurementRequest, ...]:
         return tuple(MeasurementRequest("absolute", v) for v in self.vehicles)
@@ -141,10 +149,21 @@ class CentralizedMPC(Controller):
         z0 = np.concatenate([observation.absolute[v] for v in self.vehicles])
         pr = self.problem
         p = pr.parameters(z0, self._references(t), None)
-        self._solver.update(f=pr.F @ p)
-        sol = self._solver.solve()
+        rows = None
+        if self._avoid is not None:
+            x0 = z0.reshape(self._V, self._n)[:, self._pos]
+            rows = self._avoid.rows(x0, p)
+        if rows is not None and rows.count:
+            assert self._solver.qp is not None and self._avoid is not None
+            qp = self._solver.qp
+            sol = solve_with_rows(pr.H, pr.F @ p, qp.lb, qp.ub, rows, self._avoid.s)
+        else:
+            self._solver.update(f=pr.F @ p)
+            sol = self._solver.solve()
         fallback = not sol.status.ok
         U = np.zeros(pr.nu) if fallback else sol.x
+        if self._avoid is not None:
+            self._avoid.remember(U, p)
         y = np.concatenate([U, p])
         E = pr.errors(U, p)
         return Plan(

@@ -802,6 +802,99 @@ class LocalAvoidance:
         return msg
 
 
+class JointAvoidance:
+    """Keep-out rows of the centralized MPC: every pair and obstacle, on the joint inputs.
+
+    The centralized problem predicts every vehicle, so a pair ``(i, j)`` gets one row per
+    predicted step, ``nᵀ(p_i,k − p_j,k) ≥ D_s`` with ``n`` the direction between the two
+    predictions of the previous joint plan (its linearization point), and each vehicle its
+    obstacle half-planes. Pairs come from a :class:`scipy.spatial.cKDTree` over the current
+    positions within the sensing radius. At update 0 the previous plan is "everybody holds
+    still" (zero input), so vehicles at rest and apart start feasible, and a joint plan
+    that satisfied its rows satisfies the next update's (the shifted plan is ``D`` apart).
+
+    Parameters
+    ----------
+    ctrl : CentralizedMPC
+        Built (its condensed problem exists).
+    vehicles : sequence of str
+        In the controller's state order.
+    radii : mapping of str to float
+    obstacles : sequence of flotilla.world.Circle or Box
+    settings : AvoidanceSettings
+    """
+
+    def __init__(
+        self, ctrl: Any, vehicles: Sequence[str], radii: Mapping[str, float],
+        obstacles: Sequence[Any], settings: AvoidanceSettings,
+    ) -> None:
+        pr = ctrl.problem
+        V, n, N = len(vehicles), ctrl._n, ctrl._N
+        self.ctrl, self.s, self.V, self.N = ctrl, settings, V, N
+        self.radii = np.array([float(radii[v]) for v in vehicles])
+        self.obstacles = tuple(obstacles) if settings.obstacles else ()
+        pos = np.asarray(ctrl._pos, dtype=int)
+        self.d = int(pos.shape[0])
+        Zs = pr.Z.reshape(N + 1, V * n, -1)
+        Az = pr.interval.Az
+        Zx = np.concatenate([Zs[1:], (Az @ Zs[N])[None]], axis=0)  # steps 1..N and the tail
+        idx = (np.arange(V)[:, None] * n + pos[None, :]).reshape(-1)
+        Zp = Zx[:, idx, :].reshape(N + 1, V, self.d, -1)
+        self.PU = np.ascontiguousarray(Zp[..., : pr.nu])  # (N+1, V, d, nu)
+        self.Pp = np.ascontiguousarray(Zp[..., pr.nu :])  # (N+1, V, d, np)
+        self.prev: Array | None = None
+        self.rows_last = 0
+
+    def reset(self) -> None:
+        self.prev = None
+
+    def rows(self, x0: Array, p: Array) -> Rows:
+        """The rows of this update; ``x0`` (V, d) the current positions, ``p`` the parameters."""
+        s, N, V = self.s, self.N + 1, self.V
+        c = self.Pp @ p  # (N+1, V, d): the positions with zero input
+        prev = c if self.prev is None else self.prev
+        chord_dt = self.ctrl.update_period
+        A_rows, lower = [], []
+        groups = []
+        g = 0
+        if s.vehicles and V > 1:
+            pairs = cKDTree(x0).query_pairs(s.sensing_radius, output_type="ndarray")
+            for i, j in pairs:
+                diff = prev[:, i] - prev[:, j]  # (N, d)
+                fb = np.zeros(self.d)
+                fb[0] = 1.0
+                nrm, _ = _unit(diff, fb)
+                D = self.radii[i] + self.radii[j] + s.margin
+                if s.between_samples:
+                    chord = chord_steps(x0[i] - x0[j], diff)
+                    D = sample_distance(D, s.curvature_margin(chord_dt, self.d, True), chord)
+                a = np.einsum("kd,kdu->ku", nrm, self.PU[:, i] - self.PU[:, j])
+                lo = D - (nrm * (c[:, i] - c[:, j])).sum(axis=1)
+                A_rows.append(a)
+                lower.append(np.broadcast_to(lo, (N,)))
+                groups.append(np.full(N, g))
+                g += 1
+        for v in range(V) if self.obstacles else ():
+            nrm, b, k = obstacle_rows(x0[v], prev[:, v], self.obstacles, float(self.radii[v]), s, chord_dt)
+            if k.size:
+                A_rows.append(np.einsum("rd,rdu->ru", nrm, self.PU[k, v]))
+                lower.append(b - (nrm * c[k, v]).sum(axis=1))
+                groups.append(g + np.arange(k.size) // N)
+                g += int(k.size // N)
+        nu = self.PU.shape[-1]
+        if not A_rows:
+            self.rows_last = 0
+            return Rows(np.zeros((0, nu)), np.zeros(0))
+        A = np.vstack(A_rows)
+        self.rows_last = int(A.shape[0])
+        return Rows(A, np.concatenate(lower), 0, (), np.concatenate(groups))
+
+    def remember(self, U: Array, p: Array) -> None:
+        """The plan just made: the next update's linearization point (shifted by one step)."""
+        P = np.einsum("kvdu,u->kvd", self.PU, U) + self.Pp @ p  # steps 1..N+1
+        self.prev = np.concatenate([P[1:], P[-1:]], axis=0)
+
+
 def rows_on_inputs(
     normals: Array, b: Array, steps: Array, PU: Array, c: Array
 ) -> tuple[Array, Array]:
@@ -823,6 +916,7 @@ def rows_on_inputs(
 __all__ = [
     "AvoidanceSettings",
     "Avoider",
+    "JointAvoidance",
     "LocalAvoidance",
     "PredictedControl",
     "RowSolution",
