@@ -188,3 +188,24 @@ def test_the_mixed_integer_keep_out_solves_its_disjunctions_exactly(rng: np.rand
                 best = min(best, ref.cost)
     assert sol.slack < 1e-7
     assert sol.cost == pytest.approx(best, abs=1e-5)
+
+
+def test_the_wheeled_fl_mpc_keeps_out_of_obstacles_with_rows_instead_of_potentials() -> None:
+    from flotilla.metrics import compute
+
+    def run(avoid: dict[str, object] | None) -> dict[str, object]:
+        d = S.read_dict("kamel2015-obstacles")
+        d["controller"].pop("apf", None)
+        if avoid is not None:
+            d["controller"]["avoidance"] = avoid
+        sc = S.from_dict(d)
+        S.check(sc)
+        return compute(build(sc).simulator.run())
+
+    assert run(None)["collisions"] > 0  # no potentials, no rows: it drives into the boxes
+    m = run({"mode": "soft", "vehicles": False, "margin": 0.15})
+    assert m["collisions"] == 0 and m["min_obstacle_clearance"] > 0  # type: ignore[operator]
+    with pytest.raises(S.ScenarioError, match="controller.avoidance.vehicles"):
+        d = S.read_dict("kamel2015-obstacles")
+        d["controller"]["avoidance"] = {"mode": "soft"}
+        S.check(S.from_dict(d))

@@ -841,8 +841,14 @@ def _check_avoidance(sc: Scenario) -> None:
     if a is None or a.mode == "off":
         return
     c = sc.controller
+    if c.type == "fblin_mpc":
+        if a.vehicles:
+            raise ScenarioError("controller.avoidance.vehicles", "the FL-MPC keeps out of obstacles only: set it to false")
+        if a.mode == "exact":
+            raise ScenarioError("controller.avoidance.mode", "'exact' is for DRHC; the FL-MPC takes 'soft' or 'hard'")
+        return
     if c.type not in ("drhc", "centralized"):
-        raise ScenarioError("controller.avoidance", f"keep-out rows are built for controller.type = 'drhc' or 'centralized', not {c.type!r}")
+        raise ScenarioError("controller.avoidance", f"keep-out rows are built for controller.type = 'drhc', 'centralized' or 'fblin_mpc', not {c.type!r}")
     if c.solver == "casadi":
         raise ScenarioError("controller.solver", "'casadi' cannot impose controller.avoidance (use a QP solver)")
     if c.terminal_set is not None:

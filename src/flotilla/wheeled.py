@@ -136,9 +136,11 @@ def make_controllers(
                 NMPCController(v, model, ns, formation.paths[v], formation.reverse.get(v, False))
             )
         return out
+    keepout = _keepout(sc)
     for v in formation.vehicles:
         leader = formation.leader_of.get(v)
         settings = fblin_settings(sc, follower=leader is not None)
+        ko = None if keepout is None else (keepout[0][v], keepout[1])
         if leader is None:
             out.append(
                 FBLinMPCController(
@@ -148,6 +150,7 @@ def make_controllers(
                     path=formation.paths[v],
                     reverse=formation.reverse.get(v, False),
                     obstacles=obstacles,
+                    keepout=ko,
                 )
             )
         else:
@@ -160,6 +163,7 @@ def make_controllers(
                     offsets=formation.offsets[v],
                     leader_frame=formation.leader_frame,
                     obstacles=obstacles,
+                    keepout=ko,
                 )
             )
     return out
@@ -206,6 +210,27 @@ def _obstacles_meta(sc: Scenario) -> list[dict[str, Any]]:
             d["size"] = list(ob.size)
         out.append(d)
     return out
+
+
+def _keepout(sc: Any) -> tuple[dict[str, float], Any] | None:
+    """``[controller.avoidance]`` of the FL-MPC: obstacle rows on its linear error model.
+
+    Each robot's radius is ``model.body_radius`` when set, else its ``radius``.
+    """
+    a = sc.controller.avoidance
+    if a is None or a.mode == "off" or not a.obstacles or sc.controller.type != "fblin_mpc":
+        return None
+    from flotilla.control.constraints import AvoidanceSettings
+
+    fb = sc.controller.fblin
+    u_max = None if fb is None else fb.u_max
+    ks = AvoidanceSettings(
+        mode="hard" if a.mode == "hard" else "soft", vehicles=False, margin=a.margin,
+        sensing_radius=a.sensing_radius, penalty=a.penalty, between_samples=a.between_samples,
+        obstacle_rotation=float(np.deg2rad(a.obstacle_rotation)), u_max=u_max,
+    )
+    r = float(sc.model.body_radius)
+    return {v.id: (r if r > 0 else v.radius) for v in sc.vehicles}, ks
 
 
 def build_wheeled(sc: Scenario) -> Run:

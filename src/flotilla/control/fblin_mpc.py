@@ -45,6 +45,13 @@ import numpy as np
 from scipy.linalg import solve_discrete_are
 
 from flotilla.control.apf import APFSettings, PotentialFieldCorrection
+from flotilla.control.constraints import (
+    AvoidanceSettings,
+    Rows,
+    obstacle_rows,
+    rows_on_inputs,
+    solve_with_rows,
+)
 from flotilla.control.base import (
     AssumedControl,
     Controller,
@@ -227,6 +234,7 @@ class FBLinMPCController(Controller):
         offsets: OffsetPhases | None = None,
         leader_frame: bool = True,
         obstacles: Sequence[Any] = (),
+        keepout: tuple[float, AvoidanceSettings] | None = None,
     ) -> None:
         if (path is None) == (leader is None):
             raise ValueError("give a leader a path, or a follower a leader (not both)")
@@ -311,6 +319,13 @@ class FBLinMPCController(Controller):
         self._H0 = H0
         rows = np.concatenate([np.arange(j * 4, j * 4 + 2) for j in range(p)])
         self._Py = np.hstack([pr.Gamma[rows], pr.Phi[rows]])
+        # obstacle keep-out rows on the predicted positions (flotilla.control.constraints):
+        # p_k = r_k + Γ_k U + Φ_k z_e, the reference extrapolated with its velocity and acceleration
+        self._keepout = keepout
+        self._obstacles = tuple(obstacles)
+        self._Pu = np.ascontiguousarray(pr.Gamma[rows].reshape(p, 2, -1))
+        self._Pz = np.ascontiguousarray(pr.Phi[rows].reshape(p, 2, 4))
+        self.keepout_rows = 0
         self.reset()
 
     # -- contract --------------------------------------------------------------------------
@@ -328,6 +343,7 @@ class FBLinMPCController(Controller):
         self._U_prev: Array | None = None
         self._prev_ok = False
         self.guard_count = 0
+        self._pred_prev: Array | None = None
         if self._apf is not None:
             self._apf.reset()
 
@@ -371,7 +387,10 @@ class FBLinMPCController(Controller):
         z[1] = y - ry
         z[2] = xi * c - rvx
         z[3] = xi * s - rvy
-        U, status, iterations = self.solve_error(z)
+        if self._keepout is not None and self._obstacles:
+            U, status, iterations = self._solve_keepout(z, x, y, rx, ry, rvx, rvy, rax, ray)
+        else:
+            U, status, iterations = self.solve_error(z)
         fallback = not status.ok
         if fallback:
             U = self._fallback(z)
@@ -445,6 +464,34 @@ class FBLinMPCController(Controller):
         self._solver.update(f=self._F @ z, soc_g=soc_g)
         sol = self._solver.solve()
         return sol.x, sol.status, sol.iterations
+
+    def _solve_keepout(
+        self, z: Array, x: float, y: float, rx: float, ry: float,
+        rvx: float, rvy: float, rax: float, ray: float,
+    ) -> tuple[Array, SolveStatus, int]:
+        """The linear MPC with obstacle half-planes on the predicted positions (soft or hard)."""
+        assert self._keepout is not None
+        radius, ks = self._keepout
+        p, dt = self.s.prediction_horizon, self.update_period
+        tk = dt * np.arange(1, p + 1)
+        ref = np.column_stack([rx + rvx * tk + 0.5 * rax * tk**2, ry + rvy * tk + 0.5 * ray * tk**2])
+        c = ref + self._Pz @ z
+        prev = self._pred_prev
+        own_prev = c if prev is None else np.vstack([prev[1:], prev[-1:]])
+        n, b, k = obstacle_rows(np.array([x, y]), own_prev, self._obstacles, radius, ks, dt)
+        self.keepout_rows = int(k.size)
+        if not k.size:
+            U, status, it = self.solve_error(z)
+        else:
+            A, lower = rows_on_inputs(n, b, k, self._Pu, c)
+            sol = solve_with_rows(
+                self.problem.H, self._F @ z, self._lb, self._ub,
+                Rows(A, lower, 0, (), np.arange(k.size) // p), ks,
+            )
+            U, status, it = sol.x, sol.status, sol.iterations
+        if status.ok:
+            self._pred_prev = np.einsum("kdu,u->kd", self._Pu, U) + c
+        return U, status, it
 
     def _fallback(self, z: Array) -> Array:
         """The previous plan shifted by one interval when that plan was solved; otherwise
