@@ -113,6 +113,7 @@ def avoidance_settings(sc: Scenario) -> AvoidanceSettings | None:
         exact_steps=a.exact_steps, exact_neighbors=a.exact_neighbors, big_m=a.big_m,
         u_max=sc.controller.u_max, double_integrator=sc.model.type == "double_integrator",
         obstacle_rotation=float(np.deg2rad(a.obstacle_rotation)), stuck_time=a.stuck_time,
+        yield_angle=float(np.deg2rad(a.yield_angle)), yield_share=a.yield_share,
     )
 
 

@@ -101,6 +101,10 @@ class AvoidanceSettings:
         in a deadlock (``stuck_time = 0``: never; see :meth:`LocalAvoidance.steer`).
     yield_distance, yield_time : float
         A yielding vehicle's goal moves this far back (m) for this long (s).
+    yield_angle : float
+        The yielding goal is turned by this angle (rad, about z) from straight back.
+    yield_share : float
+        The probability (over vehicles and attempts) that a vehicle in a deadlock yields.
     """
 
     mode: Mode = "soft"
@@ -118,11 +122,13 @@ class AvoidanceSettings:
     u_max: float | None = None
     double_integrator: bool = True
     obstacle_rotation: float = 0.3
-    stuck_time: float = 1.0
+    stuck_time: float = 0.6
     stuck_speed: float = 0.05
     goal_tolerance: float = 0.1
     yield_distance: float = 1.0
     yield_time: float = 2.0
+    yield_angle: float = -math.pi / 2
+    yield_share: float = 1.0
 
     def curvature_margin(self, dt: float, dimension: int, relative: bool) -> float:
         """``⅛ a_max δ²``: how far a path bends away from its chord over one interval, m."""
@@ -704,9 +710,10 @@ class LocalAvoidance:
         A vehicle stopped short of its goal with neighbours for ``stuck_time`` s is in a
         deadlock (e.g. a ring of identical vehicles, each blocked by the separating planes of
         the others). Each time it is, a number that only (vehicle, attempt) decides makes it
-        either keep its goal or *yield*: for ``yield_time`` s its goal is ``yield_distance``
-        back along the way it came. The yielding vehicles open the cells of the others, who
-        pass; identical vehicles no longer act alike, so the symmetric deadlock ends.
+        *yield* with probability ``yield_share``: for ``yield_time`` s its goal is
+        ``yield_distance`` away, turned ``yield_angle`` from straight back (default: to its
+        right). Yielding to the right turns a jam into a roundabout (everybody circulates
+        the same way) and the vehicles pass.
         """
         ctrl = self.ctrl
         s = self.avoider.s
@@ -730,9 +737,10 @@ class LocalAvoidance:
         if self.stuck >= s.stuck_time - 1e-9:
             self.stuck = 0.0
             self.attempt += 1
-            if pair_factor(ctrl.vehicle, f"yield{self.attempt}") < 1.0:
+            if pair_factor(ctrl.vehicle, f"yield{self.attempt}") - 0.5 < s.yield_share:
                 away = p - goal
                 away /= max(float(np.linalg.norm(away)), 1e-9)
+                away = rotate_normals(away[None], s.yield_angle)[0]  # back, turned (to the right)
                 self.yield_goal = p + s.yield_distance * away
                 self.yield_until = t + s.yield_time
                 self.yields += 1
