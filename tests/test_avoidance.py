@@ -54,7 +54,7 @@ def test_obstacle_rows_keep_the_clearance(ob: object, rng: np.random.Generator) 
         own = rng.uniform(-4, 4, size=(3, 2))
         if np.any(ob.distance(own) <= 0):  # type: ignore[attr-defined]
             continue
-        n, b, k = obstacle_rows(own[0], own, [ob], r, s, 0.2)
+        n, b, _ = obstacle_rows(own[0], own, [ob], r, s, 0.2)
         pts = rng.uniform(-5, 5, size=(2000, 2))
         for row in range(n.shape[0]):
             safe = pts @ n[row] >= b[row]
@@ -205,7 +205,7 @@ def test_the_wheeled_fl_mpc_keeps_out_of_obstacles_with_rows_instead_of_potentia
     assert run(None)["collisions"] > 0  # no potentials, no rows: it drives into the boxes
     m = run({"mode": "soft", "vehicles": False, "margin": 0.15})
     assert m["collisions"] == 0 and m["min_obstacle_clearance"] > 0  # type: ignore[operator]
-    with pytest.raises(S.ScenarioError, match="controller.avoidance.vehicles"):
+    with pytest.raises(S.ScenarioError, match=r"controller\.avoidance\.vehicles"):
         d = S.read_dict("kamel2015-obstacles")
         d["controller"]["avoidance"] = {"mode": "soft"}
         S.check(S.from_dict(d))

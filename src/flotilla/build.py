@@ -7,9 +7,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from flotilla.control.avoid_fleet import avoiding_controllers
 from flotilla.control.base import Controller
 from flotilla.control.batched import BatchedDRHC, batchable
-from flotilla.control.avoid_fleet import avoiding_controllers
 from flotilla.control.centralized import CentralizedMPC, SparseCentralizedMPC
 from flotilla.control.constraints import AvoidanceSettings, Avoider
 from flotilla.control.drhc import DRHCController, DRHCSettings
@@ -103,7 +103,7 @@ def avoidance_settings(sc: Scenario) -> AvoidanceSettings | None:
             return None
         from flotilla.scenario import AvoidanceSpec
 
-        a = AvoidanceSpec(vehicles=False)
+        a = AvoidanceSpec.model_validate({"vehicles": False})
     if a.mode == "off":
         return None
     return AvoidanceSettings(

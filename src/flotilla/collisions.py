@@ -56,7 +56,7 @@ def pair_contacts(P: Array, radii: Array) -> tuple[int, int, float, Array]:
         return 0, 0, float("inf"), closest
     for k in range(T):
         tree = cKDTree(P[k])
-        d, j = tree.query(P[k], k=2)
+        d, _ = tree.query(P[k], k=2)
         np.minimum(closest, d[:, 1], out=closest)
         ij = tree.query_pairs(reach, output_type="ndarray")
         if ij.size == 0:
@@ -135,7 +135,7 @@ def avoidance_metrics(r: Result) -> dict[str, Any]:
     P = r.states[:, :, list(r.position_indices)]
     vel = list(r.velocity_indices)
     Vel = r.states[:, :, vel] if vel else np.zeros((P.shape[0], P.shape[1], 0))
-    pairs, psteps, vclear, closest = pair_contacts(P, rad)
+    pairs, psteps, vclear, _ = pair_contacts(P, rad)
     out: dict[str, Any] = {
         "vehicle_collisions": pairs,
         "vehicle_collision_steps": psteps,

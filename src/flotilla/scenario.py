@@ -450,7 +450,8 @@ def _expand_swap(data: dict[str, Any], spec: FleetSpec, dim: int) -> dict[str, A
         start, goal = fleet.positions[k], fleet.goals[k]
         arrive = float(np.linalg.norm(goal - start)) / spec.speed
         leaders[vid] = {"waypoints": [[0.0, *start.tolist()], [max(arrive, 1e-3), *goal.tolist()]]}
-    given = data.get("leaders") if isinstance(data.get("leaders"), dict) else {}
+    given_any = data.get("leaders")
+    given: dict[str, Any] = given_any if isinstance(given_any, dict) else {}
     return {**data, "vehicles": vehicles, "leaders": {**leaders, **given}, "fleet": spec.model_dump()}
 
 

@@ -105,13 +105,13 @@ class AvoidingFleet(Controller):
         elapsed = time.perf_counter() - t_start
         self.counts["updates"] += 1
         slowest = 0.0
-        for c, p in zip(self.subs, plans, strict=True):
+        for c, pl in zip(self.subs, plans, strict=True):
             rows = c._avoid.rows_last if c._avoid is not None else 0
             self.counts["rows"] += rows
             kind = "constrained" if rows else "box"
             self.counts[f"{kind}_solves"] += 1
-            self.times[f"{kind}_s"] += p.solve_time
-            slowest = max(slowest, p.solve_time)
+            self.times[f"{kind}_s"] += pl.solve_time
+            slowest = max(slowest, pl.solve_time)
         self.update_times.append((elapsed, slowest))
         bad = [p for p in plans if not p.status.ok]
         return Plan(

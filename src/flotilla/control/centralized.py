@@ -150,6 +150,7 @@ class CentralizedMPC(Controller):
         pr = self.problem
         p = pr.parameters(z0, self._references(t), None)
         rows = None
+        sol: Any  # a backend's Solution, or a RowSolution with keep-out rows
         if self._avoid is not None:
             x0 = z0.reshape(self._V, self._n)[:, self._pos]
             rows = self._avoid.rows(x0, p)

@@ -44,6 +44,7 @@ from dataclasses import dataclass, field
 from typing import Any, Literal
 
 import numpy as np
+from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
 from flotilla.control.base import AssumedControl, Inbox
@@ -297,7 +298,7 @@ def obstacle_rows(
     radius: float,
     settings: AvoidanceSettings,
     dt: float,
-) -> tuple[Array, Array]:
+) -> tuple[Array, Array, NDArray[Any]]:
     """Half-planes tangent to each obstacle at the point closest to the own prediction.
 
     Parameters
@@ -408,7 +409,7 @@ class Rows:
     lower: Array
     vehicle_rows: int = 0
     binary: tuple[tuple[Array, Array], ...] = ()
-    groups: Array | None = None
+    groups: NDArray[Any] | None = None
 
     @property
     def count(self) -> int:
@@ -551,7 +552,7 @@ class Avoider:
     def half_planes(
         self, t: float, own_now: Array, own_prev: Array, inbox: Inbox, N: int,
         deviation: Array | None = None,
-    ) -> tuple[Array, Array, Array, int, list[tuple[Array, Array, Array]]]:
+    ) -> tuple[Array, Array, NDArray[Any], int, list[tuple[Array, Array, NDArray[Any]]]]:
         """All half-planes ``nᵀ p_k ≥ b`` of this update.
 
         Parameters
@@ -582,9 +583,9 @@ class Avoider:
         s = self.s
         normals: list[Array] = []
         bs: list[Array] = []
-        steps: list[Array] = []
-        exact: list[tuple[Array, Array, Array]] = []
-        groups: list[Array] = []
+        steps: list[NDArray[Any]] = []
+        exact: list[tuple[Array, Array, NDArray[Any]]] = []
+        groups: list[NDArray[Any]] = []
         n_groups = 0
         nv = 0
         names, nows, paths = [], [], []

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 
@@ -265,8 +265,9 @@ class DRHCController(Controller):
         self._assumed_flat = self._assumed.reshape(-1)
         self._assumed_t0 = 0.0
         self._k = 0
-        if getattr(self, "_avoid", None) is not None:
-            self._avoid.reset()
+        avoid = getattr(self, "_avoid", None)
+        if avoid is not None:
+            avoid.reset()
 
     def _shift_assumed(self, t: float) -> None:
         """Align the own assumed input with ``t`` (zero beyond the old horizon), as the neighbours do."""
@@ -294,6 +295,7 @@ class DRHCController(Controller):
             b = self.compatibility_bound
             lb = np.maximum(self._lb0, self._assumed_flat - b, out=self._lb)
             ub = np.minimum(self._ub0, self._assumed_flat + b, out=self._ub)
+        sol: Any  # a backend's Solution, or a RowSolution with keep-out rows
         if self._nlp is not None:
             sl = pr.slices
             p = self._T @ q

@@ -45,13 +45,6 @@ import numpy as np
 from scipy.linalg import solve_discrete_are
 
 from flotilla.control.apf import APFSettings, PotentialFieldCorrection
-from flotilla.control.constraints import (
-    AvoidanceSettings,
-    Rows,
-    obstacle_rows,
-    rows_on_inputs,
-    solve_with_rows,
-)
 from flotilla.control.base import (
     AssumedControl,
     Controller,
@@ -61,6 +54,13 @@ from flotilla.control.base import (
     Plan,
 )
 from flotilla.control.condensed_sampled import SampledCondensedProblem
+from flotilla.control.constraints import (
+    AvoidanceSettings,
+    Rows,
+    obstacle_rows,
+    rows_on_inputs,
+    solve_with_rows,
+)
 from flotilla.errors import SolverError
 from flotilla.formation.leader_frame import OffsetPhases, follower_reference
 from flotilla.formation.paths import Path

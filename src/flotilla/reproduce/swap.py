@@ -153,7 +153,7 @@ def _figures(runs: list[dict[str, Any]], shown: dict[tuple[int, str], Any], out:
         fig, ax = plt.subplots(figsize=(6.5, 4))
         from scipy.spatial import cKDTree
 
-        for (n, mode), r in sorted(shown.items(), key=lambda kv: MODES.index(kv[0][1])):
+        for (_, mode), r in sorted(shown.items(), key=lambda kv: MODES.index(kv[0][1])):
             P = r.states[:, :, list(r.position_indices)]
             dmin = [float(cKDTree(P[k]).query(P[k], k=2)[0][:, 1].min()) for k in range(P.shape[0])]
             ax.plot(r.times, dmin, label=f"{mode}")
