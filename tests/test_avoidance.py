@@ -11,6 +11,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -209,3 +211,17 @@ def test_the_wheeled_fl_mpc_keeps_out_of_obstacles_with_rows_instead_of_potentia
         d = S.read_dict("kamel2015-obstacles")
         d["controller"]["avoidance"] = {"mode": "soft"}
         S.check(S.from_dict(d))
+
+
+def test_reproduce_swap_writes_its_report(tmp_path: object) -> None:
+    from pathlib import Path
+
+    from flotilla.reproduce import swap
+
+    out = Path(str(tmp_path))
+    report = swap.reproduce(out, seeds=1, progress=False, sizes=(4,), modes=("off", "soft"))
+    text = report.read_text()
+    assert "| 4 | off |" in text and "| 4 | soft |" in text
+    assert (out / "swap_paths.png").exists() and (out / "swap_closest.png").exists()
+    runs = {r["mode"]: r for r in json.loads((out / "summary.json").read_text())["runs"]}
+    assert runs["soft"]["vehicle_collisions"] == 0 and runs["off"]["vehicle_collisions"] > 0
