@@ -17,6 +17,7 @@ from scipy.spatial import cKDTree
 
 from flotilla.models.base import Array
 from flotilla.sim.result import Result
+from flotilla.world import Box, Circle
 
 #: a vehicle within this of its goal has arrived, m
 GOAL_TOLERANCE = 0.1
@@ -143,8 +144,6 @@ def avoidance_metrics(r: Result) -> dict[str, Any]:
     }
     obs = r.meta.get("obstacles") or []
     if obs:
-        from flotilla.world import Box, Circle
-
         shapes = [
             Circle(np.asarray(o["center"], float), float(o["radius"]))
             if o["shape"] == "circle"

@@ -48,8 +48,10 @@ from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
 from flotilla.control.base import AssumedControl, Inbox
+from flotilla.control.fukushima import solver_defaults
 from flotilla.models.base import Array
 from flotilla.solvers.base import QP, SolveStatus, make_solver
+from flotilla.world import Circle
 
 Mode = Literal["soft", "hard", "exact"]
 
@@ -319,8 +321,6 @@ def obstacle_rows(
     steps : ndarray of int, shape (R,)
         Step ``k − 1`` of each row.
     """
-    from flotilla.world import Circle
-
     N = own.shape[0]
     chord = chord_steps(own_now, own) if settings.between_samples else np.zeros(N)
     curv = settings.curvature_margin(dt, own.shape[1], False)
@@ -491,8 +491,6 @@ def solve_with_rows(
     name = solver
     opts: dict[str, Any] = {}
     if nb:
-        from flotilla.control.fukushima import solver_defaults
-
         binary_vars = np.zeros(n, dtype=bool)
         binary_vars[nu + ns + ne :] = True
         name = "daqp"

@@ -21,7 +21,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from scipy.spatial import cKDTree
+from tqdm import tqdm
 
+from flotilla import scenario
+from flotilla.build import build
+from flotilla.collisions import avoidance_metrics, pair_contacts
 from flotilla.reproduce.common import md_table
 
 NAME = "swap"
@@ -53,10 +58,6 @@ def overrides(n: int, mode: str, seed: int) -> list[str]:
 
 def run_one(n: int, mode: str, seed: int) -> tuple[dict[str, Any], Any]:
     """One swap: its metrics (and compute per agent and per update) and its result."""
-    from flotilla import scenario
-    from flotilla.build import build
-    from flotilla.collisions import avoidance_metrics, pair_contacts
-
     sc = scenario.load("swap-circle", overrides(n, mode, seed))
     run = build(sc)
     t0 = time.perf_counter()
@@ -102,8 +103,6 @@ def reproduce(
     Path
         The report.
     """
-    from tqdm import tqdm
-
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     plan = []
@@ -151,8 +150,6 @@ def _figures(runs: list[dict[str, Any]], shown: dict[tuple[int, str], Any], out:
         fig.savefig(out / "swap_paths.png", dpi=110)
         plt.close(fig)
         fig, ax = plt.subplots(figsize=(6.5, 4))
-        from scipy.spatial import cKDTree
-
         for (_, mode), r in sorted(shown.items(), key=lambda kv: MODES.index(kv[0][1])):
             P = r.states[:, :, list(r.position_indices)]
             dmin = [float(cKDTree(P[k]).query(P[k], k=2)[0][:, 1].min()) for k in range(P.shape[0])]

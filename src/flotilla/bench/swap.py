@@ -10,18 +10,16 @@ QP). ``quick``: N = 100.
 
 from __future__ import annotations
 
-from typing import Any
-
 import numpy as np
 
+from flotilla import scenario
+from flotilla.bench.record import Record
+from flotilla.build import build
+from flotilla.control.avoid_fleet import AvoidingFleet
 
-def swap_suite(quick: bool) -> list[Any]:
+
+def swap_suite(quick: bool) -> list[Record]:
     """Records of the N = 1000 (quick: 100) swap's update times."""
-    from flotilla import scenario
-    from flotilla.bench import Record
-    from flotilla.build import build
-    from flotilla.control.avoid_fleet import AvoidingFleet
-
     n, duration = (100, 4.0) if quick else (1000, 10.0)
     sc = scenario.load("swap-circle", [f"vehicles.count={n}", f"duration={duration}", "controller.batch=always"])
     run = build(sc)
