@@ -206,7 +206,7 @@ def _report(runs: list[dict[str, Any]], seeds: int) -> str:
             "",
             "`swap-circle`: N 2-D double integrators on a circle sized so neighbours start 1 m apart,",
             "each driving to its antipodal point with DRHC (δ = 0.2 s, T = 2 s, |u| ≤ 1 m/s²);",
-            f"radius 0.25 m, keep-out margin 0.05 m; start positions jittered by {JITTER} m (seeded).",
+            f"radius 0.25 m, keep-out margin 0.1 m; start positions jittered by {JITTER} m (seeded).",
             "Collisions (pairs closer than 2 radii) are counted on the plant's log step (δ/10).",
             "Success: every vehicle within 0.1 m of its goal at the end; time to finish: when the",
             "last one arrived; deadlocks: vehicles stopped short of their goal for more than 5 s.",
