@@ -9,6 +9,7 @@ import numpy as np
 
 from flotilla import registry
 from flotilla.collisions import avoidance_metrics
+from flotilla.pairs import min_pair_distance
 from flotilla.sim.result import Result
 from flotilla.sim.simulator import NOT_PLANNED
 
@@ -51,14 +52,19 @@ def closed_loop_cost(r: Result) -> float:
     R = np.asarray(r.meta["R"])
     leaders = set(r.meta.get("leaders", []))
     dt = np.diff(r.times)
-    total = 0.0
-    for v, vid in enumerate(r.vehicles):
-        W = Q if vid in leaders else Qr
-        e = r.errors[:-1, v]
-        u = r.inputs[:-1, v]
-        total += float(
-            np.sum(dt * (np.einsum("ti,ij,tj->t", e, W, e) + np.einsum("ti,ij,tj->t", u, R, u)))
-        )
+    lead = np.flatnonzero([vid in leaders for vid in r.vehicles])
+
+    def gram(X: np.ndarray) -> np.ndarray:
+        """``Σ_t dt_t Σ_i x_ti x_tiᵀ`` over the log steps (no copy of the whole log)."""
+        G = np.zeros((X.shape[2], X.shape[2]))
+        for k in range(dt.size):
+            G += dt[k] * (X[k].T @ X[k])
+        return G
+
+    Ge, Gu = gram(r.errors), gram(r.inputs)  # every vehicle
+    Gel = gram(r.errors[:, lead])  # the leaders
+    # Σ e_iᵀ W e_i = Σ W ∘ (e eᵀ): leaders weigh Q, followers Q_rel; every input R
+    total = float(np.sum(Q * Gel) + np.sum(Qr * (Ge - Gel)) + np.sum(R * Gu))
     return total
 
 
@@ -83,12 +89,7 @@ def common(r: Result) -> dict[str, Any]:
     """Metrics every run has."""
     fe = formation_errors(r)
     pos = list(r.position_indices)
-    P = r.states[:, :, pos]
-    V = P.shape[1]
-    dmin = float("inf")
-    for i in range(V):
-        for j in range(i + 1, V):
-            dmin = min(dmin, float(np.sqrt(((P[:, i] - P[:, j]) ** 2).sum(axis=1)).min()))
+    dmin = min_pair_distance(r.states[:, :, pos])  # KD-tree per log step, O(N log N)
     excess = r.compat_excess[np.isfinite(r.compat_excess)]
     statuses = r.statuses.ravel()
     planned = ~np.isin(statuses, NOT_PLANNED)  # updates at which the controller did not plan
@@ -104,7 +105,7 @@ def common(r: Result) -> dict[str, Any]:
         "fallbacks": int(r.fallbacks.sum()),
         "compat_violations": int(np.sum(excess > COMPAT_TOL)),
         "compat_max_excess": float(excess.max()) if excess.size else None,
-        "min_pair_distance": dmin if np.isfinite(dmin) else None,
+        "min_pair_distance": dmin,
     }
     out.update(network_metrics(r))
     out.update(avoidance_metrics(r))  # collisions on the log step, success, deadlocks
@@ -137,6 +138,7 @@ def network_metrics(r: Result) -> dict[str, Any]:
     """
     kinds = Counter(str(e.get("kind")) for e in r.events)
     faults: dict[str, int] = {k: int(kinds.get(k, 0)) for k in FAULT_KINDS}
-    faults["updates_down"] = int(np.sum(r.statuses == "down"))
+    # counted per vehicle of a batched group by the simulator (statuses are per controller)
+    faults["updates_down"] = int(r.meta.get("updates_down", np.sum(r.statuses == "down")))
     faults["updates_missed"] = int(np.sum(r.statuses == "missed"))
     return {"network": dict(r.meta.get("network", {})), "faults": faults}
