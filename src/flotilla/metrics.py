@@ -8,6 +8,7 @@ from typing import Any
 import numpy as np
 
 from flotilla import registry
+from flotilla.collisions import avoidance_metrics
 from flotilla.pairs import min_pair_distance
 from flotilla.sim.result import Result
 from flotilla.sim.simulator import NOT_PLANNED
@@ -107,6 +108,7 @@ def common(r: Result) -> dict[str, Any]:
         "min_pair_distance": dmin,
     }
     out.update(network_metrics(r))
+    out.update(avoidance_metrics(r))  # collisions on the log step, success, deadlocks
     return out
 
 

@@ -20,7 +20,7 @@ from pydantic_core import PydanticCustomError
 
 from flotilla import limits, registry
 from flotilla.errors import ScenarioError
-from flotilla.formation.generate import generate_fleet
+from flotilla.formation.generate import generate_fleet, generate_swap
 from flotilla.world import Box, Circle, Obstacle
 
 #: every number of a scenario is at most this in magnitude (m, s, weights...; see docs/scenarios.md)
@@ -270,6 +270,27 @@ class FukushimaSpec(_Strict):
         return v
 
 
+class AvoidanceSpec(_Strict):
+    """``[controller.avoidance]``: keep-out of vehicles and obstacles (DRHC, see docs/avoidance.md)."""
+
+    mode: Literal["off", "soft", "hard", "exact"] = "soft"
+    vehicles: bool = True
+    obstacles: bool = True
+    margin: float = Field(0.05, ge=0.0)  # m, added to r_i + r_j
+    sensing_radius: float = Field(5.0, gt=0.0)  # m
+    max_neighbors: int = Field(8, ge=1)
+    penalty: float = Field(1e4, gt=0.0)  # ℓ1 weight of the slacks (soft)
+    between_samples: bool = True
+    rotation: float = 0.0  # degrees: every separating plane turned (passing side)
+    obstacle_rotation: float = 17.0  # degrees: obstacle half-planes turned (slide around)
+    stuck_time: float = Field(0.6, ge=0.0)  # s stopped short of the goal: deadlock, yield (0: never)
+    yield_angle: float = -90.0  # degrees from straight back (-90: to the right)
+    yield_share: float = Field(1.0, ge=0.0, le=1.0)  # probability that a vehicle in a deadlock yields
+    exact_steps: int = Field(2, ge=1)
+    exact_neighbors: int = Field(2, ge=1)
+    big_m: float = Field(100.0, gt=0.0)  # m
+
+
 class ControllerSpec(_Strict):
     """``[controller]``: the controller family and its settings."""
 
@@ -298,6 +319,7 @@ class ControllerSpec(_Strict):
     apf: APFSpec | None = None
     nmpc: NMPCSpec | None = None
     fukushima: FukushimaSpec | None = None
+    avoidance: AvoidanceSpec | None = None
 
 
 class SensorSpec(_Strict):
@@ -378,11 +400,14 @@ class FleetSpec(_Strict):
     count: int = Field(ge=1)
     topology: Literal["chain", "tree"] = "chain"
     branching: int = Field(2, ge=1)
-    shape: Literal["line", "grid", "v"] = "line"
+    #: "circle" / "sphere": ``count`` independent vehicles swapping to antipodal points
+    shape: Literal["line", "grid", "v", "circle", "sphere"] = "line"
     spacing: float = Field(1.0, gt=0.0)
     jitter: float = Field(0.0, ge=0.0)
     leader_position: list[float] | None = None
     radius: float = Field(0.25, gt=0.0)  # m, every generated vehicle's ``radius``
+    #: m/s, "circle" / "sphere": each goal is approached along a straight reference at this speed
+    speed: float = Field(1.0, gt=0.0)
 
 
 def _expand_fleet(data: Any) -> Any:
@@ -403,6 +428,8 @@ def _expand_fleet(data: Any) -> Any:
         raise _error(exc, ("model",)) from None
     if spec.leader_position is not None and len(spec.leader_position) != dim:
         raise ScenarioError("vehicles.leader_position", f"has {len(spec.leader_position)} components, model.dimension is {dim}")
+    if spec.shape in ("circle", "sphere"):
+        return _expand_swap(data, spec, int(dim))
     seed = data.get("seed", 0)
     try:
         fleet = generate_fleet(
@@ -420,6 +447,30 @@ def _expand_fleet(data: Any) -> Any:
             v["offset"] = fleet.offset(k).tolist()
         vehicles.append(v)
     return {**data, "vehicles": vehicles, "fleet": spec.model_dump()}
+
+
+def _expand_swap(data: dict[str, Any], spec: FleetSpec, dim: int) -> dict[str, Any]:
+    """``[vehicles]`` with ``shape = "circle" | "sphere"``: the antipodal swap (all leaders)."""
+    need = 2 if spec.shape == "circle" else 3
+    if dim != need:
+        raise ScenarioError("vehicles.shape", f"{spec.shape!r} needs model.dimension = {need}, got {dim}")
+    if spec.count < 2:
+        raise ScenarioError("vehicles.count", "a swap needs at least 2 vehicles")
+    seed_any = data.get("seed", 0)
+    seed = seed_any if isinstance(seed_any, int) and not isinstance(seed_any, bool) and seed_any >= 0 else 0
+    fleet = generate_swap(spec.count, spec.shape, spec.spacing, spec.jitter, spec.leader_position, seed)
+    vehicles = [
+        {"id": vid, "position": fleet.positions[k].tolist(), "radius": spec.radius}
+        for k, vid in enumerate(fleet.ids)
+    ]
+    leaders = {}
+    for k, vid in enumerate(fleet.ids):
+        start, goal = fleet.positions[k], fleet.goals[k]
+        arrive = float(np.linalg.norm(goal - start)) / spec.speed
+        leaders[vid] = {"waypoints": [[0.0, *start.tolist()], [max(arrive, 1e-3), *goal.tolist()]]}
+    given_any = data.get("leaders")
+    given: dict[str, Any] = given_any if isinstance(given_any, dict) else {}
+    return {**data, "vehicles": vehicles, "leaders": {**leaders, **given}, "fleet": spec.model_dump()}
 
 
 class Scenario(_Strict):
@@ -498,6 +549,8 @@ class Scenario(_Strict):
         fleet = data.pop("fleet", None)
         if fleet is not None:
             data["vehicles"] = fleet  # write the generator, not its ten thousand vehicles
+            if fleet.get("shape") in ("circle", "sphere"):
+                data.pop("leaders", None)  # the swap's goals: regenerated from the generator
         return tomli_w.dumps(data)
 
 
@@ -816,6 +869,7 @@ def check(sc: Scenario) -> None:
                 f"follower {vid!r} needs a desired offset in the first phase",
             )
     _check_obstacles(sc)
+    _check_avoidance(sc)
     _check_owned_keys(sc)
     family.check(sc)
     _check_network(sc)
@@ -877,6 +931,26 @@ def _check_plant(sc: Scenario) -> None:
             "plant",
             f"'mujoco' drives differential-drive robots: needs model.type = 'unicycle' (got {sc.model.type!r})",
         )
+
+
+def _check_avoidance(sc: Scenario) -> None:
+    """``[controller.avoidance]``: the DRHC family, with a QP solver and no terminal set."""
+    a = sc.controller.avoidance
+    if a is None or a.mode == "off":
+        return
+    c = sc.controller
+    if c.type == "fblin_mpc":
+        if a.vehicles:
+            raise ScenarioError("controller.avoidance.vehicles", "the FL-MPC keeps out of obstacles only: set it to false")
+        if a.mode == "exact":
+            raise ScenarioError("controller.avoidance.mode", "'exact' is for DRHC; the FL-MPC takes 'soft' or 'hard'")
+        return
+    if c.type not in ("drhc", "centralized"):
+        raise ScenarioError("controller.avoidance", f"keep-out rows are built for controller.type = 'drhc', 'centralized' or 'fblin_mpc', not {c.type!r}")
+    if c.solver == "casadi":
+        raise ScenarioError("controller.solver", "'casadi' cannot impose controller.avoidance (use a QP solver)")
+    if c.terminal_set is not None:
+        raise ScenarioError("controller.terminal_set", "cannot be combined with controller.avoidance")
 
 
 def _check_obstacles(sc: Scenario) -> None:

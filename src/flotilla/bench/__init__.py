@@ -20,6 +20,7 @@ from flotilla.bench.fukushima import bench_miqp
 from flotilla.bench.perf import centralized, families, peers, plot_scale, scale
 from flotilla.bench.record import Record, read_json, table, write_json
 from flotilla.bench.runtime import suite as runtime_suite
+from flotilla.bench.swap import swap_suite
 from flotilla.bench.wheeled import bench_steps
 from flotilla.sim.result import atomic_write
 
@@ -36,6 +37,7 @@ SUITES: dict[str, Suite] = {
     "fukushima": bench_miqp,
     "runtime": runtime_suite,
     "e2e": e2e_suite,
+    "swap": swap_suite,
 }
 
 

@@ -47,7 +47,8 @@ from flotilla.solvers.base import SolveStatus
 
 #: Version of this schema; a message of another version is rejected.
 #: 2: sealed payloads, checked scalars, registered message classes only.
-SCHEMA_VERSION = 2
+#: 3: DRHC messages may carry predicted positions (PredictedControl, keep-out).
+SCHEMA_VERSION = 3
 #: Default largest accepted payload, bytes.
 MAX_MESSAGE_BYTES = 1 << 20
 
