@@ -18,6 +18,7 @@ from flotilla.sim.result import Result
 imageio = pytest.importorskip("imageio")
 pytest.importorskip("mcap_protobuf")
 pytest.importorskip("foxglove_schemas_protobuf")
+pytest.importorskip("foxglove")
 
 from flotilla.export import export_mcap  # noqa: E402
 from flotilla.viz import animate as anim  # noqa: E402
@@ -121,18 +122,28 @@ def test_predicted_horizon_is_the_integrated_plan(key: str, runs: dict[str, Path
 
 # -- MCAP -----------------------------------------------------------------------------------
 def read_mcap(path: Path) -> tuple[Counter[str], dict[str, list], set[str]]:
+    """Every message, decoded by the mcap reader's protobuf decoder (JSON: json)."""
+    import json
+
     from mcap.reader import make_reader
     from mcap_protobuf.decoder import DecoderFactory
 
     counts: Counter[str] = Counter()
     msgs: dict[str, list] = {}
+    factory = DecoderFactory()
     with open(path, "rb") as fh:
-        reader = make_reader(fh, decoder_factories=[DecoderFactory()])
+        reader = make_reader(fh)
         summary = reader.get_summary()
         assert summary is not None
         schemas = {s.name for s in summary.schemas.values()}
-        for _, channel, message, decoded in reader.iter_decoded_messages():
+        for schema, channel, message in reader.iter_messages():
             counts[channel.topic] += 1
+            if channel.message_encoding == "json":
+                decoded = json.loads(message.data)
+            else:
+                decoder = factory.decoder_for(channel.message_encoding, schema)
+                assert decoder is not None, channel.topic
+                decoded = decoder(message.data)
             msgs.setdefault(channel.topic, []).append((message.log_time, decoded))
     return counts, msgs, schemas
 
@@ -148,11 +159,13 @@ def test_mcap_of_a_physics_run(runs: dict[str, Path], tmp_path: Path) -> None:
         "foxglove.PoseInFrame",
         "foxglove.PosesInFrame",
         "foxglove.SceneUpdate",
+        "flotilla.VehicleStats",
     }
     expected = {"/tf": T, "/vehicles": T, "/formation/links": T}
     for v in r.vehicles:
         expected[f"/vehicles/{v}/pose"] = T
         expected[f"/vehicles/{v}/plan"] = K
+        expected[f"/vehicles/{v}/stats"] = K
     assert dict(counts) == expected
     # a few values: pose, heading, time stamp, formation link, plan
     k = T // 2

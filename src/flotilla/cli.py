@@ -10,8 +10,13 @@ import argparse
 import json
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from flotilla.errors import FlotillaError, ScenarioError
+
+if TYPE_CHECKING:
+    from flotilla.live import LiveServer
+    from flotilla.sim.observer import Observer
 
 
 def _cmd_list(args: argparse.Namespace) -> int:
@@ -36,8 +41,15 @@ def _cmd_run(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else Path("out") / sc.name
     run = build(sc)
     n = run.simulator.n_updates
-    with tqdm(total=n, desc=sc.name, unit="update", disable=args.quiet or n < 200) as bar:
-        result = run.simulator.run(lambda k, total: bar.update(1))
+    observer, live = _watch(args, sc, run.simulator)
+    try:
+        with tqdm(total=n, desc=sc.name, unit="update", disable=args.quiet or n < 200) as bar:
+            result = run.simulator.run(lambda k, total: bar.update(1), observer=observer)
+    finally:
+        if live is not None:
+            live.close()
+    if live is not None and not args.quiet:
+        print(live.summary(), file=sys.stderr)
     m = metrics.compute(result)
     write_run(out, sc, result, m, figures=not args.no_figures)
     if not args.quiet:
@@ -51,6 +63,41 @@ def _cmd_run(args: argparse.Namespace) -> int:
         print(json.dumps({k: m[k] for k in keys if k in m}, indent=1))
         print(f"wrote {out}/")
     return 0
+
+
+def _watch(args: argparse.Namespace, sc: Any, sim: Any) -> tuple[Observer | None, LiveServer | None]:
+    """The observer of ``--live`` / ``--realtime`` (and the live server, to close), or None."""
+    from flotilla.sim.observer import Pacer
+
+    if args.live is None:
+        return (Pacer() if args.realtime else None), None
+    from flotilla.live import LiveServer, scenario_obstacles
+
+    live = LiveServer(args.live_host, args.live, realtime=args.realtime, obstacles=scenario_obstacles(sc))
+    print(f"live: {live.url} (Foxglove: Open connection > Foxglove WebSocket)", file=sys.stderr, flush=True)
+    if args.live_wait:
+        live.advertise(sim)
+        if not live.wait_for_client(args.live_wait):
+            print(f"live: no client after {args.live_wait:g} s; running anyway", file=sys.stderr)
+    return live, live
+
+
+def _live_port(value: str) -> int:
+    """``--live [PORT]``: a TCP port, 0 for a free one."""
+    try:
+        port = int(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a port number, got {value!r}") from None
+    if not 0 <= port <= 65535:
+        raise argparse.ArgumentTypeError(f"port must be in 0..65535, got {port}")
+    return port
+
+
+def _live_options(sp: argparse.ArgumentParser) -> None:
+    g = sp.add_argument_group("live view (Foxglove WebSocket, see docs/live.md)")
+    g.add_argument("--live", nargs="?", const=8765, type=_live_port, metavar="PORT", help="stream the run to Foxglove on PORT (default 8765; 0: a free port, printed)")
+    g.add_argument("--live-host", dest="live_host", default="127.0.0.1", help="address the live server listens on (default loopback only)")
+    g.add_argument("--live-wait", dest="live_wait", type=float, default=0.0, metavar="S", help="wait up to S s for a client to subscribe before the run starts")
 
 
 def _cmd_reproduce(args: argparse.Namespace) -> int:
@@ -114,6 +161,7 @@ def _cmd_agents(args: argparse.Namespace) -> int:
         realtime=args.realtime,
         figures=not args.no_figures,
         progress=not args.quiet,
+        live=_agents_live(args),
     )
     code = run_agents(sc, out, options)
     if code not in (0, 130):
@@ -124,6 +172,18 @@ def _cmd_agents(args: argparse.Namespace) -> int:
         print(json.dumps({k: m[k] for k in keys if k in m}, indent=1))
         print(f"wrote {out}/")
     return code
+
+
+def _agents_live(args: argparse.Namespace) -> dict[str, str]:
+    """``--live`` of ``flotilla agents``: what the plant process is asked to serve (port 0 chosen here)."""
+    if args.live is None:
+        return {}
+    from flotilla.runtime.transport import free_ports
+
+    port = args.live or free_ports(1, args.live_host)[0]
+    host = f"[{args.live_host}]" if ":" in args.live_host else args.live_host
+    print(f"live: ws://{host}:{port} (Foxglove: Open connection > Foxglove WebSocket)", file=sys.stderr, flush=True)
+    return {"live": f"{host}:{port}", "live_wait": str(args.live_wait or "")}
 
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
@@ -195,13 +255,20 @@ def _cmd_animate(args: argparse.Namespace) -> int:
 
 
 def _cmd_export(args: argparse.Namespace) -> int:
-    from flotilla.export import export_mcap
+    from flotilla.export import export_mcap, export_ros2
 
-    e = export_mcap(args.run_dir, args.mcap, rate=args.rate)
+    if not args.mcap and not args.ros2:
+        raise FlotillaError("flotilla export needs --mcap FILE and/or --ros2 DIR")
+    done = []
+    if args.mcap:
+        done.append(export_mcap(args.run_dir, args.mcap, rate=args.rate))
+    if args.ros2:
+        done.append(export_ros2(args.run_dir, args.ros2, rate=args.rate))
     if not args.quiet:
-        for topic, n in e.counts.items():
-            print(f"{topic:<28} {e.schemas[topic]:<26} {n:>7}")
-        print(f"wrote {e.path} ({e.messages} messages)")
+        for e in done:
+            for topic, n in e.counts.items():
+                print(f"{topic:<28} {e.schemas[topic]:<36} {n:>7}")
+            print(f"wrote {e.path} ({e.messages} messages)")
     return 0
 
 
@@ -235,6 +302,8 @@ def parser() -> argparse.ArgumentParser:
     )
     sp.add_argument("--no-figures", action="store_true", help="do not draw the PNG figures")
     sp.add_argument("-q", "--quiet", action="store_true", help="print nothing on success")
+    sp.add_argument("--realtime", action="store_true", help="pace simulated time to wall time (for watching)")
+    _live_options(sp)
     sp.set_defaults(func=_cmd_run)
 
     sp = sub.add_parser(
@@ -291,6 +360,7 @@ def parser() -> argparse.ArgumentParser:
     g.add_argument("--realtime", action="store_true", help="pace updates at δ of wall time")
     sp.add_argument("--no-figures", action="store_true", help="do not draw the PNG figures")
     sp.add_argument("-q", "--quiet", action="store_true", help="print nothing on success")
+    _live_options(sp)
     sp.set_defaults(func=_cmd_agents)
 
     sp = sub.add_parser(
@@ -336,14 +406,16 @@ def parser() -> argparse.ArgumentParser:
 
     sp = sub.add_parser(
         "export",
-        help="export a run folder (MCAP for Foxglove)",
+        help="export a run folder (MCAP for Foxglove, rosbag2 for ROS 2)",
         description=(
             "Write a run folder's poses, plans (predicted horizons), obstacles and formation "
-            "links to an MCAP file with Foxglove's protobuf schemas, to open in Foxglove."
+            "links to an MCAP file with Foxglove's schemas (the topics of --live), and/or a "
+            "rosbag2 folder of standard ROS 2 messages that `ros2 bag play` replays."
         ),
     )
     sp.add_argument("run_dir", metavar="RUN_DIR", help="a folder written by flotilla run (or agents, reproduce)")
-    sp.add_argument("--mcap", metavar="FILE", required=True, help="the MCAP file to write")
+    sp.add_argument("--mcap", metavar="FILE", help="the MCAP file to write (Foxglove schemas)")
+    sp.add_argument("--ros2", metavar="DIR", help="the rosbag2 folder to write (metadata.yaml + MCAP, CDR)")
     sp.add_argument("--rate", type=float, help="at most this many log times per simulated second, Hz (default: every log time)")
     sp.add_argument("-q", "--quiet", action="store_true", help="print nothing on success")
     sp.set_defaults(func=_cmd_export)

@@ -53,6 +53,8 @@ class AgentOptions:
     figures : bool
     progress : bool
     max_bytes : int
+    live : dict of str to str
+        ``--live``: ``{"live": "HOST:PORT", "live_wait": S}`` for the plant (:func:`flotilla.live.from_spec`).
     """
 
     host: str = "127.0.0.1"
@@ -66,6 +68,7 @@ class AgentOptions:
     progress: bool = True
     max_bytes: int = MAX_MESSAGE_BYTES
     env: dict[str, str] = field(default_factory=dict)
+    live: dict[str, str] = field(default_factory=dict)
 
 
 class Supervisor:
@@ -250,7 +253,7 @@ def prepare(sc: Scenario, out: Path, options: AgentOptions) -> RunSpec:
         idle_timeout=max(300.0, 10 * options.deadline),
         max_bytes=options.max_bytes,
         realtime=options.realtime,
-        extra={"no_figures": "" if options.figures else "1"},
+        extra={"no_figures": "" if options.figures else "1", **options.live},
     )
     spec.save(rt / "runtime.json")
     return spec

@@ -304,6 +304,9 @@ def serve(spec: RunSpec, supervisor: PipeSupervisor | None, progress: bool) -> i
     sim = run.simulator
     bus = Bus([spec.plant_endpoint], [], spec.max_bytes)
     fleet = RemoteFleet(sim, spec, bus, supervisor)
+    from flotilla.live import from_spec, scenario_obstacles  # --live: a Foxglove server
+
+    live = from_spec(spec.extra, spec.realtime, scenario_obstacles(sc))
 
     def on_signal(signum: int, frame: FrameType | None) -> None:
         fleet.stop_requested = True
@@ -312,6 +315,9 @@ def serve(spec: RunSpec, supervisor: PipeSupervisor | None, progress: bool) -> i
     signal.signal(signal.SIGTERM, on_signal)
     out = Path(spec.out)
     try:
+        if live is not None and spec.extra.get("live_wait"):
+            live.advertise(sim)
+            live.wait_for_client(float(spec.extra["live_wait"]))
         t = time.perf_counter()
         ready = fleet.barrier(set(spec.agents), spec.start_timeout)
         barrier_s = time.perf_counter() - t
@@ -330,7 +336,8 @@ def serve(spec: RunSpec, supervisor: PipeSupervisor | None, progress: bool) -> i
         n = sim.n_updates
         with tqdm(total=n, desc=f"{sc.name} (agents)", unit="update", disable=not progress) as bar:
             result = sim.run(
-                lambda k, total: bar.update(1), fleet=fleet, stop=lambda: fleet.stop_requested
+                lambda k, total: bar.update(1), fleet=fleet, stop=lambda: fleet.stop_requested,
+                observer=live,
             )
         fleet.stop_agents("done" if not fleet.stop_requested else "interrupted")
         result.meta["runtime"] = {"run": spec.run, "barrier_s": barrier_s, **runtime_metrics(fleet)}
@@ -343,6 +350,9 @@ def serve(spec: RunSpec, supervisor: PipeSupervisor | None, progress: bool) -> i
     finally:
         fleet.stop_agents("plant exiting")
         bus.close()
+        if live is not None:
+            live.close()
+            print(live.summary(), file=sys.stderr)
 
 
 def main(argv: list[str] | None = None) -> int:

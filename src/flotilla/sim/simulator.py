@@ -29,6 +29,7 @@ import numpy as np
 from flotilla.control.base import Controller, Plan
 from flotilla.models.base import Array, VehicleModel
 from flotilla.sim.network import Network
+from flotilla.sim.observer import Observer, Step
 from flotilla.sim.plant import Plant
 from flotilla.sim.result import Result
 from flotilla.sim.sensors import Sensors
@@ -220,6 +221,7 @@ class Simulator:
         progress: Callable[[int, int], None] | None = None,
         fleet: Fleet | None = None,
         stop: Callable[[], bool] | None = None,
+        observer: Observer | None = None,
     ) -> Result:
         """Simulate and return the :class:`Result`.
 
@@ -232,6 +234,8 @@ class Simulator:
         stop : callable, optional
             Asked before each update; when it returns True the run ends there and
             the result covers ``[0, t_k]`` (``meta["stopped_at"] = t_k``).
+        observer : Observer, optional
+            Told of each update interval as it is simulated (:mod:`flotilla.sim.observer`).
         """
         m, n = self.model.n_u, self.model.n_x
         V, K, S = len(self.vehicles), self.n_updates, self.substeps
@@ -270,6 +274,8 @@ class Simulator:
         rows_of = [np.array([index[v] for v in c.vehicles], dtype=int) for c in self.controllers]
         row = 0
         u = np.zeros((V, m))
+        if observer is not None:
+            observer.start(self)
         for k in range(K):
             t = k * self.dt
             x = plant.x
@@ -333,6 +339,10 @@ class Simulator:
                 errors[row] = self.formation.errors(times[row], plant.x, self.model)
                 plant.advance(u)
                 row += 1
+            if observer is not None:
+                r0, pk = k * S, None if plans_arr is None else plans_arr[k]
+                span = (times[r0:row], states[r0:row], errors[r0:row])
+                observer.update(Step(k, t, t + self.dt, *span, pk, stimes[k], statuses[k]))
             if progress is not None:
                 progress(k + 1, K)
         if stopped_at is not None:
@@ -362,7 +372,7 @@ class Simulator:
             meta["stopped_at"] = stopped_at
         if net_events:
             events = sorted([*events, *net_events], key=lambda e: float(e["t"]))
-        return Result(
+        result = Result(
             vehicles=self.vehicles,
             state_names=self.model.state_names,
             input_names=self.model.input_names,
@@ -386,6 +396,9 @@ class Simulator:
             events=events,
             meta=meta,
         )
+        if observer is not None:
+            observer.finish(result)
+        return result
 
     # -- schedule and faults -----------------------------------------------------------------
     def _active(

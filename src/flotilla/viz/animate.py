@@ -21,7 +21,7 @@ from __future__ import annotations
 import math
 import os
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -105,10 +105,15 @@ def run_model(r: Result) -> VehicleModel | None:
     >>> type(run_model(r)).__name__
     'DoubleIntegrator'
     """
+    return model_from_names(r.state_names, r.input_names)
+
+
+def model_from_names(state_names: Sequence[str], input_names: Sequence[str]) -> VehicleModel | None:
+    """The vehicle model with these state and input names (see :func:`run_model`), or None."""
     from flotilla.models.integrators import DoubleIntegrator, SingleIntegrator
     from flotilla.models.unicycle import Unicycle
 
-    states, inputs = tuple(r.state_names), tuple(r.input_names)
+    states, inputs = tuple(state_names), tuple(input_names)
     if states == Unicycle.state_names and inputs == Unicycle.input_names:
         return Unicycle()
     for d in (1, 2, 3):
@@ -127,15 +132,9 @@ def run_obstacles(r: Result, directory: str | Path | None = None) -> list[dict[s
     list of dict
         ``{"shape": "circle", "center", "radius"}`` or ``{"shape": "box", "center", "size"}``.
     """
-    obs = r.meta.get("obstacles")
+    obs = obstacles_from_meta(r.meta)
     if obs:
-        return [dict(o) for o in obs]
-    cons = r.meta.get("consensus")
-    if isinstance(cons, dict) and cons.get("obstacles"):
-        return [
-            {"shape": "circle", "center": o["center"], "radius": o["radius"]}
-            for o in cons["obstacles"]
-        ]
+        return obs
     f = None if directory is None else Path(directory) / "scenario.toml"
     if f is None or not f.is_file():
         return []
@@ -153,6 +152,20 @@ def run_obstacles(r: Result, directory: str | Path | None = None) -> list[dict[s
     return out
 
 
+def obstacles_from_meta(meta: dict[str, Any]) -> list[dict[str, Any]]:
+    """The obstacles a run's ``meta`` names (wheeled and consensus families), else none."""
+    obs = meta.get("obstacles")
+    if obs:
+        return [dict(o) for o in obs]
+    cons = meta.get("consensus")
+    if isinstance(cons, dict) and cons.get("obstacles"):
+        return [
+            {"shape": "circle", "center": o["center"], "radius": o["radius"]}
+            for o in cons["obstacles"]
+        ]
+    return []
+
+
 def predicted_states(r: Result, model: VehicleModel) -> Array | None:
     """Each vehicle's plan at each update, integrated from its state at that update.
 
@@ -164,27 +177,41 @@ def predicted_states(r: Result, model: VehicleModel) -> Array | None:
     ndarray, shape (K, V, N + 1, n_x), or None
         None when the run has no plans or they do not fit the model.
     """
-    K, V, N, m = r.plans.shape if r.plans.ndim == 4 else (0, 0, 0, 0)
+    K, _, N, m = r.plans.shape if r.plans.ndim == 4 else (0, 0, 0, 0)
     if K == 0 or N == 0 or m != model.n_u or r.states.shape[2] != model.n_x:
         return None
     dt = float(r.meta.get("update_period", r.update_times[1] - r.update_times[0] if K > 1 else 0))
     if not dt > 0:
         return None
     rows = np.clip(np.searchsorted(r.times, r.update_times[:K] - 1e-9), 0, len(r.times) - 1)
-    x = r.states[rows].astype(float)  # (K, V, n)
-    out = np.empty((K, V, N + 1, model.n_x))
-    out[:, :, 0] = x
+    return integrate_plans(model, r.states[rows].astype(float), r.plans[:K], dt)
+
+
+def integrate_plans(model: VehicleModel, x: Array, plans: Array, dt: float) -> Array:
+    """States ``x`` (..., n_x) driven by planned inputs ``plans`` (..., N, n_u), each held ``dt``.
+
+    Exact ZOH for linear models, RK4 with 4 substeps otherwise.
+
+    Returns
+    -------
+    ndarray, shape (..., N + 1, n_x)
+        The states at the N + 1 update times of the horizon (the first is ``x``).
+    """
+    N = plans.shape[-2]
+    x = np.asarray(x, float)
+    out = np.empty((*x.shape[:-1], N + 1, model.n_x))
+    out[..., 0, :] = x
     if isinstance(model, LinearModel):
         Ad, Bd = model.discretize(dt)
         for j in range(N):
-            x = x @ Ad.T + r.plans[:, :, j] @ Bd.T
-            out[:, :, j + 1] = x
+            x = x @ Ad.T + plans[..., j, :] @ Bd.T
+            out[..., j + 1, :] = x
     else:
         from flotilla.models.discretize import rk4_step
 
         for j in range(N):
-            x = rk4_step(model.f, x, r.plans[:, :, j].astype(float), dt, 4)
-            out[:, :, j + 1] = x
+            x = rk4_step(model.f, x, np.asarray(plans[..., j, :], float), dt, 4)
+            out[..., j + 1, :] = x
     return out
 
 
