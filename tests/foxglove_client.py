@@ -70,10 +70,9 @@ def watch(
 
     got = Received()
     sub_of: dict[int, int] = {}  # subscription id -> channel id
-    ws = connect(url, connect_timeout)
-    assert ws.subprotocol == SUBPROTOCOL
-    until = time.monotonic() + timeout
-    try:
+    with connect(url, connect_timeout) as ws:
+        assert ws.subprotocol == SUBPROTOCOL
+        until = time.monotonic() + timeout
         while time.monotonic() < until and not done(got):
             try:
                 frame = ws.recv(timeout=0.5)
@@ -102,6 +101,4 @@ def watch(
             ch = got.channels[sub_of[sid]]
             decoded = decode(ch["schemaName"], ch["encoding"], bytes(frame[13:]))
             got.messages.setdefault(ch["topic"], []).append((log_time, decoded))
-    finally:
-        ws.close()
     return got
