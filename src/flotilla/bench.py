@@ -84,6 +84,13 @@ def _runtime(quick: bool) -> list[Record]:
     return records
 
 
+def _live(quick: bool) -> list[Record]:
+    """Wall time of a 100-vehicle run without and with the live Foxglove server (``--live``)."""
+    from flotilla.live import bench
+
+    return [Record(*r) for r in bench(quick)]
+
+
 #: suite name -> function(quick) -> records
 def _lazy(name: str) -> Callable[[bool], list[Record]]:
     def suite(quick: bool) -> list[Record]:
@@ -105,6 +112,7 @@ SUITES: dict[str, Callable[[bool], list[Record]]] = {
     "wheeled": _wheeled,
     "fukushima": _fukushima,
     "runtime": _runtime,
+    "live": _live,
 }
 
 

@@ -75,8 +75,8 @@ def _watch(args: argparse.Namespace, sc: Any, sim: Any) -> tuple[Observer | None
 
     live = LiveServer(args.live_host, args.live, realtime=args.realtime, obstacles=scenario_obstacles(sc))
     print(f"live: {live.url} (Foxglove: Open connection > Foxglove WebSocket)", file=sys.stderr, flush=True)
+    live.advertise(sim)
     if args.live_wait:
-        live.advertise(sim)
         if not live.wait_for_client(args.live_wait):
             print(f"live: no client after {args.live_wait:g} s; running anyway", file=sys.stderr)
     return live, live

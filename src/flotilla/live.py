@@ -271,7 +271,7 @@ class LiveServer:
             topics.log_obstacles(t)
         topics.log_states(t, states)
         if step is not None:
-            if topics.plans:
+            if any(c.has_sinks() for c in topics.plans):
                 pred = topics.layout.horizon(step.states[0], step.plans)
                 if pred is not None:
                     topics.log_plans(t, pred)
@@ -328,4 +328,125 @@ def from_spec(
     return LiveServer(host.strip("[]"), int(port), realtime=realtime, obstacles=obstacles)
 
 
-__all__ = ["DEFAULT_PORT", "LiveServer", "from_spec", "scenario_obstacles"]
+
+
+# -- measuring what the server costs -----------------------------------------------------------
+def drain(url: str, timeout: float = 600.0) -> int:
+    """A headless client: subscribe to every channel, read until the server closes; messages read.
+
+    ``python -m flotilla.live ws://127.0.0.1:PORT`` (needs the ``websockets`` package); what
+    :func:`bench` connects as "one client".
+    """
+    from websockets.exceptions import ConnectionClosed
+    from websockets.sync.client import connect
+
+    until = time.monotonic() + timeout
+    while True:
+        try:
+            ws = connect(url, subprotocols=["foxglove.sdk.v1"], max_size=None)  # type: ignore[list-item]
+            break
+        except OSError:
+            if time.monotonic() > until:
+                raise
+            time.sleep(0.05)
+    n, next_id = 0, 1
+    with ws:
+        while time.monotonic() < until:
+            try:
+                frame = ws.recv(timeout=1.0)
+            except TimeoutError:
+                continue
+            except ConnectionClosed:
+                break
+            if isinstance(frame, str):
+                import json
+
+                msg = json.loads(frame)
+                if msg.get("op") == "advertise":
+                    subs = []
+                    for ch in msg["channels"]:
+                        subs.append({"id": next_id, "channelId": ch["id"]})
+                        next_id += 1
+                    ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+            else:
+                n += 1
+    return n
+
+
+def bench(
+    quick: bool = False, vehicles: int = 100, duration: float | None = None
+) -> list[tuple[str, str, float, str]]:
+    """Wall time of a ``vehicles``-vehicle run (``scale``) without and with the live server.
+
+    Modes, interleaved over the repetitions (medians reported): ``off`` (no server),
+    ``live`` (server, no client), ``live+client`` (one headless client in another
+    process, subscribed to every channel), ``live+client,every`` (the same with
+    ``budget=1``: every update published, the raw cost). ``(name, metric, value, unit)``
+    records of ``flotilla bench live``.
+    """
+    import statistics
+    import subprocess
+    import sys
+
+    from flotilla import scenario
+    from flotilla.build import build
+
+    reps = 2 if quick else 5
+    dur = duration if duration is not None else (20.0 if quick else 100.0)
+    sc = scenario.load("scale", [f"vehicles.count={vehicles}", f"duration={dur!r}"])
+    modes = ("off", "live", "live+client", "live+client,every")
+    wall: dict[str, list[float]] = {m: [] for m in modes}
+    extra: dict[str, list[dict[str, Any]]] = {m: [] for m in modes}
+    build(sc).simulator.run()  # warm-up (and the imports of every mode)
+    with LiveServer("127.0.0.1", 0) as live:
+        live.advertise(build(sc).simulator)
+    for _ in range(reps):
+        for mode in modes:
+            sim = build(sc).simulator
+            if mode == "off":
+                t = time.perf_counter()
+                sim.run()
+                wall[mode].append(time.perf_counter() - t)
+                continue
+            budget = 1.0 if mode.endswith("every") else 0.05
+            with LiveServer("127.0.0.1", 0, budget=budget) as live:
+                client = None
+                live.advertise(sim)  # as the CLI does, before the run
+                if "client" in mode:
+                    client = subprocess.Popen(
+                        [sys.executable, "-m", "flotilla.live", live.url],
+                        stdout=subprocess.DEVNULL,
+                    )
+                    if not live.wait_for_client(60.0):
+                        client.kill()
+                        raise RuntimeError("the bench client did not connect")
+                    time.sleep(0.5)  # every subscription in
+                t = time.perf_counter()
+                r = sim.run(observer=live)
+                wall[mode].append(time.perf_counter() - t)
+            if client is not None:
+                client.wait(60)
+            extra[mode].append({**live.stats, "updates": len(r.update_times)})
+    base = statistics.median(wall["off"])
+    out = [(f"live.scale{vehicles}.off", "wall", base, "s")]
+    for mode in modes[1:]:
+        w = statistics.median(wall[mode])
+        name = f"live.scale{vehicles}.{mode.replace('+', '_').replace(',', '_')}"
+        out.append((name, "wall", w, "s"))
+        out.append((name, "overhead", 100.0 * (w - base) / base, "%"))
+        pub = statistics.median(e["publish_s"] for e in extra[mode])
+        frames = statistics.median(e["frames"] for e in extra[mode])
+        out.append((name, "publish", pub, "s"))
+        out.append((name, "frames", float(frames), "frames"))
+        if frames:
+            out.append((name, "per_frame", 1e3 * pub / frames, "ms"))
+    return out
+
+
+__all__ = ["DEFAULT_PORT", "LiveServer", "bench", "drain", "from_spec", "scenario_obstacles"]
+
+
+if __name__ == "__main__":  # pragma: no cover
+    import sys
+
+    print(drain(sys.argv[1]))

@@ -315,9 +315,9 @@ def serve(spec: RunSpec, supervisor: PipeSupervisor | None, progress: bool) -> i
     signal.signal(signal.SIGTERM, on_signal)
     out = Path(spec.out)
     try:
-        if live is not None and spec.extra.get("live_wait"):
+        if live is not None:
             live.advertise(sim)
-            live.wait_for_client(float(spec.extra["live_wait"]))
+            live.wait_for_client(float(spec.extra.get("live_wait") or 0.0))
         t = time.perf_counter()
         ready = fleet.barrier(set(spec.agents), spec.start_timeout)
         barrier_s = time.perf_counter() - t

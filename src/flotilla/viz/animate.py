@@ -187,10 +187,17 @@ def predicted_states(r: Result, model: VehicleModel) -> Array | None:
     return integrate_plans(model, r.states[rows].astype(float), r.plans[:K], dt)
 
 
-def integrate_plans(model: VehicleModel, x: Array, plans: Array, dt: float) -> Array:
+def integrate_plans(
+    model: VehicleModel,
+    x: Array,
+    plans: Array,
+    dt: float,
+    discrete: tuple[Array, Array] | None = None,
+) -> Array:
     """States ``x`` (..., n_x) driven by planned inputs ``plans`` (..., N, n_u), each held ``dt``.
 
-    Exact ZOH for linear models, RK4 with 4 substeps otherwise.
+    Exact ZOH for linear models (``discrete``: their ``model.discretize(dt)``, if known),
+    RK4 with 4 substeps otherwise.
 
     Returns
     -------
@@ -202,7 +209,7 @@ def integrate_plans(model: VehicleModel, x: Array, plans: Array, dt: float) -> A
     out = np.empty((*x.shape[:-1], N + 1, model.n_x))
     out[..., 0, :] = x
     if isinstance(model, LinearModel):
-        Ad, Bd = model.discretize(dt)
+        Ad, Bd = discrete if discrete is not None else model.discretize(dt)
         for j in range(N):
             x = x @ Ad.T + plans[..., j, :] @ Bd.T
             out[..., j + 1, :] = x

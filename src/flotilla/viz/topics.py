@@ -125,6 +125,13 @@ class Layout:
     model: VehicleModel | None
     update_period: float
     meta: dict[str, str] = field(default_factory=dict)
+    _discrete: tuple[Array, Array] | None = field(default=None, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        from flotilla.models.base import LinearModel
+
+        if isinstance(self.model, LinearModel) and self.update_period > 0:
+            object.__setattr__(self, "_discrete", self.model.discretize(self.update_period))
 
     @classmethod
     def make(
@@ -249,7 +256,7 @@ class Layout:
             return None
         if not self.update_period > 0:
             return None
-        return integrate_plans(self.model, x, plans, self.update_period)
+        return integrate_plans(self.model, x, plans, self.update_period, self._discrete)
 
     def has_plans(self) -> bool:
         """Whether the run gets plan topics."""
