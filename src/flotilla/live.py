@@ -285,8 +285,10 @@ class LiveServer:
         """Clients subscribed to at least one channel now."""
         return self.listener.clients()
 
-    def close(self) -> None:
-        """Stop the server."""
+    def close(self, linger: float = 0.5) -> None:
+        """Stop the server (after ``linger`` s, when a client is subscribed, for the last messages)."""
+        if self.clients() > 0 and linger > 0:
+            time.sleep(linger)  # the SDK sends from its own threads; it has no flush
         if self.topics is not None:
             self.topics.close()
         self.server.stop()

@@ -43,6 +43,7 @@ from numpy.typing import NDArray
 
 from flotilla.models.base import Array, VehicleModel
 from flotilla.sim.result import Result
+from flotilla.viz import wire
 
 #: (topic, schema, one message per): the table above
 TOPICS = (
@@ -302,17 +303,27 @@ class FoxgloveTopics:
         self.layout, self.lazy = layout, lazy
         self.counts: Counter[str] = Counter()
         L = layout
-        self.tf = ch.FrameTransformsChannel("/tf", context=context)
-        self.poses = [
-            ch.PoseInFrameChannel(f"/vehicles/{v}/pose", context=context) for v in L.vehicles
-        ]
+
+        def raw(topic: str, message: Any) -> Any:
+            # a protobuf channel of a Foxglove schema, logged with bytes from flotilla.viz.wire
+            schema = message.get_schema()
+            return foxglove.Channel(
+                topic, schema=schema, message_encoding="protobuf", context=context
+            )
+
+        self.tf = raw("/tf", fm.FrameTransforms)
+        self.poses = [raw(f"/vehicles/{v}/pose", fm.PoseInFrame) for v in L.vehicles]
+        self._children = wire.child_fields([f"vehicle/{v}" for v in L.vehicles])
         self.scene = ch.SceneUpdateChannel("/vehicles", context=context)
         self.links = ch.SceneUpdateChannel("/formation/links", context=context) if L.pairs else None
         self.plans = (
-            [ch.PosesInFrameChannel(f"/vehicles/{v}/plan", context=context) for v in L.vehicles]
+            [raw(f"/vehicles/{v}/plan", fm.PosesInFrame) for v in L.vehicles]
             if L.has_plans()
             else []
         )
+        self._pose_topics = [f"/vehicles/{v}/pose" for v in L.vehicles]
+        self._plan_topics = [f"/vehicles/{v}/plan" for v in L.vehicles]
+        self._stats_topics = [f"/vehicles/{v}/stats" for v in L.vehicles]
         self.stats = [
             foxglove.Channel(f"/vehicles/{v}/stats", schema=STATS_SCHEMA, context=context)
             for v in L.vehicles
@@ -347,8 +358,16 @@ class FoxgloveTopics:
         return fm.Pose(position=pos, orientation=rot)
 
     def _log(self, channel: Any, msg: Any, t_ns: int) -> None:
-        channel.log(msg, log_time=t_ns)
+        channel.log(msg, log_time=t_ns)  # a Foxglove message
         self.counts[channel.topic()] += 1
+
+    def _log_raw(
+        self, channels: list[Any], topics: list[str], which: list[int], msgs: list[bytes], t_ns: int
+    ) -> None:
+        """Encoded messages (protobuf from :mod:`flotilla.viz.wire`, JSON) on ``channels[which[i]]``."""
+        for v, msg in zip(which, msgs):
+            channels[v].base.log(msg, t_ns, None)  # foxglove.Channel.log, without its checks
+            self.counts[topics[v]] += 1
 
     def channels(self) -> dict[str, str]:
         """Topic → schema name of every channel."""
@@ -375,31 +394,17 @@ class FoxgloveTopics:
         """
         fm, L = self.fm, self.layout
         t_ns = ns(t)
-        P = L.positions(states).tolist()
+        P3, Q4 = L.positions(states), L.quaternions(states)
+        P, Q = P3.tolist(), Q4.tolist()
         yaw = L.yaws(states)
-        Q = L.quaternions(states).tolist()
         ids = L.vehicles
         if self._want(self.tf):
-            stamp = self._stamp(t_ns)
-            tfs = [
-                fm.FrameTransform(
-                    timestamp=stamp,
-                    parent_frame_id="world",
-                    child_frame_id=f"vehicle/{vid}",
-                    translation=fm.Vector3(x=P[v][0], y=P[v][1], z=P[v][2]),
-                    rotation=fm.Quaternion(x=Q[v][0], y=Q[v][1], z=Q[v][2], w=Q[v][3]),
-                )
-                for v, vid in enumerate(ids)
-            ]
-            self._log(self.tf, fm.FrameTransforms(transforms=tfs), t_ns)
-        for v, channel in enumerate(self.poses):
-            if self._want(channel):
-                msg = fm.PoseInFrame(
-                    timestamp=self._stamp(t_ns),
-                    frame_id="world",
-                    pose=self._pose(P[v], Q[v] if yaw is not None else None),
-                )
-                self._log(channel, msg, t_ns)
+            tf = wire.frame_transforms(t_ns, self._children, P3, Q4)
+            self._log_raw([self.tf], ["/tf"], [0], [tf], t_ns)
+        want = [v for v, c in enumerate(self.poses) if self._want(c)]
+        if want:
+            msgs = wire.pose_in_frame(t_ns, P3[want], Q4[want])
+            self._log_raw(self.poses, self._pose_topics, want, msgs, t_ns)
         if self._want(self.scene):
             _length, _width, height, off = L.box
             stamp = self._stamp(t_ns)
@@ -463,18 +468,13 @@ class FoxgloveTopics:
         predicted : ndarray, shape (V, N + 1, n_x)
             As :meth:`Layout.horizon` gives them.
         """
-        fm, L = self.fm, self.layout
+        L = self.layout
+        want = [v for v, c in enumerate(self.plans) if self._want(c)]
+        if not want:
+            return
         t_ns = ns(t)
-        P = L.positions(predicted).tolist()
-        with_yaw = L.yaws(predicted) is not None
-        Q = L.quaternions(predicted).tolist()
-        for v, channel in enumerate(self.plans):
-            if self._want(channel):
-                poses = [
-                    self._pose(P[v][j], Q[v][j] if with_yaw else None) for j in range(len(P[v]))
-                ]
-                msg = fm.PosesInFrame(timestamp=self._stamp(t_ns), frame_id="world", poses=poses)
-                self._log(channel, msg, t_ns)
+        P, Q = L.positions(predicted[want]), L.quaternions(predicted[want])
+        self._log_raw(self.plans, self._plan_topics, want, wire.poses_in_frame(t_ns, P, Q), t_ns)
 
     def log_stats(
         self, t: float, errors: Array, solve_times: Array, statuses: Sequence[Any]
@@ -494,18 +494,19 @@ class FoxgloveTopics:
         t_ns = ns(t)
         pe = L.position_errors(errors).tolist()
         st = (1e3 * np.asarray(solve_times, float)).tolist()
-        for v, channel in enumerate(self.stats):
-            if self._want(channel):
-                c = L.controller_of[v]
-                msg = {
-                    "t": float(t),
-                    "position_error": pe[v],
-                    "solve_time_ms": st[c],
-                    "status": str(statuses[c]),
-                    "controller": L.controllers[c],
-                }
-                channel.log(json.dumps(msg).encode(), log_time=t_ns)
-                self.counts[channel.topic()] += 1
+        want = [v for v, c in enumerate(self.stats) if self._want(c)]
+        msgs = []
+        for v in want:
+            c = L.controller_of[v]
+            msg = {
+                "t": float(t),
+                "position_error": pe[v],
+                "solve_time_ms": st[c],
+                "status": str(statuses[c]),
+                "controller": L.controllers[c],
+            }
+            msgs.append(json.dumps(msg).encode())
+        self._log_raw(self.stats, self._stats_topics, want, msgs, t_ns)
 
     def log_obstacles(self, t: float = 0.0) -> None:
         """The obstacles (boxes and cylinders), frame-locked, kept for ever."""
