@@ -178,6 +178,18 @@ def test_a_slow_client_does_not_hold_the_run_back() -> None:
     assert wall < 60
 
 
+def test_realtime_publishes_every_log_time_when_due() -> None:
+    sim = build(scenario.load("wang2011-sim1-relative", ["duration=1.0"])).simulator
+    with LiveServer("127.0.0.1", 0, realtime=True, max_rate=1e6) as live:
+        t = time.perf_counter()
+        r = sim.run(observer=live)
+        wall = time.perf_counter() - t
+    assert wall >= 1.0
+    # every log time is published or (had the loaded machine held the run back) skipped
+    assert live.stats["frames"] + live.stats["skipped"] == len(r.times)
+    assert live.stats["frames"] >= 0.9 * len(r.times)
+
+
 def test_realtime_paces_the_run(tmp_path: Path) -> None:
     t = time.perf_counter()
     p = subprocess.run(

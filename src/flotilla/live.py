@@ -439,6 +439,8 @@ def bench(
         pub = statistics.median(e["publish_s"] for e in extra[mode])
         frames = statistics.median(e["frames"] for e in extra[mode])
         out.append((name, "publish", pub, "s"))
+        share = statistics.median(e["publish_s"] / w_ for e, w_ in zip(extra[mode], wall[mode]))
+        out.append((name, "publish_share", 100.0 * share, "%"))
         out.append((name, "frames", float(frames), "frames"))
         if frames:
             out.append((name, "per_frame", 1e3 * pub / frames, "ms"))
