@@ -330,8 +330,6 @@ def from_spec(
     return LiveServer(host.strip("[]"), int(port), realtime=realtime, obstacles=obstacles)
 
 
-
-
 # -- measuring what the server costs -----------------------------------------------------------
 def drain(url: str, timeout: float = 600.0) -> int:
     """A headless client: subscribe to every channel, read until the server closes; messages read.
