@@ -136,6 +136,7 @@ def export_ros2(directory: str | Path, out: str | Path, rate: float | None = Non
         counts, types = write_bag(
             tmp, target.name, Layout.of_result(r, d), r, result_rows(r.times, rate)
         )
+        tmp.chmod(0o755)  # mkdtemp made it private
         if target.exists():
             target.rmdir()
         os.replace(tmp, target)

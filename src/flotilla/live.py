@@ -210,6 +210,7 @@ class LiveServer:
         until = time.monotonic() + timeout
         while time.monotonic() < until:
             if self.clients() > 0:
+                time.sleep(0.25)  # the rest of the client's subscriptions
                 return True
             time.sleep(0.05)
         return False
@@ -285,7 +286,7 @@ class LiveServer:
         """Clients subscribed to at least one channel now."""
         return self.listener.clients()
 
-    def close(self, linger: float = 0.5) -> None:
+    def close(self, linger: float = 1.0) -> None:
         """Stop the server (after ``linger`` s, when a client is subscribed, for the last messages)."""
         if self.clients() > 0 and linger > 0:
             time.sleep(linger)  # the SDK sends from its own threads; it has no flush
