@@ -18,6 +18,8 @@ from pathlib import Path
 
 from flotilla.errors import FlotillaError
 from flotilla.sim.result import Result
+from flotilla.viz.ros2 import write_bag
+from flotilla.viz.topics import FoxgloveTopics, Layout, log_result, result_rows
 
 
 @dataclass(frozen=True)
@@ -77,8 +79,6 @@ def export_mcap(directory: str | Path, out: str | Path, rate: float | None = Non
         raise FlotillaError(
             f"flotilla export --mcap needs the foxglove extra (pip install 'flotilla[foxglove]'): {exc}"
         ) from None
-    from flotilla.viz.topics import FoxgloveTopics, Layout, log_result, result_rows
-
     layout = Layout.of_result(r, d)
     target = Path(out)
     target.parent.mkdir(parents=True, exist_ok=True)
@@ -124,9 +124,6 @@ def export_ros2(directory: str | Path, out: str | Path, rate: float | None = Non
         raise FlotillaError(
             f"flotilla export --ros2 needs the ros2 extra (pip install 'flotilla[ros2]'): {exc}"
         ) from None
-    from flotilla.viz.ros2 import write_bag
-    from flotilla.viz.topics import Layout, result_rows
-
     target = Path(out)
     if target.exists() and (not target.is_dir() or any(target.iterdir())):
         raise FlotillaError(f"--ros2 {target} exists and is not an empty folder")

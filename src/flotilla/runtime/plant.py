@@ -29,8 +29,12 @@ from typing import IO, Any
 
 import numpy as np
 
+from flotilla import metrics, scenario
+from flotilla.build import build
 from flotilla.control.base import Plan
+from flotilla.live import from_spec, scenario_obstacles
 from flotilla.models.base import Array
+from flotilla.runio import write_json, write_run
 from flotilla.runtime import schema
 from flotilla.runtime.schema import (
     SCHEMA_VERSION,
@@ -295,17 +299,11 @@ def serve(spec: RunSpec, supervisor: PipeSupervisor | None, progress: bool) -> i
     """Run the plant of a multi-process run and write its results; the exit status."""
     from tqdm import tqdm
 
-    from flotilla import metrics, scenario
-    from flotilla.build import build
-    from flotilla.runio import write_json, write_run
-
     sc = scenario.load(spec.scenario)
     run = build(sc)
     sim = run.simulator
     bus = Bus([spec.plant_endpoint], [], spec.max_bytes)
     fleet = RemoteFleet(sim, spec, bus, supervisor)
-    from flotilla.live import from_spec, scenario_obstacles  # --live: a Foxglove server
-
     live = from_spec(spec.extra, spec.realtime, scenario_obstacles(sc))
 
     def on_signal(signum: int, frame: FrameType | None) -> None:

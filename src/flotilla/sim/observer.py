@@ -17,12 +17,10 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Protocol
+from typing import Any, Protocol
 
 from flotilla.models.base import Array
-
-if TYPE_CHECKING:
-    from flotilla.sim.result import Result
+from flotilla.sim.result import Result
 
 
 @dataclass(frozen=True)

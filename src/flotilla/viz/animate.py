@@ -29,7 +29,11 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from flotilla.errors import FlotillaError
 from flotilla.models.base import Array, LinearModel, VehicleModel
+from flotilla.models.discretize import rk4_step
+from flotilla.models.integrators import DoubleIntegrator, SingleIntegrator
+from flotilla.models.unicycle import Unicycle
 from flotilla.sim.result import Result
 
 #: default frame size, pixels (both multiples of 16, as H.264 likes them)
@@ -110,8 +114,6 @@ def run_model(r: Result) -> VehicleModel | None:
 
 def model_from_names(state_names: Sequence[str], input_names: Sequence[str]) -> VehicleModel | None:
     """The vehicle model with these state and input names (see :func:`run_model`), or None."""
-    from flotilla.models.integrators import DoubleIntegrator, SingleIntegrator
-    from flotilla.models.unicycle import Unicycle
 
     states, inputs = tuple(state_names), tuple(input_names)
     if states == Unicycle.state_names and inputs == Unicycle.input_names:
@@ -214,8 +216,6 @@ def integrate_plans(
             x = x @ Ad.T + plans[..., j, :] @ Bd.T
             out[..., j + 1, :] = x
     else:
-        from flotilla.models.discretize import rk4_step
-
         for j in range(N):
             x = rk4_step(model.f, x, np.asarray(plans[..., j, :], float), dt, 4)
             out[..., j + 1, :] = x
@@ -576,7 +576,6 @@ def animate(
     -------
     Animation
     """
-    from flotilla.errors import FlotillaError
 
     d = Path(directory)
     if not (d / "result.json").is_file() or not (d / "result.npz").is_file():

@@ -41,9 +41,15 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from flotilla.models.base import Array, VehicleModel
+from flotilla.models.base import Array, LinearModel, VehicleModel
 from flotilla.sim.result import Result
 from flotilla.viz import wire
+from flotilla.viz.animate import (
+    integrate_plans,
+    model_from_names,
+    obstacles_from_meta,
+    run_obstacles,
+)
 
 #: (topic, schema, one message per): the table above
 TOPICS = (
@@ -129,8 +135,6 @@ class Layout:
     _discrete: tuple[Array, Array] | None = field(default=None, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        from flotilla.models.base import LinearModel
-
         if isinstance(self.model, LinearModel) and self.update_period > 0:
             object.__setattr__(self, "_discrete", self.model.discretize(self.update_period))
 
@@ -146,8 +150,6 @@ class Layout:
         obstacles: list[dict[str, Any]],
     ) -> Layout:
         """The layout of a run from its names, controllers, ``meta`` and obstacles."""
-        from flotilla.viz.animate import model_from_names
-
         index = {v: k for k, v in enumerate(vehicles)}
         pairs = [
             (index[str(f)], index[str(j)])
@@ -191,8 +193,6 @@ class Layout:
     @classmethod
     def of_result(cls, r: Result, directory: str | Path | None = None) -> Layout:
         """The layout of a saved run (obstacles from its ``meta`` or ``directory/scenario.toml``)."""
-        from flotilla.viz.animate import run_obstacles
-
         meta = dict(r.meta)
         if not meta.get("update_period") and len(r.update_times) > 1:
             meta["update_period"] = float(r.update_times[1] - r.update_times[0])
@@ -207,8 +207,6 @@ class Layout:
 
         ``obstacles`` are the scenario's ``[[obstacles]]`` (used when ``sim.meta`` has none).
         """
-        from flotilla.viz.animate import obstacles_from_meta
-
         meta = dict(sim.meta)
         meta.setdefault("update_period", sim.dt)
         m = sim.model
@@ -249,8 +247,6 @@ class Layout:
 
     def horizon(self, x: Array, plans: Array | None) -> Array | None:
         """Predicted states (V, N + 1, n_x) from states ``x`` (V, n_x) and plans (V, N, n_u)."""
-        from flotilla.viz.animate import integrate_plans
-
         if self.model is None or plans is None or plans.ndim != 3 or plans.shape[1] == 0:
             return None
         if plans.shape[2] != self.model.n_u or x.shape[-1] != self.model.n_x:
