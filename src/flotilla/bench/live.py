@@ -1,12 +1,11 @@
 """The live Foxglove server's cost: a 100-vehicle run without and with ``--live`` (``flotilla bench live``).
 
-``python -m flotilla.bench.live URL`` is the headless client of the measurement (a separate
-process, as Foxglove would be): it subscribes to every channel and reads until the server closes.
+The headless client of the measurement is :mod:`flotilla.bench.live_client` (a separate
+process, as Foxglove would be).
 """
 
 from __future__ import annotations
 
-import json
 import statistics
 import subprocess
 import sys
@@ -19,50 +18,11 @@ from flotilla.build import build
 from flotilla.live import LiveServer
 
 
-def drain(url: str, timeout: float = 600.0) -> int:
-    """A headless client: subscribe to every channel, read until the server closes; messages read.
-
-    ``python -m flotilla.bench.live ws://127.0.0.1:PORT`` (needs the ``websockets`` package); what
-    :func:`bench` connects as "one client".
-    """
-    from websockets.exceptions import ConnectionClosed  # the test extra's client
-    from websockets.sync.client import connect
-
-    until = time.monotonic() + timeout
-    while True:
-        try:
-            ws = connect(url, subprotocols=["foxglove.sdk.v1"], max_size=None)  # type: ignore[list-item]
-            break
-        except OSError:
-            if time.monotonic() > until:
-                raise
-            time.sleep(0.05)
-    n, next_id = 0, 1
-    with ws:
-        while time.monotonic() < until:
-            try:
-                frame = ws.recv(timeout=1.0)
-            except TimeoutError:
-                continue
-            except ConnectionClosed:
-                break
-            if isinstance(frame, str):
-                msg = json.loads(frame)
-                if msg.get("op") == "advertise":
-                    subs = []
-                    for ch in msg["channels"]:
-                        subs.append({"id": next_id, "channelId": ch["id"]})
-                        next_id += 1
-                    ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
-            else:
-                n += 1
-    return n
-
-
 def live(quick: bool = False, vehicles: int = 100, duration: float | None = None) -> list[Record]:
     """Wall time of a ``vehicles``-vehicle run (``scale``) without and with the live server.
 
-    Modes, interleaved over the repetitions (medians reported): ``off`` (no server),
+    Wall and CPU time (of this process, every thread: the SDK's sending threads too) of
+    ``Simulator.run``. Modes, interleaved over the repetitions (medians reported): ``off`` (no server),
     ``live`` (server, no client), ``live+client`` (one headless client in another
     process, subscribed to every channel), ``live+client,every`` (the same with
     ``budget=1``: every update published, the raw cost). The records of ``flotilla bench live``.
@@ -72,6 +32,9 @@ def live(quick: bool = False, vehicles: int = 100, duration: float | None = None
     sc = scenario.load("scale", [f"vehicles.count={vehicles}", f"duration={dur!r}"])
     modes = ("off", "live", "live+client", "live+client,every")
     wall: dict[str, list[float]] = {m: [] for m in modes}
+    cpu: dict[str, list[float]] = {
+        m: [] for m in modes
+    }  # this process, every thread (the SDK's too)
     extra: dict[str, list[dict[str, Any]]] = {m: [] for m in modes}
     build(sc).simulator.run()  # warm-up (and the imports of every mode)
     with LiveServer("127.0.0.1", 0) as server:
@@ -80,9 +43,10 @@ def live(quick: bool = False, vehicles: int = 100, duration: float | None = None
         for mode in modes:
             sim = build(sc).simulator
             if mode == "off":
-                t = time.perf_counter()
+                c, t = time.process_time(), time.perf_counter()
                 sim.run()
                 wall[mode].append(time.perf_counter() - t)
+                cpu[mode].append(time.process_time() - c)
                 continue
             budget = 1.0 if mode.endswith("every") else 0.05
             with LiveServer("127.0.0.1", 0, budget=budget) as server:
@@ -90,26 +54,34 @@ def live(quick: bool = False, vehicles: int = 100, duration: float | None = None
                 server.advertise(sim)  # as the CLI does, before the run
                 if "client" in mode:
                     client = subprocess.Popen(
-                        [sys.executable, "-m", "flotilla.bench.live", server.url],
+                        [sys.executable, "-m", "flotilla.bench.live_client", server.url],
                         stdout=subprocess.DEVNULL,
                     )
                     if not server.wait_for_client(60.0):
                         client.kill()
                         raise RuntimeError("the bench client did not connect")
                     time.sleep(0.5)  # every subscription in
-                t = time.perf_counter()
+                c, t = time.process_time(), time.perf_counter()
                 r = sim.run(observer=server)
                 wall[mode].append(time.perf_counter() - t)
+                cpu[mode].append(time.process_time() - c)
             if client is not None:
                 client.wait(60)
             extra[mode].append({**server.stats, "updates": len(r.update_times)})
     base = statistics.median(wall["off"])
-    out = [Record(f"live.scale{vehicles}.off", "wall", base, "s")]
+    base_cpu = statistics.median(cpu["off"])
+    out = [
+        Record(f"live.scale{vehicles}.off", "wall", base, "s"),
+        Record(f"live.scale{vehicles}.off", "cpu", base_cpu, "s"),
+    ]
     for mode in modes[1:]:
         w = statistics.median(wall[mode])
         name = f"live.scale{vehicles}.{mode.replace('+', '_').replace(',', '_')}"
         out.append(Record(name, "wall", w, "s"))
         out.append(Record(name, "overhead", 100.0 * (w - base) / base, "%"))
+        c_ = statistics.median(cpu[mode])
+        out.append(Record(name, "cpu", c_, "s"))
+        out.append(Record(name, "cpu_overhead", 100.0 * (c_ - base_cpu) / base_cpu, "%"))
         pub = statistics.median(e["publish_s"] for e in extra[mode])
         frames = statistics.median(e["frames"] for e in extra[mode])
         out.append(Record(name, "publish", pub, "s"))
@@ -121,8 +93,4 @@ def live(quick: bool = False, vehicles: int = 100, duration: float | None = None
     return out
 
 
-__all__ = ["drain", "live"]
-
-
-if __name__ == "__main__":  # pragma: no cover
-    print(drain(sys.argv[1]))
+__all__ = ["live"]
