@@ -179,15 +179,28 @@ def test_a_slow_client_does_not_hold_the_run_back() -> None:
 
 
 def test_realtime_publishes_every_log_time_when_due() -> None:
+    import threading
+
     sim = build(scenario.load("wang2011-sim1-relative", ["duration=1.0"])).simulator
+    got: list[fc.Received] = []
     with LiveServer("127.0.0.1", 0, realtime=True, max_rate=1e6) as live:
+        live.advertise(sim)
+        client = threading.Thread(
+            target=lambda: got.append(fc.watch(live.url, lambda t: t == "/tf", lambda g: False)),
+            daemon=True,
+        )
+        client.start()
+        assert live.wait_for_client(30.0)
         t = time.perf_counter()
         r = sim.run(observer=live)
         wall = time.perf_counter() - t
+    client.join(30)
     assert wall >= 1.0
     # every log time is published or (had the loaded machine held the run back) skipped
     assert live.stats["frames"] + live.stats["skipped"] == len(r.times)
     assert live.stats["frames"] >= 0.9 * len(r.times)
+    stamps = [t for t, _ in got[0].messages["/tf"]]
+    assert stamps == sorted(stamps) and len(stamps) >= 0.9 * len(r.times)
 
 
 def test_realtime_paces_the_run(tmp_path: Path) -> None:

@@ -10,7 +10,7 @@ Foxglove, *Open connection* → *Foxglove WebSocket* → ``ws://127.0.0.1:8765``
 What it costs the run, and what a slow client gets:
 
 * A message is built only for a channel some client subscribed to: with no client
-  connected the server costs next to nothing.
+  subscribed the server only counts the log times it skips.
 * The run never waits for a client. Logging hands each message to the SDK, whose
   sending threads keep a backlog per client (``backlog`` messages, 1024 by
   default); when a slow client's backlog is full the SDK drops its oldest message
@@ -236,6 +236,9 @@ class LiveServer:
             t = float(step.times[j])
             if self.pacer is not None:
                 self.pacer.wait(t)
+            if not self.listener.subscriptions:
+                self.stats["skipped"] += 1  # nobody listens: nothing to build
+                continue
             now = time.perf_counter()
             idle = self.pacer is not None and self.pacer.late(t) <= self.slack
             due = (j == 0 or now >= self._next_rate) and (idle or now >= self._next_budget)
