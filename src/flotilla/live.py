@@ -17,8 +17,9 @@ What it costs the run, and what a slow client gets:
   (a client whose control queue fills is disconnected). The SDK reports each time a
   client's backlog fills (not how many messages it then dropped): counted in
   ``stats["client_backlog_full"]`` and ``stats["client_disconnects"]``.
-* The server keeps its own time below ``budget`` (5 %) of the wall time: after a
-  frame that took ``c`` s it skips frames for ``c / budget`` s. Between updates it
+* The server keeps its own time below ``budget`` (5 %) of the process's CPU time:
+  after a frame that took ``c`` s of CPU it skips frames until the run has used
+  ``c / budget`` s more (CPU, not wall time: the bound holds on a loaded machine). Between updates it
   publishes at most ``max_rate`` log times per second of wall time. Skipped frames
   are counted (``stats["skipped"]``); the last state of the run is always published.
 * With ``realtime`` the run is paced to wall time (:class:`~flotilla.sim.observer.Pacer`)
@@ -126,8 +127,8 @@ class LiveServer:
     ----------
     port : int
     stats : dict
-        ``frames``, ``skipped``, ``updates``, ``messages``, ``publish_s`` (wall time spent
-        publishing); after :meth:`finish` also ``peak_clients``, ``client_backlog_full``
+        ``frames``, ``skipped``, ``updates``, ``messages``, ``publish_s`` and
+        ``publish_cpu_s`` (wall and CPU time spent publishing); after :meth:`finish` also ``peak_clients``, ``client_backlog_full``
         and ``client_disconnects``.
     """
 
@@ -187,6 +188,7 @@ class LiveServer:
             "updates": 0,
             "messages": 0,
             "publish_s": 0.0,
+            "publish_cpu_s": 0.0,
         }
 
     @property
@@ -228,7 +230,10 @@ class LiveServer:
 
         A log time is published when the rate allows (the update's first one: always) and
         the budget does; with ``realtime``, while the run keeps up with wall time, the
-        budget does not apply (the server works while the run would sleep).
+        budget does not apply (the server works while the run would sleep). The budget
+        counts CPU time of this process (every thread, the SDK's too), so that it holds
+        whatever else the machine runs: a frame that cost ``c`` s of CPU is followed by
+        ``c / budget`` s of the run's CPU without one.
         """
         rows = range(len(step.times)) if self.pacer is not None else range(1)
         self.stats["updates"] += 1
@@ -239,16 +244,17 @@ class LiveServer:
             if not self.listener.subscriptions:
                 self.stats["skipped"] += 1  # nobody listens: nothing to build
                 continue
-            now = time.perf_counter()
+            now, cpu = time.perf_counter(), time.process_time()
             idle = self.pacer is not None and self.pacer.late(t) <= self.slack
-            due = (j == 0 or now >= self._next_rate) and (idle or now >= self._next_budget)
+            due = (j == 0 or now >= self._next_rate) and (idle or cpu >= self._next_budget)
             if not due:
                 self.stats["skipped"] += 1
                 continue
             self._publish(t, step.states[j], step if j == 0 else None)
-            cost = time.perf_counter() - now
+            cost = time.process_time() - cpu
+            self.stats["publish_cpu_s"] += cost
             self._next_rate = now + self.min_gap
-            self._next_budget = now + cost / self.budget
+            self._next_budget = cpu + cost / self.budget
         if self.pacer is not None:
             self.pacer.wait(step.t_end)
 

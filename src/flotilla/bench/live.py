@@ -87,6 +87,10 @@ def live(quick: bool = False, vehicles: int = 100, duration: float | None = None
         out.append(Record(name, "publish", pub, "s"))
         share = statistics.median(e["publish_s"] / w_ for e, w_ in zip(extra[mode], wall[mode]))
         out.append(Record(name, "publish_share", 100.0 * share, "%"))
+        cpu_share = statistics.median(
+            e["publish_cpu_s"] / c_ for e, c_ in zip(extra[mode], cpu[mode])
+        )
+        out.append(Record(name, "publish_cpu_share", 100.0 * cpu_share, "%"))
         out.append(Record(name, "frames", float(frames), "frames"))
         if frames:
             out.append(Record(name, "per_frame", 1e3 * pub / frames, "ms"))
