@@ -194,13 +194,20 @@ def test_malformed_and_foreign_messages_are_dropped_and_counted(workdir: Path) -
         "-q",
         "--no-figures",
     ]
-    cmd += ["--set", "duration=3.0", "--realtime", "--run-id", "inject"]
+    # plain TCP, so that the foreign peer gets a session (with TLS it cannot connect at all:
+    # tests/test_runtime_security.py); its unsealed messages are dropped before decoding
+    cmd += ["--set", "duration=3.0", "--realtime", "--run-id", "inject", "--insecure"]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         assert _wait_for(workdir / "runtime" / "runtime.json", 60)
         spec = json.loads((workdir / "runtime" / "runtime.json").read_text())
         ports = {spec["plant_port"], *spec["ports"].values()}
         keys = Keys("inject")
+        seen: dict[int, str] = {}
+        until = time.monotonic() + 60
+        while time.monotonic() < until and len(seen) < len(ports):
+            seen.update(_listening(ports))
+            time.sleep(0.05)
         plant_ep = f"tcp/127.0.0.1:{spec['plant_port']}"
         a2_ep = f"tcp/127.0.0.1:{spec['ports']['2']}"
         s = zenoh.open(zenoh_config([], [plant_ep, a2_ep], 1 << 20))
@@ -242,7 +249,6 @@ def test_malformed_and_foreign_messages_are_dropped_and_counted(workdir: Path) -
             (keys.plan("1"), b"\x00" * ((1 << 20) + 1000)),  # oversized
             (keys.control("2"), b"not msgpack at all"),  # to the plant
         ]
-        seen: dict[int, str] = {}
         until = time.monotonic() + 2.5
         while time.monotonic() < until and proc.poll() is None:
             for key, payload in bad:
@@ -259,16 +265,9 @@ def test_malformed_and_foreign_messages_are_dropped_and_counted(workdir: Path) -
     assert seen and all(addr == "0100007F" for addr in seen.values()), seen
     m = json.loads((workdir / "metrics.json").read_text())
     net = m["network"]
-    for reason in (
-        "malformed",
-        "non_finite",
-        "foreign_run",
-        "unknown_sender",
-        "version",
-        "oversized",
-    ):
+    for reason in ("unsigned", "signature", "oversized"):
         assert net.get(f"rejected_{reason}", 0) > 0, (reason, net)
-    assert m["faults"]["message_rejected"] > 0
+    assert m["faults"]["message_rejected"] == 0  # counters, not events
     # and none of it changed the run
     np.testing.assert_allclose(
         Result.load(workdir).states, in_process(BASE, ["duration=3.0"]).states, atol=1e-9
@@ -291,13 +290,13 @@ def test_ctrl_c_stops_every_process_and_still_writes_results(workdir: Path) -> N
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         assert _wait_for(workdir / "runtime" / "runtime.json", 60)
-        until = time.monotonic() + 60
+        until = time.monotonic() + 120
         logs = [workdir / "runtime" / "logs" / f"agent-{a}.log" for a in "123"]
         while time.monotonic() < until and not all(
-            f.exists() and "ready" in f.read_text() for f in logs
+            f.exists() and "first update" in f.read_text() for f in logs
         ):
             time.sleep(0.05)
-        time.sleep(2.0)  # past the barrier: the run is under way (realtime, 10 s)
+        time.sleep(1.0)  # the run is under way (realtime, 10 s)
         proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=TIMEOUT)
     finally:
@@ -376,10 +375,12 @@ def test_a_stalled_agent_misses_the_deadline_and_its_vehicle_holds_its_plan(work
             time.sleep(0.05)
         assert stalled
         log = workdir / "runtime" / "logs" / "agent-3.log"
-        until = time.monotonic() + 60
-        while time.monotonic() < until and "ready" not in (log.read_text() if log.exists() else ""):
+        until = time.monotonic() + 120
+        while time.monotonic() < until and "first update" not in (
+            log.read_text() if log.exists() else ""
+        ):
             time.sleep(0.05)
-        time.sleep(1.5)  # past the barrier, the run is under way (realtime: 0.2 s per update)
+        time.sleep(1.0)  # the run is under way (realtime: 0.2 s per update)
         os.kill(stalled[0], signal.SIGSTOP)
         time.sleep(1.2)
         os.kill(stalled[0], signal.SIGCONT)

@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from flotilla.errors import FlotillaError
+from flotilla.fsio import dir_mode, fsync_dir, publish
 from flotilla.sim.result import Result
 from flotilla.viz.ros2 import write_bag
 from flotilla.viz.topics import FoxgloveTopics, Layout, log_result, result_rows
@@ -91,7 +92,7 @@ def export_mcap(directory: str | Path, out: str | Path, rate: float | None = Non
             topics = FoxgloveTopics(layout, ctx)
             log_result(topics, r, result_rows(r.times, rate))
             schemas = topics.channels()
-        os.replace(tmp, target)
+        publish(tmp, target)
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)
@@ -133,10 +134,11 @@ def export_ros2(directory: str | Path, out: str | Path, rate: float | None = Non
         counts, types = write_bag(
             tmp, target.name, Layout.of_result(r, d), r, result_rows(r.times, rate)
         )
-        tmp.chmod(0o755)  # mkdtemp made it private
+        tmp.chmod(dir_mode())  # mkdtemp made it private
         if target.exists():
             target.rmdir()
         os.replace(tmp, target)
+        fsync_dir(target.parent)
     finally:
         if tmp.exists():
             shutil.rmtree(tmp)
