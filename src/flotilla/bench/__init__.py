@@ -17,6 +17,7 @@ from flotilla import registry
 from flotilla.bench.drhc import drhc
 from flotilla.bench.e2e import e2e as e2e_suite
 from flotilla.bench.fukushima import bench_miqp
+from flotilla.bench.live import live
 from flotilla.bench.perf import centralized, families, peers, plot_scale, scale
 from flotilla.bench.record import Record, read_json, table, write_json
 from flotilla.bench.runtime import suite as runtime_suite
@@ -38,6 +39,7 @@ SUITES: dict[str, Suite] = {
     "runtime": runtime_suite,
     "e2e": e2e_suite,
     "swap": swap_suite,
+    "live": live,
 }
 
 

@@ -39,6 +39,7 @@ import numpy as np
 from flotilla import metrics, scenario
 from flotilla.build import build
 from flotilla.control.base import Plan
+from flotilla.live import from_spec, scenario_obstacles
 from flotilla.models.base import Array
 from flotilla.runio import write_json, write_run
 from flotilla.runtime import schema
@@ -414,6 +415,7 @@ def serve(spec: RunSpec, supervisor: PipeSupervisor | None, progress: bool) -> i
         print(f"plant: {e}", file=sys.stderr)
         return PORT_IN_USE
     fleet = RemoteFleet(sim, spec, bus, supervisor)
+    live = from_spec(spec.extra, spec.realtime, scenario_obstacles(sc))
 
     def on_signal(signum: int, frame: FrameType | None) -> None:
         fleet.stop_requested = True
@@ -422,6 +424,9 @@ def serve(spec: RunSpec, supervisor: PipeSupervisor | None, progress: bool) -> i
     signal.signal(signal.SIGTERM, on_signal)
     out = Path(spec.out)
     try:
+        if live is not None:
+            live.advertise(sim)
+            live.wait_for_client(float(spec.extra.get("live_wait") or 0.0))
         t = time.perf_counter()
         ready = fleet.barrier(set(spec.agents), spec.start_timeout)
         barrier_s = time.perf_counter() - t
@@ -440,7 +445,8 @@ def serve(spec: RunSpec, supervisor: PipeSupervisor | None, progress: bool) -> i
         n = sim.n_updates
         with tqdm(total=n, desc=f"{sc.name} (agents)", unit="update", disable=not progress) as bar:
             result = sim.run(
-                lambda k, total: bar.update(1), fleet=fleet, stop=lambda: fleet.stop_requested
+                lambda k, total: bar.update(1), fleet=fleet, stop=lambda: fleet.stop_requested,
+                observer=live,
             )
         fleet.stop_agents("done" if not fleet.stop_requested else "interrupted")
         result.meta["runtime"] = {"run": spec.run, "barrier_s": barrier_s, **runtime_metrics(fleet)}
@@ -453,6 +459,9 @@ def serve(spec: RunSpec, supervisor: PipeSupervisor | None, progress: bool) -> i
     finally:
         fleet.stop_agents("plant exiting")
         bus.close()
+        if live is not None:
+            live.close()
+            print(live.summary(), file=sys.stderr)
 
 
 def main(argv: list[str] | None = None) -> int:
