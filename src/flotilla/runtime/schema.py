@@ -224,7 +224,7 @@ def decode(payload: bytes, exp: Expectations, sender: str | None = None) -> Wire
     --------
     >>> exp = Expectations("r1", frozenset({"plant"}), 2, 1)
     >>> decode(encode(Ping(SCHEMA_VERSION, "r1", "plant")), exp)
-    Ping(v=2, run='r1', sender='plant')
+    Ping(v=3, run='r1', sender='plant')
     >>> decode(encode(Ping(SCHEMA_VERSION, "r2", "plant")), exp).reason
     'foreign_run'
     >>> decode(b"\\x00garbage", exp).reason
