@@ -21,7 +21,7 @@ demo: install
 	@echo "report: $(OUT)/report.md"
 
 lint: install-test
-	$(BIN)/ruff check src tests
+	$(BIN)/ruff check src tests examples
 	$(BIN)/mypy
 	$(BIN)/lint-imports
 

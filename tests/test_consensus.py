@@ -31,17 +31,16 @@ from flotilla.control.consensus import (
     ConsensusSettings,
     TargetMotion,
     lyapunov,
-    random_starts,
     regulation,
     saturate,
     segment_clearance,
     side_switches,
     start_sides,
-    sweep,
 )
 from flotilla.errors import ScenarioError
 from flotilla.families.consensus import make_law
 from flotilla.formation.digraph import TARGET, TargetDigraph, decay_rate, lyapunov_weights
+from flotilla.reproduce.elkamel2009 import random_starts, sweep
 from flotilla.sim.result import Result
 from flotilla.sim.sensors import true_observation
 

@@ -33,6 +33,8 @@ def test_doctests(name: str) -> None:
         "flotilla.solvers",
         "flotilla.control",
         "flotilla.sim",
+        "flotilla.families",
+        "flotilla.bench",
     ],
 )
 def test_every_public_name_has_a_docstring(package: str) -> None:

@@ -20,7 +20,7 @@ BASE = DoubleIntegrator(1)
 def _random_problem(kind: str, rng: np.random.Generator, N: int = 10):
     pm = getattr(PredictionModel, kind)(BASE)
     Q, R = np.diag([1.0, 0.5]), np.array([[0.7]])
-    P = terminal_ingredients(BASE.A, BASE.B, Q, R, 0.2).P_riccati
+    P = terminal_ingredients(BASE.A, BASE.B, Q, R, 0.2).P
     cp = CondensedProblem(pm, Q, R, P, 0.2, N)
     z0 = 3 * rng.normal(size=pm.nz)
     c = rng.normal(size=(N + 1, pm.ne))

@@ -20,8 +20,8 @@ from flotilla.control.fblin_mpc import (
     FBLinMPCSettings,
     UnicycleBroadcast,
     error_model,
-    terminal_ingredients,
 )
+from flotilla.control.terminal import discrete_terminal
 from flotilla.formation.leader_frame import LeaderFrameFormation, OffsetPhases
 from flotilla.formation.paths import Circle, FigureEight, Line, Path
 from flotilla.models.unicycle import Unicycle
@@ -54,7 +54,7 @@ def test_condensed_cost_equals_the_rollout(
     disc: str, p: int, c: int, rng: np.random.Generator
 ) -> None:
     Ad, Bd = error_model(0.05, disc)
-    P = terminal_ingredients(Ad, Bd, Q, R, None).P
+    P = discrete_terminal(Ad, Bd, Q, R, None).P
     for W in (None, P):
         pr = SampledCondensedProblem(Ad, Bd, Q, R, p, c, W)
         for _ in range(3):
@@ -164,7 +164,7 @@ def test_terminal_set_qp_matches_an_independent_solve(rng: np.random.Generator) 
 
 def test_terminal_ingredients_satisfy_the_theorem_assumptions(rng: np.random.Generator) -> None:
     Ad, Bd = error_model(0.05, "zoh")
-    ti = terminal_ingredients(Ad, Bd, Q, R, 0.5)
+    ti = discrete_terminal(Ad, Bd, Q, R, 0.5)
     Acl = Ad + Bd @ ti.K
     # 3) Ω(A_L z) − Ω(z) = −(zᵀQz + LᵀRL): the discrete Lyapunov equation with equality
     np.testing.assert_allclose(Acl.T @ ti.P @ Acl - ti.P, -(Q + ti.K.T @ R @ ti.K), atol=1e-9)

@@ -164,7 +164,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     records = bench.run(suites, quick=args.quick, progress=not args.quiet)
     print(bench.table(records))
     if args.json:
-        bench.write_json(records, args.json)
+        bench.write_records(args.json, records)
         print(f"wrote {args.json}")
     if args.out:
         written = bench.write_report(records, args.out)

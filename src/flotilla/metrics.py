@@ -44,10 +44,15 @@ def formation_errors(r: Result) -> np.ndarray:
 
 
 def closed_loop_cost(r: Result) -> float:
-    """``∫ Σ_i (‖e_i‖²_Q + ‖u_i‖²_R) dt`` along the true trajectory (left Riemann sum at the plant step)."""
-    Q = np.asarray(r.meta["Q"])
-    Qr = np.asarray(r.meta["Q_rel"])
-    R = np.asarray(r.meta["R"])
+    """``∫ Σ_i (‖e_i‖²_Q + ‖u_i‖²_R) dt`` along the true trajectory (left Riemann sum at the plant step).
+
+    ``Q`` (leaders), ``Q_rel`` (the others) and ``R`` come from ``meta`` (see
+    :func:`flotilla.families.make_meta`); the identity where a run made by hand has none.
+    """
+    n_e, n_u = r.errors.shape[-1], r.inputs.shape[-1]
+    Q = np.asarray(r.meta.get("Q", np.eye(n_e)), float)
+    Qr = np.asarray(r.meta.get("Q_rel", np.eye(n_e)), float)
+    R = np.asarray(r.meta.get("R", np.eye(n_u)), float)
     leaders = set(r.meta.get("leaders", []))
     dt = np.diff(r.times)
     total = 0.0

@@ -75,6 +75,15 @@ class Registry:
             self._types[t] = name
         return family
 
+    def unregister(self, name: str) -> None:
+        """Remove the family ``name`` (and its controller types); unknown names are ignored."""
+        self._load()
+        family = self._families.pop(name, None)
+        if family is not None:
+            for t in tuple(family.controller_types) or (name,):
+                if self._types.get(t) == name:
+                    del self._types[t]
+
     def get(self, key: str) -> Any:
         """The family named ``key``, or owning controller type ``key``.
 
@@ -129,6 +138,11 @@ def register(family: Any, replace: bool = False) -> Any:
     return REGISTRY.register(family, replace)
 
 
+def unregister(name: str) -> None:
+    """Remove a registered family (see :class:`Registry.unregister`)."""
+    REGISTRY.unregister(name)
+
+
 def get(key: str) -> Any:
     """The family of a name or a controller type (see :class:`Registry.get`)."""
     return REGISTRY.get(key)
@@ -144,4 +158,4 @@ def types() -> list[str]:
     return REGISTRY.types()
 
 
-__all__ = ["BUILTIN", "GROUP", "REGISTRY", "Registry", "families", "get", "register", "types"]
+__all__ = ["BUILTIN", "GROUP", "REGISTRY", "Registry", "families", "get", "register", "types", "unregister"]

@@ -276,6 +276,9 @@ class ControllerSpec(_Strict):
     apf: APFSpec | None = None
     nmpc: NMPCSpec | None = None
     fukushima: FukushimaSpec | None = None
+    #: ``[controller.options]``: the settings of a registered family of your own (its
+    #: ``check`` validates them; see docs/extending.md). Built-in families have their tables.
+    options: dict[str, Any] | None = None
 
 
 class SensorSpec(_Strict):
@@ -749,6 +752,7 @@ def check(sc: Scenario) -> None:
             )
     _check_obstacles(sc)
     _check_owned_keys(sc)
+    _check_options(sc, family)
     family.check(sc)
     _check_network(sc)
     _check_plant(sc)
@@ -796,6 +800,21 @@ def _check_owned_keys(sc: Scenario) -> None:
             if node is not None:
                 kinds = " or ".join(repr(t) for t in fam.controller_types)
                 raise ScenarioError(key, f"only used with controller.type = {kinds} (got {c.type!r})")
+
+
+def _check_options(sc: Scenario, family: Any) -> None:
+    """``[controller.options]`` against the family's ``options`` model (none: the table is an error)."""
+    c = sc.controller
+    spec = getattr(family, "options", None)
+    if spec is None:
+        if c.options is not None:
+            raise ScenarioError("controller.options", f"not used by controller.type = {c.type!r}")
+        return
+    try:
+        spec.model_validate(c.options or {})
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        raise ScenarioError(_loc(("controller", "options", *err["loc"])), _explain(dict(err))) from None
 
 
 def _check_plant(sc: Scenario) -> None:

@@ -17,7 +17,7 @@ from flotilla import registry
 from flotilla.bench.drhc import drhc
 from flotilla.bench.fukushima import bench_miqp
 from flotilla.bench.perf import centralized, families, peers, plot_scale, scale
-from flotilla.bench.record import Record, read_json, table, write_json
+from flotilla.bench.record import Record, read_records, table, write_records
 from flotilla.bench.runtime import suite as runtime_suite
 from flotilla.bench.wheeled import bench_steps
 from flotilla.sim.result import atomic_write
@@ -62,7 +62,7 @@ def write_report(records: list[Record], directory: str | Path) -> list[Path]:
     """Write ``bench.json``, ``bench.md`` and, when there are per-update records, ``scale.png``."""
     d = Path(directory)
     d.mkdir(parents=True, exist_ok=True)
-    write_json(records, d / "bench.json")
+    write_records(d / "bench.json", records)
     with atomic_write(d / "bench.md") as fh:
         fh.write(table(records) + "\n")
     written = [d / "bench.json", d / "bench.md"]
@@ -75,11 +75,10 @@ def write_report(records: list[Record], directory: str | Path) -> list[Path]:
 __all__ = [
     "SUITES",
     "Record",
-    "Suite",
-    "read_json",
+    "read_records",
     "run",
     "suites",
     "table",
-    "write_json",
+    "write_records",
     "write_report",
 ]

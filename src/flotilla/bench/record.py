@@ -6,7 +6,8 @@ import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from flotilla.files import write_json as _write_json
+from flotilla.files import write_json
+from flotilla.markdown import md_table
 
 
 @dataclass(frozen=True)
@@ -21,16 +22,15 @@ class Record:
 
 def table(records: list[Record]) -> str:
     """A markdown table of records."""
-    lines = ["| name | metric | value | unit |", "|---|---|---:|---|"]
-    lines += [f"| {r.name} | {r.metric} | {r.value:.4g} | {r.unit} |" for r in records]
-    return "\n".join(lines)
+    rows = [[r.name, r.metric, f"{r.value:.4g}", r.unit] for r in records]
+    return md_table(["name", "metric", "value", "unit"], rows, align="llrl")
 
 
-def write_json(records: list[Record], path: str | Path) -> None:
-    """Write records as a JSON list (atomically)."""
-    _write_json(path, [asdict(r) for r in records])
+def write_records(path: str | Path, records: list[Record]) -> None:
+    """Write records as a JSON list (atomically, with :func:`flotilla.files.write_json`)."""
+    write_json(path, [asdict(r) for r in records])
 
 
-def read_json(path: str | Path) -> list[Record]:
-    """Read records written by :func:`write_json`."""
+def read_records(path: str | Path) -> list[Record]:
+    """Read records written by :func:`write_records`."""
     return [Record(**d) for d in json.loads(Path(path).read_text())]

@@ -1,5 +1,19 @@
-"""Controller families and the controller contract."""
+"""Controller families and the controller contract.
 
+The contract (:mod:`flotilla.control.base`): a :class:`Controller` declares the
+:class:`MeasurementRequest` s it needs and, at each update, turns an :class:`Observation`
+and an :class:`Inbox` of the neighbours' :class:`AssumedControl` messages into a
+:class:`Plan` (controls of shape ``(N, len(vehicles), n_u)``, cost, :class:`SolveStatus`,
+the messages to send). :func:`check_controller` checks a controller against it.
+
+Families: :class:`DRHCController` (and :class:`BatchedDRHC` for many followers),
+:class:`CentralizedMPC` / :class:`SparseCentralizedMPC`, :class:`ConsensusController`,
+:class:`FBLinMPCController` (with :class:`APFSettings` potential fields),
+:class:`NMPCController`, :class:`FukushimaFollower`. Terminal ingredients:
+:func:`terminal_ingredients` (continuous model, input held) and :func:`discrete_terminal`.
+"""
+
+from flotilla.control.apf import APFSettings, PotentialFieldCorrection
 from flotilla.control.base import (
     AssumedControl,
     Controller,
@@ -8,24 +22,61 @@ from flotilla.control.base import (
     Observation,
     Plan,
 )
-from flotilla.control.centralized import CentralizedMPC
+from flotilla.control.batched import BatchedDRHC
+from flotilla.control.centralized import CentralizedMPC, SparseCentralizedMPC
+from flotilla.control.check import ContractError, check_controller
 from flotilla.control.condensed import CondensedProblem
+from flotilla.control.consensus import (
+    ConsensusController,
+    ConsensusLaw,
+    ConsensusSettings,
+    TargetMotion,
+)
 from flotilla.control.drhc import DRHCController, DRHCSettings
+from flotilla.control.fblin_mpc import FBLinMPCController, FBLinMPCSettings
+from flotilla.control.fukushima import (
+    FukushimaFollower,
+    FukushimaSettings,
+    LocalMIQP,
+    VirtualLeader,
+)
+from flotilla.control.nmpc import NMPCController, NMPCSettings
 from flotilla.control.prediction import PredictionModel
-from flotilla.control.terminal import TerminalIngredients, terminal_ingredients
+from flotilla.control.terminal import TerminalIngredients, discrete_terminal, terminal_ingredients
+from flotilla.solvers.base import SolveStatus
 
 __all__ = [
+    "APFSettings",
     "AssumedControl",
+    "BatchedDRHC",
     "CentralizedMPC",
     "CondensedProblem",
+    "ConsensusController",
+    "ConsensusLaw",
+    "ConsensusSettings",
+    "ContractError",
     "Controller",
     "DRHCController",
     "DRHCSettings",
+    "FBLinMPCController",
+    "FBLinMPCSettings",
+    "FukushimaFollower",
+    "FukushimaSettings",
     "Inbox",
+    "LocalMIQP",
     "MeasurementRequest",
+    "NMPCController",
+    "NMPCSettings",
     "Observation",
     "Plan",
+    "PotentialFieldCorrection",
     "PredictionModel",
+    "SolveStatus",
+    "SparseCentralizedMPC",
+    "TargetMotion",
     "TerminalIngredients",
+    "VirtualLeader",
+    "check_controller",
+    "discrete_terminal",
     "terminal_ingredients",
 ]

@@ -17,6 +17,7 @@ from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
+import osqp
 from scipy.linalg import block_diag
 
 from flotilla.control.base import Controller, Inbox, MeasurementRequest, Observation, Plan
@@ -81,7 +82,7 @@ class CentralizedMPC(Controller):
             Qs.append(Q)
             if settings.terminal_cost == "riccati":
                 Ps.append(
-                    terminal_ingredients(base.A, base.B, Q, R, settings.update_period).P_riccati
+                    terminal_ingredients(base.A, base.B, Q, R, settings.update_period).P
                 )
             else:
                 Ps.append(settings.P if settings.P is not None else np.eye(n))
@@ -114,7 +115,8 @@ class CentralizedMPC(Controller):
         umax = np.inf if settings.u_max is None else settings.u_max
         self._solver = make_solver(solver)
         pr = self.problem
-        self._solver.setup(QP(pr.H, np.zeros(pr.nu), np.full(pr.nu, -umax), np.full(pr.nu, umax)))
+        self._qp0 = QP(pr.H, np.zeros(pr.nu), np.full(pr.nu, -umax), np.full(pr.nu, umax))
+        self._solver.setup(self._qp0)
         self._pos = np.asarray(base.position_indices)
         self._vel = np.asarray(base.velocity_indices, dtype=int)
 
@@ -136,6 +138,10 @@ class CentralizedMPC(Controller):
                 block[:, self._pos] = self.offsets.sample(v, t, dt, N + 1, self.s.preview)
             c[:, k * n : (k + 1) * n] = block
         return c
+
+    def reset(self) -> None:
+        """Forget the solver's warm start (set the QP up again)."""
+        self._solver.setup(self._qp0)
 
     def plan(self, t: float, observation: Observation, inbox: Inbox) -> Plan:
         t0 = time.perf_counter()
@@ -338,8 +344,6 @@ class SparseCentralizedMPC(Controller):
             upper.append(np.full(uidx.size, settings.u_max))
         self._A = sp.vstack(blocks, format="csc")
         self._l, self._u = np.concatenate(lower), np.concatenate(upper)
-        import osqp
-
         opts = {
             "verbose": False,
             "eps_abs": 1e-9,
@@ -348,19 +352,24 @@ class SparseCentralizedMPC(Controller):
             "max_iter": 200000,
         }
         opts.update(solver_settings or {})
+        self._opts = opts
+        self._P = sp.triu(2.0 * self._H, format="csc")
         self._osqp = osqp.OSQP()
-        self._osqp.setup(
-            sp.triu(2.0 * self._H, format="csc"), np.zeros(nvar), self._A, self._l, self._u, **opts
-        )
+        self._osqp.setup(self._P, np.zeros(nvar), self._A, self._l, self._u, **opts)
         self._uidx = np.stack([ui(ar, k) for k in range(Nh)])  # (Nh, V, m)
         self._pos = list(base.position_indices)
         self._vel = list(base.velocity_indices)
+
+    def reset(self) -> None:
+        """Forget OSQP's warm start and adapted step (set the QP up again)."""
+        self._osqp = osqp.OSQP()
+        self._osqp.setup(self._P, np.zeros(self._P.shape[0]), self._A, self._l, self._u, **self._opts)
 
     def _terminal_weight(self, Q: Array, R: Array) -> Array:
         if self.s.terminal_cost == "riccati":
             return terminal_ingredients(
                 self.base.A, self.base.B, Q, R, self.s.update_period
-            ).P_riccati
+            ).P
         return self.s.P if self.s.P is not None else np.eye(self.base.n_x)
 
     def measurements(self) -> tuple[MeasurementRequest, ...]:

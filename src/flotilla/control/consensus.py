@@ -49,7 +49,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from flotilla.control.base import Controller, Inbox, MeasurementRequest, Observation, Plan
-from flotilla.formation.digraph import TARGET, TargetDigraph, decay_rate, lyapunov_weights
+from flotilla.formation.digraph import TARGET, TargetDigraph
 from flotilla.models.base import Array, VehicleModel
 from flotilla.solvers.base import SolveStatus
 
@@ -520,166 +520,13 @@ def capture_time(times: Array, errors: Array, radius: float) -> Array:
     return np.where(inside.any(axis=0), np.asarray(times)[first], np.nan)
 
 
-# -- random start layouts --------------------------------------------------------------------------
-@dataclass(frozen=True)
-class SweepResult:
-    """Outcome of :func:`sweep` over random start layouts.
-
-    Attributes
-    ----------
-    starts : ndarray, shape (B, n, 2)
-    min_clearance : ndarray, shape (B,)
-        Smallest clearance of any agent to any obstacle along the held-input path, m.
-    touched : ndarray of bool, shape (B,)
-        ``min_clearance ≤ 0``.
-    touched_fine : ndarray of bool, shape (B,)
-        For touched layouts, whether it still touches with a 10× smaller step (else False).
-    side_switches : ndarray of int, shape (B,)
-    lyapunov_increases : ndarray of int, shape (B,)
-    capture_time : ndarray, shape (B,)
-        s, NaN if not captured within the duration.
-    final_error : ndarray, shape (B,)
-        Largest ‖e_i‖ at the end, m.
-    bound_violations : ndarray of int, shape (B,)
-        Samples where ``V(t) > V(0) e^{−μ t}`` (beyond the sample-and-hold allowance).
-    """
-
-    starts: Array
-    min_clearance: Array
-    touched: np.ndarray
-    touched_fine: np.ndarray
-    side_switches: np.ndarray
-    lyapunov_increases: np.ndarray
-    capture_time: Array
-    final_error: Array
-    bound_violations: np.ndarray
-
-
-def random_starts(
-    law: ConsensusLaw, rng: np.random.Generator, n_layouts: int, region: str = "behind"
-) -> Array:
-    """Random start layouts outside every obstacle, shape (n_layouts, n, 2).
-
-    ``region="behind"``: agents uniform in the 6 m × 8 m box just beyond the first
-    obstacle as seen from the target (its near side 1 m past the obstacle's far edge,
-    centred on ``D``): the obstacle is between every agent and the target, as in Fig. 1.
-    ``region="ring"``: uniform in the annulus 4–14 m around the target.
-    """
-    n = law.graph.n
-    c0 = law.target.at(0.0)
-    out = np.empty((n_layouts, n, 2))
-    filled = 0
-    while filled < n_layouts:
-        m = 4 * (n_layouts - filled) * n
-        if region == "behind":
-            if law.centers.shape[0] == 0:
-                raise ValueError("region 'behind' needs an obstacle")
-            o, r = law.centers[0], float(law.radii[0])
-            u = (o - c0) / np.linalg.norm(o - c0)
-            perp = np.array([-u[1], u[0]])
-            along = np.linalg.norm(o - c0) + r + 1.0 + 6.0 * rng.random(m)
-            lat = -4.0 + 8.0 * rng.random(m)
-            pts = c0 + along[:, None] * u + lat[:, None] * perp
-        elif region == "ring":
-            rad = np.sqrt(16.0 + (196.0 - 16.0) * rng.random(m))
-            ang = 2 * np.pi * rng.random(m)
-            pts = c0 + rad[:, None] * np.stack([np.cos(ang), np.sin(ang)], axis=1)
-        else:
-            raise ValueError(f"unknown region {region!r}")
-        ok = np.ones(m, dtype=bool)
-        for c, r in zip(law.centers, law.radii):
-            ok &= np.linalg.norm(pts - c, axis=1) > r + 0.1
-        pts = pts[ok]
-        take = min(len(pts) // n, n_layouts - filled)
-        out[filled : filled + take] = pts[: take * n].reshape(take, n, 2)
-        filled += take
-    return out
-
-
-def sweep(
-    law: ConsensusLaw,
-    starts: Array,
-    duration: float,
-    dt: float,
-    capture_radius: float = 0.05,
-    chunk: int = 100,
-) -> SweepResult:
-    """Run the closed loop from many start layouts at once and measure each run.
-
-    Parameters
-    ----------
-    law : ConsensusLaw
-    starts : ndarray, shape (B, n, 2)
-    duration, dt : float
-        s; ``dt`` is the update period (input held, exact integration).
-    capture_radius : float
-        m.
-    chunk : int
-        Layouts simulated together.
-    """
-    p = lyapunov_weights(law.M)
-    mu = decay_rate(law.M, p)
-    B = starts.shape[0]
-    res: dict[str, list[np.ndarray]] = {k: [] for k in ("clear", "sw", "ly", "cap", "fin", "bound")}
-    for s0 in range(0, B, chunk):
-        q0 = starts[s0 : s0 + chunk]
-        traj = law.rollout(q0, duration, dt)  # (K+1, b, n, 2)
-        times: Array = dt * np.arange(traj.shape[0], dtype=np.float64)
-        e = traj - law.target.at(times)[:, None, None, :] - law.offsets
-        if law.centers.shape[0]:
-            res["clear"].append(segment_clearance(traj, law.centers, law.radii).min(axis=(0, 2, 3)))
-            res["sw"].append(
-                side_switches(traj, law.target.at(times), law.centers, law.radii).sum(axis=-1)
-            )
-        else:
-            res["clear"].append(np.full(q0.shape[0], np.inf))
-            res["sw"].append(np.zeros(q0.shape[0], dtype=int))
-        res["ly"].append(lyapunov_increase_count(e, p))
-        res["cap"].append(capture_time(times, e, capture_radius))
-        res["fin"].append(np.sqrt((e[-1] ** 2).sum(axis=-1)).max(axis=-1))
-        V = lyapunov(e, p)
-        # allowance for the hold: the accumulated ½Σp‖Δe‖² terms
-        hold = np.concatenate(
-            [
-                np.zeros((1, V.shape[1])),
-                np.cumsum(
-                    0.5 * np.einsum("kbid,kbid,i->kb", np.diff(e, axis=0), np.diff(e, axis=0), p),
-                    axis=0,
-                ),
-            ]
-        )
-        res["bound"].append(
-            (V > V[0] * np.exp(-mu * times)[:, None] + hold + 1e-9 * V[0]).sum(axis=0)
-        )
-    clear = np.concatenate(res["clear"])
-    touched = clear <= 0.0
-    fine = np.zeros(B, dtype=bool)
-    idx = np.flatnonzero(touched)
-    if idx.size:
-        traj = law.rollout(starts[idx], duration, dt / 10)
-        fine[idx] = segment_clearance(traj, law.centers, law.radii).min(axis=(0, 2, 3)) <= 0.0
-    return SweepResult(
-        starts=starts,
-        min_clearance=clear,
-        touched=touched,
-        touched_fine=fine,
-        side_switches=np.concatenate(res["sw"]),
-        lyapunov_increases=np.concatenate(res["ly"]),
-        capture_time=np.concatenate(res["cap"]),
-        final_error=np.concatenate(res["fin"]),
-        bound_violations=np.concatenate(res["bound"]),
-    )
-
-
 __all__ = [
     "TARGET",
     "ConsensusController",
     "ConsensusErrors",
     "ConsensusLaw",
     "ConsensusSettings",
-    "SweepResult",
     "TargetMotion",
     "regulation",
     "start_sides",
-    "sweep",
 ]

@@ -42,7 +42,6 @@ from dataclasses import dataclass, field
 from typing import Any, Literal
 
 import numpy as np
-from scipy.linalg import solve_discrete_are
 
 from flotilla.control.apf import APFSettings, PotentialFieldCorrection
 from flotilla.control.base import (
@@ -54,6 +53,7 @@ from flotilla.control.base import (
     Plan,
 )
 from flotilla.control.condensed_sampled import SampledCondensedProblem
+from flotilla.control.terminal import discrete_terminal
 from flotilla.errors import SolverError
 from flotilla.formation.leader_frame import OffsetPhases, follower_reference
 from flotilla.formation.paths import Path
@@ -149,40 +149,6 @@ class FBLinMPCSettings:
         return self.prediction_horizon if self.control_horizon is None else self.control_horizon
 
 
-@dataclass(frozen=True)
-class TerminalIngredients:
-    """Nominal controller ``u_e = K z_e``, terminal weight ``P`` and set level ``ε``.
-
-    Parameters
-    ----------
-    K : ndarray, shape (2, 4)
-    P : ndarray, shape (4, 4)
-        Discrete Riccati solution: ``(A+BK)ᵀP(A+BK) − P = −(Q + KᵀRK)``.
-    epsilon : float
-        ``Z = {zᵀ P z ≤ ε}``, the largest level set on which ``|K z| ≤ u_max``
-        (``inf`` without a bound).
-    """
-
-    K: Array
-    P: Array
-    epsilon: float
-
-
-def terminal_ingredients(
-    Ad: Array, Bd: Array, Q: Array, R: Array, u_max: float | None
-) -> TerminalIngredients:
-    """The nominal LQR of the discrete error model and its largest admissible level set."""
-    P = solve_discrete_are(Ad, Bd, Q, R)
-    P = 0.5 * (P + P.T)
-    K = -np.linalg.solve(R + Bd.T @ P @ Bd, Bd.T @ P @ Ad)
-    if u_max is None:
-        eps = math.inf
-    else:
-        Pinv = np.linalg.inv(P)
-        eps = float(min(u_max**2 / (k @ Pinv @ k) for k in K))
-    return TerminalIngredients(K, P, eps)
-
-
 def error_model(dt: float, discretization: str) -> tuple[Array, Array]:
     """``(Ad, Bd)`` of the planar double integrator ``z̈_e = u_e`` (state ``x, y, ẋ, ẏ``)."""
     di = DoubleIntegrator(2)
@@ -259,7 +225,7 @@ class FBLinMPCController(Controller):
         Ad, Bd = error_model(s.update_period, s.discretization)
         self.Ad, self.Bd = Ad, Bd
         Q, R = np.asarray(s.Q, float), np.asarray(s.R, float)
-        self.terminal = terminal_ingredients(Ad, Bd, Q, R, s.u_max)
+        self.terminal = discrete_terminal(Ad, Bd, Q, R, s.u_max)
         P = self.terminal.P if s.terminal != "none" else None
         self.problem = pr = SampledCondensedProblem(Ad, Bd, Q, R, p, c, P)
         solver = s.solver
@@ -468,8 +434,6 @@ __all__ = [
     "FBLinMPCController",
     "FBLinMPCSettings",
     "SolveStatus",
-    "TerminalIngredients",
     "UnicycleBroadcast",
     "error_model",
-    "terminal_ingredients",
 ]

@@ -8,6 +8,6 @@ in an entry point of the group ``flotilla.families``); see ``docs/extending.md``
 """
 
 from flotilla.families.base import Family, FleetParts, make_meta
-from flotilla.registry import families, get, register, types
+from flotilla.registry import families, get, register, types, unregister
 
-__all__ = ["Family", "FleetParts", "families", "get", "make_meta", "register", "types"]
+__all__ = ["Family", "FleetParts", "families", "get", "make_meta", "register", "types", "unregister"]

@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from pydantic import BaseModel
 
 from flotilla.control.base import Controller
 from flotilla.errors import ScenarioError
@@ -132,12 +133,23 @@ class Family:
     requires : tuple of str
         Keys of ``[controller]`` it needs (``"horizon"``): a missing one is an error
         naming it.
+    options : pydantic model class, optional
+        The schema of ``[controller.options]``, the settings of a family that has no
+        table of its own in :mod:`flotilla.scenario` (none: the table is an error).
+        Validated with the scenario; read with :meth:`settings`.
     """
 
     name: str = ""
     controller_types: tuple[str, ...] = ()
     owns: tuple[str, ...] = ()
     requires: tuple[str, ...] = ()
+    options: type[BaseModel] | None = None
+
+    def settings(self, sc: Scenario) -> Any:
+        """``[controller.options]`` validated by :attr:`options` (defaults filled in)."""
+        if self.options is None:
+            raise ValueError(f"family {self.name!r} declares no options")
+        return self.options.model_validate(sc.controller.options or {})
 
     def check(self, sc: Scenario) -> None:
         """Cross-key checks of a scenario of this family; raise ScenarioError naming the key."""

@@ -1,11 +1,23 @@
-"""Helpers shared by the reproduction modules."""
+"""What the reproductions share: the runner (jobs, progress, run folders, summary, report) and tables."""
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
+from tqdm import tqdm
+
+from flotilla import metrics, scenario
+from flotilla.bench import Record
+from flotilla.build import Run, build
+from flotilla.files import write_json
+from flotilla.markdown import md_table
+from flotilla.runio import write_run
+from flotilla.scenario import Scenario
+from flotilla.sim.result import Result, atomic_write
 
 
 def aggregate(runs: Iterable[dict[str, Any]]) -> dict[str, Any]:
@@ -25,8 +37,92 @@ def aggregate(runs: Iterable[dict[str, Any]]) -> dict[str, Any]:
     return out
 
 
-def md_table(header: list[str], rows: list[list[Any]]) -> str:
-    """A GitHub-flavoured markdown table."""
-    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
-    lines += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
-    return "\n".join(lines)
+
+
+# -- the one runner of the reproductions ----------------------------------------------------------
+@dataclass(frozen=True)
+class Job:
+    """One simulation of a reproduction.
+
+    Parameters
+    ----------
+    label : str
+        Unique within the reproduction (the key of its :class:`Outcome`).
+    scenario : str
+        Built-in name or file.
+    overrides : tuple of str
+        ``key=value`` items.
+    seed : int, optional
+        Replaces the scenario's seed.
+    folder : str, optional
+        Run folder written under ``OUT/runs/`` (none when None).
+    """
+
+    label: str
+    scenario: str
+    overrides: tuple[str, ...] = ()
+    seed: int | None = None
+    folder: str | None = None
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """What a :class:`Job` gave: the scenario, the result and its metrics."""
+
+    job: Job
+    scenario: Scenario
+    result: Result
+    metrics: dict[str, Any]
+
+
+#: ``measure(job, run, result) -> dict``: extra metrics of a run (merged into its metrics
+#: before its folder is written)
+Measure = Callable[[Job, Run, Result], dict[str, Any]]
+
+
+def run_job(job: Job, out: Path | None = None, measure: Measure | None = None) -> Outcome:
+    """Load, build, run and measure one job; write its run folder under ``out/runs``."""
+    sc = scenario.load(job.scenario, list(job.overrides), job.seed)
+    run = build(sc)
+    r = run.simulator.run()
+    m = metrics.compute(r)
+    if measure is not None:
+        m.update(measure(job, run, r))
+    if out is not None and job.folder is not None:
+        write_run(out / "runs" / job.folder, sc, r, m, figures=False)
+    return Outcome(job, sc, r, m)
+
+
+def run_jobs(
+    name: str,
+    jobs: Iterable[Job],
+    out: Path,
+    progress: bool = True,
+    measure: Measure | None = None,
+) -> dict[str, Outcome]:
+    """Run every job in order, with a progress bar named ``name``; outcomes by label."""
+    outcomes: dict[str, Outcome] = {}
+    bar = tqdm(list(jobs), desc=name, unit="run", disable=not progress)
+    for job in bar:
+        bar.set_postfix_str(job.label)
+        if job.label in outcomes:
+            raise ValueError(f"two jobs labelled {job.label!r}")
+        outcomes[job.label] = run_job(job, out, measure)
+    return outcomes
+
+
+def finish(out: Path, summary: dict[str, Any], report: str) -> Path:
+    """Write ``summary.json`` and ``report.md`` (each atomically); the report's path."""
+    write_json(out / "summary.json", summary)
+    path = out / "report.md"
+    with atomic_write(path) as fh:
+        fh.write(report)
+    return path
+
+
+def records_json(records: Iterable[Record]) -> list[dict[str, Any]]:
+    """Benchmark records as JSON-ready dicts (for a summary)."""
+    return [{"name": b.name, "metric": b.metric, "value": b.value, "unit": b.unit} for b in records]
+
+
+__all__ = ["Job", "Measure", "Outcome", "aggregate", "finish", "md_table", "records_json", "run_job", "run_jobs"]

@@ -17,9 +17,8 @@ from typing import Any
 
 import numpy as np
 
-from flotilla import metrics as metrics_mod
 from flotilla import scenario
-from flotilla.bench import bench_miqp
+from flotilla.bench import Record, bench_miqp
 from flotilla.build import build
 from flotilla.control.fukushima import FukushimaFollower, pair_distances_inf
 from flotilla.families.fukushima import (
@@ -29,9 +28,8 @@ from flotilla.families.fukushima import (
     offset_points,
     realized_w,
 )
-from flotilla.reproduce.common import md_table
-from flotilla.runio import write_json, write_run
-from flotilla.sim.result import Result, atomic_write
+from flotilla.reproduce.common import Job, finish, md_table, records_json, run_jobs
+from flotilla.sim.result import Result
 from flotilla.viz.figures import save_figure
 
 NAME = "fukushima2005"
@@ -56,12 +54,6 @@ NOISE_STD = 0.002
 _COLORS = ("tab:blue", "tab:orange", "tab:green", "tab:red")
 
 
-def _run(name: str, overrides: list[str], seed: int | None = None) -> tuple[Any, Result, dict[str, Any]]:
-    sc = scenario.load(name, overrides, seed)
-    r = build(sc).simulator.run()
-    return sc, r, metrics_mod.compute(r)
-
-
 def reproduce(
     out: str | Path, progress: bool = True, seeds: int = 3, bench: bool = True
 ) -> Path:
@@ -83,42 +75,28 @@ def reproduce(
     Path
         The report.
     """
-    from tqdm import tqdm
-
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    jobs: list[tuple[str, str, list[str], int | None]] = [
-        (label, name, ov, None) for label, (name, ov) in RUNS.items()
-    ]
+    jobs = [Job(label, name, tuple(ov), folder=label) for label, (name, ov) in RUNS.items()]
     for w in W_SWEEP:
-        jobs.append((f"wmax-{w:g}", "fukushima2005-unconstrained", [f"controller.fukushima.w_max={w}"], None))
+        jobs.append(
+            Job(f"wmax-{w:g}", "fukushima2005-unconstrained", (f"controller.fukushima.w_max={w}",),
+                folder=f"wmax-{w:g}")
+        )  # fmt: skip
     for s in range(1, seeds + 1):
         jobs.append(
-            (f"swap-noise-{s}", "fukushima2005-swap", [f"sensors.absolute_position_std={NOISE_STD}"], s)
+            Job(f"swap-noise-{s}", "fukushima2005-swap", (f"sensors.absolute_position_std={NOISE_STD}",), s)
         )
-    results: dict[str, Result] = {}
-    summary: dict[str, Any] = {}
-    bar = tqdm(jobs, desc="fukushima2005", unit="run", disable=not progress)
-    for label, name, ov, seed in bar:
-        bar.set_postfix_str(label)
-        sc, r, m = _run(name, ov, seed)
-        summary[label] = m
-        if seed is None:
-            results[label] = r
-            write_run(out / "runs" / label, sc, r, m, figures=False)
-    records: list[Any] = []
+    done = run_jobs(NAME, jobs, out, progress)
+    summary: dict[str, Any] = {k: o.metrics for k, o in done.items()}
+    results: dict[str, Result] = {j.label: done[j.label].result for j in jobs if j.seed is None}
+    records: list[Record] = []
     if bench:
         records = bench_miqp(quick=False)
-        summary["bench"] = [
-            {"name": b.name, "metric": b.metric, "value": b.value, "unit": b.unit} for b in records
-        ]
+        summary["bench"] = records_json(records)
     summary["planned_peak"] = _planned_peak()
-    write_json(out / "summary.json", summary)
     figs = _figures(results, out)
-    report = out / "report.md"
-    with atomic_write(report) as fh:
-        fh.write(_report(summary, figs, seeds, records, results))
-    return report
+    return finish(out, summary, _report(summary, figs, seeds, records, results))
 
 
 def _planned_peak() -> float:

@@ -17,16 +17,16 @@ from typing import Any
 
 import numpy as np
 
-from flotilla import metrics as metrics_mod
 from flotilla import scenario
 from flotilla.bench import bench_steps
-from flotilla.build import build
-from flotilla.control.fblin_mpc import error_model, terminal_ingredients
+from flotilla.build import Run
+from flotilla.control.fblin_mpc import error_model
+from flotilla.control.terminal import discrete_terminal
 from flotilla.families.wheeled import follower_distances, make_path, obstacle_clearance
+from flotilla.files import write_json
 from flotilla.formation.paths import Path as RefPath
 from flotilla.formation.paths import feedforward_array
-from flotilla.reproduce.common import md_table
-from flotilla.runio import write_json, write_run
+from flotilla.reproduce.common import Job, finish, md_table, records_json, run_job, run_jobs
 from flotilla.scenario import LeaderSpec
 from flotilla.sim.result import Result, atomic_write
 from flotilla.viz.figures import save_figure
@@ -80,16 +80,9 @@ RUNS: dict[str, tuple[str, list[str]]] = {
 NOISE_STD = 0.005
 
 
-def _run(
-    name: str, overrides: list[str], seed: int | None = None
-) -> tuple[scenario.Scenario, Result, dict[str, Any], int]:
-    sc = scenario.load(name, overrides, seed)
-    run = build(sc)
-    r = run.simulator.run()
-    guards = int(sum(getattr(c, "guard_count", 0) for c in run.simulator.controllers))
-    m = metrics_mod.compute(r)
-    m["guard_updates"] = guards
-    return sc, r, m, guards
+def _guards(job: Job, run: Run, r: Result) -> dict[str, Any]:
+    """Updates at which a controller's guard replaced its plan (``guard_updates``)."""
+    return {"guard_updates": int(sum(getattr(c, "guard_count", 0) for c in run.simulator.controllers))}
 
 
 def reproduce(out: str | Path, progress: bool = True, seeds: int = 3, bench: bool = True) -> Path:
@@ -112,46 +105,30 @@ def reproduce(out: str | Path, progress: bool = True, seeds: int = 3, bench: boo
     Path
         The report.
     """
-    from tqdm import tqdm
-
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    jobs: list[tuple[str, str, list[str], int | None]] = [
-        (label, name, ov, None) for label, (name, ov) in RUNS.items()
-    ]
+    jobs = [Job(label, name, tuple(ov), folder=label) for label, (name, ov) in RUNS.items()]
     for name in ("obstacles", "ellipse-equal", "ellipse-mixed"):
         base, ov = RUNS[name]
         for s in range(1, seeds + 1):
             jobs.append(
-                (f"{name}-noise-{s}", base, [*ov, f"sensors.absolute_position_std={NOISE_STD}"], s)
+                Job(f"{name}-noise-{s}", base, (*ov, f"sensors.absolute_position_std={NOISE_STD}"), s)
             )
-    results: dict[str, Result] = {}
-    summary: dict[str, Any] = {}
-    bar = tqdm(jobs, desc="kamel2015", unit="run", disable=not progress)
-    for label, name, ov, seed in bar:
-        bar.set_postfix_str(label)
-        sc, r, m, _ = _run(name, ov, seed)
-        summary[label] = m
-        if seed is None:
-            results[label] = r
-            write_run(out / "runs" / label, sc, r, m, figures=False)
+    done = run_jobs(NAME, jobs, out, progress, _guards)
+    summary: dict[str, Any] = {k: o.metrics for k, o in done.items()}
+    results: dict[str, Result] = {j.label: done[j.label].result for j in jobs if j.seed is None}
     fb = scenario.load("kamel2015-tracking").controller.fblin
     assert fb is not None
     Ad, Bd = error_model(0.05, "zoh")
-    summary["terminal_epsilon"] = terminal_ingredients(
+    summary["terminal_epsilon"] = discrete_terminal(
         Ad, Bd, np.diag(fb.Q), np.diag(fb.R), fb.u_max
     ).epsilon
     records = []
     if bench:
         records = bench_steps(quick=False)
-        summary["bench"] = [
-            {"name": b.name, "metric": b.metric, "value": b.value, "unit": b.unit} for b in records
-        ]
-    write_json(out / "summary.json", summary)
+        summary["bench"] = records_json(records)
     figs = _figures(results, out)
-    report = out / "report.md"
-    with atomic_write(report) as fh:
-        fh.write(_report(summary, figs, seeds, records))
+    report = finish(out, summary, _report(summary, figs, seeds, records))
     _physics_comparison(out, results, summary, report, progress)
     return report
 
@@ -607,7 +584,6 @@ def _physics_comparison(
     folders, adds the runs to ``summary.json`` and a section to ``report``.
     """
     import matplotlib.pyplot as plt
-    from tqdm import tqdm
 
     noisy = ["mujoco.encoder_noise_std=0.05", "mujoco.pose_noise_std=0.002", "mujoco.heading_noise_std=0.005"]
     jobs = {
@@ -616,19 +592,28 @@ def _physics_comparison(
         "triangle-mujoco-noisy": ("kamel2015-triangle-mujoco", noisy, "triangle"),
         "obstacles-mujoco": ("kamel2015-obstacles-mujoco", [], "obstacles"),
     }  # fmt: skip
-    phys: dict[str, Result] = {}
-    for label, (name, ov, base) in tqdm(jobs.items(), desc="kamel2015 physics", unit="run", disable=not progress):
+    for _, _, base in jobs.values():
         if base not in results:
-            results[base] = _run(RUNS[base][0], RUNS[base][1])[1]
-        sc, r, m, _ = _run(name, ov)
-        m["plant_stats"] = r.meta.get("plant_stats", {})
-        kin = results[base]
-        dev = np.linalg.norm(r.states[:, :, :2] - kin.states[:, :, :2], axis=2)
-        m["deviation_from_kinematic_max"] = float(dev.max())
-        m["deviation_from_kinematic_final"] = float(dev[-1].max())
-        summary[label] = m
-        phys[label] = r
-        write_run(out / "runs" / label, sc, r, m, figures=False)
+            results[base] = run_job(Job(base, RUNS[base][0], tuple(RUNS[base][1]))).result
+
+    def versus_kinematic(job: Job, run: Run, r: Result) -> dict[str, Any]:
+        dev = np.linalg.norm(r.states[:, :, :2] - results[jobs[job.label][2]].states[:, :, :2], axis=2)
+        return {
+            **_guards(job, run, r),
+            "plant_stats": r.meta.get("plant_stats", {}),
+            "deviation_from_kinematic_max": float(dev.max()),
+            "deviation_from_kinematic_final": float(dev[-1].max()),
+        }
+
+    done = run_jobs(
+        "kamel2015 physics",
+        [Job(label, name, tuple(ov), folder=label) for label, (name, ov, _) in jobs.items()],
+        out,
+        progress,
+        versus_kinematic,
+    )
+    phys: dict[str, Result] = {k: o.result for k, o in done.items()}
+    summary.update({k: o.metrics for k, o in done.items()})
     write_json(out / "summary.json", summary)
 
     def settled(r: Result) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -19,9 +19,7 @@ from typing import Any
 import numpy as np
 
 from flotilla import scenario, sweep
-from flotilla.reproduce.common import md_table
-from flotilla.runio import write_json
-from flotilla.sim.result import atomic_write
+from flotilla.reproduce.common import finish, md_table
 
 NAME = "network"
 DESCRIPTION = "Relative vs absolute DRHC under message loss (0-50 %) and delay (0-2δ), over seeds"
@@ -85,11 +83,7 @@ def reproduce(
             for case in CASES
         }
     _figure(tables, delta, out / "network_faults.png")
-    write_json(out / "summary.json", summary)
-    report = out / "report.md"
-    with atomic_write(report) as fh:
-        fh.write(_report(tables, delta, seeds))
-    return report
+    return finish(out, summary, _report(tables, delta, seeds))
 
 
 def _figure(tables: dict[str, Any], delta: float, path: Path) -> None:

@@ -14,12 +14,8 @@ from typing import Any
 
 import numpy as np
 
-from flotilla import metrics as metrics_mod
-from flotilla import scenario
-from flotilla.build import simulate
-from flotilla.reproduce.common import aggregate, md_table
-from flotilla.runio import write_json, write_run
-from flotilla.sim.result import Result, atomic_write
+from flotilla.reproduce.common import Job, aggregate, finish, md_table, run_jobs
+from flotilla.sim.result import Result
 from flotilla.viz.figures import save_figure
 
 NAME = "wang2011"
@@ -30,14 +26,6 @@ PAPER = {
     "sim1_total_time_s": {"absolute": 32.87, "relative": 11.14},
     "sim2_mean_cost": {"absolute": 3.45, "relative": 2.21},
 }
-
-
-def _run(
-    name: str, overrides: list[str] | None = None, seed: int | None = None
-) -> tuple[scenario.Scenario, Result, dict[str, Any]]:
-    sc = scenario.load(name, overrides, seed)
-    r = simulate(sc)
-    return sc, r, metrics_mod.compute(r)
 
 
 def reproduce(out: str | Path, seeds: int = 20, progress: bool = True) -> Path:
@@ -57,65 +45,46 @@ def reproduce(out: str | Path, seeds: int = 20, progress: bool = True) -> Path:
     Path
         The report.
     """
-    from tqdm import tqdm
-
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    jobs: list[tuple[str, str, list[str] | None, int | None]] = [
-        ("wang2011-sim1-relative", "wang2011-sim1-relative", None, None),
-        ("wang2011-sim1-absolute", "wang2011-sim1-absolute", None, None),
-        (
-            "wang2011-sim1-relative-riccati",
-            "wang2011-sim1-relative",
-            ["controller.terminal_cost=riccati"],
-            None,
-        ),
-        (
-            "wang2011-sim1-centralized",
-            "wang2011-sim1-relative",
-            ["controller.type=centralized"],
-            None,
-        ),
+    single = [
+        Job("wang2011-sim1-relative", "wang2011-sim1-relative"),
+        Job("wang2011-sim1-absolute", "wang2011-sim1-absolute"),
+        Job("wang2011-sim1-relative-riccati", "wang2011-sim1-relative", ("controller.terminal_cost=riccati",)),
+        Job("wang2011-sim1-centralized", "wang2011-sim1-relative", ("controller.type=centralized",)),
     ]
-    for case in ("relative", "absolute"):
-        for s in range(seeds):
-            jobs.append((f"wang2011-sim2-{case}", f"wang2011-sim2-{case}", None, s))
-    results: dict[str, Result] = {}
-    summary: dict[str, Any] = {}
+    single = [Job(j.label, j.scenario, j.overrides, folder=j.label) for j in single]
+    noisy = [
+        Job(f"wang2011-sim2-{case}-seed{s}", f"wang2011-sim2-{case}", seed=s,
+            folder=f"wang2011-sim2-{case}-seed0" if s == 0 else None)
+        for case in ("relative", "absolute")
+        for s in range(seeds)
+    ]  # fmt: skip
+    done = run_jobs(NAME, [*single, *noisy], out, progress)
+    results: dict[str, Result] = {j.label: done[j.label].result for j in single}
+    summary: dict[str, Any] = {j.label: done[j.label].metrics for j in single}
     sim2: dict[str, list[dict[str, Any]]] = {"relative": [], "absolute": []}
     sim2_costs: dict[str, list[np.ndarray]] = {"relative": [], "absolute": []}
-    bar = tqdm(jobs, desc="wang2011", unit="run", disable=not progress)
-    for label, name, overrides, seed in bar:
-        bar.set_postfix_str(label if seed is None else f"{label} seed {seed}")
-        sc, r, m = _run(name, overrides, seed)
-        if seed is None:
-            results[label] = r
-            summary[label] = m
-            write_run(out / "runs" / label, sc, r, m, figures=False)
-        else:
-            case = "relative" if "relative" in label else "absolute"
-            sim2[case].append(m)
-            sim2_costs[case].append(np.nansum(r.costs, axis=1))
-            if seed == 0:
-                results[label] = r
-                write_run(out / "runs" / f"{label}-seed0", sc, r, m, figures=False)
+    for job in noisy:
+        case = "relative" if "relative" in job.label else "absolute"
+        o = done[job.label]
+        sim2[case].append(o.metrics)
+        sim2_costs[case].append(np.nansum(o.result.costs, axis=1))
+        if job.seed == 0:
+            results[f"wang2011-sim2-{case}"] = o.result
     for case in ("relative", "absolute"):
         key = f"wang2011-sim2-{case}"
         summary[key] = {
             "seeds": {str(s): m for s, m in enumerate(sim2[case])},
             "aggregate": aggregate(sim2[case]),
         }
-    write_json(out / "summary.json", summary)
     figs = _figures(results, sim2_costs, out)
-    report = out / "report.md"
-    with atomic_write(report) as fh:
-        gap = float(
-            np.abs(
-                results["wang2011-sim1-absolute"].states - results["wang2011-sim1-relative"].states
-            ).max()
-        )
-        fh.write(_report(summary, sim2, figs, seeds, gap))
-    return report
+    gap = float(
+        np.abs(
+            results["wang2011-sim1-absolute"].states - results["wang2011-sim1-relative"].states
+        ).max()
+    )
+    return finish(out, summary, _report(summary, sim2, figs, seeds, gap))
 
 
 def _figures(

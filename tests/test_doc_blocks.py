@@ -1,0 +1,296 @@
+"""Every code block of README.md and docs/*.md runs.
+
+Each fenced block names its language. ``python`` blocks run as scripts; ``toml`` blocks are
+scenarios (validated and simulated) or fragments of a ``pyproject.toml`` of the repository;
+``sh`` blocks run line by line; ``text`` blocks are not code (trees, formulas).
+
+A shell line runs in a fresh process in a scratch folder that has the repository's
+``examples/`` (and a ``my-scenario.toml``, the reader's own file: a copy of the example), made
+short so the suite stays quick, in the same way for every line:
+
+- ``flotilla run`` / ``agents``: ``--set duration=…`` of about 2 s (at least one update, past
+  a ``--kill``), a generated fleet of at most 200 vehicles;
+  ``flotilla reproduce``: ``--seeds 1``; ``flotilla bench``: ``--quick``; ``flotilla sweep``:
+  ``--seeds 1``, a local Ray instead of a cluster address; ``flotilla animate``: 5 frames;
+  an optional part written ``[--flag value]`` runs both without and with it;
+- ``make demo`` / ``make bench`` run their recipe's ``flotilla`` command, made short the same
+  way; ``make test`` is this suite itself: its recipe must run ruff, mypy, lint-imports and pytest;
+- ``pip install -e ".[extras]"``: the extras must exist (the test environment has them all);
+  ``pip install -e DIR`` makes the package importable and its entry points visible to the
+  following lines (a ``*.dist-info`` with its ``entry_points.txt`` on ``PYTHONPATH``, which is
+  what the installation writes).
+
+Each shell line is a test of its own (after the earlier lines of its block that it needs);
+the lines that run benchmarks, the network study or Ray are marked ``slow``.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import shlex
+import subprocess
+import sys
+import tomllib
+from pathlib import Path
+
+import pytest
+
+from flotilla import scenario
+from flotilla.build import simulate
+
+ROOT = Path(__file__).resolve().parents[1]
+DOCS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
+LANGS = ("sh", "python", "toml", "text")
+TIMEOUT = 600
+#: an optional part of a documented command: ``[--flag value]``
+OPTIONAL = re.compile(r"\[(--[^\]]+)\]")
+#: a generated fleet of the docs is run with at most this many vehicles (the README's 10,000
+#: are timed by ``flotilla bench scale``; here the common metrics' pairwise distances would dominate)
+FLEET_MAX = 200
+SLOW = re.compile(r"flotilla bench|make bench|reproduce network|--executor ray")
+
+
+def blocks() -> list[tuple[str, int, str, str]]:
+    """(file, line, language, text) of every fenced block."""
+    out = []
+    for path in DOCS:
+        lines = path.read_text().splitlines()
+        k = 0
+        while k < len(lines):
+            m = re.match(r"^```(\S*)\s*$", lines[k])
+            if m:
+                start, lang = k, m.group(1)
+                k += 1
+                body = []
+                while not lines[k].startswith("```"):
+                    body.append(lines[k])
+                    k += 1
+                out.append((path.relative_to(ROOT).as_posix(), start + 1, lang, "\n".join(body)))
+            k += 1
+    return out
+
+
+BLOCKS = blocks()
+
+
+def _id(b: tuple[str, int, str, str]) -> str:
+    return f"{b[0]}:{b[1]}:{b[2]}"
+
+
+def _params(lang: str) -> list:
+    return [
+        pytest.param(b, id=_id(b), marks=[pytest.mark.slow] if SLOW.search(b[3]) else [])
+        for b in BLOCKS
+        if b[2] == lang
+    ]
+
+
+def test_every_block_names_its_language() -> None:
+    bad = [_id(b) for b in BLOCKS if b[2] not in LANGS]
+    assert not bad, f"blocks without one of {LANGS}: {bad}"
+    assert {b[2] for b in BLOCKS} >= {"sh", "python", "toml"}
+
+
+# -- the scratch folder and the processes -------------------------------------------------------
+@pytest.fixture
+def scratch(tmp_path: Path) -> Path:
+    (tmp_path / "examples").symlink_to(ROOT / "examples", target_is_directory=True)
+    (tmp_path / "my-scenario.toml").write_text((ROOT / "examples" / "two-followers-2d.toml").read_text())
+    return tmp_path
+
+
+def _env(site: Path | None = None, extra: list[Path] | None = None) -> dict[str, str]:
+    env = dict(os.environ)
+    paths = [str(p) for p in ([site] if site else []) + (extra or [])]
+    env["PYTHONPATH"] = os.pathsep.join([*paths, env.get("PYTHONPATH", "")])
+    env["MPLBACKEND"] = "Agg"
+    return env
+
+
+def _run(argv: list[str], cwd: Path, env: dict[str, str]) -> None:
+    p = subprocess.run(argv, cwd=cwd, env=env, capture_output=True, text=True, timeout=TIMEOUT)
+    assert p.returncode == 0, f"{shlex.join(argv)} failed:\n{p.stdout[-1500:]}\n{p.stderr[-3000:]}"
+
+
+# -- making a documented command short --------------------------------------------------------
+def _duration_for(target: str, cwd: Path, args: list[str]) -> float:
+    """About 2 s of the scenario (at least one update period, and past any ``--kill``)."""
+    data = scenario.read_dict(cwd / target if (cwd / target).is_file() else target)
+    sets = [a for i, a in enumerate(args) if i and args[i - 1] == "--set"]
+    scenario.apply_overrides(data, sets)
+    dt = float(data["controller"]["update_period"])
+    want = 2.0
+    for i, a in enumerate(args[:-1]):
+        if a == "--kill":
+            times = args[i + 1].rpartition("@")[2].split(":")
+            want = max(want, max(float(x) for x in times) + 1.0)
+    return max(dt, min(float(data["duration"]), round(want / dt) * dt))
+
+
+def short(args: list[str], cwd: Path) -> list[str]:
+    """The documented ``flotilla`` arguments, made short (module docstring)."""
+    cmd = args[0]
+    a = list(args)
+
+    def replace(flag: str, value: str) -> None:
+        if flag in a:
+            a[a.index(flag) + 1] = value
+        else:
+            a.extend([flag, value])
+
+    if cmd in ("run", "agents"):
+        for i, x in enumerate(a):
+            m = re.fullmatch(r"vehicles\.count=(\d+)", x)
+            if m and int(m.group(1)) > FLEET_MAX:
+                a[i] = f"vehicles.count={FLEET_MAX}"
+        if not any(x.startswith("duration=") for x in a):
+            a += ["--set", f"duration={_duration_for(a[1], cwd, a)!r}"]
+    elif cmd == "reproduce":
+        replace("--seeds", "1")
+    elif cmd == "bench":
+        if "--quick" not in a:
+            a.append("--quick")
+        a.append("-q")
+    elif cmd == "sweep":
+        replace("--seeds", "1")
+        if "--ray-address" in a:
+            i = a.index("--ray-address")
+            del a[i : i + 2]  # a local Ray instead of a running cluster
+    elif cmd == "animate":
+        replace("--max-frames", "5")
+    return a
+
+
+def _variants(line: str) -> list[list[str]]:
+    """The words of a line; an optional ``[--flag value]`` gives one variant without, one with it."""
+    m = OPTIONAL.search(line)
+    if not m:
+        return [shlex.split(line)]
+    return [shlex.split(line[: m.start()] + line[m.end() :]), shlex.split(line[: m.start()] + m.group(1) + line[m.end() :])]
+
+
+def _make_recipe(target: str) -> list[str]:
+    text = (ROOT / "Makefile").read_text()
+    m = re.search(rf"^{re.escape(target)}:.*\n((?:\t.*\n?)+)", text, flags=re.M)
+    assert m, f"no target {target!r} in the Makefile"
+    return [ln.strip() for ln in m.group(1).splitlines()]
+
+
+def _install(spec: str, site: Path, extra: list[Path]) -> None:
+    """``pip install -e SPEC`` as far as the following lines can tell (module docstring)."""
+    m = re.fullmatch(r"\.\[([\w,-]+)\]", spec)
+    if m:
+        extras = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["optional-dependencies"]
+        missing = [e for e in m.group(1).split(",") if e not in extras]
+        assert not missing, f"pyproject.toml has no extra {missing}"
+        return
+    pkg = ROOT / spec
+    meta = tomllib.loads((pkg / "pyproject.toml").read_text())["project"]
+    dist = site / f"{meta['name'].replace('-', '_')}-{meta['version']}.dist-info"
+    dist.mkdir(parents=True, exist_ok=True)
+    (dist / "METADATA").write_text(f"Metadata-Version: 2.1\nName: {meta['name']}\nVersion: {meta['version']}\n")
+    lines = []
+    for group, eps in meta.get("entry-points", {}).items():
+        lines.append(f"[{group}]")
+        lines += [f"{k} = {v}" for k, v in eps.items()]
+    (dist / "entry_points.txt").write_text("\n".join(lines) + "\n")
+    extra.append(pkg)
+
+
+#: commands already run in this session that write nothing a later line reads (run once)
+_DONE: set[tuple[str, ...]] = set()
+
+
+def _flotilla(args: list[str], cwd: Path, env: dict[str, str]) -> None:
+    argv = short(args, cwd)
+    key = (env["PYTHONPATH"].count(os.pathsep) > 1, *argv)
+    if key in _DONE:
+        return  # e.g. `flotilla bench --quick`, in the README and in docs/performance.md
+    _run([sys.executable, "-m", "flotilla.cli", *argv], cwd, env)
+    if "--out" not in argv and "--json" not in argv:
+        _DONE.add(key)
+
+
+def _lines(text: str) -> list[str]:
+    out = []
+    for raw in text.splitlines():
+        line = raw.split(" #")[0].strip()
+        if line and not line.startswith("#"):
+            out.append(line)
+    return out
+
+
+def _shell_params() -> list:
+    out = []
+    for b in BLOCKS:
+        if b[2] != "sh":
+            continue
+        for i, line in enumerate(_lines(b[3])):
+            marks = [pytest.mark.slow] if SLOW.search(line) else []
+            out.append(pytest.param(b, i, id=f"{_id(b)}:{i}", marks=marks))
+    return out
+
+
+def _outputs(line: str) -> list[str]:
+    w = shlex.split(OPTIONAL.sub("", line))
+    return [w[k + 1] for k, x in enumerate(w[:-1]) if x == "--out"]
+
+
+def _shell_line(line: str, scratch: Path, site: Path, extra: list[Path]) -> None:
+    for words in _variants(line):
+        env = _env(site, extra)
+        if words[0] == "flotilla":
+            _flotilla(words[1:], scratch, env)
+        elif words[:2] == ["make", "test"]:
+            recipe = " ".join(_make_recipe("test") + _make_recipe("lint"))
+            for tool in ("ruff", "mypy", "lint-imports", "pytest"):
+                assert tool in recipe, f"make test does not run {tool}"
+        elif words[0] == "make":
+            cmds = [r for r in _make_recipe(words[1]) if r.startswith("$(BIN)/flotilla")]
+            assert cmds, f"make {words[1]} runs no flotilla command"
+            for c in cmds:
+                c = c.replace("$(BIN)/flotilla", "flotilla").replace("$(OUT)", "out/wang2011")
+                _flotilla(shlex.split(c)[1:], scratch, env)
+        elif words[:3] == ["pip", "install", "-e"]:
+            _install(words[3], site, extra)
+        else:
+            raise AssertionError(f"no rule to run {line!r}")
+
+
+@pytest.mark.parametrize(("block", "index"), _shell_params())
+def test_shell_line(block: tuple[str, int, str, str], index: int, scratch: Path) -> None:
+    """One line of a shell block, after the earlier lines it needs (installs, the run folders it reads)."""
+    lines = _lines(block[3])
+    line = lines[index]
+    site, extra = scratch / "site", []
+    words = set(shlex.split(OPTIONAL.sub("", line)))
+    for before in lines[:index]:
+        if before.startswith("pip install -e ") or (words & set(_outputs(before))):
+            _shell_line(before, scratch, site, extra)
+    _shell_line(line, scratch, site, extra)
+
+
+@pytest.mark.parametrize("block", _params("python"))
+def test_python_block(block: tuple[str, int, str, str], scratch: Path) -> None:
+    _run([sys.executable, "-c", block[3]], scratch, _env())
+
+
+@pytest.mark.parametrize("block", _params("toml"))
+def test_toml_block(block: tuple[str, int, str, str]) -> None:
+    data = tomllib.loads(block[3])
+    if "duration" in data:  # a scenario
+        sc = scenario.from_dict(data)
+        dt = sc.controller.update_period
+        simulate(scenario.from_dict({**data, "duration": max(dt, min(sc.duration, 1.0))}))
+        return
+    # a fragment of a pyproject.toml of the repository
+    def contained(part: object, whole: object) -> bool:
+        if isinstance(part, dict):
+            return isinstance(whole, dict) and all(k in whole and contained(v, whole[k]) for k, v in part.items())
+        return part == whole
+
+    files = [ROOT / "pyproject.toml", *ROOT.glob("examples/*/pyproject.toml")]
+    assert any(contained(data, tomllib.loads(f.read_text())) for f in files), (
+        f"{_id(block)} is neither a scenario nor part of a pyproject.toml of the repository"
+    )
