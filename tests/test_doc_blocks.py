@@ -12,9 +12,12 @@ short so the suite stays quick, in the same way for every line:
   a ``--kill``), a generated fleet of at most 200 vehicles;
   ``flotilla reproduce``: ``--seeds 1``; ``flotilla bench``: ``--quick``; ``flotilla sweep``:
   ``--seeds 1``, a local Ray instead of a cluster address; ``flotilla animate``: 5 frames;
+  ``--live`` on a free port (``--live 0``);
   an optional part written ``[--flag value]`` runs both without and with it;
 - ``make demo`` / ``make bench`` run their recipe's ``flotilla`` command, made short the same
   way; ``make test`` is this suite itself: its recipe must run ruff, mypy, lint-imports and pytest;
+- ``ros2 ...`` (ROS 2 is not installable here): the bag it reads must be a rosbag2 folder
+  written by the earlier line; the command itself runs only where ``ros2`` is installed;
 - ``pip install -e ".[extras]"``: the extras must exist (the test environment has them all);
   ``pip install -e DIR`` makes the package importable and its entry points visible to the
   following lines (a ``*.dist-info`` with its ``entry_points.txt`` on ``PYTHONPATH``, which is
@@ -29,6 +32,7 @@ from __future__ import annotations
 import os
 import re
 import shlex
+import shutil
 import subprocess
 import sys
 import tomllib
@@ -157,7 +161,11 @@ def short(args: list[str], cwd: Path) -> list[str]:
         if "--ray-address" in a:
             i = a.index("--ray-address")
             del a[i : i + 2]  # a local Ray instead of a running cluster
-    elif cmd == "animate":
+    if "--live" in a:  # the default port may be taken: a free one, as `--live 0` does
+        i = a.index("--live")
+        if i + 1 == len(a) or a[i + 1].startswith("--"):
+            a.insert(i + 1, "0")
+    if cmd == "animate":
         replace("--max-frames", "5")
     return a
 
@@ -198,7 +206,7 @@ def _install(spec: str, site: Path, extra: list[Path]) -> None:
     extra.append(pkg)
 
 
-#: commands already run in this session that write nothing a later line reads (run once)
+#: benchmark commands already run in this session that write nothing (run once)
 _DONE: set[tuple[str, ...]] = set()
 
 
@@ -208,7 +216,7 @@ def _flotilla(args: list[str], cwd: Path, env: dict[str, str]) -> None:
     if key in _DONE:
         return  # e.g. `flotilla bench --quick`, in the README and in docs/performance.md
     _run([sys.executable, "-m", "flotilla.cli", *argv], cwd, env)
-    if "--out" not in argv and "--json" not in argv:
+    if argv[0] == "bench" and "--out" not in argv and "--json" not in argv:
         _DONE.add(key)
 
 
@@ -233,8 +241,12 @@ def _shell_params() -> list:
 
 
 def _outputs(line: str) -> list[str]:
+    """The folders and files a line writes (``--out``; ``flotilla run NAME`` writes ``out/NAME``)."""
     w = shlex.split(OPTIONAL.sub("", line))
-    return [w[k + 1] for k, x in enumerate(w[:-1]) if x == "--out"]
+    out = [w[k + 1] for k, x in enumerate(w[:-1]) if x in ("--out", "--mcap", "--ros2")]
+    if w[:2] == ["flotilla", "run"] and "--out" not in w and w[2] in scenario.builtin_names():
+        out.append(f"out/{w[2]}")
+    return out
 
 
 def _shell_line(line: str, scratch: Path, site: Path, extra: list[Path]) -> None:
@@ -254,20 +266,43 @@ def _shell_line(line: str, scratch: Path, site: Path, extra: list[Path]) -> None
                 _flotilla(shlex.split(c)[1:], scratch, env)
         elif words[:3] == ["pip", "install", "-e"]:
             _install(words[3], site, extra)
+        elif words[0] == "ros2":
+            for w in words:  # a bag an earlier line wrote
+                if w.startswith("out/"):
+                    assert (scratch / w / "metadata.yaml").is_file(), f"{w} is not a rosbag2 folder"
+            if shutil.which("ros2") is None:
+                pytest.skip("ROS 2 is not installed here (the bag it reads was checked)")
+            _run(words, scratch, env)
         else:
             raise AssertionError(f"no rule to run {line!r}")
 
 
+def _earlier(block: tuple[str, int, str, str], index: int) -> list[str]:
+    """The shell lines of the same document before this one."""
+    out: list[str] = []
+    for b in BLOCKS:
+        if b[0] == block[0] and b[2] == "sh" and b[1] < block[1]:
+            out += _lines(b[3])
+    return out + _lines(block[3])[:index]
+
+
 @pytest.mark.parametrize(("block", "index"), _shell_params())
 def test_shell_line(block: tuple[str, int, str, str], index: int, scratch: Path) -> None:
-    """One line of a shell block, after the earlier lines it needs (installs, the run folders it reads)."""
-    lines = _lines(block[3])
-    line = lines[index]
+    """One line of a shell block, after the earlier lines of its document that it needs.
+
+    Those are the installs and, transitively, the lines that write a folder or file it reads.
+    """
+    line = _lines(block[3])[index]
+    before = _earlier(block, index)
+    needed = set(shlex.split(OPTIONAL.sub("", line)))
+    chosen: list[str] = []
+    for prev in reversed(before):
+        if prev.startswith("pip install -e ") or needed & set(_outputs(prev)):
+            chosen.insert(0, prev)
+            needed |= set(shlex.split(OPTIONAL.sub("", prev)))
     site, extra = scratch / "site", []
-    words = set(shlex.split(OPTIONAL.sub("", line)))
-    for before in lines[:index]:
-        if before.startswith("pip install -e ") or (words & set(_outputs(before))):
-            _shell_line(before, scratch, site, extra)
+    for prev in chosen:
+        _shell_line(prev, scratch, site, extra)
     _shell_line(line, scratch, site, extra)
 
 

@@ -15,10 +15,13 @@ from tqdm import tqdm
 
 from flotilla import registry
 from flotilla.bench.drhc import drhc
+from flotilla.bench.e2e import e2e as e2e_suite
 from flotilla.bench.fukushima import bench_miqp
+from flotilla.bench.live import live
 from flotilla.bench.perf import centralized, families, peers, plot_scale, scale
 from flotilla.bench.record import Record, read_records, table, write_records
 from flotilla.bench.runtime import suite as runtime_suite
+from flotilla.bench.swap import swap_suite
 from flotilla.bench.wheeled import bench_steps
 from flotilla.sim.result import atomic_write
 
@@ -34,6 +37,9 @@ SUITES: dict[str, Suite] = {
     "wheeled": bench_steps,
     "fukushima": bench_miqp,
     "runtime": runtime_suite,
+    "e2e": e2e_suite,
+    "swap": swap_suite,
+    "live": live,
 }
 
 

@@ -22,6 +22,7 @@ from scipy.linalg import block_diag
 
 from flotilla.control.base import Controller, Inbox, MeasurementRequest, Observation, Plan
 from flotilla.control.condensed import CondensedProblem, discretize_interval
+from flotilla.control.constraints import AvoidanceSettings, JointAvoidance, solve_with_rows
 from flotilla.control.drhc import DRHCSettings
 from flotilla.control.prediction import PredictionModel
 from flotilla.control.terminal import terminal_ingredients
@@ -57,6 +58,7 @@ class CentralizedMPC(Controller):
         references: Mapping[str, Reference],
         offsets: OffsetSchedule,
         solver: str = "osqp",
+        avoidance: tuple[Mapping[str, float], Any, AvoidanceSettings] | None = None,
     ) -> None:
         self.graph = graph
         self.vehicles = graph.vehicles
@@ -119,6 +121,14 @@ class CentralizedMPC(Controller):
         self._solver.setup(self._qp0)
         self._pos = np.asarray(base.position_indices)
         self._vel = np.asarray(base.velocity_indices, dtype=int)
+        # keep-out rows (flotilla.control.constraints): (radii, obstacles, settings)
+        self._avoid = None if avoidance is None else JointAvoidance(self, self.vehicles, *avoidance)
+
+    def reset(self) -> None:
+        """Forget the solver's warm start (set the QP up again) and the keep-out state."""
+        self._solver.setup(self._qp0)
+        if getattr(self, "_avoid", None) is not None:
+            self._avoid.reset()  # type: ignore[union-attr]
 
     def measurements(self) -> tuple[MeasurementRequest, ...]:
         return tuple(MeasurementRequest("absolute", v) for v in self.vehicles)
@@ -139,19 +149,27 @@ class CentralizedMPC(Controller):
             c[:, k * n : (k + 1) * n] = block
         return c
 
-    def reset(self) -> None:
-        """Forget the solver's warm start (set the QP up again)."""
-        self._solver.setup(self._qp0)
-
     def plan(self, t: float, observation: Observation, inbox: Inbox) -> Plan:
         t0 = time.perf_counter()
         z0 = np.concatenate([observation.absolute[v] for v in self.vehicles])
         pr = self.problem
         p = pr.parameters(z0, self._references(t), None)
-        self._solver.update(f=pr.F @ p)
-        sol = self._solver.solve()
+        rows = None
+        sol: Any  # a backend's Solution, or a RowSolution with keep-out rows
+        if self._avoid is not None:
+            x0 = z0.reshape(self._V, self._n)[:, self._pos]
+            rows = self._avoid.rows(x0, p)
+        if rows is not None and rows.count:
+            assert self._solver.qp is not None and self._avoid is not None
+            qp = self._solver.qp
+            sol = solve_with_rows(pr.H, pr.F @ p, qp.lb, qp.ub, rows, self._avoid.s)
+        else:
+            self._solver.update(f=pr.F @ p)
+            sol = self._solver.solve()
         fallback = not sol.status.ok
         U = np.zeros(pr.nu) if fallback else sol.x
+        if self._avoid is not None:
+            self._avoid.remember(U, p)
         y = np.concatenate([U, p])
         E = pr.errors(U, p)
         return Plan(

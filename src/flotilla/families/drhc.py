@@ -14,9 +14,11 @@ from typing import Any
 
 import numpy as np
 
+from flotilla.control.avoid_fleet import avoiding_controllers
 from flotilla.control.base import Controller
 from flotilla.control.batched import BatchedDRHC, batchable
 from flotilla.control.centralized import CentralizedMPC, SparseCentralizedMPC
+from flotilla.control.constraints import AvoidanceSettings, Avoider
 from flotilla.control.drhc import DRHCController, DRHCSettings
 from flotilla.errors import ScenarioError
 from flotilla.families.base import Family, FleetParts, check_not_unicycle
@@ -25,7 +27,7 @@ from flotilla.formation.reference import OffsetSchedule, PiecewiseLinearReferenc
 from flotilla.formation.spec import Formation
 from flotilla.models.base import Array, LinearModel
 from flotilla.models.integrators import DoubleIntegrator, SingleIntegrator
-from flotilla.scenario import Scenario
+from flotilla.scenario import AvoidanceSpec, Scenario, make_obstacles
 from flotilla.sim.result import Result
 
 #: with ``controller.batch = "auto"``, followers are batched from this many on
@@ -109,10 +111,80 @@ def drhc_settings(sc: Scenario) -> DRHCSettings:
     )
 
 
+def avoidance_settings(sc: Scenario) -> AvoidanceSettings | None:
+    """``[controller.avoidance]`` (soft obstacle keep-out by default when there are obstacles)."""
+    a = sc.controller.avoidance
+    if a is None:
+        if not sc.obstacles or sc.controller.solver == "casadi" or sc.controller.terminal_set is not None:
+            return None
+        a = AvoidanceSpec.model_validate({"vehicles": False})
+    if a.mode == "off":
+        return None
+    return AvoidanceSettings(
+        mode=a.mode, vehicles=a.vehicles, obstacles=a.obstacles, margin=a.margin,
+        sensing_radius=a.sensing_radius, max_neighbors=a.max_neighbors, penalty=a.penalty,
+        between_samples=a.between_samples, rotation=float(np.deg2rad(a.rotation)),
+        exact_steps=a.exact_steps, exact_neighbors=a.exact_neighbors, big_m=a.big_m,
+        u_max=sc.controller.u_max, double_integrator=sc.model.type == "double_integrator",
+        obstacle_rotation=float(np.deg2rad(a.obstacle_rotation)), stuck_time=a.stuck_time,
+        yield_angle=float(np.deg2rad(a.yield_angle)), yield_share=a.yield_share,
+    )
+
+
+def keepout_meta(sc: Scenario) -> dict[str, Any]:
+    """What the keep-out metrics need: radii, obstacles, and goals when every vehicle has one."""
+    out: dict[str, Any] = {"radii": sc.radii}
+    if sc.obstacles:
+        out["obstacles"] = [o.model_dump(exclude_none=True) for o in sc.obstacles]
+    a = avoidance_settings(sc)
+    out["avoidance"] = None if a is None else a.mode
+    goals = []
+    for v in sc.vehicles:
+        spec = sc.leaders.get(v.id)
+        if v.leader is not None or spec is None or spec.waypoints is None:
+            return out
+        goals.append(spec.waypoints[-1][1:])
+    out["goals"] = goals
+    return out
+
+
+def make_avoiders(sc: Scenario) -> dict[str, Avoider] | None:
+    """Each vehicle's keep-out rows (:mod:`flotilla.control.constraints`), or None without avoidance."""
+    s = avoidance_settings(sc)
+    if s is None:
+        return None
+    radii = {v.id: v.radius for v in sc.vehicles}
+    obstacles = make_obstacles(sc)
+    d, dt = sc.model.dimension, sc.controller.update_period
+    return {v: Avoider(v, r, radii, obstacles, s, d, dt) for v, r in radii.items()}
+
+
 def make_controllers(sc: Scenario, model: LinearModel, formation: Formation) -> list[Controller]:
-    """One DRHC controller per vehicle (followers batched when many), or one centralized controller."""
+    """One DRHC controller per vehicle (followers batched when many), or one centralized controller.
+
+    With keep-out (:func:`avoidance_settings`), DRHC vehicles get their rows (one
+    :class:`~flotilla.control.avoid_fleet.AvoidingFleet` for many), and the centralized MPC
+    is the condensed one with joint rows.
+    """
     settings = drhc_settings(sc)
     g = formation.graph
+    keep = avoidance_settings(sc)
+    if keep is not None and sc.controller.type == "drhc":
+        avoiders = make_avoiders(sc)
+        assert avoiders is not None
+        batch = "never" if sc.sim.schedule == "sequential" else sc.controller.batch
+        return avoiding_controllers(
+            g, model, settings, formation.references, formation.offsets, avoiders, batch, BATCH_MIN
+        )
+    if sc.controller.type == "centralized" and keep is not None:
+        solver = "osqp" if sc.controller.solver == "auto" else sc.controller.solver
+        radii = {v.id: v.radius for v in sc.vehicles}
+        return [
+            CentralizedMPC(
+                g, model, settings, formation.references, formation.offsets, solver,
+                avoidance=(radii, make_obstacles(sc), keep),
+            )
+        ]
     if sc.controller.type == "centralized":
         form = sc.controller.formulation
         if form == "sparse" or (form == "auto" and len(g.vehicles) > SPARSE_MIN):
@@ -124,10 +196,8 @@ def make_controllers(sc: Scenario, model: LinearModel, formation: Formation) -> 
     followers = [(v, g.leader_of[v]) for v in g.vehicles if not g.is_leader(v)]
     if batch == "always" and not batchable(settings):
         raise ScenarioError("controller.batch", "'always' needs no terminal set, a QP solver and no preview")
-    if batch == "always" and sc.sim.schedule == "sequential":
-        raise ScenarioError("controller.batch", "'always' cannot be combined with sim.schedule = 'sequential'")
-    if sc.sim.schedule == "sequential":
-        batch = "never"  # the schedule updates one vehicle at a time
+    if sc.sim.schedule == "sequential" and batch == "auto":
+        batch = "never"  # one vehicle per update: nothing to batch (a batch plans per member)
     if followers and batchable(settings) and (batch == "always" or (batch == "auto" and len(followers) >= BATCH_MIN)):
         out = [
             DRHCController(v, model, settings, reference=formation.references[v])
@@ -236,6 +306,7 @@ class DRHCFamily(Family):
                 "kappa": c.kappa,
                 "horizon": c.horizon,
                 "phase_starts": list(formation.offsets.starts),
+                **keepout_meta(sc),
             },
             family=c.type,
         )
@@ -252,9 +323,12 @@ __all__ = [
     "FAMILY",
     "SPARSE_MIN",
     "DRHCFamily",
+    "avoidance_settings",
     "drhc_settings",
     "initial_states",
+    "keepout_meta",
     "lyapunov_check",
+    "make_avoiders",
     "make_controllers",
     "make_formation",
     "make_model",
