@@ -265,7 +265,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     records = bench.run(suites, quick=args.quick, progress=not args.quiet)
     print(bench.table(records))
     if args.json:
-        bench.write_json(records, args.json)
+        bench.write_records(args.json, records)
         print(f"wrote {args.json}")
     if args.out:
         with OutputFolder(args.out, kind="bench") as tmp:

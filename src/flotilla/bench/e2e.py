@@ -18,7 +18,13 @@ import tempfile
 import time
 from typing import Any
 
+import numpy as np
+
+from flotilla import metrics, scenario
 from flotilla.bench.record import Record
+from flotilla.build import build
+from flotilla.runio import write_run
+from flotilla.viz.figures import run_figures
 
 #: (followers, simulated seconds) of the full suite; ``quick`` keeps the 4 s runs up to 10,000
 CASES = ((1000, 4.0), (10000, 4.0), (100000, 4.0), (1000, 60.0), (10000, 60.0), (100000, 60.0))
@@ -30,13 +36,6 @@ def measure(
     count: int, duration: float, out: str, extra: list[str] | None = None
 ) -> dict[str, Any]:
     """Run the ``scale`` scenario as ``flotilla run`` does, timing each phase (in this process)."""
-    import numpy as np
-
-    from flotilla import metrics, scenario
-    from flotilla.build import build
-    from flotilla.runio import write_run
-    from flotilla.viz.figures import run_figures
-
     times: dict[str, float] = {}
     marks = [(time.perf_counter(), time.process_time())]
 

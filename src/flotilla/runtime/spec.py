@@ -7,6 +7,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from flotilla.files import write_json
+from flotilla.runtime import security
 from flotilla.runtime.schema import MAX_MESSAGE_BYTES
 from flotilla.runtime.transport import Bus, endpoint, port_in_use
 
@@ -102,8 +103,6 @@ class RunSpec:
         Before opening it, checks that ``listen_port`` is free and raises
         :class:`PortInUse` (one line naming it) when it is not.
         """
-        from flotilla.runtime import security
-
         self.check_port(process, listen_port)
         cred = security.Credentials(Path(self.private), process, self.tls)
         table = security.topics(self.run, self.agents, self.vehicles, self.neighbors)
