@@ -164,7 +164,7 @@ def pair_distances(r: Result, radii: list[float] | None = None) -> dict[str, Any
 
 
 def formation_metrics(r: Result) -> dict[str, Any]:
-    """Place errors, string gain and pair distances of a run with a leader-follower formation."""
+    """Place errors and string gain of a run with a leader-follower formation."""
     out: dict[str, Any] = {}
     if r.meta.get("pairs"):
         pe = place_errors(r)
@@ -172,8 +172,7 @@ def formation_metrics(r: Result) -> dict[str, Any]:
         out["place_error_rms"] = float(np.sqrt(np.mean(pe**2))) if pe.size else 0.0
         out["place_error_max"] = float(pe.max()) if pe.size else 0.0
         out.update(string_gain(r))
-    out.update(pair_distances(r))
-    return out
+    return out  # collisions and min_pair_distance: flotilla.collisions, flotilla.pairs
 
 
 def warnings(m: dict[str, Any]) -> list[str]:

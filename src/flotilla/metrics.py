@@ -8,7 +8,9 @@ from typing import Any
 import numpy as np
 
 from flotilla import registry
+from flotilla.collisions import avoidance_metrics
 from flotilla.formation_metrics import formation_metrics
+from flotilla.pairs import min_pair_distance
 from flotilla.sim.result import Result
 from flotilla.sim.simulator import NOT_PLANNED
 
@@ -45,10 +47,15 @@ def formation_errors(r: Result) -> np.ndarray:
 
 
 def closed_loop_cost(r: Result) -> float:
-    """``∫ Σ_i (‖e_i‖²_Q + ‖u_i‖²_R) dt`` along the true trajectory (left Riemann sum at the plant step)."""
-    Q = np.asarray(r.meta["Q"])
-    Qr = np.asarray(r.meta["Q_rel"])
-    R = np.asarray(r.meta["R"])
+    """``∫ Σ_i (‖e_i‖²_Q + ‖u_i‖²_R) dt`` along the true trajectory (left Riemann sum at the plant step).
+
+    ``Q`` (leaders), ``Q_rel`` (the others) and ``R`` come from ``meta`` (see
+    :func:`flotilla.families.make_meta`); the identity where a run made by hand has none.
+    """
+    n_e, n_u = r.errors.shape[-1], r.inputs.shape[-1]
+    Q = np.asarray(r.meta.get("Q", np.eye(n_e)), float)
+    Qr = np.asarray(r.meta.get("Q_rel", np.eye(n_e)), float)
+    R = np.asarray(r.meta.get("R", np.eye(n_u)), float)
     leaders = set(r.meta.get("leaders", []))
     dt = np.diff(r.times)
     lead = np.flatnonzero([vid in leaders for vid in r.vehicles])
@@ -87,6 +94,8 @@ def compute(r: Result) -> dict[str, Any]:
 def common(r: Result) -> dict[str, Any]:
     """Metrics every run has."""
     fe = formation_errors(r)
+    pos = list(r.position_indices)
+    dmin = min_pair_distance(r.states[:, :, pos])  # KD-tree per log step, O(N log N)
     excess = r.compat_excess[np.isfinite(r.compat_excess)]
     statuses = r.statuses.ravel()
     planned = ~np.isin(statuses, NOT_PLANNED)  # updates at which the controller did not plan
@@ -102,9 +111,13 @@ def common(r: Result) -> dict[str, Any]:
         "fallbacks": int(r.fallbacks.sum()),
         "compat_violations": int(np.sum(excess > COMPAT_TOL)),
         "compat_max_excess": float(excess.max()) if excess.size else None,
+        "min_pair_distance": dmin,
     }
-    out.update(formation_metrics(r))  # place errors, string gain, collisions, min_pair_distance
+    out.update(formation_metrics(r))  # place errors along the tree, string gain
     out.update(network_metrics(r))
+    out.update(avoidance_metrics(r))  # collisions on the log step, success, deadlocks
+    if "vehicle_collisions" in out:
+        out["collisions"] = out["vehicle_collisions"]  # pairs closer than r_i + r_j (flotilla run warns)
     return out
 
 

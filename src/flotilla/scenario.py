@@ -16,15 +16,37 @@ from typing import Any, Literal
 import numpy as np
 import tomli_w
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic_core import PydanticCustomError
 
-from flotilla import registry
+from flotilla import limits, registry
 from flotilla.errors import ScenarioError
-from flotilla.formation.generate import generate_fleet
+from flotilla.formation.generate import generate_fleet, generate_swap
 from flotilla.world import Box, Circle, Obstacle
+
+#: every number of a scenario is at most this in magnitude (m, s, weights...; see docs/scenarios.md)
+MAX_MAGNITUDE = 1e9
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", strict=True)
+    # every float must be finite (no key documents inf or NaN), and at most MAX_MAGNITUDE in size
+    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False)
+
+    @field_validator("*", mode="after")
+    @classmethod
+    def _bounded(cls, v: Any) -> Any:
+        _check_magnitude(v)
+        return v
+
+
+def _check_magnitude(v: Any) -> None:
+    if isinstance(v, float) and abs(v) > MAX_MAGNITUDE:
+        raise PydanticCustomError("too_large", f"must be at most {MAX_MAGNITUDE:g} in magnitude, got {v!r}")
+    if isinstance(v, list | tuple):
+        for x in v:
+            _check_magnitude(x)
+    elif isinstance(v, dict):
+        for x in v.values():
+            _check_magnitude(x)
 
 
 class ModelSpec(_Strict):
@@ -248,6 +270,27 @@ class FukushimaSpec(_Strict):
         return v
 
 
+class AvoidanceSpec(_Strict):
+    """``[controller.avoidance]``: keep-out of vehicles and obstacles (DRHC, see docs/avoidance.md)."""
+
+    mode: Literal["off", "soft", "hard", "exact"] = "soft"
+    vehicles: bool = True
+    obstacles: bool = True
+    margin: float = Field(0.05, ge=0.0)  # m, added to r_i + r_j
+    sensing_radius: float = Field(5.0, gt=0.0)  # m
+    max_neighbors: int = Field(8, ge=1)
+    penalty: float = Field(1e4, gt=0.0)  # ℓ1 weight of the slacks (soft)
+    between_samples: bool = True
+    rotation: float = 0.0  # degrees: every separating plane turned (passing side)
+    obstacle_rotation: float = 17.0  # degrees: obstacle half-planes turned (slide around)
+    stuck_time: float = Field(0.6, ge=0.0)  # s stopped short of the goal: deadlock, yield (0: never)
+    yield_angle: float = -90.0  # degrees from straight back (-90: to the right)
+    yield_share: float = Field(1.0, ge=0.0, le=1.0)  # probability that a vehicle in a deadlock yields
+    exact_steps: int = Field(2, ge=1)
+    exact_neighbors: int = Field(2, ge=1)
+    big_m: float = Field(100.0, gt=0.0)  # m
+
+
 class ControllerSpec(_Strict):
     """``[controller]``: the controller family and its settings."""
 
@@ -283,6 +326,10 @@ class ControllerSpec(_Strict):
     apf: APFSpec | None = None
     nmpc: NMPCSpec | None = None
     fukushima: FukushimaSpec | None = None
+    avoidance: AvoidanceSpec | None = None
+    #: ``[controller.options]``: the settings of a registered family of your own (its
+    #: ``check`` validates them; see docs/extending.md). Built-in families have their tables.
+    options: dict[str, Any] | None = None
 
 
 class SensorSpec(_Strict):
@@ -363,11 +410,14 @@ class FleetSpec(_Strict):
     count: int = Field(ge=1)
     topology: Literal["chain", "tree"] = "chain"
     branching: int = Field(2, ge=1)
-    shape: Literal["line", "grid", "v"] = "line"
+    #: "circle" / "sphere": ``count`` independent vehicles swapping to antipodal points
+    shape: Literal["line", "grid", "v", "circle", "sphere"] = "line"
     spacing: float = Field(1.0, gt=0.0)
     jitter: float = Field(0.0, ge=0.0)
     leader_position: list[float] | None = None
     radius: float = Field(0.25, gt=0.0)  # m, every generated vehicle's ``radius``
+    #: m/s, "circle" / "sphere": each goal is approached along a straight reference at this speed
+    speed: float = Field(1.0, gt=0.0)
 
 
 #: the DRHC scheme generated fleets default to (string stable, see docs/scenarios.md)
@@ -391,17 +441,21 @@ def _expand_fleet(data: Any) -> Any:
     try:
         spec = FleetSpec.model_validate(data["vehicles"])
     except ValidationError as exc:
-        err = exc.errors()[0]
-        raise ScenarioError(_loc(("vehicles", *err["loc"])), _explain(dict(err))) from None
-    model = data.get("model", {}) if isinstance(data.get("model"), dict) else {}
-    dim = model.get("dimension", 1)
+        raise _error(exc, ("vehicles",)) from None
+    try:  # the generator needs a valid dimension (the rest of [model] is validated later)
+        dim = ModelSpec.model_validate(data.get("model", {})).dimension
+    except ValidationError as exc:
+        raise _error(exc, ("model",)) from None
     if spec.leader_position is not None and len(spec.leader_position) != dim:
         raise ScenarioError("vehicles.leader_position", f"has {len(spec.leader_position)} components, model.dimension is {dim}")
+    if spec.shape in ("circle", "sphere"):
+        return _expand_swap(data, spec, int(dim))
+    seed = data.get("seed", 0)
     try:
         fleet = generate_fleet(
-            spec.count, spec.topology, spec.branching, spec.shape, int(dim), spec.spacing,
+            spec.count, spec.topology, spec.branching, spec.shape, dim, spec.spacing,
             spec.jitter, None if spec.leader_position is None else spec.leader_position,
-            int(data.get("seed", 0)) if isinstance(data.get("seed", 0), int) else 0,
+            seed if isinstance(seed, int) and not isinstance(seed, bool) and seed >= 0 else 0,
         )
     except ValueError as exc:
         raise ScenarioError("vehicles.shape", str(exc)) from None
@@ -414,13 +468,41 @@ def _expand_fleet(data: Any) -> Any:
         vehicles.append(v)
     out = {**data, "vehicles": vehicles, "fleet": spec.model_dump()}
     ctrl = data.get("controller")
-    if isinstance(ctrl, dict) and ctrl.get("type", "drhc") == "drhc" and ctrl.get("model", "relative") == "relative":
+    keepout = isinstance(ctrl, dict) and ("avoidance" in ctrl or bool(data.get("obstacles")))
+    if (
+        isinstance(ctrl, dict) and not keepout and ctrl.get("type", "drhc") == "drhc"
+        and ctrl.get("model", "relative") == "relative"
+    ):
         # generated fleets default to a string-stable scheme (the paper's diverges on long chains)
         scheme = dict(GENERATED_SCHEME)
         if ctrl.get("topology", scheme["topology"]) != "predecessor-leader":
             scheme["input_reference"] = "none"  # the leader's input needs the leader's broadcast
         out["controller"] = {**scheme, **ctrl}
     return out
+
+
+def _expand_swap(data: dict[str, Any], spec: FleetSpec, dim: int) -> dict[str, Any]:
+    """``[vehicles]`` with ``shape = "circle" | "sphere"``: the antipodal swap (all leaders)."""
+    need = 2 if spec.shape == "circle" else 3
+    if dim != need:
+        raise ScenarioError("vehicles.shape", f"{spec.shape!r} needs model.dimension = {need}, got {dim}")
+    if spec.count < 2:
+        raise ScenarioError("vehicles.count", "a swap needs at least 2 vehicles")
+    seed_any = data.get("seed", 0)
+    seed = seed_any if isinstance(seed_any, int) and not isinstance(seed_any, bool) and seed_any >= 0 else 0
+    fleet = generate_swap(spec.count, spec.shape, spec.spacing, spec.jitter, spec.leader_position, seed)
+    vehicles = [
+        {"id": vid, "position": fleet.positions[k].tolist(), "radius": spec.radius}
+        for k, vid in enumerate(fleet.ids)
+    ]
+    leaders = {}
+    for k, vid in enumerate(fleet.ids):
+        start, goal = fleet.positions[k], fleet.goals[k]
+        arrive = float(np.linalg.norm(goal - start)) / spec.speed
+        leaders[vid] = {"waypoints": [[0.0, *start.tolist()], [max(arrive, 1e-3), *goal.tolist()]]}
+    given_any = data.get("leaders")
+    given: dict[str, Any] = given_any if isinstance(given_any, dict) else {}
+    return {**data, "vehicles": vehicles, "leaders": {**leaders, **given}, "fleet": spec.model_dump()}
 
 
 class Scenario(_Strict):
@@ -499,6 +581,8 @@ class Scenario(_Strict):
         fleet = data.pop("fleet", None)
         if fleet is not None:
             data["vehicles"] = fleet  # write the generator, not its ten thousand vehicles
+            if fleet.get("shape") in ("circle", "sphere"):
+                data.pop("leaders", None)  # the swap's goals: regenerated from the generator
         return tomli_w.dumps(data)
 
 
@@ -513,29 +597,59 @@ def _loc(loc: tuple[Any, ...]) -> str:
     return out
 
 
+def quote(value: Any, width: int = 60) -> str:
+    """``repr(value)``, cut to ``width`` characters (error lines quote a value, never a whole table)."""
+    text = repr(value)
+    return text if len(text) <= width else text[: width - 1] + "…"
+
+
 def _explain(err: dict[str, Any]) -> str:
     kind = err["type"]
     if kind == "extra_forbidden":
         return "unknown key"
     if kind == "missing":
         return "required key is missing"
+    msg = f"{err['msg'][0].lower()}{err['msg'][1:]}"
+    if kind == "too_large":
+        return msg
+    if kind == "finite_number":
+        return f"must be finite, got {quote(err.get('input'))}"
     got = err.get("input")
-    return f"{err['msg'][0].lower()}{err['msg'][1:]} (got {got!r})"
+    if isinstance(got, dict):
+        return f"{msg} (got a table)"
+    return f"{msg} (got {quote(got)})"
 
 
-def from_dict(data: dict[str, Any]) -> Scenario:
+def _error(exc: ValidationError, prefix: tuple[Any, ...] = ()) -> ScenarioError:
+    """The first error of a ValidationError as one ScenarioError line."""
+    err = exc.errors()[0]
+    inner = (err.get("ctx") or {}).get("error")
+    if isinstance(inner, ScenarioError):  # raised by a validator of ours
+        return ScenarioError(inner.key, inner.message)
+    return ScenarioError(_loc((*prefix, *err["loc"])), _explain(dict(err)))
+
+
+def from_dict(data: dict[str, Any], allow_large: bool = False) -> Scenario:
     """Validate a scenario given as a dict (as parsed from TOML).
+
+    Parameters
+    ----------
+    data : dict
+    allow_large : bool
+        Skip the memory estimate (:func:`flotilla.limits.check`), as ``--allow-large``.
 
     Raises
     ------
     ScenarioError
         Naming the first offending key.
     """
+    if not isinstance(data, dict):
+        raise ScenarioError("", f"a scenario is a table of keys, got {quote(data)}")
+    limits.check(data, allow_large)  # before the vehicles of a generator are made
     try:
         sc = Scenario.model_validate(data)
     except ValidationError as exc:
-        err = exc.errors()[0]
-        raise ScenarioError(_loc(tuple(err["loc"])), _explain(dict(err))) from None
+        raise _error(exc) from None
     check(sc)
     return sc
 
@@ -556,6 +670,8 @@ def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any
         key, text = item.split("=", 1)
         key = key.strip()
         parts = key.split(".")
+        if not all(p.strip() for p in parts):
+            raise ScenarioError("--set", f"an override must look like key=value with a dotted key, got {quote(item)}")
         node: Any = data
         for i, part in enumerate(parts):
             last = i == len(parts) - 1
@@ -590,12 +706,19 @@ def read_dict(source: str | Path) -> dict[str, Any]:
         origin = src
     else:
         path = Path(src)
+        if path.is_dir():
+            raise ScenarioError("", f"{src!r} is a folder, not a scenario file")
         if not path.is_file():
             raise ScenarioError(
                 "", f"no built-in scenario or file named {src!r} (see `flotilla list`)"
             )
-        text = path.read_text()
         origin = str(path)
+        try:
+            text = path.read_bytes().decode("utf-8")
+        except UnicodeDecodeError as exc:
+            raise ScenarioError("", f"{origin}: not UTF-8 text (byte {exc.start}); save it as UTF-8") from None
+        except OSError as exc:
+            raise ScenarioError("", f"{origin}: cannot read: {exc.strerror or exc}") from None
     try:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
@@ -603,7 +726,10 @@ def read_dict(source: str | Path) -> dict[str, Any]:
 
 
 def load(
-    source: str | Path, overrides: list[str] | None = None, seed: int | None = None
+    source: str | Path,
+    overrides: list[str] | None = None,
+    seed: int | None = None,
+    allow_large: bool = False,
 ) -> Scenario:
     """Read, override and validate a scenario.
 
@@ -615,13 +741,15 @@ def load(
         ``key=value`` items.
     seed : int, optional
         Replaces ``seed``.
+    allow_large : bool
+        Skip the memory estimate (``--allow-large``).
     """
     data = read_dict(source)
     if overrides:
         apply_overrides(data, overrides)
     if seed is not None:
         data["seed"] = seed
-    return from_dict(data)
+    return from_dict(data, allow_large)
 
 
 # -- cross-field checks ------------------------------------------------------------------------
@@ -773,7 +901,9 @@ def check(sc: Scenario) -> None:
                 f"follower {vid!r} needs a desired offset in the first phase",
             )
     _check_obstacles(sc)
+    _check_avoidance(sc)
     _check_owned_keys(sc)
+    _check_options(sc, family)
     family.check(sc)
     _check_network(sc)
     _check_plant(sc)
@@ -825,6 +955,21 @@ def _check_owned_keys(sc: Scenario) -> None:
                 raise ScenarioError(key, f"only used with controller.type = {kinds} (got {c.type!r})")
 
 
+def _check_options(sc: Scenario, family: Any) -> None:
+    """``[controller.options]`` against the family's ``options`` model (none: the table is an error)."""
+    c = sc.controller
+    spec = getattr(family, "options", None)
+    if spec is None:
+        if c.options is not None:
+            raise ScenarioError("controller.options", f"not used by controller.type = {c.type!r}")
+        return
+    try:
+        spec.model_validate(c.options or {})
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        raise ScenarioError(_loc(("controller", "options", *err["loc"])), _explain(dict(err))) from None
+
+
 def _check_plant(sc: Scenario) -> None:
     """``plant`` and ``[mujoco]`` together; the plant's own checks are the family's (``check_plant``)."""
     if sc.plant != "mujoco":
@@ -836,6 +981,26 @@ def _check_plant(sc: Scenario) -> None:
             "plant",
             f"'mujoco' drives differential-drive robots: needs model.type = 'unicycle' (got {sc.model.type!r})",
         )
+
+
+def _check_avoidance(sc: Scenario) -> None:
+    """``[controller.avoidance]``: the DRHC family, with a QP solver and no terminal set."""
+    a = sc.controller.avoidance
+    if a is None or a.mode == "off":
+        return
+    c = sc.controller
+    if c.type == "fblin_mpc":
+        if a.vehicles:
+            raise ScenarioError("controller.avoidance.vehicles", "the FL-MPC keeps out of obstacles only: set it to false")
+        if a.mode == "exact":
+            raise ScenarioError("controller.avoidance.mode", "'exact' is for DRHC; the FL-MPC takes 'soft' or 'hard'")
+        return
+    if c.type not in ("drhc", "centralized"):
+        raise ScenarioError("controller.avoidance", f"keep-out rows are built for controller.type = 'drhc', 'centralized' or 'fblin_mpc', not {c.type!r}")
+    if c.solver == "casadi":
+        raise ScenarioError("controller.solver", "'casadi' cannot impose controller.avoidance (use a QP solver)")
+    if c.terminal_set is not None:
+        raise ScenarioError("controller.terminal_set", "cannot be combined with controller.avoidance")
 
 
 def _check_obstacles(sc: Scenario) -> None:

@@ -17,9 +17,11 @@ from flotilla import registry
 from flotilla.bench.drhc import drhc
 from flotilla.bench.e2e import e2e as e2e_suite
 from flotilla.bench.fukushima import bench_miqp
+from flotilla.bench.live import live
 from flotilla.bench.perf import centralized, families, peers, plot_scale, scale
-from flotilla.bench.record import Record, read_json, table, write_json
+from flotilla.bench.record import Record, read_records, table, write_records
 from flotilla.bench.runtime import suite as runtime_suite
+from flotilla.bench.swap import swap_suite
 from flotilla.bench.wheeled import bench_steps
 from flotilla.sim.result import atomic_write
 
@@ -36,6 +38,8 @@ SUITES: dict[str, Suite] = {
     "fukushima": bench_miqp,
     "runtime": runtime_suite,
     "e2e": e2e_suite,
+    "swap": swap_suite,
+    "live": live,
 }
 
 
@@ -64,7 +68,7 @@ def write_report(records: list[Record], directory: str | Path) -> list[Path]:
     """Write ``bench.json``, ``bench.md`` and, when there are per-update records, ``scale.png``."""
     d = Path(directory)
     d.mkdir(parents=True, exist_ok=True)
-    write_json(records, d / "bench.json")
+    write_records(d / "bench.json", records)
     with atomic_write(d / "bench.md") as fh:
         fh.write(table(records) + "\n")
     written = [d / "bench.json", d / "bench.md"]
@@ -77,11 +81,10 @@ def write_report(records: list[Record], directory: str | Path) -> list[Path]:
 __all__ = [
     "SUITES",
     "Record",
-    "Suite",
-    "read_json",
+    "read_records",
     "run",
     "suites",
     "table",
-    "write_json",
+    "write_records",
     "write_report",
 ]

@@ -17,10 +17,12 @@ from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
+import osqp
 from scipy.linalg import block_diag
 
 from flotilla.control.base import Controller, Inbox, MeasurementRequest, Observation, Plan
 from flotilla.control.condensed import CondensedProblem, discretize_interval
+from flotilla.control.constraints import AvoidanceSettings, JointAvoidance, solve_with_rows
 from flotilla.control.drhc import DRHCSettings
 from flotilla.control.prediction import PredictionModel
 from flotilla.control.terminal import terminal_ingredients
@@ -56,6 +58,7 @@ class CentralizedMPC(Controller):
         references: Mapping[str, Reference],
         offsets: OffsetSchedule,
         solver: str = "osqp",
+        avoidance: tuple[Mapping[str, float], Any, AvoidanceSettings] | None = None,
     ) -> None:
         self.graph = graph
         self.vehicles = graph.vehicles
@@ -81,7 +84,7 @@ class CentralizedMPC(Controller):
             Qs.append(Q)
             if settings.terminal_cost == "riccati":
                 Ps.append(
-                    terminal_ingredients(base.A, base.B, Q, R, settings.update_period).P_riccati
+                    terminal_ingredients(base.A, base.B, Q, R, settings.update_period).P
                 )
             else:
                 Ps.append(settings.P if settings.P is not None else np.eye(n))
@@ -114,9 +117,18 @@ class CentralizedMPC(Controller):
         umax = np.inf if settings.u_max is None else settings.u_max
         self._solver = make_solver(solver)
         pr = self.problem
-        self._solver.setup(QP(pr.H, np.zeros(pr.nu), np.full(pr.nu, -umax), np.full(pr.nu, umax)))
+        self._qp0 = QP(pr.H, np.zeros(pr.nu), np.full(pr.nu, -umax), np.full(pr.nu, umax))
+        self._solver.setup(self._qp0)
         self._pos = np.asarray(base.position_indices)
         self._vel = np.asarray(base.velocity_indices, dtype=int)
+        # keep-out rows (flotilla.control.constraints): (radii, obstacles, settings)
+        self._avoid = None if avoidance is None else JointAvoidance(self, self.vehicles, *avoidance)
+
+    def reset(self) -> None:
+        """Forget the solver's warm start (set the QP up again) and the keep-out state."""
+        self._solver.setup(self._qp0)
+        if getattr(self, "_avoid", None) is not None:
+            self._avoid.reset()  # type: ignore[union-attr]
 
     def measurements(self) -> tuple[MeasurementRequest, ...]:
         return tuple(MeasurementRequest("absolute", v) for v in self.vehicles)
@@ -142,10 +154,22 @@ class CentralizedMPC(Controller):
         z0 = np.concatenate([observation.absolute[v] for v in self.vehicles])
         pr = self.problem
         p = pr.parameters(z0, self._references(t), None)
-        self._solver.update(f=pr.F @ p)
-        sol = self._solver.solve()
+        rows = None
+        sol: Any  # a backend's Solution, or a RowSolution with keep-out rows
+        if self._avoid is not None:
+            x0 = z0.reshape(self._V, self._n)[:, self._pos]
+            rows = self._avoid.rows(x0, p)
+        if rows is not None and rows.count:
+            assert self._solver.qp is not None and self._avoid is not None
+            qp = self._solver.qp
+            sol = solve_with_rows(pr.H, pr.F @ p, qp.lb, qp.ub, rows, self._avoid.s)
+        else:
+            self._solver.update(f=pr.F @ p)
+            sol = self._solver.solve()
         fallback = not sol.status.ok
         U = np.zeros(pr.nu) if fallback else sol.x
+        if self._avoid is not None:
+            self._avoid.remember(U, p)
         y = np.concatenate([U, p])
         E = pr.errors(U, p)
         return Plan(
@@ -338,8 +362,6 @@ class SparseCentralizedMPC(Controller):
             upper.append(np.full(uidx.size, settings.u_max))
         self._A = sp.vstack(blocks, format="csc")
         self._l, self._u = np.concatenate(lower), np.concatenate(upper)
-        import osqp
-
         opts = {
             "verbose": False,
             "eps_abs": 1e-9,
@@ -348,19 +370,24 @@ class SparseCentralizedMPC(Controller):
             "max_iter": 200000,
         }
         opts.update(solver_settings or {})
+        self._opts = opts
+        self._P = sp.triu(2.0 * self._H, format="csc")
         self._osqp = osqp.OSQP()
-        self._osqp.setup(
-            sp.triu(2.0 * self._H, format="csc"), np.zeros(nvar), self._A, self._l, self._u, **opts
-        )
+        self._osqp.setup(self._P, np.zeros(nvar), self._A, self._l, self._u, **opts)
         self._uidx = np.stack([ui(ar, k) for k in range(Nh)])  # (Nh, V, m)
         self._pos = list(base.position_indices)
         self._vel = list(base.velocity_indices)
+
+    def reset(self) -> None:
+        """Forget OSQP's warm start and adapted step (set the QP up again)."""
+        self._osqp = osqp.OSQP()
+        self._osqp.setup(self._P, np.zeros(self._P.shape[0]), self._A, self._l, self._u, **self._opts)
 
     def _terminal_weight(self, Q: Array, R: Array) -> Array:
         if self.s.terminal_cost == "riccati":
             return terminal_ingredients(
                 self.base.A, self.base.B, Q, R, self.s.update_period
-            ).P_riccati
+            ).P
         return self.s.P if self.s.P is not None else np.eye(self.base.n_x)
 
     def measurements(self) -> tuple[MeasurementRequest, ...]:

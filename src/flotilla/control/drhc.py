@@ -38,6 +38,7 @@ from flotilla.control.base import (
     Plan,
 )
 from flotilla.control.condensed import CondensedProblem
+from flotilla.control.constraints import Avoider, LocalAvoidance, solve_with_rows
 from flotilla.control.drhc_terms import (
     TermLayout,
     composite_model,
@@ -333,6 +334,7 @@ class DRHCController(Controller):
         place_offsets: OffsetSchedule | None = None,
         structure: DRHCStructure | None = None,
         successors: Sequence[str] = (),
+        avoider: Avoider | None = None,
     ) -> None:
         if (reference is None) == (leader is None):
             raise ValueError("give a leader vehicle a reference, or a follower a leader (not both)")
@@ -375,6 +377,10 @@ class DRHCController(Controller):
             raise ValueError(f"vehicle {vehicle!r}: the structure has a different number of successors")
         self.neighbors = tuple(nb)
         self._build_solver()
+        # keep-out rows (flotilla.control.constraints): listens to the vehicles it avoids
+        self._avoid = None if avoider is None else LocalAvoidance(self, avoider)
+        if avoider is not None:
+            self.neighbors = tuple(dict.fromkeys((*self.neighbors, *avoider.others)))
         self.reset()
 
     # -- structure, read through public attributes of DRHCStructure ------------------------
@@ -441,6 +447,9 @@ class DRHCController(Controller):
         self._assumed_flat = self._assumed.reshape(-1)
         self._assumed_t0 = 0.0
         self._k = 0
+        avoid = getattr(self, "_avoid", None)
+        if avoid is not None:
+            avoid.reset()
 
     def _shift_assumed(self, t: float) -> None:
         """Align the own assumed input with ``t`` (zero beyond the old horizon), as the neighbours do."""
@@ -461,12 +470,15 @@ class DRHCController(Controller):
         if self._k and abs(t - self._assumed_t0) > 1e-9 * max(1.0, abs(t)):
             self._shift_assumed(t)  # skipped updates (sequential schedule, outage): shift own plan
         q = self._fill_parameters(t, observation, inbox)
+        if self._avoid is not None:
+            self._avoid.steer(t, observation, q)  # deadlock resolution (may move the goal)
         if self._k == 0 or not self.s.compatibility:
             lb, ub = st.lb0, st.ub0
         else:
             b = self.compatibility_bound
             lb = np.maximum(st.lb0, self._assumed_flat - b, out=self._lb)
             ub = np.minimum(st.ub0, self._assumed_flat + b, out=self._ub)
+        sol: Any  # a backend's Solution, or a RowSolution with keep-out rows
         if st.nlp is not None:
             sl = pr.slices
             p = st.T @ q
@@ -482,9 +494,15 @@ class DRHCController(Controller):
         else:
             assert self._qp_solver is not None
             f = st.F @ q
-            soc_g = None if st.soc_G is None else (st.soc_G @ q,)
-            self._qp_solver.update(f=f, lb=lb, ub=ub, soc_g=soc_g)
-            sol = self._qp_solver.solve()
+            rows = None if self._avoid is None else self._avoid.rows(t, observation, inbox, q, self._assumed_flat)
+            if self._avoid is not None and self._k == 0 and self._avoid.avoider.others:
+                sol = self._avoid.initial_plan()  # a plan the neighbours can trust from the start
+            elif rows is not None and rows.count:
+                sol = solve_with_rows(pr.H, f, lb, ub, rows, self._avoid.avoider.s, self.solver_name)  # type: ignore[union-attr]
+            else:
+                soc_g = None if st.soc_G is None else (st.soc_G @ q,)
+                self._qp_solver.update(f=f, lb=lb, ub=ub, soc_g=soc_g)
+                sol = self._qp_solver.solve()
         status = sol.status
         fallback = not status.ok
         if fallback:
@@ -508,7 +526,10 @@ class DRHCController(Controller):
         self._assumed_flat = assumed.reshape(-1)
         self._assumed_t0 = t + dt
         self._k += 1
-        msg = AssumedControl(self.vehicle, t + dt, dt, assumed, self._k)
+        if self._avoid is None:
+            msg = AssumedControl(self.vehicle, t + dt, dt, assumed, self._k)
+        else:
+            msg = self._avoid.message(t, U, q, assumed[-1], assumed, self._k, inbox)
         elapsed = time.perf_counter() - t_start
         # diagnostics for the metrics (not part of computing the control)
         p = st.T @ q

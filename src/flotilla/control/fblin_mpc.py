@@ -42,7 +42,6 @@ from dataclasses import dataclass, field
 from typing import Any, Literal
 
 import numpy as np
-from scipy.linalg import solve_discrete_are
 
 from flotilla.control.apf import APFSettings, PotentialFieldCorrection
 from flotilla.control.base import (
@@ -54,6 +53,14 @@ from flotilla.control.base import (
     Plan,
 )
 from flotilla.control.condensed_sampled import SampledCondensedProblem
+from flotilla.control.constraints import (
+    AvoidanceSettings,
+    Rows,
+    obstacle_rows,
+    rows_on_inputs,
+    solve_with_rows,
+)
+from flotilla.control.terminal import discrete_terminal
 from flotilla.errors import SolverError
 from flotilla.formation.leader_frame import OffsetPhases, follower_reference
 from flotilla.formation.paths import Path
@@ -149,40 +156,6 @@ class FBLinMPCSettings:
         return self.prediction_horizon if self.control_horizon is None else self.control_horizon
 
 
-@dataclass(frozen=True)
-class TerminalIngredients:
-    """Nominal controller ``u_e = K z_e``, terminal weight ``P`` and set level ``ε``.
-
-    Parameters
-    ----------
-    K : ndarray, shape (2, 4)
-    P : ndarray, shape (4, 4)
-        Discrete Riccati solution: ``(A+BK)ᵀP(A+BK) − P = −(Q + KᵀRK)``.
-    epsilon : float
-        ``Z = {zᵀ P z ≤ ε}``, the largest level set on which ``|K z| ≤ u_max``
-        (``inf`` without a bound).
-    """
-
-    K: Array
-    P: Array
-    epsilon: float
-
-
-def terminal_ingredients(
-    Ad: Array, Bd: Array, Q: Array, R: Array, u_max: float | None
-) -> TerminalIngredients:
-    """The nominal LQR of the discrete error model and its largest admissible level set."""
-    P = solve_discrete_are(Ad, Bd, Q, R)
-    P = 0.5 * (P + P.T)
-    K = -np.linalg.solve(R + Bd.T @ P @ Bd, Bd.T @ P @ Ad)
-    if u_max is None:
-        eps = math.inf
-    else:
-        Pinv = np.linalg.inv(P)
-        eps = float(min(u_max**2 / (k @ Pinv @ k) for k in K))
-    return TerminalIngredients(K, P, eps)
-
-
 def error_model(dt: float, discretization: str) -> tuple[Array, Array]:
     """``(Ad, Bd)`` of the planar double integrator ``z̈_e = u_e`` (state ``x, y, ẋ, ẏ``)."""
     di = DoubleIntegrator(2)
@@ -227,6 +200,7 @@ class FBLinMPCController(Controller):
         offsets: OffsetPhases | None = None,
         leader_frame: bool = True,
         obstacles: Sequence[Any] = (),
+        keepout: tuple[float, AvoidanceSettings] | None = None,
     ) -> None:
         if (path is None) == (leader is None):
             raise ValueError("give a leader a path, or a follower a leader (not both)")
@@ -259,7 +233,7 @@ class FBLinMPCController(Controller):
         Ad, Bd = error_model(s.update_period, s.discretization)
         self.Ad, self.Bd = Ad, Bd
         Q, R = np.asarray(s.Q, float), np.asarray(s.R, float)
-        self.terminal = terminal_ingredients(Ad, Bd, Q, R, s.u_max)
+        self.terminal = discrete_terminal(Ad, Bd, Q, R, s.u_max)
         P = self.terminal.P if s.terminal != "none" else None
         self.problem = pr = SampledCondensedProblem(Ad, Bd, Q, R, p, c, P)
         solver = s.solver
@@ -311,6 +285,13 @@ class FBLinMPCController(Controller):
         self._H0 = H0
         rows = np.concatenate([np.arange(j * 4, j * 4 + 2) for j in range(p)])
         self._Py = np.hstack([pr.Gamma[rows], pr.Phi[rows]])
+        # obstacle keep-out rows on the predicted positions (flotilla.control.constraints):
+        # p_k = r_k + Γ_k U + Φ_k z_e, the reference extrapolated with its velocity and acceleration
+        self._keepout = keepout
+        self._obstacles = tuple(obstacles)
+        self._Pu = np.ascontiguousarray(pr.Gamma[rows].reshape(p, 2, -1))
+        self._Pz = np.ascontiguousarray(pr.Phi[rows].reshape(p, 2, 4))
+        self.keepout_rows = 0
         self.reset()
 
     # -- contract --------------------------------------------------------------------------
@@ -328,6 +309,7 @@ class FBLinMPCController(Controller):
         self._U_prev: Array | None = None
         self._prev_ok = False
         self.guard_count = 0
+        self._pred_prev: Array | None = None
         if self._apf is not None:
             self._apf.reset()
 
@@ -371,7 +353,10 @@ class FBLinMPCController(Controller):
         z[1] = y - ry
         z[2] = xi * c - rvx
         z[3] = xi * s - rvy
-        U, status, iterations = self.solve_error(z)
+        if self._keepout is not None and self._obstacles:
+            U, status, iterations = self._solve_keepout(z, x, y, rx, ry, rvx, rvy, rax, ray)
+        else:
+            U, status, iterations = self.solve_error(z)
         fallback = not status.ok
         if fallback:
             U = self._fallback(z)
@@ -446,6 +431,34 @@ class FBLinMPCController(Controller):
         sol = self._solver.solve()
         return sol.x, sol.status, sol.iterations
 
+    def _solve_keepout(
+        self, z: Array, x: float, y: float, rx: float, ry: float,
+        rvx: float, rvy: float, rax: float, ray: float,
+    ) -> tuple[Array, SolveStatus, int]:
+        """The linear MPC with obstacle half-planes on the predicted positions (soft or hard)."""
+        assert self._keepout is not None
+        radius, ks = self._keepout
+        p, dt = self.s.prediction_horizon, self.update_period
+        tk = dt * np.arange(1, p + 1)
+        ref = np.column_stack([rx + rvx * tk + 0.5 * rax * tk**2, ry + rvy * tk + 0.5 * ray * tk**2])
+        c = ref + self._Pz @ z
+        prev = self._pred_prev
+        own_prev = c if prev is None else np.vstack([prev[1:], prev[-1:]])
+        n, b, k = obstacle_rows(np.array([x, y]), own_prev, self._obstacles, radius, ks, dt)
+        self.keepout_rows = int(k.size)
+        if not k.size:
+            U, status, it = self.solve_error(z)
+        else:
+            A, lower = rows_on_inputs(n, b, k, self._Pu, c)
+            sol = solve_with_rows(
+                self.problem.H, self._F @ z, self._lb, self._ub,
+                Rows(A, lower, 0, (), np.arange(k.size) // p), ks,
+            )
+            U, status, it = sol.x, sol.status, sol.iterations
+        if status.ok:
+            self._pred_prev = np.einsum("kdu,u->kd", self._Pu, U) + c
+        return U, status, it
+
     def _fallback(self, z: Array) -> Array:
         """The previous plan shifted by one interval when that plan was solved; otherwise
         (the first update, or a second failure in a row) the nominal controller ``K z_e``,
@@ -468,8 +481,6 @@ __all__ = [
     "FBLinMPCController",
     "FBLinMPCSettings",
     "SolveStatus",
-    "TerminalIngredients",
     "UnicycleBroadcast",
     "error_model",
-    "terminal_ingredients",
 ]

@@ -14,11 +14,13 @@ from typing import Any
 
 import numpy as np
 
+from flotilla.control.avoid_fleet import avoiding_controllers
 from flotilla.control.base import Controller
 from flotilla.control.batched import batchable, make_batch
 from flotilla.control.centralized import CentralizedMPC, SparseCentralizedMPC
+from flotilla.control.constraints import AvoidanceSettings, Avoider
 from flotilla.control.drhc import DRHCController, DRHCSettings, DRHCStructure, build_structure
-from flotilla.control.drhc_terms import place_offsets
+from flotilla.control.drhc_terms import make_layout, place_offsets
 from flotilla.errors import ScenarioError
 from flotilla.families.base import Family, FleetParts, check_not_unicycle
 from flotilla.formation.graph import LeaderFollowerGraph
@@ -26,7 +28,7 @@ from flotilla.formation.reference import OffsetSchedule, PiecewiseLinearReferenc
 from flotilla.formation.spec import Formation
 from flotilla.models.base import Array, LinearModel
 from flotilla.models.integrators import DoubleIntegrator, SingleIntegrator
-from flotilla.scenario import STRING_KEYS, ControllerSpec, Scenario
+from flotilla.scenario import STRING_KEYS, AvoidanceSpec, ControllerSpec, Scenario, make_obstacles
 from flotilla.sim.result import Result
 
 #: with ``controller.batch = "auto"``, followers are batched from this many on
@@ -123,10 +125,86 @@ def string_settings(c: ControllerSpec) -> dict[str, Any]:
     }
 
 
+def avoidance_settings(sc: Scenario) -> AvoidanceSettings | None:
+    """``[controller.avoidance]`` (soft obstacle keep-out by default when there are obstacles)."""
+    a = sc.controller.avoidance
+    if a is None:
+        if not sc.obstacles or sc.controller.solver == "casadi" or sc.controller.terminal_set is not None:
+            return None
+        a = AvoidanceSpec.model_validate({"vehicles": False})
+    if a.mode == "off":
+        return None
+    return AvoidanceSettings(
+        mode=a.mode, vehicles=a.vehicles, obstacles=a.obstacles, margin=a.margin,
+        sensing_radius=a.sensing_radius, max_neighbors=a.max_neighbors, penalty=a.penalty,
+        between_samples=a.between_samples, rotation=float(np.deg2rad(a.rotation)),
+        exact_steps=a.exact_steps, exact_neighbors=a.exact_neighbors, big_m=a.big_m,
+        u_max=sc.controller.u_max, double_integrator=sc.model.type == "double_integrator",
+        obstacle_rotation=float(np.deg2rad(a.obstacle_rotation)), stuck_time=a.stuck_time,
+        yield_angle=float(np.deg2rad(a.yield_angle)), yield_share=a.yield_share,
+    )
+
+
+def keepout_meta(sc: Scenario) -> dict[str, Any]:
+    """What the keep-out metrics need: radii, obstacles, and goals when every vehicle has one."""
+    out: dict[str, Any] = {"radii": sc.radii}
+    if sc.obstacles:
+        out["obstacles"] = [o.model_dump(exclude_none=True) for o in sc.obstacles]
+    a = avoidance_settings(sc)
+    out["avoidance"] = None if a is None else a.mode
+    goals = []
+    for v in sc.vehicles:
+        spec = sc.leaders.get(v.id)
+        if v.leader is not None or spec is None or spec.waypoints is None:
+            return out
+        goals.append(spec.waypoints[-1][1:])
+    out["goals"] = goals
+    return out
+
+
+def make_avoiders(sc: Scenario) -> dict[str, Avoider] | None:
+    """Each vehicle's keep-out rows (:mod:`flotilla.control.constraints`), or None without avoidance."""
+    s = avoidance_settings(sc)
+    if s is None:
+        return None
+    radii = {v.id: v.radius for v in sc.vehicles}
+    obstacles = make_obstacles(sc)
+    d, dt = sc.model.dimension, sc.controller.update_period
+    return {v: Avoider(v, r, radii, obstacles, s, d, dt) for v, r in radii.items()}
+
+
 def make_controllers(sc: Scenario, model: LinearModel, formation: Formation) -> list[Controller]:
-    """One DRHC controller per vehicle (followers batched when many), or one centralized controller."""
+    """One DRHC controller per vehicle (followers batched when many), or one centralized controller.
+
+    With keep-out (:func:`avoidance_settings`), DRHC vehicles get their rows (one
+    :class:`~flotilla.control.avoid_fleet.AvoidingFleet` for many), and the centralized MPC
+    is the condensed one with joint rows.
+    """
     settings = drhc_settings(sc)
     g = formation.graph
+    keep = avoidance_settings(sc)
+    if keep is not None and sc.controller.type == "drhc":
+        if not make_layout(model, settings).paper:
+            raise ScenarioError(
+                "controller.avoidance",
+                "keep-out rows are not combined with the string-stability options yet "
+                "(controller.topology, move_weight, spacing, input_reference)",
+            )
+        avoiders = make_avoiders(sc)
+        assert avoiders is not None
+        batch = "never" if sc.sim.schedule == "sequential" else sc.controller.batch
+        return avoiding_controllers(
+            g, model, settings, formation.references, formation.offsets, avoiders, batch, BATCH_MIN
+        )
+    if sc.controller.type == "centralized" and keep is not None:
+        solver = "osqp" if sc.controller.solver == "auto" else sc.controller.solver
+        radii = {v.id: v.radius for v in sc.vehicles}
+        return [
+            CentralizedMPC(
+                g, model, settings, formation.references, formation.offsets, solver,
+                avoidance=(radii, make_obstacles(sc), keep),
+            )
+        ]
     if sc.controller.type == "centralized":
         form = sc.controller.formulation
         if form == "sparse" or (form == "auto" and len(g.vehicles) > SPARSE_MIN):
@@ -344,6 +422,7 @@ class DRHCFamily(Family):
                 "horizon": c.horizon,
                 "phase_starts": list(formation.offsets.starts),
                 "string_scheme": {k: v for k, v in string_settings(c).items() if k != "Q_leader"},
+                **keepout_meta(sc),
             },
             family=c.type,
         )
@@ -365,10 +444,13 @@ __all__ = [
     "FAMILY",
     "SPARSE_MIN",
     "DRHCFamily",
+    "avoidance_settings",
     "check_string",
     "drhc_settings",
     "initial_states",
+    "keepout_meta",
     "lyapunov_check",
+    "make_avoiders",
     "make_controllers",
     "make_formation",
     "make_model",

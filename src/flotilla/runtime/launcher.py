@@ -71,6 +71,8 @@ class AgentOptions:
         Plain TCP without certificates or access control (messages are still sealed).
     respawn : bool
         Restart an agent process that dies unasked.
+    live : dict of str to str
+        ``--live``: ``{"live": "HOST:PORT", "live_wait": S}`` for the plant (:func:`flotilla.live.from_spec`).
     """
 
     host: str = "127.0.0.1"
@@ -86,6 +88,7 @@ class AgentOptions:
     env: dict[str, str] = field(default_factory=dict)
     insecure: bool = False
     respawn: bool = False
+    live: dict[str, str] = field(default_factory=dict)
 
 
 class Supervisor:
@@ -301,7 +304,7 @@ def prepare(sc: Scenario, out: Path, options: AgentOptions) -> RunSpec:
         tls=not options.insecure,
         private=str(private.resolve()),
         respawn=options.respawn,
-        extra={"no_figures": "" if options.figures else "1"},
+        extra={"no_figures": "" if options.figures else "1", **options.live},
     )
     spec.save(rt / "runtime.json")
     return spec

@@ -47,7 +47,8 @@ from flotilla.solvers.base import SolveStatus
 
 #: Version of this schema; a message of another version is rejected.
 #: 2: sealed payloads, checked scalars, registered message classes only.
-SCHEMA_VERSION = 2
+#: 3: DRHC messages may carry predicted positions (PredictedControl, keep-out).
+SCHEMA_VERSION = 3
 #: Default largest accepted payload, bytes.
 MAX_MESSAGE_BYTES = 1 << 20
 
@@ -223,7 +224,7 @@ def decode(payload: bytes, exp: Expectations, sender: str | None = None) -> Wire
     --------
     >>> exp = Expectations("r1", frozenset({"plant"}), 2, 1)
     >>> decode(encode(Ping(SCHEMA_VERSION, "r1", "plant")), exp)
-    Ping(v=2, run='r1', sender='plant')
+    Ping(v=3, run='r1', sender='plant')
     >>> decode(encode(Ping(SCHEMA_VERSION, "r2", "plant")), exp).reason
     'foreign_run'
     >>> decode(b"\\x00garbage", exp).reason

@@ -37,6 +37,7 @@ from flotilla.control.base import Controller, MeasurementRequest, Plan
 from flotilla.control.blocks import BlockController
 from flotilla.models.base import Array, VehicleModel
 from flotilla.sim.network import LinkBlock, Network
+from flotilla.sim.observer import Observer, Step
 from flotilla.sim.plant import Plant
 from flotilla.sim.result import Result
 from flotilla.sim.sensors import Sensors
@@ -301,6 +302,7 @@ class Simulator:
         progress: Callable[[int, int], None] | None = None,
         fleet: Fleet | None = None,
         stop: Callable[[], bool] | None = None,
+        observer: Observer | None = None,
     ) -> Result:
         """Simulate and return the :class:`Result`.
 
@@ -313,6 +315,8 @@ class Simulator:
         stop : callable, optional
             Asked before each update; when it returns True the run ends there and
             the result covers ``[0, t_k]`` (``meta["stopped_at"] = t_k``).
+        observer : Observer, optional
+            Told of each update interval as it is simulated (:mod:`flotilla.sim.observer`).
         """
         m, n = self.model.n_u, self.model.n_x
         V, K, S = len(self.vehicles), self.n_updates, self.substeps
@@ -355,6 +359,8 @@ class Simulator:
         rows_of = [np.array([index[v] for v in c.vehicles], dtype=int) for c in self.controllers]
         row = 0
         u = np.zeros((V, m))
+        if observer is not None:
+            observer.start(self)
         for k in range(K):
             t = k * self.dt
             x = plant.x
@@ -448,6 +454,10 @@ class Simulator:
                 errors[row] = self.formation.errors(times[row], plant.x, self.model)
                 plant.advance(u)
                 row += 1
+            if observer is not None:
+                r0, pk = k * S, None if plans_arr is None else plans_arr[k]
+                span = (times[r0:row], states[r0:row], errors[r0:row])
+                observer.update(Step(k, t, t + self.dt, *span, pk, stimes[k], statuses[k]))
             if progress is not None:
                 progress(k + 1, K)
         if stopped_at is not None:
@@ -478,7 +488,7 @@ class Simulator:
             meta["stopped_at"] = stopped_at
         if net_events:
             events = sorted([*events, *net_events], key=lambda e: float(e["t"]))
-        return Result(
+        result = Result(
             vehicles=self.vehicles,
             state_names=self.model.state_names,
             input_names=self.model.input_names,
@@ -502,6 +512,9 @@ class Simulator:
             events=events,
             meta=meta,
         )
+        if observer is not None:
+            observer.finish(result)
+        return result
 
     # -- schedule and faults -----------------------------------------------------------------
     def _units(self, fleet: Fleet) -> tuple[Ix, Ix]:
