@@ -132,6 +132,8 @@ def test_a_second_run_of_the_same_simulator_counts_like_the_per_vehicle_one() ->
                 "vehicles.count=30",
                 "duration=1.0",
                 "network.loss=0.2",
+                'controller.topology="predecessor"',  # the array path (see GRID)
+                'controller.input_reference="none"',
                 f'controller.batch="{batch}"',
             ],
         )
