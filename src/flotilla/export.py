@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from flotilla.errors import FlotillaError
-from flotilla.fsio import dir_mode, fsync_dir, publish
+from flotilla.fsio import fsync_dir, publish, seal_tree
 from flotilla.sim.result import Result
 from flotilla.viz.ros2 import write_bag
 from flotilla.viz.topics import FoxgloveTopics, Layout, log_result, result_rows
@@ -134,7 +134,7 @@ def export_ros2(directory: str | Path, out: str | Path, rate: float | None = Non
         counts, types = write_bag(
             tmp, target.name, Layout.of_result(r, d), r, result_rows(r.times, rate)
         )
-        tmp.chmod(dir_mode())  # mkdtemp made it private
+        seal_tree(tmp)  # fsync every file and the folder, modes from the umask (mkdtemp made it private)
         if target.exists():
             target.rmdir()
         os.replace(tmp, target)
