@@ -28,15 +28,7 @@ CASES = [
     ("wang2011-sim1-relative", ["controller.solver=casadi"]),  # the NLP path
     ("wang2011-sim1-relative", ["controller.type=centralized"]),  # condensed centralized MPC
     ("scale", ["vehicles.count=25", "controller.type=centralized"]),  # sparse centralized MPC
-    pytest.param(
-        "scale",
-        ["vehicles.count=3", "controller.batch=always"],
-        marks=pytest.mark.xfail(
-            strict=True,
-            reason="BatchedDRHC.reset zeroes its assumed-control buffer in place, which changes the "
-            "messages it already sent (control/batched.py belongs to issue 12)",
-        ),
-    ),  # batched followers
+    ("scale", ["vehicles.count=3", "controller.batch=always"]),  # batched followers
     ("elkamel2009-obstacle", []),  # consensus
     ("kamel2015-ellipse", []),  # FL + linear MPC with potential fields
     ("kamel2015-tracking-nmpc", []),  # NMPC
