@@ -314,7 +314,7 @@ class LiveServer:
         s = self.stats
         return (
             f"live: {s['frames']} frames, {s['messages']} messages published, "
-            f"{s['skipped']} frames skipped (rate/budget), "
+            f"{s['skipped']} frames skipped (no subscriber, rate or budget), "
             f"{s.get('client_backlog_full', 0)} times a slow client's backlog was full, "
             f"{1e3 * s['publish_s']:.0f} ms publishing, peak {s.get('peak_clients', 0)} clients"
         )
