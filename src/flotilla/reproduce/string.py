@@ -95,7 +95,9 @@ def _amplification(scheme: str, n: int = 50) -> dict[str, float | None]:
     return {"predicted": a["rho_peak"], "hinf": a["hinf"], "measured": measured_amplification(l2)}
 
 
-def reproduce(out: str | Path, progress: bool = True, sizes: tuple[int, ...] = SIZES) -> Path:
+def reproduce(
+    out: str | Path, progress: bool = True, sizes: tuple[int, ...] = SIZES, seeds: int | None = None
+) -> Path:
     """Run the chains, trees and the done-when cases; write ``report.md``, ``summary.json``, figures.
 
     Parameters
@@ -104,6 +106,10 @@ def reproduce(out: str | Path, progress: bool = True, sizes: tuple[int, ...] = S
     progress : bool
     sizes : tuple of int
         Follower counts of the chains and trees.
+    seeds : int, optional
+        Given (``flotilla reproduce string --seeds N``): a quick run, chains and trees of
+        10 and 30 followers and the done-when cases at 100 (the runs are deterministic:
+        one seed, the scenario's).
 
     Returns
     -------
@@ -114,20 +120,24 @@ def reproduce(out: str | Path, progress: bool = True, sizes: tuple[int, ...] = S
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    quick = seeds is not None
+    if quick:
+        sizes = (10, 30)
     cases: list[tuple[str, str, int, list[str]]] = []
     for scheme, sets in SCHEMES.items():
         for topo in ("chain", "tree"):
             for n in sizes:
                 extra = [f"vehicles.count={n}", f'vehicles.topology="{topo}"', "duration=60", PHASES_1D]
                 cases.append((scheme, topo, n, [*extra, *sets]))
+    big, mid = ("100", "100") if quick else ("10000", "1000")
     v_chain = [
-        "vehicles.count=1000", 'vehicles.topology="chain"', "model.dimension=2", 'vehicles.shape="v"',
+        f"vehicles.count={mid}", 'vehicles.topology="chain"', "model.dimension=2", 'vehicles.shape="v"',
         "duration=60", PHASES_2D,
     ]
     done_when = {
-        "chain 10,000": ["vehicles.count=10000", "duration=60"],
-        "V chain 1,000 (2-D, leader turn)": v_chain,
-        "tree 10,000": ["vehicles.count=10000", 'vehicles.topology="tree"', "duration=60"],
+        f"chain {int(big):,}": [f"vehicles.count={big}", "duration=60"],
+        f"V chain {int(mid):,} (2-D, leader turn)": v_chain,
+        f"tree {int(big):,}": [f"vehicles.count={big}", 'vehicles.topology="tree"', "duration=60"],
     }
     runs: list[dict[str, Any]] = []
     bar = tqdm(total=len(cases) + len(done_when) + len(SCHEMES), desc="string", disable=not progress)
