@@ -13,14 +13,14 @@ import json
 from pathlib import Path
 from typing import Any
 
+from flotilla.control.string_stability import SCHEMES, analyze, scheme_settings, unconstrained
 from flotilla.errors import ScenarioError
+from flotilla.families.drhc import drhc_settings, make_model
 from flotilla.scenario import Scenario
 
 
 def string_analysis(sc: Scenario, n_freq: int = 400) -> dict[str, Any]:
     """The analysis of a scenario's scheme and of every comparison scheme."""
-    from flotilla.control.string_stability import SCHEMES, analyze, scheme_settings, unconstrained
-    from flotilla.families.drhc import drhc_settings, make_model
 
     if sc.controller.type != "drhc":
         raise ScenarioError("controller.type", "the string analysis is of DRHC ('drhc')")

@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from flotilla.pairs import min_pair_distance
 from flotilla.sim.result import Result
 
 #: the fitted head-to-tail growth of link errors above which ``flotilla run`` warns
@@ -136,7 +137,6 @@ def _fit_gain(depth: np.ndarray, values: np.ndarray) -> float | None:
 
 def pair_distances(r: Result, radii: list[float] | None = None) -> dict[str, Any]:
     """``min_pair_distance`` (m, centres) and ``collisions`` (pairs closer than r_i + r_j)."""
-    from flotilla.pairs import min_pair_distance
 
     pos = list(r.position_indices)
     P = r.states[:, :, pos]

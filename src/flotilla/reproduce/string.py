@@ -18,6 +18,11 @@ from typing import Any
 
 import numpy as np
 
+from flotilla import metrics, scenario
+from flotilla.build import build
+from flotilla.control.string_stability import analyze, measured_amplification, unconstrained
+from flotilla.families.drhc import drhc_settings, make_model
+from flotilla.formation_metrics import head_tail_peaks, tree_order
 from flotilla.reproduce.common import md_table
 from flotilla.runio import write_json
 
@@ -45,9 +50,6 @@ PHASES_2D = (
 
 
 def _run(overrides: list[str]) -> dict[str, Any]:
-    from flotilla import metrics, scenario
-    from flotilla.build import build
-    from flotilla.formation_metrics import head_tail_peaks
 
     sc = scenario.load("scale", overrides)
     t0 = time.perf_counter()
@@ -77,11 +79,6 @@ def _run(overrides: list[str]) -> dict[str, Any]:
 
 def _amplification(scheme: str, n: int = 50) -> dict[str, float | None]:
     """Measured per-link amplification on a jitter-free, unconstrained chain, and the prediction."""
-    from flotilla import scenario
-    from flotilla.build import build
-    from flotilla.control.string_stability import analyze, measured_amplification, unconstrained
-    from flotilla.families.drhc import drhc_settings, make_model
-    from flotilla.formation_metrics import tree_order
 
     sets = [f"vehicles.count={n}", "duration=40", "vehicles.jitter=0.0", "sim.plant_step=0.2",
             "controller.compatibility=false", *SCHEMES[scheme]]
