@@ -4,7 +4,13 @@ For the scenario's own settings and every scheme of
 :data:`flotilla.control.string_stability.SCHEMES` (same weights, horizon and
 update period), the link-to-link map of the unconstrained local law, its
 frequency response, ``rho_peak`` (the per-link amplification far down a chain)
-and ``hinf``. Writes ``string.json`` and ``string.png`` (magnitude against ω).
+and ``hinf``. The bidirectional topology is not a cascade of links: for it (the
+scenario's own scheme when ``controller.topology = "bidirectional"``, and the
+schemes of :data:`~flotilla.control.string_stability.CHAIN_SCHEMES`) the analysis
+is of finite chains (:func:`~flotilla.control.string_stability.chain_analysis`):
+the stacked closed loop's stability and every follower's H∞ gain from the leader's
+reference velocity to its place error, for several chain lengths. Writes
+``string.json`` and ``string.png`` (magnitudes against ω).
 """
 
 from __future__ import annotations
@@ -13,10 +19,21 @@ import json
 from pathlib import Path
 from typing import Any
 
-from flotilla.control.string_stability import SCHEMES, analyze, scheme_settings, unconstrained
+from flotilla.control.string_stability import (
+    CHAIN_SCHEMES,
+    SCHEMES,
+    analyze,
+    chain_analysis,
+    scheme_settings,
+    unconstrained,
+)
 from flotilla.errors import ScenarioError
 from flotilla.families.drhc import drhc_settings, make_model
 from flotilla.scenario import Scenario
+
+#: chain lengths of the bidirectional analysis (the scenario's own scheme, the comparison schemes)
+CHAIN_SIZES = (10, 20, 50, 100)
+COMPARE_SIZES = (10, 20, 50)
 
 
 def string_analysis(sc: Scenario, n_freq: int = 400) -> dict[str, Any]:
@@ -32,6 +49,8 @@ def string_analysis(sc: Scenario, n_freq: int = 400) -> dict[str, Any]:
         raise ScenarioError("controller.preview", "the string analysis needs preview = false")
     base = make_model(sc)
     own = unconstrained(drhc_settings(sc))
+    bidir = own.topology == "bidirectional"
+    n_chain = max(10, n_freq // 2)
     try:
         out: dict[str, Any] = {
             "scenario": sc.name,
@@ -40,13 +59,17 @@ def string_analysis(sc: Scenario, n_freq: int = 400) -> dict[str, Any]:
                 "topology": own.topology, "input_reference": own.input_reference,
                 "move_weight": own.move_weight, "spacing": own.spacing, "headway": own.headway,
             },
-            "this": None if own.topology == "bidirectional" else analyze(base, own, n_freq),
+            "this": None if bidir else analyze(base, own, n_freq),
+            "this_chain": chain_analysis(base, own, CHAIN_SIZES, n_chain) if bidir else None,
             "schemes": {},
+            "chain_schemes": {},
         }
         for name in SCHEMES:
             if name.endswith("headway") and sc.model.type == "single_integrator":
                 continue
             out["schemes"][name] = analyze(base, scheme_settings(own, name), n_freq)
+        for name in CHAIN_SCHEMES:
+            out["chain_schemes"][name] = chain_analysis(base, scheme_settings(own, name), COMPARE_SIZES, n_chain)
     except ValueError as exc:
         raise ScenarioError("controller", str(exc)) from None
     return out
@@ -61,7 +84,7 @@ def write_string_analysis(sc: Scenario, out: Path) -> tuple[Path, Path]:
 
     res = string_analysis(sc)
     out.mkdir(parents=True, exist_ok=True)
-    fig, ax = plt.subplots(figsize=(7.5, 4.5))
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(13, 4.8))
     rows: list[tuple[str, Any, str | None, float]] = []
     if res["this"] is not None:
         rows.append(("this scenario", res["this"], "k", 2.5))
@@ -72,8 +95,21 @@ def write_string_analysis(sc: Scenario, out: Path) -> tuple[Path, Path]:
     ax.axhline(1.0, color="0.5", ls="--", lw=1)
     ax.set_xlabel("ω (rad/s)")
     ax.set_ylabel("per-link gain ρ(G(e^{jωδ}))")
-    ax.set_title(f"{sc.name}: link-to-link map of the DRHC law (> 1: errors grow along the chain)")
+    ax.set_title("link-to-link map (> 1: errors grow along the chain)", fontsize=9)
     ax.legend(fontsize=7)
+    chains = [("this scenario", res["this_chain"])] if res["this_chain"] is not None else []
+    chains += list(res["chain_schemes"].items())
+    for k, (label, c) in enumerate(chains):
+        longest = c["chains"][str(max(c["sizes"]))]
+        resp = c["response"]
+        for j, (name, mag) in enumerate((n, v) for n, v in resp.items() if n != "omega"):
+            ax_label = f"{label}, {name} of {max(c['sizes'])}" + (" (unstable)" if not longest["stable"] else "")
+            bx.loglog(resp["omega"], mag, color=f"C{k}", ls=("-", "--", ":")[j % 3], label=ax_label)
+    bx.set_xlabel("ω (rad/s)")
+    bx.set_ylabel("|T_b(e^{jωδ})|: place error per m/s of reference speed (s)")
+    bx.set_title("bidirectional chains: leader's reference speed to each follower's place error", fontsize=9)
+    bx.legend(fontsize=6)
+    fig.suptitle(f"{sc.name}: unconstrained DRHC law")
     fig.tight_layout()
     png = out / "string.png"
     fig.savefig(png, dpi=110)
@@ -81,3 +117,28 @@ def write_string_analysis(sc: Scenario, out: Path) -> tuple[Path, Path]:
     js = out / "string.json"
     js.write_text(json.dumps(res, indent=1))
     return js, png
+
+
+def summary_lines(res: dict[str, Any]) -> list[str]:
+    """What ``flotilla analyze string`` prints: one line per scheme."""
+    names = [*res["schemes"], *res["chain_schemes"], "this scenario"]
+    width = max(len(k) for k in names)
+    lines = []
+
+    def chain_line(label: str, c: dict[str, Any]) -> str:
+        parts = []
+        for n in c["sizes"]:
+            ch = c["chains"][str(n)]
+            tag = "" if ch["stable"] else " UNSTABLE"
+            parts.append(f"n={n}: tail/first {ch['tail_over_first']:.3g}, radius {ch['radius']:.4f}{tag}")
+        return f"{label:<{width}}  H∞ of the place error, " + "; ".join(parts)
+
+    if res["this"] is not None:
+        lines.append(f"{'this scenario':<{width}}  rho_peak {res['this']['rho_peak']:.4f}  hinf {res['this']['hinf']:.4f}")
+    else:
+        lines.append(chain_line("this scenario", res["this_chain"]))
+    for name, a in res["schemes"].items():
+        lines.append(f"{name:<{width}}  rho_peak {a['rho_peak']:.4f}  hinf {a['hinf']:.4f}")
+    for name, c in res["chain_schemes"].items():
+        lines.append(chain_line(name, c))
+    return lines

@@ -94,7 +94,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 def _cmd_analyze(args: argparse.Namespace) -> int:
     from flotilla import scenario
-    from flotilla.analyze import write_string_analysis
+    from flotilla.analyze import summary_lines, write_string_analysis
 
     if args.what != "string":
         raise ScenarioError("analyze", f"unknown analysis {args.what!r} (choose from string)")
@@ -102,14 +102,8 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else Path("out") / f"{sc.name}-string"
     js, png = write_string_analysis(sc, out)
     if not args.quiet:
-        res = json.loads(js.read_text())
-        width = max(len(k) for k in res["schemes"])
-        if res["this"] is None:
-            print("this scenario: bidirectional, not a cascade of links (compare the schemes below)")
-        else:
-            print(f"{'this scenario':<{width}}  rho_peak {res['this']['rho_peak']:.4f}  hinf {res['this']['hinf']:.4f}")
-        for name, a in res["schemes"].items():
-            print(f"{name:<{width}}  rho_peak {a['rho_peak']:.4f}  hinf {a['hinf']:.4f}")
+        for line in summary_lines(json.loads(js.read_text())):
+            print(line)
         print(f"wrote {js} and {png}")
     return 0
 

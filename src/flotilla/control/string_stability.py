@@ -36,7 +36,7 @@ from typing import Any
 import numpy as np
 
 from flotilla.control.drhc import DRHCSettings, DRHCStructure, build_structure
-from flotilla.control.drhc_terms import TermLayout
+from flotilla.control.drhc_terms import TermLayout, successor_terms
 from flotilla.models.base import Array, LinearModel
 
 #: the schemes ``flotilla analyze string`` compares (name -> DRHCSettings fields)
@@ -57,6 +57,18 @@ SCHEMES: dict[str, dict[str, Any]] = {
     },
     "predecessor-leader+input_reference+move": {
         "topology": "predecessor-leader", "input_reference": "leader", "move_weight": 1.0, "spacing": "distance",
+    },
+}
+
+
+#: bidirectional schemes, analysed as finite chains (:func:`chain_analysis`)
+CHAIN_SCHEMES: dict[str, dict[str, Any]] = {
+    "bidirectional": {"topology": "bidirectional", "input_reference": "none", "move_weight": 0.0, "spacing": "distance"},
+    "bidirectional+input_reference": {
+        "topology": "bidirectional", "input_reference": "predecessor", "move_weight": 0.0, "spacing": "distance",
+    },
+    "bidirectional+input_reference+move": {
+        "topology": "bidirectional", "input_reference": "predecessor", "move_weight": 1.0, "spacing": "distance",
     },
 }
 
@@ -181,8 +193,8 @@ def unconstrained(settings: DRHCSettings) -> DRHCSettings:
 
 
 def scheme_settings(settings: DRHCSettings, name: str) -> DRHCSettings:
-    """``settings`` with the string options of scheme ``name`` (:data:`SCHEMES`)."""
-    fields = dict(SCHEMES[name])
+    """``settings`` with the string options of scheme ``name`` (:data:`SCHEMES`, :data:`CHAIN_SCHEMES`)."""
+    fields = dict(SCHEMES[name] if name in SCHEMES else CHAIN_SCHEMES[name])
     if fields.get("spacing") == "headway" and settings.headway > 0:
         fields["headway"] = settings.headway
     return replace(settings, **fields)
@@ -203,3 +215,247 @@ def measured_amplification(norms: Array, first: int = 2, floor: float = 1e-7) ->
     y = np.log(norms[keep])
     x0 = x - x.mean()
     return float(np.exp((x0 * (y - y.mean())).sum() / (x0 * x0).sum()))
+
+
+# -- finite chains: the bidirectional topology (and a check on the others) -------------------
+#
+# With ``topology = "bidirectional"`` a follower also listens to its own follower, so the
+# chain is not a cascade and the link map above does not exist. The closed loop of a
+# finite chain of ``n`` followers is still linear: stack every vehicle's state and the
+# assumed plan it sent, ``s_b = (x_b, û_b)``, b = 0 (the leader) … n, then
+#
+#     X(k+1) = A X(k) + B ρ(k),      ρ = (p_r, v_r),
+#
+# with ``ρ`` the leader's reference (position and velocity, the leader's own DRHC law
+# tracks it). Follower ``b`` reads blocks ``b − 1`` and ``b + 1`` only, so ``A`` is block
+# tridiagonal (the root-leader terms of ``predecessor-leader`` add a first block column).
+# The input is the leader's reference velocity ``v_r`` (``p_r`` its running integral,
+# ``P_r(z) = δ V_r(z)/(z − 1)``); the outputs are the place errors
+# ``ε_b = p_b − p_0 − D_b`` (the offset ``D_b`` to the leader composed along the chain,
+# what ``place_error_*`` measures) and the leader's own tracking error ``p_0 − p_r``.
+
+
+@dataclass(frozen=True)
+class ChainModel:
+    """The closed loop of a leader and ``n`` followers in a chain (see the comment above).
+
+    Attributes
+    ----------
+    A : scipy.sparse.csr_matrix, shape (n_X, n_X)
+        ``X(k+1) = A X(k) + B ρ(k)``; ``X`` stacks ``(x_b, û_b)`` for b = 0 … n.
+    B : ndarray, shape (n_X, 2 d)
+        Input map of the reference ``ρ = (p_r, v_r)`` (it drives the leader's block only).
+    block : int
+        ``n_x + N m``, the size of one vehicle's block.
+    followers : int
+        ``n``.
+    position : tuple of int
+        Position rows of a vehicle's state.
+    dt : float
+        Update period δ, s.
+    """
+
+    A: Any
+    B: Array
+    block: int
+    followers: int
+    position: tuple[int, ...]
+    dt: float
+
+    def place_rows(self, b: int) -> tuple[list[int], list[int]]:
+        """Rows of ``X`` whose difference is vehicle ``b``'s place error: (own positions, the leader's)."""
+        return [b * self.block + i for i in self.position], list(self.position)
+
+
+def _law_rows(base: LinearModel, settings: DRHCSettings, st: DRHCStructure) -> tuple[Array, Array]:
+    """``s_b(k+1) = Ad_blk s_b(k) + G q(k)`` of one vehicle under the unconstrained law: ``(Ad_blk, G)``.
+
+    ``x_b`` moves with the first interval of ``U = L q``; the next assumed plan is the
+    tail of ``U`` padded with zero or the terminal feedback (as the controller pads it).
+    """
+    n, m, N = base.n_x, base.n_u, settings.horizon_steps
+    nb = n + N * m
+    L = local_law(st)
+    Ad, Bd = base.discretize(settings.update_period)
+    G = np.zeros((nb, L.shape[1]))
+    G[:n] = Bd @ L[:m]
+    G[n : n + (N - 1) * m] = L[m:]
+    if settings.padding == "terminal":
+        rows = st.pad_rows
+        G[n + (N - 1) * m :] = st.terminal.K @ (st.EN_U[rows] @ L + st.EN_p[rows])
+    Ablk = np.zeros((nb, nb))
+    Ablk[:n, :n] = Ad
+    return Ablk, G
+
+
+def chain_model(base: LinearModel, settings: DRHCSettings, followers: int) -> ChainModel:
+    """The stacked closed loop of a leader and ``followers`` followers in a chain.
+
+    Each follower's law is the unconstrained optimum ``U = L q`` of its local problem
+    (:func:`local_law`), with ``q`` filled as :class:`~flotilla.control.drhc.DRHCController`
+    fills it; the constant offsets drop out (the fleet at rest in its places, with zero
+    plans, is an equilibrium), so ``X`` is the deviation from that rest state.
+    """
+    from scipy import sparse
+
+    if settings.model != "relative" or settings.preview:
+        raise ValueError("the string analysis covers the relative model with preview = false")
+    if followers < 1:
+        raise ValueError("a chain needs at least one follower")
+    n, m, N = base.n_x, base.n_u, settings.horizon_steps
+    d = len(base.position_indices)
+    nb = n + N * m
+    nX = (followers + 1) * nb
+    rows: list[Any] = []
+    cols: list[Any] = []
+    vals: list[Array] = []
+
+    def put(b_row: int, b_col: int, M: Array, r0: int = 0, c0: int = 0) -> None:
+        i, j = np.nonzero(M)
+        rows.append(i + b_row * nb + r0)
+        cols.append(j + b_col * nb + c0)
+        vals.append(M[i, j])
+
+    # the leader: q = (x_0, p_r, v_r)
+    st0 = build_structure(base, settings, leader=True)
+    Ablk, G0 = _law_rows(base, settings, st0)
+    put(0, 0, Ablk[:, :n] + G0[:, :n])
+    B = np.zeros((nX, 2 * d))
+    B[:nb] = G0[:, n : n + 2 * d]
+    cache: dict[int, tuple[Array, Array, TermLayout]] = {}  # by number of successors
+    bidir = settings.topology == "bidirectional"
+    for b in range(1, followers + 1):
+        succ = [b + 1] if bidir and b < followers else []
+        if len(succ) not in cache:
+            stb = build_structure(base, settings, False, len(succ))
+            assert stb.layout is not None
+            cache[len(succ)] = (*_law_rows(base, settings, stb), stb.layout)
+        Ablk, G, lay = cache[len(succ)]
+        put(b, b, Ablk)
+        # q = M X: the measured relative states and the neighbours' assumed plans
+        xs, us = slice(0, n), slice(n, nb)
+        pieces: list[tuple[slice, int, slice, float]] = [
+            (lay.z0("predecessor"), b, xs, 1.0), (lay.z0("predecessor"), b - 1, xs, -1.0),
+            (lay.w("predecessor"), b - 1, us, 1.0),
+        ]
+        if "leader" in lay.terms:
+            pieces += [(lay.z0("leader"), b, xs, 1.0), (lay.z0("leader"), 0, xs, -1.0), (lay.w("leader"), 0, us, 1.0)]
+        for term, s in zip(successor_terms(lay), succ):
+            pieces += [(lay.z0(term), b, xs, 1.0), (lay.z0(term), s, xs, -1.0), (lay.w(term), s, us, 1.0)]
+        if "move" in lay.terms:
+            pieces.append((lay.w("move"), b, us, 1.0))
+        if lay.headway:
+            pieces.append((lay.own_state, b, xs, 1.0))
+        for piece, blk, part, sign in pieces:
+            assert piece.stop - piece.start == part.stop - part.start
+            put(b, blk, sign * G[:, piece], 0, part.start)
+    A = sparse.csr_matrix(
+        (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(nX, nX)
+    )
+    A.sum_duplicates()
+    return ChainModel(A, B, nb, followers, tuple(base.position_indices), settings.update_period)
+
+
+def chain_response(cm: ChainModel, z: Array) -> tuple[Array, Array]:
+    """Place errors per unit reference velocity at the points ``z`` of the complex plane.
+
+    Returns
+    -------
+    place : ndarray, shape (len(z), followers, d, d)
+        ``T_b(z)``: follower ``b``'s place error per axis of the reference velocity.
+    leader : ndarray, shape (len(z), d, d)
+        The leader's tracking error ``p_0 − p_r`` per axis of the reference velocity.
+    """
+    from scipy import sparse
+    from scipy.sparse.linalg import splu
+
+    d = len(cm.position)
+    nX = cm.A.shape[0]
+    I = sparse.identity(nX, format="csc", dtype=complex)
+    A = cm.A.tocsc().astype(complex)
+    pos0 = list(cm.position)
+    own = np.asarray([[b * cm.block + i for i in cm.position] for b in range(1, cm.followers + 1)])
+    place = np.empty((z.size, cm.followers, d, d), complex)
+    leader = np.empty((z.size, d, d), complex)
+    for k, zk in enumerate(z):
+        rho = np.vstack([cm.dt / (zk - 1.0) * np.eye(d), np.eye(d)])  # (p_r, v_r) per unit v_r
+        X = splu((zk * I - A).tocsc()).solve(cm.B.astype(complex) @ rho)
+        place[k] = X[own] - X[pos0][None]
+        leader[k] = X[pos0] - rho[:d]
+    return place, leader
+
+
+def chain_radius(cm: ChainModel) -> float:
+    """Spectral radius of the stacked closed loop (< 1: the chain is stable)."""
+    return float(np.abs(np.linalg.eigvals(cm.A.toarray())).max())
+
+
+def chain_analysis(
+    base: LinearModel, settings: DRHCSettings, sizes: tuple[int, ...] = (10, 20, 50, 100), n_freq: int = 200
+) -> dict[str, Any]:
+    """H∞ norm of every follower's place-error response to the leader's reference velocity.
+
+    For each chain length ``n`` of ``sizes``: ``radius``, the spectral radius of the
+    stacked closed loop (``stable`` when < 1; otherwise the errors grow without bound
+    and the unit-circle gains below are not ℓ2 gains); ``hinf[b]`` = max over ω of the
+    largest singular value of ``T_b(e^{jωδ})`` (m of place error per m/s of a
+    sinusoidal reference velocity), the leader's own ``hinf_leader``,
+    ``tail_over_first`` = ``hinf[n]/hinf[1]``, ``max_over_first`` =
+    ``max_b hinf[b]/hinf[1]`` (> 1: some follower's error exceeds the first
+    follower's) and ``per_vehicle`` (the fitted factor per vehicle of ``hinf`` along
+    the chain, from the second follower on). ``response`` holds ``|T_b|`` of the
+    first, middle and last follower of the longest chain.
+    """
+    nyq = np.pi / settings.update_period
+    w = np.logspace(np.log10(nyq) - 4, np.log10(nyq), n_freq)
+    z = np.exp(1j * w * settings.update_period)
+    out: dict[str, Any] = {"sizes": list(sizes), "chains": {}}
+    for n in sizes:
+        cm = chain_model(base, settings, n)
+        place, leader = chain_response(cm, z)
+        sig = np.linalg.svd(place, compute_uv=False)[..., 0]  # (freq, followers)
+        hinf = sig.max(axis=0)
+        lead = float(np.linalg.svd(leader, compute_uv=False)[..., 0].max())
+        rad = chain_radius(cm)
+        out["chains"][str(n)] = {
+            "radius": rad,
+            "stable": bool(rad < 1.0),
+            "hinf": hinf.tolist(),
+            "hinf_omega": w[sig.argmax(axis=0)].tolist(),
+            "hinf_leader": lead,
+            "tail_over_first": float(hinf[-1] / hinf[0]),
+            "max_over_first": float(hinf.max() / hinf[0]),
+            "per_vehicle": measured_amplification(hinf),
+        }
+        if n == max(sizes):
+            picks = sorted({1, (n + 1) // 2, n})
+            out["response"] = {"omega": w.tolist(), **{f"follower {b}": sig[:, b - 1].tolist() for b in picks}}
+    return out
+
+
+def chain_step_response(
+    cm: ChainModel, steps: list[tuple[int, Array]], K: int, radius: float | None = None
+) -> Array:
+    """Place errors (K + 1 samples, followers, d) after reference velocity steps, from ``T_b(z)``.
+
+    ``steps``: ``(k_l, Δv_l)``, the reference velocity changes by ``Δv_l`` at update
+    ``k_l`` (from rest). The inverse z-transform of ``T_b(z) V(z)`` on a circle
+    ``|z| = ρ`` outside every pole (``ρ`` a little above ``max(1, radius)``), sampled
+    at ``M ≥ 4 (K + 1)`` points: exact up to an aliasing of ``e^{−25}``.
+    """
+    rad = max(1.0, chain_radius(cm) if radius is None else radius)
+    M = 2 * int(np.ceil(2 * (K + 1)))
+    rho = rad * np.exp(25.0 / M)
+    theta = 2 * np.pi * np.arange(M // 2 + 1) / M  # the other half by conjugate symmetry
+    z = rho * np.exp(1j * theta)
+    place, _ = chain_response(cm, z)
+    V = np.zeros((z.size, place.shape[-1]), complex)
+    for k_l, dv in steps:
+        V += (z ** (-k_l) / (1.0 - 1.0 / z))[:, None] * np.asarray(dv, float)[None]
+    Y = np.einsum("fbij,fj->fbi", place, V)
+    wgt = np.full(z.size, 2.0)
+    wgt[0] = wgt[-1] = 1.0
+    k = np.arange(K + 1)
+    ph = (rho ** k)[:, None] * np.exp(1j * np.outer(k, theta)) * wgt[None]
+    y = np.real(np.einsum("kf,fbi->kbi", ph, Y)) / M
+    return np.asarray(y, float)

@@ -20,9 +20,16 @@ import numpy as np
 
 from flotilla import metrics, scenario
 from flotilla.build import build
-from flotilla.control.string_stability import analyze, measured_amplification, unconstrained
+from flotilla.control.string_stability import (
+    analyze,
+    chain_model,
+    chain_radius,
+    chain_step_response,
+    measured_amplification,
+    unconstrained,
+)
 from flotilla.families.drhc import drhc_settings, make_model
-from flotilla.formation_metrics import head_tail_peaks, tree_order
+from flotilla.formation_metrics import head_tail_peaks, place_errors, tree_order
 from flotilla.reproduce.common import md_table
 from flotilla.runio import write_json
 
@@ -40,18 +47,26 @@ SCHEMES: dict[str, list[str]] = {
 }
 #: the analysis' name of each scheme (flotilla.control.string_stability.SCHEMES)
 ANALYSIS = {"paper": "paper", "headway": "predecessor+headway", "default": "predecessor-leader+input_reference"}
+#: bidirectional schemes, measured against the finite-chain analysis (not run at every size:
+#: their unconstrained chains are unstable, see docs/scenarios.md)
+CHAIN_SCHEMES: dict[str, list[str]] = {
+    "bidirectional": ['controller.topology="bidirectional"', 'controller.input_reference="none"'],
+    "bidirectional+input_reference": [
+        'controller.topology="bidirectional"', 'controller.input_reference="predecessor"',
+    ],
+}
 SIZES = (10, 100, 1000, 10000)
-#: leader speed steps: 1 m/s from rest at t = 0, 1.5 m/s from t = 30 s
-PHASES_1D = 'formation.phases=[{start=0.0, leader_velocity={"0"=[1.0]}}, {start=30.0, leader_velocity={"0"=[1.5]}}]'
+#: the leader's speed step of the chains and trees: ``scale``'s own, from rest to 1 m/s at t = 0
+#: (so the default scheme's largest chain and tree are the done-when cases, run once)
 PHASES_2D = (
     'formation.phases=[{start=0.0, leader_velocity={"0"=[1.0, 0.0]}},'
     ' {start=30.0, leader_velocity={"0"=[0.8, 0.6]}}]'
 )
 
 
-def _run(overrides: list[str]) -> dict[str, Any]:
+def _run(overrides: list[str], sc: Any = None) -> dict[str, Any]:
 
-    sc = scenario.load("scale", overrides)
+    sc = sc if sc is not None else scenario.load("scale", overrides)
     t0 = time.perf_counter()
     r = build(sc).simulator.run()
     wall = time.perf_counter() - t0
@@ -92,6 +107,41 @@ def _amplification(scheme: str, n: int = 50) -> dict[str, float | None]:
     return {"predicted": a["rho_peak"], "hinf": a["hinf"], "measured": measured_amplification(l2)}
 
 
+def bidirectional_amplification(overrides: list[str], n: int = 50, duration: float = 60.0) -> dict[str, Any]:
+    """A jitter-free, unconstrained bidirectional chain of ``n``: simulated against the chain analysis.
+
+    Both sides: the ℓ2 norm (over the run, per follower) of the place error after the
+    leader's speed step from rest, and ``amplification`` = last follower's over the
+    first's. Predicted from the place-error transfer functions of the stacked closed
+    loop (:func:`~flotilla.control.string_stability.chain_step_response`).
+    """
+    sets = [f"vehicles.count={n}", f"duration={duration}", "vehicles.jitter=0.0", "sim.plant_step=0.2",
+            "controller.compatibility=false", 'vehicles.topology="chain"', *overrides]
+    sc = scenario.load("scale", sets)
+    sc.controller.u_max = None  # the analysis is of the unconstrained law
+    r = build(sc).simulator.run()
+    measured = np.sqrt((place_errors(r) ** 2).sum(axis=0))
+    settings = unconstrained(drhc_settings(sc))
+    cm = chain_model(make_model(sc), settings, n)
+    radius = chain_radius(cm)
+    phases = sc.formation.phases
+    steps, v_prev = [], np.zeros(len(r.position_indices))
+    for ph in phases:
+        v = np.asarray(ph.leader_velocity.get("0", v_prev), float)
+        steps.append((int(round(ph.start / settings.update_period)), v - v_prev))
+        v_prev = v
+    y = chain_step_response(cm, steps, len(r.times) - 1, radius)
+    predicted = np.sqrt((y**2).sum(axis=(0, 2)))
+    return {
+        "radius": radius,
+        "measured_l2": measured.tolist(),
+        "predicted_l2": predicted.tolist(),
+        "measured": float(measured[-1] / measured[0]),
+        "predicted": float(predicted[-1] / predicted[0]),
+        "max_rel_error": float(np.abs(predicted - measured).max() / measured.max()),
+    }
+
+
 def reproduce(
     out: str | Path, progress: bool = True, sizes: tuple[int, ...] = SIZES, seeds: int | None = None
 ) -> Path:
@@ -124,7 +174,7 @@ def reproduce(
     for scheme, sets in SCHEMES.items():
         for topo in ("chain", "tree"):
             for n in sizes:
-                extra = [f"vehicles.count={n}", f'vehicles.topology="{topo}"', "duration=60", PHASES_1D]
+                extra = [f"vehicles.count={n}", f'vehicles.topology="{topo}"', "duration=60"]
                 cases.append((scheme, topo, n, [*extra, *sets]))
     big, mid = ("100", "100") if quick else ("10000", "1000")
     v_chain = [
@@ -137,21 +187,35 @@ def reproduce(
         f"tree {int(big):,}": [f"vehicles.count={big}", 'vehicles.topology="tree"', "duration=60"],
     }
     runs: list[dict[str, Any]] = []
-    bar = tqdm(total=len(cases) + len(done_when) + len(SCHEMES), desc="string", disable=not progress)
+    bar = tqdm(
+        total=len(cases) + len(done_when) + len(SCHEMES) + len(CHAIN_SCHEMES), desc="string", disable=not progress
+    )
+    done: list[tuple[Any, dict[str, Any]]] = []  # (resolved scenario, record): nothing runs twice
     for scheme, topo, _n, sets in cases:
-        rec = {"scheme": scheme, "topology": topo, **_run(sets)}
-        runs.append(rec)
+        sc = scenario.load("scale", sets)
+        rec = _run(sets, sc)
+        done.append((sc, rec))
+        runs.append({"scheme": scheme, "topology": topo, **rec})
         bar.update(1)
     dw = {}
     for name, sets in done_when.items():
-        dw[name] = _run(sets)
+        sc = scenario.load("scale", sets)
+        same = [rec for other, rec in done if other == sc]
+        dw[name] = dict(same[0], reused=True) if same else _run(sets, sc)
         bar.update(1)
     amp = {}
     for scheme in SCHEMES:
         amp[scheme] = _amplification(scheme)
         bar.update(1)
+    bidir = {}
+    for scheme, sets in CHAIN_SCHEMES.items():
+        bidir[scheme] = bidirectional_amplification(sets)
+        bar.update(1)
     bar.close()
-    summary = {"runs": runs, "done_when": dw, "amplification": amp, "sizes": list(sizes)}
+    summary = {
+        "runs": runs, "done_when": dw, "amplification": amp, "bidirectional": bidir, "sizes": list(sizes),
+        "wall_s": float(sum(r["wall_s"] for r in runs) + sum(r["wall_s"] for r in dw.values() if not r.get("reused"))),
+    }
     write_json(out / "summary.json", summary)
     _figure(runs, out / "string.png")
     report = out / "report.md"
@@ -175,7 +239,7 @@ def _figure(runs: list[dict[str, Any]], path: Path) -> None:
                           color=colors.get(scheme), label=f"{scheme}, {topo}")
     ax.set_xlabel("followers")
     ax.set_ylabel("peak place error of the last ten followers (m)")
-    ax.set_title("DRHC strings: 60 s, leader speed steps, 0.2 m jitter")
+    ax.set_title("DRHC strings: 60 s, leader speed step, 0.2 m jitter")
     ax.legend(fontsize=8)
     ax.grid(True, which="both", alpha=0.3)
     fig.tight_layout()
@@ -210,6 +274,12 @@ def _report(s: dict[str, Any]) -> str:
         [[k, _fmt(v["predicted"], ".4f"), _fmt(v["hinf"], ".4f"), _fmt(v["measured"], ".4f")]
          for k, v in s["amplification"].items()],
     )
+    bd = md_table(
+        ["scheme", "chain radius (> 1: unstable)", "predicted tail/first ℓ2", "measured tail/first ℓ2",
+         "largest per-follower difference / largest ℓ2"],
+        [[k, _fmt(v["radius"], ".5f"), _fmt(v["predicted"], ".4f"), _fmt(v["measured"], ".4f"),
+          _fmt(v["max_rel_error"], ".1e")] for k, v in s.get("bidirectional", {}).items()],
+    )
     dw_rows = []
     for name, r in s["done_when"].items():
         ok = (
@@ -225,11 +295,14 @@ def _report(s: dict[str, Any]) -> str:
          "place_error_final (m)", "update median (s)", "holds"],
         dw_rows,
     )
+    wall = s.get("wall_s", 0.0)
+    same = [name for name, r in s["done_when"].items() if r.get("reused")]
+    reused = f" {' and '.join(same)}: the same scenario as a row above, run once." if same else ""
     return f"""# String stability of DRHC chains and trees
 
 Generated fleets (`scale`): 1-D double integrators 2 m apart with 0.2 m initial jitter
 (radius 0.25 m), δ = 0.2 s, T = 2 s, Q = I, R = 1, κ = 50, |u| ≤ 3; the leader
-steps from rest to 1 m/s at t = 0 and to 1.5 m/s at t = 30 s; 60 s. Schemes:
+steps from rest to 1 m/s at t = 0 (`scale`'s own phase); 60 s. Schemes:
 
 - `paper`: predecessor following with constant distance (Wang et al.);
 - `headway`: predecessor following with a constant time headway h = 0.5 s (its places
@@ -254,9 +327,18 @@ against the peak over ω of the spectral radius of the link-to-link map
 
 {amp}
 
+Bidirectional chains (every follower also weighs its own follower's relative state and
+plan) are not a cascade: the analysis is of the stacked closed loop of the whole chain.
+Same 50-vehicle unconstrained chain, 60 s, after the leader's step from rest to 1 m/s:
+each follower's ℓ2 place error, predicted from the chain's transfer functions, against the
+simulated one; "tail/first" is the last follower's over the first's.
+
+{bd}
+
 ## The issue's done-when cases (default scheme)
 
 {dw}
 
-Median controller time per update, under whatever else ran on the machine.
+Median controller time per update, under whatever else ran on the machine.{reused}
+Wall time of all the simulations: {wall:.0f} s.
 """
