@@ -16,7 +16,11 @@ from flotilla.control.batched import BatchedDRHCBase
 from flotilla.control.string_stability import (
     SCHEMES,
     analyze,
+    chain_model,
+    chain_step_response,
+    link_model,
     measured_amplification,
+    scheme_settings,
     unconstrained,
 )
 from flotilla.families.drhc import drhc_settings, make_model
@@ -135,3 +139,43 @@ def test_string_options_run_the_same_under_flotilla_agents(tmp_path: Path) -> No
     a = Result.load(tmp_path)
     b = build.simulate(scenario.load("scale", sets))
     np.testing.assert_allclose(a.states, b.states, rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("input_reference", ["none", "predecessor"])
+def test_chain_analysis_predicts_a_bidirectional_50_vehicle_chain(input_reference: str) -> None:
+    """Bidirectional is no cascade: the stacked chain's transfer functions against the simulated chain.
+
+    Predicted from ``T_b(z)`` (inverse z-transform of the place-error responses to the
+    leader's speed step), measured by the QP simulation: each follower's ℓ2 place error
+    and the amplification from the first follower to the last.
+    """
+    n = 50
+    sets = [f"vehicles.count={n}", "duration=60", "vehicles.jitter=0.0", "sim.plant_step=0.2",
+            "controller.compatibility=false", 'controller.topology="bidirectional"',
+            f'controller.input_reference="{input_reference}"']
+    sc = scenario.load("scale", sets)
+    sc.controller.u_max = None  # the analysis is of the unconstrained law
+    r = build.simulate(sc)
+    measured = np.sqrt((place_errors(r) ** 2).sum(axis=0))
+    cm = chain_model(make_model(sc), unconstrained(drhc_settings(sc)), n)
+    y = chain_step_response(cm, [(0, np.array([1.0]))], len(r.times) - 1)
+    predicted = np.sqrt((y**2).sum(axis=(0, 2)))
+    assert predicted[-1] / predicted[0] == pytest.approx(measured[-1] / measured[0], rel=0.10)
+    # the stacked law is exact, not an approximation: every follower to the solver's precision
+    np.testing.assert_allclose(predicted, measured, rtol=0, atol=1e-6 * measured.max())
+    np.testing.assert_allclose(np.abs(y[-1, :, 0]), place_errors(r)[-1], rtol=0, atol=1e-6 * measured.max())
+
+
+@pytest.mark.parametrize("name", ["paper", "predecessor+move", "predecessor+input_reference"])
+def test_chain_model_of_a_cascade_holds_the_link_map(name: str) -> None:
+    """A predecessor chain is block triangular: its poles are the leader's and the link map's ``A``.
+
+    (One follower: equal blocks repeated down a longer chain make the eigenvalues ill-conditioned.)
+    """
+    sc = scenario.load("scale", ["controller.compatibility=false"])
+    settings = scheme_settings(unconstrained(drhc_settings(sc)), name)
+    base = make_model(sc)
+    lm = link_model(base, settings)
+    chain = np.linalg.eigvals(chain_model(base, settings, 1).A.toarray())
+    for lam in np.linalg.eigvals(lm.A):
+        assert np.abs(chain - lam).min() < 1e-8 * max(1.0, abs(lam))

@@ -75,14 +75,14 @@ def string_analysis(sc: Scenario, n_freq: int = 400) -> dict[str, Any]:
     return out
 
 
-def write_string_analysis(sc: Scenario, out: Path) -> tuple[Path, Path]:
-    """Write ``string.json`` and ``string.png`` under ``out``."""
+def write_string_analysis(sc: Scenario, out: Path, n_freq: int = 400) -> tuple[Path, Path]:
+    """Write ``string.json`` and ``string.png`` under ``out`` (``n_freq`` frequencies per curve)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    res = string_analysis(sc)
+    res = string_analysis(sc, n_freq)
     out.mkdir(parents=True, exist_ok=True)
     fig, (ax, bx) = plt.subplots(1, 2, figsize=(13, 4.8))
     rows: list[tuple[str, Any, str | None, float]] = []
