@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from flotilla import scenario
-from flotilla.analyze import CHAIN_SIZES, summary_lines, write_string_analysis
+from flotilla.analyze import summary_lines, write_string_analysis
 from flotilla.control.string_stability import (
     CHAIN_SCHEMES,
     chain_model,
@@ -23,12 +23,12 @@ from flotilla.families.drhc import drhc_settings, make_model
 def test_analyze_string_writes_the_bidirectional_chains(tmp_path: Path) -> None:
     sc = scenario.load("scale", ['controller.topology="bidirectional"', 'controller.input_reference="predecessor"',
                                  "controller.horizon=1.0"])  # a short horizon keeps the test quick
-    js, png = write_string_analysis(sc, tmp_path, n_freq=40)
+    js, png = write_string_analysis(sc, tmp_path, n_freq=40, chain_sizes=(4, 12), compare_sizes=(6,))
     assert png.stat().st_size > 0
     res = json.loads(js.read_text())
     assert res["this"] is None  # no link map: not a cascade
     chains = res["this_chain"]["chains"]
-    assert sorted(map(int, chains)) == sorted(CHAIN_SIZES)
+    assert sorted(map(int, chains)) == [4, 12]
     for n, c in chains.items():
         assert len(c["hinf"]) == int(n)
         assert c["stable"] == (c["radius"] < 1.0)

@@ -36,8 +36,15 @@ CHAIN_SIZES = (10, 20, 50, 100)
 COMPARE_SIZES = (10, 20, 50)
 
 
-def string_analysis(sc: Scenario, n_freq: int = 400) -> dict[str, Any]:
-    """The analysis of a scenario's scheme and of every comparison scheme."""
+def string_analysis(
+    sc: Scenario, n_freq: int = 400, chain_sizes: tuple[int, ...] = CHAIN_SIZES,
+    compare_sizes: tuple[int, ...] = COMPARE_SIZES,
+) -> dict[str, Any]:
+    """The analysis of a scenario's scheme and of every comparison scheme.
+
+    ``chain_sizes`` / ``compare_sizes``: the chain lengths of the bidirectional analysis
+    of the scenario's own scheme and of the comparison schemes.
+    """
 
     if sc.controller.type != "drhc":
         raise ScenarioError("controller.type", "the string analysis is of DRHC ('drhc')")
@@ -60,7 +67,7 @@ def string_analysis(sc: Scenario, n_freq: int = 400) -> dict[str, Any]:
                 "move_weight": own.move_weight, "spacing": own.spacing, "headway": own.headway,
             },
             "this": None if bidir else analyze(base, own, n_freq),
-            "this_chain": chain_analysis(base, own, CHAIN_SIZES, n_chain) if bidir else None,
+            "this_chain": chain_analysis(base, own, chain_sizes, n_chain) if bidir else None,
             "schemes": {},
             "chain_schemes": {},
         }
@@ -69,20 +76,24 @@ def string_analysis(sc: Scenario, n_freq: int = 400) -> dict[str, Any]:
                 continue
             out["schemes"][name] = analyze(base, scheme_settings(own, name), n_freq)
         for name in CHAIN_SCHEMES:
-            out["chain_schemes"][name] = chain_analysis(base, scheme_settings(own, name), COMPARE_SIZES, n_chain)
+            out["chain_schemes"][name] = chain_analysis(base, scheme_settings(own, name), compare_sizes, n_chain)
     except ValueError as exc:
         raise ScenarioError("controller", str(exc)) from None
     return out
 
 
-def write_string_analysis(sc: Scenario, out: Path, n_freq: int = 400) -> tuple[Path, Path]:
-    """Write ``string.json`` and ``string.png`` under ``out`` (``n_freq`` frequencies per curve)."""
+def write_string_analysis(sc: Scenario, out: Path, n_freq: int = 400, **sizes: Any) -> tuple[Path, Path]:
+    """Write ``string.json`` and ``string.png`` under ``out``.
+
+    ``n_freq`` frequencies per curve; ``sizes``: ``chain_sizes`` / ``compare_sizes`` of
+    :func:`string_analysis`.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    res = string_analysis(sc, n_freq)
+    res = string_analysis(sc, n_freq, **sizes)
     out.mkdir(parents=True, exist_ok=True)
     fig, (ax, bx) = plt.subplots(1, 2, figsize=(13, 4.8))
     rows: list[tuple[str, Any, str | None, float]] = []
@@ -105,8 +116,10 @@ def write_string_analysis(sc: Scenario, out: Path, n_freq: int = 400) -> tuple[P
         for j, (name, mag) in enumerate((n, v) for n, v in resp.items() if n != "omega"):
             ax_label = f"{label}, {name} of {max(c['sizes'])}" + (" (unstable)" if not longest["stable"] else "")
             bx.loglog(resp["omega"], mag, color=f"C{k}", ls=("-", "--", ":")[j % 3], label=ax_label)
+    top = bx.get_ylim()[1]
+    bx.set_ylim(max(bx.get_ylim()[0], 1e-4 * top), top)  # the response vanishes at the Nyquist frequency
     bx.set_xlabel("ω (rad/s)")
-    bx.set_ylabel("|T_b(e^{jωδ})|: place error per m/s of reference speed (s)")
+    bx.set_ylabel("|T_b(e^{jωδ})| (s): place error per m/s of reference speed")
     bx.set_title("bidirectional chains: leader's reference speed to each follower's place error", fontsize=9)
     bx.legend(fontsize=6)
     fig.suptitle(f"{sc.name}: unconstrained DRHC law")
