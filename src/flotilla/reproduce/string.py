@@ -44,11 +44,11 @@ SCHEMES: dict[str, list[str]] = {
         'controller.spacing="headway"', "controller.headway=0.5",
     ],
     "default": [],  # generated fleets: predecessor-leader with the leader's input as reference
+    "bidirectional": ['controller.topology="bidirectional"', 'controller.input_reference="predecessor"'],
 }
-#: the analysis' name of each scheme (flotilla.control.string_stability.SCHEMES)
+#: the link analysis' name of each cascade scheme (flotilla.control.string_stability.SCHEMES)
 ANALYSIS = {"paper": "paper", "headway": "predecessor+headway", "default": "predecessor-leader+input_reference"}
-#: bidirectional schemes, measured against the finite-chain analysis (not run at every size:
-#: their unconstrained chains are unstable, see docs/scenarios.md)
+#: bidirectional schemes, measured against the finite-chain analysis (no link map: not a cascade)
 CHAIN_SCHEMES: dict[str, list[str]] = {
     "bidirectional": ['controller.topology="bidirectional"', 'controller.input_reference="none"'],
     "bidirectional+input_reference": [
@@ -188,7 +188,7 @@ def reproduce(
     }
     runs: list[dict[str, Any]] = []
     bar = tqdm(
-        total=len(cases) + len(done_when) + len(SCHEMES) + len(CHAIN_SCHEMES), desc="string", disable=not progress
+        total=len(cases) + len(done_when) + len(ANALYSIS) + len(CHAIN_SCHEMES), desc="string", disable=not progress
     )
     done: list[tuple[Any, dict[str, Any]]] = []  # (resolved scenario, record): nothing runs twice
     for scheme, topo, _n, sets in cases:
@@ -204,7 +204,7 @@ def reproduce(
         dw[name] = dict(same[0], reused=True) if same else _run(sets, sc)
         bar.update(1)
     amp = {}
-    for scheme in SCHEMES:
+    for scheme in ANALYSIS:
         amp[scheme] = _amplification(scheme)
         bar.update(1)
     bidir = {}
@@ -230,7 +230,7 @@ def _figure(runs: list[dict[str, Any]], path: Path) -> None:
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(7, 4.5))
-    colors = {"paper": "C3", "headway": "C1", "default": "C0"}
+    colors = {"paper": "C3", "headway": "C1", "default": "C0", "bidirectional": "C2"}
     for scheme in SCHEMES:
         for topo, ls in (("chain", "-"), ("tree", "--")):
             rs = [r for r in runs if r["scheme"] == scheme and r["topology"] == topo]
@@ -309,7 +309,10 @@ steps from rest to 1 m/s at t = 0 (`scale`'s own phase); 60 s. Schemes:
   stretch by h·v per link by design, so its place errors do not vanish);
 - `default`: what generated fleets use — every follower also receives its root leader's
   relative state and broadcast plan (`topology = "predecessor-leader"`) and tracks the
-  leader's assumed input (`input_reference = "leader"`).
+  leader's assumed input (`input_reference = "leader"`);
+- `bidirectional`: every follower also weighs its own followers' relative states and
+  assumed plans, with the predecessor's input as reference (`topology = "bidirectional"`,
+  `input_reference = "predecessor"`).
 
 "Head" and "tail" peak: the largest peak place error (against the place relative to the
 root leader) among the first and among the last ten followers.
