@@ -8,11 +8,13 @@ It is the same algorithm as one :class:`~flotilla.control.drhc.DRHCController` p
 follower (same measurements, same messages, same compatibility constraint and
 assumed-control tail), and the tests check that both give the same inputs.
 
-:class:`BatchedDRHC` (the paper's follower: one link per member) also talks to the
-simulator in arrays (:mod:`flotilla.control.blocks`); with the string-stability terms
-(:mod:`flotilla.control.drhc_terms`: root leader, successors, own assumed trajectory,
-own velocity) a member reads several links, so :class:`BatchedDRHCTerms` takes the
-per-vehicle observation and inbox. :func:`make_batch` picks the class.
+The simulator drives it in arrays (:mod:`flotilla.control.blocks`), with the paper's
+follower (one link: the predecessor) and with the string-stability terms
+(:mod:`flotilla.control.drhc_terms`): a member then listens to several links (its
+predecessor, its root leader's broadcast, its successors), each kept by the network as
+its own link, and takes several measurements (to its predecessor, its root, its
+successors, its own absolute state for a time headway). :meth:`BatchedDRHC.plan` (an
+observation and an inbox, as for any controller) fills the same arrays from dicts.
 """
 
 from __future__ import annotations
@@ -53,8 +55,15 @@ def batchable(settings: DRHCSettings) -> bool:
     )
 
 
-class BatchedDRHCBase(Controller):
+class BatchedDRHC(Controller):
     """The DRHC local problems of a group of followers, solved together (see :func:`make_batch`).
+
+    The simulator drives it in arrays (a :class:`~flotilla.control.blocks.BlockController`).
+    Its links, in the order of :meth:`block_links`: every member's predecessor; the root
+    leader of every member whose root is not its predecessor (``topology =
+    "predecessor-leader"``); then every member's ``k``-th successor, for each ``k``
+    (``topology = "bidirectional"``). A member's own links are thus in the order its own
+    :class:`~flotilla.control.drhc.DRHCController` lists its neighbours.
 
     Parameters
     ----------
@@ -140,13 +149,79 @@ class BatchedDRHCBase(Controller):
         self._all = np.arange(B)
         self._phase_tables: dict[tuple[int, int], Array] = {}
         self._rel_keys = [(v, j) for v, j in followers]
-        self._root_keys = [(v, r) for v, r, j in zip(self.vehicles, self.roots, self.leaders) if r != j]
+        self._has_root = bool(self.roots)
         self._root_is_leader = np.array([r == j for r, j in zip(self.roots, self.leaders)], dtype=bool)
-        # the few distinct roots: read each one's broadcast once, then index
-        self._root_ids = tuple(dict.fromkeys(self.roots))
-        where = {r: k for k, r in enumerate(self._root_ids)}
-        self._root_index = np.array([where[r] for r in self.roots], dtype=int)
+        self._root_far = np.flatnonzero(~self._root_is_leader) if self._has_root else np.zeros(0, dtype=np.intp)
+        self._root_keys = [(self.vehicles[i], self.roots[i]) for i in self._root_far.tolist()]
+        self._diag = _diagnostic_maps(st, N * m)
 
+    # -- the array interface (flotilla.control.blocks) -------------------------------------
+    def block_request(self) -> BlockRequest:
+        """What each member's own controller measures, in its order (see :meth:`measurements`)."""
+        kind = "relative" if self.s.model == "relative" else "absolute_pair"
+        extra: list[tuple[str, tuple[str | None, ...]]] = []
+        if self._has_root:
+            far = set(self._root_far.tolist())
+            extra.append(("relative", tuple(r if i in far else None for i, r in enumerate(self.roots))))
+        extra += [("relative", col) for col in self._succ_cols]
+        if self.layout.headway:
+            extra.append(("absolute", self.vehicles))
+        return BlockRequest(kind, self.vehicles, self.leaders, (self._N, self._m), tuple(extra))
+
+    def block_links(self) -> tuple[tuple[str, ...], tuple[str, ...]]:
+        """Predecessor links, root links (roots that are not the predecessor), successor links."""
+        far = self._root_far.tolist()
+        receivers = [*self.vehicles, *(self.vehicles[i] for i in far)]
+        senders = [*self.leaders, *(self.roots[i] for i in far)]
+        for col in self._succ_cols:
+            receivers += self.vehicles
+            senders += col
+        return tuple(receivers), tuple(senders)
+
+    def plan_block(self, t: float, rows: Index, measured: Array, assumed: Array) -> Plan:
+        """Plan for members ``rows`` from arrays (see :class:`~flotilla.control.blocks.BlockController`)."""
+        t_start = time.perf_counter()
+        lay, n, nz, nr = self.layout, self._n, self._nz, self._nr
+        b, Nm = len(rows), self._N * self._m
+        A = assumed.reshape(assumed.shape[0], Nm)
+
+        def fill(Q: Array, assumed_now: Array, sel: slice | Index) -> None:
+            if not self.terms:
+                Q[:, :nz] = measured
+                Q[:, nz : nz + nr] = self._offsets(t)[sel]
+                Q[:, nz + nr :] = A
+                return
+            pred = measured[:, :n]
+            Q[:, lay.z0("predecessor")] = pred
+            Q[:, lay.r("predecessor")] = self._offsets(t)[sel]
+            Q[:, lay.w("predecessor")] = A[:b]
+            col, off = n, b
+            if self._has_root:
+                rl = self._root_is_leader[sel]
+                far = np.flatnonzero(~rl)
+                zl, wl = lay.z0("leader"), lay.w("leader")
+                Q[:, zl] = measured[:, col : col + n]
+                Q[rl, zl] = pred[rl]
+                Q[:, lay.r("leader")] = self._offsets(t, 1)[sel]
+                Q[:, wl] = A[:b]
+                Q[far, wl] = A[off : off + far.size]
+                col, off = col + n, off + far.size
+            for k, term in enumerate(self._succ_terms):
+                Q[:, lay.z0(term)] = measured[:, col : col + n]
+                Q[:, lay.r(term)] = -self._offsets(t, 2 + k)[sel]
+                Q[:, lay.w(term)] = A[off : off + b]
+                col, off = col + n, off + b
+            if "move" in lay.terms:
+                Q[:, lay.z0("move")] = 0.0
+                Q[:, lay.w("move")] = assumed_now
+            if lay.headway:
+                Q[:, lay.own_state] = measured[:, col : col + n]
+                col += n
+            assert off == A.shape[0] and col == measured.shape[1], "block rows do not match the links"
+
+        return self._plan_rows(t, rows, fill, t_start)
+
+    # -- the dict interface (any Fleet) -----------------------------------------------------
     def measurements(self) -> tuple[MeasurementRequest, ...]:
         if self.s.model == "relative":
             out = [MeasurementRequest("relative", v, j) for v, j in self._rel_keys]
@@ -159,6 +234,34 @@ class BatchedDRHCBase(Controller):
         for v, j in self._rel_keys:
             out += [MeasurementRequest("absolute", v), MeasurementRequest("absolute", j)]
         return tuple(out)
+
+    def plan(self, t: float, observation: Observation, inbox: Inbox) -> Plan:
+        """Plan for every member from an observation and an inbox (the arrays filled from dicts)."""
+        t_start = time.perf_counter()
+        req = self.block_request()
+        rel, ab = observation.relative, observation.absolute
+        if req.kind == "relative":
+            parts = [np.asarray([rel[key] for key in self._rel_keys])]
+        else:
+            parts = [np.asarray([ab[v] for v in self.vehicles]), np.asarray([ab[j] for j in self.leaders])]
+        zero = np.zeros(self._n)
+        for kind, targets in req.extra:
+            if kind == "relative":
+                parts.append(np.asarray([zero if c is None else rel[(v, c)] for v, c in zip(self.vehicles, targets)]))
+            else:
+                parts.append(np.asarray([zero if c is None else ab[c] for c in targets]))
+        measured = np.hstack(parts)
+        N, m = self._N, self._m
+        _, senders = self.block_links()
+        cache: dict[str, Array] = {}
+        for j in dict.fromkeys(senders):
+            cache[j] = inbox.assumed_controls(j, t, N, m)
+        assumed = np.asarray([cache[j] for j in senders]).reshape(len(senders), N, m)
+        plan = self.plan_block(t, self._all, measured, assumed)
+        assert plan.block is not None
+        msgs = plan.block.messages()  # one message object per vehicle
+        spent = time.perf_counter() - t_start
+        return replace(plan, messages=msgs, block=None, solve_time=spent)
 
     def reset(self) -> None:
         self.reset_rows(self._all)
@@ -176,86 +279,17 @@ class BatchedDRHCBase(Controller):
         return int(self._kr.max())
 
     def _offsets(self, t: float, which: int = 0) -> Array:
-        sched = self.offsets if which == 0 else self.place_offsets
+        """Reference offsets at ``t`` of every member: 0 to its predecessor, 1 to its root,
+        ``2 + k`` its ``k``-th successor's to it (one table per phase)."""
+        sched = self.place_offsets if which == 1 else self.offsets
         assert sched is not None
         k = sched.phase_at(t)
         table = self._phase_tables.get((which, k))
         if table is None:
-            table = np.array([sched.offsets[k][v] for v in self.vehicles], float)
+            names = self.vehicles if which < 2 else self._succ_cols[which - 2]
+            table = np.array([sched.offsets[k][v] for v in names], float)
             self._phase_tables[(which, k)] = table
         return table
-
-    def _successor_offsets(self, t: float, col: Sequence[str]) -> Array:
-        k = self.offsets.phase_at(t)
-        return np.array([self.offsets.offsets[k][c] for c in col], float)
-
-    def _controls_of(self, senders: Sequence[str], inbox: Inbox, t: float) -> Array:
-        N, m = self._N, self._m
-        msgs = inbox.messages
-        cache: dict[str, Array] = {}
-        rows = []
-        for j in senders:
-            c = cache.get(j)
-            if c is None:
-                msg = msgs.get(j)
-                if msg is not None and abs(msg.t0 - t) < 1e-9 and msg.controls.shape == (N, m):
-                    c = msg.controls
-                else:
-                    c = inbox.assumed_controls(j, t, N, m)
-                cache[j] = c
-            rows.append(c)
-        return np.asarray(rows).reshape(len(rows), N * m)
-
-    def _fill(self, Q: Array, t: float, observation: Observation, inbox: Inbox, assumed_now: Array) -> None:
-        """Every follower's ``q = (z0, r, w)``, one row each (the dict path: all members)."""
-        nz, n = self._nz, self._n
-        if not self.terms:
-            if self.s.model == "relative":
-                rel = observation.relative
-                Q[:, :nz] = np.asarray([rel[key] for key in self._rel_keys])
-            else:
-                ab = observation.absolute
-                Q[:, :n] = np.asarray([ab[v] for v in self.vehicles])
-                Q[:, n:nz] = np.asarray([ab[j] for j in self.leaders])
-            Q[:, nz : nz + self._nr] = self._offsets(t)
-            Q[:, nz + self._nr :] = self._controls_of(self.leaders, inbox, t)
-            return
-        lay, rel = self.layout, observation.relative
-        pred = np.asarray([rel[key] for key in self._rel_keys])
-        Q[:, lay.z0("predecessor")] = pred
-        Q[:, lay.r("predecessor")] = self._offsets(t)
-        Q[:, lay.w("predecessor")] = self._controls_of(self.leaders, inbox, t)
-        if "leader" in lay.terms:
-            zr = Q[:, lay.z0("leader")]
-            zr[self._root_is_leader] = pred[self._root_is_leader]
-            if self._root_keys:
-                zr[~self._root_is_leader] = np.asarray([rel[key] for key in self._root_keys])
-            Q[:, lay.z0("leader")] = zr
-            Q[:, lay.r("leader")] = self._offsets(t, 1)
-            Q[:, lay.w("leader")] = self._controls_of(self._root_ids, inbox, t)[self._root_index]
-        for term, col in zip(self._succ_terms, self._succ_cols):
-            Q[:, lay.z0(term)] = np.asarray([rel[(v, c)] for v, c in zip(self.vehicles, col)])
-            Q[:, lay.r(term)] = -self._successor_offsets(t, col)
-            Q[:, lay.w(term)] = self._controls_of(col, inbox, t)
-        if "move" in lay.terms:
-            Q[:, lay.z0("move")] = 0.0
-            Q[:, lay.w("move")] = assumed_now
-        if lay.headway:
-            ab = observation.absolute
-            Q[:, lay.own_state] = np.asarray([ab[v] for v in self.vehicles])
-
-    def plan(self, t: float, observation: Observation, inbox: Inbox) -> Plan:
-        t_start = time.perf_counter()
-
-        def fill(Q: Array, assumed_now: Array, sel: slice | Index) -> None:
-            self._fill(Q, t, observation, inbox, assumed_now)
-
-        plan = self._plan_rows(t, self._all, fill, t_start)
-        assert plan.block is not None
-        t_msgs = time.perf_counter()
-        msgs = plan.block.messages()  # one message object per vehicle
-        spent = plan.solve_time + time.perf_counter() - t_msgs
-        return replace(plan, messages=msgs, block=None, solve_time=spent)
 
     def _plan_rows(
         self, t: float, rows: Index, fill: Callable[[Array, Array, slice | Index], None], t_start: float
@@ -274,11 +308,11 @@ class BatchedDRHCBase(Controller):
             old = self._assumed[sk]
             a = np.zeros_like(old)
             for s in np.unique(shift):
-                sel = shift == s
+                same = shift == s
                 if s <= 0:
-                    a[sel] = old[sel]
+                    a[same] = old[same]
                 elif s < N:
-                    a[sel, : N - s] = old[sel, s:]
+                    a[same, : N - s] = old[same, s:]
             self._assumed[sk] = a
             self._warm_ok[sk[shift > 0]] = False
             self._t0[sk] = t
@@ -339,14 +373,14 @@ class BatchedDRHCBase(Controller):
         )
         elapsed = time.perf_counter() - t_start
         # diagnostics for the metrics (not part of computing the control)
-        P = Q @ tm.T.T
-        pr = tm.problem
-        costs = (((0.5 * U) @ pr.H + f) * U).sum() + ((P @ pr.K) * P).sum()
-        UP = np.hstack([U, P])
-        Y = UP[:, tm.h0_idx]
-        stage = ((Y @ tm.h0) * Y).sum()
-        E = (UP @ pr.E.T).reshape(B, N + 1, -1)
-        enorm = float(np.sqrt((E * E).sum(axis=2).max()))
+        # (one Gram matrix of z = (U, q) for both sums; see _diagnostic_maps)
+        C, C0, W = self._diag
+        Z = np.hstack([U, Q])
+        G = Z.T @ Z
+        costs = (C * G).sum()
+        stage = (C0 * G).sum()
+        E = (Z @ W).reshape(B, N + 1, -1)
+        enorm = float(np.sqrt(np.einsum("bke,bke->bk", E, E).max()))
         bad = np.flatnonzero(~ok)
         status = sol.status[bad[0]] if bad.size else SolveStatus.OPTIMAL
         vehicles = self.vehicles if whole else tuple(self.vehicles[int(i)] for i in rows)
@@ -371,44 +405,35 @@ class BatchedDRHCBase(Controller):
         return f"{type(self).__name__}({len(self.vehicles)} followers, model={self.s.model!r})"
 
 
-class BatchedDRHC(BatchedDRHCBase):
-    """The paper's followers (one link each), also driven in arrays by the simulator.
+#: The earlier names of :class:`BatchedDRHC` (one class covers every scheme now).
+BatchedDRHCBase = BatchedDRHC
+BatchedDRHCTerms = BatchedDRHC
 
-    See :class:`BatchedDRHCBase` for the parameters; the settings must use no
-    string-stability term (:attr:`~flotilla.control.drhc_terms.TermLayout.paper`).
+
+def _diagnostic_maps(st: DRHCStructure, nu: int) -> tuple[Array, Array, Array]:
+    """Cost, first-stage cost and error maps of ``z = (U, q)``.
+
+    With ``p = T q``: a member's cost ``½ U'HU + f'U + p'Kp`` (``f = F q``) is ``z'Cz``,
+    its first interval's cost is ``z'C₀z``, and its predicted errors are ``z W``. The
+    group's totals are then ``Σ C ∘ (Z'Z)``: one Gram matrix of the stacked ``z`` instead
+    of one quadratic form per member.
     """
-
-    def __init__(self, *args: Any, **kwargs: Any) -> None:
-        super().__init__(*args, **kwargs)
-        if self.terms:
-            raise ValueError("a follower with string-stability terms reads several links: use BatchedDRHCTerms")
-
-    # -- the array interface (flotilla.control.blocks) -------------------------------------
-    def block_request(self) -> BlockRequest:
-        """Relative states to the leaders, or absolute states of member and leader."""
-        kind = "relative" if self.s.model == "relative" else "absolute_pair"
-        return BlockRequest(kind, self.vehicles, self.leaders, (self._N, self._m))
-
-    def block_links(self) -> tuple[tuple[str, ...], tuple[str, ...]]:
-        """Each member listens to its leader."""
-        return self.vehicles, self.leaders
-
-    def plan_block(self, t: float, rows: Index, measured: Array, assumed: Array) -> Plan:
-        """Plan for members ``rows`` from arrays (see :class:`~flotilla.control.blocks.BlockController`)."""
-        t_start = time.perf_counter()
-        nz, nr = self._nz, self._nr
-        leader_u = assumed.reshape(len(rows), self._N * self._m)
-
-        def fill(Q: Array, assumed_now: Array, sel: slice | Index) -> None:
-            Q[:, :nz] = measured
-            Q[:, nz : nz + nr] = self._offsets(t)[sel]
-            Q[:, nz + nr :] = leader_u
-
-        return self._plan_rows(t, rows, fill, t_start)
-
-
-class BatchedDRHCTerms(BatchedDRHCBase):
-    """Followers with the string-stability terms: several links each, read from the inbox."""
+    pr = st.problem
+    nq = st.T.shape[1]
+    M = np.zeros((nu + nq, nu + st.T.shape[0]))  # (U, q) -> (U, p)
+    M[:nu, :nu] = np.eye(nu)
+    M[nu:, nu:] = st.T.T
+    C = np.zeros((nu + nq, nu + nq))
+    C[:nu, :nu] = 0.5 * pr.H
+    C[:nu, nu:] = 0.5 * st.F
+    C[nu:, :nu] = 0.5 * st.F.T
+    K = st.T.T @ pr.K @ st.T
+    C[nu:, nu:] = 0.5 * (K + K.T)
+    Ms = M[:, st.h0_idx]
+    C0 = Ms @ st.h0 @ Ms.T
+    C0 = 0.5 * (C0 + C0.T)
+    W = M @ pr.E.T
+    return C, C0, W
 
 
 def make_batch(
@@ -418,15 +443,9 @@ def make_batch(
     offsets: OffsetSchedule,
     threads: int = 2,
     **kwargs: Any,
-) -> BatchedDRHCBase:
-    """The batch class for these settings: :class:`BatchedDRHC` or :class:`BatchedDRHCTerms`."""
-    st = kwargs.get("structure")
-    if st is None:
-        succ = kwargs.get("successors")
-        n_succ = len(succ[0]) if succ and settings.topology == "bidirectional" else 0
-        st = kwargs["structure"] = build_structure(base, settings, False, n_succ)
-    cls = BatchedDRHC if st.layout is None or st.layout.paper else BatchedDRHCTerms
-    return cls(followers, base, settings, offsets, threads, **kwargs)
+) -> BatchedDRHC:
+    """The batch of these followers (:class:`BatchedDRHC`, for every scheme)."""
+    return BatchedDRHC(followers, base, settings, offsets, threads, **kwargs)
 
 
 __all__ = ["BatchedDRHC", "BatchedDRHCBase", "BatchedDRHCTerms", "batchable", "make_batch"]

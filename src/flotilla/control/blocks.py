@@ -5,7 +5,11 @@ vehicles. Building one :class:`~flotilla.control.base.AssumedControl` object per
 and gathering its measurements from dictionaries costs more than its solve at 10,000
 vehicles, so the simulator talks to such a controller in arrays:
 
-- a :class:`BlockRequest` says what it measures (one row per member);
+- a :class:`BlockRequest` says what it measures (one row per member, one or more
+  measurements each);
+- :meth:`BlockController.block_links` says whom it listens to: any number of links
+  per member (its predecessor, its root leader's broadcast, its successors), each kept
+  by the network as its own (sender, receiver) link;
 - a :class:`MessageBlock` carries the assumed controls of every member that planned at
   an update (one row per sender). The network still decides the fate of each
   (sender, receiver) link separately, so its counters are those of per-vehicle messages.
@@ -42,13 +46,21 @@ class BlockRequest:
     others : tuple of str
         One other vehicle per member.
     assumed_shape : (int, int)
-        ``(N, n_u)`` of the assumed controls each member reads from its link.
+        ``(N, n_u)`` of the assumed controls each member reads from each of its links.
+    extra : tuple of (str, tuple of (str or None)), optional
+        Further measurements of each member, after the first: ``(kind, targets)`` with
+        kind ``"relative"`` (``x[member] − x[target]``) or ``"absolute"`` (``x[target]``),
+        one target per member (None: that member does not take this measurement; its
+        columns are zero). Each adds ``n_x`` columns, in this order, and the noise of a
+        member is drawn in this order from its own generator, as its own controller's
+        measurement requests would draw it.
     """
 
     kind: str
     vehicles: tuple[str, ...]
     others: tuple[str, ...]
     assumed_shape: tuple[int, int]
+    extra: tuple[tuple[str, tuple[str | None, ...]], ...] = ()
 
 
 @dataclass(frozen=True)
@@ -110,7 +122,11 @@ class BlockController(Protocol):
         ...
 
     def block_links(self) -> tuple[tuple[str, ...], tuple[str, ...]]:
-        """``(receivers, senders)``: one network link per pair (receiver listens to sender)."""
+        """``(receivers, senders)``: one network link per pair (receiver listens to sender).
+
+        Every receiver is a member; a member may have several links. The links of one
+        member are in the order its own controller lists its neighbours.
+        """
         ...
 
     def plan_block(self, t: float, rows: Index, measured: Array, assumed: Array) -> Plan:
@@ -121,9 +137,10 @@ class BlockController(Protocol):
         rows : ndarray of int
             Members that plan (indices into ``vehicles``, increasing).
         measured : ndarray, shape (len(rows), ...)
-            Their rows of the :class:`BlockRequest`.
-        assumed : ndarray, shape (len(rows), N, n_u)
-            The assumed controls of each member's link (as delivered by the network, shifted to ``t``).
+            Their rows of the :class:`BlockRequest` (all its measurements, side by side).
+        assumed : ndarray, shape (n_links, N, n_u)
+            The assumed controls on every link of the members ``rows`` (as delivered by
+            the network, shifted to ``t``), in the order of :meth:`block_links`.
 
         Returns
         -------

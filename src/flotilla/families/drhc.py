@@ -238,18 +238,7 @@ def make_controllers(sc: Scenario, model: LinearModel, formation: Formation) -> 
         DRHCController(v, model, settings, reference=formation.references[v], structure=structure(True))
         for v in g.roots
     ]
-    lay = structure(False).layout  # validates the follower settings, followers or not
-    terms = lay is not None and not lay.paper
-    if terms and (sc.sim.schedule == "sequential" or sc.network.outages):
-        # a batch with these options reads several links per member through one inbox: it
-        # plans as one controller, so it cannot let members plan or go down on their own
-        if batch == "always":
-            raise ScenarioError(
-                "controller.batch",
-                "'always' with the string-stability options cannot be combined with "
-                "sim.schedule = 'sequential' or network.outages",
-            )
-        batch = "never"
+    structure(False)  # validates the follower settings, followers or not
     if followers and batchable(settings) and (batch == "always" or (batch == "auto" and len(followers) >= BATCH_MIN)):
         groups: dict[int, list[tuple[str, str]]] = {}
         for v, j in followers:  # one batch per number of successors (one structure each)

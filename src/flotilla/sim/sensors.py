@@ -105,7 +105,12 @@ class Sensors:
         return Observation(t, absolute, relative)
 
     def observe_rows(
-        self, kind: str, owners: NDArray[np.intp], others: NDArray[np.intp], x: Array
+        self,
+        kind: str,
+        owners: NDArray[np.intp],
+        others: NDArray[np.intp],
+        x: Array,
+        extra: Sequence[tuple[str, NDArray[np.intp]]] = (),
     ) -> Array:
         """The rows of a :class:`~flotilla.control.blocks.BlockRequest`, as arrays.
 
@@ -116,29 +121,46 @@ class Sensors:
             State rows of the members (whose generators draw the noise) and of their others.
         x : ndarray, shape (n_vehicles, n_x)
             True states.
+        extra : sequence of (str, ndarray of int)
+            Further measurements: ``("relative", targets)`` is ``x[owner] − x[target]``,
+            ``("absolute", targets)`` is ``x[target]``; a target of -1: not taken (zeros).
 
         Returns
         -------
-        ndarray, shape (B, n_x) or (B, 2 n_x)
+        ndarray, shape (B, n_x · parts)
             What :meth:`observe` measures for each member's requests, in the same order
             (the same noise draws from each member's generator).
         """
+        n = x.shape[1]
         if kind == "relative":
-            value = x[owners] - x[others]
-            parts = 1
+            first = [x[owners] - x[others]]
+            kinds = ["relative"]
         elif kind == "absolute_pair":
-            value = np.hstack([x[owners], x[others]])
-            parts = 2
+            first = [x[owners], x[others]]
+            kinds = ["absolute", "absolute"]
         else:
             raise ValueError(f"unknown block measurement {kind!r}")
+        parts = list(first)
+        takes: list[NDArray[np.bool_] | None] = [None] * len(first)
+        for ekind, targets in extra:
+            if ekind not in ("relative", "absolute"):
+                raise ValueError(f"unknown block measurement {ekind!r}")
+            on = targets >= 0
+            tg = np.where(on, targets, 0)
+            v = x[owners] - x[tg] if ekind == "relative" else x[tg].copy()
+            v[~on] = 0.0
+            parts.append(v)
+            kinds.append(ekind)
+            takes.append(on)
+        value = parts[0] if len(parts) == 1 else np.hstack(parts)
         if self.noisy:
-            std = self._std["relative" if kind == "relative" else "absolute"]
-            n = std.shape[0]
+            stds = [self._std[k] for k in kinds]
             names = self.vehicles
             for i, o in enumerate(owners.tolist()):
                 rng = self._rng[names[o]]
-                for p in range(parts):
-                    value[i, p * n : (p + 1) * n] += std * rng.standard_normal(n)
+                for p, (std, on) in enumerate(zip(stds, takes)):
+                    if on is None or on[i]:
+                        value[i, p * n : (p + 1) * n] += std * rng.standard_normal(n)
         return value
 
 

@@ -133,20 +133,13 @@ class LocalFleet:
         self.sim = sim
         self.names = [controller_name(c) for c in sim.controllers]
         self.requests: list[tuple[MeasurementRequest, ...]] = []
-        #: controller index -> (links, owner rows, other rows, measurement kind, (N, n_u))
-        self.groups: dict[int, tuple[LinkBlock, Ix, Ix, str, tuple[int, int]]] = {}
+        #: controller index -> the arrays that drive that group (see :class:`_Group`)
+        self.groups: dict[int, _Group] = {}
         self._pools: Any = None  # threadpoolctl's controller, made at the first group plan
         index = {v: k for k, v in enumerate(sim.vehicles)}
         for c, (name, ctrl) in enumerate(zip(self.names, sim.controllers)):
             if isinstance(ctrl, BlockController):
-                receivers, senders = ctrl.block_links()
-                if tuple(receivers) != tuple(ctrl.vehicles):
-                    raise ValueError("a block controller needs one link per member")
-                req = ctrl.block_request()
-                owners = np.array([index[v] for v in req.vehicles], dtype=np.intp)
-                others = np.array([index[v] for v in req.others], dtype=np.intp)
-                links = sim.network.subscribe_block(receivers, senders)
-                self.groups[c] = (links, owners, others, req.kind, req.assumed_shape)
+                self.groups[c] = _Group(ctrl, index, sim.network)
                 self.requests.append(())
                 continue
             self.requests.append(ctrl.measurements())
@@ -167,10 +160,18 @@ class LocalFleet:
             group = self.groups.get(c)
             if group is not None:
                 assert isinstance(ctrl, BlockController)
-                links, owners, others, kind, (N, m) = group
-                rows = members.get(c, np.arange(len(ctrl.vehicles)))
-                assumed = links.assumed(t, rows, N, m)
-                measured = sim.sensors.observe_rows(kind, owners[rows], others[rows], x)
+                rows = members.get(c)
+                if rows is None:
+                    rows = group.all_rows
+                    lk = group.all_links
+                else:
+                    lk = group.links_of_rows(rows)
+                N, m = group.assumed_shape
+                assumed = group.links.assumed(t, lk, N, m)
+                extra = [(kd, tg[rows]) for kd, tg in group.extra]
+                measured = sim.sensors.observe_rows(
+                    group.kind, group.owners[rows], group.others[rows], x, extra
+                )
                 with self._one_blas_thread():
                     out[c] = ctrl.plan_block(t, rows, measured, assumed)
                 continue
@@ -226,6 +227,53 @@ class LocalFleet:
     def report(self) -> tuple[dict[str, int], list[dict[str, Any]]]:
         """The network's counters and events."""
         return self.sim.network.stats.as_dict(), list(self.sim.network.events)
+
+
+class _Group:
+    """What :class:`LocalFleet` keeps to drive one :class:`~flotilla.control.blocks.BlockController`.
+
+    Parameters
+    ----------
+    ctrl : BlockController
+    index : dict of str to int
+        State row of each vehicle.
+    network : Network
+        Where the group's links are declared.
+    """
+
+    def __init__(self, ctrl: BlockController, index: dict[str, int], network: Network) -> None:
+        receivers, senders = ctrl.block_links()
+        req = ctrl.block_request()
+        if tuple(req.vehicles) != tuple(ctrl.vehicles):
+            raise ValueError("a block controller measures for its members, in member order")
+        member = {v: i for i, v in enumerate(ctrl.vehicles)}
+        missing = [r for r in receivers if r not in member]
+        if missing:
+            raise ValueError(f"a block controller's link receiver {missing[0]!r} is not a member")
+        self.links: LinkBlock = network.subscribe_block(receivers, senders)
+        #: member row of each link
+        self.link_member = np.array([member[r] for r in receivers], dtype=np.intp)
+        self.owners = np.array([index[v] for v in req.vehicles], dtype=np.intp)
+        self.others = np.array([index[v] for v in req.others], dtype=np.intp)
+        self.extra = [
+            (kind, np.array([-1 if v is None else index[v] for v in targets], dtype=np.intp))
+            for kind, targets in req.extra
+        ]
+        self.kind = req.kind
+        self.assumed_shape = req.assumed_shape
+        self.all_rows = np.arange(len(ctrl.vehicles), dtype=np.intp)
+        self.all_links = np.arange(len(receivers), dtype=np.intp)
+
+    def links_of_rows(self, rows: Ix) -> Ix:
+        """The links of the members ``rows``, in link order."""
+        on = np.zeros(self.all_rows.size, dtype=bool)
+        on[rows] = True
+        return np.flatnonzero(on[self.link_member])
+
+    def neighbors(self, r: int) -> tuple[str, ...]:
+        """Whom member ``r`` listens to (its links' senders, in order)."""
+        lb = self.links
+        return tuple(lb.senders[i] for i in np.flatnonzero(self.link_member == r).tolist())
 
 
 class Simulator:
@@ -625,9 +673,8 @@ class Simulator:
                 if r < 0:
                     name, nbrs = controller_name(ctrl), ctrl.neighbors
                 else:
-                    assert isinstance(ctrl, BlockController)
-                    rec, snd = ctrl.block_links()
-                    name, nbrs = rec[r], (snd[r],)
+                    assert isinstance(fleet, LocalFleet)
+                    name, nbrs = ctrl.vehicles[r], fleet.groups[c].neighbors(r)
                 for j in nbrs:
                     if j in silent:
                         events.append(
