@@ -3,7 +3,10 @@
 Same scenario twice, ``controller.batch = "always"`` and ``"never"``: under every fault
 of the network model and under the sequential schedule, the true trajectories agree to
 1e-9 m and the network's counters and fault events are identical (``posted`` counts one
-message-link pair per receiver, lost or not).
+message-link pair per receiver, lost or not). Both the paper's scheme (one link per
+member) and the string-stable default of generated fleets (predecessor and root
+leader, input reference; several links and measurements per member) are checked, and
+the other string-stable options (bidirectional, move weight, time headway) once each.
 """
 
 from __future__ import annotations
@@ -16,10 +19,8 @@ from flotilla.build import build
 from flotilla.control.batched import BatchedDRHC
 from flotilla.sim.result import Result
 
+PAPER = ['controller.topology="predecessor"', 'controller.input_reference="none"']
 GRID = [
-    # the paper's scheme: its batch is driven in arrays (the string options' batch is not)
-    'controller.topology="predecessor"',
-    'controller.input_reference="none"',
     'vehicles.topology="tree"',
     "model.dimension=2",
     'vehicles.shape="grid"',
@@ -57,7 +58,25 @@ FAULTS = {
 }
 
 
-def _pair(extra: list[str], count: int) -> dict[str, Result]:
+#: the string-stable options beyond the default (predecessor-leader + leader input reference)
+OPTIONS = {
+    "bidirectional": [
+        'controller.topology="bidirectional"',
+        'controller.input_reference="predecessor"',
+        "network.loss=0.2",
+        "network.jitter=0.2",
+    ],
+    "move+headway": [
+        "controller.move_weight=0.5",
+        'controller.spacing="headway"',
+        "controller.headway=0.4",
+        "network.duplicate=0.4",
+        "network.jitter=0.3",
+    ],
+}
+
+
+def _pair(extra: list[str], count: int, scheme: list[str] = PAPER) -> dict[str, Result]:
     out = {}
     for batch in ("never", "always"):
         sc = scenario.load(
@@ -65,6 +84,7 @@ def _pair(extra: list[str], count: int) -> dict[str, Result]:
             [
                 f"vehicles.count={count}",
                 "duration=3.0",
+                *scheme,
                 *GRID,
                 *extra,
                 f'controller.batch="{batch}"',
@@ -77,10 +97,7 @@ def _pair(extra: list[str], count: int) -> dict[str, Result]:
     return out
 
 
-@pytest.mark.parametrize("case", list(FAULTS))
-def test_batched_equals_per_vehicle_under_faults(case: str) -> None:
-    count = 60 if case == "everything" else 30
-    runs = _pair(FAULTS[case], count)
+def _check_equal(runs: dict[str, Result]) -> None:
     a, b = runs["always"], runs["never"]
     assert np.abs(a.states - b.states).max() <= 1e-9
     assert np.abs(a.inputs - b.inputs).max() <= 1e-9
@@ -89,6 +106,42 @@ def test_batched_equals_per_vehicle_under_faults(case: str) -> None:
     ma, mb = metrics.compute(a), metrics.compute(b)
     assert ma["faults"] == mb["faults"]
     assert ma["solves"] == mb["solves"]
+    assert ma["cost_mean"] == pytest.approx(mb["cost_mean"], rel=1e-8)
+
+
+@pytest.mark.parametrize("case", list(FAULTS))
+def test_batched_equals_per_vehicle_under_faults(case: str) -> None:
+    count = 60 if case == "everything" else 30
+    _check_equal(_pair(FAULTS[case], count))
+
+
+#: the default scheme's cases (its model is relative: no absolute-model case)
+DEFAULT_CASES = [c for c in FAULTS if not c.startswith("absolute")]
+
+
+@pytest.mark.parametrize("case", DEFAULT_CASES)
+def test_default_scheme_batched_equals_per_vehicle_under_faults(case: str) -> None:
+    """The string-stable default: each member listens to its predecessor and its root."""
+    # sequential: 12 units over 15 updates, so members plan twice (a skipped-update shift)
+    count = 11 if case.startswith("sequential") else {"everything": 40, "outages": 31}.get(case, 24)
+    _check_equal(_pair(FAULTS[case], count, scheme=[]))
+
+
+@pytest.mark.parametrize("case", list(OPTIONS))
+def test_string_options_batched_equal_per_vehicle(case: str) -> None:
+    _check_equal(_pair(OPTIONS[case], 24, scheme=[]))
+
+
+def test_default_scheme_listens_to_predecessor_and_root_per_link() -> None:
+    """posted: one link to the predecessor, plus one to the root unless it is the predecessor."""
+    count, updates = 40, 15
+    for batch, r in _pair([], count, scheme=[]).items():
+        pairs = r.meta["pairs"]
+        leader = next(j for _, j in pairs if j not in {f for f, _ in pairs})
+        links = count + sum(j != leader for _, j in pairs)
+        net = r.meta["network"]
+        assert net["posted"] == links * updates, batch
+        assert net["delivered"] == links * (updates - 1), batch
 
 
 def test_posted_counts_every_message_link_pair() -> None:
@@ -132,8 +185,6 @@ def test_a_second_run_of_the_same_simulator_counts_like_the_per_vehicle_one() ->
                 "vehicles.count=30",
                 "duration=1.0",
                 "network.loss=0.2",
-                'controller.topology="predecessor"',  # the array path (see GRID)
-                'controller.input_reference="none"',
                 f'controller.batch="{batch}"',
             ],
         )
