@@ -123,3 +123,42 @@ def test_large_fleet_figures_have_a_fixed_size_and_few_legend_entries(tmp_path: 
         for p in figures.run_figures(r, tmp_path / str(count)):
             sizes.add(Image.open(p).size)
     assert sizes == {(840, 420)}
+
+
+def test_keep_plans_none_drops_only_the_plans(tmp_path: Path) -> None:
+    """``sim.keep_plans``: without the plans the run is the same; the observer still sees them."""
+    from flotilla.build import build
+    from flotilla.limits import estimate
+    from flotilla.sim.observer import Observer
+    from flotilla.sim.result import Result
+
+    seen: dict[str, list[np.ndarray]] = {"all": [], "none": []}
+
+    class Plans(Observer):
+        def __init__(self, key: str) -> None:
+            self.key = key
+
+        def update(self, step) -> None:  # type: ignore[no-untyped-def]
+            seen[self.key].append(np.array(step.plans))
+
+    base = ["vehicles.count=6", "duration=1.0", 'sim.schedule="sequential"']
+    runs = {}
+    for keep in ("all", "none"):
+        sim = build(scenario.load("scale", [*base, f'sim.keep_plans="{keep}"'])).simulator
+        runs[keep] = sim.run(observer=Plans(keep))
+    a, b = runs["all"], runs["none"]
+    K, V = len(a.update_times), len(a.vehicles)
+    assert a.plans.shape[:2] == (K, V) and b.plans.shape[0] == 0 and b.plans.shape[1:] == a.plans.shape[1:]
+    assert (a.meta.pop("plans_kept"), b.meta.pop("plans_kept")) == ("all", "none")
+    for name in ("states", "inputs", "costs"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+    # each update's plans (zeros for the vehicles that did not plan) reach the observer either way
+    np.testing.assert_array_equal(np.stack(seen["none"]), a.plans)
+    np.testing.assert_array_equal(np.stack(seen["all"]), a.plans)
+    b.save(tmp_path / "r")
+    assert Result.load(tmp_path / "r").plans.shape[0] == 0
+    # the memory estimate counts them only when kept; "auto" drops 100,000 × 60 s (2.4 GB)
+    big = {"vehicles": {"count": 100_000}, "duration": 60.0, "controller": {"update_period": 0.2, "horizon": 2.0}}
+    auto = estimate(big).terms["plans"]
+    kept = estimate({**big, "sim": {"keep_plans": "all"}}).terms["plans"]
+    assert kept > 2.3e9 and auto < 0.3e9  # what is left: the per-update table of compatibility

@@ -111,6 +111,7 @@ def build(sc: Scenario, parts: FleetParts | None = None) -> Run:
         meta=meta,
         schedule=sc.sim.schedule,
         plant_factory=factory,
+        keep_plans=sc.sim.keep_plans,
     )
     return Run(sc, parts.model, parts.errors, sim, parts)
 

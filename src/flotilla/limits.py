@@ -9,8 +9,9 @@ big allocations of a run:
   ``trajectory.parquet`` (≈ 40 B per logged number: T × V × (2 n_x + n_u + 1), with
   T = duration / update_period × substeps + 1 and substeps = update_period / plant_step),
   plus ≈ 100 B per number of the ``trajectory.csv`` rows (at most 100 000 rows);
-- ``plans``: every controller's plan at every update (K × V × N × n_u numbers, and
-  the per-update tables K × controllers × 14);
+- ``plans``: every controller's plan at every update (K × V × N × n_u numbers, kept
+  with ``sim.keep_plans = "all"``, or ``"auto"`` while they take at most 512 MiB), and
+  the per-update tables K × controllers × 14;
 - ``qp``: the condensed local problems, ≈ 4 dense (N n_x) × (N n_u) blocks per
   controller (one (V N n_x) × (V N n_u) problem for the centralized controller).
 
@@ -40,11 +41,15 @@ BYTES_PER_LOGGED = 40
 BYTES_PER_CSV_NUMBER = 100
 #: rows above which no ``trajectory.csv`` is written (as ``flotilla.sim.result.CSV_MAX_ROWS``)
 CSV_MAX_ROWS = 100_000
+#: ``sim.keep_plans = "auto"`` keeps the plans up to this size (as ``flotilla.sim.simulator.KEEP_PLANS_AUTO_BYTES``)
+KEEP_PLANS_AUTO_BYTES = 512 * 2**20
+#: followers from which ``controller.batch = "auto"`` batches (as ``flotilla.families.drhc.BATCH_MIN``)
+BATCH_MIN = 64
 #: the keys each term grows with
 TERM_KEYS = {
     "scenario": "vehicles",
     "log": "vehicles, duration, controller.update_period, sim.plant_step",
-    "plans": "vehicles, duration, controller.horizon",
+    "plans": "vehicles, duration, controller.horizon, sim.keep_plans",
     "qp": "vehicles, controller.horizon, controller.update_period",
 }
 
@@ -145,13 +150,22 @@ def estimate(data: dict[str, Any]) -> Estimate:
         h = _num(t.get(sub[1])) if isinstance(t, dict) else None
         N = max(N, h or float(sub[2]))
     T = K * S + 1
+    plans = 8.0 * K * V * N * n_u
+    keep = _table(data, "sim").get("keep_plans", "auto")
+    if keep == "none" or (keep != "all" and plans > KEEP_PLANS_AUTO_BYTES):
+        plans = 8.0 * V * N * n_u  # one update's, for the observer
     C = 1 if ctype == "centralized" else V
+    batch = c.get("batch", "auto")
+    if ctype == "drhc" and (batch == "always" or (batch == "auto" and V - 1 >= BATCH_MIN)) and (
+        c.get("terminal_epsilon") is None and c.get("solver", "auto") in ("auto", "daqp") and not c.get("preview")
+    ):
+        C = 4  # the leader and a few batched groups (flotilla.families.drhc)
     per = V if ctype == "centralized" else 1  # vehicles per problem
     terms = {
         "scenario": float(BYTES_PER_VEHICLE * V),
         "log": float(BYTES_PER_LOGGED) * T * V * (2 * n_x + n_u + 1)
         + float(BYTES_PER_CSV_NUMBER) * min(T * V, CSV_MAX_ROWS) * (n_x + n_u + 2),
-        "plans": 8.0 * K * V * N * n_u + 8.0 * K * (14 * C + V),
+        "plans": plans + 8.0 * K * (14 * C + V),
         "qp": 8.0 * 4 * C * (per * N * n_x) * (per * N * n_u),
     }
     return Estimate(terms, V, K, S, N)

@@ -347,6 +347,8 @@ class SimSpec(_Strict):
     plant_step: float | None = Field(None, gt=0.0)
     #: who plans at each update: every controller, or one in turn (see docs/scenarios.md)
     schedule: Literal["synchronous", "sequential"] = "synchronous"
+    #: keep every controller's plan at every update in the result (see docs/scenarios.md)
+    keep_plans: Literal["auto", "all", "none"] = "auto"
 
 
 class OutageSpec(_Strict):

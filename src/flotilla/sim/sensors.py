@@ -158,8 +158,8 @@ class Sensors:
             names = self.vehicles
             for i, o in enumerate(owners.tolist()):
                 rng = self._rng[names[o]]
-                for p, (std, on) in enumerate(zip(stds, takes)):
-                    if on is None or on[i]:
+                for p, (std, taken) in enumerate(zip(stds, takes)):
+                    if taken is None or taken[i]:
                         value[i, p * n : (p + 1) * n] += std * rng.standard_normal(n)
         return value
 

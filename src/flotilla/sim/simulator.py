@@ -84,6 +84,9 @@ PlantFactory = Callable[[VehicleModel, Array, float], PlantLike]
 #: Statuses of a controller that did not plan at an update (not solver outcomes).
 NOT_PLANNED = ("idle", "down", "missed")
 SCHEDULES = ("synchronous", "sequential")
+KEEP_PLANS = ("auto", "all", "none")
+#: ``keep_plans = "auto"`` keeps every plan while they take at most this many bytes
+KEEP_PLANS_AUTO_BYTES = 512 * 2**20
 
 
 def controller_name(ctrl: Controller) -> str:
@@ -306,6 +309,10 @@ class Simulator:
     plant_factory : callable, optional
         ``plant_factory(model, x0, plant_step)`` builds the plant of each run
         (default: the kinematic :class:`~flotilla.sim.plant.Plant`).
+    keep_plans : {"auto", "all", "none"}
+        Keep every controller's plan at every update in :attr:`Result.plans` (K × V × N × n_u
+        numbers): always, never (``plans`` has no updates; an observer still sees each
+        update's plans), or while they take at most :data:`KEEP_PLANS_AUTO_BYTES`.
     """
 
     def __init__(
@@ -323,6 +330,7 @@ class Simulator:
         meta: dict[str, Any] | None = None,
         schedule: str = "synchronous",
         plant_factory: PlantFactory | None = None,
+        keep_plans: str = "auto",
     ) -> None:
         self.model = model
         self.formation = formation
@@ -337,6 +345,9 @@ class Simulator:
         if schedule not in SCHEDULES:
             raise ValueError(f"schedule must be one of {SCHEDULES}, got {schedule!r}")
         self.schedule = schedule
+        if keep_plans not in KEEP_PLANS:
+            raise ValueError(f"keep_plans must be one of {KEEP_PLANS}, got {keep_plans!r}")
+        self.keep_plans = keep_plans
         self.plant_factory = plant_factory
         commanded = [v for c in self.controllers for v in c.vehicles]
         if sorted(commanded) != sorted(self.vehicles):
@@ -399,6 +410,7 @@ class Simulator:
         enorm = np.zeros((K, C))
         compat = np.full((K, V), np.nan)
         plans_arr: Array | None = None
+        keep = True  # every update's plans (else one update's, for the observer)
         events: list[dict[str, Any]] = []
         # each vehicle's own last assumed inputs and their start time (to check compatibility)
         own_assumed: Array | None = None  # (V, N, m), allocated at the first message
@@ -416,6 +428,8 @@ class Simulator:
                 stopped_at, K = t, k
                 break
             active, members, was_down = self._active(k, t, fleet, units, down, events)
+            if not keep and plans_arr is not None:
+                plans_arr[0] = 0.0  # as a kept update: zeros for those that do not plan
             units_down += int(down.sum())
             if members:
                 assert isinstance(fleet, LocalFleet)
@@ -458,11 +472,13 @@ class Simulator:
                         }
                     )
                 if plans_arr is None or last_plan is None:
-                    plans_arr = np.zeros((K, V, plan.controls.shape[0], m))
-                    last_plan = np.zeros((V, plan.controls.shape[0], m))
+                    Np = plan.controls.shape[0]
+                    keep = self._keeps_plans(K * V * Np * m * 8)
+                    plans_arr = np.zeros((K if keep else 1, V, Np, m))
+                    last_plan = np.zeros((V, Np, m))
                 u[vi] = plan.controls[0]
                 controls = plan.controls.transpose(1, 0, 2)
-                plans_arr[k, vi] = controls
+                plans_arr[k if keep else 0, vi] = controls
                 last_plan[vi] = controls
                 last_k[vi] = k
                 bound = ctrl.compatibility_bound
@@ -503,7 +519,7 @@ class Simulator:
                 plant.advance(u)
                 row += 1
             if observer is not None:
-                r0, pk = k * S, None if plans_arr is None else plans_arr[k]
+                r0, pk = k * S, None if plans_arr is None else plans_arr[k if keep else 0]
                 span = (times[r0:row], states[r0:row], errors[r0:row])
                 observer.update(Step(k, t, t + self.dt, *span, pk, stimes[k], statuses[k]))
             if progress is not None:
@@ -514,7 +530,7 @@ class Simulator:
             costs, stage, stimes, iters = costs[:K], stage[:K], stimes[:K], iters[:K]
             fallbacks, solves, statuses = fallbacks[:K], solves[:K], statuses[:K]
             enorm, compat = enorm[:K], compat[:K]
-            if plans_arr is not None:
+            if plans_arr is not None and keep:
                 plans_arr = plans_arr[:K]
         times[row] = K * self.dt
         states[row] = plant.x
@@ -522,12 +538,16 @@ class Simulator:
         errors[row] = self.formation.errors(times[row], plant.x, self.model)
         if plans_arr is None:
             plans_arr = np.zeros((0, V, 0, m))
+        elif not keep:
+            plans_arr = np.zeros((0, *plans_arr.shape[1:]))
+        meta_plans = "all" if keep and plans_arr.shape[0] else "none"
         meta = dict(self.meta)
         meta.setdefault("update_period", self.dt)
         meta["solves"] = int(solves.sum())
         net_stats, net_events = fleet.report()
         meta["network"] = net_stats
         meta["schedule"] = self.schedule
+        meta["plans_kept"] = meta_plans
         meta["updates_down"] = units_down
         diagnostics = getattr(plant, "diagnostics", None)
         if diagnostics is not None:
@@ -563,6 +583,10 @@ class Simulator:
         if observer is not None:
             observer.finish(result)
         return result
+
+    def _keeps_plans(self, nbytes: int) -> bool:
+        """Whether a run keeps every plan (``keep_plans``), its plans taking ``nbytes``."""
+        return self.keep_plans == "all" or (self.keep_plans == "auto" and nbytes <= KEEP_PLANS_AUTO_BYTES)
 
     # -- schedule and faults -----------------------------------------------------------------
     def _units(self, fleet: Fleet) -> tuple[Ix, Ix]:
