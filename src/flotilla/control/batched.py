@@ -42,6 +42,10 @@ from flotilla.solvers.base import SolveStatus
 from flotilla.solvers.batched_box import BatchedBoxQP
 
 
+#: members per chunk of the diagnostics (a chunk's arrays stay in cache)
+DIAG_CHUNK = 4096
+
+
 def batchable(settings: DRHCSettings) -> bool:
     """Whether followers with these settings can be solved as one batch.
 
@@ -373,14 +377,7 @@ class BatchedDRHC(Controller):
         )
         elapsed = time.perf_counter() - t_start
         # diagnostics for the metrics (not part of computing the control)
-        # (one Gram matrix of z = (U, q) for both sums; see _diagnostic_maps)
-        C, C0, W = self._diag
-        Z = np.hstack([U, Q])
-        G = Z.T @ Z
-        costs = (C * G).sum()
-        stage = (C0 * G).sum()
-        E = (Z @ W).reshape(B, N + 1, -1)
-        enorm = float(np.sqrt(np.einsum("bke,bke->bk", E, E).max()))
+        costs, stage, enorm = self._diagnostics(U, Q)
         bad = np.flatnonzero(~ok)
         status = sol.status[bad[0]] if bad.size else SolveStatus.OPTIMAL
         vehicles = self.vehicles if whole else tuple(self.vehicles[int(i)] for i in rows)
@@ -400,6 +397,30 @@ class BatchedDRHC(Controller):
             n_fallbacks=int(bad.size),
             block=block,
         )
+
+    def _diagnostics(self, U: Array, Q: Array) -> tuple[float, float, float]:
+        """The group's total cost and first-interval cost, and its largest predicted error norm.
+
+        Both sums come from one Gram matrix of ``z = (U, q)`` (see :func:`_diagnostic_maps`),
+        accumulated over chunks of members that stay in cache (a product of 100,000 rows
+        allocates and faults in more memory than it computes).
+        """
+        C, C0, W = self._diag
+        nu = U.shape[1]
+        ne = W.shape[1] // (self._N + 1)
+        G = np.zeros(C.shape)
+        e2 = 0.0
+        Z = np.empty((min(U.shape[0], DIAG_CHUNK), C.shape[0]))
+        for s in range(0, U.shape[0], DIAG_CHUNK):
+            u = U[s : s + DIAG_CHUNK]
+            z = Z[: u.shape[0]]
+            z[:, :nu] = u
+            z[:, nu:] = Q[s : s + DIAG_CHUNK]
+            G += z.T @ z
+            E = z @ W
+            E *= E
+            e2 = max(e2, float(E.reshape(-1, ne).sum(axis=1).max()))
+        return float((C * G).sum()), float((C0 * G).sum()), float(np.sqrt(e2))
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}({len(self.vehicles)} followers, model={self.s.model!r})"

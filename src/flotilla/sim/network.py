@@ -506,11 +506,16 @@ class LinkBlock:
             shift = np.rint((t - self._held_t0[li]) / self._held_dt[li]).astype(np.intp)
             held = self._held_u
             Nm = held.shape[1]
-            for j in range(N):
-                src = shift + j
-                ok = (shift >= 0) & (src < Nm)  # a message from the future: zeros (as Inbox)
-                if ok.any():
-                    out[have[ok], j] = held[li[ok], src[ok]]
+            lo, hi = int(shift.min()), int(shift.max())
+            # the links by how many intervals their message is old (usually one value)
+            for s in range(lo, hi + 1) if hi - lo < 8 else np.unique(shift).tolist():
+                n = min(N, Nm - s)
+                if s < 0 or n <= 0:
+                    continue  # a message from the future (zeros, as Inbox), or one too old
+                g = slice(None) if lo == hi else np.flatnonzero(shift == s)
+                if isinstance(g, np.ndarray) and not g.size:
+                    continue
+                out[have[g], :n] = held[li[g], s : s + n]
         self._count_stale(t, links)
         return out
 
