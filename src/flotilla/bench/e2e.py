@@ -6,6 +6,9 @@ phases of ``flotilla run``: ``build`` (scenario to simulator), ``simulate``, ``m
 interpreter start and imports included, as a user sees it. ``controller`` is the median
 controller wall time of one update of the whole fleet. Each phase also has its CPU time
 (metric ``cpu``: this process's threads), which a loaded machine inflates less than wall time.
+
+The child runs this file by path (:func:`runpy.run_path`), so it imports what ``flotilla
+run`` imports and not the rest of :mod:`flotilla.bench` (about a second of other suites).
 """
 
 from __future__ import annotations
@@ -16,15 +19,17 @@ import subprocess
 import sys
 import tempfile
 import time
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from flotilla import metrics, scenario
-from flotilla.bench.record import Record
 from flotilla.build import build
 from flotilla.runio import write_run
 from flotilla.viz.figures import run_figures
+
+if TYPE_CHECKING:
+    from flotilla.bench.record import Record
 
 #: (followers, simulated seconds) of the full suite; ``quick`` keeps the 4 s runs up to 10,000
 CASES = ((1000, 4.0), (10000, 4.0), (100000, 4.0), (1000, 60.0), (10000, 60.0), (100000, 60.0))
@@ -70,7 +75,7 @@ def _child() -> None:
 
 def run_case(count: int, duration: float, extra: list[str] | None = None) -> dict[str, Any]:
     """One case in a fresh process; adds ``wall`` (the whole process, s)."""
-    code = "from flotilla.bench.e2e import _child; _child()"
+    code = f"import runpy; runpy.run_path({__file__!r}, run_name='__main__')"
     with tempfile.TemporaryDirectory(prefix="flotilla-e2e-") as out:
         t0 = time.perf_counter()
         proc = subprocess.run(
@@ -89,6 +94,8 @@ def e2e(quick: bool) -> list[Record]:
     """Wall time per phase and peak memory of ``flotilla run scale`` (see the module docstring)."""
     from tqdm import tqdm
 
+    from flotilla.bench.record import Record
+
     out: list[Record] = []
     for count, duration in tqdm(QUICK_CASES if quick else CASES, desc="e2e", leave=False):
         res = run_case(count, duration)
@@ -103,3 +110,6 @@ def e2e(quick: bool) -> list[Record]:
 
 
 __all__ = ["CASES", "e2e", "measure", "run_case"]
+
+if __name__ == "__main__":
+    _child()
