@@ -253,7 +253,7 @@ _TRAJECTORY = ("times", "states", "inputs", "errors")
 
 
 def write_parquet(path: str | Path, columns: dict[str, Any]) -> Path:
-    """Write columns as a Parquet file (zstd), atomically.
+    """Write columns as a Parquet file (zstd; dictionary-encoded text), atomically.
 
     A column given as ``(codes, names)`` is written as a dictionary-encoded string column.
     """
@@ -261,7 +261,10 @@ def write_parquet(path: str | Path, columns: dict[str, Any]) -> Path:
     import pyarrow.parquet as pq
 
     arrays = {}
+    text: list[str] = []
     for name, col in columns.items():
+        if isinstance(col, tuple | list):
+            text.append(name)
         if isinstance(col, tuple):
             codes, names = col
             arrays[name] = pa.DictionaryArray.from_arrays(
@@ -277,7 +280,9 @@ def write_parquet(path: str | Path, columns: dict[str, Any]) -> Path:
     fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", dir=p.parent)
     os.close(fd)
     try:
-        pq.write_table(table, tmp, compression="zstd")
+        # dictionary pages for the text columns only: trying them on every float column
+        # took half the write time of a 10,000-vehicle trajectory
+        pq.write_table(table, tmp, compression="zstd", use_dictionary=text)
         os.replace(tmp, p)
     finally:
         if os.path.exists(tmp):
