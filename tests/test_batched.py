@@ -147,3 +147,40 @@ def test_centralized_no_worse_than_distributed_on_a_generated_fleet() -> None:
         )
         costs[typ] = metrics.compute(build.simulate(sc))["closed_loop_cost"]
     assert costs["centralized"] <= costs["drhc"]
+
+
+def test_dict_path_equals_array_path() -> None:
+    """``plan(observation, inbox)`` fills the same arrays as the simulator's ``plan_block``."""
+    from flotilla.control.base import AssumedControl, Inbox
+
+    sc = scenario.load(
+        "scale",
+        ["vehicles.count=20", 'vehicles.topology="tree"', 'controller.batch="always"',
+         "controller.move_weight=0.3", 'controller.spacing="headway"', "controller.headway=0.3"],
+    )
+    sims = [build.build(sc).simulator for _ in range(2)]
+    ca, cb = (next(c for c in s.controllers if isinstance(c, BatchedDRHC)) for s in sims)
+    sim = sims[0]
+    index = {v: k for k, v in enumerate(sim.vehicles)}
+    req = ca.block_request()
+    owners = np.array([index[v] for v in req.vehicles])
+    others = np.array([index[v] for v in req.others])
+    extra = [(k, np.array([-1 if v is None else index[v] for v in tg])) for k, tg in req.extra]
+    _, senders = ca.block_links()
+    N, m = req.assumed_shape
+    rng = np.random.default_rng(4)
+    x = sim.x0 + rng.normal(scale=0.3, size=sim.x0.shape)
+    msgs: dict[str, AssumedControl] = {}
+    for k in range(3):
+        t = 0.2 * k
+        obs = sim.sensors.observe(ca.vehicles[0], t, x, cb.measurements())
+        inbox = Inbox(dict(msgs))
+        pb = cb.plan(t, obs, inbox)
+        measured = sim.sensors.observe_rows(req.kind, owners, others, x, extra)
+        assumed = np.stack([inbox.assumed_controls(s, t, N, m) for s in senders])
+        pa = ca.plan_block(t, np.arange(len(ca.vehicles)), measured, assumed)
+        np.testing.assert_allclose(pa.controls, pb.controls, atol=1e-12)
+        assert pa.cost == pytest.approx(pb.cost, rel=1e-12)
+        msgs = {msg.sender: msg for msg in pb.messages}
+        msgs["0"] = AssumedControl("0", t + 0.2, 0.2, rng.normal(size=(N, m)), k + 1)  # the root
+        x = x + rng.normal(scale=0.05, size=x.shape)
