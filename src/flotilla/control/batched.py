@@ -41,7 +41,6 @@ from flotilla.models.base import Array, LinearModel
 from flotilla.solvers.base import SolveStatus
 from flotilla.solvers.batched_box import BatchedBoxQP
 
-
 #: members per chunk of the diagnostics (a chunk's arrays stay in cache)
 DIAG_CHUNK = 4096
 
