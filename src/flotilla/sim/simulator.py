@@ -266,6 +266,9 @@ class _Group:
         self.assumed_shape = req.assumed_shape
         self.all_rows = np.arange(len(ctrl.vehicles), dtype=np.intp)
         self.all_links = np.arange(len(receivers), dtype=np.intp)
+        # each member's links, in link order: _by_member[_starts[r] : _starts[r + 1]]
+        self._by_member = np.argsort(self.link_member, kind="stable")
+        self._starts = np.searchsorted(self.link_member[self._by_member], np.arange(len(ctrl.vehicles) + 1))
 
     def links_of_rows(self, rows: Ix) -> Ix:
         """The links of the members ``rows``, in link order."""
@@ -275,8 +278,8 @@ class _Group:
 
     def neighbors(self, r: int) -> tuple[str, ...]:
         """Whom member ``r`` listens to (its links' senders, in order)."""
-        lb = self.links
-        return tuple(lb.senders[i] for i in np.flatnonzero(self.link_member == r).tolist())
+        lb, s = self.links, self._starts
+        return tuple(lb.senders[i] for i in self._by_member[s[r] : s[r + 1]].tolist())
 
 
 class Simulator:
