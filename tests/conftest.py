@@ -3,9 +3,13 @@
 from __future__ import annotations
 
 import importlib.util
+from collections.abc import Iterator
+from pathlib import Path
 
 import numpy as np
 import pytest
+
+from runtime_helpers import kill_naming
 
 
 def has(module: str) -> bool:
@@ -19,3 +23,16 @@ requires_casadi = pytest.mark.skipif(not has("casadi"), reason="casadi not insta
 @pytest.fixture
 def rng() -> np.random.Generator:
     return np.random.default_rng(12345)
+
+
+@pytest.fixture
+def workdir(tmp_path: Path) -> Iterator[Path]:
+    """The ``--out`` of one ``flotilla agents`` run (not created yet), in a folder of its own.
+
+    At the end every process whose command line names that folder (launcher, plant,
+    agents, also of a live folder beside ``--out``) is killed.
+    """
+    try:
+        yield tmp_path / "run"
+    finally:
+        kill_naming(str(tmp_path))

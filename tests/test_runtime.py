@@ -1,7 +1,8 @@
 """``flotilla agents``: one process per controller over Zenoh, on loopback only.
 
-Every test starts real processes and cleans them up (a fixture kills anything whose
-command line names the test's folder); every wait is bounded. No timing asserts.
+Every test starts real processes and cleans them up (the ``workdir`` fixture kills
+anything whose command line names the test's folder); every wait is on something the
+run writes and ends when the launcher does (``tests/runtime_helpers.py``). No timing asserts.
 """
 
 from __future__ import annotations
@@ -10,74 +11,23 @@ import json
 import math
 import os
 import signal
-import subprocess
-import sys
 import time
-from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from flotilla import scenario
-from flotilla.build import simulate
 from flotilla.control.base import Observation
 from flotilla.runtime import schema
 from flotilla.runtime.schema import SCHEMA_VERSION, Expectations
 from flotilla.runtime.transport import Keys, zenoh_config
 from flotilla.sim.result import Result
-
-BASE = "wang2011-sim1-relative"
-TIMEOUT = 120
-
-
-def _procs_naming(text: str) -> list[int]:
-    out = []
-    for d in Path("/proc").iterdir():
-        if not d.name.isdigit() or int(d.name) == os.getpid():
-            continue
-        try:
-            cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
-        except OSError:
-            continue
-        if text in cmd:
-            out.append(int(d.name))
-    return out
-
-
-@pytest.fixture
-def workdir(tmp_path: Path) -> Iterator[Path]:
-    """A folder for one run; whatever process still names it at the end is killed."""
-    try:
-        yield tmp_path
-    finally:
-        for pid in _procs_naming(str(tmp_path)):
-            try:
-                os.kill(pid, signal.SIGKILL)
-            except ProcessLookupError:
-                pass
-
-
-def agents(
-    out: Path, name: str, *args: str, timeout: float = TIMEOUT
-) -> subprocess.CompletedProcess[str]:
-    cmd = [
-        sys.executable,
-        "-m",
-        "flotilla.cli",
-        "agents",
-        name,
-        "--out",
-        str(out),
-        "-q",
-        "--no-figures",
-        *args,
-    ]
-    return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
+from runtime_helpers import BASE, agents, no_process_left, reference, running
 
 
 def in_process(name: str, overrides: list[str]) -> Result:
-    return simulate(scenario.load(name, overrides))
+    return reference(*overrides, name=name)
 
 
 def _cases() -> list[tuple[str, list[str]]]:
@@ -105,7 +55,7 @@ def _sets(overrides: list[str]) -> list[str]:
     ("name", "overrides"), _cases(), ids=lambda v: v if isinstance(v, str) else "+".join(v)
 )
 def test_same_trajectory_as_flotilla_run(workdir: Path, name: str, overrides: list[str]) -> None:
-    p = agents(workdir, name, *_sets(overrides))
+    p = agents(workdir, *_sets(overrides), name=name)
     assert p.returncode == 0, p.stderr[-2000:]
     a = Result.load(workdir)
     b = in_process(name, overrides)
@@ -119,7 +69,7 @@ def test_same_trajectory_as_flotilla_run(workdir: Path, name: str, overrides: li
 
 def test_under_30_percent_loss_the_run_completes_and_fallbacks_are_counted(workdir: Path) -> None:
     faults = ["--loss", "0.3", "--jitter", "0.1", "--duplicate", "0.2", "--reorder", "0.2"]
-    p = agents(workdir, BASE, "--set", "duration=4.0", *faults)
+    p = agents(workdir, "--set", "duration=4.0", *faults)
     assert p.returncode == 0, p.stderr[-2000:]
     m = json.loads((workdir / "metrics.json").read_text())
     assert m["faults"]["message_lost"] > 0 and m["network"]["stale_uses"] > 0
@@ -140,7 +90,7 @@ def test_under_30_percent_loss_the_run_completes_and_fallbacks_are_counted(workd
 
 
 def test_killed_and_restarted_vehicle_rejoins_and_the_formation_recovers(workdir: Path) -> None:
-    p = agents(workdir, BASE, "--kill", "2@2.0:4.0")
+    p = agents(workdir, "--kill", "2@2.0:4.0")
     assert p.returncode == 0, p.stderr[-2000:]
     m = json.loads((workdir / "metrics.json").read_text())
     f = m["faults"]
@@ -153,15 +103,6 @@ def test_killed_and_restarted_vehicle_rejoins_and_the_formation_recovers(workdir
     assert m["formation_error_final"] < 0.1
     ref = in_process(BASE, ['network.outages=[{vehicle = "2", start = 2.0, end = 4.0}]'])
     np.testing.assert_allclose(r.states, ref.states, rtol=0, atol=1e-9)
-
-
-def _wait_for(path: Path, timeout: float) -> bool:
-    until = time.monotonic() + timeout
-    while time.monotonic() < until:
-        if path.exists():
-            return True
-        time.sleep(0.05)
-    return False
 
 
 def _listening(ports: set[int]) -> dict[int, str]:
@@ -183,34 +124,15 @@ def _listening(ports: set[int]) -> dict[int, str]:
 def test_malformed_and_foreign_messages_are_dropped_and_counted(workdir: Path) -> None:
     import zenoh
 
-    cmd = [
-        sys.executable,
-        "-m",
-        "flotilla.cli",
-        "agents",
-        BASE,
-        "--out",
-        str(workdir),
-        "-q",
-        "--no-figures",
-    ]
     # plain TCP, so that the foreign peer gets a session (with TLS it cannot connect at all:
     # tests/test_runtime_security.py); its unsealed messages are dropped before decoding
-    cmd += ["--set", "duration=3.0", "--realtime", "--run-id", "inject", "--insecure"]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        assert _wait_for(workdir / "runtime" / "runtime.json", 60)
-        spec = json.loads((workdir / "runtime" / "runtime.json").read_text())
+    args = ["--set", "duration=3.0", "--realtime", "--run-id", "inject", "--insecure"]
+    with running(workdir, *args) as run:
+        spec = run.spec()
         ports = {spec["plant_port"], *spec["ports"].values()}
         keys = Keys("inject")
-        seen: dict[int, str] = {}
-        until = time.monotonic() + 60
-        while time.monotonic() < until and len(seen) < len(ports):
-            seen.update(_listening(ports))
-            time.sleep(0.05)
         plant_ep = f"tcp/127.0.0.1:{spec['plant_port']}"
         a2_ep = f"tcp/127.0.0.1:{spec['ports']['2']}"
-        s = zenoh.open(zenoh_config([], [plant_ep, a2_ep], 1 << 20))
         ok = schema.PlanMessage(
             SCHEMA_VERSION,
             "inject",
@@ -249,25 +171,27 @@ def test_malformed_and_foreign_messages_are_dropped_and_counted(workdir: Path) -
             (keys.plan("1"), b"\x00" * ((1 << 20) + 1000)),  # oversized
             (keys.control("2"), b"not msgpack at all"),  # to the plant
         ]
-        until = time.monotonic() + 2.5
-        while time.monotonic() < until and proc.poll() is None:
+        # the processes listen (and count) from the barrier on: inject from then until the run ends
+        run.ready()
+        seen = _listening(ports)
+        s = zenoh.open(zenoh_config([], [plant_ep, a2_ep], 1 << 20))
+        while run.going():
             for key, payload in bad:
                 s.put(key, payload)
             seen.update(_listening(ports))
             time.sleep(0.1)
         s.close()
-        _, err = proc.communicate(timeout=TIMEOUT)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-    assert proc.returncode == 0, err[-2000:]
+    assert run.proc.returncode == 0, run.err[-2000:]
     # nothing listens beyond loopback: every listening socket of the run is 127.0.0.1
     assert seen and all(addr == "0100007F" for addr in seen.values()), seen
     m = json.loads((workdir / "metrics.json").read_text())
     net = m["network"]
     for reason in ("unsigned", "signature", "oversized"):
         assert net.get(f"rejected_{reason}", 0) > 0, (reason, net)
-    assert m["faults"]["message_rejected"] == 0  # counters, not events
+    # rejections are counters, not events; faults.message_rejected is their sum
+    rejected = sum(v for k, v in net.items() if k.startswith("rejected_"))
+    assert m["faults"]["message_rejected"] == rejected > 0
+    assert not any(e["kind"] == "message_rejected" for e in Result.load(workdir).events)
     # and none of it changed the run
     np.testing.assert_allclose(
         Result.load(workdir).states, in_process(BASE, ["duration=3.0"]).states, atol=1e-9
@@ -275,35 +199,11 @@ def test_malformed_and_foreign_messages_are_dropped_and_counted(workdir: Path) -
 
 
 def test_ctrl_c_stops_every_process_and_still_writes_results(workdir: Path) -> None:
-    cmd = [
-        sys.executable,
-        "-m",
-        "flotilla.cli",
-        "agents",
-        BASE,
-        "--out",
-        str(workdir),
-        "-q",
-        "--no-figures",
-        "--realtime",
-    ]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        assert _wait_for(workdir / "runtime" / "runtime.json", 60)
-        until = time.monotonic() + 120
-        logs = [workdir / "runtime" / "logs" / f"agent-{a}.log" for a in "123"]
-        while time.monotonic() < until and not all(
-            f.exists() and "first update" in f.read_text() for f in logs
-        ):
-            time.sleep(0.05)
-        time.sleep(1.0)  # the run is under way (realtime, 10 s)
-        proc.send_signal(signal.SIGINT)
-        _, err = proc.communicate(timeout=TIMEOUT)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-    assert proc.returncode == 130, err[-2000:]
-    assert _procs_naming(str(workdir)) == []
+    with running(workdir, "--realtime") as run:
+        run.under_way(after=1.0)  # the run is under way (realtime, 10 s)
+        run.proc.send_signal(signal.SIGINT)
+    assert run.proc.returncode == 130, run.err[-2000:]
+    assert no_process_left(workdir)
     m = json.loads((workdir / "metrics.json").read_text())
     assert 0 < m["stopped_at"] < 10.0
     r = Result.load(workdir)
@@ -352,48 +252,13 @@ def test_zenoh_config_is_peer_mode_with_explicit_endpoints_and_no_scouting() -> 
 
 
 def test_a_stalled_agent_misses_the_deadline_and_its_vehicle_holds_its_plan(workdir: Path) -> None:
-    cmd = [
-        sys.executable,
-        "-m",
-        "flotilla.cli",
-        "agents",
-        BASE,
-        "--out",
-        str(workdir),
-        "-q",
-        "--no-figures",
-    ]
-    cmd += ["--set", "duration=6.0", "--realtime", "--deadline", "0.4"]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    stalled: list[int] = []
-    try:
-        assert _wait_for(workdir / "runtime" / "runtime.json", 60)
-        spec_path = str(workdir / "runtime" / "runtime.json")
-        until = time.monotonic() + 60
-        while time.monotonic() < until and not stalled:
-            stalled = [p for p in _procs_naming(spec_path + " 3 0")]
-            time.sleep(0.05)
-        assert stalled
-        log = workdir / "runtime" / "logs" / "agent-3.log"
-        until = time.monotonic() + 120
-        while time.monotonic() < until and "first update" not in (
-            log.read_text() if log.exists() else ""
-        ):
-            time.sleep(0.05)
-        time.sleep(1.0)  # the run is under way (realtime: 0.2 s per update)
-        os.kill(stalled[0], signal.SIGSTOP)
+    with running(workdir, "--set", "duration=6.0", "--realtime", "--deadline", "0.4") as run:
+        stalled = run.pid("3")
+        run.under_way("3", after=1.0)  # the run is under way (realtime: 0.2 s per update)
+        os.kill(stalled, signal.SIGSTOP)
         time.sleep(1.2)
-        os.kill(stalled[0], signal.SIGCONT)
-        _, err = proc.communicate(timeout=TIMEOUT)
-    finally:
-        for pid in stalled:
-            try:
-                os.kill(pid, signal.SIGCONT)
-            except ProcessLookupError:
-                pass
-        if proc.poll() is None:
-            proc.kill()
-    assert proc.returncode == 0, err[-2000:]
+        os.kill(stalled, signal.SIGCONT)
+    assert run.proc.returncode == 0, run.err[-2000:]
     m = json.loads((workdir / "metrics.json").read_text())
     assert (
         m["faults"]["updates_missed"] > 0

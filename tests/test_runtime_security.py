@@ -15,89 +15,34 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
 
-from flotilla import scenario
-from flotilla.build import simulate
+from flotilla import fsio, scenario
 from flotilla.runtime import schema, security
 from flotilla.runtime.schema import SCHEMA_VERSION, Expectations
 from flotilla.runtime.transport import Keys, RateLimit, zenoh_config
 from flotilla.sim.result import Result
+from runtime_helpers import (
+    BASE,
+    Run,
+    agents_cmd,
+    no_process_left,
+    procs_naming,
+    reference,
+    running,
+    wait_for,
+)
 
-BASE = "wang2011-sim1-relative"
-TIMEOUT = 150
 FORGED = 77.0  # the input every forged control and plan carries
-
-
-def _procs_naming(text: str) -> list[int]:
-    out = []
-    for d in Path("/proc").iterdir():
-        if not d.name.isdigit() or int(d.name) == os.getpid():
-            continue
-        try:
-            cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
-        except OSError:
-            continue
-        if text in cmd:
-            out.append(int(d.name))
-    return out
-
-
-@pytest.fixture
-def workdir(tmp_path: Path) -> Iterator[Path]:
-    """A folder for one run; whatever process still names it at the end is killed."""
-    try:
-        yield tmp_path
-    finally:
-        for pid in _procs_naming(str(tmp_path)):
-            try:
-                os.kill(pid, signal.SIGCONT)
-                os.kill(pid, signal.SIGKILL)
-            except ProcessLookupError:
-                pass
-
-
-def _cmd(out: Path, *args: str) -> list[str]:
-    flags = ["--out", str(out), "-q", "--no-figures"]
-    return [sys.executable, "-m", "flotilla.cli", "agents", BASE, *flags, *args]
-
-
-def _start(out: Path, *args: str) -> subprocess.Popen[str]:
-    return subprocess.Popen(
-        _cmd(out, *args), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
-    )
-
-
-def _wait_for(pred: Any, timeout: float) -> bool:
-    until = time.monotonic() + timeout
-    while time.monotonic() < until:
-        if pred():
-            return True
-        time.sleep(0.05)
-    return False
-
-
-def _spec(out: Path) -> dict[str, Any]:
-    path = out / "runtime" / "runtime.json"
-    assert _wait_for(path.exists, 60)
-    time.sleep(0.1)
-    return dict(json.loads(path.read_text()))
-
-
-def _under_way(out: Path, agents: str = "123", after: float = 1.0) -> None:
-    """Wait until every agent has had its first update (past the barrier), then ``after`` s."""
-    logs = [out / "runtime" / "logs" / f"agent-{a}.log" for a in agents]
-    assert _wait_for(lambda: all(f.exists() and "first update" in f.read_text() for f in logs), 120)
-    time.sleep(after)
+RUN4 = ("--set", "duration=4.0", "--realtime")  # a 4 s run, paced at wall time
 
 
 def _reference(*overrides: str) -> Result:
-    return simulate(scenario.load(BASE, list(overrides)))
+    return reference(*overrides)
 
 
 def _forgeries(run: str, n_u: int, steps: int) -> list[tuple[str, bytes]]:
@@ -160,20 +105,19 @@ def _check_run_untouched(out: Path, ref: Result) -> dict[str, Any]:
 # -- 1. authentication -------------------------------------------------------------------------
 def test_a_foreign_peer_sees_no_traffic_and_changes_nothing(workdir: Path, tmp_path_factory: Any) -> None:
     """No certificate, the run's CA only, another CA's certificate: no session, no effect."""
-    proc = _start(workdir, "--set", "duration=4.0", "--realtime")
     seen: list[str] = []
-    try:
-        spec = _spec(workdir)
-        run = spec["run"]
+    with running(workdir, *RUN4) as run:
+        spec = run.spec()
         ports = [spec["plant_port"], *spec["ports"].values()]
         tcp = [f"tcp/127.0.0.1:{p}" for p in ports]
         tls = [f"tls/127.0.0.1:{p}" for p in ports]
         private = Path(spec["private"])
         assert private.stat().st_mode & 0o777 == 0o700
+        assert not private.is_relative_to(workdir)  # never in the published folder
         ca_only = {"root_ca_certificate": str(private / "ca.pem"), "verify_name_on_connect": False}
-        other = _foreign_ca(tmp_path_factory.mktemp("foreign") / "pki", run)
-        _under_way(workdir, after=0.5)
-        forged = _forgeries(run, 2, 10)
+        other = _foreign_ca(tmp_path_factory.mktemp("foreign") / "pki", spec["run"])
+        run.ready(after=0.5)
+        forged = _forgeries(spec["run"], 2, 10)
         sessions = [
             _foreign_session(tcp),
             _foreign_session(tls, ca_only),
@@ -188,68 +132,57 @@ def test_a_foreign_peer_sees_no_traffic_and_changes_nothing(workdir: Path, tmp_p
                 if sample.payload.to_bytes() in mine
                 else seen.append(str(sample.key_expr)),
             )
-        until = time.monotonic() + 2.0
-        while time.monotonic() < until and proc.poll() is None:
-            for s in sessions:
-                for key, payload in forged:
-                    s.put(key, payload)
-            time.sleep(0.05)
+        _put_for(run, 2.0, [(s, forged) for s in sessions])
         for s in sessions:
             s.close()
-        _, err = proc.communicate(timeout=TIMEOUT)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-    assert proc.returncode == 0, err[-2000:]
+    assert run.proc.returncode == 0, run.err[-2000:]
     assert seen == []  # not one sample of the run reached a foreign peer
     _check_run_untouched(workdir, _reference("duration=4.0"))
-    assert not (workdir / "runtime" / "private").exists()  # keys removed at the end
+    assert not private.exists()  # keys removed at the end
+    assert sorted(os.listdir(workdir.parent)) == ["run"]  # and the live folder with them
+
+
+def _put_for(run: Run, seconds: float, what: list[tuple[Any, list[tuple[str, bytes]]]]) -> None:
+    """Put every (key, payload) through its session every 50 ms for ``seconds`` (or until the run ends)."""
+    until = time.monotonic() + seconds
+    while time.monotonic() < until and run.going():
+        for s, messages in what:
+            for key, payload in messages:
+                s.put(key, payload)
+        time.sleep(0.05)
 
 
 def test_an_agent_of_the_run_cannot_speak_for_another(workdir: Path) -> None:
     """With agent 3's own certificate and keys: agent 2's controls, the plant's measurements
     and Stop are refused by the access rules (and could not be sealed)."""
-    proc = _start(workdir, "--set", "duration=4.0", "--realtime")
-    try:
-        spec = _spec(workdir)
-        run = spec["run"]
-        private = Path(spec["private"])
-        _under_way(workdir, after=0.5)
-        cred = security.Credentials(private, "3", True)
+    with running(workdir, *RUN4) as run:
+        spec = run.spec()
+        run_id = spec["run"]
+        cred = security.Credentials(Path(spec["private"]), "3", True)
+        run.ready(after=0.5)
         sealer = cred.sealer(epoch=99)
-        tls = cred.zenoh_tls()
         eps = [f"tls/127.0.0.1:{p}" for p in [spec["plant_port"], spec["ports"]["2"]]]
-        s = _foreign_session(eps, tls)
-        assert _wait_for(lambda: len(list(s.info.peers_zid())) == 2, 10)  # it is let in
-        forged = _forgeries(run, 2, 10)
-        until = time.monotonic() + 2.0
-        while time.monotonic() < until and proc.poll() is None:
-            for key, payload in forged:
-                # sealed with agent 3's key of its own measurement where it has one
-                k3 = Keys(run).measurement("3")
-                s.put(key, sealer.seal(k3, payload) if key == k3 else payload)
-            time.sleep(0.05)
+        s = _foreign_session(eps, cred.zenoh_tls())
+        assert wait_for(lambda: len(list(s.info.peers_zid())) == 2, 10)  # it is let in
+        k3 = Keys(run_id).measurement("3")
+        # sealed with agent 3's key of its own measurement where it has one
+        forged = [(key, sealer.seal(k3, p) if key == k3 else p) for key, p in _forgeries(run_id, 2, 10)]
+        _put_for(run, 2.0, [(s, forged)])
         s.close()
-        _, err = proc.communicate(timeout=TIMEOUT)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-    assert proc.returncode == 0, err[-2000:]
+    assert run.proc.returncode == 0, run.err[-2000:]
     _check_run_untouched(workdir, _reference("duration=4.0"))
 
 
 def test_insecure_mode_still_drops_forged_and_replayed_messages(workdir: Path) -> None:
     """Plain TCP: a foreign peer hears sealed traffic; its forgeries and replays are dropped."""
-    proc = _start(workdir, "--set", "duration=4.0", "--realtime", "--insecure")
     captured: list[tuple[str, bytes]] = []
-    try:
-        spec = _spec(workdir)
-        run = spec["run"]
+    with running(workdir, *RUN4, "--insecure") as run:
+        spec = run.spec()
         assert spec["tls"] is False
         ports = [spec["plant_port"], *spec["ports"].values()]
-        _under_way(workdir, after=0.5)
+        run.ready(after=0.5)
         s = _foreign_session([f"tcp/127.0.0.1:{p}" for p in ports])
-        forged = _forgeries(run, 2, 10)
+        forged = _forgeries(spec["run"], 2, 10)
         mine = {p for _, p in forged}
         s.declare_subscriber(
             "flotilla/**",
@@ -258,16 +191,12 @@ def test_insecure_mode_still_drops_forged_and_replayed_messages(workdir: Path) -
             else captured.append((str(x.key_expr), x.payload.to_bytes())),
         )
         until = time.monotonic() + 2.0
-        while time.monotonic() < until and proc.poll() is None:
+        while time.monotonic() < until and run.going():
             for key, payload in [*forged, *captured[-50:]]:
                 s.put(key, payload)
             time.sleep(0.05)
         s.close()
-        _, err = proc.communicate(timeout=TIMEOUT)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-    assert proc.returncode == 0, err[-2000:]
+    assert run.proc.returncode == 0, run.err[-2000:]
     assert captured  # plain TCP: the traffic can be heard (this is what TLS prevents)
     m = _check_run_untouched(workdir, _reference("duration=4.0"))
     net = m["network"]
@@ -385,27 +314,22 @@ def test_rate_limit_and_bounded_queue() -> None:
 # -- 3. floods -------------------------------------------------------------------------------
 def test_a_flood_grows_counters_not_results(workdir: Path) -> None:
     """Thousands of bad messages a second (insecure mode, so they reach the processes)."""
-    proc = _start(workdir, "--set", "duration=4.0", "--realtime", "--insecure")
     sent = 0
-    try:
-        spec = _spec(workdir)
+    with running(workdir, *RUN4, "--insecure") as run:
+        spec = run.spec()
         ports = [spec["plant_port"], *spec["ports"].values()]
-        _under_way(workdir, after=0.5)
+        run.ready(after=0.5)
         s = _foreign_session([f"tcp/127.0.0.1:{p}" for p in ports])
         keys = Keys(spec["run"])
         targets = [keys.control("2"), keys.plan("2"), keys.measurement("3"), keys.plan("1")]
         until = time.monotonic() + 2.5
-        while time.monotonic() < until and proc.poll() is None:
+        while time.monotonic() < until and run.going():
             for key in targets:
                 for _ in range(50):
                     s.put(key, b"\x00" * 60)
                     sent += 1
         s.close()
-        _, err = proc.communicate(timeout=TIMEOUT)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-    assert proc.returncode == 0, err[-2000:]
+    assert run.proc.returncode == 0, run.err[-2000:]
     assert sent > 5000
     m = _check_run_untouched(workdir, _reference("duration=4.0"))
     assert m["network"].get("rejected_signature", 0) > 1000
@@ -416,48 +340,33 @@ def test_a_flood_grows_counters_not_results(workdir: Path) -> None:
 
 
 # -- 4. liveness -------------------------------------------------------------------------------
-def _agent_pid(out: Path, agent: str, incarnation: int = 0) -> int:
-    spec_path = str(out / "runtime" / "runtime.json")
-    pids: list[int] = []
-    assert _wait_for(lambda: bool(pids.extend(_procs_naming(f"{spec_path} {agent} {incarnation}")) or pids), 60)
-    return pids[0]
+def _kill_an_agent(workdir: Path, victim: str, *args: str) -> tuple[Result, dict[str, Any]]:
+    """Run 6 s (realtime), SIGKILL agent ``victim`` 1 s after every agent planned; result, metrics."""
+    with running(workdir, "--set", "duration=6.0", "--realtime", *args) as run:
+        pid = run.pid(victim)
+        run.under_way(after=1.0)
+        os.kill(pid, signal.SIGKILL)
+    assert run.proc.returncode == 0, run.err[-2000:]
+    return Result.load(workdir), json.loads((workdir / "metrics.json").read_text())
 
 
 def test_an_agent_killed_from_outside_is_recorded_down_at_once(workdir: Path) -> None:
-    proc = _start(workdir, "--set", "duration=6.0", "--realtime")
-    try:
-        _spec(workdir)
-        pid = _agent_pid(workdir, "3")
-        _under_way(workdir, after=1.0)
-        os.kill(pid, signal.SIGKILL)
-        _, err = proc.communicate(timeout=TIMEOUT)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-    assert proc.returncode == 0, err[-2000:]
-    r = Result.load(workdir)
+    r, m = _kill_an_agent(workdir, "3")
     died = [e for e in r.events if e["kind"] == "process_died"]
     assert len(died) == 1 and died[0]["vehicles"] == ["3"]
-    m = json.loads((workdir / "metrics.json").read_text())
     assert m["network"]["process_died"] == 1
     # not one update waited for the dead agent up to the 5 s deadline
     assert m["runtime"]["update_ms"]["max"] < 2500
-    assert (r.statuses[:, 2] == "missed").sum() > 0 and np.isfinite(r.states).all()
+    # its updates are down (as in an outage), not deadline misses
+    down = int((r.statuses[:, 2] == "down").sum())
+    assert down > 0 and m["faults"]["updates_down"] == down
+    assert m["faults"]["updates_missed"] == m["faults"]["deadline_miss"] == 0
+    assert (r.statuses[int(np.argmax(r.statuses[:, 2] == "down")) :, 2] == "down").all()
+    assert np.isfinite(r.states).all()
 
 
 def test_a_dead_agent_is_restarted_when_asked(workdir: Path) -> None:
-    proc = _start(workdir, "--set", "duration=6.0", "--realtime", "--respawn")
-    try:
-        _spec(workdir)
-        pid = _agent_pid(workdir, "2")
-        _under_way(workdir, after=1.0)
-        os.kill(pid, signal.SIGKILL)
-        _, err = proc.communicate(timeout=TIMEOUT)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-    assert proc.returncode == 0, err[-2000:]
-    r = Result.load(workdir)
+    r, _ = _kill_an_agent(workdir, "2", "--respawn")
     kinds = [e["kind"] for e in r.events]
     assert "process_died" in kinds and "process_respawned" in kinds
     log = (workdir / "runtime" / "logs" / "agent-2.log").read_text()
@@ -466,30 +375,30 @@ def test_a_dead_agent_is_restarted_when_asked(workdir: Path) -> None:
 
 
 def test_a_dead_plant_ends_every_agent_within_two_seconds(workdir: Path) -> None:
-    proc = _start(workdir, "--set", "duration=20.0", "--realtime", "--insecure")
-    try:
-        spec = _spec(workdir)
-        _under_way(workdir, after=1.0)
-        plant = _procs_naming("flotilla.runtime.plant " + str(workdir))
-        assert len(plant) == 1
+    with running(workdir, "--set", "duration=20.0", "--realtime", "--insecure") as run:
+        spec = run.spec()
+        run.under_way(after=1.0)
+        plant = run.plant_pid()
+        live = run.live()
         ports = [spec["plant_port"], *spec["ports"].values()]
         s = _foreign_session([f"tcp/127.0.0.1:{p}" for p in ports])  # traffic meanwhile
         keys = Keys(spec["run"])
         for _ in range(300):
             s.put(keys.measurement("2"), b"\x00" * 60)
-        os.kill(plant[0], signal.SIGKILL)
+        os.kill(plant, signal.SIGKILL)
         t0 = time.monotonic()
-        gone = _wait_for(lambda: not _procs_naming("flotilla.runtime.agent " + str(workdir)), 10)
+        gone = wait_for(lambda: not procs_naming(f"flotilla.runtime.agent {live}"), 10)
         elapsed = time.monotonic() - t0
         s.close()
-        _, err = proc.communicate(timeout=TIMEOUT)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
     assert gone and elapsed < 2.0, elapsed
-    assert proc.returncode not in (0, None)
-    assert len([x for x in err.strip().splitlines() if "error" in x]) == 1, err[-2000:]
-    assert _procs_naming(str(workdir)) == []
+    assert run.proc.returncode not in (0, None)
+    lines = [x for x in run.err.strip().splitlines() if "error" in x]
+    assert len(lines) == 1, run.err[-2000:]
+    assert no_process_left(workdir)
+    # a failed run publishes nothing; its logs are kept in its live folder, named in the line
+    assert not workdir.exists()
+    assert str(live / "logs") in lines[0] and (live / "logs" / "plant.log").exists()
+    assert not (live / "private").exists()
 
 
 def test_a_port_in_use_is_reported_in_one_line_naming_it(workdir: Path) -> None:
@@ -499,27 +408,22 @@ def test_a_port_in_use_is_reported_in_one_line_naming_it(workdir: Path) -> None:
         port = s.getsockname()[1]
         t0 = time.monotonic()
         p = subprocess.run(
-            _cmd(workdir, "--port-base", str(port - 2)), capture_output=True, text=True, timeout=60
+            agents_cmd(workdir, "--port-base", str(port - 2)), capture_output=True, text=True, timeout=60
         )
         elapsed = time.monotonic() - t0
     assert p.returncode == 2
     lines = p.stderr.strip().splitlines()
     assert len(lines) == 1 and f"port {port} on 127.0.0.1 is in use" in lines[0], p.stderr
     assert elapsed < 30  # today: 13-75 s and no cause; here: before any process starts
-    assert _procs_naming(str(workdir)) == []
+    assert no_process_left(workdir)
+    assert os.listdir(workdir.parent) == []  # nothing written, no live folder left
 
 
 def test_ctrl_c_is_not_a_deadline_miss(workdir: Path) -> None:
-    proc = _start(workdir, "--realtime")
-    try:
-        _spec(workdir)
-        _under_way(workdir, after=2.0)
-        proc.send_signal(signal.SIGINT)
-        _, err = proc.communicate(timeout=TIMEOUT)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-    assert proc.returncode == 130, err[-2000:]
+    with running(workdir, "--realtime") as run:
+        run.under_way(after=2.0)
+        run.proc.send_signal(signal.SIGINT)
+    assert run.proc.returncode == 130, run.err[-2000:]
     m = json.loads((workdir / "metrics.json").read_text())
     assert 0 < m["stopped_at"] < 10.0
     assert m["faults"]["deadline_miss"] == 0 and m["faults"]["updates_missed"] == 0
@@ -530,39 +434,43 @@ def test_ctrl_c_is_not_a_deadline_miss(workdir: Path) -> None:
 
 
 # -- 5. the fault and attack soak ----------------------------------------------------------------
-def _invariants(out: Path, proc: subprocess.Popen[str], err: str) -> dict[str, Any] | None:
-    """Results written or the failure in one line; no orphan; counters consistent; nothing forged."""
-    assert _wait_for(lambda: _procs_naming(str(out)) == [], 5), "orphan processes"
-    if proc.returncode != 0:
-        lines = [x for x in err.strip().splitlines() if x.startswith("flotilla:")]
-        assert len(lines) == 1, err[-2000:]
+def _invariants(run: Run) -> dict[str, Any] | None:
+    """Results written (or the failure in one line, nothing published); no orphan; counters
+    consistent; nothing forged; no key left."""
+    out = run.out
+    assert no_process_left(out, 5), "orphan processes"
+    assert all(not (d / "private").exists() for d in fsio.live_folders(out))
+    if run.proc.returncode != 0:
+        lines = [x for x in run.err.strip().splitlines() if x.startswith("flotilla:")]
+        assert len(lines) == 1, run.err[-2000:]
+        assert not out.exists()
         return None
     m = json.loads((out / "metrics.json").read_text())
     r = Result.load(out)
     f = m["faults"]
     assert f["deadline_miss"] == f["updates_missed"] == int((r.statuses == "missed").sum())
+    assert f["updates_down"] == int((r.statuses == "down").sum())
     assert all(isinstance(v, int) and v >= 0 for v in m["network"].values()), m["network"]
     assert not np.isclose(r.inputs, FORGED).any() and np.isfinite(r.states).all()
-    assert not (out / "runtime" / "private").exists()
+    assert fsio.live_folders(out) == []
     return dict(m)
 
 
-def _attack(spec: dict[str, Any], seconds: float, stop: Any) -> None:
+def _attack(run: Run, spec: dict[str, Any], seconds: float) -> None:
     """Every forged message, from a peer without the run's certificate, for ``seconds``."""
     ports = [spec["plant_port"], *spec["ports"].values()]
     s = _foreign_session([f"tls/127.0.0.1:{p}" for p in ports], {"verify_name_on_connect": False})
-    forged = _forgeries(spec["run"], 2, 10)
-    until = time.monotonic() + seconds
-    while time.monotonic() < until and not stop():
-        for key, payload in forged:
-            s.put(key, payload)
-        time.sleep(0.05)
+    _put_for(run, seconds, [(s, _forgeries(spec["run"], 2, 10))])
     s.close()
 
 
 @pytest.mark.slow
 def test_fault_and_attack_soak(tmp_path: Path) -> None:
-    """Random kills, stalls, losses and forgeries during runs; the invariants after each."""
+    """Random kills, stalls, losses and forgeries during runs; the invariants after each.
+
+    Each fault comes a random time after the plant's readiness barrier (its ``ready``
+    file): however long start-up takes, the fault hits the run proper.
+    """
     rng = np.random.default_rng(16)
     faults = ["kill_agent", "stall_agent", "loss_and_forgeries", "kill_plant"]
     rounds = [*faults, *rng.choice(faults, size=2)]
@@ -572,11 +480,10 @@ def test_fault_and_attack_soak(tmp_path: Path) -> None:
         args = ["--set", "duration=4.0", "--realtime", "--deadline", "0.5", "--respawn"]
         if fault == "loss_and_forgeries":
             args += ["--loss", "0.3"]
-        proc = _start(out, *args)
-        try:
-            spec = _spec(out)
-            pid = _agent_pid(out, victim)
-            _under_way(out, after=float(rng.uniform(0.3, 1.5)))
+        with running(out, *args) as run:
+            spec = run.spec()
+            pid = run.pid(victim)
+            run.ready(after=float(rng.uniform(0.3, 1.5)))
             if fault == "kill_agent":
                 os.kill(pid, signal.SIGKILL)
             elif fault == "stall_agent":
@@ -584,24 +491,14 @@ def test_fault_and_attack_soak(tmp_path: Path) -> None:
                 time.sleep(float(rng.uniform(0.6, 1.2)))
                 os.kill(pid, signal.SIGCONT)
             elif fault == "loss_and_forgeries":
-                _attack(spec, 2.0, lambda p=proc: p.poll() is not None)
+                _attack(run, spec, 2.0)
             else:
-                plant = _procs_naming("flotilla.runtime.plant " + str(out))
-                os.kill(plant[0], signal.SIGKILL)
-            _, err = proc.communicate(timeout=TIMEOUT)
-        finally:
-            for p in _procs_naming(str(out)):
-                try:
-                    os.kill(p, signal.SIGCONT)
-                except ProcessLookupError:
-                    pass
-            if proc.poll() is None:
-                proc.kill()
-        m = _invariants(out, proc, err)
+                os.kill(run.plant_pid(), signal.SIGKILL)
+        m = _invariants(run)
         if fault == "kill_plant":
             assert m is None  # the plant's death is a failure, reported in one line
         else:
-            assert m is not None, (fault, err[-2000:])
+            assert m is not None, (fault, run.err[-2000:])
         if fault == "kill_agent":
             assert m is not None and m["network"]["process_died"] == 1
         if fault == "loss_and_forgeries":
@@ -629,14 +526,15 @@ def test_a_port_taken_after_it_was_chosen_is_named_by_the_process_that_needed_it
     from flotilla.runtime.spec import PORT_IN_USE
 
     sc = scenario.load(BASE, ["duration=1.0", "controller.batch=never"])
-    spec = prepare(sc, workdir, AgentOptions())
+    live = workdir.parent / "live"
+    spec = prepare(sc, workdir, live, AgentOptions())
     with socket.socket() as s:
         s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         s.bind(("127.0.0.1", spec.ports["2"]))
         s.listen()
         cmd = [sys.executable, "-m", "flotilla.runtime.agent"]
         p = subprocess.run(
-            [*cmd, str(workdir / "runtime" / "runtime.json"), "2", "0"],
+            [*cmd, str(live / "runtime.json"), "2", "0"],
             capture_output=True,
             text=True,
             timeout=60,

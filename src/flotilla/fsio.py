@@ -18,6 +18,12 @@ written into or replaced (one-line error). Between the two renames the target is
 briefly absent: it is complete or absent at every moment. Temporary siblings left by
 a killed process (its pid no longer alive) are removed by the next writer.
 
+A **live folder** (:func:`live_folder`) holds what a writer needs while it works but
+must not publish (``flotilla agents``: the run spec, per-process logs, private keys):
+a hidden sibling ``.<name>.flotilla-live-<pid>-<random>`` of mode 0700, found with
+:func:`live_folders`; like a temporary folder it is removed by the next writer once
+its process is dead.
+
 A **sweep folder** (:class:`SweepFolder`) is long-lived (its ``runs/`` is what a rerun
 resumes from): it is created atomically with its marker and locked for the whole
 sweep (a second sweep on it is refused in one line); each file in it is an atomic file.
@@ -54,7 +60,7 @@ LEGACY = {
     "bench": ("bench.json", "bench.md"),
     "sweep": ("runs",),
 }
-_TMP_RE = re.compile(r"^\.(?P<name>.+)\.flotilla-(?:tmp|old)-(?P<pid>\d+)-[0-9a-f]+$")
+_TMP_RE = re.compile(r"^\.(?P<name>.+)\.flotilla-(?:tmp|old|live)-(?P<pid>\d+)-[0-9a-f]+$")
 _FILE_TMP_RE = re.compile(r"^\.(?P<name>.+)\.(?P<pid>\d+)\.[0-9a-f]+\.tmp$")
 
 
@@ -257,6 +263,39 @@ def clean_stale(parent: Path, name: str | None = None) -> None:
                 p.unlink()
 
 
+def live_folder(target: str | Path, key: str = "--out") -> Path:
+    """A new private (0700) hidden sibling of ``target`` for the files of a write in progress.
+
+    Named ``.<name>.flotilla-live-<pid>-<random>`` beside ``target``: never inside the
+    folder that is published, and removed by :func:`clean_stale` once this process is
+    dead. The caller removes it when done.
+    """
+    p = Path(os.path.abspath(target))
+    _mkdirs(p.parent, key)
+    live = p.parent / f".{p.name}.flotilla-live-{os.getpid()}-{secrets.token_hex(4)}"
+    try:
+        live.mkdir(mode=0o700)
+    except OSError as exc:
+        raise ScenarioError(key, f"cannot write in {str(p.parent)!r}: {_one_line(exc)}") from None
+    os.chmod(live, 0o700)  # whatever the umask
+    return live
+
+
+def live_folders(target: str | Path) -> list[Path]:
+    """The live folders (:func:`live_folder`) of writers of ``target``, oldest first."""
+    p = Path(os.path.abspath(target))
+    try:
+        entries = os.listdir(p.parent)
+    except OSError:
+        return []
+    found = [
+        p.parent / e
+        for e in entries
+        if (m := _TMP_RE.match(e)) is not None and m["name"] == p.name and ".flotilla-live-" in e
+    ]
+    return sorted(found, key=lambda q: q.stat().st_mtime if q.exists() else 0.0)
+
+
 # -- files ---------------------------------------------------------------------------------
 def _tmp_name(target: Path) -> Path:
     return target.with_name(f".{target.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
@@ -444,6 +483,8 @@ __all__ = [
     "dir_mode",
     "file_mode",
     "kind_of",
+    "live_folder",
+    "live_folders",
     "publish",
     "seal_tree",
     "slug",

@@ -20,7 +20,7 @@ from flotilla import scenario
 from flotilla.bench.record import Record
 from flotilla.models.base import Array
 from flotilla.runtime import schema
-from flotilla.runtime.launcher import AgentOptions, run_agents
+from flotilla.runtime.launcher import AgentOptions, AgentsFailed, run_agents
 from flotilla.runtime.schema import SCHEMA_VERSION, PlanMessage, WireAssumed
 from flotilla.runtime.transport import Bus, endpoint, free_ports
 
@@ -136,14 +136,16 @@ def update_time(n: int, duration: float = 4.0) -> dict[str, Any]:
         options = AgentOptions(
             figures=False, progress=False, deadline=30.0, start_timeout=120.0 + 3.0 * n
         )
-        code = run_agents(sc, Path(d), options)
-        if code != 0:
-            logs = Path(d) / "runtime" / "logs"
+        try:
+            code = run_agents(sc, Path(d) / "run", options)
+        except AgentsFailed as e:
             tail = "".join(
-                f.read_text(errors="replace")[-1500:] for f in sorted(logs.glob("plant*.log"))
+                f.read_text(errors="replace")[-1500:] for f in sorted(e.logs.glob("plant*.log"))
             )
-            raise RuntimeError(f"flotilla agents with {n} vehicles failed (status {code}):\n{tail}")
-        m = json.loads((Path(d) / "metrics.json").read_text())
+            raise RuntimeError(f"flotilla agents with {n} vehicles failed (status {e.status}):\n{tail}") from None
+        if code != 0:
+            raise RuntimeError(f"flotilla agents with {n} vehicles stopped (status {code})")
+        m = json.loads((Path(d) / "run" / "metrics.json").read_text())
     return dict(m["runtime"])
 
 

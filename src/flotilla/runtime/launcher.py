@@ -1,25 +1,41 @@
 """``flotilla agents``: start the plant process and one process per controller, supervise, stop.
 
-The launcher writes the run folder's ``runtime/`` (the resolved scenario, the
-run spec, one log per process), starts every agent and the plant in their own
-process groups (so a terminal's Ctrl-C reaches only the launcher), and then
-serves the plant's requests to kill and restart agents (the scenario's outages).
-On Ctrl-C (SIGINT) or SIGTERM it tells the plant to stop: the plant ends the run
-at the next update, writes the results of what ran, and tells the agents to
-stop; whatever is still running after a grace period is terminated, then killed.
+A run folder of ``flotilla agents`` is written like one of ``flotilla run``
+(:class:`flotilla.fsio.OutputFolder`): the plant writes the results into a unique
+hidden sibling of ``--out``, which is renamed into place whole when the run ended
+with results (done, or stopped by Ctrl-C after its first update). A run that fails,
+is killed, or is stopped before its first update leaves ``--out`` as it was: the
+folder is complete or absent.
+
+What the processes need while they run is never in the published folder: the
+launcher writes it into the run's **live folder** (:func:`flotilla.fsio.live_folder`,
+``.<out name>.flotilla-live-<pid>-<random>`` beside ``--out``, mode 0700): the
+resolved scenario, the run spec ``runtime.json``, one log per process (``logs/``),
+the private keys (``private/``), and ``ready`` once the readiness barrier is passed.
+On success the logs move to the run folder's ``runtime/logs/`` and the live folder is
+removed; after a failure it is kept (its logs are named in the error line) until the
+next writer of the same ``--out`` removes it.
+
+The launcher starts every agent and the plant in their own process groups (so a
+terminal's Ctrl-C reaches only the launcher), and then serves the plant's requests to
+kill and restart agents (the scenario's outages). On Ctrl-C (SIGINT) or SIGTERM it
+tells the plant to stop: the plant ends the run at the next update, writes the results
+of what ran, and tells the agents to stop; whatever is still running after a grace
+period is terminated, then killed.
 
 Security (:mod:`flotilla.runtime.security`): before starting anything the launcher
-makes the run's private folder ``runtime/private`` (0700) with a certificate authority,
-one certificate per process and each process's topic keys; it removes the folder
-when the run ends. It watches its children: an agent that ends unasked is reported
-to the plant at once (``died``); a child that cannot listen on its port ends the run
-with one line naming the port; a plant that dies takes the agents with it.
+makes the run's private folder (0700) with a certificate authority, one certificate
+per process and each process's topic keys; it removes the folder when the run ends.
+It watches its children: an agent that ends unasked is reported to the plant at once
+(``died``); a child that cannot listen on its port ends the run with one line naming
+the port; a plant that dies takes the agents with it.
 """
 
 from __future__ import annotations
 
 import os
 import select
+import shutil
 import signal
 import subprocess
 import sys
@@ -30,16 +46,32 @@ from pathlib import Path
 from types import FrameType
 from typing import IO, Any
 
-from flotilla import scenario
+from flotilla import fsio, scenario
 from flotilla.build import build
 from flotilla.errors import FlotillaError, ScenarioError
+from flotilla.fsio import atomic_write
 from flotilla.runtime import security
 from flotilla.runtime.schema import MAX_MESSAGE_BYTES
 from flotilla.runtime.spec import PORT_IN_USE, RunSpec
 from flotilla.runtime.transport import chunk, free_ports, port_in_use
 from flotilla.scenario import Scenario
-from flotilla.sim.result import atomic_write
 from flotilla.sim.simulator import controller_name
+
+
+class AgentsFailed(FlotillaError):
+    """The plant process of ``flotilla agents`` failed: one line naming the kept logs.
+
+    Attributes
+    ----------
+    status : int
+        The plant's exit status.
+    logs : Path
+        The per-process logs (in the run's live folder, kept after a failure).
+    """
+
+    def __init__(self, status: int, logs: Path) -> None:
+        super().__init__(f"the plant process failed (status {status}); see {logs}/")
+        self.status, self.logs = status, logs
 
 
 @dataclass(frozen=True)
@@ -255,8 +287,13 @@ def _ignore_sigint() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
-def prepare(sc: Scenario, out: Path, options: AgentOptions) -> RunSpec:
-    """Check the scenario, choose ports and write ``runtime/`` (scenario, spec)."""
+def prepare(sc: Scenario, out: Path, live: Path, options: AgentOptions) -> RunSpec:
+    """Check the scenario, choose ports and write the live folder ``live`` (scenario, keys, spec).
+
+    The plant writes the run's results into ``out``; everything the processes need
+    while they run is in ``live`` (never published): ``scenario.toml``,
+    ``runtime.json``, ``private/``, ``logs/``.
+    """
     run = build(sc)
     ctrls = run.simulator.controllers
     names = [controller_name(c) for c in ctrls]
@@ -270,9 +307,8 @@ def prepare(sc: Scenario, out: Path, options: AgentOptions) -> RunSpec:
                 raise ScenarioError("port-base", f"port {p} on {options.host} is in use")
     else:
         ports = free_ports(len(names) + 1, options.host)
-    rt = out / "runtime"
-    rt.mkdir(parents=True, exist_ok=True)
-    private = security.private_folder(rt / "private")
+    live.mkdir(parents=True, exist_ok=True)
+    private = security.private_folder(live / "private")
     vehicles = {a: list(c.vehicles) for a, c in zip(names, ctrls)}
     neighbors = {a: list(c.neighbors) for a, c in zip(names, ctrls)}
     table = security.topics(run_id, names, vehicles, neighbors)
@@ -280,12 +316,12 @@ def prepare(sc: Scenario, out: Path, options: AgentOptions) -> RunSpec:
         security.make_pki(private, run_id, [security.PLANT, *names], [options.host])
     security.write_keys(private, security.new_secret(), table)
 
-    with atomic_write(rt / "scenario.toml") as fh:
+    with atomic_write(live / "scenario.toml") as fh:
         fh.write(portable_toml(sc))
     n = len(names)
     spec = RunSpec(
         run=run_id,
-        scenario=str((rt / "scenario.toml").resolve()),
+        scenario=str((live / "scenario.toml").resolve()),
         out=str(out.resolve()),
         host=options.host,
         plant_port=ports[0],
@@ -305,20 +341,34 @@ def prepare(sc: Scenario, out: Path, options: AgentOptions) -> RunSpec:
         private=str(private.resolve()),
         respawn=options.respawn,
         extra={"no_figures": "" if options.figures else "1", **options.live},
+        live=str(live.resolve()),
     )
-    spec.save(rt / "runtime.json")
+    spec.save(live / "runtime.json")
     return spec
 
 
 def run_agents(sc: Scenario, out: str | Path, options: AgentOptions | None = None) -> int:
     """Run a scenario as separate processes; the plant's exit status (0: done, 130: interrupted).
 
+    The run folder ``out`` is written atomically (:class:`flotilla.fsio.OutputFolder`): it
+    appears whole when the run ended with results (status 0, or 130 for a run stopped
+    by Ctrl-C after its first update), and is left as it was otherwise.
+
     Parameters
     ----------
     sc : Scenario
     out : str or Path
-        Run folder (the same files as ``flotilla run`` writes, plus ``runtime/``).
+        Run folder (the same files as ``flotilla run`` writes, plus ``runtime/logs/``).
     options : AgentOptions, optional
+
+    Raises
+    ------
+    KeyboardInterrupt
+        Stopped before the run's first update (nothing is written).
+    AgentsFailed
+        The plant failed (one line naming the logs, kept in the live folder).
+    FlotillaError
+        A port was taken (one line naming it).
     """
     options = options or AgentOptions()
     if sc.controller.batch != "never":
@@ -326,10 +376,34 @@ def run_agents(sc: Scenario, out: str | Path, options: AgentOptions | None = Non
         sc = sc.model_copy(
             update={"controller": sc.controller.model_copy(update={"batch": "never"})}
         )
-    out = Path(out)
-    spec = prepare(sc, out, options)
-    spec_path = out / "runtime" / "runtime.json"
-    sup = Supervisor(spec, spec_path, out / "runtime" / "logs", options.env)
+    with fsio.OutputFolder(out, kind="run") as tmp:
+        live = fsio.live_folder(out)
+        keep = False
+        try:
+            code, interrupted, failure = _run(sc, tmp, live, options)
+            if failure:
+                raise FlotillaError(failure)
+            if code not in (0, 130) or not (tmp / "metrics.json").exists():
+                # no complete results (the plant failed, was killed, or stopped before
+                # its first update): nothing is published
+                if interrupted or code == 130:
+                    raise KeyboardInterrupt
+                keep = True
+                raise AgentsFailed(code, live / "logs")
+            if (live / "logs").is_dir():
+                (tmp / "runtime").mkdir(exist_ok=True)
+                os.replace(live / "logs", tmp / "runtime" / "logs")
+        finally:
+            security.remove_private(live / "private")
+            if not keep:
+                shutil.rmtree(live, ignore_errors=True)
+    return code
+
+
+def _run(sc: Scenario, out: Path, live: Path, options: AgentOptions) -> tuple[int, bool, str]:
+    """Prepare, start, serve and stop one run: (plant status, interrupted, failure line)."""
+    spec = prepare(sc, out, live, options)
+    sup = Supervisor(spec, live / "runtime.json", live / "logs", options.env)
     interrupted = [0]
 
     def on_signal(signum: int, frame: FrameType | None) -> None:
@@ -351,9 +425,7 @@ def run_agents(sc: Scenario, out: str | Path, options: AgentOptions | None = Non
         security.remove_private(Path(spec.private))
         for s, h in old.items():
             signal.signal(s, h)
-    if sup.failure:
-        raise FlotillaError(sup.failure)
-    return code
+    return code, bool(interrupted[0]), sup.failure
 
 
 def _serve(sup: Supervisor, req_r: int, rep_w: int, interrupted: list[int]) -> int:

@@ -14,7 +14,11 @@ launcher over a pipe (``R``/``W`` are its file descriptors): one line per reques
 ``kill <agent>`` or ``start <agent> <incarnation>``, answered by one line. The
 launcher also writes, unasked, ``died <agent> <status>`` when an agent process ends
 by itself: from then on the plant does not wait for it (its vehicle holds its last
-plan; a ``process_died`` event), and with ``respawn`` it starts a new one.
+plan; a ``process_died`` event, and its updates are recorded ``down``, as an outage's
+are, not ``missed``), and with ``respawn`` it starts a new one.
+
+When the readiness barrier is passed the plant writes ``ready`` into the run's live
+folder (``RunSpec.live``): the moment the run proper starts, for whoever watches it.
 
 A control is used only if it is the one expected: from the agent the key names,
 of its current incarnation and update, for the agent's vehicles, with the plan
@@ -39,9 +43,10 @@ import numpy as np
 from flotilla import metrics, scenario
 from flotilla.build import build
 from flotilla.control.base import Plan
+from flotilla.fsio import atomic_write
 from flotilla.live import from_spec, scenario_obstacles
 from flotilla.models.base import Array
-from flotilla.runio import write_json, write_run
+from flotilla.runio import write_run
 from flotilla.runtime import schema
 from flotilla.runtime.schema import (
     SCHEMA_VERSION,
@@ -183,6 +188,8 @@ class RemoteFleet:
         self._gave_up: set[str] = set()  # respawned in vain
         self.steps: int | None = None  # plan length (the first accepted plan's)
         self.vehicles = {a: tuple(c.vehicles) for a, c in zip(self.names, sim.controllers)}
+        #: (update, controller) not planned because the agent's process was dead
+        self.dead_updates: list[tuple[int, int]] = []
 
     # -- the Fleet protocol ------------------------------------------------------------------
     def plan(self, k: int, t: float, x: Array, active: Sequence[int]) -> dict[int, Plan]:
@@ -209,6 +216,7 @@ class RemoteFleet:
         for c in active:
             name = self.names[c]
             if name in self.dead:
+                self.dead_updates.append((k, c))
                 continue  # not waited for: its vehicle holds its last plan
             obs = sim.sensors.observe(sim.controllers[c].vehicles[0], t, x, self.requests[c])
             expect, self.expect[name] = self.expect[name], []
@@ -222,7 +230,8 @@ class RemoteFleet:
             item = self.bus.recv(min(remaining(until), 0.1))
             if self._check_deaths(t):
                 for name in self.dead:
-                    pending.pop(name, None)
+                    if pending.pop(name, None) is not None:
+                        self.dead_updates.append((k, self.names.index(name)))
             if item is None:
                 if remaining(until) <= 0:
                     break
@@ -387,6 +396,39 @@ class RemoteFleet:
         self.counts[f"rejected_{r.reason}"] += 1
 
 
+def mark_dead_updates(result: Any, fleet: RemoteFleet) -> int:
+    """Record the updates an agent's dead process did not plan as ``down``, not ``missed``.
+
+    The simulator sees only a missing plan (``missed`` and a ``deadline_miss`` event);
+    a process that had died is down, as in an outage: its updates count in
+    ``faults.updates_down``, and ``deadline_miss`` / ``updates_missed`` stay for live
+    agents that were late. Returns the number of updates relabelled.
+    """
+    n = 0
+    drop: set[tuple[float, tuple[str, ...]]] = set()
+    for k, c in fleet.dead_updates:
+        if k < result.statuses.shape[0] and result.statuses[k, c] == "missed":
+            result.statuses[k, c] = "down"
+            drop.add((float(result.update_times[k]), tuple(fleet.sim.controllers[c].vehicles)))
+            n += 1
+    if drop:
+        result.events[:] = [
+            e
+            for e in result.events
+            if not (
+                e.get("kind") == "deadline_miss"
+                and (float(e["t"]), tuple(e.get("vehicles", ()))) in drop
+            )
+        ]
+        result.meta["updates_down"] = int(result.meta.get("updates_down", 0)) + n
+    return n
+
+
+def rejected_total(network: dict[str, Any]) -> int:
+    """Messages dropped by any check (the sum of the ``rejected_*`` counters)."""
+    return int(sum(v for k, v in network.items() if k.startswith("rejected_")))
+
+
 def runtime_metrics(fleet: RemoteFleet) -> dict[str, Any]:
     """Wall time per update (publish observations → last plan in), ms, and the process count."""
     w = 1e3 * np.asarray(fleet.update_wall, float)
@@ -433,8 +475,7 @@ def serve(spec: RunSpec, supervisor: PipeSupervisor | None, progress: bool) -> i
         if not ready:
             missing = [a for a in spec.agents if not fleet._ready(a)]
             if fleet.stop_requested:
-                write_json(out / "metrics.json", {"stopped_at": 0.0, "updates": 0})
-                return 130
+                return 130  # stopped before the first update: no results (nothing is published)
             heard = {a: (h.incarnation, h.heard) for a, h in fleet.hello.items()}
             print(
                 f"plant: agents not ready after {spec.start_timeout} s: {missing} "
@@ -442,6 +483,9 @@ def serve(spec: RunSpec, supervisor: PipeSupervisor | None, progress: bool) -> i
                 file=sys.stderr,
             )
             return 3
+        if spec.live:
+            with atomic_write(Path(spec.live) / "ready") as fh:
+                fh.write(f"{barrier_s:.3f}\n")
         n = sim.n_updates
         with tqdm(total=n, desc=f"{sc.name} (agents)", unit="update", disable=not progress) as bar:
             result = sim.run(
@@ -450,7 +494,10 @@ def serve(spec: RunSpec, supervisor: PipeSupervisor | None, progress: bool) -> i
             )
         fleet.stop_agents("done" if not fleet.stop_requested else "interrupted")
         result.meta["runtime"] = {"run": spec.run, "barrier_s": barrier_s, **runtime_metrics(fleet)}
-        m = metrics.compute(result) if len(result.update_times) else {"updates": 0}
+        mark_dead_updates(result, fleet)
+        m: dict[str, Any] = metrics.compute(result) if len(result.update_times) else {"updates": 0}
+        if isinstance(m.get("faults"), dict):  # rejections are counters, not events: their sum
+            m["faults"]["message_rejected"] = rejected_total(dict(m.get("network") or {}))
         m["runtime"] = result.meta["runtime"]
         if "stopped_at" in result.meta:
             m["stopped_at"] = result.meta["stopped_at"]

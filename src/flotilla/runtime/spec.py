@@ -21,7 +21,7 @@ class PortInUse(RuntimeError):
 
 @dataclass(frozen=True)
 class RunSpec:
-    """The configuration of one ``flotilla agents`` run (``runtime.json`` in the run folder).
+    """The configuration of one ``flotilla agents`` run (``runtime.json`` in the run's live folder).
 
     Parameters
     ----------
@@ -30,7 +30,8 @@ class RunSpec:
     scenario : str
         Path of the fully resolved scenario TOML.
     out : str
-        Run folder.
+        Where the plant writes the results (the run folder's temporary sibling, renamed
+        into place by the launcher at the end).
     host : str
         Address every process listens on (default loopback).
     plant_port : int
@@ -61,6 +62,12 @@ class RunSpec:
         The run's private folder (mode 0700): certificates, keys, topic keys.
     respawn : bool
         Restart an agent process that died unasked (at the next update, incarnation + 1).
+    extra : dict of str to str
+        Options of the plant (figures, the live view).
+    live : str
+        The run's live folder (:func:`flotilla.fsio.live_folder`): this spec, the logs,
+        the private folder, and the plant's ``ready`` file (written when the readiness
+        barrier is passed). Empty: none.
     """
 
     run: str
@@ -82,6 +89,7 @@ class RunSpec:
     private: str = ""
     respawn: bool = False
     extra: dict[str, str] = field(default_factory=dict)
+    live: str = ""
 
     @property
     def plant_endpoint(self) -> str:
