@@ -512,3 +512,56 @@ def test_the_estimate_knows_when_a_trajectory_csv_is_written() -> None:
     from flotilla.sim import result
 
     assert limits.CSV_MAX_ROWS == result.CSV_MAX_ROWS
+    assert result.CSV_MAX_ROWS is limits.CSV_MAX_ROWS  # one constant, imported (not a copy)
+
+
+# -- reproductions called from Python write atomically too --------------------------------------
+def test_the_reproduction_wrapper_publishes_whole_or_leaves_the_folder_as_it_was(tmp_path: Path) -> None:
+    from flotilla.reproduce.common import reproduction
+
+    calls: list[Path] = []
+
+    @reproduction
+    def fake(out: Path, fail: bool = False) -> Path:
+        calls.append(out)
+        assert out.name.startswith(".r.flotilla-tmp-")  # a temporary sibling, not the target
+        (out / "part.txt").write_text("half")
+        if fail:
+            raise KeyboardInterrupt
+        (out / "report.md").write_text("# done\n")
+        return out / "report.md"
+
+    target = tmp_path / "r"
+    assert fake(target) == target / "report.md"
+    assert fsio.kind_of(target) == "reproduction" and sorted(os.listdir(tmp_path)) == ["r"]
+    before = {p.name: p.read_bytes() for p in target.iterdir()}
+    with pytest.raises(KeyboardInterrupt):
+        fake(target, fail=True)
+    assert {p.name: p.read_bytes() for p in target.iterdir()} == before  # untouched
+    assert sorted(os.listdir(tmp_path)) == ["r"]  # no temporary sibling left
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "data.csv").write_text("1")
+    with pytest.raises(ScenarioError, match="not a flotilla folder"):
+        fake(mine)
+    assert len(calls) == 2 and os.listdir(mine) == ["data.csv"]  # refused before any work
+
+
+def test_a_reproduction_called_from_python_is_atomic(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from flotilla.reproduce import wang2011
+
+    out = tmp_path / "w"
+    report = wang2011.reproduce(out, seeds=1, progress=False)
+    assert report == out / "report.md" and report.is_file()
+    assert fsio.kind_of(out) == "reproduction" and os.listdir(tmp_path) == ["w"]
+    assert len(Result.load(out / "runs" / "wang2011-sim1-relative").times) > 1
+    first = {str(p.relative_to(out)): p.read_bytes() for p in out.rglob("*") if p.is_file()}
+
+    def interrupted(*args: object, **kwargs: object) -> Path:
+        raise KeyboardInterrupt  # Ctrl-C after the runs and figures, before the report
+
+    monkeypatch.setattr(wang2011, "finish", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        wang2011.reproduce(out, seeds=1, progress=False)
+    now = {str(p.relative_to(out)): p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    assert now == first and os.listdir(tmp_path) == ["w"]

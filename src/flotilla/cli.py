@@ -156,17 +156,15 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
         raise ScenarioError(
             "paper", f"unknown paper {args.paper!r} (choose from {', '.join(reproduce.PAPERS)})"
         )
-    from flotilla.fsio import OutputFolder
-
     _at_least(args.seeds, 1, "--seeds")
     mod = reproduce.get(args.paper)
     out = Path(args.out) if args.out else Path("out") / args.paper
     kwargs = {}
     if args.seeds is not None:
         kwargs["seeds"] = args.seeds
-    with OutputFolder(out, kind="reproduction") as tmp:
-        report = Path(mod.reproduce(tmp, progress=not args.quiet, **kwargs))
-    print(f"report: {out / report.relative_to(tmp)}")
+    # atomic (reproduce.common.reproduction): renamed into place whole at the end
+    report = Path(mod.reproduce(out, progress=not args.quiet, **kwargs))
+    print(f"report: {report}")
     return 0
 
 

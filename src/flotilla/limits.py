@@ -38,7 +38,9 @@ BYTES_PER_VEHICLE = 2048
 BYTES_PER_LOGGED = 40
 #: bytes per number of a ``trajectory.csv`` row (its Python float and its text)
 BYTES_PER_CSV_NUMBER = 100
-#: rows above which no ``trajectory.csv`` is written (as ``flotilla.sim.result.CSV_MAX_ROWS``)
+#: above this many trajectory rows (log times × vehicles) a run folder has no CSV tables,
+#: only Parquet (at 10,000 vehicles and 21 log times the CSV took seconds and ~40 MB); the
+#: one constant: :meth:`flotilla.sim.result.Result.save` imports it, the estimate counts it
 CSV_MAX_ROWS = 100_000
 #: the keys each term grows with
 TERM_KEYS = {

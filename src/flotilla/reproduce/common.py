@@ -1,11 +1,18 @@
-"""What the reproductions share: the runner (jobs, progress, run folders, summary, report) and tables."""
+"""What the reproductions share: the runner (jobs, progress, run folders, summary, report) and tables.
+
+Every reproduction's ``reproduce(out, ...)`` is wrapped in :func:`reproduction`, so that
+called from Python or by ``flotilla reproduce`` it writes its folder the same way:
+into a temporary sibling of ``out``, renamed into place whole at the end
+(:class:`flotilla.fsio.OutputFolder`, kind ``"reproduction"``): complete or absent.
+"""
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Concatenate, ParamSpec
 
 import numpy as np
 from tqdm import tqdm
@@ -14,6 +21,7 @@ from flotilla import metrics, scenario
 from flotilla.bench import Record
 from flotilla.build import Run, build
 from flotilla.files import write_json
+from flotilla.fsio import OutputFolder
 from flotilla.markdown import md_table
 from flotilla.runio import write_run
 from flotilla.scenario import Scenario
@@ -37,6 +45,29 @@ def aggregate(runs: Iterable[dict[str, Any]]) -> dict[str, Any]:
     return out
 
 
+P = ParamSpec("P")
+
+
+def reproduction(
+    fn: Callable[Concatenate[Path, P], str | Path],
+) -> Callable[Concatenate[str | Path, P], Path]:
+    """Make a reproduction's ``reproduce(out, ...)`` write ``out`` atomically.
+
+    The wrapped function writes into a temporary sibling of ``out``; when it returns,
+    the sibling becomes ``out`` whole (an earlier reproduction folder is replaced; a
+    folder that is not a flotilla one is refused in one line, before any work); when
+    it raises (Ctrl-C included), ``out`` is left as it was. Returns the report's path
+    under ``out``.
+    """
+
+    @functools.wraps(fn)
+    def wrapper(out: str | Path, /, *args: P.args, **kwargs: P.kwargs) -> Path:
+        target = Path(out)
+        with OutputFolder(target, kind="reproduction") as tmp:
+            report = Path(fn(tmp, *args, **kwargs))
+        return target / report.relative_to(tmp)
+
+    return wrapper
 
 
 # -- the one runner of the reproductions ----------------------------------------------------------
@@ -125,4 +156,15 @@ def records_json(records: Iterable[Record]) -> list[dict[str, Any]]:
     return [{"name": b.name, "metric": b.metric, "value": b.value, "unit": b.unit} for b in records]
 
 
-__all__ = ["Job", "Measure", "Outcome", "aggregate", "finish", "md_table", "records_json", "run_job", "run_jobs"]
+__all__ = [
+    "Job",
+    "Measure",
+    "Outcome",
+    "aggregate",
+    "finish",
+    "md_table",
+    "records_json",
+    "reproduction",
+    "run_job",
+    "run_jobs",
+]

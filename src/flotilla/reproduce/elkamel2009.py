@@ -27,7 +27,7 @@ from flotilla.control.consensus import (
 from flotilla.families.consensus import make_law, obstacle_distances
 from flotilla.formation.digraph import decay_rate, lyapunov_weights
 from flotilla.models.base import Array
-from flotilla.reproduce.common import Job, finish, md_table, run_jobs
+from flotilla.reproduce.common import Job, finish, md_table, reproduction, run_jobs
 from flotilla.sim.result import Result
 from flotilla.viz.figures import save_figure
 
@@ -277,6 +277,7 @@ def random_layout_sweeps(layouts: int = 300, seed: int = SWEEP_SEED) -> dict[str
     return out
 
 
+@reproduction
 def reproduce(out: str | Path, progress: bool = True, seeds: int = 300) -> Path:
     """Run every experiment and write the report.
 

@@ -28,7 +28,7 @@ from flotilla.families.fukushima import (
     offset_points,
     realized_w,
 )
-from flotilla.reproduce.common import Job, finish, md_table, records_json, run_jobs
+from flotilla.reproduce.common import Job, finish, md_table, records_json, reproduction, run_jobs
 from flotilla.sim.result import Result
 from flotilla.viz.figures import save_figure
 
@@ -54,6 +54,7 @@ NOISE_STD = 0.002
 _COLORS = ("tab:blue", "tab:orange", "tab:green", "tab:red")
 
 
+@reproduction
 def reproduce(
     out: str | Path, progress: bool = True, seeds: int = 3, bench: bool = True
 ) -> Path:

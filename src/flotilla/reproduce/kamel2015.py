@@ -26,7 +26,15 @@ from flotilla.families.wheeled import follower_distances, make_path, obstacle_cl
 from flotilla.files import write_json
 from flotilla.formation.paths import Path as RefPath
 from flotilla.formation.paths import feedforward_array
-from flotilla.reproduce.common import Job, finish, md_table, records_json, run_job, run_jobs
+from flotilla.reproduce.common import (
+    Job,
+    finish,
+    md_table,
+    records_json,
+    reproduction,
+    run_job,
+    run_jobs,
+)
 from flotilla.scenario import LeaderSpec
 from flotilla.sim.result import Result, atomic_write
 from flotilla.viz.figures import save_figure
@@ -85,6 +93,7 @@ def _guards(job: Job, run: Run, r: Result) -> dict[str, Any]:
     return {"guard_updates": int(sum(getattr(c, "guard_count", 0) for c in run.simulator.controllers))}
 
 
+@reproduction
 def reproduce(out: str | Path, progress: bool = True, seeds: int = 3, bench: bool = True) -> Path:
     """Run every experiment and write the report.
 

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from flotilla import scenario, sweep
-from flotilla.reproduce.common import finish, md_table
+from flotilla.reproduce.common import finish, md_table, reproduction
 
 NAME = "network"
 DESCRIPTION = "Relative vs absolute DRHC under message loss (0-50 %) and delay (0-2δ), over seeds"
@@ -31,6 +31,7 @@ CASES = ("relative", "absolute")
 METRICS = ("formation_error_rms", "formation_error_final", "closed_loop_cost", "network.stale_uses")
 
 
+@reproduction
 def reproduce(
     out: str | Path, seeds: int = 10, progress: bool = True, executor: str = "local"
 ) -> Path:

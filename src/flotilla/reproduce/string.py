@@ -23,7 +23,7 @@ from flotilla.build import build
 from flotilla.control.string_stability import analyze, measured_amplification, unconstrained
 from flotilla.families.drhc import drhc_settings, make_model
 from flotilla.formation_metrics import head_tail_peaks, tree_order
-from flotilla.reproduce.common import md_table
+from flotilla.reproduce.common import md_table, reproduction
 from flotilla.runio import write_json
 
 NAME = "string"
@@ -92,6 +92,7 @@ def _amplification(scheme: str, n: int = 50) -> dict[str, float | None]:
     return {"predicted": a["rho_peak"], "hinf": a["hinf"], "measured": measured_amplification(l2)}
 
 
+@reproduction
 def reproduce(
     out: str | Path, progress: bool = True, sizes: tuple[int, ...] = SIZES, seeds: int | None = None
 ) -> Path:

@@ -27,7 +27,7 @@ from tqdm import tqdm
 from flotilla import scenario
 from flotilla.build import build
 from flotilla.collisions import avoidance_metrics, pair_contacts
-from flotilla.reproduce.common import md_table
+from flotilla.reproduce.common import md_table, reproduction
 
 NAME = "swap"
 DESCRIPTION = "Antipodal swap on a circle: no avoidance vs convexified vs mixed-integer keep-out"
@@ -80,6 +80,7 @@ def run_one(n: int, mode: str, seed: int) -> tuple[dict[str, Any], Any]:
     return m, r
 
 
+@reproduction
 def reproduce(
     out: str | Path,
     seeds: int = 3,

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from flotilla.reproduce.common import Job, aggregate, finish, md_table, run_jobs
+from flotilla.reproduce.common import Job, aggregate, finish, md_table, reproduction, run_jobs
 from flotilla.sim.result import Result
 from flotilla.viz.figures import save_figure
 
@@ -28,6 +28,7 @@ PAPER = {
 }
 
 
+@reproduction
 def reproduce(out: str | Path, seeds: int = 20, progress: bool = True) -> Path:
     """Run every experiment and write the report.
 

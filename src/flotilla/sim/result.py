@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 
+from flotilla.limits import CSV_MAX_ROWS
 from flotilla.models.base import Array
 
 _ARRAYS = (
@@ -232,9 +233,6 @@ class Result:
         )
 
 
-#: above this many trajectory rows (log times × vehicles) a run folder has no CSV tables,
-#: only Parquet (at 10,000 vehicles and 21 log times the CSV took seconds and ~40 MB)
-CSV_MAX_ROWS = 100_000
 #: columns of ``updates.csv`` / ``updates.parquet``
 UPDATE_COLUMNS = (
     "t",
