@@ -1,6 +1,6 @@
 """``--live``: a Foxglove WebSocket server while a run goes, checked with an independent client.
 
-The client (``tests/foxglove_client.py``: the ``websockets`` package speaking the
+The client (``flotilla.bench.live_client``, the bench's: the ``websockets`` package speaking the
 Foxglove WebSocket protocol, protobuf decoded with ``foxglove-schemas-protobuf``)
 connects, sees the channels advertised, subscribes, and every pose it receives must
 equal the run's saved trajectory at that message's time.
@@ -28,7 +28,7 @@ pytest.importorskip("foxglove")
 pytest.importorskip("websockets")
 pytest.importorskip("foxglove_schemas_protobuf")
 
-import foxglove_client as fc
+from flotilla.bench import live_client as fc
 from flotilla.live import LiveServer
 
 TIMEOUT = 240
