@@ -1,6 +1,6 @@
 """Issue 15: interrupted and concurrent writers leave complete folders or none.
 
-``flotilla run`` and ``flotilla sweep`` are started as processes and sent SIGINT or
+``flotilla run``, ``flotilla sweep`` and ``flotilla agents`` are started as processes and sent SIGINT or
 SIGKILL at random moments (seeded); after every trial the output folder must be
 absent or complete, and a final run must leave no temporary sibling behind. Two
 writers on one folder at once must both finish (runs) or one be refused in one line
@@ -24,6 +24,7 @@ import pytest
 
 from flotilla import fsio
 from flotilla.sim.result import Result
+from runtime_helpers import kill_naming
 
 BASE = "wang2011-sim1-relative"
 RUN_FILES = ("scenario.toml", "metrics.json", "trajectory.csv", "updates.csv", "result.npz", "result.json")
@@ -32,6 +33,7 @@ N_RUN_TRIALS = 20
 N_SWEEP_TRIALS = 12
 N_RUN_PAIRS = 6
 N_SWEEP_PAIRS = 4
+N_AGENTS_TRIALS = 8
 
 pytestmark = pytest.mark.slow
 
@@ -42,6 +44,10 @@ def cli(*args: str) -> list[str]:
 
 def run_args(out: Path) -> list[str]:
     return cli("run", BASE, "--set", "duration=4.0", "--out", str(out), "-q")
+
+
+def agents_args(out: Path) -> list[str]:
+    return cli("agents", BASE, "--set", "duration=2.0", "--out", str(out), "-q")
 
 
 def sweep_args(out: Path) -> list[str]:
@@ -104,9 +110,16 @@ def timed(args: list[str], cwd: Path) -> float:
     return time.perf_counter() - t0
 
 
+def _default_sigint() -> None:
+    # a parent started in the background may have left SIGINT ignored: the child must hear it
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def interrupt(args: list[str], sig: int, delay: float, cwd: Path) -> tuple[int, str, int]:
     """Start ``args``, send ``sig`` after ``delay`` s (unless it finished): status, stderr, pid."""
-    p = subprocess.Popen(args, cwd=cwd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    p = subprocess.Popen(
+        args, cwd=cwd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, preexec_fn=_default_sigint
+    )
     try:
         p.wait(timeout=delay)
     except subprocess.TimeoutExpired:
@@ -196,3 +209,52 @@ def test_two_writers_on_one_folder_never_crash(tmp_path: Path) -> None:
                 refused += 1
         assert check_sweep(s) == 4
     print(f"run pairs: {N_RUN_PAIRS}, sweep pairs: {N_SWEEP_PAIRS} ({refused} refused)")
+
+
+def test_interrupted_agents_runs_leave_a_complete_folder_or_none(tmp_path: Path) -> None:
+    """``flotilla agents``: the launcher sent SIGINT or SIGKILL at a random moment."""
+    try:
+        _agents_trials(tmp_path)
+    finally:
+        kill_naming(str(tmp_path))  # whatever a failed trial left
+
+
+def _agents_trials(tmp_path: Path) -> None:
+    rng = np.random.default_rng(17)
+    out = tmp_path / "o"
+    full = min(timed(agents_args(out), tmp_path) for _ in range(2))
+    check_run(out)
+    assert (out / "runtime" / "logs" / "plant.log").is_file()
+    outcomes: dict[str, int] = {}
+    for trial in range(N_AGENTS_TRIALS):
+        sig = signal.SIGINT if trial % 2 == 0 else signal.SIGKILL
+        if trial == N_AGENTS_TRIALS // 2:
+            shutil.rmtree(out)
+        before = (out / fsio.MARKER).stat().st_ino if out.exists() else None
+        code, err, pid = interrupt(agents_args(out), sig, float(rng.uniform(0.2, full)), tmp_path)
+        assert "Traceback" not in err, err
+        # a killed launcher's plant and agents end by themselves (the plant hears its pipe close)
+        deadline = time.monotonic() + 60
+        while not no_process_mentions(str(tmp_path)) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert no_process_mentions(str(tmp_path)), "no process of the run outlives it"
+        assert visible(tmp_path) in ([], ["o"]), visible(tmp_path)
+        state = "absent"
+        if out.exists():
+            check_run(out)
+            assert sorted(os.listdir(out / "runtime")) == ["logs"]  # no spec, no keys published
+            if (out / fsio.MARKER).stat().st_ino == before:
+                state = "earlier folder kept"
+            elif "stopped_at" in json.loads((out / "metrics.json").read_text()):
+                state = "new, stopped early"
+            else:
+                state = "new, complete"
+        key = f"{signal.Signals(sig).name} exit {code}: {state}"
+        outcomes[key] = outcomes.get(key, 0) + 1
+        if sig == signal.SIGINT:  # Ctrl-C removes its own temporary and live folders
+            assert not [e for e in os.listdir(tmp_path) if f"-{pid}-" in e], (trial, err)
+    subprocess.run(agents_args(out), check=True, cwd=tmp_path)
+    check_run(out)
+    assert os.listdir(tmp_path) == ["o"], "the killed runs' temporary and live folders are gone"
+    assert sum(v for k, v in outcomes.items() if "exit 0" not in k) >= N_AGENTS_TRIALS // 2, outcomes
+    print(f"agents trials: {N_AGENTS_TRIALS}, {outcomes}")

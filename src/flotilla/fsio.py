@@ -43,9 +43,11 @@ import os
 import re
 import secrets
 import shutil
+import signal
+import threading
 from collections.abc import Iterator
 from pathlib import Path
-from types import TracebackType
+from types import FrameType, TracebackType
 from typing import IO, Any
 
 from flotilla import __version__
@@ -236,6 +238,35 @@ def _check_replaceable(p: Path, kind: str, key: str) -> None:
 
 
 @contextlib.contextmanager
+def _signals_deferred() -> Iterator[None]:
+    """Hold SIGINT and SIGTERM until the block is done, then act on them as they would have.
+
+    Only in the main thread (the only one Python runs signal handlers in); elsewhere a
+    no-op.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    got: list[int] = []
+
+    def hold(signum: int, frame: FrameType | None) -> None:
+        got.append(signum)
+
+    old = {s: signal.signal(s, hold) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+        for signum in dict.fromkeys(got):
+            h = old[signal.Signals(signum)]
+            if callable(h):
+                h(signum, None)  # Python's SIGINT handler raises KeyboardInterrupt here
+            elif h == signal.SIG_DFL:
+                signal.raise_signal(signum)
+
+
+@contextlib.contextmanager
 def _locked(folder: Path, blocking: bool = True) -> Iterator[None]:
     fd = os.open(folder, os.O_RDONLY | os.O_DIRECTORY)
     try:
@@ -401,15 +432,18 @@ class OutputFolder:
         target = self._abs
         parent = target.parent
         old: Path | None = None
-        with _locked(parent):
+        # a Ctrl-C between the two renames would leave the old folder aside (and the
+        # target absent); between the rename and the removal, the old folder behind:
+        # signals wait until the swap is done
+        with _signals_deferred(), _locked(parent):
             _check_replaceable(target, self.kind, self.key)  # again: someone may have been quicker
             if target.exists():
                 old = parent / f".{target.name}.flotilla-old-{os.getpid()}-{secrets.token_hex(4)}"
                 os.rename(target, old)
             os.rename(tmp, target)
             fsync_dir(parent)
-        if old is not None:
-            shutil.rmtree(old, ignore_errors=True)
+            if old is not None:
+                shutil.rmtree(old, ignore_errors=True)
 
 
 class SweepFolder:

@@ -110,7 +110,9 @@ class Agent:
         self._deferred: list[tuple[str, bytes]] = []
         self.last_plant = time.monotonic()
         self.stopping = False
-        self._parent = os.getppid()
+        # the launcher's pid from the spec: one that died before this process got here
+        # has already handed it to init (getppid() would name the new parent)
+        self._parent = self.spec.launcher or os.getppid()
         self._checked = time.monotonic()
 
     # -- the loop ----------------------------------------------------------------------------

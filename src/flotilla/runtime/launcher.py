@@ -342,6 +342,7 @@ def prepare(sc: Scenario, out: Path, live: Path, options: AgentOptions) -> RunSp
         respawn=options.respawn,
         extra={"no_figures": "" if options.figures else "1", **options.live},
         live=str(live.resolve()),
+        launcher=os.getpid(),
     )
     spec.save(live / "runtime.json")
     return spec

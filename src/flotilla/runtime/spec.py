@@ -68,6 +68,9 @@ class RunSpec:
         The run's live folder (:func:`flotilla.fsio.live_folder`): this spec, the logs,
         the private folder, and the plant's ``ready`` file (written when the readiness
         barrier is passed). Empty: none.
+    launcher : int
+        The launcher's pid: an agent whose parent is not (or no longer) this process
+        exits. 0: the agent's parent when it started.
     """
 
     run: str
@@ -90,6 +93,7 @@ class RunSpec:
     respawn: bool = False
     extra: dict[str, str] = field(default_factory=dict)
     live: str = ""
+    launcher: int = 0
 
     @property
     def plant_endpoint(self) -> str:
