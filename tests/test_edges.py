@@ -565,3 +565,28 @@ def test_a_reproduction_called_from_python_is_atomic(tmp_path: Path, monkeypatch
         wang2011.reproduce(out, seeds=1, progress=False)
     now = {str(p.relative_to(out)): p.read_bytes() for p in out.rglob("*") if p.is_file()}
     assert now == first and os.listdir(tmp_path) == ["w"]
+
+
+def test_ctrl_c_during_the_swap_waits_until_the_new_folder_is_in_place(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A Ctrl-C between the two renames used to leave the old folder aside (found by the
+    interrupt test: a `.o.flotilla-old-<pid>-…` left after one of 10 SIGINTs)."""
+    import signal
+
+    target = tmp_path / "o"
+    with fsio.OutputFolder(target) as tmp:
+        (tmp / "a.txt").write_text("old")
+    real_rename = os.rename
+
+    def rename_then_interrupted(src: str | Path, dst: str | Path) -> None:
+        real_rename(src, dst)
+        if ".flotilla-old-" in str(dst):
+            signal.raise_signal(signal.SIGINT)  # Ctrl-C right after the old folder went aside
+
+    monkeypatch.setattr(fsio.os, "rename", rename_then_interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        with fsio.OutputFolder(target) as tmp:
+            (tmp / "a.txt").write_text("new")
+    assert (target / "a.txt").read_text() == "new"  # the swap completed, then the interrupt
+    assert sorted(os.listdir(tmp_path)) == ["o"]  # nothing left aside
