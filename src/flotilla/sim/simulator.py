@@ -84,6 +84,9 @@ PlantFactory = Callable[[VehicleModel, Array, float], PlantLike]
 #: Statuses of a controller that did not plan at an update (not solver outcomes).
 NOT_PLANNED = ("idle", "down", "missed")
 SCHEDULES = ("synchronous", "sequential")
+KEEP_PLANS = ("auto", "all", "none")
+#: ``keep_plans = "auto"`` keeps every plan while they take at most this many bytes
+KEEP_PLANS_AUTO_BYTES = 512 * 2**20
 
 
 def controller_name(ctrl: Controller) -> str:
@@ -133,20 +136,13 @@ class LocalFleet:
         self.sim = sim
         self.names = [controller_name(c) for c in sim.controllers]
         self.requests: list[tuple[MeasurementRequest, ...]] = []
-        #: controller index -> (links, owner rows, other rows, measurement kind, (N, n_u))
-        self.groups: dict[int, tuple[LinkBlock, Ix, Ix, str, tuple[int, int]]] = {}
+        #: controller index -> the arrays that drive that group (see :class:`_Group`)
+        self.groups: dict[int, _Group] = {}
         self._pools: Any = None  # threadpoolctl's controller, made at the first group plan
         index = {v: k for k, v in enumerate(sim.vehicles)}
         for c, (name, ctrl) in enumerate(zip(self.names, sim.controllers)):
             if isinstance(ctrl, BlockController):
-                receivers, senders = ctrl.block_links()
-                if tuple(receivers) != tuple(ctrl.vehicles):
-                    raise ValueError("a block controller needs one link per member")
-                req = ctrl.block_request()
-                owners = np.array([index[v] for v in req.vehicles], dtype=np.intp)
-                others = np.array([index[v] for v in req.others], dtype=np.intp)
-                links = sim.network.subscribe_block(receivers, senders)
-                self.groups[c] = (links, owners, others, req.kind, req.assumed_shape)
+                self.groups[c] = _Group(ctrl, index, sim.network)
                 self.requests.append(())
                 continue
             self.requests.append(ctrl.measurements())
@@ -167,10 +163,18 @@ class LocalFleet:
             group = self.groups.get(c)
             if group is not None:
                 assert isinstance(ctrl, BlockController)
-                links, owners, others, kind, (N, m) = group
-                rows = members.get(c, np.arange(len(ctrl.vehicles)))
-                assumed = links.assumed(t, rows, N, m)
-                measured = sim.sensors.observe_rows(kind, owners[rows], others[rows], x)
+                rows = members.get(c)
+                if rows is None:
+                    rows = group.all_rows
+                    lk = group.all_links
+                else:
+                    lk = group.links_of_rows(rows)
+                N, m = group.assumed_shape
+                assumed = group.links.assumed(t, lk, N, m)
+                extra = [(kd, tg[rows]) for kd, tg in group.extra]
+                measured = sim.sensors.observe_rows(
+                    group.kind, group.owners[rows], group.others[rows], x, extra
+                )
                 with self._one_blas_thread():
                     out[c] = ctrl.plan_block(t, rows, measured, assumed)
                 continue
@@ -228,6 +232,56 @@ class LocalFleet:
         return self.sim.network.stats.as_dict(), list(self.sim.network.events)
 
 
+class _Group:
+    """What :class:`LocalFleet` keeps to drive one :class:`~flotilla.control.blocks.BlockController`.
+
+    Parameters
+    ----------
+    ctrl : BlockController
+    index : dict of str to int
+        State row of each vehicle.
+    network : Network
+        Where the group's links are declared.
+    """
+
+    def __init__(self, ctrl: BlockController, index: dict[str, int], network: Network) -> None:
+        receivers, senders = ctrl.block_links()
+        req = ctrl.block_request()
+        if tuple(req.vehicles) != tuple(ctrl.vehicles):
+            raise ValueError("a block controller measures for its members, in member order")
+        member = {v: i for i, v in enumerate(ctrl.vehicles)}
+        missing = [r for r in receivers if r not in member]
+        if missing:
+            raise ValueError(f"a block controller's link receiver {missing[0]!r} is not a member")
+        self.links: LinkBlock = network.subscribe_block(receivers, senders)
+        #: member row of each link
+        self.link_member = np.array([member[r] for r in receivers], dtype=np.intp)
+        self.owners = np.array([index[v] for v in req.vehicles], dtype=np.intp)
+        self.others = np.array([index[v] for v in req.others], dtype=np.intp)
+        self.extra = [
+            (kind, np.array([-1 if v is None else index[v] for v in targets], dtype=np.intp))
+            for kind, targets in req.extra
+        ]
+        self.kind = req.kind
+        self.assumed_shape = req.assumed_shape
+        self.all_rows = np.arange(len(ctrl.vehicles), dtype=np.intp)
+        self.all_links = np.arange(len(receivers), dtype=np.intp)
+        # each member's links, in link order: _by_member[_starts[r] : _starts[r + 1]]
+        self._by_member = np.argsort(self.link_member, kind="stable")
+        self._starts = np.searchsorted(self.link_member[self._by_member], np.arange(len(ctrl.vehicles) + 1))
+
+    def links_of_rows(self, rows: Ix) -> Ix:
+        """The links of the members ``rows``, in link order."""
+        on = np.zeros(self.all_rows.size, dtype=bool)
+        on[rows] = True
+        return np.flatnonzero(on[self.link_member])
+
+    def neighbors(self, r: int) -> tuple[str, ...]:
+        """Whom member ``r`` listens to (its links' senders, in order)."""
+        lb, s = self.links, self._starts
+        return tuple(lb.senders[i] for i in self._by_member[s[r] : s[r + 1]].tolist())
+
+
 class Simulator:
     """Closed-loop simulation of a fleet with synchronous updates.
 
@@ -258,6 +312,10 @@ class Simulator:
     plant_factory : callable, optional
         ``plant_factory(model, x0, plant_step)`` builds the plant of each run
         (default: the kinematic :class:`~flotilla.sim.plant.Plant`).
+    keep_plans : {"auto", "all", "none"}
+        Keep every controller's plan at every update in :attr:`Result.plans` (K × V × N × n_u
+        numbers): always, never (``plans`` has no updates; an observer still sees each
+        update's plans), or while they take at most :data:`KEEP_PLANS_AUTO_BYTES`.
     """
 
     def __init__(
@@ -275,6 +333,7 @@ class Simulator:
         meta: dict[str, Any] | None = None,
         schedule: str = "synchronous",
         plant_factory: PlantFactory | None = None,
+        keep_plans: str = "auto",
     ) -> None:
         self.model = model
         self.formation = formation
@@ -289,6 +348,9 @@ class Simulator:
         if schedule not in SCHEDULES:
             raise ValueError(f"schedule must be one of {SCHEDULES}, got {schedule!r}")
         self.schedule = schedule
+        if keep_plans not in KEEP_PLANS:
+            raise ValueError(f"keep_plans must be one of {KEEP_PLANS}, got {keep_plans!r}")
+        self.keep_plans = keep_plans
         self.plant_factory = plant_factory
         commanded = [v for c in self.controllers for v in c.vehicles]
         if sorted(commanded) != sorted(self.vehicles):
@@ -351,6 +413,7 @@ class Simulator:
         enorm = np.zeros((K, C))
         compat = np.full((K, V), np.nan)
         plans_arr: Array | None = None
+        keep = True  # every update's plans (else one update's, for the observer)
         events: list[dict[str, Any]] = []
         # each vehicle's own last assumed inputs and their start time (to check compatibility)
         own_assumed: Array | None = None  # (V, N, m), allocated at the first message
@@ -368,6 +431,8 @@ class Simulator:
                 stopped_at, K = t, k
                 break
             active, members, was_down = self._active(k, t, fleet, units, down, events)
+            if not keep and plans_arr is not None:
+                plans_arr[0] = 0.0  # as a kept update: zeros for those that do not plan
             units_down += int(down.sum())
             if members:
                 assert isinstance(fleet, LocalFleet)
@@ -410,11 +475,13 @@ class Simulator:
                         }
                     )
                 if plans_arr is None or last_plan is None:
-                    plans_arr = np.zeros((K, V, plan.controls.shape[0], m))
-                    last_plan = np.zeros((V, plan.controls.shape[0], m))
+                    Np = plan.controls.shape[0]
+                    keep = self._keeps_plans(K * V * Np * m * 8)
+                    plans_arr = np.zeros((K if keep else 1, V, Np, m))
+                    last_plan = np.zeros((V, Np, m))
                 u[vi] = plan.controls[0]
                 controls = plan.controls.transpose(1, 0, 2)
-                plans_arr[k, vi] = controls
+                plans_arr[k if keep else 0, vi] = controls
                 last_plan[vi] = controls
                 last_k[vi] = k
                 bound = ctrl.compatibility_bound
@@ -455,7 +522,7 @@ class Simulator:
                 plant.advance(u)
                 row += 1
             if observer is not None:
-                r0, pk = k * S, None if plans_arr is None else plans_arr[k]
+                r0, pk = k * S, None if plans_arr is None else plans_arr[k if keep else 0]
                 span = (times[r0:row], states[r0:row], errors[r0:row])
                 observer.update(Step(k, t, t + self.dt, *span, pk, stimes[k], statuses[k]))
             if progress is not None:
@@ -466,7 +533,7 @@ class Simulator:
             costs, stage, stimes, iters = costs[:K], stage[:K], stimes[:K], iters[:K]
             fallbacks, solves, statuses = fallbacks[:K], solves[:K], statuses[:K]
             enorm, compat = enorm[:K], compat[:K]
-            if plans_arr is not None:
+            if plans_arr is not None and keep:
                 plans_arr = plans_arr[:K]
         times[row] = K * self.dt
         states[row] = plant.x
@@ -474,12 +541,16 @@ class Simulator:
         errors[row] = self.formation.errors(times[row], plant.x, self.model)
         if plans_arr is None:
             plans_arr = np.zeros((0, V, 0, m))
+        elif not keep:
+            plans_arr = np.zeros((0, *plans_arr.shape[1:]))
+        meta_plans = "all" if keep and plans_arr.shape[0] else "none"
         meta = dict(self.meta)
         meta.setdefault("update_period", self.dt)
         meta["solves"] = int(solves.sum())
         net_stats, net_events = fleet.report()
         meta["network"] = net_stats
         meta["schedule"] = self.schedule
+        meta["plans_kept"] = meta_plans
         meta["updates_down"] = units_down
         diagnostics = getattr(plant, "diagnostics", None)
         if diagnostics is not None:
@@ -515,6 +586,10 @@ class Simulator:
         if observer is not None:
             observer.finish(result)
         return result
+
+    def _keeps_plans(self, nbytes: int) -> bool:
+        """Whether a run keeps every plan (``keep_plans``), its plans taking ``nbytes``."""
+        return self.keep_plans == "all" or (self.keep_plans == "auto" and nbytes <= KEEP_PLANS_AUTO_BYTES)
 
     # -- schedule and faults -----------------------------------------------------------------
     def _units(self, fleet: Fleet) -> tuple[Ix, Ix]:
@@ -625,9 +700,8 @@ class Simulator:
                 if r < 0:
                     name, nbrs = controller_name(ctrl), ctrl.neighbors
                 else:
-                    assert isinstance(ctrl, BlockController)
-                    rec, snd = ctrl.block_links()
-                    name, nbrs = rec[r], (snd[r],)
+                    assert isinstance(fleet, LocalFleet)
+                    name, nbrs = ctrl.vehicles[r], fleet.groups[c].neighbors(r)
                 for j in nbrs:
                     if j in silent:
                         events.append(
