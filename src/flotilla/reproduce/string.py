@@ -30,7 +30,7 @@ from flotilla.control.string_stability import (
 )
 from flotilla.families.drhc import drhc_settings, make_model
 from flotilla.formation_metrics import head_tail_peaks, place_errors, tree_order
-from flotilla.reproduce.common import md_table
+from flotilla.reproduce.common import md_table, reproduction
 from flotilla.runio import write_json
 
 NAME = "string"
@@ -142,6 +142,7 @@ def bidirectional_amplification(overrides: list[str], n: int = 50, duration: flo
     }
 
 
+@reproduction
 def reproduce(
     out: str | Path, progress: bool = True, sizes: tuple[int, ...] = SIZES, seeds: int | None = None
 ) -> Path:
