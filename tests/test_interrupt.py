@@ -115,13 +115,36 @@ def _default_sigint() -> None:
     signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
-def interrupt(args: list[str], sig: int, delay: float, cwd: Path) -> tuple[int, str, int]:
+class Moments:
+    """Random moments within a run, from its measured length, shortened by every run that finished first.
+
+    A run that outpaced its signal shows the machine got faster (less load than when ``full``
+    was timed), so the later trials still fall inside the run.
+    """
+
+    def __init__(self, seed: int, full: float) -> None:
+        self.rng = np.random.default_rng(seed)
+        self.full = full
+
+    def draw(self) -> float:
+        return float(self.rng.uniform(0.2, max(0.3, 0.9 * self.full)))
+
+    def finished(self, elapsed: float) -> None:
+        self.full = min(self.full, elapsed)
+
+
+def interrupt(
+    args: list[str], sig: int, delay: float, cwd: Path, moments: Moments | None = None
+) -> tuple[int, str, int]:
     """Start ``args``, send ``sig`` after ``delay`` s (unless it finished): status, stderr, pid."""
+    t0 = time.perf_counter()
     p = subprocess.Popen(
         args, cwd=cwd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, preexec_fn=_default_sigint
     )
     try:
         p.wait(timeout=delay)
+        if moments is not None:
+            moments.finished(time.perf_counter() - t0)
     except subprocess.TimeoutExpired:
         p.send_signal(sig)
     _, err = p.communicate(timeout=120)
@@ -129,17 +152,16 @@ def interrupt(args: list[str], sig: int, delay: float, cwd: Path) -> tuple[int, 
 
 
 def test_interrupted_runs_leave_a_complete_folder_or_none(tmp_path: Path) -> None:
-    rng = np.random.default_rng(15)
     out = tmp_path / "o"
-    full = min(timed(run_args(out), tmp_path) for _ in range(2))  # the first one imports cold
+    moments = Moments(15, min(timed(run_args(out), tmp_path) for _ in range(2)))  # the first one imports cold
     check_run(out)
     outcomes: dict[str, int] = {"interrupted": 0, "finished first": 0, "absent": 0}
     for trial in range(N_RUN_TRIALS):
         sig = signal.SIGINT if trial % 2 == 0 else signal.SIGKILL
         if trial == N_RUN_TRIALS // 2:  # the second half starts without an earlier folder
             shutil.rmtree(out)
-        delay = float(rng.uniform(0.2, full))
-        code, err, pid = interrupt(run_args(out), sig, delay, tmp_path)
+        delay = moments.draw()
+        code, err, pid = interrupt(run_args(out), sig, delay, tmp_path, moments)
         outcomes["finished first" if code == 0 else "interrupted"] += 1
         assert visible(tmp_path) in ([], ["o"]), visible(tmp_path)
         if out.exists():
@@ -158,18 +180,17 @@ def test_interrupted_runs_leave_a_complete_folder_or_none(tmp_path: Path) -> Non
 
 
 def test_interrupted_sweeps_resume_to_the_same_table(tmp_path: Path) -> None:
-    rng = np.random.default_rng(16)
     ref, out = tmp_path / "ref", tmp_path / "s"
     timed(sweep_args(tmp_path / "warm"), tmp_path)
     shutil.rmtree(tmp_path / "warm")
-    full = timed(sweep_args(ref), tmp_path)
+    moments = Moments(16, timed(sweep_args(ref), tmp_path))
     assert check_sweep(ref) == 4
     interrupted = 0
     for trial in range(N_SWEEP_TRIALS):
         sig = signal.SIGINT if trial % 2 == 0 else signal.SIGKILL
         if trial % 4 == 0 and out.exists():  # now and then start over
             shutil.rmtree(out)
-        code, _, _ = interrupt(sweep_args(out), sig, float(rng.uniform(0.2, full)), tmp_path)
+        code, _, _ = interrupt(sweep_args(out), sig, moments.draw(), tmp_path, moments)
         interrupted += code != 0
         assert visible(tmp_path) in (["ref"], ["ref", "s"])
         if out.exists():
@@ -220,9 +241,8 @@ def test_interrupted_agents_runs_leave_a_complete_folder_or_none(tmp_path: Path)
 
 
 def _agents_trials(tmp_path: Path) -> None:
-    rng = np.random.default_rng(17)
     out = tmp_path / "o"
-    full = min(timed(agents_args(out), tmp_path) for _ in range(2))
+    moments = Moments(17, min(timed(agents_args(out), tmp_path) for _ in range(2)))
     check_run(out)
     assert (out / "runtime" / "logs" / "plant.log").is_file()
     outcomes: dict[str, int] = {}
@@ -231,7 +251,7 @@ def _agents_trials(tmp_path: Path) -> None:
         if trial == N_AGENTS_TRIALS // 2:
             shutil.rmtree(out)
         before = (out / fsio.MARKER).stat().st_ino if out.exists() else None
-        code, err, pid = interrupt(agents_args(out), sig, float(rng.uniform(0.2, full)), tmp_path)
+        code, err, pid = interrupt(agents_args(out), sig, moments.draw(), tmp_path, moments)
         assert "Traceback" not in err, err
         # a killed launcher's plant and agents end by themselves (the plant hears its pipe close)
         deadline = time.monotonic() + 60
