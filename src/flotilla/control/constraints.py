@@ -108,6 +108,10 @@ class AvoidanceSettings:
         The yielding goal is turned by this angle (rad, about z) from straight back.
     yield_share : float
         The probability (over vehicles and attempts) that a vehicle in a deadlock yields.
+    batch_solve : bool
+        A fleet run in one process (:class:`~flotilla.control.avoid_fleet.AvoidingFleet`)
+        solves its vehicles' local problems with rows in one batch
+        (:mod:`flotilla.control.avoid_batch`), else one by one.
     """
 
     mode: Mode = "soft"
@@ -132,6 +136,7 @@ class AvoidanceSettings:
     yield_time: float = 2.0
     yield_angle: float = -math.pi / 2
     yield_share: float = 1.0
+    batch_solve: bool = True
 
     def curvature_margin(self, dt: float, dimension: int, relative: bool) -> float:
         """``⅛ a_max δ²``: how far a path bends away from its chord over one interval, m."""
@@ -277,15 +282,30 @@ def keepout_rows(
     normals : ndarray, shape (M, N, d)
     b : ndarray, shape (M, N)
     """
+    return pair_keepout_rows(own_now[None], own[None], others_now, others, distance, settings, dt, order, angles)
+
+
+def pair_keepout_rows(
+    own_now: Array,
+    own: Array,
+    others_now: Array,
+    others: Array,
+    distance: Array,
+    settings: AvoidanceSettings,
+    dt: float,
+    order: Array | None = None,
+    angles: Array | None = None,
+) -> tuple[Array, Array]:
+    """:func:`keepout_rows` of ``M`` pairs at once: ``own_now`` (M, d) and ``own`` (M, N, d) per pair."""
     M, N, d = others.shape
-    diff = own[None] - others
+    diff = own - others
     fb = np.zeros((M, 1, d))
     fb[:, 0, 0] = 1.0 if order is None else order
     n, _ = _unit(diff, fb)
     n = rotate_normals(n, settings.rotation if angles is None else angles)
     D = np.broadcast_to(np.asarray(distance, float)[:, None], (M, N))
     if settings.between_samples:
-        rel_now = own_now[None] - others_now
+        rel_now = own_now - others_now
         chord = chord_steps(rel_now, diff)
         D = sample_distance(D, settings.curvature_margin(dt, d, True), chord)
     s = (n * diff).sum(axis=-1)  # separation along the (turned) normal
@@ -505,6 +525,11 @@ def solve_with_rows(
     return RowSolution(x, sol.status, cost, sol.iterations, slack)
 
 
+#: a local problem with rows, as :meth:`DRHCController.plan_steps` yields it: the arguments of
+#: :func:`solve_with_rows` (``H, f, lb, ub, rows, settings, solver``)
+RowRequest = tuple[Array, Array, Array, Array, Rows, AvoidanceSettings, str]
+
+
 # -- a vehicle's avoidance: rows from its inbox -------------------------------------------------
 class Avoider:
     """One vehicle's keep-out rows, built from what it knows at an update.
@@ -546,6 +571,10 @@ class Avoider:
         self.last_neighbors: tuple[str, ...] = ()
         #: slack group of each row of the last update (one per neighbour, one per obstacle)
         self.last_groups = np.zeros(0, dtype=int)
+        #: ``(t, normals, b, steps, groups, neighbours)``: the vehicle rows of update ``t``,
+        #: computed for the whole fleet at once (:mod:`flotilla.control.avoid_rows`), used
+        #: (once) instead of building them from the inbox
+        self.pending: tuple[float, Array, Array, NDArray[Any], NDArray[Any], tuple[str, ...]] | None = None
 
     def half_planes(
         self, t: float, own_now: Array, own_prev: Array, inbox: Inbox, N: int,
@@ -587,7 +616,15 @@ class Avoider:
         n_groups = 0
         nv = 0
         names, nows, paths = [], [], []
-        if self.others:
+        pre, self.pending = self.pending, None
+        if pre is not None and pre[0] == t:  # the fleet computed this update's vehicle rows
+            _, n, b, k, g, self.last_neighbors = pre
+            normals.append(n)
+            bs.append(b)
+            steps.append(k)
+            groups.append(g)
+            n_groups, nv = len(self.last_neighbors), int(n.shape[0])
+        elif self.others:
             for v, msg in inbox.messages.items():
                 if v == self.vehicle or v not in self.radii:
                     continue
@@ -596,7 +633,8 @@ class Avoider:
                     names.append(v)
                     nows.append(path[0])
                     paths.append(path[1:])
-        self.last_neighbors = ()
+        if pre is None or pre[0] != t:
+            self.last_neighbors = ()
         if names:
             pts = np.asarray(nows)
             sel = nearest_within(own_now, pts, s.sensing_radius, len(names))
@@ -926,12 +964,14 @@ __all__ = [
     "JointAvoidance",
     "LocalAvoidance",
     "PredictedControl",
+    "RowRequest",
     "RowSolution",
     "Rows",
     "chord_steps",
     "keepout_rows",
     "nearest_within",
     "obstacle_rows",
+    "pair_keepout_rows",
     "predicted_path",
     "rows_on_inputs",
     "sample_distance",

@@ -21,8 +21,8 @@ Inputs are piecewise constant over the update period δ, the horizon is
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
-from dataclasses import dataclass
+from collections.abc import Generator, Sequence
+from dataclasses import dataclass, replace
 from typing import Any, Literal
 
 import numpy as np
@@ -38,7 +38,13 @@ from flotilla.control.base import (
     Plan,
 )
 from flotilla.control.condensed import CondensedProblem
-from flotilla.control.constraints import Avoider, LocalAvoidance, solve_with_rows
+from flotilla.control.constraints import (
+    Avoider,
+    LocalAvoidance,
+    RowRequest,
+    RowSolution,
+    solve_with_rows,
+)
 from flotilla.control.drhc_terms import (
     TermLayout,
     composite_model,
@@ -292,6 +298,25 @@ def build_structure(
     )
 
 
+def drive_plan(steps: Generator[RowRequest, RowSolution, Plan], first: RowRequest | None = None) -> Plan:
+    """Run :meth:`DRHCController.plan_steps` to its plan, solving its row problems one by one.
+
+    ``first``: the request the generator already yielded. The plan's ``solve_time``
+    includes the solves.
+    """
+    spent = 0.0
+    try:
+        request = next(steps) if first is None else first
+        while True:
+            t0 = time.perf_counter()
+            sol = solve_with_rows(*request)
+            spent += time.perf_counter() - t0
+            request = steps.send(sol)
+    except StopIteration as done:
+        plan: Plan = done.value
+    return replace(plan, solve_time=plan.solve_time + spent) if spent else plan
+
+
 class DRHCController(Controller):
     """One vehicle's DRHC local problem.
 
@@ -464,6 +489,19 @@ class DRHCController(Controller):
         self._assumed_t0 = t
 
     def plan(self, t: float, observation: Observation, inbox: Inbox) -> Plan:
+        return drive_plan(self.plan_steps(t, observation, inbox))
+
+    def plan_steps(
+        self, t: float, observation: Observation, inbox: Inbox
+    ) -> Generator[RowRequest, RowSolution, Plan]:
+        """:meth:`plan`, which yields its local problem when it has keep-out rows.
+
+        The generator yields ``(H, f, lb, ub, rows, settings, solver)`` (the arguments of
+        :func:`~flotilla.control.constraints.solve_with_rows`) and expects the
+        :class:`~flotilla.control.constraints.RowSolution` back, so that a fleet
+        (:class:`~flotilla.control.avoid_fleet.AvoidingFleet`) can solve the problems of
+        all its vehicles in one batch; it returns the plan.
+        """
         t_start = time.perf_counter()
         st = self.structure
         N, m, dt, pr = self._N, self._m, self.update_period, st.problem
@@ -498,7 +536,9 @@ class DRHCController(Controller):
             if self._avoid is not None and self._k == 0 and self._avoid.avoider.others:
                 sol = self._avoid.initial_plan()  # a plan the neighbours can trust from the start
             elif rows is not None and rows.count:
-                sol = solve_with_rows(pr.H, f, lb, ub, rows, self._avoid.avoider.s, self.solver_name)  # type: ignore[union-attr]
+                t_out = time.perf_counter()
+                sol = yield (pr.H, f, lb, ub, rows, self._avoid.avoider.s, self.solver_name)  # type: ignore[union-attr]
+                t_start += time.perf_counter() - t_out  # the time away is the solver's, not this plan's
             else:
                 soc_g = None if st.soc_G is None else (st.soc_G @ q,)
                 self._qp_solver.update(f=f, lb=lb, ub=ub, soc_g=soc_g)
@@ -664,4 +704,4 @@ def _as_index(indices: tuple[int, ...]) -> slice | Array:
     return np.asarray(indices, dtype=int)
 
 
-__all__ = ["DRHCController", "DRHCSettings", "DRHCStructure", "SolveStatus", "build_structure"]
+__all__ = ["DRHCController", "DRHCSettings", "DRHCStructure", "SolveStatus", "build_structure", "drive_plan"]

@@ -1,0 +1,121 @@
+"""The separating-plane rows of a whole fleet at once.
+
+:meth:`flotilla.control.constraints.Avoider.half_planes` builds one vehicle's rows from its
+inbox: its neighbours within the sensing radius, one separating plane per neighbour and
+predicted step, the rows its plan cannot reach within the compatibility bound dropped, at
+most ``max_neighbors`` neighbours (those closest to a conflict). :func:`fleet_vehicle_rows`
+does the same for every vehicle of a fleet in a few array operations over all candidate
+pairs (found with one KD-tree), the same arithmetic as the per-vehicle path
+(:func:`~flotilla.control.constraints.pair_keepout_rows`), so the rows are the same; the
+:class:`~flotilla.control.avoid_fleet.AvoidingFleet` hands each vehicle its part
+(:attr:`~flotilla.control.constraints.Avoider.pending`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from flotilla.control.constraints import AvoidanceSettings, pair_factor, pair_keepout_rows
+from flotilla.models.base import Array
+
+Part = tuple[Array, Array, NDArray[Any], NDArray[Any], tuple[str, ...]]
+
+
+def fleet_vehicle_rows(
+    names: Sequence[str],
+    radii: Array,
+    own_now: Array,
+    own_prev: Array,
+    own_index: NDArray[Any],
+    deviation: Array,
+    senders: Sequence[str],
+    sender_radii: Array,
+    paths: Array,
+    pairs: NDArray[Any],
+    settings: AvoidanceSettings,
+    dt: float,
+) -> list[Part]:
+    """Every vehicle's rows against its neighbours' predictions.
+
+    Parameters
+    ----------
+    names : sequence of str, length V
+        The vehicles.
+    radii : ndarray, shape (V,)
+    own_now : ndarray, shape (V, d)
+        Each vehicle's position at the update.
+    own_prev : ndarray, shape (V, N, d)
+        Its previous prediction at steps 1..N.
+    own_index : ndarray of int, shape (V,)
+        Its own message among the senders (excluded from its neighbours).
+    deviation : ndarray, shape (V, N)
+        How far its plan can move from the previous prediction (``inf``: any).
+    senders : sequence of str, length S
+    sender_radii : ndarray, shape (S,)
+    paths : ndarray, shape (S, N + 1, d)
+        Each sender's predicted positions at the update and steps 1..N.
+    pairs : ndarray of int, shape (K, 2)
+        Candidate (vehicle, sender) pairs (those within the sensing radius and more; the
+        radius is checked here from the vehicle's position, as one vehicle does).
+    settings : AvoidanceSettings
+    dt : float
+
+    Returns
+    -------
+    list of (normals (R, d), b (R,), steps (R,), groups (R,), neighbours)
+        Per vehicle, as :meth:`~flotilla.control.constraints.Avoider.half_planes` builds
+        them (before its obstacle rows).
+    """
+    s = settings
+    V = len(names)
+    N, d = own_prev.shape[1], own_prev.shape[2]
+    vi, sj = pairs[:, 0], pairs[:, 1]
+    near = np.sqrt(((own_now[vi] - paths[sj, 0]) ** 2).sum(axis=1))
+    ok = (sj != own_index[vi]) & (near <= s.sensing_radius) & np.isfinite(sender_radii[sj])
+    vi, sj, near = vi[ok], sj[ok], near[ok]
+    vnames = np.asarray(names, dtype=object)
+    snames = np.asarray(senders, dtype=object)
+    order = np.where(vnames[vi] > snames[sj], 1.0, -1.0)
+    if s.rotation:
+        ang = s.rotation * np.array([pair_factor(a, b) for a, b in zip(vnames[vi], snames[sj], strict=True)])
+    else:
+        ang = np.zeros(vi.shape[0])
+    dist = radii[vi] + sender_radii[sj] + s.margin
+    prev = own_prev[vi]
+    n, b = pair_keepout_rows(own_now[vi], prev, paths[sj, 0], paths[sj, 1:], dist, s, dt, order, ang)
+    slack = (n * prev).sum(axis=-1) - b
+    live = slack <= deviation[vi]
+    rank = np.where(live, slack, np.inf).min(axis=1) if N else np.full(vi.shape[0], np.inf)
+    srt = np.lexsort((near, rank, vi))  # per vehicle: least slack first, then nearest
+    vs = vi[srt]
+    pos = np.arange(srt.shape[0]) - np.searchsorted(vs, vs, side="left")
+    take = (pos < s.max_neighbors) & np.isfinite(rank[srt])
+    keep, kpos = srt[take], pos[take]
+    kv = vi[keep]
+    nK = n[keep]
+    bK = b[keep].copy()
+    liveK = live[keep]
+    bK[~liveK] = -np.inf
+    use = liveK.reshape(-1)
+    normals = nK.reshape(-1, d)[use]
+    bs = bK.reshape(-1)[use]
+    steps = np.tile(np.arange(N), keep.shape[0])[use]
+    groups = np.repeat(kpos, N)[use]
+    rows_of = np.repeat(kv, N)[use]
+    cut = np.searchsorted(rows_of, np.arange(V + 1))
+    ncut = np.searchsorted(kv, np.arange(V + 1))
+    neigh = snames[sj[keep]]
+    out: list[Part] = []
+    for v in range(V):
+        a, e = cut[v], cut[v + 1]
+        out.append(
+            (normals[a:e], bs[a:e], steps[a:e], groups[a:e], tuple(neigh[ncut[v] : ncut[v + 1]]))
+        )
+    return out
+
+
+__all__ = ["fleet_vehicle_rows"]
