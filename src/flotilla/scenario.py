@@ -287,6 +287,7 @@ class AvoidanceSpec(_Strict):
     yield_angle: float = -90.0  # degrees from straight back (-90: to the right)
     yield_share: float = Field(1.0, ge=0.0, le=1.0)  # probability that a vehicle in a deadlock yields
     batch_solve: bool = True  # a fleet in one process solves its row problems in one batch
+    tangential_bias: float = Field(0.0, ge=0.0, le=1.0)  # right-hand rule: aim beside the goal (x distance)
     exact_steps: int = Field(2, ge=1)
     exact_neighbors: int = Field(2, ge=1)
     big_m: float = Field(100.0, gt=0.0)  # m

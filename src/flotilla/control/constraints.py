@@ -108,6 +108,9 @@ class AvoidanceSettings:
         The yielding goal is turned by this angle (rad, about z) from straight back.
     yield_share : float
         The probability (over vehicles and attempts) that a vehicle in a deadlock yields.
+    tangential_bias : float
+        The right-hand rule of a vehicle tracking its own goal: it aims this fraction of its
+        distance to the goal to the right of it (see :meth:`LocalAvoidance.steer`).
     batch_solve : bool
         A fleet run in one process (:class:`~flotilla.control.avoid_fleet.AvoidingFleet`)
         solves its vehicles' local problems with rows in one batch
@@ -137,6 +140,7 @@ class AvoidanceSettings:
     yield_angle: float = -math.pi / 2
     yield_share: float = 1.0
     batch_solve: bool = True
+    tangential_bias: float = 0.0
 
     def curvature_margin(self, dt: float, dimension: int, relative: bool) -> float:
         """``⅛ a_max δ²``: how far a path bends away from its chord over one interval, m."""
@@ -456,8 +460,12 @@ class RowSolution:
 def solve_with_rows(
     H: Array, f: Array, lb: Array, ub: Array, rows: Rows, settings: AvoidanceSettings,
     solver: str = "daqp",
+    options: Mapping[str, Any] | None = None,
 ) -> RowSolution:
     """Solve ``min ½UᵀHU + fᵀU`` s.t. ``lb ≤ U ≤ ub`` and the rows (soft, hard or exact).
+
+    ``options`` go to the backend (e.g. ``{"primal_tol": 1e-9}`` for DAQP) unless binaries
+    make it the branch and bound's.
 
     Soft: ``x = (U, s)``, rows ``A U + s ≥ lower``, ``s ≥ 0``, cost ``+ ρ Σ s + ½ w ‖s‖²``
     (``w`` = :data:`SLACK_WEIGHT`, so DAQP sees a well-conditioned positive definite
@@ -509,7 +517,7 @@ def solve_with_rows(
         col += F
     binary_vars = None
     name = solver
-    opts: dict[str, Any] = {}
+    opts: dict[str, Any] = dict(options or {})
     if nb:
         binary_vars = np.zeros(n, dtype=bool)
         binary_vars[nu + ns + ne :] = True
@@ -783,6 +791,13 @@ class LocalAvoidance:
                 self.yields += 1
                 q[nz : nz + d] = self.yield_goal
                 q[nz + d : nz + 2 * d] = 0.0
+                return
+        if s.tangential_bias and far:
+            # the right-hand rule: aim beside the goal, to the right of the straight line by
+            # tangential_bias × the distance (vanishing at the goal), so that vehicles crossing a
+            # common centre all pass it on the same side and circulate instead of meeting head-on
+            side = rotate_normals((goal - p)[None], -math.pi / 2)[0]
+            q[nz : nz + d] = goal + s.tangential_bias * side
 
     def initial_plan(self) -> RowSolution:
         """Update 0 with neighbours to avoid: zero input, no solve.
