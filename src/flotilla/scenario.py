@@ -288,6 +288,7 @@ class AvoidanceSpec(_Strict):
     yield_share: float = Field(1.0, ge=0.0, le=1.0)  # probability that a vehicle in a deadlock yields
     batch_solve: bool = True  # a fleet in one process solves its row problems in one batch
     tangential_bias: float = Field(0.0, ge=0.0, le=1.0)  # right-hand rule: aim beside the goal (x distance)
+    priority_share: float = Field(0.0, ge=0.0, le=0.5)  # priority by id: the larger id's extra share of a gap
     exact_steps: int = Field(2, ge=1)
     exact_neighbors: int = Field(2, ge=1)
     big_m: float = Field(100.0, gt=0.0)  # m
@@ -420,6 +421,9 @@ class FleetSpec(_Strict):
     radius: float = Field(0.25, gt=0.0)  # m, every generated vehicle's ``radius``
     #: m/s, "circle" / "sphere": each goal is approached along a straight reference at this speed
     speed: float = Field(1.0, gt=0.0)
+    #: "circle" / "sphere": priority by id, vehicle k's reference is slower by up to this fraction
+    #: (``speed × (1 − speed_spread × frac(k φ))``, φ the golden ratio), so they do not all meet at once
+    speed_spread: float = Field(0.0, ge=0.0, lt=1.0)
 
 
 #: the DRHC scheme generated fleets default to (string stable, see docs/scenarios.md)
@@ -500,7 +504,8 @@ def _expand_swap(data: dict[str, Any], spec: FleetSpec, dim: int) -> dict[str, A
     leaders = {}
     for k, vid in enumerate(fleet.ids):
         start, goal = fleet.positions[k], fleet.goals[k]
-        arrive = float(np.linalg.norm(goal - start)) / spec.speed
+        speed = spec.speed * (1.0 - spec.speed_spread * ((k * 0.6180339887498949) % 1.0))
+        arrive = float(np.linalg.norm(goal - start)) / speed
         leaders[vid] = {"waypoints": [[0.0, *start.tolist()], [max(arrive, 1e-3), *goal.tolist()]]}
     given_any = data.get("leaders")
     given: dict[str, Any] = given_any if isinstance(given_any, dict) else {}

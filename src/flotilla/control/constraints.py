@@ -111,6 +111,9 @@ class AvoidanceSettings:
     tangential_bias : float
         The right-hand rule of a vehicle tracking its own goal: it aims this fraction of its
         distance to the goal to the right of it (see :meth:`LocalAvoidance.steer`).
+    priority_share : float
+        Priority by id: of the free gap between two predictions the vehicle with the larger
+        id may use ``½ + priority_share``, the other the rest (0: halves).
     batch_solve : bool
         A fleet run in one process (:class:`~flotilla.control.avoid_fleet.AvoidingFleet`)
         solves its vehicles' local problems with rows in one batch
@@ -141,6 +144,7 @@ class AvoidanceSettings:
     yield_share: float = 1.0
     batch_solve: bool = True
     tangential_bias: float = 0.0
+    priority_share: float = 0.0
 
     def curvature_margin(self, dt: float, dimension: int, relative: bool) -> float:
         """``⅛ a_max δ²``: how far a path bends away from its chord over one interval, m."""
@@ -313,7 +317,13 @@ def pair_keepout_rows(
         chord = chord_steps(rel_now, diff)
         D = sample_distance(D, settings.curvature_margin(dt, d, True), chord)
     s = (n * diff).sum(axis=-1)  # separation along the (turned) normal
-    b = (n * others).sum(axis=-1) + 0.5 * (s + D)
+    if settings.priority_share and order is not None:
+        # vehicle i may use the share w_i of the free gap s − D, j the rest (w_i + w_j = 1,
+        # so both planes still keep them D apart); the larger id gets more: it goes first
+        w = np.clip(0.5 + settings.priority_share * np.asarray(order, float), 0.0, 1.0)[:, None]
+        b = (n * others).sum(axis=-1) + D + (1.0 - w) * (s - D)
+    else:
+        b = (n * others).sum(axis=-1) + 0.5 * (s + D)
     return n, b
 
 
