@@ -9,7 +9,8 @@ one KD-tree per update) for the first seconds of the swap, twice:
 - ``one_by_one`` (``controller.avoidance.batch_solve = false``): per-vehicle rows and one DAQP
   solve per vehicle (shorter: it is ~10× slower).
 
-Records per update the time of the whole fleet in one process (the number to hold within δ)
+Records per update the time of the whole fleet in one process (the number to hold within δ;
+wall time, and the process's CPU time, which a loaded machine does not inflate)
 and of its slowest vehicle's own part, per local problem the time with keep-out rows and
 without, and the batch's counters (problems solved in the batch, handed to DAQP because the
 batch did not converge, active-set iterations). ``quick``: N = 100.
@@ -42,6 +43,7 @@ def _run(n: int, duration: float, batched: bool) -> list[Record]:
         Record(f"{name}.fleet_update", "median", 1e3 * float(np.median(ut[:, 0])), "ms"),
         Record(f"{name}.fleet_update", "max", 1e3 * float(ut[:, 0].max()), "ms"),
         Record(f"{name}.fleet_update_within_delta", "share", float(np.mean(ut[:, 0] <= delta)), "updates"),
+        Record(f"{name}.fleet_update_cpu", "median", 1e3 * float(np.median(fleet.update_cpu[1:])), "ms"),
         Record(f"{name}.slowest_vehicle_update", "median", 1e3 * float(np.median(ut[:, 1])), "ms"),
         Record(f"{name}.update_period", "delta", 1e3 * delta, "ms"),
         Record(f"{name}.constrained_solve", "mean", 1e3 * t["constrained_s"] / max(c["constrained_solves"], 1), "ms"),

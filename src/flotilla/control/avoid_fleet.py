@@ -83,6 +83,8 @@ class AvoidingFleet(Controller):
         self.times = {"constrained_s": 0.0, "box_s": 0.0, "batch_s": 0.0}
         #: per update: (the whole fleet in this process, the slowest vehicle), s
         self.update_times: list[tuple[float, float]] = []
+        #: per update: CPU time of this process, s (what the update costs on a loaded machine)
+        self.update_cpu: list[float] = []
         self.reset()
 
     def measurements(self) -> tuple[MeasurementRequest, ...]:
@@ -95,6 +97,7 @@ class AvoidingFleet(Controller):
 
     def plan(self, t: float, observation: Observation, inbox: Inbox) -> Plan:
         t_start = time.perf_counter()
+        cpu_start = time.process_time()
         msgs: dict[str, AssumedControl] = {**inbox.messages, **self._messages}
         names, paths = [], []
         for v, m in msgs.items():
@@ -136,6 +139,7 @@ class AvoidingFleet(Controller):
             self.times[f"{kind}_s"] += pl.solve_time
             slowest = max(slowest, pl.solve_time)
         self.update_times.append((elapsed, slowest))
+        self.update_cpu.append(time.process_time() - cpu_start)
         bad = [p for p in plans if not p.status.ok]
         return Plan(
             self.vehicles,
