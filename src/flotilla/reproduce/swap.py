@@ -10,6 +10,8 @@ start positions) with ``controller.avoidance.mode`` = ``off`` (no keep-out),
 Fukushima family's MIQP backend), and write ``report.md``, ``summary.json`` and figures
 (paths, closest distance over time, a histogram of closest approaches).
 Collisions are counted on the plant's log step. Buffered Voronoi cells are not included.
+From N = 64 on the fleet runs in one process (:class:`~flotilla.control.avoid_fleet.AvoidingFleet`)
+and solves its local problems with rows in one batch (:mod:`flotilla.control.avoid_batch`).
 """
 
 from __future__ import annotations
@@ -207,6 +209,9 @@ def _report(runs: list[dict[str, Any]], seeds: int) -> str:
             "`swap-circle`: N 2-D double integrators on a circle sized so neighbours start 1 m apart,",
             "each driving to its antipodal point with DRHC (δ = 0.2 s, T = 2 s, |u| ≤ 1 m/s²);",
             f"radius 0.25 m, keep-out margin 0.1 m; start positions jittered by {JITTER} m (seeded).",
+            "Deadlock rules: a vehicle stopped short of its goal yields to its right for 2 s, and",
+            "the free gap between two predictions is split 0.8 / 0.2 by id (priority_share = 0.3).",
+            "From N = 64 on the fleet runs in one process with its row problems in one batch.",
             "Collisions (pairs closer than 2 radii) are counted on the plant's log step (δ/10).",
             "Success: every vehicle within 0.1 m of its goal at the end; time to finish: when the",
             "last one arrived; deadlocks: vehicles stopped short of their goal for more than 5 s.",
