@@ -18,6 +18,12 @@ written into or replaced (one-line error). Between the two renames the target is
 briefly absent: it is complete or absent at every moment. Temporary siblings left by
 a killed process (its pid no longer alive) are removed by the next writer.
 
+A **live folder** (:func:`live_folder`) holds what a writer needs while it works but
+must not publish (``flotilla agents``: the run spec, per-process logs, private keys):
+a hidden sibling ``.<name>.flotilla-live-<pid>-<random>`` of mode 0700, found with
+:func:`live_folders`; like a temporary folder it is removed by the next writer once
+its process is dead.
+
 A **sweep folder** (:class:`SweepFolder`) is long-lived (its ``runs/`` is what a rerun
 resumes from): it is created atomically with its marker and locked for the whole
 sweep (a second sweep on it is refused in one line); each file in it is an atomic file.
@@ -37,9 +43,11 @@ import os
 import re
 import secrets
 import shutil
+import signal
+import threading
 from collections.abc import Iterator
 from pathlib import Path
-from types import TracebackType
+from types import FrameType, TracebackType
 from typing import IO, Any
 
 from flotilla import __version__
@@ -54,7 +62,7 @@ LEGACY = {
     "bench": ("bench.json", "bench.md"),
     "sweep": ("runs",),
 }
-_TMP_RE = re.compile(r"^\.(?P<name>.+)\.flotilla-(?:tmp|old)-(?P<pid>\d+)-[0-9a-f]+$")
+_TMP_RE = re.compile(r"^\.(?P<name>.+)\.flotilla-(?:tmp|old|live)-(?P<pid>\d+)-[0-9a-f]+$")
 _FILE_TMP_RE = re.compile(r"^\.(?P<name>.+)\.(?P<pid>\d+)\.[0-9a-f]+\.tmp$")
 
 
@@ -230,6 +238,35 @@ def _check_replaceable(p: Path, kind: str, key: str) -> None:
 
 
 @contextlib.contextmanager
+def _signals_deferred() -> Iterator[None]:
+    """Hold SIGINT and SIGTERM until the block is done, then act on them as they would have.
+
+    Only in the main thread (the only one Python runs signal handlers in); elsewhere a
+    no-op.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    got: list[int] = []
+
+    def hold(signum: int, frame: FrameType | None) -> None:
+        got.append(signum)
+
+    old = {s: signal.signal(s, hold) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+        for signum in dict.fromkeys(got):
+            h = old[signal.Signals(signum)]
+            if callable(h):
+                h(signum, None)  # Python's SIGINT handler raises KeyboardInterrupt here
+            elif h == signal.SIG_DFL:
+                signal.raise_signal(signum)
+
+
+@contextlib.contextmanager
 def _locked(folder: Path, blocking: bool = True) -> Iterator[None]:
     fd = os.open(folder, os.O_RDONLY | os.O_DIRECTORY)
     try:
@@ -255,6 +292,39 @@ def clean_stale(parent: Path, name: str | None = None) -> None:
                 shutil.rmtree(p)
             else:
                 p.unlink()
+
+
+def live_folder(target: str | Path, key: str = "--out") -> Path:
+    """A new private (0700) hidden sibling of ``target`` for the files of a write in progress.
+
+    Named ``.<name>.flotilla-live-<pid>-<random>`` beside ``target``: never inside the
+    folder that is published, and removed by :func:`clean_stale` once this process is
+    dead. The caller removes it when done.
+    """
+    p = Path(os.path.abspath(target))
+    _mkdirs(p.parent, key)
+    live = p.parent / f".{p.name}.flotilla-live-{os.getpid()}-{secrets.token_hex(4)}"
+    try:
+        live.mkdir(mode=0o700)
+    except OSError as exc:
+        raise ScenarioError(key, f"cannot write in {str(p.parent)!r}: {_one_line(exc)}") from None
+    os.chmod(live, 0o700)  # whatever the umask
+    return live
+
+
+def live_folders(target: str | Path) -> list[Path]:
+    """The live folders (:func:`live_folder`) of writers of ``target``, oldest first."""
+    p = Path(os.path.abspath(target))
+    try:
+        entries = os.listdir(p.parent)
+    except OSError:
+        return []
+    found = [
+        p.parent / e
+        for e in entries
+        if (m := _TMP_RE.match(e)) is not None and m["name"] == p.name and ".flotilla-live-" in e
+    ]
+    return sorted(found, key=lambda q: q.stat().st_mtime if q.exists() else 0.0)
 
 
 # -- files ---------------------------------------------------------------------------------
@@ -362,15 +432,18 @@ class OutputFolder:
         target = self._abs
         parent = target.parent
         old: Path | None = None
-        with _locked(parent):
+        # a Ctrl-C between the two renames would leave the old folder aside (and the
+        # target absent); between the rename and the removal, the old folder behind:
+        # signals wait until the swap is done
+        with _signals_deferred(), _locked(parent):
             _check_replaceable(target, self.kind, self.key)  # again: someone may have been quicker
             if target.exists():
                 old = parent / f".{target.name}.flotilla-old-{os.getpid()}-{secrets.token_hex(4)}"
                 os.rename(target, old)
             os.rename(tmp, target)
             fsync_dir(parent)
-        if old is not None:
-            shutil.rmtree(old, ignore_errors=True)
+            if old is not None:
+                shutil.rmtree(old, ignore_errors=True)
 
 
 class SweepFolder:
@@ -444,6 +517,8 @@ __all__ = [
     "dir_mode",
     "file_mode",
     "kind_of",
+    "live_folder",
+    "live_folders",
     "publish",
     "seal_tree",
     "slug",
