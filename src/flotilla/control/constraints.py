@@ -108,6 +108,16 @@ class AvoidanceSettings:
         The yielding goal is turned by this angle (rad, about z) from straight back.
     yield_share : float
         The probability (over vehicles and attempts) that a vehicle in a deadlock yields.
+    tangential_bias : float
+        The right-hand rule of a vehicle tracking its own goal: it aims this fraction of its
+        distance to the goal to the right of it (see :meth:`LocalAvoidance.steer`).
+    priority_share : float
+        Priority by id: of the free gap between two predictions the vehicle with the larger
+        id may use ``½ + priority_share``, the other the rest (0: halves).
+    batch_solve : bool
+        A fleet run in one process (:class:`~flotilla.control.avoid_fleet.AvoidingFleet`)
+        solves its vehicles' local problems with rows in one batch
+        (:mod:`flotilla.control.avoid_batch`), else one by one.
     """
 
     mode: Mode = "soft"
@@ -132,6 +142,9 @@ class AvoidanceSettings:
     yield_time: float = 2.0
     yield_angle: float = -math.pi / 2
     yield_share: float = 1.0
+    batch_solve: bool = True
+    tangential_bias: float = 0.0
+    priority_share: float = 0.0
 
     def curvature_margin(self, dt: float, dimension: int, relative: bool) -> float:
         """``⅛ a_max δ²``: how far a path bends away from its chord over one interval, m."""
@@ -277,19 +290,40 @@ def keepout_rows(
     normals : ndarray, shape (M, N, d)
     b : ndarray, shape (M, N)
     """
+    return pair_keepout_rows(own_now[None], own[None], others_now, others, distance, settings, dt, order, angles)
+
+
+def pair_keepout_rows(
+    own_now: Array,
+    own: Array,
+    others_now: Array,
+    others: Array,
+    distance: Array,
+    settings: AvoidanceSettings,
+    dt: float,
+    order: Array | None = None,
+    angles: Array | None = None,
+) -> tuple[Array, Array]:
+    """:func:`keepout_rows` of ``M`` pairs at once: ``own_now`` (M, d) and ``own`` (M, N, d) per pair."""
     M, N, d = others.shape
-    diff = own[None] - others
+    diff = own - others
     fb = np.zeros((M, 1, d))
     fb[:, 0, 0] = 1.0 if order is None else order
     n, _ = _unit(diff, fb)
     n = rotate_normals(n, settings.rotation if angles is None else angles)
     D = np.broadcast_to(np.asarray(distance, float)[:, None], (M, N))
     if settings.between_samples:
-        rel_now = own_now[None] - others_now
+        rel_now = own_now - others_now
         chord = chord_steps(rel_now, diff)
         D = sample_distance(D, settings.curvature_margin(dt, d, True), chord)
     s = (n * diff).sum(axis=-1)  # separation along the (turned) normal
-    b = (n * others).sum(axis=-1) + 0.5 * (s + D)
+    if settings.priority_share and order is not None:
+        # vehicle i may use the share w_i of the free gap s − D, j the rest (w_i + w_j = 1,
+        # so both planes still keep them D apart); the larger id gets more: it goes first
+        w = np.clip(0.5 + settings.priority_share * np.asarray(order, float), 0.0, 1.0)[:, None]
+        b = (n * others).sum(axis=-1) + D + (1.0 - w) * (s - D)
+    else:
+        b = (n * others).sum(axis=-1) + 0.5 * (s + D)
     return n, b
 
 
@@ -436,8 +470,12 @@ class RowSolution:
 def solve_with_rows(
     H: Array, f: Array, lb: Array, ub: Array, rows: Rows, settings: AvoidanceSettings,
     solver: str = "daqp",
+    options: Mapping[str, Any] | None = None,
 ) -> RowSolution:
     """Solve ``min ½UᵀHU + fᵀU`` s.t. ``lb ≤ U ≤ ub`` and the rows (soft, hard or exact).
+
+    ``options`` go to the backend (e.g. ``{"primal_tol": 1e-9}`` for DAQP) unless binaries
+    make it the branch and bound's.
 
     Soft: ``x = (U, s)``, rows ``A U + s ≥ lower``, ``s ≥ 0``, cost ``+ ρ Σ s + ½ w ‖s‖²``
     (``w`` = :data:`SLACK_WEIGHT`, so DAQP sees a well-conditioned positive definite
@@ -489,7 +527,7 @@ def solve_with_rows(
         col += F
     binary_vars = None
     name = solver
-    opts: dict[str, Any] = {}
+    opts: dict[str, Any] = dict(options or {})
     if nb:
         binary_vars = np.zeros(n, dtype=bool)
         binary_vars[nu + ns + ne :] = True
@@ -503,6 +541,11 @@ def solve_with_rows(
     slack = float(sol.x[nu : nu + ns].sum()) if ns and sol.status.ok else 0.0
     cost = float(0.5 * x @ (H @ x) + f @ x) if sol.status.ok else float("nan")
     return RowSolution(x, sol.status, cost, sol.iterations, slack)
+
+
+#: a local problem with rows, as :meth:`DRHCController.plan_steps` yields it: the arguments of
+#: :func:`solve_with_rows` (``H, f, lb, ub, rows, settings, solver``)
+RowRequest = tuple[Array, Array, Array, Array, Rows, AvoidanceSettings, str]
 
 
 # -- a vehicle's avoidance: rows from its inbox -------------------------------------------------
@@ -546,6 +589,10 @@ class Avoider:
         self.last_neighbors: tuple[str, ...] = ()
         #: slack group of each row of the last update (one per neighbour, one per obstacle)
         self.last_groups = np.zeros(0, dtype=int)
+        #: ``(t, normals, b, steps, groups, neighbours)``: the vehicle rows of update ``t``,
+        #: computed for the whole fleet at once (:mod:`flotilla.control.avoid_rows`), used
+        #: (once) instead of building them from the inbox
+        self.pending: tuple[float, Array, Array, NDArray[Any], NDArray[Any], tuple[str, ...]] | None = None
 
     def half_planes(
         self, t: float, own_now: Array, own_prev: Array, inbox: Inbox, N: int,
@@ -587,7 +634,15 @@ class Avoider:
         n_groups = 0
         nv = 0
         names, nows, paths = [], [], []
-        if self.others:
+        pre, self.pending = self.pending, None
+        if pre is not None and pre[0] == t:  # the fleet computed this update's vehicle rows
+            _, n, b, k, g, self.last_neighbors = pre
+            normals.append(n)
+            bs.append(b)
+            steps.append(k)
+            groups.append(g)
+            n_groups, nv = len(self.last_neighbors), int(n.shape[0])
+        elif self.others:
             for v, msg in inbox.messages.items():
                 if v == self.vehicle or v not in self.radii:
                     continue
@@ -596,7 +651,8 @@ class Avoider:
                     names.append(v)
                     nows.append(path[0])
                     paths.append(path[1:])
-        self.last_neighbors = ()
+        if pre is None or pre[0] != t:
+            self.last_neighbors = ()
         if names:
             pts = np.asarray(nows)
             sel = nearest_within(own_now, pts, s.sensing_radius, len(names))
@@ -745,6 +801,13 @@ class LocalAvoidance:
                 self.yields += 1
                 q[nz : nz + d] = self.yield_goal
                 q[nz + d : nz + 2 * d] = 0.0
+                return
+        if s.tangential_bias and far:
+            # the right-hand rule: aim beside the goal, to the right of the straight line by
+            # tangential_bias × the distance (vanishing at the goal), so that vehicles crossing a
+            # common centre all pass it on the same side and circulate instead of meeting head-on
+            side = rotate_normals((goal - p)[None], -math.pi / 2)[0]
+            q[nz : nz + d] = goal + s.tangential_bias * side
 
     def initial_plan(self) -> RowSolution:
         """Update 0 with neighbours to avoid: zero input, no solve.
@@ -926,12 +989,14 @@ __all__ = [
     "JointAvoidance",
     "LocalAvoidance",
     "PredictedControl",
+    "RowRequest",
     "RowSolution",
     "Rows",
     "chord_steps",
     "keepout_rows",
     "nearest_within",
     "obstacle_rows",
+    "pair_keepout_rows",
     "predicted_path",
     "rows_on_inputs",
     "sample_distance",
