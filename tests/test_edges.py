@@ -585,8 +585,13 @@ def test_ctrl_c_during_the_swap_waits_until_the_new_folder_is_in_place(
             signal.raise_signal(signal.SIGINT)  # Ctrl-C right after the old folder went aside
 
     monkeypatch.setattr(fsio.os, "rename", rename_then_interrupted)
-    with pytest.raises(KeyboardInterrupt):
-        with fsio.OutputFolder(target) as tmp:
-            (tmp / "a.txt").write_text("new")
+    # Python's own Ctrl-C handler, also when pytest was started with SIGINT ignored (a shell's `&`)
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            with fsio.OutputFolder(target) as tmp:
+                (tmp / "a.txt").write_text("new")
+    finally:
+        signal.signal(signal.SIGINT, previous)
     assert (target / "a.txt").read_text() == "new"  # the swap completed, then the interrupt
     assert sorted(os.listdir(tmp_path)) == ["o"]  # nothing left aside
