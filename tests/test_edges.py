@@ -553,6 +553,7 @@ def test_a_reproduction_called_from_python_is_atomic(tmp_path: Path, monkeypatch
     out = tmp_path / "w"
     report = wang2011.reproduce(out, seeds=1, progress=False)
     assert report == out / "report.md" and report.is_file()
+    assert "nan" not in report.read_text()  # one seed: the mean, without an undefined sd
     assert fsio.kind_of(out) == "reproduction" and os.listdir(tmp_path) == ["w"]
     assert len(Result.load(out / "runs" / "wang2011-sim1-relative").times) > 1
     first = {str(p.relative_to(out)): p.read_bytes() for p in out.rglob("*") if p.is_file()}

@@ -184,6 +184,13 @@ def _fmt(x: float, nd: int = 3) -> str:
     return f"{x:.{nd}f}"
 
 
+def _mean_sd(values: np.ndarray) -> str:
+    """``mean ± sd`` over seeds; the mean alone for one seed (its sd is undefined, not 0)."""
+    if values.size < 2:
+        return f"{values.mean():.2f}"
+    return f"{values.mean():.2f} ± {values.std(ddof=1):.2f}"
+
+
 def _report(
     summary: dict[str, Any],
     sim2: dict[str, list[dict[str, Any]]],
@@ -232,13 +239,13 @@ def _report(
         [
             "Sim. 2: mean optimal cost J_A",
             "3.45",
-            f"{ja.mean():.2f} ± {ja.std(ddof=1):.2f}",
+            _mean_sd(ja),
             f"mean over updates of Σ J*, mean ± sd over {seeds} seeds",
         ],
         [
             "Sim. 2: mean optimal cost J_B",
             "2.21",
-            f"{jb.mean():.2f} ± {jb.std(ddof=1):.2f}",
+            _mean_sd(jb),
             "same",
         ],
         [
