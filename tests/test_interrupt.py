@@ -240,6 +240,15 @@ def test_interrupted_agents_runs_leave_a_complete_folder_or_none(tmp_path: Path)
         kill_naming(str(tmp_path))  # whatever a failed trial left
 
 
+def orphaned_plant_stopped(parent: Path, pid: int) -> bool:
+    """The killed launcher ``pid``'s plant stopped the run early (its results say so)."""
+    for tmp in parent.glob(f".o.flotilla-tmp-{pid}-*"):
+        m = tmp / "metrics.json"
+        if m.is_file() and "stopped_at" in json.loads(m.read_text()):
+            return True
+    return False
+
+
 def _agents_trials(tmp_path: Path) -> None:
     out = tmp_path / "o"
     moments = Moments(17, min(timed(agents_args(out), tmp_path) for _ in range(2)))
@@ -258,6 +267,9 @@ def _agents_trials(tmp_path: Path) -> None:
         while not no_process_mentions(str(tmp_path)) and time.monotonic() < deadline:
             time.sleep(0.2)
         assert no_process_mentions(str(tmp_path)), "no process of the run outlives it"
+        if sig == signal.SIGKILL and orphaned_plant_stopped(tmp_path, pid):
+            # the plant saw its launcher go mid-run and stopped early: it removed the run's keys
+            assert not list(tmp_path.glob(f".o.flotilla-live-{pid}-*/private")), trial
         assert visible(tmp_path) in ([], ["o"]), visible(tmp_path)
         state = "absent"
         if out.exists():
@@ -278,3 +290,30 @@ def _agents_trials(tmp_path: Path) -> None:
     assert os.listdir(tmp_path) == ["o"], "the killed runs' temporary and live folders are gone"
     assert sum(v for k, v in outcomes.items() if "exit 0" not in k) >= N_AGENTS_TRIALS // 2, outcomes
     print(f"agents trials: {N_AGENTS_TRIALS}, {outcomes}")
+
+
+def test_a_killed_launcher_leaves_no_keys_behind(tmp_path: Path) -> None:
+    """``kill -9`` of ``flotilla agents`` mid-run: its plant sees the pipe close, stops the run
+    early and removes the run's private keys (nobody else is left to)."""
+    out = tmp_path / "o"
+    args = cli("agents", BASE, "--set", "duration=600.0", "--out", str(out), "-q")
+    p = subprocess.Popen(args, cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        while not list(tmp_path.glob(f".o.flotilla-live-{p.pid}-*/ready")) and time.monotonic() < deadline:
+            assert p.poll() is None, p.communicate()[1]
+            time.sleep(0.1)
+        (live,) = tmp_path.glob(f".o.flotilla-live-{p.pid}-*")
+        assert (live / "private").is_dir()  # the keys, while the run goes
+        time.sleep(1.0)  # a few updates
+        p.kill()
+        p.communicate(timeout=60)
+        deadline = time.monotonic() + 60
+        while not no_process_mentions(str(tmp_path)) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert no_process_mentions(str(tmp_path)), "no process of the run outlives it"
+        assert not (live / "private").exists()
+        assert orphaned_plant_stopped(tmp_path, p.pid)
+        assert not out.exists()  # nothing published by a killed launcher
+    finally:
+        kill_naming(str(tmp_path))

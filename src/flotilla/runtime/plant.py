@@ -57,7 +57,7 @@ from flotilla.runtime.schema import (
     Rejected,
     Stop,
 )
-from flotilla.runtime.security import PLANT
+from flotilla.runtime.security import PLANT, remove_private
 from flotilla.runtime.spec import PORT_IN_USE, PortInUse, RunSpec
 from flotilla.runtime.transport import Bus, Keys, chunk, deadline_after, remaining
 from flotilla.sim.simulator import Simulator, controller_name
@@ -506,6 +506,8 @@ def serve(spec: RunSpec, supervisor: PipeSupervisor | None, progress: bool) -> i
     finally:
         fleet.stop_agents("plant exiting")
         bus.close()
+        if supervisor is not None and supervisor.orphaned and spec.private:
+            remove_private(Path(spec.private))  # the launcher was killed: nobody else removes the keys
         if live is not None:
             live.close()
             print(live.summary(), file=sys.stderr)
