@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from flotilla import build, metrics, scenario
-from flotilla.control.batched import BatchedDRHC, BatchedDRHCBase
+from flotilla.control.batched import BatchedDRHC
 from flotilla.formation.generate import generate_fleet
 from flotilla.solvers import QP, make_solver
 from flotilla.solvers.batched_box import BatchedBoxQP
@@ -94,14 +94,14 @@ def test_sequential_schedule_is_never_batched() -> None:
     ctrls = build.build(
         scenario.load("scale", ["vehicles.count=200", 'sim.schedule="sequential"'])
     ).simulator.controllers
-    assert not any(isinstance(c, BatchedDRHCBase) for c in ctrls)
+    assert not any(isinstance(c, BatchedDRHC) for c in ctrls)
 
 
 def test_auto_picks_the_batched_path_for_large_fleets() -> None:
     small = build.build(scenario.load("scale", ["vehicles.count=5"])).simulator.controllers
     large = build.build(scenario.load("scale", ["vehicles.count=200"])).simulator.controllers
-    assert not any(isinstance(c, BatchedDRHCBase) for c in small)
-    assert any(isinstance(c, BatchedDRHCBase) for c in large)
+    assert not any(isinstance(c, BatchedDRHC) for c in small)
+    assert any(isinstance(c, BatchedDRHC) for c in large)
 
 
 def test_generated_fleet_offsets_and_topologies() -> None:

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from flotilla import build, metrics, scenario
-from flotilla.control.batched import BatchedDRHCBase
+from flotilla.control.batched import BatchedDRHC
 from flotilla.control.string_stability import (
     SCHEMES,
     analyze,
@@ -51,7 +51,7 @@ def test_batched_equals_per_vehicle_for_every_option(name: str) -> None:
     for batch in ("never", "always"):
         sc = scenario.load("scale", [*base, f'controller.batch="{batch}"'])
         b = build.build(sc)
-        assert any(isinstance(c, BatchedDRHCBase) for c in b.simulator.controllers) == (batch == "always")
+        assert any(isinstance(c, BatchedDRHC) for c in b.simulator.controllers) == (batch == "always")
         runs[batch] = b.simulator.run()
     np.testing.assert_allclose(runs["always"].plans, runs["never"].plans, rtol=0, atol=1e-9)
     np.testing.assert_allclose(runs["always"].states, runs["never"].states, rtol=0, atol=1e-9)

@@ -43,7 +43,7 @@ BYTES_PER_CSV_NUMBER = 100
 #: only Parquet (at 10,000 vehicles and 21 log times the CSV took seconds and ~40 MB); the
 #: one constant: :meth:`flotilla.sim.result.Result.save` imports it, the estimate counts it
 CSV_MAX_ROWS = 100_000
-#: ``sim.keep_plans = "auto"`` keeps the plans up to this size (as ``flotilla.sim.simulator.KEEP_PLANS_AUTO_BYTES``)
+#: ``sim.keep_plans = "auto"`` keeps the plans up to this size (the simulator and this estimate)
 KEEP_PLANS_AUTO_BYTES = 512 * 2**20
 #: followers from which ``controller.batch = "auto"`` batches (as ``flotilla.families.drhc.BATCH_MIN``)
 BATCH_MIN = 64

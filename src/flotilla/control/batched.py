@@ -425,10 +425,6 @@ class BatchedDRHC(Controller):
         return f"{type(self).__name__}({len(self.vehicles)} followers, model={self.s.model!r})"
 
 
-#: The earlier names of :class:`BatchedDRHC` (one class covers every scheme now).
-BatchedDRHCBase = BatchedDRHC
-BatchedDRHCTerms = BatchedDRHC
-
 
 def _diagnostic_maps(st: DRHCStructure, nu: int) -> tuple[Array, Array, Array]:
     """Cost, first-stage cost and error maps of ``z = (U, q)``.
@@ -468,4 +464,4 @@ def make_batch(
     return BatchedDRHC(followers, base, settings, offsets, threads, **kwargs)
 
 
-__all__ = ["BatchedDRHC", "BatchedDRHCBase", "BatchedDRHCTerms", "batchable", "make_batch"]
+__all__ = ["BatchedDRHC", "batchable", "make_batch"]

@@ -35,6 +35,7 @@ from numpy.typing import NDArray
 
 from flotilla.control.base import Controller, MeasurementRequest, Plan
 from flotilla.control.blocks import BlockController
+from flotilla.limits import KEEP_PLANS_AUTO_BYTES
 from flotilla.models.base import Array, VehicleModel
 from flotilla.sim.network import LinkBlock, Network
 from flotilla.sim.observer import Observer, Step
@@ -85,8 +86,6 @@ PlantFactory = Callable[[VehicleModel, Array, float], PlantLike]
 NOT_PLANNED = ("idle", "down", "missed")
 SCHEDULES = ("synchronous", "sequential")
 KEEP_PLANS = ("auto", "all", "none")
-#: ``keep_plans = "auto"`` keeps every plan while they take at most this many bytes
-KEEP_PLANS_AUTO_BYTES = 512 * 2**20
 
 
 def controller_name(ctrl: Controller) -> str:
@@ -315,7 +314,7 @@ class Simulator:
     keep_plans : {"auto", "all", "none"}
         Keep every controller's plan at every update in :attr:`Result.plans` (K × V × N × n_u
         numbers): always, never (``plans`` has no updates; an observer still sees each
-        update's plans), or while they take at most :data:`KEEP_PLANS_AUTO_BYTES`.
+        update's plans), or while they take at most :data:`flotilla.limits.KEEP_PLANS_AUTO_BYTES`.
     """
 
     def __init__(
