@@ -22,7 +22,13 @@ from flotilla.build import build
 from flotilla.collisions import avoidance_metrics
 from flotilla.control.avoid_batch import RowBatchSolver
 from flotilla.control.avoid_fleet import AvoidingFleet
-from flotilla.control.constraints import RowRequest, RowSolution, solve_with_rows
+from flotilla.control.constraints import (
+    AvoidanceSettings,
+    RowRequest,
+    Rows,
+    RowSolution,
+    solve_with_rows,
+)
 from flotilla.solvers.base import QP, make_solver
 from flotilla.solvers.batched_rows import BatchedRowQP
 
@@ -85,12 +91,26 @@ class _Checked(RowBatchSolver):
     def solve(self, requests: Sequence[RowRequest], guesses: Sequence[np.ndarray]) -> list[RowSolution]:
         out = super().solve(requests, guesses)
         for req, got in zip(requests, out, strict=True):
-            ref = solve_with_rows(*req, options={"primal_tol": 1e-10})  # DAQP, tight (default 1e-6)
-            assert ref.status.ok and got.status.ok
-            self.worst = max(self.worst, float(np.abs(got.x - ref.x).max()))
-            assert got.slack == pytest.approx(ref.slack, abs=1e-6)
-            self.checked += 1
+            self._check(req, got.status.ok, got.x, got.slack)
         return out
+
+    def solve_flat(self, H, f, lb, ub, rows, guesses, soft, penalty):  # type: ignore[no-untyped-def]
+        """The array path's batches (control/avoid_leaders.py): every converged problem against DAQP."""
+        got = super().solve_flat(H, f, lb, ub, rows, guesses, soft, penalty)
+        settings = AvoidanceSettings(mode="soft" if soft else "hard", penalty=float(np.max(penalty)))
+        cut = np.concatenate([[0], np.cumsum(rows.counts)])
+        for b in np.flatnonzero(got.converged):
+            a, e = cut[b], cut[b + 1]
+            r = Rows(rows.A[a:e], rows.lower[a:e], 0, (), rows.groups[a:e])
+            self._check((H, f[b], lb[b], ub[b], r, settings, "daqp"), True, got.x[b], got.slack[b])
+        return got
+
+    def _check(self, req: RowRequest, ok: bool, x: np.ndarray, slack: float) -> None:
+        ref = solve_with_rows(*req, options={"primal_tol": 1e-10})  # DAQP, tight (default 1e-6)
+        assert ref.status.ok and ok
+        self.worst = max(self.worst, float(np.abs(x - ref.x).max()))
+        assert slack == pytest.approx(ref.slack, abs=1e-6)
+        self.checked += 1
 
 
 def test_every_batched_local_problem_of_a_swap_equals_daqps() -> None:
@@ -109,6 +129,7 @@ def test_the_fleets_rows_are_the_per_vehicle_rows() -> None:
     a = build(S.load("swap-circle", [*args, "controller.batch=always"])).simulator
     fleet = a.controllers[0]
     assert isinstance(fleet, AvoidingFleet) and fleet._fleet_rows
+    fleet.set_arrays(False)  # every vehicle through its own plan_steps (the array path: test_avoid_arrays.py)
     fleet.batched = False  # the fleet's rows, solved one by one as each vehicle would
     b = build(S.load("swap-circle", [*args, "controller.batch=never"])).simulator
     ra, rb = a.run(), b.run()

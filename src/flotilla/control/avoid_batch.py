@@ -19,8 +19,10 @@ batch's, is solved alone by :func:`~flotilla.control.constraints.solve_with_rows
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import NDArray
 
 from flotilla.control.constraints import SLACK_WEIGHT, RowRequest, RowSolution, solve_with_rows
 from flotilla.models.base import Array
@@ -90,50 +92,139 @@ class RowBatchSolver:
         out: list[RowSolution | None], soft: bool,
     ) -> None:
         H = requests[idx[0]][0]
-        nu = H.shape[0]
-        B = len(idx)
-        groups = []
-        for i in idx:
-            rows = requests[i][4]
-            g = rows.groups if rows.groups is not None and rows.groups.shape[0] == rows.count else np.arange(rows.count)
-            groups.append(g)
-        G = max(int(g.max()) + 1 for g in groups) if soft else 0
-        R = max(requests[i][4].count for i in idx)
-        n = nu + G
-        q = np.zeros((B, n))
-        lb = np.zeros((B, n))
-        ub = np.zeros((B, n))
-        C = np.zeros((B, R, n))
-        low = np.full((B, R), -np.inf)
-        x0 = np.zeros((B, n))
-        ng = np.zeros(B, dtype=int)
+        rows = [requests[i][4] for i in idx]
+        counts = np.array([r.count for r in rows], dtype=np.intp)
+        groups = [
+            r.groups if r.groups is not None and r.groups.shape[0] == r.count else np.arange(r.count)
+            for r in rows
+        ]
+        flat = FlatRows(
+            np.vstack([r.A for r in rows]),
+            np.concatenate([r.lower for r in rows]),
+            np.repeat(np.arange(len(idx)), counts),
+            np.concatenate(groups).astype(np.intp),
+            counts,
+        )
+        got = self.solve_flat(
+            H,
+            np.asarray([requests[i][1] for i in idx]),
+            np.asarray([requests[i][2] for i in idx]),
+            np.asarray([requests[i][3] for i in idx]),
+            flat,
+            np.asarray([guesses[i] for i in idx]),
+            soft,
+            np.array([requests[i][5].penalty for i in idx]),
+        )
         for b, i in enumerate(idx):
-            _, f, lo, up, rows, s, _ = requests[i]
-            r = rows.count
-            q[b, :nu] = f
-            lb[b, :nu], ub[b, :nu] = lo, up
-            C[b, :r, :nu] = rows.A
-            low[b, :r] = rows.lower
-            x0[b, :nu] = np.minimum(np.maximum(guesses[i], lo), up)
-            if soft:
-                k = int(groups[b].max()) + 1
-                ng[b] = k
-                q[b, nu:] = s.penalty
-                ub[b, nu : nu + k] = np.inf
-                C[b, np.arange(r), nu + groups[b]] = 1.0
-        sol = self._qp(H, G).solve(q, lb, ub, C, low, x0)
-        self.counts["iterations"] += sol.iterations
-        for b, i in enumerate(idx):
-            if not sol.converged[b]:
+            if not got.converged[b]:
                 out[i] = solve_with_rows(*requests[i])
                 self.counts["unconverged"] += 1
                 continue
-            x = sol.x[b, :nu]
-            f = requests[i][1]
-            cost = float(0.5 * x @ (H @ x) + f @ x)
-            slack = float(sol.x[b, nu : nu + ng[b]].sum()) if soft else 0.0
-            out[i] = RowSolution(x.copy(), SolveStatus.OPTIMAL, cost, sol.iterations, slack)
+            out[i] = RowSolution(got.x[b].copy(), SolveStatus.OPTIMAL, float(got.cost[b]), got.iterations, float(got.slack[b]))
             self.counts["batched"] += 1
 
+    def solve_flat(
+        self, H: Array, f: Array, lb: Array, ub: Array, rows: FlatRows, guesses: Array, soft: bool,
+        penalty: Array | float,
+    ) -> FlatSolution:
+        """Solve ``B`` problems with the Hessian ``H`` whose rows come as one :class:`FlatRows`.
 
-__all__ = ["RowBatchSolver"]
+        Parameters
+        ----------
+        H : ndarray, shape (n_u, n_u)
+        f, lb, ub, guesses : ndarray, shape (B, n_u)
+        rows : FlatRows
+            Every problem's rows (each problem at least one).
+        soft : bool
+            Exact ℓ1 slacks, one per row group (else hard rows).
+        penalty : float or ndarray, shape (B,)
+            ρ of each problem's slacks.
+
+        Returns
+        -------
+        FlatSolution
+            Problems not converged are the caller's to solve alone (their ``x`` is the last
+            iterate); this does not count them.
+        """
+        nu = H.shape[0]
+        B = f.shape[0]
+        own, grp, cnt = rows.owner, rows.groups, rows.counts
+        start = np.concatenate([[0], np.cumsum(cnt)[:-1]]) if B else np.zeros(0, dtype=np.intp)
+        pos = np.arange(own.shape[0]) - start[own]
+        ng = np.zeros(B, dtype=np.intp)
+        if soft and own.size:
+            np.maximum.at(ng, own, grp + 1)
+        G = int(ng.max()) if soft and B else 0
+        R = int(cnt.max()) if B else 0
+        n = nu + G
+        q = np.zeros((B, n))
+        q[:, :nu] = f
+        lbx = np.zeros((B, n))
+        ubx = np.zeros((B, n))
+        lbx[:, :nu], ubx[:, :nu] = lb, ub
+        C = np.zeros((B, R, n))
+        C[own, pos, :nu] = rows.A
+        low = np.full((B, R), -np.inf)
+        low[own, pos] = rows.lower
+        x0 = np.zeros((B, n))
+        x0[:, :nu] = np.minimum(np.maximum(guesses, lb), ub)
+        if soft:
+            q[:, nu:] = np.asarray(penalty, float).reshape(-1, 1) if np.ndim(penalty) else penalty
+            ubx[:, nu:] = np.where(np.arange(G)[None, :] < ng[:, None], np.inf, 0.0)
+            C[own, pos, nu + grp] = 1.0
+        sol = self._qp(H, G).solve(q, lbx, ubx, C, low, x0)
+        self.counts["iterations"] += sol.iterations
+        x = sol.x[:, :nu]
+        cost = 0.5 * np.einsum("bi,ij,bj->b", x, H, x) + (f * x).sum(axis=1)
+        slack = np.where(np.arange(G)[None, :] < ng[:, None], sol.x[:, nu:], 0.0).sum(axis=1) if soft else np.zeros(B)
+        return FlatSolution(x, sol.converged, cost, slack, sol.iterations)
+
+
+@dataclass(frozen=True)
+class FlatRows:
+    """The rows of many local problems, stacked.
+
+    Attributes
+    ----------
+    A : ndarray, shape (R, n_u)
+    lower : ndarray, shape (R,)
+        ``A U ≥ lower``.
+    owner : ndarray of int, shape (R,)
+        The problem of each row (non-decreasing: each problem's rows together, in order).
+    groups : ndarray of int, shape (R,)
+        Slack group of each row within its problem.
+    counts : ndarray of int, shape (B,)
+        Rows per problem.
+    """
+
+    A: Array
+    lower: Array
+    owner: NDArray[np.intp]
+    groups: NDArray[np.intp]
+    counts: NDArray[np.intp]
+
+
+@dataclass(frozen=True)
+class FlatSolution:
+    """What :meth:`RowBatchSolver.solve_flat` found.
+
+    Attributes
+    ----------
+    x : ndarray, shape (B, n_u)
+    converged : ndarray of bool, shape (B,)
+    cost : ndarray, shape (B,)
+        ``½ UᵀHU + fᵀU`` (without the slacks' penalty).
+    slack : ndarray, shape (B,)
+        Σ s of each problem, m.
+    iterations : int
+        The batch's active-set iterations.
+    """
+
+    x: Array
+    converged: NDArray[np.bool_]
+    cost: Array
+    slack: Array
+    iterations: int
+
+
+__all__ = ["FlatRows", "FlatSolution", "RowBatchSolver"]

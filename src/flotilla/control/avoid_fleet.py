@@ -25,6 +25,7 @@ from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
 from flotilla.control.avoid_batch import RowBatchSolver
+from flotilla.control.avoid_leaders import LeaderArrays, LeaderUpdate, eligible
 from flotilla.control.avoid_rows import fleet_vehicle_rows
 from flotilla.control.base import (
     AssumedControl,
@@ -49,9 +50,13 @@ class AvoidingFleet(Controller):
     ----------
     controllers : sequence of DRHCController
         Each built with an avoider.
+    arrays : bool
+        Plan the members :class:`~flotilla.control.avoid_leaders.LeaderArrays` can take
+        (leaders with convexified keep-out solved in a batch) with arrays; False: every
+        member through its own :meth:`~DRHCController.plan_steps` (the same result).
     """
 
-    def __init__(self, controllers: Sequence[DRHCController]) -> None:
+    def __init__(self, controllers: Sequence[DRHCController], arrays: bool = True) -> None:
         if not controllers:
             raise ValueError("a fleet needs at least one controller")
         self.subs = list(controllers)
@@ -76,16 +81,43 @@ class AvoidingFleet(Controller):
         self._fleet_rows = self.batched and av.avoider.s.mode != "exact" and bool(av.avoider.others)
         self._steps = self.subs[0]._avoid.N + 1  # type: ignore[union-attr]
         self._no_dev = np.full(self._steps, np.inf)
+        self.arrays: LeaderArrays | None = None
         self.solver = RowBatchSolver()
+        self.set_arrays(arrays)
         self.counts = {"updates": 0, "constrained_solves": 0, "box_solves": 0, "rows": 0}
         #: wall time of the local problems with rows and without, s (per vehicle: its plan; with
-        #: the batched solve, the vehicle's share of the batch included), and of the batches
-        self.times = {"constrained_s": 0.0, "box_s": 0.0, "batch_s": 0.0}
+        #: the batched solve, the vehicle's share of the batch included; planned with arrays,
+        #: an equal share of the array path), of the batches, and of the array path
+        self.times = {"constrained_s": 0.0, "box_s": 0.0, "batch_s": 0.0, "arrays_s": 0.0}
         #: per update: (the whole fleet in this process, the slowest vehicle), s
         self.update_times: list[tuple[float, float]] = []
         #: per update: CPU time of this process, s (what the update costs on a loaded machine)
         self.update_cpu: list[float] = []
         self.reset()
+
+    def set_arrays(self, on: bool) -> None:
+        """Plan the members the array path can take with arrays (``on``), or all through their own plans.
+
+        The members' state starts afresh (call it before a run, or after :meth:`reset`).
+        """
+        first = self.subs[0]
+        take = [i for i, c in enumerate(self.subs) if on and eligible(c, first)]
+        #: the members planned with arrays (None: none), and the rest (their own plan_steps)
+        self.arrays = LeaderArrays([self.subs[i] for i in take], self._solver) if take else None
+        self._array_idx = np.asarray(take, dtype=np.intp)
+        taken = set(take)
+        self._loose = [i for i in range(len(self.subs)) if i not in taken]
+
+    @property
+    def solver(self) -> RowBatchSolver:
+        """Solves the local problems with rows in batches (the array path's too); its counters count them."""
+        return self._solver
+
+    @solver.setter
+    def solver(self, solver: RowBatchSolver) -> None:
+        self._solver = solver
+        if self.arrays is not None:
+            self.arrays.solver = solver
 
     def measurements(self) -> tuple[MeasurementRequest, ...]:
         return self._requests
@@ -93,69 +125,160 @@ class AvoidingFleet(Controller):
     def reset(self) -> None:
         for c in self.subs:
             c.reset()
+        if getattr(self, "arrays", None) is not None:
+            self.arrays.reset()  # type: ignore[union-attr]
         self._messages: dict[str, AssumedControl] = {}
 
     def plan(self, t: float, observation: Observation, inbox: Inbox) -> Plan:
         t_start = time.perf_counter()
         cpu_start = time.process_time()
         msgs: dict[str, AssumedControl] = {**inbox.messages, **self._messages}
-        names, paths = [], []
-        for v, m in msgs.items():
-            p = predicted_path(m, t, self._steps)
-            if p is not None:
-                names.append(v)
-                paths.append(p)
+        names, Pall = self._senders(t, inbox)
         where = {v: k for k, v in enumerate(names)}
         pairs = np.zeros((0, 2), dtype=np.intp)
         if names:
-            Pall = np.asarray(paths)
             pairs = cKDTree(Pall[:, 0]).query_pairs(self.sensing_radius, output_type="ndarray")
             pairs = np.concatenate([pairs, pairs[:, ::-1]])
-        ready = self._vehicle_rows(t, observation, msgs, names, where, Pall if names else None, pairs)
-        near: dict[int, list[str]] = {}
-        if len(ready) < len(self.subs) and names:
-            for a, b in pairs:
-                near.setdefault(int(a), []).append(names[b])
+        loose = [self.subs[i] for i in self._loose]
         steps = []
-        for i, (c, extra) in enumerate(zip(self.subs, self._extra, strict=True)):
-            box = {}
-            if i not in ready and c.vehicle in where:
-                box = {j: msgs[j] for j in near.get(where[c.vehicle], [])}
-            for j in extra:
-                if j in msgs:
-                    box[j] = msgs[j]
-            steps.append(c.plan_steps(t, observation, Inbox(box)))
-        plans = self._drive(steps)
-        out_msgs = tuple(m for p in plans for m in p.messages)
+        if loose:
+            ready = self._vehicle_rows(t, observation, msgs, names, where, Pall if names else None, pairs)
+            near: dict[int, list[str]] = {}
+            if len(ready) < len(loose) and names:
+                for a, b in pairs:
+                    near.setdefault(int(a), []).append(names[b])
+            for i, c in zip(self._loose, loose, strict=True):
+                box = {}
+                if i not in ready and c.vehicle in where:
+                    box = {j: msgs[j] for j in near.get(where[c.vehicle], [])}
+                for j in self._extra[i]:
+                    if j in msgs:
+                        box[j] = msgs[j]
+                steps.append(c.plan_steps(t, observation, Inbox(box)))
+        plans = self._drive(steps, self._loose)
+        arr = self.arrays
+        up = None
+        if arr is not None:
+            t_arr = time.perf_counter()
+            own = np.array([where.get(v, -1) for v in arr.vehicles], dtype=np.intp)
+            back = np.full(len(names), -1, dtype=np.intp)
+            have = own >= 0
+            back[own[have]] = np.flatnonzero(have)
+            sel = back[pairs[:, 0]] >= 0
+            vp = np.column_stack([back[pairs[sel, 0]], pairs[sel, 1]])
+            X = np.asarray([observation.absolute[v] for v in arr.vehicles], float)
+            up = arr.plan(t, X, names, Pall if names else None, vp, own)
+            self.times["arrays_s"] += time.perf_counter() - t_arr
+            self.times["batch_s"] += arr.solve_time
+        V = len(self.subs)
+        out: list[AssumedControl | None] = [None] * V
+        for i, pl in zip(self._loose, plans, strict=True):
+            out[i] = pl.messages[0] if len(pl.messages) == 1 else None
+        if up is not None:
+            for i, msg in zip(self._array_idx.tolist(), up.messages, strict=True):
+                out[i] = msg
+        if any(o is None for o in out):  # a member that sent no message or several
+            out_msgs = tuple(m for p in self._ordered(plans, up) for m in p)
+        else:
+            out_msgs = tuple(out)  # type: ignore[arg-type]
         self._messages = {m.sender: m for m in out_msgs}
         elapsed = time.perf_counter() - t_start
         self.counts["updates"] += 1
         slowest = 0.0
-        for c, pl in zip(self.subs, plans, strict=True):
+        for c, pl in zip(loose, plans, strict=True):
             rows = c._avoid.rows_last if c._avoid is not None else 0
             self.counts["rows"] += rows
             kind = "constrained" if rows else "box"
             self.counts[f"{kind}_solves"] += 1
             self.times[f"{kind}_s"] += pl.solve_time
             slowest = max(slowest, pl.solve_time)
+        controls = np.empty((self.subs[0]._N, V, self.subs[0]._m))
+        for i, pl in zip(self._loose, plans, strict=True):
+            controls[:, i] = pl.controls[:, 0]
+        cost = float(sum(p.cost for p in plans))
+        stage = float(sum(p.stage_cost for p in plans))
+        iterations = int(sum(p.iterations for p in plans))
+        enorm = max((p.error_norm for p in plans), default=0.0)
+        bad = [(i, p.status) for i, p in zip(self._loose, plans, strict=True) if not p.status.ok]
+        if up is not None:
+            assert arr is not None
+            controls[:, self._array_idx] = up.controls.transpose(1, 0, 2)
+            n_rows = int((up.rows > 0).sum())
+            share = (time.perf_counter() - t_arr) / arr.V
+            self.counts["rows"] += int(up.rows.sum())
+            self.counts["constrained_solves"] += n_rows
+            self.counts["box_solves"] += arr.V - n_rows
+            self.times["constrained_s"] += share * n_rows
+            self.times["box_s"] += share * (arr.V - n_rows)
+            slowest = max(slowest, share)
+            cost += up.cost
+            stage += up.stage_cost
+            iterations += up.iterations
+            enorm = max(enorm, up.error_norm)
+            bad += [(int(self._array_idx[i]), st) for i, st in up.bad]
         self.update_times.append((elapsed, slowest))
         self.update_cpu.append(time.process_time() - cpu_start)
-        bad = [p for p in plans if not p.status.ok]
+        bad.sort(key=lambda b: b[0])
         return Plan(
             self.vehicles,
             t,
-            np.concatenate([p.controls for p in plans], axis=1),
-            float(sum(p.cost for p in plans)),
-            float(sum(p.stage_cost for p in plans)),
-            bad[0].status if bad else SolveStatus.OPTIMAL,
+            controls,
+            cost,
+            stage,
+            bad[0][1] if bad else SolveStatus.OPTIMAL,
             elapsed,
-            int(sum(p.iterations for p in plans)),
+            iterations,
             bool(bad),
             out_msgs,
-            float(max(p.error_norm for p in plans)),
-            n_solves=len(plans),
-            n_fallbacks=int(sum(p.fallback_count for p in plans)),
+            float(enorm),
+            n_solves=V,
+            n_fallbacks=int(sum(p.fallback_count for p in plans)) + (len(up.bad) if up is not None else 0),
         )
+
+    def _ordered(self, plans: list[Plan], up: LeaderUpdate | None) -> list[tuple[AssumedControl, ...]]:
+        """Every member's messages, in member order."""
+        out: list[tuple[AssumedControl, ...]] = [()] * len(self.subs)
+        for i, pl in zip(self._loose, plans, strict=True):
+            out[i] = pl.messages
+        if up is not None:
+            for i, msg in zip(self._array_idx.tolist(), up.messages, strict=True):
+                out[i] = (msg,)
+        return out
+
+    def _senders(self, t: float, inbox: Inbox) -> tuple[list[str], Array]:
+        """Everybody heard from and their predicted positions at ``t + k δ``, ``k = 0..N + 1``.
+
+        In the order of ``{**inbox.messages, **own messages}``: vehicles outside the fleet,
+        then the members in member order (the array path's from its arrays).
+        """
+        names: list[str] = []
+        paths: list[Array] = []
+        for v, m in inbox.messages.items():
+            if v in self._inside:
+                continue
+            p = predicted_path(m, t, self._steps)
+            if p is not None:
+                names.append(v)
+                paths.append(p)
+        arr = self.arrays
+        block = arr.predicted(t, self._steps) if arr is not None else None
+        if not self._loose:
+            if block is None:
+                return names, np.asarray(paths) if paths else np.zeros((0, self._steps + 1, 0))
+            assert arr is not None
+            out = np.concatenate([np.asarray(paths).reshape(-1, *block.shape[1:]), block]) if paths else block
+            return names + list(arr.vehicles), out
+        slot: list[Array | None] = [None] * len(self.subs)
+        for i in self._loose:
+            slot[i] = predicted_path(self._messages.get(self.vehicles[i]), t, self._steps)
+        if block is not None:
+            for r, i in enumerate(self._array_idx.tolist()):
+                slot[i] = block[r]
+        for v, p in zip(self.vehicles, slot, strict=True):
+            if p is not None:
+                names.append(v)
+                paths.append(p)
+        return names, np.asarray(paths) if paths else np.zeros((0, self._steps + 1, 0))
 
     def _vehicle_rows(
         self, t: float, observation: Observation, msgs: Mapping[str, AssumedControl], names: list[str],
@@ -170,7 +293,8 @@ class AvoidingFleet(Controller):
         if paths is None or not self._fleet_rows:
             return set()
         idx, now, prev, dev = [], [], [], []
-        for i, c in enumerate(self.subs):
+        for i in self._loose:
+            c = self.subs[i]
             la = c._avoid
             assert la is not None
             k = where.get(c.vehicle)
@@ -208,8 +332,8 @@ class AvoidingFleet(Controller):
             self.subs[i]._avoid.avoider.pending = (t, *part)  # type: ignore[union-attr]
         return set(idx)
 
-    def _drive(self, steps: list[Generator[RowRequest, RowSolution, Plan]]) -> list[Plan]:
-        """Run every vehicle's :meth:`~DRHCController.plan_steps`; its row problems in one batch."""
+    def _drive(self, steps: list[Generator[RowRequest, RowSolution, Plan]], members: Sequence[int]) -> list[Plan]:
+        """Run each member's :meth:`~DRHCController.plan_steps` (``members[i]``: whose ``steps[i]``); its row problems in one batch."""
         plans: list[Plan | None] = [None] * len(steps)
         waiting: list[tuple[int, RowRequest]] = []
         for i, st in enumerate(steps):
@@ -225,7 +349,7 @@ class AvoidingFleet(Controller):
         if waiting:
             t0 = time.perf_counter()
             sols = self.solver.solve(
-                [r for _, r in waiting], [self.subs[i]._assumed_flat for i, _ in waiting]
+                [r for _, r in waiting], [self.subs[members[i]]._assumed_flat for i, _ in waiting]
             )
             spent = time.perf_counter() - t0
             self.times["batch_s"] += spent

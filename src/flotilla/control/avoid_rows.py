@@ -14,6 +14,7 @@ pairs (found with one KD-tree), the same arithmetic as the per-vehicle path
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -25,7 +26,44 @@ from flotilla.models.base import Array
 Part = tuple[Array, Array, NDArray[Any], NDArray[Any], tuple[str, ...]]
 
 
-def fleet_vehicle_rows(
+@dataclass(frozen=True)
+class FleetRows:
+    """The separating-plane rows of a whole fleet, flat, ordered by vehicle.
+
+    Attributes
+    ----------
+    normals : ndarray, shape (R, d)
+    b : ndarray, shape (R,)
+    steps : ndarray of int, shape (R,)
+        Step ``k − 1`` of each row.
+    groups : ndarray of int, shape (R,)
+        The row's neighbour among its vehicle's kept neighbours (its slack group).
+    owner : ndarray of int, shape (R,)
+        The vehicle of each row (non-decreasing).
+    row_cut : ndarray of int, shape (V + 1,)
+        Vehicle ``v``'s rows are ``row_cut[v] : row_cut[v + 1]``.
+    neighbors : ndarray of int, shape (K,)
+        The kept neighbours (sender indices), vehicle by vehicle.
+    neighbor_cut : ndarray of int, shape (V + 1,)
+        Vehicle ``v``'s kept neighbours are ``neighbors[neighbor_cut[v] : neighbor_cut[v + 1]]``.
+    """
+
+    normals: Array
+    b: Array
+    steps: NDArray[np.intp]
+    groups: NDArray[np.intp]
+    owner: NDArray[np.intp]
+    row_cut: NDArray[np.intp]
+    neighbors: NDArray[np.intp]
+    neighbor_cut: NDArray[np.intp]
+
+    @property
+    def neighbor_counts(self) -> NDArray[np.intp]:
+        """How many neighbours each vehicle keeps rows against, shape (V,)."""
+        return np.diff(self.neighbor_cut)
+
+
+def fleet_rows(
     names: Sequence[str],
     radii: Array,
     own_now: Array,
@@ -38,8 +76,8 @@ def fleet_vehicle_rows(
     pairs: NDArray[Any],
     settings: AvoidanceSettings,
     dt: float,
-) -> list[Part]:
-    """Every vehicle's rows against its neighbours' predictions.
+) -> FleetRows:
+    """Every vehicle's rows against its neighbours' predictions, as flat arrays.
 
     Parameters
     ----------
@@ -51,7 +89,7 @@ def fleet_vehicle_rows(
     own_prev : ndarray, shape (V, N, d)
         Its previous prediction at steps 1..N.
     own_index : ndarray of int, shape (V,)
-        Its own message among the senders (excluded from its neighbours).
+        Its own message among the senders (excluded from its neighbours; −1: none).
     deviation : ndarray, shape (V, N)
         How far its plan can move from the previous prediction (``inf``: any).
     senders : sequence of str, length S
@@ -66,9 +104,9 @@ def fleet_vehicle_rows(
 
     Returns
     -------
-    list of (normals (R, d), b (R,), steps (R,), groups (R,), neighbours)
-        Per vehicle, as :meth:`~flotilla.control.constraints.Avoider.half_planes` builds
-        them (before its obstacle rows).
+    FleetRows
+        Per vehicle the rows :meth:`~flotilla.control.constraints.Avoider.half_planes`
+        builds (before its obstacle rows), in its order.
     """
     s = settings
     V = len(names)
@@ -101,21 +139,54 @@ def fleet_vehicle_rows(
     liveK = live[keep]
     bK[~liveK] = -np.inf
     use = liveK.reshape(-1)
-    normals = nK.reshape(-1, d)[use]
-    bs = bK.reshape(-1)[use]
-    steps = np.tile(np.arange(N), keep.shape[0])[use]
-    groups = np.repeat(kpos, N)[use]
     rows_of = np.repeat(kv, N)[use]
-    cut = np.searchsorted(rows_of, np.arange(V + 1))
-    ncut = np.searchsorted(kv, np.arange(V + 1))
-    neigh = snames[sj[keep]]
+    return FleetRows(
+        nK.reshape(-1, d)[use],
+        bK.reshape(-1)[use],
+        np.tile(np.arange(N), keep.shape[0])[use],
+        np.repeat(kpos, N)[use],
+        rows_of,
+        np.searchsorted(rows_of, np.arange(V + 1)),
+        sj[keep],
+        np.searchsorted(kv, np.arange(V + 1)),
+    )
+
+
+def fleet_vehicle_rows(
+    names: Sequence[str],
+    radii: Array,
+    own_now: Array,
+    own_prev: Array,
+    own_index: NDArray[Any],
+    deviation: Array,
+    senders: Sequence[str],
+    sender_radii: Array,
+    paths: Array,
+    pairs: NDArray[Any],
+    settings: AvoidanceSettings,
+    dt: float,
+) -> list[Part]:
+    """:func:`fleet_rows`, cut into one part per vehicle.
+
+    Returns
+    -------
+    list of (normals (R, d), b (R,), steps (R,), groups (R,), neighbours)
+        Per vehicle, as :meth:`~flotilla.control.constraints.Avoider.half_planes` builds
+        them (before its obstacle rows).
+    """
+    fr = fleet_rows(
+        names, radii, own_now, own_prev, own_index, deviation, senders, sender_radii, paths, pairs,
+        settings, dt,
+    )
+    neigh = np.asarray(senders, dtype=object)[fr.neighbors]
+    cut, ncut = fr.row_cut, fr.neighbor_cut
     out: list[Part] = []
-    for v in range(V):
+    for v in range(len(names)):
         a, e = cut[v], cut[v + 1]
         out.append(
-            (normals[a:e], bs[a:e], steps[a:e], groups[a:e], tuple(neigh[ncut[v] : ncut[v + 1]]))
+            (fr.normals[a:e], fr.b[a:e], fr.steps[a:e], fr.groups[a:e], tuple(neigh[ncut[v] : ncut[v + 1]]))
         )
     return out
 
 
-__all__ = ["fleet_vehicle_rows"]
+__all__ = ["FleetRows", "fleet_rows", "fleet_vehicle_rows"]

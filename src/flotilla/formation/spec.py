@@ -9,6 +9,7 @@ import numpy as np
 
 from flotilla.formation.graph import LeaderFollowerGraph
 from flotilla.formation.reference import OffsetSchedule, Reference
+from flotilla.formation.stacked import StackedReferences
 from flotilla.models.base import Array, VehicleModel
 
 
@@ -37,7 +38,9 @@ class Formation:
         object.__setattr__(
             self, "_fj", np.array([index[self.graph.leader_of[v]] for v in followers], dtype=int)
         )
-        object.__setattr__(self, "_li", [(index[v], v) for v in leaders])
+        object.__setattr__(self, "_li", np.array([index[v] for v in leaders], dtype=int))
+        # every leader's reference at once (one gather per plant step, not one call per leader)
+        object.__setattr__(self, "_refs", StackedReferences([self.references[v] for v in leaders]))
         tables = [
             np.array([o[v] for v in followers], float).reshape(len(followers), -1)
             if followers
@@ -72,11 +75,12 @@ class Formation:
             e[fi] = x[fi] - x[fj]
             table = self._offset_tables[self.offsets.phase_at(t)]  # type: ignore[attr-defined]
             e[fi[:, None], np.asarray(pos)[None, :]] -= table
-        for k, v in self._li:  # type: ignore[attr-defined]
-            ref = self.references[v].state(t)
-            c = np.zeros(x.shape[1])
-            c[pos] = ref[:d]
+        li: Array = self._li  # type: ignore[attr-defined]
+        if li.size:
+            ref = self._refs.states(t)  # type: ignore[attr-defined]
+            c = np.zeros((li.size, x.shape[1]))
+            c[:, pos] = ref[:, :d]
             if vel:
-                c[vel] = ref[d : 2 * d]
-            e[k] = x[k] - c
+                c[:, vel] = ref[:, d : 2 * d]
+            e[li] = x[li] - c
         return e

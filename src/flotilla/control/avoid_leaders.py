@@ -1,0 +1,464 @@
+"""The leaders of an :class:`~flotilla.control.avoid_fleet.AvoidingFleet`, planned with arrays.
+
+In the antipodal swap every vehicle is a DRHC leader tracking its own reference. Run one
+by one, each of 1,000 leaders spends ~0.25 ms per update in Python around its share of
+the batched solve: filling its parameters, the deadlock rule, mapping its rows onto its
+inputs, its message and its diagnostics. :class:`LeaderArrays` does the same for all of
+them in array operations, holding their state (assumed inputs, last predictions,
+deadlock counters) as arrays:
+
+- the parameters ``q = (x, r)`` of all members as one matrix (the references stacked,
+  :class:`~flotilla.formation.stacked.StackedReferences`);
+- the deadlock rule of :meth:`~flotilla.control.constraints.LocalAvoidance.steer`,
+  vectorized (only a vehicle whose stuck timer runs out draws its yield, by name);
+- the separating planes of the whole fleet (:func:`~flotilla.control.avoid_rows.fleet_rows`)
+  and the obstacle half-planes, mapped onto the inputs in one ``einsum`` over all rows
+  (the members share the prediction matrices);
+- the local problems with rows in one :meth:`~flotilla.control.avoid_batch.RowBatchSolver.solve_flat`
+  (packed without a loop over vehicles), those without in one
+  :class:`~flotilla.solvers.batched_box.BatchedBoxQP`;
+- the predicted positions of every message and the diagnostics as matrix products.
+
+The arithmetic is that of :meth:`~flotilla.control.drhc.DRHCController.plan_steps` with its
+:class:`~flotilla.control.constraints.LocalAvoidance`; the tests compare the two paths. A
+member can be taken when it is a leader, shares the fleet's condensed problem (one
+Hessian), holds its reference over the horizon (no preview), has no terminal set and
+its keep-out is convexified (``soft`` or ``hard``), solved in a batch
+(:func:`eligible`); the others keep the per-vehicle route.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from flotilla.control.avoid_batch import FlatRows, RowBatchSolver
+from flotilla.control.avoid_rows import fleet_rows
+from flotilla.control.constraints import (
+    PredictedControl,
+    Rows,
+    obstacle_rows,
+    pair_factor,
+    rotate_normals,
+    solve_with_rows,
+)
+from flotilla.control.drhc import DRHCController
+from flotilla.formation.stacked import StackedReferences
+from flotilla.models.base import Array
+from flotilla.solvers.base import SolveStatus
+from flotilla.solvers.batched_box import BatchedBoxQP
+
+Ix = NDArray[np.intp]
+
+
+def eligible(c: DRHCController, first: DRHCController) -> bool:
+    """Whether :class:`LeaderArrays` can plan ``c`` together with ``first`` (see the module)."""
+    la = c._avoid
+    if la is None or c.leader is not None or c._qp_solver is None:
+        return False
+    st = c.structure
+    s = la.avoider.s
+    f = first._avoid
+    return (
+        st is first.structure
+        and st.reduced
+        and st.nlp is None
+        and st.soc_F is None
+        and s.mode in ("soft", "hard")
+        and bool(s.batch_solve)
+        and f is not None
+        and s == f.avoider.s
+        and la.avoider.obstacles == f.avoider.obstacles
+        and la.avoider.dt == f.avoider.dt
+        and bool(la.avoider.others) == bool(f.avoider.others)
+        and c.s == first.s
+    )
+
+
+@dataclass(frozen=True)
+class LeaderUpdate:
+    """What :meth:`LeaderArrays.plan` returns for its members.
+
+    Attributes
+    ----------
+    controls : ndarray, shape (V, N, n_u)
+    messages : tuple of PredictedControl
+        In member order.
+    cost, stage_cost : float
+        Summed over the members.
+    error_norm : float
+        Largest over the members.
+    iterations : int
+        Summed over the members (each batched member counts its batch's iterations).
+    rows : ndarray of int, shape (V,)
+        Rows of each member's local problem (0: its problem had only box constraints).
+    bad : list of (int, SolveStatus)
+        Members whose solve failed (they fell back to their assumed input).
+    """
+
+    controls: Array
+    messages: tuple[PredictedControl, ...]
+    cost: float
+    stage_cost: float
+    error_norm: float
+    iterations: int
+    rows: Ix
+    bad: list[tuple[int, SolveStatus]]
+
+
+class LeaderArrays:
+    """Plan many DRHC leaders with keep-out rows as arrays (see the module).
+
+    Parameters
+    ----------
+    controllers : sequence of DRHCController
+        All :func:`eligible` with the first; their settings and structure are read, and
+        from then on their state lives here.
+    solver : RowBatchSolver
+        Solves the problems with rows (its counters count them).
+    """
+
+    def __init__(self, controllers: Sequence[DRHCController], solver: RowBatchSolver) -> None:
+        c0 = controllers[0]
+        la0 = c0._avoid
+        assert la0 is not None
+        st = c0.structure
+        self.subs = list(controllers)
+        self.vehicles = tuple(c.vehicle for c in controllers)
+        self.V = len(controllers)
+        self.N, self.m = c0._N, c0._m
+        self.nz = c0.pm.nz
+        self.dt = c0.update_period
+        self.st = st
+        self.settings = c0.s
+        self.avoidance = la0.avoider.s
+        self.obstacles = la0.avoider.obstacles
+        self.others = bool(la0.avoider.others)
+        self.sender_radii = la0.avoider.radii
+        self.solver_name = c0.solver_name
+        self.pos = np.asarray(la0.pos, dtype=np.intp)
+        self.vel = np.asarray(list(c0.base.velocity_indices), dtype=np.intp)
+        self.d = int(self.pos.shape[0])
+        self.refs = StackedReferences([c.reference for c in controllers])  # type: ignore[misc]
+        self.radii = np.array([c._avoid.avoider.radius for c in controllers])  # type: ignore[union-attr]
+        self.PU = la0.PU  # (N + 1, d, n_u N): shared by every member
+        Nm = self.PU.shape[2]
+        self._Pq = la0.Pq.reshape(-1, la0.Pq.shape[2])  # ((N + 1) d, n_q)
+        self._PU_flat = self.PU.reshape(-1, Nm)
+        self.ZN_U, self.ZN_q, self.Az, self.Bu = la0.ZN_U, la0.ZN_q, la0.Az, la0.Bu
+        self.deviation = la0.deviation
+        self.bound = c0.compatibility_bound
+        self.H = st.problem.H
+        self.box = BatchedBoxQP(self.H, threads=1)
+        self.solver = solver
+        self.reset()
+
+    def reset(self) -> None:
+        """Every member forgets its past (as :meth:`DRHCController.reset` does)."""
+        V, N, m, d = self.V, self.N, self.m, self.d
+        self.k = 0
+        self.assumed = np.zeros((V, N * m))
+        self.assumed_t0 = 0.0
+        self.paths: Array | None = None  # (V, N + 1, d): each member's last predicted positions
+        self.paths_t0 = 0.0
+        self.stuck = np.zeros(V)
+        self.attempt = np.zeros(V, dtype=np.intp)
+        self.yield_until = np.full(V, -np.inf)
+        self.yield_goal = np.zeros((V, d))
+        self.yields = np.zeros(V, dtype=np.intp)
+        self.neighbors = np.zeros(V, dtype=np.intp)  # neighbours with rows at the last update
+        #: wall time of the last update's solves (the batches and any alone), s
+        self.solve_time = 0.0
+
+    # -- the members' own predictions, as the fleet's senders ------------------------------
+    def predicted(self, t: float, steps: int) -> Array | None:
+        """Each member's last predicted positions at ``t + k δ``, ``k = 0..steps``, shape (V, steps + 1, d).
+
+        As :func:`~flotilla.control.constraints.predicted_path` shifts one message; None
+        before the first plan.
+        """
+        P = self.paths
+        if P is None:
+            return None
+        shift = max(int(round((t - self.paths_t0) / self.dt)), 0)
+        if shift + steps < P.shape[1]:
+            return P[:, shift : shift + steps + 1]
+        idx = np.minimum(shift + np.arange(steps + 1), P.shape[1] - 1)
+        return P[:, idx]
+
+    # -- one update --------------------------------------------------------------------------
+    def plan(
+        self, t: float, X: Array, senders: Sequence[str], paths: Array | None, pairs: Ix, own: Ix
+    ) -> LeaderUpdate:
+        """Plan every member at ``t``.
+
+        Parameters
+        ----------
+        t : float
+        X : ndarray, shape (V, n_x)
+            The members' measured absolute states.
+        senders : sequence of str, length S
+            Every vehicle the fleet heard from (the members included).
+        paths : ndarray, shape (S, N + 2, d), or None
+            Their predicted positions at ``t + k δ`` (None: nobody heard from yet).
+        pairs : ndarray of int, shape (K, 2)
+            Candidate (member, sender) pairs.
+        own : ndarray of int, shape (V,)
+            Each member's own index among the senders (−1: none).
+        """
+        N, m, dt, st, V = self.N, self.m, self.dt, self.st, self.V
+        pr = st.problem
+        if self.k and abs(t - self.assumed_t0) > 1e-9 * max(1.0, abs(t)):
+            self._shift_assumed(t)
+        nz, d = self.nz, self.d
+        Q = np.empty((V, st.T.shape[1]))
+        Q[:, :nz] = X
+        ref = self.refs.states(t)
+        Q[:, nz : nz + ref.shape[1]] = ref
+        self._steer(t, X, Q)
+        if self.k == 0 or not self.settings.compatibility:
+            lb = np.broadcast_to(st.lb0, (V, st.lb0.shape[0]))
+            ub = np.broadcast_to(st.ub0, (V, st.ub0.shape[0]))
+        else:
+            b = self.bound
+            lb = np.maximum(st.lb0, self.assumed - b)
+            ub = np.minimum(st.ub0, self.assumed + b)
+        f = Q @ st.F.T
+        C = (Q @ self._Pq.T).reshape(V, N + 1, d)  # positions with zero input, steps 1..N + 1
+        now = X[:, self.pos]
+        flat = self._rows(t, now, C, senders, paths, pairs, own)
+        counts = flat.counts
+        U = np.zeros((V, N * m))
+        cost = np.zeros(V)
+        iters = np.zeros(V, dtype=np.intp)
+        ok = np.ones(V, dtype=bool)
+        status: dict[int, SolveStatus] = {}
+        t_solve = time.perf_counter()
+        if not (self.k == 0 and self.others):  # else: the zero first plan, no solve
+            with_rows = counts > 0
+            if with_rows.any():
+                self._solve_rows(np.flatnonzero(with_rows), f, lb, ub, flat, U, cost, iters, ok, status)
+            if not with_rows.all():
+                self._solve_box(np.flatnonzero(~with_rows), f, lb, ub, U, cost, iters, ok, status)
+        self.solve_time = time.perf_counter() - t_solve
+        bad = np.flatnonzero(~ok)
+        if bad.size:
+            U[bad] = self.assumed[bad]
+        controls = U.reshape(V, N, m)
+        assumed = np.empty((V, N, m))
+        assumed[:, :-1] = controls[:, 1:]
+        if self.settings.padding == "terminal":
+            eN = U @ st.EN_U.T + Q @ st.EN_p.T
+            pad = eN[:, st.pad_rows] @ st.terminal.K.T
+            if self.settings.u_max is not None:
+                pad = np.clip(pad, -self.settings.u_max, self.settings.u_max)
+            assumed[:, -1] = pad
+        else:
+            assumed[:, -1] = 0.0
+        self.assumed = assumed.reshape(V, N * m)
+        self.assumed_t0 = t + dt
+        self.k += 1
+        msgs = self._messages(t, U, Q, assumed)
+        # diagnostics for the metrics (not part of computing the control)
+        p = Q @ st.T.T
+        const = np.einsum("vi,ij,vj->v", p, pr.K, p)
+        if bad.size:
+            Ub = U[bad]
+            cost[bad] = 0.5 * np.einsum("vi,ij,vj->v", Ub, self.H, Ub) + (f[bad] * Ub).sum(axis=1)
+        Y = np.concatenate([U, p], axis=1)
+        ys = Y[:, st.h0_idx]
+        stage = np.einsum("vi,ij,vj->v", ys, st.h0, ys)
+        E = (Y @ pr.E.T).reshape(V, N + 1, -1)
+        enorm = float(np.sqrt((E * E).sum(axis=2).max())) if V else 0.0
+        return LeaderUpdate(
+            controls,
+            msgs,
+            float((cost + const).sum()),
+            float(stage.sum()),
+            enorm,
+            int(iters.sum()),
+            counts,
+            sorted(status.items()),
+        )
+
+    def _shift_assumed(self, t: float) -> None:
+        """Skipped updates: align the assumed inputs with ``t`` (zero beyond the old horizon)."""
+        N, m = self.N, self.m
+        shift = int(round((t - self.assumed_t0) / self.dt))
+        a = np.zeros((self.V, N, m))
+        old = self.assumed.reshape(self.V, N, m)
+        if 0 < shift < N:
+            a[:, : N - shift] = old[:, shift:]
+        elif shift <= 0:
+            a = old
+        self.assumed = a.reshape(self.V, N * m)
+        self.assumed_t0 = t
+
+    def _steer(self, t: float, X: Array, Q: Array) -> None:
+        """:meth:`~flotilla.control.constraints.LocalAvoidance.steer` of every member: edits ``Q``."""
+        s = self.avoidance
+        if s.stuck_time <= 0:
+            return
+        nz, d = self.nz, self.d
+        p = X[:, self.pos]
+        goal_sl = slice(nz, nz + d)
+        vel_sl = slice(nz + d, nz + 2 * d)
+        yielding = t < self.yield_until
+        if yielding.any():
+            Q[yielding, goal_sl] = self.yield_goal[yielding]
+            Q[yielding, vel_sl] = 0.0
+        free = ~yielding
+        goal = Q[:, goal_sl].copy()
+        speed = np.sqrt((X[:, self.vel] ** 2).sum(axis=1)) if self.vel.size else np.zeros(self.V)
+        gap = goal - p
+        far = np.sqrt((gap * gap).sum(axis=1)) > s.goal_tolerance
+        blocked = far & (speed < s.stuck_speed) & (self.neighbors > 0)
+        self.stuck = np.where(free, np.where(blocked, self.stuck + self.dt, 0.0), self.stuck)
+        hit = free & (self.stuck >= s.stuck_time - 1e-9)
+        yielded = np.zeros(self.V, dtype=bool)
+        for i in np.flatnonzero(hit):  # rare: a vehicle whose timer ran out draws its yield
+            self.stuck[i] = 0.0
+            self.attempt[i] += 1
+            if pair_factor(self.vehicles[i], f"yield{self.attempt[i]}") - 0.5 < s.yield_share:
+                away = p[i] - goal[i]
+                away /= max(float(np.linalg.norm(away)), 1e-9)
+                away = rotate_normals(away[None], s.yield_angle)[0]
+                self.yield_goal[i] = p[i] + s.yield_distance * away
+                self.yield_until[i] = t + s.yield_time
+                self.yields[i] += 1
+                Q[i, goal_sl] = self.yield_goal[i]
+                Q[i, vel_sl] = 0.0
+                yielded[i] = True
+        if s.tangential_bias:
+            bias = free & ~yielded & far
+            if bias.any():
+                side = rotate_normals(gap[bias], -math.pi / 2)
+                Q[bias, goal_sl] = goal[bias] + s.tangential_bias * side
+
+    def _rows(
+        self, t: float, now: Array, C: Array, senders: Sequence[str], paths: Array | None, pairs: Ix, own: Ix
+    ) -> FlatRows:
+        """Every member's rows ``A U ≥ lower`` (vehicles, then obstacles), flat."""
+        V, N1 = self.V, self.N + 1
+        prev = self.predicted(t, N1)
+        own_prev = prev[:, 1:] if prev is not None else np.einsum("kdu,vu->vkd", self.PU, self.assumed) + C
+        s = self.avoidance
+        normals, bs, steps, groups, owners = [], [], [], [], []
+        n_groups = np.zeros(V, dtype=np.intp)
+        if self.others and paths is not None and len(senders):
+            dev = np.broadcast_to(self.deviation if self.k else np.full(N1, np.inf), (V, N1))
+            radii = np.array([self.sender_radii.get(v, np.nan) for v in senders])
+            fr = fleet_rows(
+                self.vehicles, self.radii, now, own_prev, own, dev, senders, radii, paths, pairs, s, self.dt
+            )
+            normals.append(fr.normals)
+            bs.append(fr.b)
+            steps.append(fr.steps)
+            groups.append(fr.groups)
+            owners.append(fr.owner)
+            n_groups = fr.neighbor_counts
+        self.neighbors = n_groups
+        if self.obstacles:
+            for i in range(V):
+                n, b, k = obstacle_rows(now[i], own_prev[i], self.obstacles, float(self.radii[i]), s, self.dt)
+                if k.size:
+                    normals.append(n)
+                    bs.append(b)
+                    steps.append(k)
+                    groups.append(n_groups[i] + np.arange(k.shape[0]) // N1)
+                    owners.append(np.full(k.shape[0], i, dtype=np.intp))
+        nu = self.PU.shape[2]
+        if not normals:
+            return FlatRows(np.zeros((0, nu)), np.zeros(0), np.zeros(0, np.intp), np.zeros(0, np.intp), np.zeros(V, np.intp))
+        owner = np.concatenate(owners)
+        srt = np.argsort(owner, kind="stable")  # each member's vehicle rows, then its obstacle rows
+        n = np.concatenate(normals)[srt]
+        b = np.concatenate(bs)[srt]
+        k = np.concatenate(steps)[srt]
+        owner = owner[srt]
+        # rows_on_inputs of every member at once: p_k = PU[k] U + C[v, k]
+        A = np.einsum("rd,rdu->ru", n, self.PU[k])
+        lower = b - (n * C[owner, k]).sum(axis=1)
+        return FlatRows(A, lower, owner, np.concatenate(groups)[srt], np.bincount(owner, minlength=V))
+
+    def _solve_rows(
+        self, idx: Ix, f: Array, lb: Array, ub: Array, flat: FlatRows, U: Array, cost: Array,
+        iters: Ix, ok: NDArray[np.bool_], status: dict[int, SolveStatus],
+    ) -> None:
+        """The members ``idx`` (each with rows) in one batch; the unconverged alone (DAQP)."""
+        s = self.avoidance
+        soft = s.mode == "soft"
+        back = np.full(self.V, -1, dtype=np.intp)
+        back[idx] = np.arange(idx.size)
+        sub = FlatRows(flat.A, flat.lower, back[flat.owner], flat.groups, flat.counts[idx])
+        got = self.solver.solve_flat(self.H, f[idx], lb[idx], ub[idx], sub, self.assumed[idx], soft, s.penalty)
+        conv = got.converged
+        good = idx[conv]
+        U[good] = got.x[conv]
+        cost[good] = got.cost[conv]
+        iters[good] = got.iterations
+        self.solver.counts["batched"] += int(conv.sum())
+        cut = np.concatenate([[0], np.cumsum(flat.counts)])
+        for j in np.flatnonzero(~conv):
+            i = int(idx[j])
+            a, e = cut[i], cut[i + 1]
+            rows = Rows(flat.A[a:e], flat.lower[a:e], 0, (), flat.groups[a:e])
+            sol = solve_with_rows(self.H, f[i], lb[i], ub[i], rows, s, self.solver_name)
+            self.solver.counts["unconverged"] += 1
+            iters[i] = sol.iterations
+            if sol.status.ok:
+                U[i], cost[i] = sol.x, sol.cost
+            else:
+                ok[i] = False
+                status[i] = sol.status
+
+    def _solve_box(
+        self, idx: Ix, f: Array, lb: Array, ub: Array, U: Array, cost: Array, iters: Ix,
+        ok: NDArray[np.bool_], status: dict[int, SolveStatus],
+    ) -> None:
+        """The members ``idx`` without rows: one batched box QP."""
+        lo, up = np.ascontiguousarray(lb[idx]), np.ascontiguousarray(ub[idx])
+        warm_up, warm_lo = BatchedBoxQP.active_sets(np.clip(self.assumed[idx], lo, up), lo, up)
+        sol = self.box.solve(np.ascontiguousarray(f[idx]), lo, up, warm_up, warm_lo)
+        x = sol.x
+        U[idx] = x
+        cost[idx] = 0.5 * np.einsum("vi,ij,vj->v", x, self.H, x) + (f[idx] * x).sum(axis=1)
+        iters[idx] = sol.iterations
+        for j, stt in enumerate(sol.status):
+            if not stt.ok:
+                ok[idx[j]] = False
+                status[int(idx[j])] = stt
+
+    def _messages(self, t: float, U: Array, Q: Array, assumed: Array) -> tuple[PredictedControl, ...]:
+        """Every member's assumed control with its positions at ``t + δ … t + (N + 1) δ``."""
+        N, d, V, dt = self.N, self.d, self.V, self.dt
+        P = np.empty((V, N + 1, d))
+        P[:, :N] = (U @ self._PU_flat[: N * d].T + Q @ self._Pq[: N * d].T).reshape(V, N, d)
+        zN = U @ self.ZN_U.T + Q @ self.ZN_q.T
+        P[:, N] = (zN @ self.Az.T + assumed[:, -1] @ self.Bu.T)[:, self.pos]
+        self.paths = P
+        self.paths_t0 = t + dt
+        flatP = P.reshape(V, -1)
+        k = self.k
+        return tuple(
+            PredictedControl(v, t + dt, dt, assumed[i], k, flatP[i], d) for i, v in enumerate(self.vehicles)
+        )
+
+    def state_of(self, i: int) -> dict[str, Any]:
+        """Member ``i``'s state (for tests and diagnostics)."""
+        return {
+            "k": self.k,
+            "assumed": self.assumed[i].reshape(self.N, self.m),
+            "stuck": float(self.stuck[i]),
+            "yields": int(self.yields[i]),
+            "neighbors": int(self.neighbors[i]),
+        }
+
+
+__all__ = ["LeaderArrays", "LeaderUpdate", "eligible"]
