@@ -27,7 +27,7 @@ from numpy.typing import NDArray
 from flotilla.control.constraints import SLACK_WEIGHT, RowRequest, RowSolution, solve_with_rows
 from flotilla.models.base import Array
 from flotilla.solvers.base import SolveStatus
-from flotilla.solvers.batched_rows import BatchedRowQP
+from flotilla.solvers.batched_rows import BatchedRowQP, StackedRows
 
 
 class RowBatchSolver:
@@ -162,8 +162,6 @@ class RowBatchSolver:
         lbx = np.zeros((B, n))
         ubx = np.zeros((B, n))
         lbx[:, :nu], ubx[:, :nu] = lb, ub
-        C = np.zeros((B, R, n))
-        C[own, pos, :nu] = rows.A
         low = np.full((B, R), -np.inf)
         low[own, pos] = rows.lower
         x0 = np.zeros((B, n))
@@ -171,7 +169,7 @@ class RowBatchSolver:
         if soft:
             q[:, nu:] = np.asarray(penalty, float).reshape(-1, 1) if np.ndim(penalty) else penalty
             ubx[:, nu:] = np.where(np.arange(G)[None, :] < ng[:, None], np.inf, 0.0)
-            C[own, pos, nu + grp] = 1.0
+        C = StackedRows(rows.A, own, pos, nu + grp if soft else None, B, R)
         sol = self._qp(H, G).solve(q, lbx, ubx, C, low, x0)
         self.counts["iterations"] += sol.iterations
         x = sol.x[:, :nu]

@@ -37,12 +37,14 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.sparse import csr_matrix
 
 from flotilla.control.avoid_batch import FlatRows, RowBatchSolver
 from flotilla.control.avoid_rows import fleet_rows
 from flotilla.control.constraints import (
     PredictedControl,
     Rows,
+    dot_last,
     obstacle_rows,
     pair_factor,
     rotate_normals,
@@ -382,9 +384,14 @@ class LeaderArrays:
         b = np.concatenate(bs)[srt]
         k = np.concatenate(steps)[srt]
         owner = owner[srt]
-        # rows_on_inputs of every member at once: p_k = PU[k] U + C[v, k]
-        A = np.einsum("rd,rdu->ru", n, self.PU[k])
-        lower = b - (n * C[owner, k]).sum(axis=1)
+        # rows_on_inputs of every member at once, p_k = PU[k] U + C[v, k]: A = W PU with W the
+        # sparse (R, (N + 1) d) matrix of each row's normal at its step's columns
+        R, d = n.shape
+        cols = (k[:, None] * d + np.arange(d)[None, :]).reshape(-1)
+        W = csr_matrix((n.reshape(-1), cols, np.arange(0, R * d + 1, d)), shape=(R, N1 * d))
+        A = np.asarray(W @ self._PU_flat)
+        Ck = C[owner, k]
+        lower = b - dot_last(n, Ck)
         return FlatRows(A, lower, owner, np.concatenate(groups)[srt], np.bincount(owner, minlength=V))
 
     def _solve_rows(

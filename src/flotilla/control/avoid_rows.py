@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from flotilla.control.constraints import AvoidanceSettings, pair_factor, pair_keepout_rows
+from flotilla.control.constraints import AvoidanceSettings, dot_last, pair_factor, pair_keepout_rows
 from flotilla.models.base import Array
 
 Part = tuple[Array, Array, NDArray[Any], NDArray[Any], tuple[str, ...]]
@@ -112,7 +112,8 @@ def fleet_rows(
     V = len(names)
     N, d = own_prev.shape[1], own_prev.shape[2]
     vi, sj = pairs[:, 0], pairs[:, 1]
-    near = np.sqrt(((own_now[vi] - paths[sj, 0]) ** 2).sum(axis=1))
+    gap = own_now[vi] - paths[sj, 0]
+    near = np.sqrt(dot_last(gap, gap))
     ok = (sj != own_index[vi]) & (near <= s.sensing_radius) & np.isfinite(sender_radii[sj])
     vi, sj, near = vi[ok], sj[ok], near[ok]
     vnames = np.asarray(names, dtype=object)
@@ -125,7 +126,7 @@ def fleet_rows(
     dist = radii[vi] + sender_radii[sj] + s.margin
     prev = own_prev[vi]
     n, b = pair_keepout_rows(own_now[vi], prev, paths[sj, 0], paths[sj, 1:], dist, s, dt, order, ang)
-    slack = (n * prev).sum(axis=-1) - b
+    slack = dot_last(n, prev) - b
     live = slack <= deviation[vi]
     rank = np.where(live, slack, np.inf).min(axis=1) if N else np.full(vi.shape[0], np.inf)
     srt = np.lexsort((near, rank, vi))  # per vehicle: least slack first, then nearest

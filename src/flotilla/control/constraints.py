@@ -214,9 +214,21 @@ def rotate_normals(n: Array, angle: float | Array) -> Array:
     return out
 
 
+def dot_last(a: Array, b: Array) -> Array:
+    """``(a * b).sum(axis=-1)`` over a short last axis (positions: 2 or 3), component by component.
+
+    The same sums in the same order (so the same bits), without the cost of a NumPy reduction
+    over two or three numbers, which at a fleet's hundred thousand rows is most of the work.
+    """
+    out = a[..., 0] * b[..., 0]
+    for i in range(1, a.shape[-1]):
+        out = out + a[..., i] * b[..., i]
+    return out
+
+
 def _unit(v: Array, fallback: Array) -> tuple[Array, Array]:
     """Unit vectors of ``v`` (..., d) and their norms; ``fallback`` where a norm is ~0."""
-    g = np.sqrt((v * v).sum(axis=-1))
+    g = np.sqrt(dot_last(v, v))
     small = g < 1e-9
     safe = np.where(small, 1.0, g)
     u = v / safe[..., None]
@@ -241,7 +253,8 @@ def chord_steps(now: Array, path: Array) -> Array:
         ``max(‖p_k − p_{k−1}‖, ‖p_{k+1} − p_k‖)`` (the last step counts once).
     """
     full = np.concatenate([now[..., None, :], path], axis=-2)
-    step = np.sqrt((np.diff(full, axis=-2) ** 2).sum(axis=-1))
+    dd = np.diff(full, axis=-2)
+    step = np.sqrt(dot_last(dd, dd))
     out = step.copy()
     out[..., :-1] = np.maximum(step[..., :-1], step[..., 1:])
     return out
@@ -316,14 +329,14 @@ def pair_keepout_rows(
         rel_now = own_now - others_now
         chord = chord_steps(rel_now, diff)
         D = sample_distance(D, settings.curvature_margin(dt, d, True), chord)
-    s = (n * diff).sum(axis=-1)  # separation along the (turned) normal
+    s = dot_last(n, diff)  # separation along the (turned) normal
     if settings.priority_share and order is not None:
         # vehicle i may use the share w_i of the free gap s − D, j the rest (w_i + w_j = 1,
         # so both planes still keep them D apart); the larger id gets more: it goes first
         w = np.clip(0.5 + settings.priority_share * np.asarray(order, float), 0.0, 1.0)[:, None]
-        b = (n * others).sum(axis=-1) + D + (1.0 - w) * (s - D)
+        b = dot_last(n, others) + D + (1.0 - w) * (s - D)
     else:
-        b = (n * others).sum(axis=-1) + 0.5 * (s + D)
+        b = dot_last(n, others) + 0.5 * (s + D)
     return n, b
 
 

@@ -66,6 +66,92 @@ class BatchRowSolution:
     time: float
 
 
+@dataclass(frozen=True)
+class StackedRows:
+    """The general rows of a batch without padding: ``A_j u + s_{slack_j} ≥ lower`` per row ``j``.
+
+    The rows of problem ``b`` are those with ``owner == b``, at places ``place`` of its row
+    list (``lower`` of :meth:`BatchedRowQP.solve` is laid out by these places). Each row
+    reads the first ``A.shape[1]`` variables and, optionally, one more with coefficient 1
+    (an ℓ1 slack). Far less memory than the dense ``(B, R, n)`` block when the problems'
+    row counts differ and most of ``n`` are slacks.
+
+    Parameters
+    ----------
+    A : ndarray, shape (J, n_a)
+    owner : ndarray of int, shape (J,)
+        Non-decreasing.
+    place : ndarray of int, shape (J,)
+        ``0 .. count − 1`` within each problem, increasing.
+    slack : ndarray of int, shape (J,), optional
+        The variable with coefficient 1 in each row (None: none).
+    B, R : int
+        Problems, and the largest row count.
+    """
+
+    A: Array
+    owner: NDArray[np.intp]
+    place: NDArray[np.intp]
+    slack: NDArray[np.intp] | None
+    B: int
+    R: int
+
+    def __post_init__(self) -> None:
+        index = np.full((self.B, self.R), -1, dtype=np.intp)
+        index[self.owner, self.place] = np.arange(self.owner.shape[0])
+        object.__setattr__(self, "_index", index)
+
+    def residual(self, work: NDArray[np.intp] | None, x: Array) -> Array:
+        """``C x`` of the problems ``work`` (None: all), shape (len(work), R); 0 on padding."""
+        index: NDArray[np.intp] = self._index  # type: ignore[attr-defined]
+        idx = index if work is None else index[work]
+        valid = idx >= 0
+        b = np.nonzero(valid)[0]  # row-major: with work None, the stacked rows in order
+        na = self.A.shape[1]
+        if work is None:
+            val = np.einsum("ij,ij->i", self.A, x[b, :na])
+            j = None
+        else:
+            j = idx[valid]
+            val = np.einsum("ij,ij->i", self.A[j], x[b, :na])
+        if self.slack is not None:
+            val = val + x[b, self.slack if j is None else self.slack[j]]
+        out = np.zeros(idx.shape)
+        out[valid] = val
+        return out
+
+    def active(self, work: NDArray[np.intp] | None, order: NDArray[np.intp], mask: Bool, n: int) -> Array:
+        """The rows ``order`` (masked by ``mask``) of the problems ``work``, dense: shape (len(work), k, n)."""
+        index: NDArray[np.intp] = self._index  # type: ignore[attr-defined]
+        idx = index if work is None else index[work]
+        j = np.take_along_axis(idx, order, axis=1)
+        m = mask & (j >= 0)
+        out = np.zeros((*j.shape, n))
+        jm = j[m]
+        out[..., : self.A.shape[1]][m] = self.A[jm]
+        if self.slack is not None:
+            b_, k_ = np.nonzero(m)
+            out[b_, k_, self.slack[jm]] = 1.0
+        return out
+
+
+class _Dense:
+    """Dense rows ``C`` (B, R, n), with the interface of :class:`StackedRows`."""
+
+    def __init__(self, C: Array) -> None:
+        self.C = C
+        self.R = int(C.shape[1])
+
+    def residual(self, work: NDArray[np.intp] | None, x: Array) -> Array:
+        C = self.C if work is None else self.C[work]
+        return np.einsum("brn,bn->br", C, x)
+
+    def active(self, work: NDArray[np.intp] | None, order: NDArray[np.intp], mask: Bool, n: int) -> Array:
+        C = self.C if work is None else self.C[work]
+        out: Array = np.take_along_axis(C, order[:, :, None], axis=1) * mask[:, :, None]
+        return out
+
+
 class BatchedRowQP:
     """Solve ``B`` QPs with the Hessian ``P``, box bounds and general rows (see the module).
 
@@ -89,6 +175,9 @@ class BatchedRowQP:
         self.tol = tol
         self.reg = reg
         self.big = 1e4  # multipliers beyond this times max(1, abs(q)): a singular working set
+        #: above this many distinct free sets in one iteration the KKT systems are solved whole
+        self.pattern_limit = 64
+        self._inverses: dict[int, Array] = {}
 
     def solve(
         self,
@@ -107,7 +196,8 @@ class BatchedRowQP:
         q : ndarray, shape (B, n)
         lb, ub : ndarray, shape (B, n)
             Bounds (``±inf`` allowed).
-        C : ndarray, shape (B, R, n)
+        C : ndarray, shape (B, R, n), or StackedRows
+            The rows, dense or stacked (each problem's rows, without padding).
         lower : ndarray, shape (B, R)
             ``C x ≥ lower``; ``−inf`` marks a padding row (never active).
         guess : ndarray, shape (B, n), optional
@@ -118,13 +208,14 @@ class BatchedRowQP:
         """
         t0 = time.perf_counter()
         B, n = q.shape
-        R = C.shape[1]
+        rows = C if isinstance(C, StackedRows) else _Dense(C)
+        R = rows.R
         tol = self.tol
         real = np.isfinite(lower)
         low = np.where(real, lower, 0.0)
         x0 = -q @ self.Pinv if guess is None else np.asarray(guess, float)
         gt = tol if guess is None else guess_tol
-        r0 = np.einsum("brn,bn->br", C, x0) - low
+        r0 = rows.residual(None, x0) - low
         act = real & (r0 < -gt)
         at_lo = np.isfinite(lb) & (x0 <= lb + (0.0 if guess is None else gt))
         at_up = np.isfinite(ub) & (x0 >= ub - (0.0 if guess is None else gt)) & ~at_lo
@@ -137,48 +228,41 @@ class BatchedRowQP:
         prev_lo = np.where(at_lo, 0.0, np.nan)
         prev_up = np.where(at_up, 0.0, np.nan)
         iters = 0
-        eye_n = np.eye(n, dtype=bool)
         for it in range(1, self.max_iter + 1):
             iters = it
-            Cw, lw, qw = C[work], low[work], q[work]
-            lbw, ubw, realw = lb[work], ub[work], real[work]
-            aw, lo_w, up_w = act[work], at_lo[work], at_up[work]
             Bw = work.shape[0]
+            wsel = None if Bw == B else work
+            if Bw == B:  # every problem still iterates: views, not copies (C is the big one)
+                lw, qw = low, q
+                lbw, ubw, realw = lb, ub, real
+                aw, lo_w, up_w = act.copy(), at_lo.copy(), at_up.copy()
+            else:
+                lw, qw = low[work], q[work]
+                lbw, ubw, realw = lb[work], ub[work], real[work]
+                aw, lo_w, up_w = act[work], at_lo[work], at_up[work]
             fixed = lo_w | up_w
             free = ~fixed
             xF = np.where(up_w, ubw, np.where(lo_w, lbw, 0.0))
             k = int(aw.sum(axis=1).max()) if R else 0
             order = np.argsort(~aw, axis=1, kind="stable")[:, :k]
             mask = np.take_along_axis(aw, order, axis=1)
-            Ca = np.take_along_axis(Cw, order[:, :, None], axis=1) * mask[:, :, None]
+            Ca = rows.active(wsel, order, mask, n)
             la = np.where(mask, np.take_along_axis(lw, order, axis=1), 0.0)
-            M = np.zeros((Bw, n + k, n + k))
-            M[:, :n, :n] = np.where(free[:, :, None] & free[:, None, :], self.P, 0.0)
-            M[:, :n, :n][:, eye_n] += fixed
-            Cf = Ca * free[:, None, :]
-            M[:, n:, :n] = Cf
-            M[:, :n, n:] = Cf.transpose(0, 2, 1)
-            diag = np.arange(n, n + k)
-            # a tiny negative diagonal on the active rows keeps the system regular when the
-            # working set is degenerate (dependent rows, a row on fixed variables only):
-            # the rows then hold to ``reg · |λ|``
-            M[:, diag, diag] = np.where(mask, -self.reg, -1.0)
-            rhs = np.empty((Bw, n + k))
-            rhs[:, :n] = np.where(free, -qw - xF @ self.P, xF)
-            rhs[:, n:] = la - np.einsum("bkn,bn->bk", Ca, xF)
             try:
-                sol = np.linalg.solve(M, rhs[..., None])[..., 0]
+                got = self._kkt_patterns(free, xF, qw, Ca, la, mask)
+                if got is None:
+                    got = self._kkt_dense(free, fixed, xF, qw, Ca, la, mask)
             except np.linalg.LinAlgError:
                 break  # a singular KKT system somewhere: the rest is left unconverged
-            if not np.all(np.isfinite(sol)):
+            xw, lw_act = got
+            if not (np.all(np.isfinite(xw)) and np.all(np.isfinite(lw_act))):
                 break
-            xw = sol[:, :n]
-            lw_act = np.where(mask, -sol[:, n:], 0.0)
             lamw = np.zeros((Bw, R))
             if k:
                 np.put_along_axis(lamw, order, lw_act, axis=1)
-            g = xw @ self.P + qw - np.einsum("brn,br->bn", Cw, lamw)
-            r = np.einsum("brn,bn->br", Cw, xw) - lw
+            # C_Wᵀλ from the active rows alone (the others' λ are 0: the same sum, a fraction of the work)
+            g = xw @ self.P + qw - np.einsum("bkn,bk->bn", Ca, lw_act)
+            r = rows.residual(wsel, xw) - lw
             scale = tol * np.maximum(1.0, np.abs(qw).max(axis=1, keepdims=True))
             # one change per problem and iteration: drop the working constraint with the most
             # negative multiplier, else add the most violated one (bounds and rows alike)
@@ -244,4 +328,81 @@ class BatchedRowQP:
         return BatchRowSolution(x, lam, converged, iters, time.perf_counter() - t0)
 
 
-__all__ = ["BatchRowSolution", "BatchedRowQP"]
+    def _kkt_dense(
+        self, free: Bool, fixed: Bool, xF: Array, qw: Array, Ca: Array, la: Array, mask: Bool
+    ) -> tuple[Array, Array]:
+        """Every problem's KKT system (see the module), assembled whole: ``(x, λ of the working rows)``."""
+        Bw, n = free.shape
+        k = Ca.shape[1]
+        M = np.zeros((Bw, n + k, n + k))
+        np.copyto(M[:, :n, :n], self.P, where=free[:, :, None] & free[:, None, :])
+        M[:, :n, :n][:, np.eye(n, dtype=bool)] += fixed
+        Cf = Ca * free[:, None, :]
+        M[:, n:, :n] = Cf
+        M[:, :n, n:] = Cf.transpose(0, 2, 1)
+        diag = np.arange(n, n + k)
+        # a tiny negative diagonal on the active rows keeps the system regular when the
+        # working set is degenerate (dependent rows, a row on fixed variables only):
+        # the rows then hold to ``reg · |λ|``
+        M[:, diag, diag] = np.where(mask, -self.reg, -1.0)
+        rhs = np.empty((Bw, n + k))
+        rhs[:, :n] = np.where(free, -qw - xF @ self.P, xF)
+        rhs[:, n:] = la - np.einsum("bkn,bn->bk", Ca, xF)
+        sol = np.linalg.solve(M, rhs[..., None])[..., 0]
+        return sol[:, :n], np.where(mask, -sol[:, n:], 0.0)
+
+    def _kkt_patterns(
+        self, free: Bool, xF: Array, qw: Array, Ca: Array, la: Array, mask: Bool
+    ) -> tuple[Array, Array] | None:
+        """The KKT systems through the Schur complement, problems grouped by their free variables.
+
+        With ``P_ff⁻¹`` of a free set (computed once, kept), ``x_f = P_ff⁻¹ (r_f + C_Wfᵀ λ)`` and
+        ``(C_Wf P_ff⁻¹ C_Wfᵀ + reg I) λ = l_W − C_WF x_F − C_Wf P_ff⁻¹ r_f``: one small system per
+        problem (its working rows), and none when no row is active. The same solution as
+        :meth:`_kkt_dense` up to rounding. None when the problems have more than
+        :attr:`pattern_limit` free sets (the dense systems are then cheaper).
+        """
+        Bw, n = free.shape
+        k = Ca.shape[1]
+        if n > 62:
+            return None
+        key = free.astype(np.int64) @ (np.int64(1) << np.arange(n, dtype=np.int64))
+        uniq, inv = np.unique(key, return_inverse=True)
+        if uniq.shape[0] > self.pattern_limit:
+            return None
+        rhs = -qw - xF @ self.P
+        x = xF.copy()
+        lam = np.zeros((Bw, k))
+        by = np.argsort(inv, kind="stable")
+        cut = np.searchsorted(inv[by], np.arange(uniq.shape[0] + 1))
+        for g in range(uniq.shape[0]):
+            rows = by[cut[g] : cut[g + 1]]
+            idx = np.flatnonzero(free[rows[0]])
+            Pi = self._inverse(int(uniq[g]), idx)
+            xf = rhs[rows][:, idx] @ Pi
+            if k:
+                m = mask[rows]
+                C = Ca[rows]
+                Cf = C[:, :, idx]
+                CP = Cf @ Pi
+                S = CP @ Cf.transpose(0, 2, 1)
+                d = np.arange(k)
+                S[:, d, d] += np.where(m, self.reg, 1.0)  # padding rows (all zero): λ = 0
+                rl = la[rows] - np.einsum("bkn,bn->bk", C, xF[rows]) - np.einsum("bkn,bn->bk", Cf, xf)
+                lg = np.linalg.solve(S, rl[..., None])[..., 0]
+                xf = xf + np.einsum("bkn,bk->bn", CP, lg)
+                lam[rows] = np.where(m, lg, 0.0)
+            x[rows[:, None], idx[None, :]] = xf
+        return x, lam
+
+    def _inverse(self, key: int, idx: NDArray[np.intp]) -> Array:
+        """``P_ff⁻¹`` of the free set ``idx`` (``key``: its bits), kept for later calls."""
+        got = self._inverses.get(key)
+        if got is None:
+            if len(self._inverses) >= 1024:
+                self._inverses.clear()
+            got = np.linalg.inv(self.P[np.ix_(idx, idx)])
+            self._inverses[key] = got
+        return got
+
+__all__ = ["BatchRowSolution", "BatchedRowQP", "StackedRows"]
