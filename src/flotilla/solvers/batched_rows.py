@@ -10,8 +10,14 @@ imposes the rows it predicts active as equalities, and solves every problem's KK
     [ P_ff  C_Wfᵀ ] [ x_f ]   [ −q_f − P_fF x_F ]
     [ C_Wf   0    ] [ −λ  ] = [ l_W − C_WF x_F  ]
 
-in one batched LAPACK call (the working sets differ between problems: the rows are
-gathered into a padded block; padding rows read ``−λ = 0``). Then
+for every problem at once (the working sets differ between problems: the rows are
+gathered into a padded block; padding rows read ``−λ = 0``). Problems with the same free
+variables share ``P_ff⁻¹`` (computed once and kept), so each needs only the Schur complement
+of its working rows, ``C_Wf P_ff⁻¹ C_Wfᵀ`` (a few rows; none when no row is active: then the
+step is one matrix product); with too many distinct free sets the whole KKT systems go to
+one batched LAPACK call. The rows come dense, ``(B, R, n)``, or stacked without padding
+(:class:`StackedRows`: a fleet's problems, whose row counts differ and whose slack columns
+are mostly zero). Then
 
 - a free variable outside a bound, or an inactive row violated by more than ``tol``,
   enters the working set;
@@ -184,7 +190,7 @@ class BatchedRowQP:
         q: Array,
         lb: Array,
         ub: Array,
-        C: Array,
+        C: Array | StackedRows,
         lower: Array,
         guess: Array | None = None,
         guess_tol: float = 1e-6,
@@ -208,7 +214,7 @@ class BatchedRowQP:
         """
         t0 = time.perf_counter()
         B, n = q.shape
-        rows = C if isinstance(C, StackedRows) else _Dense(C)
+        rows: StackedRows | _Dense = C if isinstance(C, StackedRows) else _Dense(C)
         R = rows.R
         tol = self.tol
         real = np.isfinite(lower)
