@@ -150,14 +150,16 @@ class LeaderArrays:
         self.refs = StackedReferences([c.reference for c in controllers])  # type: ignore[misc]
         self.radii = np.array([c._avoid.avoider.radius for c in controllers])  # type: ignore[union-attr]
         self.PU = la0.PU  # (N + 1, d, n_u N): shared by every member
-        Nm = self.PU.shape[2]
-        self._Pq = la0.Pq.reshape(-1, la0.Pq.shape[2])  # ((N + 1) d, n_q)
-        self._PU_flat = self.PU.reshape(-1, Nm)
+        self.Pq = la0.Pq  # (N + 1, d, n_q)
+        self._PU_flat = self.PU.reshape(-1, self.PU.shape[2])
         self.ZN_U, self.ZN_q, self.Az, self.Bu = la0.ZN_U, la0.ZN_q, la0.Az, la0.Bu
         self.deviation = la0.deviation
         self.bound = c0.compatibility_bound
         self.H = st.problem.H
         self.box = BatchedBoxQP(self.H, threads=1)
+        #: up to this many members without rows are solved one by one (by their own DAQP, as
+        #: each vehicle does), more in one batched box QP (the same optimum, to its tolerance)
+        self.box_alone = 32
         self.solver = solver
         self.reset()
 
@@ -231,8 +233,11 @@ class LeaderArrays:
             b = self.bound
             lb = np.maximum(st.lb0, self.assumed - b)
             ub = np.minimum(st.ub0, self.assumed + b)
-        f = Q @ st.F.T
-        C = (Q @ self._Pq.T).reshape(V, N + 1, d)  # positions with zero input, steps 1..N + 1
+        # stacked matrix-vector products (one BLAS gemv per member, as each vehicle computes
+        # F q and Pq q): the same bits as the per-vehicle path, which the batch's 1e-9
+        # tolerance on the rows would otherwise turn into differences of ~1e-8 in the inputs
+        f = _gemv(st.F, Q)
+        C = _gemv(self.Pq, Q[:, None, :])  # positions with zero input, steps 1..N + 1, (V, N + 1, d)
         now = X[:, self.pos]
         flat = self._rows(t, now, C, senders, paths, pairs, own)
         counts = flat.counts
@@ -256,8 +261,8 @@ class LeaderArrays:
         assumed = np.empty((V, N, m))
         assumed[:, :-1] = controls[:, 1:]
         if self.settings.padding == "terminal":
-            eN = U @ st.EN_U.T + Q @ st.EN_p.T
-            pad = eN[:, st.pad_rows] @ st.terminal.K.T
+            eN = _gemv(st.EN_U, U) + _gemv(st.EN_p, Q)
+            pad = _gemv(st.terminal.K, eN[:, st.pad_rows])
             if self.settings.u_max is not None:
                 pad = np.clip(pad, -self.settings.u_max, self.settings.u_max)
             assumed[:, -1] = pad
@@ -266,7 +271,7 @@ class LeaderArrays:
         self.assumed = assumed.reshape(V, N * m)
         self.assumed_t0 = t + dt
         self.k += 1
-        msgs = self._messages(t, U, Q, assumed)
+        msgs = self._messages(t, U, Q, C, assumed)
         # diagnostics for the metrics (not part of computing the control)
         p = Q @ st.T.T
         const = np.einsum("vi,ij,vj->v", p, pr.K, p)
@@ -349,7 +354,7 @@ class LeaderArrays:
         """Every member's rows ``A U ≥ lower`` (vehicles, then obstacles), flat."""
         V, N1 = self.V, self.N + 1
         prev = self.predicted(t, N1)
-        own_prev = prev[:, 1:] if prev is not None else np.einsum("kdu,vu->vkd", self.PU, self.assumed) + C
+        own_prev = prev[:, 1:] if prev is not None else _gemv(self.PU, self.assumed[:, None, :]) + C
         s = self.avoidance
         normals, bs, steps, groups, owners = [], [], [], [], []
         n_groups = np.zeros(V, dtype=np.intp)
@@ -429,7 +434,18 @@ class LeaderArrays:
         self, idx: Ix, f: Array, lb: Array, ub: Array, U: Array, cost: Array, iters: Ix,
         ok: NDArray[np.bool_], status: dict[int, SolveStatus],
     ) -> None:
-        """The members ``idx`` without rows: one batched box QP."""
+        """The members ``idx`` without rows: each with its own DAQP (a few), or one batched box QP."""
+        if idx.size <= self.box_alone:  # as each vehicle solves it (the same bits)
+            for i in idx.tolist():
+                qs = self.subs[i]._qp_solver
+                assert qs is not None
+                qs.update(f=f[i], lb=lb[i], ub=ub[i], soc_g=None)
+                sol1 = qs.solve()
+                U[i], cost[i], iters[i] = sol1.x, sol1.cost, sol1.iterations
+                if not sol1.status.ok:
+                    ok[i] = False
+                    status[i] = sol1.status
+            return
         lo, up = np.ascontiguousarray(lb[idx]), np.ascontiguousarray(ub[idx])
         warm_up, warm_lo = BatchedBoxQP.active_sets(np.clip(self.assumed[idx], lo, up), lo, up)
         sol = self.box.solve(np.ascontiguousarray(f[idx]), lo, up, warm_up, warm_lo)
@@ -442,13 +458,15 @@ class LeaderArrays:
                 ok[idx[j]] = False
                 status[int(idx[j])] = stt
 
-    def _messages(self, t: float, U: Array, Q: Array, assumed: Array) -> tuple[PredictedControl, ...]:
+    def _messages(
+        self, t: float, U: Array, Q: Array, C: Array, assumed: Array
+    ) -> tuple[PredictedControl, ...]:
         """Every member's assumed control with its positions at ``t + δ … t + (N + 1) δ``."""
         N, d, V, dt = self.N, self.d, self.V, self.dt
         P = np.empty((V, N + 1, d))
-        P[:, :N] = (U @ self._PU_flat[: N * d].T + Q @ self._Pq[: N * d].T).reshape(V, N, d)
-        zN = U @ self.ZN_U.T + Q @ self.ZN_q.T
-        P[:, N] = (zN @ self.Az.T + assumed[:, -1] @ self.Bu.T)[:, self.pos]
+        P[:, :N] = np.einsum("kdu,vu->vkd", self.PU[:N], U) + C[:, :N]
+        zN = _gemv(self.ZN_U, U) + _gemv(self.ZN_q, Q)
+        P[:, N] = (_gemv(self.Az, zN) + _gemv(self.Bu, assumed[:, -1]))[:, self.pos]
         self.paths = P
         self.paths_t0 = t + dt
         flatP = P.reshape(V, -1)
@@ -466,6 +484,12 @@ class LeaderArrays:
             "yields": int(self.yields[i]),
             "neighbors": int(self.neighbors[i]),
         }
+
+
+def _gemv(M: Array, x: Array) -> Array:
+    """``M @ x[..., i]`` for every leading index: one matrix-vector product each (``M`` broadcast)."""
+    out: Array = np.matmul(M, x[..., None])[..., 0]
+    return out
 
 
 __all__ = ["LeaderArrays", "LeaderUpdate", "eligible"]
