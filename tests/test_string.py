@@ -101,6 +101,18 @@ def test_paper_scheme_is_string_unstable_and_warned() -> None:
     assert not any("string_gain" in w for w in warnings(default))
 
 
+def test_a_formation_that_drifts_as_a_whole_is_warned() -> None:
+    """A bidirectional chain of 100 ends tens of metres off its places with string gain < 1."""
+    sets = ["vehicles.count=100", "duration=30.0", "vehicles.spacing=1.5"]
+    drift = metrics.compute(build.simulate(scenario.load("scale", [*sets, 'controller.topology="bidirectional"'])))
+    holds = metrics.compute(build.simulate(scenario.load("scale", sets)))
+    for m in (drift, holds):  # the generator's spacing, recovered from the states and link errors
+        assert m["link_spacing"] == pytest.approx(1.5, abs=1e-6)
+    assert drift["string_gain"] < 1.0 and drift["place_error_final"] > 10 * 1.5
+    assert any("place_error_final" in w for w in warnings(drift))
+    assert not any("place_error_final" in w for w in warnings(holds))
+
+
 @pytest.mark.parametrize("name", list(SCHEMES))
 def test_analysis_predicts_the_amplification_along_a_50_vehicle_chain(name: str) -> None:
     """Predicted per-link factor (spectral radius peak of the link map) within 10 % of the simulated one."""

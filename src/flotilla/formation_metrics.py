@@ -14,6 +14,11 @@
   ``string_growth = string_gain ** (depth range)`` is the fitted growth from the
   first followers to the last; ``flotilla run`` warns when ``string_gain > 1`` and
   ``string_growth > GROWTH_WARN`` (a fit over jittered fleets has noise).
+- ``link_spacing``: the median desired distance of a follower from its leader (m), from
+  the final state and link error (``q_i − q_j − e_i``). ``flotilla run`` warns when
+  ``place_error_final`` exceeds it: the formation ended off its places by more than
+  its own spacing (it drifted as a whole, or did not converge), which a string gain
+  of at most 1 does not reveal (a bidirectional chain can end 60 m off with gain 0.97).
 - ``collisions`` / ``min_pair_distance``: pairs of vehicles closer than the sum of
   their radii (counted once per pair over the run, a KD-tree at each log time, only
   when some pair comes within twice the largest radius) and the smallest centre
@@ -163,6 +168,27 @@ def pair_distances(r: Result, radii: list[float] | None = None) -> dict[str, Any
     return {"min_pair_distance": dmin, "collisions": len(hit)}
 
 
+def link_spacing(r: Result) -> float | None:
+    """Median desired distance of a follower from its leader at the end of the run (m).
+
+    The desired relative position is ``q_i − q_j − e_i`` (the link error ``e_i`` of
+    ``Result.errors``); followers of a virtual leader are left out. None without such links.
+    """
+    _, parent, _ = tree_order(r)
+    index = {v: k for k, v in enumerate(r.vehicles)}
+    rows = [(index[f], parent[index[f]]) for f, _ in r.meta.get("pairs", []) if f in index]
+    rows = [(i, j) for i, j in rows if j >= 0]
+    if not rows or len(r.times) == 0:
+        return None
+    pos = list(r.position_indices)
+    i, j = np.array(rows).T
+    q = r.states[-1][:, pos]
+    d = q[i] - q[j] - r.errors[-1][i][:, pos]
+    dist = np.sqrt((d * d).sum(axis=1))
+    dist = dist[np.isfinite(dist)]
+    return float(np.median(dist)) if dist.size else None
+
+
 def formation_metrics(r: Result) -> dict[str, Any]:
     """Place errors and string gain of a run with a leader-follower formation."""
     out: dict[str, Any] = {}
@@ -171,18 +197,26 @@ def formation_metrics(r: Result) -> dict[str, Any]:
         out["place_error_final"] = float(pe[-1].max()) if pe.size else 0.0
         out["place_error_rms"] = float(np.sqrt(np.mean(pe**2))) if pe.size else 0.0
         out["place_error_max"] = float(pe.max()) if pe.size else 0.0
+        out["link_spacing"] = link_spacing(r)
         out.update(string_gain(r))
     return out  # collisions and min_pair_distance: flotilla.collisions, flotilla.pairs
 
 
 def warnings(m: dict[str, Any]) -> list[str]:
-    """One-line warnings about a run's metrics (string instability, collisions)."""
+    """One-line warnings about a run's metrics (string instability, drift off the places, collisions)."""
     out = []
     g, growth = m.get("string_gain"), m.get("string_growth")
     if g is not None and g > 1.0 and growth is not None and growth > GROWTH_WARN:
         out.append(
             f"string_gain {g:.3g} > 1: link errors grow along the formation "
             f"(x{growth:.3g} from the first followers to the last; see docs/scenarios.md)"
+        )
+    pe, spacing = m.get("place_error_final"), m.get("link_spacing")
+    if pe is not None and spacing and pe > spacing:
+        out.append(
+            f"place_error_final {pe:.3g} m > link_spacing {spacing:.3g} m: the formation ended off "
+            "its places by more than its spacing (drifted as a whole or did not converge; a "
+            "headway spacing stretches by design; see docs/scenarios.md)"
         )
     if m.get("collisions"):
         out.append(
