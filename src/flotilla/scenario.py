@@ -289,6 +289,7 @@ class AvoidanceSpec(_Strict):
     batch_solve: bool = True  # a fleet in one process solves its row problems in one batch
     tangential_bias: float = Field(0.0, ge=0.0, le=1.0)  # right-hand rule: aim beside the goal (x distance)
     priority_share: float = Field(0.0, ge=0.0, le=0.5)  # priority by id: the larger id's extra share of a gap
+    planes: Literal["predicted", "voronoi"] = "predicted"  # separating planes of the predictions, or BVC
     exact_steps: int = Field(2, ge=1)
     exact_neighbors: int = Field(2, ge=1)
     big_m: float = Field(100.0, gt=0.0)  # m

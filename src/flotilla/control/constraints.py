@@ -21,6 +21,18 @@ Every vehicle sends, with its assumed control, the positions it predicts for its
    keep-out of the nearest neighbours on the first steps as the ∞-norm disjunction of
    the Fukushima family, with binaries on the same backends).
 
+Buffered Voronoi cells
+----------------------
+With ``planes = "voronoi"`` step 2 writes instead, for every step, the face of the buffered
+Voronoi cell of the *current* positions (Zhou, Wang, Bandyopadhyay & Schwager, RA-L 2017):
+``nᵀ p_i,k ≥ nᵀ (p_i + p̂_j)/2 + D/2`` with ``n = (p_i − p̂_j)/‖p_i − p̂_j‖`` (``p̂_j`` the
+neighbour's communicated position at the update, its prediction's row 0). The buffer
+``r_s = D/2`` is half the keep-out; ``j`` writes the same plane with ``−n``, so the two cells
+are disjoint and ``D`` apart. The predictions only decide which rows the plan can reach (and
+which neighbours are nearest to a conflict). With ``between_samples`` the buffer is
+``(D + ⅛ a_max δ²)/2``: the plane is the same on every step and a half-plane is convex, so
+the chord between two samples needs no margin, only the bend of the path.
+
 Safe between samples
 --------------------
 The rows hold at the samples ``t + k δ``. Between two samples the relative position
@@ -54,6 +66,7 @@ from flotilla.solvers.base import QP, SolveStatus, make_solver
 from flotilla.world import Circle
 
 Mode = Literal["soft", "hard", "exact"]
+Planes = Literal["predicted", "voronoi"]
 
 
 @dataclass(frozen=True)
@@ -114,6 +127,10 @@ class AvoidanceSettings:
     priority_share : float
         Priority by id: of the free gap between two predictions the vehicle with the larger
         id may use ``½ + priority_share``, the other the rest (0: halves).
+    planes : {"predicted", "voronoi"}
+        The inter-vehicle half-planes: the separating planes of the communicated
+        predictions, one per neighbour and step, or the buffered Voronoi cell of the
+        current positions (Zhou et al. 2017), the same plane on every step (see the module).
     batch_solve : bool
         A fleet run in one process (:class:`~flotilla.control.avoid_fleet.AvoidingFleet`)
         solves its vehicles' local problems with rows in one batch
@@ -145,6 +162,7 @@ class AvoidanceSettings:
     batch_solve: bool = True
     tangential_bias: float = 0.0
     priority_share: float = 0.0
+    planes: Planes = "predicted"
 
     def curvature_margin(self, dt: float, dimension: int, relative: bool) -> float:
         """``⅛ a_max δ²``: how far a path bends away from its chord over one interval, m."""
@@ -304,15 +322,30 @@ def pair_keepout_rows(
     order: Array | None = None,
     angles: Array | None = None,
 ) -> tuple[Array, Array]:
-    """:func:`keepout_rows` of ``M`` pairs at once: ``own_now`` (M, d) and ``own`` (M, N, d) per pair."""
+    """:func:`keepout_rows` of ``M`` pairs at once: ``own_now`` (M, d) and ``own`` (M, N, d) per pair.
+
+    With ``settings.planes == "voronoi"`` the plane of every step is the buffered Voronoi
+    cell's face of the current positions (``own_now``, ``others_now``) instead of the
+    separating plane of the two predictions at that step.
+    """
     M, N, d = others.shape
+    voronoi = settings.planes == "voronoi"
+    if voronoi:
+        # the cell {p : nᵀ(p − (p_i + p_j)/2) ≥ r_s}, n = (p_i − p_j)/‖p_i − p_j‖: the same plane
+        # on every step (the predictions only decide which rows the plan can reach)
+        own = np.broadcast_to(own_now[:, None, :], (M, N, d))
+        others = np.broadcast_to(others_now[:, None, :], (M, N, d))
     diff = own - others
     fb = np.zeros((M, 1, d))
     fb[:, 0, 0] = 1.0 if order is None else order
     n, _ = _unit(diff, fb)
     n = rotate_normals(n, settings.rotation if angles is None else angles)
     D = np.broadcast_to(np.asarray(distance, float)[:, None], (M, N))
-    if settings.between_samples:
+    if settings.between_samples and voronoi:
+        # one plane for all steps: the chord between two samples in the cell stays in it (a
+        # half-plane is convex), so only the bend of the path away from its chord is added
+        D = D + settings.curvature_margin(dt, d, True)
+    elif settings.between_samples:
         rel_now = own_now - others_now
         chord = chord_steps(rel_now, diff)
         D = sample_distance(D, settings.curvature_margin(dt, d, True), chord)
