@@ -220,7 +220,7 @@ class LeaderArrays:
         pr = st.problem
         if self.k and abs(t - self.assumed_t0) > 1e-9 * max(1.0, abs(t)):
             self._shift_assumed(t)
-        nz, d = self.nz, self.d
+        nz = self.nz
         Q = np.empty((V, st.T.shape[1]))
         Q[:, :nz] = X
         ref = self.refs.states(t)
