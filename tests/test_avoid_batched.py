@@ -119,7 +119,8 @@ def test_every_batched_local_problem_of_a_swap_equals_daqps() -> None:
     assert isinstance(fleet, AvoidingFleet) and fleet.batched
     fleet.solver = checked = _Checked()
     m = avoidance_metrics(sim.run())
-    assert checked.checked > 1000 and checked.counts["batched"] > 0.9 * checked.checked
+    solved = checked.counts["batched"] + checked.counts["unconverged"]  # the latter: DAQP alone
+    assert checked.checked >= checked.counts["batched"] > 0.9 * solved and solved > 1000
     assert checked.worst < TOL
     assert m["vehicle_collisions"] == 0
 

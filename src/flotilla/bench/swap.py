@@ -1,22 +1,33 @@
 """``flotilla bench --suite swap``: update time of the antipodal swap with keep-out, N = 1000.
 
 Runs ``swap-circle`` with ``vehicles.count = 1000`` (convexified keep-out, the fleet runner:
-one KD-tree per update) for the first seconds of the swap, twice:
+one KD-tree per update) in two windows and two ways:
 
-- ``batched`` (the default): the fleet builds every vehicle's rows at once
-  (:mod:`flotilla.control.avoid_rows`) and solves all local problems with rows in one batch
+- ``batched`` (the default): the fleet plans its leaders with arrays
+  (:mod:`flotilla.control.avoid_leaders`: every vehicle's parameters, rows, messages and
+  diagnostics at once) and solves all local problems with rows in one batch
   (:mod:`flotilla.control.avoid_batch`);
-- ``one_by_one`` (``controller.avoidance.batch_solve = false``): per-vehicle rows and one DAQP
-  solve per vehicle (shorter: it is ~10× slower).
+- ``one_by_one`` (``controller.avoidance.batch_solve = false``): each vehicle's own plan,
+  per-vehicle rows and one DAQP solve per vehicle (opening window only: it is ~10× slower).
 
-Records per update the time of the whole fleet in one process (the number to hold within δ;
-wall time, and the process's CPU time, which a loaded machine does not inflate)
-and of its slowest vehicle's own part, per local problem the time with keep-out rows and
-without, and the batch's counters (problems solved in the batch, handed to DAQP because the
-batch did not converge, active-set iterations). ``quick``: N = 100.
+Windows (the record names say which): ``open`` the first 10 s (the ring starts 1 m apart:
+most rows inactive); ``mid`` 80–90 s, after the ring has compressed to the keep-out
+distance (at N = 1000 neighbours are 0.6 m apart at t ≈ 64 s, 0.5 m at 80 s: the rows bind,
+the batch iterates more and the neighbour count per vehicle grows). The mid window needs
+the 80 s before it simulated (~2 min of CPU). ``quick``: N = 100, windows 0–4 s and 8–10 s
+(its ring compresses at t ≈ 6 s).
+
+Records per window the time of the whole fleet's update in this process (the number to hold
+within δ): wall time, and the process's CPU time (a loaded machine inflates wall time, not
+CPU time), their medians, maxima and the share of updates within δ, and the machine's load
+average while it ran (``os.getloadavg``, 1 min); per local problem the time with keep-out
+rows and without; the batch's counters (problems solved in the batch, handed to DAQP because
+the batch did not converge, active-set iterations).
 """
 
 from __future__ import annotations
+
+import os
 
 import numpy as np
 
@@ -26,24 +37,55 @@ from flotilla.build import build
 from flotilla.control.avoid_fleet import AvoidingFleet
 
 
-def _run(n: int, duration: float, batched: bool) -> list[Record]:
-    sets = [f"vehicles.count={n}", f"duration={duration}", "controller.batch=always"]
+def _load() -> float:
+    try:
+        return float(os.getloadavg()[0])
+    except OSError:  # pragma: no cover - platforms without load averages
+        return float("nan")
+
+
+def _run(n: int, start: float, end: float, batched: bool, window: str) -> list[Record]:
+    """Records of the updates at ``start <= t < end`` of a swap simulated to ``end``."""
+    sets = [f"vehicles.count={n}", f"duration={end}", "controller.batch=always"]
     if not batched:
         sets.append("controller.avoidance.batch_solve=false")
     sc = scenario.load("swap-circle", sets)
-    run = build(sc)
-    run.simulator.run()
-    fleet = run.simulator.controllers[0]
+    run = build(sc).simulator
+    fleet = run.controllers[0]
     assert isinstance(fleet, AvoidingFleet)
-    ut = np.asarray(fleet.update_times[1:])  # update 0 solves nothing (the zero first plan)
     delta = sc.controller.update_period
-    c, t = fleet.counts, fleet.times
-    name = f"swap.N{n}.{'batched' if batched else 'one_by_one'}"
+    k0 = max(int(round(start / delta)), 1)  # update 0 solves nothing (the zero first plan)
+    marks: dict[str, object] = {}
+
+    def at(k: int) -> None:  # counters and load when the window opens
+        if k == k0:
+            marks["counts"] = dict(fleet.counts)
+            marks["times"] = dict(fleet.times)
+            marks["solver"] = dict(fleet.solver.counts)
+            marks["load"] = _load()
+
+    run.run(progress=lambda k, K: at(k))
+    load = 0.5 * (float(marks.get("load", _load())) + _load())  # type: ignore[arg-type]
+    ut = np.asarray(fleet.update_times[k0:])
+    cpu = np.asarray(fleet.update_cpu[k0:])
+    c0 = marks.get("counts", {k: 0 for k in fleet.counts})
+    t0 = marks.get("times", {k: 0.0 for k in fleet.times})
+    s0 = marks.get("solver", {k: 0 for k in fleet.solver.counts})
+    c = {k: v - c0[k] for k, v in fleet.counts.items()}  # type: ignore[index]
+    t = {k: v - t0[k] for k, v in fleet.times.items()}  # type: ignore[index]
+    b = {k: v - s0[k] for k, v in fleet.solver.counts.items()}  # type: ignore[index]
+    name = f"swap.N{n}.{window}.{'batched' if batched else 'one_by_one'}"
+    updates = max(len(ut), 1)
     out = [
+        Record(f"{name}.window_start", "t", float(k0 * delta), "s"),
+        Record(f"{name}.window_end", "t", float(end), "s"),
         Record(f"{name}.fleet_update", "median", 1e3 * float(np.median(ut[:, 0])), "ms"),
         Record(f"{name}.fleet_update", "max", 1e3 * float(ut[:, 0].max()), "ms"),
         Record(f"{name}.fleet_update_within_delta", "share", float(np.mean(ut[:, 0] <= delta)), "updates"),
-        Record(f"{name}.fleet_update_cpu", "median", 1e3 * float(np.median(fleet.update_cpu[1:])), "ms"),
+        Record(f"{name}.fleet_update_cpu", "median", 1e3 * float(np.median(cpu)), "ms"),
+        Record(f"{name}.fleet_update_cpu", "max", 1e3 * float(cpu.max()), "ms"),
+        Record(f"{name}.fleet_update_cpu_within_delta", "share", float(np.mean(cpu <= delta)), "updates"),
+        Record(f"{name}.machine_load", "loadavg_1min", load, "processes"),
         Record(f"{name}.slowest_vehicle_update", "median", 1e3 * float(np.median(ut[:, 1])), "ms"),
         Record(f"{name}.update_period", "delta", 1e3 * delta, "ms"),
         Record(f"{name}.constrained_solve", "mean", 1e3 * t["constrained_s"] / max(c["constrained_solves"], 1), "ms"),
@@ -53,9 +95,8 @@ def _run(n: int, duration: float, batched: bool) -> list[Record]:
         Record(f"{name}.rows_per_constrained_solve", "mean", c["rows"] / max(c["constrained_solves"], 1), "rows"),
     ]
     if batched:
-        b = fleet.solver.counts
-        updates = max(len(ut), 1)
         out += [
+            Record(f"{name}.array_path", "mean", 1e3 * t["arrays_s"] / updates, "ms"),
             Record(f"{name}.batch_solve", "mean", 1e3 * t["batch_s"] / updates, "ms"),
             Record(f"{name}.batch_unconverged", "share", b["unconverged"] / max(b["batched"] + b["unconverged"], 1), "solves"),
             Record(f"{name}.batch_iterations", "mean", b["iterations"] / updates, "iterations"),
@@ -64,9 +105,10 @@ def _run(n: int, duration: float, batched: bool) -> list[Record]:
 
 
 def swap_suite(quick: bool) -> list[Record]:
-    """Records of the N = 1000 (quick: 100) swap's update times, batched and one by one."""
-    n, duration, short = (100, 4.0, 2.0) if quick else (1000, 10.0, 3.0)
-    return _run(n, duration, True) + _run(n, short, False)
+    """Records of the N = 1000 (quick: 100) swap's update times: batched in the opening and mid-swap windows, one by one in the opening."""
+    if quick:
+        return _run(100, 0.0, 4.0, True, "open") + _run(100, 8.0, 10.0, True, "mid") + _run(100, 0.0, 2.0, False, "open")
+    return _run(1000, 0.0, 10.0, True, "open") + _run(1000, 80.0, 90.0, True, "mid") + _run(1000, 0.0, 3.0, False, "open")
 
 
 __all__ = ["swap_suite"]

@@ -41,7 +41,7 @@ class RowBatchSolver:
         Primal and dual tolerance of the batch.
     """
 
-    def __init__(self, max_iter: int = 60, tol: float = 1e-9) -> None:
+    def __init__(self, max_iter: int = 20, tol: float = 1e-9) -> None:
         self.max_iter = max_iter
         self.tol = tol
         self._qps: dict[tuple[int, int], tuple[Array, BatchedRowQP]] = {}
