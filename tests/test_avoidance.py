@@ -207,9 +207,9 @@ def test_the_wheeled_fl_mpc_keeps_out_of_obstacles_with_rows_instead_of_potentia
     assert run(None)["collisions"] > 0  # no potentials, no rows: it drives into the boxes
     m = run({"mode": "soft", "vehicles": False, "margin": 0.15})
     assert m["collisions"] == 0 and m["min_obstacle_clearance"] > 0  # type: ignore[operator]
-    with pytest.raises(S.ScenarioError, match=r"controller\.avoidance\.vehicles"):
-        d = S.read_dict("kamel2015-obstacles")
-        d["controller"]["avoidance"] = {"mode": "soft"}
+    with pytest.raises(S.ScenarioError, match=r"controller\.avoidance\.planes"):
+        d = S.read_dict("kamel2015-obstacles")  # robots keep out of each other with cells only
+        d["controller"]["avoidance"] = {"mode": "soft", "planes": "predicted"}
         S.check(S.from_dict(d))
 
 

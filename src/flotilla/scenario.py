@@ -1000,8 +1000,8 @@ def _check_avoidance(sc: Scenario) -> None:
         return
     c = sc.controller
     if c.type == "fblin_mpc":
-        if a.vehicles:
-            raise ScenarioError("controller.avoidance.vehicles", "the FL-MPC keeps out of obstacles only: set it to false")
+        if a.vehicles and a.planes == "predicted" and "planes" in a.model_fields_set:
+            raise ScenarioError("controller.avoidance.planes", "the FL-MPC sends no predictions: its robots keep out with 'voronoi' cells")
         if a.mode == "exact":
             raise ScenarioError("controller.avoidance.mode", "'exact' is for DRHC; the FL-MPC takes 'soft' or 'hard'")
         return

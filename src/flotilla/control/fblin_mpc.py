@@ -31,14 +31,35 @@ acceleration and turn rate are those it applied last, held).
 Where the compensator is singular (``|ξ| < xi_min``) the controller uses the guard
 of :class:`~flotilla.models.feedback_linearization.DynamicCompensator` and counts
 the update in :attr:`FBLinMPCController.guard_count`.
+
+Keep-out
+--------
+With ``keepout`` the QP gets linear rows on the predicted output positions
+``p_k = r_k + Γ_k U + Φ_k z_e`` (``r_k`` the reference extrapolated with its velocity and
+acceleration), soft (ℓ1 slacks) or hard, as :mod:`flotilla.control.constraints` builds them:
+obstacle half-planes, and with ``others`` the other robots. The family sends no predicted
+positions, so the robots keep out of each other with *buffered Voronoi cells* of the current
+measured positions (Zhou et al. 2017): for each robot ``j`` within the sensing radius (nearest
+``max_neighbors``), on every predicted step, ``nᵀ p_k ≥ nᵀ (p_i + p_j)/2 + D/2`` with
+``n = (p_i − p_j)/‖p_i − p_j‖``; ``j`` writes the same plane with ``−n``.
+
+The output linearized here is the body centre itself (the dynamic extension, no look-ahead
+offset), so the body reaches ``r`` (``model.body_radius``) around the predicted point and
+``D = r_i + r_j + margin``. Between two samples the robot holds ``(v, ω)``: it drives an arc
+of speed ``|v| ≤ v_max`` and turn rate ``|ω| ≤ ω_max``, which bends at most
+``v_max ω_max δ²/8`` (its sagitta) from the chord between the samples; with
+``between_samples`` each robot's half of ``D`` grows by that bend (the face is the same on every
+step and a half-plane is convex, so the chord itself stays in the cell). What the linear model
+does not see is left to the next update: over one interval the held arc and the model's
+parabola differ by ``δ³ (|a ω|/4 + |ξ| ω²/6)`` outside the guard band (a few 1e-5 m at δ = 0.05 s).
 """
 
 from __future__ import annotations
 
 import math
 import time
-from collections.abc import Sequence
-from dataclasses import dataclass, field
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, replace
 from typing import Any, Literal
 
 import numpy as np
@@ -56,7 +77,10 @@ from flotilla.control.condensed_sampled import SampledCondensedProblem
 from flotilla.control.constraints import (
     AvoidanceSettings,
     Rows,
+    nearest_within,
     obstacle_rows,
+    pair_factor,
+    pair_keepout_rows,
     rows_on_inputs,
     solve_with_rows,
 )
@@ -186,7 +210,13 @@ class FBLinMPCController(Controller):
     leader_frame : bool
         ``d`` in the leader's frame (Kamel & Zhang) or the world's.
     obstacles : sequence of flotilla.world obstacles
-        For the potential field (used when ``settings.apf`` is set).
+        For the potential field (used when ``settings.apf`` is set) and the keep-out rows.
+    keepout : (float, AvoidanceSettings), optional
+        The robot's radius (m) and its keep-out settings: linear rows on the predicted
+        positions (module docstring, "Keep-out").
+    others : mapping of str to float, optional
+        The other robots to keep out of and their radii (m), with ``keepout`` and
+        ``keepout[1].vehicles``; their positions are measured at every update.
     """
 
     def __init__(
@@ -201,6 +231,7 @@ class FBLinMPCController(Controller):
         leader_frame: bool = True,
         obstacles: Sequence[Any] = (),
         keepout: tuple[float, AvoidanceSettings] | None = None,
+        others: Mapping[str, float] | None = None,
     ) -> None:
         if (path is None) == (leader is None):
             raise ValueError("give a leader a path, or a follower a leader (not both)")
@@ -288,7 +319,22 @@ class FBLinMPCController(Controller):
         # obstacle keep-out rows on the predicted positions (flotilla.control.constraints):
         # p_k = r_k + Γ_k U + Φ_k z_e, the reference extrapolated with its velocity and acceleration
         self._keepout = keepout
-        self._obstacles = tuple(obstacles)
+        self._obstacles = tuple(obstacles) if keepout is None or keepout[1].obstacles else ()
+        use_others = keepout is not None and keepout[1].vehicles and others
+        self._others = {v: float(r) for v, r in (others or {}).items() if v != vehicle} if use_others else {}
+        self._other_ids = tuple(self._others)
+        self._other_radii = np.array([self._others[v] for v in self._other_ids])
+        self._cells = AvoidanceSettings(planes="voronoi", between_samples=False)
+        self._bend = 0.0
+        if keepout is not None and self._others:
+            ks = keepout[1]
+            self._cells = replace(ks, planes="voronoi", between_samples=False)
+            # each robot's share of the bend of its arc between samples (module docstring)
+            bend = 0.0
+            if ks.between_samples and math.isfinite(model.v_max) and math.isfinite(model.omega_max):
+                bend = model.v_max * model.omega_max * s.update_period**2 / 8.0
+            self._bend = bend
+        self.neighbors_kept: tuple[str, ...] = ()
         self._Pu = np.ascontiguousarray(pr.Gamma[rows].reshape(p, 2, -1))
         self._Pz = np.ascontiguousarray(pr.Phi[rows].reshape(p, 2, 4))
         self.keepout_rows = 0
@@ -296,11 +342,12 @@ class FBLinMPCController(Controller):
 
     # -- contract --------------------------------------------------------------------------
     def measurements(self) -> tuple[MeasurementRequest, ...]:
-        if self.leader is None:
-            return (MeasurementRequest("absolute", self.vehicle),)
-        return (
-            MeasurementRequest("absolute", self.vehicle),
-            MeasurementRequest("absolute", self.leader),
+        own: tuple[MeasurementRequest, ...] = (MeasurementRequest("absolute", self.vehicle),)
+        if self.leader is not None:
+            own += (MeasurementRequest("absolute", self.leader),)
+        # the robots to keep out of (their current positions: the Voronoi cells)
+        return own + tuple(
+            MeasurementRequest("absolute", v) for v in self._other_ids if v != self.leader
         )
 
     def reset(self) -> None:
@@ -353,8 +400,8 @@ class FBLinMPCController(Controller):
         z[1] = y - ry
         z[2] = xi * c - rvx
         z[3] = xi * s - rvy
-        if self._keepout is not None and self._obstacles:
-            U, status, iterations = self._solve_keepout(z, x, y, rx, ry, rvx, rvy, rax, ray)
+        if self._keepout is not None and (self._obstacles or self._others):
+            U, status, iterations = self._solve_keepout(z, x, y, rx, ry, rvx, rvy, rax, ray, observation)
         else:
             U, status, iterations = self.solve_error(z)
         fallback = not status.ok
@@ -433,9 +480,9 @@ class FBLinMPCController(Controller):
 
     def _solve_keepout(
         self, z: Array, x: float, y: float, rx: float, ry: float,
-        rvx: float, rvy: float, rax: float, ray: float,
+        rvx: float, rvy: float, rax: float, ray: float, observation: Observation | None = None,
     ) -> tuple[Array, SolveStatus, int]:
-        """The linear MPC with obstacle half-planes on the predicted positions (soft or hard)."""
+        """The linear MPC with keep-out half-planes on the predicted positions (soft or hard)."""
         assert self._keepout is not None
         radius, ks = self._keepout
         p, dt = self.s.prediction_horizon, self.update_period
@@ -444,20 +491,64 @@ class FBLinMPCController(Controller):
         c = ref + self._Pz @ z
         prev = self._pred_prev
         own_prev = c if prev is None else np.vstack([prev[1:], prev[-1:]])
-        n, b, k = obstacle_rows(np.array([x, y]), own_prev, self._obstacles, radius, ks, dt)
-        self.keepout_rows = int(k.size)
-        if not k.size:
+        now = np.array([x, y])
+        normals, bs, steps, groups = [], [], [], []
+        nv = 0
+        if self._others and observation is not None:
+            n, b, g = self._cell_rows(now, own_prev, observation, radius)
+            normals.append(n)
+            bs.append(b)
+            steps.append(np.tile(np.arange(p), g))
+            groups.append(np.repeat(np.arange(g), p))
+            nv = int(b.shape[0])
+        n, b, k = obstacle_rows(now, own_prev, self._obstacles, radius, ks, dt)
+        if k.size:
+            g0 = int(groups[0][-1]) + 1 if groups and groups[0].size else 0
+            normals.append(n)
+            bs.append(b)
+            steps.append(k)
+            groups.append(g0 + np.arange(k.size) // p)
+        R = int(sum(x_.shape[0] for x_ in bs))
+        self.keepout_rows = R
+        if not R:
             U, status, it = self.solve_error(z)
         else:
-            A, lower = rows_on_inputs(n, b, k, self._Pu, c)
+            A, lower = rows_on_inputs(np.vstack(normals), np.concatenate(bs), np.concatenate(steps), self._Pu, c)
             sol = solve_with_rows(
                 self.problem.H, self._F @ z, self._lb, self._ub,
-                Rows(A, lower, 0, (), np.arange(k.size) // p), ks,
+                Rows(A, lower, nv, (), np.concatenate(groups)), ks,
             )
             U, status, it = sol.x, sol.status, sol.iterations
         if status.ok:
             self._pred_prev = np.einsum("kdu,u->kd", self._Pu, U) + c
         return U, status, it
+
+    def _cell_rows(
+        self, now: Array, own_prev: Array, observation: Observation, radius: float
+    ) -> tuple[Array, Array, int]:
+        """The buffered Voronoi cell's faces against the measured robots, on every predicted step.
+
+        Returns the normals (R, 2), ``b`` (R,) of ``nᵀ p_k ≥ b`` (neighbour by neighbour, step
+        by step) and the number of neighbours.
+        """
+        ks = self._cells
+        p = own_prev.shape[0]
+        pts = np.array([np.asarray(observation.absolute[v], float)[:2] for v in self._other_ids])
+        sel = nearest_within(now, pts, ks.sensing_radius, ks.max_neighbors)
+        self.neighbors_kept = tuple(self._other_ids[i] for i in sel)
+        M = int(sel.size)
+        if not M:
+            return np.zeros((0, 2)), np.zeros(0), 0
+        names = [self._other_ids[i] for i in sel]
+        order = np.array([1.0 if self.vehicle > v else -1.0 for v in names])
+        ang = ks.rotation * np.array([pair_factor(self.vehicle, v) for v in names])
+        dist = radius + self._other_radii[sel] + ks.margin + 2.0 * self._bend
+        others = np.broadcast_to(pts[sel][:, None, :], (M, p, 2))
+        n, b = pair_keepout_rows(
+            np.broadcast_to(now, (M, 2)), np.broadcast_to(own_prev, (M, p, 2)),
+            pts[sel], others, dist, ks, self.update_period, order, ang,
+        )
+        return n.reshape(-1, 2), b.reshape(-1), M
 
     def _fallback(self, z: Array) -> Array:
         """The previous plan shifted by one interval when that plan was solved; otherwise

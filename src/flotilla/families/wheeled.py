@@ -134,6 +134,7 @@ def make_controllers(
             )
         return out
     keepout = _keepout(sc)
+    others = None if keepout is None or not keepout[1].vehicles else keepout[0]
     for v in formation.vehicles:
         leader = formation.leader_of.get(v)
         settings = fblin_settings(sc, follower=leader is not None)
@@ -148,6 +149,7 @@ def make_controllers(
                     reverse=formation.reverse.get(v, False),
                     obstacles=obstacles,
                     keepout=ko,
+                    others=others,
                 )
             )
         else:
@@ -161,6 +163,7 @@ def make_controllers(
                     leader_frame=formation.leader_frame,
                     obstacles=obstacles,
                     keepout=ko,
+                    others=others,
                 )
             )
     return out
@@ -210,18 +213,22 @@ def _obstacles_meta(sc: Scenario) -> list[dict[str, Any]]:
 
 
 def _keepout(sc: Any) -> tuple[dict[str, float], Any] | None:
-    """``[controller.avoidance]`` of the FL-MPC: obstacle rows on its linear error model.
+    """``[controller.avoidance]`` of the FL-MPC: obstacle and robot rows on its linear error model.
 
-    Each robot's radius is ``model.body_radius`` when set, else its ``radius``.
+    Each robot's radius is ``model.body_radius`` when set, else its ``radius``. The robots keep
+    out of each other with buffered Voronoi cells of their measured positions
+    (:class:`~flotilla.control.fblin_mpc.FBLinMPCController`, "Keep-out").
     """
     a = sc.controller.avoidance
-    if a is None or a.mode == "off" or not a.obstacles or sc.controller.type != "fblin_mpc":
+    if a is None or a.mode == "off" or not (a.obstacles or a.vehicles) or sc.controller.type != "fblin_mpc":
         return None
     fb = sc.controller.fblin
     u_max = None if fb is None else fb.u_max
     ks = AvoidanceSettings(
-        mode="hard" if a.mode == "hard" else "soft", vehicles=False, margin=a.margin,
-        sensing_radius=a.sensing_radius, penalty=a.penalty, between_samples=a.between_samples,
+        mode="hard" if a.mode == "hard" else "soft", vehicles=a.vehicles, obstacles=a.obstacles,
+        margin=a.margin, sensing_radius=a.sensing_radius, max_neighbors=a.max_neighbors,
+        penalty=a.penalty, between_samples=a.between_samples,
+        rotation=float(np.deg2rad(a.rotation)), priority_share=a.priority_share, planes="voronoi",
         obstacle_rotation=float(np.deg2rad(a.obstacle_rotation)), u_max=u_max,
     )
     r = float(sc.model.body_radius)
