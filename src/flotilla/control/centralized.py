@@ -22,7 +22,14 @@ from scipy.linalg import block_diag
 
 from flotilla.control.base import Controller, Inbox, MeasurementRequest, Observation, Plan
 from flotilla.control.condensed import CondensedProblem, discretize_interval
-from flotilla.control.constraints import AvoidanceSettings, JointAvoidance, solve_with_rows
+from flotilla.control.constraints import (
+    SLACK_WEIGHT,
+    AvoidanceSettings,
+    JointAvoidance,
+    JointPlanes,
+    joint_half_planes,
+    solve_with_rows,
+)
 from flotilla.control.drhc import DRHCSettings
 from flotilla.control.prediction import PredictionModel
 from flotilla.control.terminal import terminal_ingredients
@@ -31,6 +38,9 @@ from flotilla.formation.reference import OffsetSchedule, Reference
 from flotilla.models.base import Array, LinearModel
 from flotilla.solvers.base import QP, SolveStatus, make_solver
 from flotilla.solvers.osqp_backend import STATUS
+
+#: Clarabel's settings for the sparse centralized MPC's updates with keep-out rows
+CLARABEL_ROWS = {"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10, "tol_feas": 1e-10, "verbose": False}
 
 
 class CentralizedMPC(Controller):
@@ -197,12 +207,30 @@ class SparseCentralizedMPC(Controller):
     linearly with the fleet. Per update only the linear term (from the
     references) and the initial-state bounds change.
 
+    Keep-out (``avoidance``): the rows of :func:`~flotilla.control.constraints.joint_half_planes`
+    (the condensed form's, linearized about the previous joint plan, pairs within the sensing
+    radius from a :class:`scipy.spatial.cKDTree`) become sparse rows of OSQP's constraint
+    matrix on the position entries of the states (the assumed tail's step ``N + 1`` on
+    ``A_d x_N``), soft with one slack per pair and per vehicle and obstacle (cost
+    ``ρ s + ½ w s²``, ``s ≥ 0``, as :func:`~flotilla.control.constraints.solve_with_rows`) or
+    hard. While the rows' pattern (pairs, obstacles in range, so rows and slacks) stays the
+    same, only the matrix's values, the bounds and the linear term are updated and OSQP keeps
+    its factorization's pattern and warm start; when it changes the problem is set up again
+    (counted in :attr:`counts`, timed in :attr:`setup_time`).
+
     Parameters
     ----------
     graph, base, settings, references, offsets
         As :class:`CentralizedMPC`.
     solver_settings : dict, optional
         OSQP settings.
+    avoidance : (mapping of str to float, obstacles, AvoidanceSettings), optional
+        Radii, obstacles and the keep-out settings.
+    row_solver : {"clarabel", "osqp"}
+        The backend of the updates with keep-out rows. OSQP (ADMM) needs thousands of
+        iterations once pair rows are active (1,700–4,700 at 1e-9 on a 6-vehicle swap, ~30–160
+        ms per update), Clarabel's interior point ~13 (~15 ms), so Clarabel is the default;
+        updates without rows stay on OSQP.
     """
 
     def __init__(
@@ -213,8 +241,14 @@ class SparseCentralizedMPC(Controller):
         references: Mapping[str, Reference],
         offsets: OffsetSchedule,
         solver_settings: dict[str, Any] | None = None,
+        avoidance: tuple[Mapping[str, float], Any, AvoidanceSettings] | None = None,
+        row_solver: str = "clarabel",
     ) -> None:
         import scipy.sparse as sp
+
+        if row_solver not in ("osqp", "clarabel"):
+            raise ValueError(f"row_solver must be 'osqp' or 'clarabel', got {row_solver!r}")
+        self.row_solver = row_solver
 
         self.graph, self.base, self.s = graph, base, settings
         self.vehicles = graph.vehicles
@@ -377,11 +411,135 @@ class SparseCentralizedMPC(Controller):
         self._uidx = np.stack([ui(ar, k) for k in range(Nh)])  # (Nh, V, m)
         self._pos = list(base.position_indices)
         self._vel = list(base.velocity_indices)
+        self._Ad = Ad
+        # keep-out rows (flotilla.control.constraints.joint_half_planes): (radii, obstacles, settings)
+        self.avoid: AvoidanceSettings | None = None if avoidance is None else avoidance[2]
+        if avoidance is not None:
+            self._radii = np.array([float(avoidance[0][v]) for v in self.vehicles])
+            self._obstacles = tuple(avoidance[1]) if avoidance[2].obstacles else ()
+        self.counts = {"setups": 0, "updates": 0, "plain": 0}
+        self.setup_time = 0.0
+        self.rows_last = 0
+        self.last_planes: JointPlanes | None = None
+        self._reset_rows()
+
+    def _reset_rows(self) -> None:
+        self.prev: Array | None = None  # (N + 1, V, d): the linearization point
+        self._row_solver: Any = None
+        self._row_pattern: tuple[Any, ...] | None = None
+        self._row_x: Array | None = None
 
     def reset(self) -> None:
-        """Forget OSQP's warm start and adapted step (set the QP up again)."""
+        """Forget OSQP's warm start and adapted step (set the QP up again), and the keep-out state."""
         self._osqp = osqp.OSQP()
         self._osqp.setup(self._P, np.zeros(self._P.shape[0]), self._A, self._l, self._u, **self._opts)
+        self._reset_rows()
+
+    # -- keep-out ---------------------------------------------------------------------------
+    def positions(self, y: Array) -> Array:
+        """Every vehicle's positions at steps 1..N+1 of a plan ``y`` (the last with zero input), (N + 1, V, d)."""
+        V, n, Nh, nb = self._V, self._n, self._N, self._nb
+        X = y[: V * nb].reshape(V, nb)[:, : (Nh + 1) * n].reshape(V, Nh + 1, n)
+        P = np.empty((Nh + 1, V, len(self._pos)))
+        P[:Nh] = X[:, 1:, :][:, :, self._pos].transpose(1, 0, 2)
+        P[Nh] = (X[:, Nh] @ self._Ad.T)[:, self._pos]
+        return P
+
+    def _hold_still(self, x0: Array) -> Array:
+        """The positions at steps 1..N+1 with zero input from the states ``x0`` (V, n)."""
+        out = np.empty((self._N + 1, self._V, len(self._pos)))
+        x = x0
+        for k in range(self._N + 1):
+            x = x @ self._Ad.T
+            out[k] = x[:, self._pos]
+        return out
+
+    def row_matrix(self, jp: JointPlanes) -> tuple[Any, Array]:
+        """The rows as a sparse matrix on the decision vector (without slacks) and their lower bounds."""
+        import scipy.sparse as sp
+
+        n, Nh, nb = self._n, self._N, self._nb
+        R = jp.count
+        pos = np.asarray(self._pos, dtype=int)
+        # a row's coefficients on the full state of the step it constrains (explicit zeros kept,
+        # so that the pattern only depends on which vehicles and steps have rows)
+        coef = np.zeros((R, n))
+        tail = jp.steps >= Nh
+        coef[np.ix_(~tail, pos)] = jp.normals[~tail]
+        if np.any(tail):
+            coef[tail] = jp.normals[tail] @ self._Ad[pos, :]
+        kk = np.minimum(jp.steps + 1, Nh)
+        rows, cols, vals = [], [], []
+        for who, sign in ((jp.first, 1.0), (jp.second, -1.0)):
+            use = who >= 0
+            base = who[use] * nb + kk[use] * n
+            rows.append(np.repeat(np.nonzero(use)[0], n))
+            cols.append((base[:, None] + np.arange(n)[None, :]).ravel())
+            vals.append(sign * coef[use].ravel())
+        A = sp.csc_matrix(
+            (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(R, self._V * nb)
+        )
+        return A, jp.lower.copy()
+
+    def _solve_rows(self, q: Array, jp: JointPlanes) -> tuple[Array | None, SolveStatus, int]:
+        """The QP with the keep-out rows (and slacks): set up when the pattern changed, else updated."""
+        import scipy.sparse as sp
+
+        assert self.avoid is not None
+        s = self.avoid
+        nvar = self._V * self._nb
+        Ar, lo = self.row_matrix(jp)
+        R = jp.count
+        soft = s.mode != "hard"
+        ns = int(jp.groups.max()) + 1 if soft and R else 0
+        if ns:
+            S = sp.csc_matrix((np.ones(R), (np.arange(R), jp.groups)), shape=(R, ns))
+            A = sp.bmat(
+                [[self._A, None], [Ar, S], [None, sp.identity(ns, format="csc")]], format="csc"
+            )
+            P = sp.block_diag([self._P, SLACK_WEIGHT * sp.identity(ns)], format="csc")
+            qq = np.concatenate([q, np.full(ns, s.penalty)])
+            lower = np.concatenate([self._l, lo, np.zeros(ns)])
+            upper = np.concatenate([self._u, np.full(R + ns, np.inf)])
+        else:
+            A = sp.vstack([self._A, Ar], format="csc")
+            P, qq = self._P, q
+            lower = np.concatenate([self._l, lo])
+            upper = np.concatenate([self._u, np.full(R, np.inf)])
+        A.sort_indices()
+        if self.row_solver == "clarabel":  # an interior point: set up and solved at every update
+            n_all = A.shape[1]
+            full = P + P.T - sp.diags(P.diagonal())  # the symmetric Hessian of ½ yᵀ H y
+            qp = QP(full, qq, np.full(n_all, -np.inf), np.full(n_all, np.inf), A, lower, upper)
+            backend = make_solver("clarabel", **CLARABEL_ROWS)
+            backend.setup(qp)
+            self.counts["setups"] += 1
+            sol = backend.solve()  # (its set-up is part of its solve)
+            if not sol.status.ok:
+                return None, sol.status, sol.iterations
+            return np.asarray(sol.x)[:nvar], sol.status, sol.iterations
+        pattern = (A.shape, ns, A.indptr.tobytes(), A.indices.tobytes())
+        if self._row_solver is not None and pattern == self._row_pattern:
+            self._row_solver.update(q=qq, l=lower, u=upper, Ax=A.data)
+            self.counts["updates"] += 1
+        else:
+            t0 = time.perf_counter()
+            self._row_solver = osqp.OSQP()
+            self._row_solver.setup(P, qq, A, lower, upper, **self._opts)
+            self.setup_time += time.perf_counter() - t0
+            self.counts["setups"] += 1
+            self._row_pattern = pattern
+            if self._row_x is not None:  # warm start from the last plan (slacks at zero)
+                x = np.zeros(nvar + ns)
+                x[:nvar] = self._row_x[:nvar]
+                self._row_solver.warm_start(x=x)
+        res = self._row_solver.solve(raise_error=False)
+        status = STATUS.get(str(res.info.status), SolveStatus.ERROR)
+        if not status.ok or res.x is None:
+            return None, status, int(res.info.iter)
+        y = np.asarray(res.x)
+        self._row_x = y
+        return y[:nvar], status, int(res.info.iter)
 
     def _terminal_weight(self, Q: Array, R: Array) -> Array:
         if self.s.terminal_cost == "riccati":
@@ -415,12 +573,29 @@ class SparseCentralizedMPC(Controller):
         q = self._G @ c
         self._l[: V * n] = x0
         self._u[: V * n] = x0
-        self._osqp.update(q=q, l=self._l, u=self._u)
-        res = self._osqp.solve(raise_error=False)
-
-        status = STATUS.get(str(res.info.status), SolveStatus.ERROR)
-        fallback = not status.ok
-        y = np.zeros(V * self._nb) if fallback or res.x is None else np.asarray(res.x)
+        jp = None
+        if self.avoid is not None:
+            X0 = x0.reshape(V, n)
+            prev = self._hold_still(X0) if self.prev is None else self.prev
+            jp = joint_half_planes(X0[:, self._pos], prev, self._radii, self._obstacles, self.avoid, self.update_period)
+            self.last_planes = jp
+            self.rows_last = jp.count
+        if jp is not None and jp.count:
+            ys, status, iters = self._solve_rows(q, jp)
+            fallback = ys is None
+            y = np.zeros(V * self._nb) if ys is None else ys
+        else:
+            self._osqp.update(q=q, l=self._l, u=self._u)
+            res = self._osqp.solve(raise_error=False)
+            self.counts["plain"] += 1
+            status = STATUS.get(str(res.info.status), SolveStatus.ERROR)
+            fallback = not status.ok or res.x is None
+            y = np.zeros(V * self._nb) if fallback or res.x is None else np.asarray(res.x)
+            iters = int(res.info.iter)
+        if self.avoid is not None:
+            # the next update's linearization point: this plan (zero input where it failed), shifted
+            P = self._hold_still(x0.reshape(V, n)) if fallback else self.positions(y)
+            self.prev = np.concatenate([P[1:], P[-1:]], axis=0)
         controls = y[self._uidx]
         elapsed = time.perf_counter() - t0
         cost = float(y @ (self._H @ y) + q @ y + c @ (self._K @ c))
@@ -432,6 +607,6 @@ class SparseCentralizedMPC(Controller):
             float("nan"),
             status,
             elapsed,
-            int(res.info.iter),
+            iters,
             fallback,
         )

@@ -180,7 +180,8 @@ def make_controllers(sc: Scenario, model: LinearModel, formation: Formation) -> 
 
     With keep-out (:func:`avoidance_settings`), DRHC vehicles get their rows (one
     :class:`~flotilla.control.avoid_fleet.AvoidingFleet` for many), and the centralized MPC
-    is the condensed one with joint rows.
+    is the condensed one with joint rows (the sparse one, with the same rows in OSQP's
+    matrix, for ``formulation = "sparse"`` or many vehicles).
     """
     settings = drhc_settings(sc)
     g = formation.graph
@@ -201,6 +202,15 @@ def make_controllers(sc: Scenario, model: LinearModel, formation: Formation) -> 
     if sc.controller.type == "centralized" and keep is not None:
         solver = "osqp" if sc.controller.solver == "auto" else sc.controller.solver
         radii = {v.id: v.radius for v in sc.vehicles}
+        form = sc.controller.formulation
+        if form == "sparse" or (form == "auto" and len(g.vehicles) > SPARSE_MIN):
+            return [
+                SparseCentralizedMPC(
+                    g, model, settings, formation.references, formation.offsets,
+                    avoidance=(radii, make_obstacles(sc), keep),
+                    row_solver="osqp" if sc.controller.solver == "osqp" else "clarabel",
+                )
+            ]
         return [
             CentralizedMPC(
                 g, model, settings, formation.references, formation.offsets, solver,
