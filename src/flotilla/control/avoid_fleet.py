@@ -8,10 +8,12 @@ instead runs the same per-vehicle local problems in one process: it builds one
 each vehicle an inbox with only the neighbours within its sensing radius, and calls
 its :class:`~flotilla.control.drhc.DRHCController`. The result is the same as one
 controller per vehicle on the ideal network (each local problem sees the same
-messages); the tests check it. The batched box solver of
-:mod:`flotilla.control.batched` takes box constraints only, so a fleet with keep-out
-rows is solved *per vehicle*: :attr:`AvoidingFleet.counts` says how many local
-problems had rows (a general-inequality QP) and how many did not (the box QP).
+messages); the tests check it. The fleet builds every vehicle's rows at once
+(:mod:`flotilla.control.avoid_rows`) and solves the local problems with rows in one batch
+(:mod:`flotilla.control.avoid_batch`); its leaders it plans with arrays
+(:mod:`flotilla.control.avoid_leaders`), the others through their own
+:meth:`~flotilla.control.drhc.DRHCController.plan_steps`. :attr:`AvoidingFleet.counts` says
+how many local problems had rows (a general-inequality QP) and how many did not (the box QP).
 """
 
 from __future__ import annotations
