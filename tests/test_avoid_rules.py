@@ -37,7 +37,7 @@ def test_uneven_shares_of_the_gap_keep_two_vehicles_apart(rng: np.random.Generat
 
 
 def test_speed_spread_staggers_the_references_by_id() -> None:
-    sc = S.load("swap-circle", ["vehicles.count=10", "vehicles.speed_spread=0.5"])
+    sc = S.load("swap-circle", ["vehicles.count=10", "vehicles.route=straight", "vehicles.speed_spread=0.5"])
     arrive = np.array([sc.leaders[v.id].waypoints[-1][0] for v in sc.vehicles])  # type: ignore[index]
     dist = np.array(
         [np.linalg.norm(np.subtract(sc.leaders[v.id].waypoints[-1][1:], v.position)) for v in sc.vehicles]  # type: ignore[index]

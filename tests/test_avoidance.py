@@ -108,8 +108,8 @@ def test_a_small_swap_keeps_apart_on_the_log_step_and_arrives() -> None:
     m = _swap(8)
     assert m["vehicle_collisions"] == 0 and m["min_vehicle_clearance"] >= 0.05 - 1e-6  # type: ignore[operator]
     assert m["success"] and m["deadlocks"] == 0
-    off = _swap(8, "controller.avoidance.mode=off")
-    assert off["vehicle_collisions"] > 0  # the antipodal swap without keep-out collides
+    off = _swap(8, "controller.avoidance.mode=off", "vehicles.route=straight")
+    assert off["vehicle_collisions"] > 0  # the straight antipodal swap without keep-out collides
 
 
 def test_a_formation_crossing_obstacles_never_touches_one() -> None:
@@ -221,7 +221,9 @@ def test_reproduce_swap_writes_its_report(tmp_path: object) -> None:
     out = Path(str(tmp_path))
     report = swap.reproduce(out, seeds=1, progress=False, sizes=(4,), modes=("off", "soft"))
     text = report.read_text()
-    assert "| 4 | off |" in text and "| 4 | soft |" in text
+    for route in ("straight", "rotary"):
+        assert f"| 4 | {route} | off |" in text and f"| 4 | {route} | soft |" in text
     assert (out / "swap_paths.png").exists() and (out / "swap_closest.png").exists()
-    runs = {r["mode"]: r for r in json.loads((out / "summary.json").read_text())["runs"]}
-    assert runs["soft"]["vehicle_collisions"] == 0 and runs["off"]["vehicle_collisions"] > 0
+    runs = {(r["route"], r["mode"]): r for r in json.loads((out / "summary.json").read_text())["runs"]}
+    assert runs[("straight", "soft")]["vehicle_collisions"] == 0 and runs[("rotary", "soft")]["vehicle_collisions"] == 0
+    assert runs[("straight", "off")]["vehicle_collisions"] > 0

@@ -153,9 +153,21 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     _at_least(args.seeds, 1, "--seeds")
     mod = reproduce.get(args.paper)
     out = Path(args.out) if args.out else Path("out") / args.paper
-    kwargs = {}
+    kwargs: dict[str, Any] = {}
     if args.seeds is not None:
         kwargs["seeds"] = args.seeds
+    if args.sizes is not None:
+        import inspect
+
+        if "sizes" not in inspect.signature(mod.reproduce).parameters:
+            raise ScenarioError("--sizes", f"{args.paper} takes no fleet sizes")
+        try:
+            sizes = tuple(int(x) for x in args.sizes.split(","))
+        except ValueError:
+            raise ScenarioError("--sizes", f"must be comma-separated integers, got {args.sizes!r}") from None
+        for n in sizes:
+            _at_least(n, 2, "--sizes")
+        kwargs["sizes"] = sizes
     # atomic (reproduce.common.reproduction): renamed into place whole at the end
     report = Path(mod.reproduce(out, progress=not args.quiet, **kwargs))
     print(f"report: {report}")
@@ -425,6 +437,7 @@ def parser() -> argparse.ArgumentParser:
     sp.add_argument("paper", help="paper key, e.g. wang2011")
     sp.add_argument("--out", help="output folder (default out/<paper>)")
     sp.add_argument("--seeds", type=int, help="noise seeds where the paper averages over noise")
+    sp.add_argument("--sizes", metavar="N,N,...", help="fleet sizes, for studies that take them (swap: 10,25,100,1000)")
     sp.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     sp.set_defaults(func=_cmd_reproduce)
 

@@ -13,6 +13,7 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
 from flotilla.models.base import Array
@@ -107,24 +108,35 @@ def arrival(P: Array, goals: Array, times: Array, tol: float = GOAL_TOLERANCE) -
     return at_end, t_arr
 
 
-def deadlocks(
-    P: Array, V: Array, goals: Array, times: Array,
-    tol: float = GOAL_TOLERANCE, speed: float = STOP_SPEED, duration: float = DEADLOCK_TIME,
+def longest_stops(
+    P: Array, V: Array, goals: Array, times: Array, tol: float = GOAL_TOLERANCE, speed: float = STOP_SPEED
 ) -> Array:
-    """Vehicles stopped (speed < ``speed``) farther than ``tol`` from their goal for more than ``duration`` s.
+    """Per vehicle, the longest time it stayed stopped (speed < ``speed``) farther than ``tol`` from its goal, s.
 
-    Returns a boolean per vehicle.
+    A stop lasts from its first log time to its last (a single stopped sample lasts 0 s), so a
+    vehicle that keeps moving, however slowly above ``speed``, or that waits at its goal, has
+    none. Returns shape (V,).
     """
     err = np.sqrt(((P - goals[None]) ** 2).sum(axis=2))
     spd = np.sqrt((V * V).sum(axis=2)) if V.size else np.zeros(err.shape)
     stuck = (err > tol) & (spd < speed)
-    out = np.zeros(P.shape[1], dtype=bool)
-    dt = np.diff(times, prepend=times[0])
-    run = np.zeros(P.shape[1])
+    longest = np.zeros(P.shape[1])
+    since = np.full(P.shape[1], np.nan)  # the start of the current stop
     for k in range(len(times)):
-        run = np.where(stuck[k], run + dt[k], 0.0)
-        out |= run > duration + 1e-9
-    return out
+        since = np.where(stuck[k], np.where(np.isnan(since), times[k], since), np.nan)
+        np.fmax(longest, times[k] - since, out=longest)
+    return longest
+
+
+def deadlocks(
+    P: Array, V: Array, goals: Array, times: Array,
+    tol: float = GOAL_TOLERANCE, speed: float = STOP_SPEED, duration: float = DEADLOCK_TIME,
+) -> NDArray[np.bool_]:
+    """Vehicles stopped (speed < ``speed``) farther than ``tol`` from their goal for more than ``duration`` s.
+
+    Returns a boolean per vehicle (:func:`longest_stops` above ``duration``).
+    """
+    return longest_stops(P, V, goals, times, tol, speed) > duration + 1e-9
 
 
 def avoidance_metrics(r: Result) -> dict[str, Any]:
@@ -158,14 +170,15 @@ def avoidance_metrics(r: Result) -> dict[str, Any]:
     if goals is not None:
         G = np.asarray(goals, float)
         at_end, t_arr = arrival(P, G, r.times)
-        dead = deadlocks(P, Vel, G, r.times)
+        stops = longest_stops(P, Vel, G, r.times)
         out.update(
             success=bool(at_end.all()),
             success_rate=float(at_end.mean()),
             time_to_finish=float(np.nanmax(t_arr)) if at_end.all() else None,
-            deadlocks=int(dead.sum()),
+            deadlocks=int((stops > DEADLOCK_TIME + 1e-9).sum()),
+            longest_stop=float(stops.max()) if stops.size else 0.0,
         )
     return out
 
 
-__all__ = ["arrival", "avoidance_metrics", "deadlocks", "obstacle_contacts", "pair_contacts"]
+__all__ = ["arrival", "avoidance_metrics", "deadlocks", "longest_stops", "obstacle_contacts", "pair_contacts"]

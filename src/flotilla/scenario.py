@@ -20,7 +20,12 @@ from pydantic_core import PydanticCustomError
 
 from flotilla import limits, registry
 from flotilla.errors import ScenarioError
-from flotilla.formation.generate import generate_fleet, generate_swap
+from flotilla.formation.generate import (
+    generate_fleet,
+    generate_swap,
+    rotary_route,
+    rotary_shrink_default,
+)
 from flotilla.world import Box, Circle, Obstacle
 
 #: every number of a scenario is at most this in magnitude (m, s, weights...; see docs/scenarios.md)
@@ -426,6 +431,13 @@ class FleetSpec(_Strict):
     #: "circle" / "sphere": priority by id, vehicle k's reference is slower by up to this fraction
     #: (``speed × (1 − speed_spread × frac(k φ))``, φ the golden ratio), so they do not all meet at once
     speed_spread: float = Field(0.0, ge=0.0, lt=1.0)
+    #: "circle": the references' route, "straight" to the goal or "rotary" (half a turn
+    #: counter-clockwise about the centre, the ring shrinking by ``rotary_shrink`` at mid route;
+    #: docs/avoidance.md)
+    route: Literal["straight", "rotary"] = "straight"
+    #: "rotary": the ring's shrink c at mid route (neighbours pass (1 − c) × spacing apart);
+    #: default 1 − 1.25 (2 radius + margin) / spacing, at least 0
+    rotary_shrink: float | None = Field(None, ge=0.0, lt=1.0)
 
 
 #: the DRHC scheme generated fleets default to (string stable, see docs/scenarios.md)
@@ -456,6 +468,13 @@ def _expand_fleet(data: Any) -> Any:
         raise _error(exc, ("model",)) from None
     if spec.leader_position is not None and len(spec.leader_position) != dim:
         raise ScenarioError("vehicles.leader_position", f"has {len(spec.leader_position)} components, model.dimension is {dim}")
+    if spec.route != "straight" and spec.shape != "circle":
+        why = " (no rotation of 3-D space takes every point of a sphere to its antipode)" if spec.shape == "sphere" else ""
+        raise ScenarioError(
+            "vehicles.route", f"{spec.route!r} is for shape = 'circle'{why}; use route = 'straight'"
+        )
+    if spec.rotary_shrink is not None and spec.route != "rotary":
+        raise ScenarioError("vehicles.rotary_shrink", "is for route = 'rotary'")
     if spec.shape in ("circle", "sphere"):
         return _expand_swap(data, spec, int(dim))
     seed = data.get("seed", 0)
@@ -503,8 +522,12 @@ def _expand_swap(data: dict[str, Any], spec: FleetSpec, dim: int) -> dict[str, A
         {"id": vid, "position": fleet.positions[k].tolist(), "radius": spec.radius}
         for k, vid in enumerate(fleet.ids)
     ]
-    leaders = {}
+    leaders: dict[str, Any] = {}
+    if spec.route == "rotary":
+        leaders = _rotary_leaders(data, spec, fleet)
     for k, vid in enumerate(fleet.ids):
+        if vid in leaders:
+            continue
         start, goal = fleet.positions[k], fleet.goals[k]
         speed = spec.speed * (1.0 - spec.speed_spread * ((k * 0.6180339887498949) % 1.0))
         arrive = float(np.linalg.norm(goal - start)) / speed
@@ -512,6 +535,36 @@ def _expand_swap(data: dict[str, Any], spec: FleetSpec, dim: int) -> dict[str, A
     given_any = data.get("leaders")
     given: dict[str, Any] = given_any if isinstance(given_any, dict) else {}
     return {**data, "vehicles": vehicles, "leaders": {**leaders, **given}, "fleet": spec.model_dump()}
+
+
+def _rotary_leaders(data: dict[str, Any], spec: FleetSpec, fleet: Any) -> dict[str, Any]:
+    """The rotary route's waypoints per vehicle (``route = "rotary"``, a circle only)."""
+    if spec.speed_spread > 0:
+        raise ScenarioError("vehicles.speed_spread", "must be 0 with route = 'rotary' (one schedule for all)")
+    ctrl = data.get("controller")
+    avoid = ctrl.get("avoidance") if isinstance(ctrl, dict) else None
+    margin_any = avoid.get("margin", AvoidanceSpec.model_fields["margin"].default) if isinstance(avoid, dict) else 0.0
+    margin = float(margin_any) if isinstance(margin_any, (int, float)) and not isinstance(margin_any, bool) else 0.0
+    keepout = 2 * spec.radius + max(margin, 0.0)
+    if spec.rotary_shrink is None:
+        shrink = rotary_shrink_default(spec.spacing, keepout)
+    else:
+        shrink = spec.rotary_shrink
+    gap = (1.0 - shrink) * spec.spacing
+    if gap < keepout:
+        most = 1.0 - keepout / spec.spacing
+        hint = f"at most {most:.3g}" if most >= 0 else "vehicles.spacing must exceed it"
+        raise ScenarioError(
+            "vehicles.rotary_shrink",
+            f"{shrink:g} brings the references {gap:.3g} m apart, inside the keep-out "
+            f"2 radius + margin = {keepout:.3g} m ({hint})",
+        )
+    centre = np.asarray(spec.leader_position, float) if spec.leader_position is not None else np.zeros(2)
+    times, points = rotary_route(fleet.positions, fleet.goals, centre, fleet.radius, shrink, spec.speed)
+    return {
+        vid: {"waypoints": np.column_stack([times, points[k]]).tolist()}
+        for k, vid in enumerate(fleet.ids)
+    }
 
 
 class Scenario(_Strict):

@@ -9,6 +9,7 @@ positions are the places plus seeded Gaussian jitter.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -209,3 +210,123 @@ def generate_swap(
     rng = np.random.default_rng(np.random.SeedSequence([seed, 0x5CA1E, 2]))
     positions = places + jitter * rng.standard_normal(places.shape)
     return SwapFleet([str(k) for k in range(count)], positions, 2 * centre - places, float(radius))
+
+
+#: the rotary route's default shrink leaves neighbours this many keep-out distances apart
+ROTARY_SAFETY = 1.25
+#: the rotary route's waypoints (segments of the half turn, plus those of the speed ramps)
+ROTARY_SEGMENTS = 64
+#: the rotary route's waypoints in each speed ramp (start and end)
+RAMP_SEGMENTS = 8
+
+
+def rotary_shrink_default(spacing: float, keepout: float, safety: float = ROTARY_SAFETY) -> float:
+    """The rotary route's default shrink ``c``: neighbours pass ``safety × keepout`` apart (≥ 0)."""
+    return max(0.0, 1.0 - safety * keepout / spacing)
+
+
+def _ramp_time(length: Array, total: float, speed: float, accel: float) -> Array:
+    """Time at arc length ``length`` of a trapezoidal speed profile: from rest to rest over ``total``."""
+    ramp = min(speed * speed / (2 * accel), total / 2)  # length of each ramp
+    top = math.sqrt(2 * accel * ramp)  # the top speed (``speed`` unless the route is short)
+    t_ramp = top / accel
+    t_end = 2 * t_ramp + (total - 2 * ramp) / top
+    l = np.clip(length, 0.0, total)
+    return np.where(
+        l <= ramp,
+        np.sqrt(2 * l / accel),
+        np.where(
+            l >= total - ramp,
+            t_end - np.sqrt(2 * np.maximum(total - l, 0.0) / accel),
+            t_ramp + (l - ramp) / top,
+        ),
+    )
+
+
+def rotary_route(
+    starts: Array,
+    goals: Array,
+    centre: Array,
+    radius: float,
+    shrink: float,
+    speed: float,
+    accel: float = 0.5,
+    segments: int = ROTARY_SEGMENTS,
+) -> tuple[Array, Array]:
+    """Timed waypoints of the rotary swap route: half a turn counter-clockwise about ``centre``.
+
+    Vehicle k's place on the ring is ``centre − (goal_k − centre)`` (its goal is the antipode),
+    at angle θ_k. Its reference at ``s ∈ [0, 1]`` is ``centre + z(s) (place_k − centre) +
+    (1 − s)(start_k − place_k)`` with the complex factor ``z(s) = ρ(s)/R e^{iπs}`` and
+    ``ρ(s) = R (1 − c sin πs)``: every vehicle applies the same rotation and scaling to the
+    starting ring (the start's jitter fades out linearly), so the references of two vehicles
+    whose places are ``d`` apart stay ``|z(s)| d ≥ (1 − c) d`` apart. Between two waypoints the
+    references are linear in time, and a linear blend of two rotation-scalings of the plane is
+    again one (complex numbers), whose modulus is at least ``min(|z_m|, |z_m+1|) cos(Δθ/2)``
+    (Δθ ≤ π / segments the angle between them). The inner waypoints' radii are therefore divided
+    by ``cos(π / 2 segments)``, so ``|z| ≥ 1 − c`` holds at every time, not only at the waypoints.
+    The times follow the arc length of the nominal route ``R z(s)``, at ``speed`` with ramps of
+    ``accel`` from rest and to rest (one schedule for all vehicles).
+
+    Parameters
+    ----------
+    starts, goals : ndarray, shape (N, 2)
+        Start positions and (antipodal) goals, m.
+    centre : ndarray, shape (2,)
+    radius : float
+        The ring's radius R, m.
+    shrink : float
+        ``c`` in [0, 1): how far the ring shrinks at mid route (fraction of R).
+    speed : float
+        m/s along the nominal route.
+    accel : float
+        m/s², of the speed ramps at the start and the end.
+    segments : int
+        Waypoints of the half turn (``RAMP_SEGMENTS`` more in each ramp).
+
+    Returns
+    -------
+    times : ndarray, shape (M + 1,)
+        s, from 0.
+    points : ndarray, shape (N, M + 1, 2)
+        m; ``points[:, 0]`` are the starts, ``points[:, -1]`` the goals.
+
+    Examples
+    --------
+    >>> f = generate_swap(8, "circle")
+    >>> t, p = rotary_route(f.positions, f.goals, np.zeros(2), f.radius, 0.25, 1.0)
+    >>> bool(np.allclose(p[:, -1], f.goals)), bool(np.allclose(p[:, 0], f.positions))
+    (True, True)
+    """
+    if not 0.0 <= shrink < 1.0:
+        raise ValueError(f"the rotary shrink must be in [0, 1), got {shrink}")
+    starts = np.asarray(starts, float)
+    goals = np.asarray(goals, float)
+    centre = np.asarray(centre, float)
+
+    def factor(s: Array) -> Array:
+        return (1.0 - shrink * np.sin(np.pi * s)) * np.exp(1j * np.pi * s)
+
+    # the nominal route's arc length (a fine polyline of the smooth curve R z(s))
+    fine = np.linspace(0.0, 1.0, 64 * segments + 1)
+    arc = np.concatenate([[0.0], np.cumsum(np.abs(np.diff(radius * factor(fine))))])
+    total = float(arc[-1])
+    t_of = _ramp_time(arc, total, speed, accel)
+    # waypoints: the half turn's, and more in the ramps (evenly in time)
+    t_ramp = float(t_of[np.searchsorted(arc, min(speed * speed / (2 * accel), total / 2))])
+    t_end = float(t_of[-1])
+    ramp_t = np.linspace(0.0, t_ramp, RAMP_SEGMENTS + 1)[1:]
+    s_ramp = np.interp(np.concatenate([ramp_t, t_end - ramp_t]), t_of, fine)
+    s = np.unique(np.concatenate([np.linspace(0.0, 1.0, segments + 1), s_ramp]))
+    times = np.interp(s, fine, t_of)
+    z = factor(s)
+    z[1:-1] /= np.cos(np.pi / (2 * segments))
+    places = 2 * centre - goals  # (N, 2)
+    q = (places[:, 0] - centre[0]) + 1j * (places[:, 1] - centre[1])  # (N,)
+    w = z[None, :] * q[:, None]  # (N, M + 1)
+    points = np.empty((len(q), len(s), 2))
+    points[:, :, 0] = centre[0] + w.real
+    points[:, :, 1] = centre[1] + w.imag
+    points += (1.0 - s)[None, :, None] * (starts - places)[:, None, :]
+    points[:, -1] = goals  # z(1) = −1 exactly, up to rounding
+    return times, points
