@@ -97,7 +97,7 @@ def _hard_voronoi(d: dict[str, Any]) -> dict[str, Any]:
 def test_hard_voronoi_vehicles_that_start_apart_stay_apart_on_the_log_step(case: str) -> None:
     if case == "head-on":
         d = S.read_dict("swap-circle")
-        d["vehicles"].update(count=2, spacing=3.0)
+        d["vehicles"].update(count=2, spacing=3.0, route="straight")  # head-on: straight references
         d["duration"] = 16.0
     else:
         d = _random_fleet(int(case[-1]), 6)
