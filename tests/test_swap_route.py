@@ -8,6 +8,7 @@ arrives without deadlock or collision; bad route keys are one line and exit 2.
 
 from __future__ import annotations
 
+import itertools
 from pathlib import Path
 
 import numpy as np
@@ -40,7 +41,7 @@ def test_rotary_references_keep_neighbours_apart_at_every_time(n: int, shrink: f
     c = 1.0 - 1.25 * (2 * 0.25 + 0.1) / 1.0 if shrink is None else shrink
     knots = np.asarray(sc.leaders["0"].waypoints, float)[:, 0]  # type: ignore[arg-type]
     # every knot, and 40 times between each two (the closest point of a segment lies between)
-    times = np.unique(np.concatenate([np.linspace(a, b, 41) for a, b in zip(knots[:-1], knots[1:], strict=True)]))
+    times = np.unique(np.concatenate([np.linspace(a, b, 41) for a, b in itertools.pairwise(knots)]))
     P = _references(sc, times)
     closest = min(float(cKDTree(P[k]).query(P[k], k=2)[0][:, 1].min()) for k in range(len(times)))
     assert closest >= (1.0 - c) * sc.fleet.spacing - 1e-9
