@@ -14,15 +14,143 @@ pairs (found with one KD-tree), the same arithmetic as the per-vehicle path
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from flotilla.control.constraints import AvoidanceSettings, pair_factor, pair_keepout_rows
+from flotilla.control.constraints import AvoidanceSettings, dot_last, pair_factor, pair_keepout_rows
 from flotilla.models.base import Array
 
 Part = tuple[Array, Array, NDArray[Any], NDArray[Any], tuple[str, ...]]
+
+
+@dataclass(frozen=True)
+class FleetRows:
+    """The separating-plane rows of a whole fleet, flat, ordered by vehicle.
+
+    Attributes
+    ----------
+    normals : ndarray, shape (R, d)
+    b : ndarray, shape (R,)
+    steps : ndarray of int, shape (R,)
+        Step ``k − 1`` of each row.
+    groups : ndarray of int, shape (R,)
+        The row's neighbour among its vehicle's kept neighbours (its slack group).
+    owner : ndarray of int, shape (R,)
+        The vehicle of each row (non-decreasing).
+    row_cut : ndarray of int, shape (V + 1,)
+        Vehicle ``v``'s rows are ``row_cut[v] : row_cut[v + 1]``.
+    neighbors : ndarray of int, shape (K,)
+        The kept neighbours (sender indices), vehicle by vehicle.
+    neighbor_cut : ndarray of int, shape (V + 1,)
+        Vehicle ``v``'s kept neighbours are ``neighbors[neighbor_cut[v] : neighbor_cut[v + 1]]``.
+    """
+
+    normals: Array
+    b: Array
+    steps: NDArray[np.intp]
+    groups: NDArray[np.intp]
+    owner: NDArray[np.intp]
+    row_cut: NDArray[np.intp]
+    neighbors: NDArray[np.intp]
+    neighbor_cut: NDArray[np.intp]
+
+    @property
+    def neighbor_counts(self) -> NDArray[np.intp]:
+        """How many neighbours each vehicle keeps rows against, shape (V,)."""
+        return np.diff(self.neighbor_cut)
+
+
+def fleet_rows(
+    names: Sequence[str],
+    radii: Array,
+    own_now: Array,
+    own_prev: Array,
+    own_index: NDArray[Any],
+    deviation: Array,
+    senders: Sequence[str],
+    sender_radii: Array,
+    paths: Array,
+    pairs: NDArray[Any],
+    settings: AvoidanceSettings,
+    dt: float,
+) -> FleetRows:
+    """Every vehicle's rows against its neighbours' predictions, as flat arrays.
+
+    Parameters
+    ----------
+    names : sequence of str, length V
+        The vehicles.
+    radii : ndarray, shape (V,)
+    own_now : ndarray, shape (V, d)
+        Each vehicle's position at the update.
+    own_prev : ndarray, shape (V, N, d)
+        Its previous prediction at steps 1..N.
+    own_index : ndarray of int, shape (V,)
+        Its own message among the senders (excluded from its neighbours; −1: none).
+    deviation : ndarray, shape (V, N)
+        How far its plan can move from the previous prediction (``inf``: any).
+    senders : sequence of str, length S
+    sender_radii : ndarray, shape (S,)
+    paths : ndarray, shape (S, N + 1, d)
+        Each sender's predicted positions at the update and steps 1..N.
+    pairs : ndarray of int, shape (K, 2)
+        Candidate (vehicle, sender) pairs (those within the sensing radius and more; the
+        radius is checked here from the vehicle's position, as one vehicle does).
+    settings : AvoidanceSettings
+    dt : float
+
+    Returns
+    -------
+    FleetRows
+        Per vehicle the rows :meth:`~flotilla.control.constraints.Avoider.half_planes`
+        builds (before its obstacle rows), in its order.
+    """
+    s = settings
+    V = len(names)
+    N, d = own_prev.shape[1], own_prev.shape[2]
+    vi, sj = pairs[:, 0], pairs[:, 1]
+    gap = own_now[vi] - paths[sj, 0]
+    near = np.sqrt(dot_last(gap, gap))
+    ok = (sj != own_index[vi]) & (near <= s.sensing_radius) & np.isfinite(sender_radii[sj])
+    vi, sj, near = vi[ok], sj[ok], near[ok]
+    vnames = np.asarray(names, dtype=object)
+    snames = np.asarray(senders, dtype=object)
+    order = np.where(vnames[vi] > snames[sj], 1.0, -1.0)
+    if s.rotation:
+        ang = s.rotation * np.array([pair_factor(a, b) for a, b in zip(vnames[vi], snames[sj], strict=True)])
+    else:
+        ang = np.zeros(vi.shape[0])
+    dist = radii[vi] + sender_radii[sj] + s.margin
+    prev = own_prev[vi]
+    n, b = pair_keepout_rows(own_now[vi], prev, paths[sj, 0], paths[sj, 1:], dist, s, dt, order, ang)
+    slack = dot_last(n, prev) - b
+    live = slack <= deviation[vi]
+    rank = np.where(live, slack, np.inf).min(axis=1) if N else np.full(vi.shape[0], np.inf)
+    srt = np.lexsort((near, rank, vi))  # per vehicle: least slack first, then nearest
+    vs = vi[srt]
+    pos = np.arange(srt.shape[0]) - np.searchsorted(vs, vs, side="left")
+    take = (pos < s.max_neighbors) & np.isfinite(rank[srt])
+    keep, kpos = srt[take], pos[take]
+    kv = vi[keep]
+    nK = n[keep]
+    bK = b[keep].copy()
+    liveK = live[keep]
+    bK[~liveK] = -np.inf
+    use = liveK.reshape(-1)
+    rows_of = np.repeat(kv, N)[use]
+    return FleetRows(
+        nK.reshape(-1, d)[use],
+        bK.reshape(-1)[use],
+        np.tile(np.arange(N), keep.shape[0])[use],
+        np.repeat(kpos, N)[use],
+        rows_of,
+        np.searchsorted(rows_of, np.arange(V + 1)),
+        sj[keep],
+        np.searchsorted(kv, np.arange(V + 1)),
+    )
 
 
 def fleet_vehicle_rows(
@@ -39,30 +167,7 @@ def fleet_vehicle_rows(
     settings: AvoidanceSettings,
     dt: float,
 ) -> list[Part]:
-    """Every vehicle's rows against its neighbours' predictions.
-
-    Parameters
-    ----------
-    names : sequence of str, length V
-        The vehicles.
-    radii : ndarray, shape (V,)
-    own_now : ndarray, shape (V, d)
-        Each vehicle's position at the update.
-    own_prev : ndarray, shape (V, N, d)
-        Its previous prediction at steps 1..N.
-    own_index : ndarray of int, shape (V,)
-        Its own message among the senders (excluded from its neighbours).
-    deviation : ndarray, shape (V, N)
-        How far its plan can move from the previous prediction (``inf``: any).
-    senders : sequence of str, length S
-    sender_radii : ndarray, shape (S,)
-    paths : ndarray, shape (S, N + 1, d)
-        Each sender's predicted positions at the update and steps 1..N.
-    pairs : ndarray of int, shape (K, 2)
-        Candidate (vehicle, sender) pairs (those within the sensing radius and more; the
-        radius is checked here from the vehicle's position, as one vehicle does).
-    settings : AvoidanceSettings
-    dt : float
+    """:func:`fleet_rows`, cut into one part per vehicle.
 
     Returns
     -------
@@ -70,52 +175,19 @@ def fleet_vehicle_rows(
         Per vehicle, as :meth:`~flotilla.control.constraints.Avoider.half_planes` builds
         them (before its obstacle rows).
     """
-    s = settings
-    V = len(names)
-    N, d = own_prev.shape[1], own_prev.shape[2]
-    vi, sj = pairs[:, 0], pairs[:, 1]
-    near = np.sqrt(((own_now[vi] - paths[sj, 0]) ** 2).sum(axis=1))
-    ok = (sj != own_index[vi]) & (near <= s.sensing_radius) & np.isfinite(sender_radii[sj])
-    vi, sj, near = vi[ok], sj[ok], near[ok]
-    vnames = np.asarray(names, dtype=object)
-    snames = np.asarray(senders, dtype=object)
-    order = np.where(vnames[vi] > snames[sj], 1.0, -1.0)
-    if s.rotation:
-        ang = s.rotation * np.array([pair_factor(a, b) for a, b in zip(vnames[vi], snames[sj], strict=True)])
-    else:
-        ang = np.zeros(vi.shape[0])
-    dist = radii[vi] + sender_radii[sj] + s.margin
-    prev = own_prev[vi]
-    n, b = pair_keepout_rows(own_now[vi], prev, paths[sj, 0], paths[sj, 1:], dist, s, dt, order, ang)
-    slack = (n * prev).sum(axis=-1) - b
-    live = slack <= deviation[vi]
-    rank = np.where(live, slack, np.inf).min(axis=1) if N else np.full(vi.shape[0], np.inf)
-    srt = np.lexsort((near, rank, vi))  # per vehicle: least slack first, then nearest
-    vs = vi[srt]
-    pos = np.arange(srt.shape[0]) - np.searchsorted(vs, vs, side="left")
-    take = (pos < s.max_neighbors) & np.isfinite(rank[srt])
-    keep, kpos = srt[take], pos[take]
-    kv = vi[keep]
-    nK = n[keep]
-    bK = b[keep].copy()
-    liveK = live[keep]
-    bK[~liveK] = -np.inf
-    use = liveK.reshape(-1)
-    normals = nK.reshape(-1, d)[use]
-    bs = bK.reshape(-1)[use]
-    steps = np.tile(np.arange(N), keep.shape[0])[use]
-    groups = np.repeat(kpos, N)[use]
-    rows_of = np.repeat(kv, N)[use]
-    cut = np.searchsorted(rows_of, np.arange(V + 1))
-    ncut = np.searchsorted(kv, np.arange(V + 1))
-    neigh = snames[sj[keep]]
+    fr = fleet_rows(
+        names, radii, own_now, own_prev, own_index, deviation, senders, sender_radii, paths, pairs,
+        settings, dt,
+    )
+    neigh = np.asarray(senders, dtype=object)[fr.neighbors]
+    cut, ncut = fr.row_cut, fr.neighbor_cut
     out: list[Part] = []
-    for v in range(V):
+    for v in range(len(names)):
         a, e = cut[v], cut[v + 1]
         out.append(
-            (normals[a:e], bs[a:e], steps[a:e], groups[a:e], tuple(neigh[ncut[v] : ncut[v + 1]]))
+            (fr.normals[a:e], fr.b[a:e], fr.steps[a:e], fr.groups[a:e], tuple(neigh[ncut[v] : ncut[v + 1]]))
         )
     return out
 
 
-__all__ = ["fleet_vehicle_rows"]
+__all__ = ["FleetRows", "fleet_rows", "fleet_vehicle_rows"]
