@@ -23,7 +23,7 @@ from flotilla.build import build
 from flotilla.collisions import avoidance_metrics
 from flotilla.control.centralized import CentralizedMPC, SparseCentralizedMPC
 
-ARGS = ["vehicles.count=6", "controller.type=centralized"]
+ARGS = ["vehicles.count=6", "vehicles.route=straight", "controller.type=centralized"]  # head-on: straight references
 
 
 @pytest.mark.parametrize("mode", ["soft", "hard"])
