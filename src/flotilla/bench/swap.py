@@ -10,12 +10,12 @@ one KD-tree per update) in two windows and two ways:
 - ``one_by_one`` (``controller.avoidance.batch_solve = false``): each vehicle's own plan,
   per-vehicle rows and one DAQP solve per vehicle (opening window only: it is ~10× slower).
 
-Windows (the record names say which): ``open`` the first 10 s (the ring starts 1 m apart:
-most rows inactive); ``mid`` 80–90 s, after the ring has compressed to the keep-out
-distance (at N = 1000 neighbours are 0.6 m apart at t ≈ 64 s, 0.5 m at 80 s: the rows bind,
-the batch iterates more and the neighbour count per vehicle grows). The mid window needs
-the 80 s before it simulated (~2 min of CPU). ``quick``: N = 100, windows 0–4 s and 8–10 s
-(its ring compresses at t ≈ 6 s).
+Windows (the records ``window_start`` / ``window_end`` say which): ``open`` the first 10 s
+(the ring starts 1 m apart: most rows inactive); ``mid`` 10 s around half the references'
+travel time (:func:`mid_route`: the rotary route's ring at its smallest, the straight route's
+vehicles at the centre), where the rows bind and the neighbours per vehicle are most. The
+mid window needs the swap before it simulated (N = 1000, rotary: ~215 s, ~2–3 min of CPU).
+``quick``: N = 100, windows 0–4 s and 4 s around its mid route.
 
 Records per window the time of the whole fleet's update in this process (the number to hold
 within δ): wall time, and the process's CPU time (a loaded machine inflates wall time, not
@@ -104,11 +104,22 @@ def _run(n: int, start: float, end: float, batched: bool, window: str) -> list[R
     return out
 
 
+def mid_route(n: int) -> float:
+    """Half the time the swap's references take to their goals, s (the ring at its densest)."""
+    sc = scenario.load("swap-circle", [f"vehicles.count={n}", "duration=1.0"])
+    ends = [float(np.asarray(w.waypoints, float)[-1, 0]) for w in sc.leaders.values() if w.waypoints]
+    return 0.5 * max(ends)
+
+
 def swap_suite(quick: bool) -> list[Record]:
-    """Records of the N = 1000 (quick: 100) swap's update times: batched in the opening and mid-swap windows, one by one in the opening."""
-    if quick:
-        return _run(100, 0.0, 4.0, True, "open") + _run(100, 8.0, 10.0, True, "mid") + _run(100, 0.0, 2.0, False, "open")
-    return _run(1000, 0.0, 10.0, True, "open") + _run(1000, 80.0, 90.0, True, "mid") + _run(1000, 0.0, 3.0, False, "open")
+    """Records of the N = 1000 (quick: 100) swap's update times: batched in the opening and mid-route windows, one by one in the opening."""
+    n, half, first, short = (100, 2.0, 4.0, 2.0) if quick else (1000, 5.0, 10.0, 3.0)
+    mid = round(mid_route(n) / 0.2) * 0.2
+    return (
+        _run(n, 0.0, first, True, "open")
+        + _run(n, mid - half, mid + half, True, "mid")
+        + _run(n, 0.0, short, False, "open")
+    )
 
 
 __all__ = ["swap_suite"]
