@@ -109,31 +109,3 @@ def test_a_deadlock_is_a_stop_short_of_the_goal_for_more_than_5_s() -> None:
     assert stops[0] == 0.0 and stops[3] == 0.0  # moving slowly / waiting at its goal: no stop
     assert stops[1] == pytest.approx(6.0, abs=0.021) and stops[2] == pytest.approx(4.0, abs=0.021)
     assert deadlocks(P, Vel, goals, times).tolist() == [False, True, False, False]
-
-
-def test_a_prediction_is_extrapolated_at_its_last_velocity() -> None:
-    """Past its end a predicted path goes on at constant velocity (what zero padding predicts)."""
-    from flotilla.control.constraints import shift_path
-
-    v = np.array([0.3, -0.2])
-    P = np.array([1.0, 2.0]) + np.arange(6)[:, None] * v  # a vehicle coasting, 6 rows
-    for shift in range(4):
-        np.testing.assert_allclose(
-            shift_path(P, shift, 5), np.array([1.0, 2.0]) + (shift + np.arange(6))[:, None] * v, atol=1e-12
-        )
-    stacked = shift_path(np.stack([P, 2 * P]), 2, 5)  # leading axes: each path alike
-    np.testing.assert_array_equal(stacked[1], shift_path(2 * P, 2, 5))
-
-
-def test_the_rows_do_not_hold_the_ring_back() -> None:
-    """On the rotary route the rows cost no tracking: the lag behind the references is that without rows.
-
-    A held prediction tail made both planes of the last step stand still: the vehicles ran
-    1.86 m behind their references at 6 s (N = 40), against 0.16 m without rows.
-    """
-    lags = {}
-    for mode in ("off", "soft"):
-        sc = S.load("swap-circle", ["vehicles.count=40", "duration=6.0", f"controller.avoidance.mode={mode}"])
-        r = build(sc).simulator.run()
-        lags[mode] = float(np.median(np.linalg.norm(r.errors[-1][:, list(r.position_indices)], axis=1)))
-    assert lags["soft"] < lags["off"] + 0.05

@@ -48,7 +48,6 @@ from flotilla.control.constraints import (
     obstacle_rows,
     pair_factor,
     rotate_normals,
-    shift_path,
     solve_with_rows,
 )
 from flotilla.control.drhc import DRHCController
@@ -192,7 +191,10 @@ class LeaderArrays:
         if P is None:
             return None
         shift = max(int(round((t - self.paths_t0) / self.dt)), 0)
-        return shift_path(P, shift, steps)
+        if shift + steps < P.shape[1]:
+            return P[:, shift : shift + steps + 1]
+        idx = np.minimum(shift + np.arange(steps + 1), P.shape[1] - 1)
+        return P[:, idx]
 
     # -- one update --------------------------------------------------------------------------
     def plan(

@@ -191,43 +191,20 @@ class PredictedControl(AssumedControl):
         return np.asarray(self.positions, float).reshape(-1, self.dim)
 
 
-def shift_path(P: Array, shift: int, n: int) -> Array:
-    """Rows ``shift … shift + n`` of predicted positions ``P`` (axis −2: the steps).
-
-    Rows beyond the end are extrapolated at the last interval's velocity, which is what
-    the zero padding of the assumed control predicts (holding the last row would make a
-    moving vehicle stop there, and the rows of that step would hold its followers back).
-
-    Parameters
-    ----------
-    P : ndarray, shape (..., L, d)
-    shift, n : int
-
-    Returns
-    -------
-    ndarray, shape (..., n + 1, d)
-    """
-    L = P.shape[-2]
-    if shift + n < L:
-        return P[..., shift : shift + n + 1, :]
-    k = shift + np.arange(n + 1)
-    out = P[..., np.minimum(k, L - 1), :]
-    if L >= 2:
-        beyond = np.maximum(k - (L - 1), 0).astype(float)
-        out = out + beyond[:, None] * (P[..., L - 1, :] - P[..., L - 2, :])[..., None, :]
-    return out
-
-
 def predicted_path(msg: AssumedControl | None, t: float, n: int) -> Array | None:
     """The sender's predicted positions at ``t + k dt``, ``k = 0..n``, shape (n + 1, dim).
 
-    Shifted by whole intervals; beyond its last row extrapolated at its last velocity
-    (:func:`shift_path`). ``None`` for a sender never heard from or a message without positions.
+    Shifted by whole intervals; beyond its last row the last position is held. ``None``
+    for a sender never heard from or a message without positions.
     """
     if msg is None or not isinstance(msg, PredictedControl) or msg.dim == 0:
         return None
+    P = msg.path()
     shift = max(int(round((t - msg.t0) / msg.dt)), 0)
-    return shift_path(msg.path(), shift, n)
+    if shift + n < P.shape[0]:
+        return P[shift : shift + n + 1]
+    idx = np.minimum(shift + np.arange(n + 1), P.shape[0] - 1)
+    return P[idx]
 
 
 # -- geometry ---------------------------------------------------------------------------------
@@ -1166,6 +1143,5 @@ __all__ = [
     "predicted_path",
     "rows_on_inputs",
     "sample_distance",
-    "shift_path",
     "solve_with_rows",
 ]
