@@ -109,3 +109,11 @@ def test_a_deadlock_is_a_stop_short_of_the_goal_for_more_than_5_s() -> None:
     assert stops[0] == 0.0 and stops[3] == 0.0  # moving slowly / waiting at its goal: no stop
     assert stops[1] == pytest.approx(6.0, abs=0.021) and stops[2] == pytest.approx(4.0, abs=0.021)
     assert deadlocks(P, Vel, goals, times).tolist() == [False, True, False, False]
+
+
+def test_a_study_size_past_the_memory_limit_is_refused_before_it_runs(capsys, tmp_path: Path) -> None:
+    """Only the study's own sizes skip the memory estimate: 20,000 vehicles are refused in one line."""
+    code = main(["reproduce", "swap", "--sizes", "20000", "--out", str(tmp_path / "o"), "-q"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and "would allocate" in err[0]
+    assert not (tmp_path / "o").exists()

@@ -49,6 +49,9 @@ ALL_MODES = ("off", "soft", "exact", "voronoi")
 LARGE = 1000
 #: the overrides of a large run (the fleet in one batch; no plans kept)
 LARGE_SETS = ("controller.batch=always", "sim.keep_plans=none")
+#: the study's own sizes skip the memory estimate's check (N = 1,000 × 494 s: 3.7 GB measured);
+#: a larger ``--sizes`` must pass it, so it is refused in one line before anything is allocated
+ALLOW_LARGE_MAX = 1000
 #: the mixed-integer keep-out is run up to this fleet size (its branch and bound per vehicle)
 EXACT_MAX = 25
 JITTER = 0.05
@@ -226,7 +229,7 @@ def reproduce(
     walls: dict[int, float] = {}
     for n, route, mode, seed in tqdm(plan, desc="swap", disable=not progress):
         t0 = time.perf_counter()
-        m, r = run_one(n, mode, seed, route, extra=LARGE_SETS if n >= LARGE else (), allow_large=n >= LARGE)
+        m, r = run_one(n, mode, seed, route, extra=LARGE_SETS if n >= LARGE else (), allow_large=n <= ALLOW_LARGE_MAX)
         walls[n] = walls.get(n, 0.0) + time.perf_counter() - t0
         runs.append(m)
         if seed == 0 and n == min(sizes):
