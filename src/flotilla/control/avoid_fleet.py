@@ -28,7 +28,7 @@ from scipy.spatial import cKDTree
 
 from flotilla.control.avoid_batch import RowBatchSolver
 from flotilla.control.avoid_leaders import LeaderArrays, LeaderUpdate, eligible
-from flotilla.control.avoid_rows import fleet_vehicle_rows
+from flotilla.control.avoid_rows import fleet_rows
 from flotilla.control.base import (
     AssumedControl,
     Controller,
@@ -316,7 +316,7 @@ class AvoidingFleet(Controller):
         av0 = self.subs[0]._avoid
         assert av0 is not None
         radii = av0.avoider.radii
-        parts = fleet_vehicle_rows(
+        parts = fleet_rows(
             [self.subs[i].vehicle for i in idx],
             np.array([self.subs[i]._avoid.avoider.radius for i in idx]),  # type: ignore[union-attr]
             np.asarray(now, float),
@@ -329,7 +329,7 @@ class AvoidingFleet(Controller):
             vp,
             av0.avoider.s,
             av0.avoider.dt,
-        )
+        ).parts(names)
         for i, part in zip(idx, parts, strict=True):
             self.subs[i]._avoid.avoider.pending = (t, *part)  # type: ignore[union-attr]
         return set(idx)

@@ -3,11 +3,11 @@
 :meth:`flotilla.control.constraints.Avoider.half_planes` builds one vehicle's rows from its
 inbox: its neighbours within the sensing radius, one separating plane per neighbour and
 predicted step, the rows its plan cannot reach within the compatibility bound dropped, at
-most ``max_neighbors`` neighbours (those closest to a conflict). :func:`fleet_vehicle_rows`
+most ``max_neighbors`` neighbours (those closest to a conflict). :func:`fleet_rows`
 does the same for every vehicle of a fleet in a few array operations over all candidate
 pairs (found with one KD-tree), the same arithmetic as the per-vehicle path
 (:func:`~flotilla.control.constraints.pair_keepout_rows`), so the rows are the same; the
-:class:`~flotilla.control.avoid_fleet.AvoidingFleet` hands each vehicle its part
+:class:`~flotilla.control.avoid_fleet.AvoidingFleet` hands each vehicle its part (:meth:`FleetRows.parts`)
 (:attr:`~flotilla.control.constraints.Avoider.pending`).
 """
 
@@ -61,6 +61,30 @@ class FleetRows:
     def neighbor_counts(self) -> NDArray[np.intp]:
         """How many neighbours each vehicle keeps rows against, shape (V,)."""
         return np.diff(self.neighbor_cut)
+
+    def parts(self, senders: Sequence[str]) -> list[Part]:
+        """The rows cut into one part per vehicle.
+
+        Parameters
+        ----------
+        senders : sequence of str
+            The senders the neighbour indices refer to.
+
+        Returns
+        -------
+        list of (normals (R, d), b (R,), steps (R,), groups (R,), neighbours)
+            Per vehicle, as :meth:`~flotilla.control.constraints.Avoider.half_planes` builds
+            them (before its obstacle rows).
+        """
+        neigh = np.asarray(senders, dtype=object)[self.neighbors]
+        cut, ncut = self.row_cut, self.neighbor_cut
+        out: list[Part] = []
+        for v in range(len(cut) - 1):
+            a, e = cut[v], cut[v + 1]
+            out.append(
+                (self.normals[a:e], self.b[a:e], self.steps[a:e], self.groups[a:e], tuple(neigh[ncut[v] : ncut[v + 1]]))
+            )
+        return out
 
 
 def fleet_rows(
@@ -153,41 +177,4 @@ def fleet_rows(
     )
 
 
-def fleet_vehicle_rows(
-    names: Sequence[str],
-    radii: Array,
-    own_now: Array,
-    own_prev: Array,
-    own_index: NDArray[Any],
-    deviation: Array,
-    senders: Sequence[str],
-    sender_radii: Array,
-    paths: Array,
-    pairs: NDArray[Any],
-    settings: AvoidanceSettings,
-    dt: float,
-) -> list[Part]:
-    """:func:`fleet_rows`, cut into one part per vehicle.
-
-    Returns
-    -------
-    list of (normals (R, d), b (R,), steps (R,), groups (R,), neighbours)
-        Per vehicle, as :meth:`~flotilla.control.constraints.Avoider.half_planes` builds
-        them (before its obstacle rows).
-    """
-    fr = fleet_rows(
-        names, radii, own_now, own_prev, own_index, deviation, senders, sender_radii, paths, pairs,
-        settings, dt,
-    )
-    neigh = np.asarray(senders, dtype=object)[fr.neighbors]
-    cut, ncut = fr.row_cut, fr.neighbor_cut
-    out: list[Part] = []
-    for v in range(len(names)):
-        a, e = cut[v], cut[v + 1]
-        out.append(
-            (fr.normals[a:e], fr.b[a:e], fr.steps[a:e], fr.groups[a:e], tuple(neigh[ncut[v] : ncut[v + 1]]))
-        )
-    return out
-
-
-__all__ = ["FleetRows", "fleet_rows", "fleet_vehicle_rows"]
+__all__ = ["FleetRows", "fleet_rows"]
