@@ -453,7 +453,7 @@ def polygon_faces(dimension: int) -> Array:
 
 def nearest_within(
     center: Array, points: Array, radius: float, k: int
-) -> Array:
+) -> NDArray[np.intp]:
     """Indices of at most ``k`` of ``points`` (M, d) within ``radius`` of ``center``, nearest first."""
     if points.shape[0] == 0:
         return np.zeros(0, dtype=int)
@@ -1107,7 +1107,7 @@ class JointAvoidance:
 
 
 def rows_on_inputs(
-    normals: Array, b: Array, steps: Array, PU: Array, c: Array
+    normals: Array, b: Array, steps: NDArray[np.intp], PU: Array, c: Array
 ) -> tuple[Array, Array]:
     """Half-planes on positions ``p_k = PU[k] U + c[k]`` as rows ``A U ≥ lower``.
 

@@ -697,7 +697,7 @@ def _reduction_map(
     return T
 
 
-def _as_index(indices: tuple[int, ...]) -> slice | Array:
+def _as_index(indices: tuple[int, ...]) -> slice | NDArray[np.intp]:
     """A slice when the indices are contiguous (faster to assign through), else an index array."""
     if indices and list(indices) == list(range(indices[0], indices[-1] + 1)):
         return slice(indices[0], indices[-1] + 1)

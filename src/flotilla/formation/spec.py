@@ -6,11 +6,14 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import NDArray
 
 from flotilla.formation.graph import LeaderFollowerGraph
 from flotilla.formation.reference import OffsetSchedule, Reference
 from flotilla.formation.stacked import StackedReferences
 from flotilla.models.base import Array, VehicleModel
+
+IntArray = NDArray[np.intp]
 
 
 @dataclass(frozen=True)
@@ -68,14 +71,14 @@ class Formation:
         pos = list(model.position_indices)
         vel = list(model.velocity_indices)
         d = len(pos)
-        fi: Array = self._fi  # type: ignore[attr-defined]
-        fj: Array = self._fj  # type: ignore[attr-defined]
+        fi: IntArray = self._fi  # type: ignore[attr-defined]
+        fj: IntArray = self._fj  # type: ignore[attr-defined]
         e = np.empty_like(x)
         if fi.size:
             e[fi] = x[fi] - x[fj]
             table = self._offset_tables[self.offsets.phase_at(t)]  # type: ignore[attr-defined]
             e[fi[:, None], np.asarray(pos)[None, :]] -= table
-        li: Array = self._li  # type: ignore[attr-defined]
+        li: IntArray = self._li  # type: ignore[attr-defined]
         if li.size:
             ref = self._refs.states(t)  # type: ignore[attr-defined]
             c = np.zeros((li.size, x.shape[1]))
