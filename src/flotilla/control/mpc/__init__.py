@@ -1,0 +1,1 @@
+"""Shared pieces of the linear MPC families (condensing, prediction, state limits)."""
