@@ -139,7 +139,7 @@ def test_single_integrator_speed_is_the_input() -> None:
 def test_workspace_rows_shrink_by_the_bend_between_samples() -> None:
     base = DoubleIntegrator(1)
     dt, N = 0.5, 4
-    lim = StateLimits(workspace=np.array([[0.0, 10.0]]), u_max=1.0)
+    lim = StateLimits(workspace=((0.0, 10.0),), u_max=1.0)
     rows = own_limit_rows(lim, base, dt, N)
     m = lim.box_margin(dt, True)
     assert m == pytest.approx(dt * dt / 8)

@@ -16,6 +16,8 @@ from flotilla.sim.simulator import NOT_PLANNED
 
 #: Tolerance on the compatibility bound (solver feasibility tolerance), m/s².
 COMPAT_TOL = 1e-6
+#: Tolerance on ``model.v_max`` (m/s) and ``model.workspace`` (m) when counting violations.
+LIMIT_TOL = 1e-6
 
 
 def _stats_ms(times_s: np.ndarray) -> dict[str, float]:
@@ -116,8 +118,43 @@ def common(r: Result) -> dict[str, Any]:
     out.update(formation_metrics(r))  # place errors along the tree, string gain
     out.update(network_metrics(r))
     out.update(avoidance_metrics(r))  # collisions on the log step, success, deadlocks
+    out.update(limit_metrics(r))
     if "vehicle_collisions" in out:
         out["collisions"] = out["vehicle_collisions"]  # pairs closer than r_i + r_j (flotilla run warns)
+    return out
+
+
+def speeds(r: Result) -> np.ndarray:
+    """‖v‖ of every vehicle at every log step, shape (T, V): the velocity states, or a single
+    integrator's (held) input; empty without either."""
+    vel = list(r.velocity_indices)
+    if vel:
+        V = r.states[:, :, vel]
+    elif r.meta.get("speed_is_input"):
+        V = r.inputs
+    else:
+        return np.zeros((len(r.times), 0))
+    return np.sqrt((V * V).sum(axis=2))
+
+
+def limit_metrics(r: Result) -> dict[str, Any]:
+    """``speed_max`` (m/s, every run with velocities), and with ``model.v_max`` / ``model.workspace``
+    (``meta["v_max"]``, ``meta["workspace"]``) the log steps × vehicles over them by more than
+    :data:`LIMIT_TOL`: ``speed_violations``, ``workspace_violations`` (and ``workspace_excess``, m)."""
+    out: dict[str, Any] = {}
+    sp = speeds(r)
+    if sp.size:
+        out["speed_max"] = float(sp.max())
+    vmax = r.meta.get("v_max")
+    if vmax is not None and sp.size:
+        out["speed_violations"] = int(np.sum(sp > float(vmax) + LIMIT_TOL))
+    box = r.meta.get("workspace")
+    if box is not None:
+        w = np.asarray(box, float)
+        P = r.states[:, :, list(r.position_indices)]
+        over = np.maximum(np.maximum(w[:, 0] - P, P - w[:, 1]), 0.0).max(axis=2)
+        out["workspace_violations"] = int(np.sum(over > LIMIT_TOL))
+        out["workspace_excess"] = float(over.max()) if over.size else 0.0
     return out
 
 

@@ -59,8 +59,12 @@ class ModelSpec(_Strict):
 
     type: Literal["double_integrator", "single_integrator", "unicycle"] = "double_integrator"
     dimension: int = Field(1, ge=1, le=3)
-    # unicycle only (the wheeled family, Kamel & Zhang 2015)
+    #: m/s; bound on the speed: the 2-norm of the velocity of integrators (the DRHC and
+    #: centralized QPs, flotilla.control.mpc.state_limits), the forward speed of unicycles
     v_max: float | None = Field(None, gt=0.0)
+    #: m; ``[[xmin, xmax], [ymin, ymax], …]``: every vehicle stays in this box (integrators)
+    workspace: list[list[float]] | None = None
+    # unicycle only (the wheeled family, Kamel & Zhang 2015)
     omega_max: float | None = Field(None, gt=0.0)
     body_radius: float = Field(0.0, ge=0.0)
 
@@ -964,6 +968,7 @@ def check(sc: Scenario) -> None:
                 f"follower {vid!r} needs a desired offset in the first phase",
             )
     _check_obstacles(sc)
+    _check_workspace(sc)
     _check_avoidance(sc)
     _check_owned_keys(sc)
     _check_options(sc, family)
@@ -1064,6 +1069,22 @@ def _check_avoidance(sc: Scenario) -> None:
         raise ScenarioError("controller.solver", "'casadi' cannot impose controller.avoidance (use a QP solver)")
     if c.terminal_set is not None:
         raise ScenarioError("controller.terminal_set", "cannot be combined with controller.avoidance")
+
+
+def _check_workspace(sc: Scenario) -> None:
+    """``model.workspace``: one ``[min, max]`` per axis, min < max, every start inside."""
+    w = sc.model.workspace
+    if w is None:
+        return
+    key, d = "model.workspace", sc.model.dimension
+    if len(w) != d or any(len(a) != 2 for a in w):
+        raise ScenarioError(key, f"needs one [min, max] per axis ({d} for model.dimension = {d}), got {quote(w)}")
+    for a, (lo, hi) in enumerate(w):
+        if not lo < hi:
+            raise ScenarioError(key, f"axis {a}: min must be below max, got [{lo}, {hi}]")
+    for i, v in enumerate(sc.vehicles):
+        if any(not lo <= p <= hi for p, (lo, hi) in zip(v.position, w)):
+            raise ScenarioError(key, f"does not contain vehicle {v.id!r}'s start {quote(v.position)} (vehicles[{i}])")
 
 
 def _check_obstacles(sc: Scenario) -> None:

@@ -67,7 +67,7 @@ class RowBatchSolver:
         batch: list[int] = []
         H0 = requests[0][0] if requests else None
         for i, (H, _, _, _, rows, s, _) in enumerate(requests):
-            if s.mode in ("soft", "hard") and not rows.binary and H is H0 and rows.count:
+            if s.mode in ("soft", "hard") and not rows.binary and H is H0 and rows.count and not rows.limit_soft:
                 batch.append(i)
             else:
                 out[i] = solve_with_rows(*requests[i])
@@ -95,7 +95,10 @@ class RowBatchSolver:
         rows = [requests[i][4] for i in idx]
         counts = np.array([r.count for r in rows], dtype=np.intp)
         groups = [
-            r.groups if r.groups is not None and r.groups.shape[0] == r.count else np.arange(r.count)
+            np.concatenate([
+                r.groups if r.groups is not None and r.groups.shape[0] == r.keepout else np.arange(r.keepout),
+                np.full(r.limits, -1),  # hard state limits (flotilla.control.mpc.state_limits)
+            ])
             for r in rows
         ]
         flat = FlatRows(
@@ -136,7 +139,8 @@ class RowBatchSolver:
         rows : FlatRows
             Every problem's rows (each problem at least one).
         soft : bool
-            Exact ℓ1 slacks, one per row group (else hard rows).
+            Exact ℓ1 slacks, one per row group (else hard rows); a row of group ``−1`` is
+            hard either way (a state limit: its slack is a column fixed at 0).
         penalty : float or ndarray, shape (B,)
             ρ of each problem's slacks.
 
@@ -155,6 +159,10 @@ class RowBatchSolver:
         if soft and own.size:
             np.maximum.at(ng, own, grp + 1)
         G = int(ng.max()) if soft and B else 0
+        hard = grp < 0
+        if soft and hard.any():
+            grp = np.where(hard, G, grp)  # one more column, beyond every problem's groups: fixed at 0
+            G += 1
         R = int(cnt.max()) if B else 0
         n = nu + G
         q = np.zeros((B, n))

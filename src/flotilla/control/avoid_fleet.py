@@ -358,11 +358,14 @@ class AvoidingFleet(Controller):
             share = spent / len(waiting)
             for (i, _), sol in zip(waiting, sols, strict=True):
                 try:
-                    steps[i].send(sol)
-                    raise RuntimeError("a local problem asked for a second solve")
+                    again = steps[i].send(sol)
                 except StopIteration as done:
                     pl: Plan = done.value
                     plans[i] = replace(pl, solve_time=pl.solve_time + share)
+                    continue
+                # a second problem (its state limits had to go soft): solved alone
+                pl = drive_plan(steps[i], again)
+                plans[i] = replace(pl, solve_time=pl.solve_time + share)
         assert all(p is not None for p in plans)
         return plans  # type: ignore[return-value]
 

@@ -72,6 +72,7 @@ def eligible(c: DRHCController, first: DRHCController) -> bool:
         and st.reduced
         and st.nlp is None
         and st.soc_F is None
+        and st.limits is None  # state limits: the member's own plan_steps (its rows go to the batch)
         and s.mode in ("soft", "hard")
         and bool(s.batch_solve)
         and f is not None

@@ -55,6 +55,7 @@ def batchable(settings: DRHCSettings) -> bool:
         settings.terminal_epsilon is None
         and settings.solver in ("auto", "daqp")
         and not settings.preview
+        and (settings.limits is None or not settings.limits.active)
     )
 
 

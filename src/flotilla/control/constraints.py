@@ -61,6 +61,7 @@ from scipy.spatial import cKDTree
 
 from flotilla.control.base import AssumedControl, Inbox
 from flotilla.control.fukushima import solver_defaults
+from flotilla.control.mpc.state_limits import LimitRows
 from flotilla.models.base import Array
 from flotilla.solvers.base import QP, SolveStatus, make_solver
 from flotilla.world import Circle
@@ -480,9 +481,18 @@ class Rows:
         How many of the rows keep out of vehicles (the rest: obstacles).
     binary : tuple of (ndarray, ndarray), optional
         Exact mode: per disjunction the faces' ``A`` (4 or 6) and ``lower``, imposed with binaries.
-    groups : ndarray of int, shape (R,), optional
+    groups : ndarray of int, shape (R − limits,), optional
         Rows of a group share one slack (one per neighbour or obstacle: the penalty is on
         the largest violation of each); default one slack per row.
+    limits : int
+        The last ``limits`` rows are state limits (:mod:`flotilla.control.mpc.state_limits`,
+        appended by :func:`with_limits`): hard whatever the mode, unless ``limit_soft``.
+    limit_steps : ndarray of int, shape (limits,), optional
+        Soft state limits: the slack of each (one per predicted step).
+    limit_soft : bool
+        The state limits are soft (the measured state is outside them).
+    limit_penalty : float
+        ρ of the state limits' slacks.
     """
 
     A: Array
@@ -490,10 +500,30 @@ class Rows:
     vehicle_rows: int = 0
     binary: tuple[tuple[Array, Array], ...] = ()
     groups: NDArray[Any] | None = None
+    limits: int = 0
+    limit_steps: NDArray[Any] | None = None
+    limit_soft: bool = False
+    limit_penalty: float = 0.0
 
     @property
     def count(self) -> int:
         return int(self.A.shape[0])
+
+    @property
+    def keepout(self) -> int:
+        """Rows that keep out (the first ones; the rest are state limits)."""
+        return self.count - self.limits
+
+
+def with_limits(rows: Rows, limits: LimitRows, state: Array, soft: bool, penalty: float) -> Rows:
+    """``rows`` (without state limits: any appended before are replaced) and the state-limit rows
+    ``G U ≤ h − S state``, written ``−G U ≥ S state − h``; soft or hard as ``soft`` says."""
+    k = rows.keepout
+    lower = -limits.upper(state)
+    return Rows(
+        np.vstack([rows.A[:k], -limits.G]), np.concatenate([rows.lower[:k], lower]), rows.vehicle_rows,
+        rows.binary, rows.groups, limits.count, limits.steps if soft else None, soft, float(penalty),
+    )
 
 
 #: ``w`` of the slacks' ``½ w s²`` (see :func:`solve_with_rows`), per m²
@@ -533,31 +563,39 @@ def solve_with_rows(
     and bound), with its tight feasibility settings.
     """
     nu, R = f.shape[0], rows.count
+    Rk = rows.keepout  # the rest are state limits: slack only when limit_soft
     soft = settings.mode in ("soft", "exact")
-    grp = np.arange(R) if rows.groups is None or rows.groups.shape[0] != R else rows.groups
-    ns = (int(grp.max()) + 1 if R else 0) if soft else 0
+    grp = np.arange(Rk) if rows.groups is None or rows.groups.shape[0] != Rk else rows.groups
+    ns = (int(grp.max()) + 1 if Rk else 0) if soft else 0
     groups = rows.binary
     nb = sum(g[0].shape[0] for g in groups)
     ne = len(groups) if soft else 0  # one slack per disjunction (soft exact)
-    n = nu + ns + ne + nb
+    lsteps = rows.limit_steps if rows.limit_soft and rows.limits else None
+    nl = int(lsteps.max()) + 1 if lsteps is not None else 0
+    n = nu + ns + ne + nb + nl
     Hx = np.zeros((n, n))
     Hx[:nu, :nu] = H
     fx = np.zeros(n)
     fx[:nu] = f
-    lbx = np.concatenate([lb, np.zeros(ns + ne + nb)])
-    ubx = np.concatenate([ub, np.full(ns + ne, np.inf), np.ones(nb)])
+    lbx = np.concatenate([lb, np.zeros(ns + ne + nb + nl)])
+    ubx = np.concatenate([ub, np.full(ns + ne, np.inf), np.ones(nb), np.full(nl, np.inf)])
     if ns + ne:
         Hx[nu : nu + ns + ne, nu : nu + ns + ne] = SLACK_WEIGHT * np.eye(ns + ne)
         fx[nu : nu + ns + ne] = settings.penalty
     if nb:
-        Hx[nu + ns + ne :, nu + ns + ne :] = BINARY_WEIGHT * np.eye(nb)
+        Hx[nu + ns + ne : nu + ns + ne + nb, nu + ns + ne : nu + ns + ne + nb] = BINARY_WEIGHT * np.eye(nb)
+    if nl:
+        Hx[n - nl :, n - nl :] = SLACK_WEIGHT * np.eye(nl)
+        fx[n - nl :] = rows.limit_penalty
     n_g = len(groups)
     A = np.zeros((R + nb + n_g, n))
     lower = np.full(R + nb + n_g, -np.inf)
     upper = np.full(R + nb + n_g, np.inf)
     A[:R, :nu] = rows.A
     if ns:
-        A[np.arange(R), nu + grp] = 1.0
+        A[np.arange(Rk), nu + grp] = 1.0
+    if lsteps is not None:
+        A[Rk + np.arange(rows.limits), n - nl + lsteps] = 1.0
     lower[:R] = rows.lower
     r, col = R, nu + ns + ne
     for g, (Ag, lg) in enumerate(groups):
@@ -576,7 +614,7 @@ def solve_with_rows(
     opts: dict[str, Any] = dict(options or {})
     if nb:
         binary_vars = np.zeros(n, dtype=bool)
-        binary_vars[nu + ns + ne :] = True
+        binary_vars[nu + ns + ne : nu + ns + ne + nb] = True
         name = "daqp"
         opts = solver_defaults(name)
     backend = make_solver(name, **opts)
@@ -1144,4 +1182,5 @@ __all__ = [
     "rows_on_inputs",
     "sample_distance",
     "solve_with_rows",
+    "with_limits",
 ]

@@ -44,6 +44,7 @@ from flotilla.control.constraints import (
     RowRequest,
     RowSolution,
     solve_with_rows,
+    with_limits,
 )
 from flotilla.control.drhc_terms import (
     TermLayout,
@@ -55,6 +56,7 @@ from flotilla.control.drhc_terms import (
     term_weights,
 )
 from flotilla.control.local_nlp import LocalNLP
+from flotilla.control.mpc.state_limits import LimitedQP, LimitRows, StateLimits, own_limit_rows
 from flotilla.control.prediction import PredictionModel
 from flotilla.control.terminal import TerminalIngredients, terminal_ingredients
 from flotilla.errors import SolverError
@@ -114,6 +116,10 @@ class DRHCSettings:
         Time headway h, s.
     input_reference : {"none", "predecessor", "leader"}
         Penalize ``u − u_ref`` with the predecessor's or root leader's assumed input.
+    limits : StateLimits, optional
+        Speed bound and workspace box on the vehicle's own state at every predicted step
+        (:mod:`flotilla.control.mpc.state_limits`); a vehicle then also measures its own
+        absolute state.
     """
 
     update_period: float
@@ -137,6 +143,7 @@ class DRHCSettings:
     spacing: Literal["distance", "headway"] = "distance"
     headway: float = 0.0
     input_reference: Literal["none", "predecessor", "leader"] = "none"
+    limits: StateLimits | None = None
 
     @property
     def compatibility_bound(self) -> float:
@@ -179,6 +186,8 @@ class DRHCStructure:
         Support and block of the first interval's cost.
     layout : TermLayout or None
         A follower's cost terms and where they sit in ``q`` (None for a leader).
+    limits : LimitRows or None
+        The state limits on the own inputs and the own measured absolute state.
     """
 
     leader: bool
@@ -201,6 +210,7 @@ class DRHCStructure:
     h0_idx: NDArray[np.intp]
     h0: Array
     layout: TermLayout | None
+    limits: LimitRows | None = None
 
     @property
     def pad_rows(self) -> slice:
@@ -292,9 +302,14 @@ def build_structure(
     # the first interval's cost involves only z0, c0, u0, w0: keep that block of H0
     h0_idx = np.flatnonzero(np.abs(pr.H0).sum(axis=0) > 0)
     h0 = pr.H0[np.ix_(h0_idx, h0_idx)]
+    limits = None
+    if settings.limits is not None and settings.limits.active:
+        if settings.solver == "casadi":
+            raise ValueError("state limits (model.v_max, model.workspace) need a QP solver (not 'casadi')")
+        limits = own_limit_rows(replace(settings.limits, u_max=settings.u_max), base, dt, N)
     return DRHCStructure(
         leader, pm, Q, R, P, terminal, problem, lb0, ub0, soc_F, soc_G, nlp, reduced, T, F,
-        EN_U, EN_p, h0_idx, h0, layout,
+        EN_U, EN_p, h0_idx, h0, layout, limits,
     )
 
 
@@ -441,6 +456,12 @@ class DRHCController(Controller):
                 raise SolverError(f"solver {solver!r} cannot impose the terminal set (needs cones)")
             self._qp = QP(pr.H, np.zeros(pr.nu), st.lb0.copy(), st.ub0.copy(), soc=soc)
             self._qp_solver.setup(self._qp)
+        #: the local problem with state limits (hard, soft when the measured state is outside)
+        self._limited: LimitedQP | None = None
+        if st.limits is not None and solver != "casadi":
+            assert settings.limits is not None
+            soc_l = () if st.soc_F is None else self._qp.soc
+            self._limited = LimitedQP(pr.H, st.lb0, st.ub0, st.limits, solver, settings.limits.penalty, soc=soc_l)
         self._pos = _as_index(self.base.position_indices)
         self._vel = _as_index(self.base.velocity_indices)
         self._c = np.zeros((N + 1, self.pm.ne))  # velocities of follower references stay zero
@@ -453,6 +474,14 @@ class DRHCController(Controller):
     def measurements(self) -> tuple[MeasurementRequest, ...]:
         if self.leader is None:
             return (MeasurementRequest("absolute", self.vehicle),)
+        own = MeasurementRequest("absolute", self.vehicle)
+        got = self._measurements()
+        if self.structure.limits is not None and own not in got:
+            got = (*got, own)  # the state limits are on the own absolute state
+        return got
+
+    def _measurements(self) -> tuple[MeasurementRequest, ...]:
+        assert self.leader is not None
         if self.s.model == "relative":
             out = [MeasurementRequest("relative", self.vehicle, self.leader)]
             if self.root is not None and self.root != self.leader:
@@ -535,10 +564,27 @@ class DRHCController(Controller):
             rows = None if self._avoid is None else self._avoid.rows(t, observation, inbox, q, self._assumed_flat)
             if self._avoid is not None and self._k == 0 and self._avoid.avoider.others:
                 sol = self._avoid.initial_plan()  # a plan the neighbours can trust from the start
-            elif rows is not None and rows.count:
+            elif (rows is not None and rows.count) or (rows is not None and self._limited is not None):
+                assert self._avoid is not None
+                soft = False
+                if self._limited is not None:
+                    own = np.asarray(observation.absolute[self.vehicle], float)
+                    soft = self._limited.rows.outside(own)
+                    rows = with_limits(rows, self._limited.rows, own, soft, self._limited.penalty)
                 t_out = time.perf_counter()
-                sol = yield (pr.H, f, lb, ub, rows, self._avoid.avoider.s, self.solver_name)  # type: ignore[union-attr]
+                sol = yield (pr.H, f, lb, ub, rows, self._avoid.avoider.s, self.solver_name)
+                if self._limited is not None:
+                    if not sol.status.ok and not soft:  # no input keeps the bound: soft, once
+                        self._limited.counts["retried"] += 1
+                        rows = with_limits(rows, self._limited.rows, own, True, self._limited.penalty)
+                        sol = yield (pr.H, f, lb, ub, rows, self._avoid.avoider.s, self.solver_name)
+                    else:
+                        self._limited.counts["soft" if soft else "hard"] += 1
                 t_start += time.perf_counter() - t_out  # the time away is the solver's, not this plan's
+            elif self._limited is not None:
+                soc_g = None if st.soc_G is None else (st.soc_G @ q,)
+                own = np.asarray(observation.absolute[self.vehicle], float)
+                sol = self._limited.solve(f, lb, ub, own, soc_g)
             else:
                 soc_g = None if st.soc_G is None else (st.soc_G @ q,)
                 self._qp_solver.update(f=f, lb=lb, ub=ub, soc_g=soc_g)

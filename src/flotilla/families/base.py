@@ -258,8 +258,15 @@ def check_path(key: str, path: Any, duration: float) -> None:
             )
 
 
+def check_no_state_limits(sc: Scenario, where: str) -> None:
+    """``model.v_max`` and ``model.workspace`` in a family whose problems have no state limits."""
+    for key in ("v_max", "workspace"):
+        if getattr(sc.model, key) is not None:
+            raise ScenarioError(f"model.{key}", f"not used by {where}")
+
+
 def check_not_unicycle(sc: Scenario) -> None:
-    """Keys of unicycles (heading, paths, leader frame, speed limits) in a non-unicycle family."""
+    """Keys of unicycles (heading, paths, leader frame, turn-rate limit) in a non-unicycle family."""
     c = sc.controller
     if sc.model.type == "unicycle":
         raise ScenarioError(
@@ -267,7 +274,7 @@ def check_not_unicycle(sc: Scenario) -> None:
             f"a unicycle needs controller.type = 'fblin_mpc' or 'nmpc' (got {c.type!r})",
         )
     from_model = type(sc.model).model_fields
-    for key in ("v_max", "omega_max", "body_radius"):
+    for key in ("omega_max", "body_radius"):
         # a resolved scenario.toml writes defaults out: only a non-default value is an error
         if getattr(sc.model, key) != from_model[key].default:
             raise ScenarioError(f"model.{key}", "only used with model.type = 'unicycle'")

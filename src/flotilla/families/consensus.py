@@ -26,7 +26,7 @@ from flotilla.control.consensus import (
     side_switches,
 )
 from flotilla.errors import ScenarioError
-from flotilla.families.base import Family, FleetParts, check_not_unicycle
+from flotilla.families.base import Family, FleetParts, check_no_state_limits, check_not_unicycle
 from flotilla.families.drhc import initial_states, make_model
 from flotilla.formation.digraph import TARGET, TargetDigraph, decay_rate, lyapunov_weights
 from flotilla.models.base import Array
@@ -122,6 +122,7 @@ def check_consensus(sc: Scenario) -> None:
                     f"the desired place of vehicle {vid!r} (target + k = ({a[0]:g}, {a[1]:g})) {where} obstacles[{j}]",
                 )
     check_not_unicycle(sc)
+    check_no_state_limits(sc, "the consensus family (a feedback law, no QP)")
 
 
 def update_rows(r: Result) -> np.ndarray:

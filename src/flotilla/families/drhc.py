@@ -21,6 +21,7 @@ from flotilla.control.centralized import CentralizedMPC, SparseCentralizedMPC
 from flotilla.control.constraints import AvoidanceSettings, Avoider
 from flotilla.control.drhc import DRHCController, DRHCSettings, DRHCStructure, build_structure
 from flotilla.control.drhc_terms import make_layout, place_offsets
+from flotilla.control.mpc.state_limits import StateLimits
 from flotilla.errors import ScenarioError
 from flotilla.families.base import Family, FleetParts, check_not_unicycle
 from flotilla.formation.graph import LeaderFollowerGraph
@@ -109,8 +110,30 @@ def drhc_settings(sc: Scenario) -> DRHCSettings:
         compatibility=c.compatibility,
         preview=c.preview,
         solver=c.solver,
+        limits=state_limits(sc),
         **string_settings(c),
     )
+
+
+def state_limits(sc: Scenario) -> StateLimits | None:
+    """``model.v_max`` and ``model.workspace`` as :class:`StateLimits` (None without either)."""
+    m = sc.model
+    if m.v_max is None and m.workspace is None:
+        return None
+    box = None if m.workspace is None else tuple((float(a), float(b)) for a, b in m.workspace)
+    return StateLimits(v_max=m.v_max, workspace=box, u_max=sc.controller.u_max)
+
+
+def limits_meta(sc: Scenario) -> dict[str, Any]:
+    """What the limit metrics need (:func:`flotilla.metrics.limit_metrics`)."""
+    out: dict[str, Any] = {}
+    if sc.model.v_max is not None:
+        out["v_max"] = sc.model.v_max
+    if sc.model.workspace is not None:
+        out["workspace"] = sc.model.workspace
+    if sc.model.type == "single_integrator":
+        out["speed_is_input"] = True
+    return out
 
 
 def string_settings(c: ControllerSpec) -> dict[str, Any]:
@@ -394,6 +417,10 @@ class DRHCFamily(Family):
         """Unicycle keys are errors; the centralized MPC has no terminal set."""
         check_not_unicycle(sc)
         check_string(sc)
+        if sc.controller.solver == "casadi":
+            for key in ("v_max", "workspace"):
+                if getattr(sc.model, key) is not None:
+                    raise ScenarioError(f"model.{key}", "needs a QP solver (controller.solver is 'casadi')")
         if sc.controller.type == "centralized" and sc.controller.terminal_set is not None:
             raise ScenarioError(
                 "controller.terminal_set", "not supported by the centralized controller"
@@ -424,6 +451,7 @@ class DRHCFamily(Family):
                 "phase_starts": list(formation.offsets.starts),
                 "string_scheme": {k: v for k, v in string_settings(c).items() if k != "Q_leader"},
                 **keepout_meta(sc),
+                **limits_meta(sc),
             },
             family=c.type,
         )
@@ -450,11 +478,13 @@ __all__ = [
     "drhc_settings",
     "initial_states",
     "keepout_meta",
+    "limits_meta",
     "lyapunov_check",
     "make_avoiders",
     "make_controllers",
     "make_formation",
     "make_model",
+    "state_limits",
     "string_settings",
     "string_wiring",
 ]

@@ -292,7 +292,7 @@ def check_fukushima(sc: Scenario) -> None:
         raise ScenarioError(
             "model", "the fukushima family needs model.type = 'unicycle', model.dimension = 2"
         )
-    for name in ("v_max", "omega_max"):
+    for name in ("v_max", "omega_max", "workspace"):
         if getattr(sc.model, name) is not None:
             raise ScenarioError(
                 f"model.{name}",

@@ -538,6 +538,8 @@ class WheeledFamily(Family):
     def check(self, sc: Scenario) -> None:
         """:func:`check_wheeled`."""
         check_wheeled(sc)
+        if sc.model.workspace is not None:
+            raise ScenarioError("model.workspace", "not used by the wheeled family (integrators only)")
 
     def parts(self, sc: Scenario) -> FleetParts:
         """:func:`wheeled_parts`."""

@@ -40,10 +40,12 @@ Hard or soft
 ------------
 The rows are hard, except where the measured state itself is outside the bound (a
 disturbance pushed the vehicle over ``v_max``, or out of the shrunk box): then no input can
-satisfy the first rows, and the family solves with one slack ``σ ≥ 0`` on all limit rows,
-``G U − σ ≤ h − S x_0``, with the exact penalty ``ρ σ + ½ w σ²`` (the quadratic has zero slope at
-``σ = 0``: for ``ρ`` above the ℓ1 norm of the hard problem's multipliers the soft problem's
-solution is the hard one whenever that is feasible). :meth:`LimitRows.outside` tells which.
+satisfy the first rows, and the family solves with one slack ``σ_k ≥ 0`` per predicted step
+on that step's limit rows, ``G U − σ_k ≤ h − S x_0``, with the exact penalty
+``Σ_k ρ σ_k + ½ w σ_k²`` (the quadratic has zero slope at ``σ = 0``: for ``ρ`` above the
+multipliers of the hard problem the soft problem's solution is the hard one whenever that is
+feasible). The same happens when the hard problem fails although the measured state is inside
+(the other constraints, e.g. the compatibility box, leave no input that keeps the bound). :meth:`LimitRows.outside` tells which.
 """
 
 from __future__ import annotations
@@ -56,6 +58,7 @@ import numpy as np
 from scipy.spatial import ConvexHull
 
 from flotilla.models.base import Array, LinearModel
+from flotilla.solvers.base import QP, SOC, Solution, make_solver
 
 #: ``w`` of the slack's ``½ w σ²`` (positive definite Hessian for DAQP and the batches), per (m/s)²
 SLACK_WEIGHT = 1.0
@@ -71,8 +74,9 @@ class StateLimits:
     ----------
     v_max : float, optional
         Bound on the 2-norm of the velocity, m/s (None: no speed bound).
-    workspace : ndarray, shape (d, 2), optional
-        ``[[lo, hi], …]`` per axis, m (None: no box).
+    workspace : tuple of (float, float), optional
+        ``((lo, hi), …)`` per axis, m (None: no box); kept as a tuple, so settings that hold
+        limits compare by value.
     u_max : float, optional
         The input bound of the problem (tightens the box by the bend between samples).
     tolerance : float
@@ -82,7 +86,7 @@ class StateLimits:
     """
 
     v_max: float | None = None
-    workspace: Array | None = None
+    workspace: tuple[tuple[float, float], ...] | None = None
     u_max: float | None = None
     tolerance: float = 0.01
     penalty: float = 1e4
@@ -94,7 +98,7 @@ class StateLimits:
             w = np.asarray(self.workspace, float)
             if w.ndim != 2 or w.shape[1] != 2 or not np.all(w[:, 0] < w[:, 1]):
                 raise ValueError("workspace must be [[lo, hi], ...] with lo < hi on every axis")
-            object.__setattr__(self, "workspace", w)
+            object.__setattr__(self, "workspace", tuple((float(a), float(b)) for a, b in w))
         if not 0 < self.tolerance < 1:
             raise ValueError(f"tolerance must be in (0, 1), got {self.tolerance}")
 
@@ -215,6 +219,9 @@ class LimitRows:
         The position of each vehicle in the measured state.
     box : ndarray, shape (d, 2), or None
         The box the samples must stay in (the workspace shrunk by the bend between samples).
+    steps : ndarray of int, shape (R,)
+        The slack of each row in the soft problem: one per vehicle and predicted step (the
+        penalty is on the largest violation of each step).
     """
 
     G: Array
@@ -226,10 +233,22 @@ class LimitRows:
     speed_select: Array | None
     box_select: Array | None
     box: Array | None
+    steps: np.ndarray
 
     @property
     def count(self) -> int:
         return int(self.G.shape[0])
+
+    @property
+    def slacks(self) -> int:
+        """Slack variables of the soft problem."""
+        return int(self.steps.max()) + 1 if self.count else 0
+
+    def slack_matrix(self) -> Array:
+        """``E`` (R, slacks) with ``E[r, steps[r]] = 1``: the soft rows read ``G U − E σ ≤ upper``."""
+        E = np.zeros((self.count, self.slacks))
+        E[np.arange(self.count), self.steps] = 1.0
+        return E
 
     def upper(self, s: Array) -> Array:
         """``h − S s``, shape (R,)."""
@@ -301,6 +320,7 @@ def limit_rows(
     G: list[Array] = []
     h: list[Array] = []
     S: list[Array] = []
+    K: list[np.ndarray] = []
     cones: list[tuple[Array, Array]] = []
     x0 = np.eye(n, ns) if state is None else np.asarray(state, float)
     speed_select = None
@@ -316,6 +336,7 @@ def limit_rows(
         G.append(np.einsum("fd,kdu->kfu", A, VU).reshape(-1, nu))
         S.append(np.einsum("fd,kds->kfs", A, Vs).reshape(-1, ns))
         h.append(np.full(VU.shape[0] * A.shape[0], c * limits.v_max))
+        K.append(np.repeat(np.arange(VU.shape[0]), A.shape[0]))
         cones = [(np.ascontiguousarray(VU[k]), np.ascontiguousarray(Vs[k])) for k in range(VU.shape[0])]
     speed = int(sum(g.shape[0] for g in G))
     box = None
@@ -334,11 +355,14 @@ def limit_rows(
         G += [PU.reshape(-1, nu), -PU.reshape(-1, nu)]
         S += [Ps.reshape(-1, ns), -Ps.reshape(-1, ns)]
         h += [np.tile(box[:, 1], N), -np.tile(box[:, 0], N)]
+        K += [np.repeat(np.arange(N), d)] * 2
     if not G:
-        return LimitRows(np.zeros((0, nu)), np.zeros(0), np.zeros((0, ns)), 0, (), None, None, None, None)
+        return LimitRows(np.zeros((0, nu)), np.zeros(0), np.zeros((0, ns)), 0, (), None, None, None, None,
+                         np.zeros(0, dtype=np.intp))
     return LimitRows(
         np.ascontiguousarray(np.vstack(G)), np.concatenate(h), np.ascontiguousarray(np.vstack(S)),
         speed, tuple(cones), limits.v_max, speed_select, box_select, box,
+        np.concatenate(K).astype(np.intp),
     )
 
 
@@ -370,14 +394,118 @@ def concat_limit_rows(parts: list[LimitRows]) -> LimitRows:
         got = [getattr(p, name) for p in parts if getattr(p, name) is not None]
         return np.concatenate(got, axis=0) if got else None
 
+    offs = np.cumsum([0] + [p.slacks for p in parts[:-1]])
+    speed = [p.G[: p.speed_rows] for p in parts]
+    rest = [p.G[p.speed_rows :] for p in parts]
+    order = [(p, slice(0, p.speed_rows)) for p in parts] + [(p, slice(p.speed_rows, None)) for p in parts]
+    off = dict(zip(map(id, parts), offs, strict=True))
     return LimitRows(
-        np.vstack([p.G for p in parts]), np.concatenate([p.h for p in parts]),
-        np.vstack([p.S for p in parts]), 0, tuple(c for p in parts for c in p.cones), first.v_max,
+        np.vstack(speed + rest), np.concatenate([p.h[sl] for p, sl in order]),
+        np.vstack([p.S[sl] for p, sl in order]), sum(p.speed_rows for p in parts),
+        tuple(c for p in parts for c in p.cones), first.v_max,
         sel("speed_select"), sel("box_select"), first.box,
+        np.concatenate([p.steps[sl] + off[id(p)] for p, sl in order]).astype(np.intp),
     )
 
 
+class LimitedQP:
+    """A condensed QP ``min ½ UᵀHU + fᵀU, lb ≤ U ≤ ub`` with state-limit rows, hard or soft.
+
+    Two problems are set up once: the hard one (the rows ``G U ≤ h − S s``; with ``cones`` and a
+    backend that has them, the speed as exact second-order cones instead of the polytope) and
+    the soft one (``x = (U, σ)``, ``G U − σ ≤ h − S s``, ``σ ≥ 0``, cost ``+ ρ σ + ½ w σ²``,
+    always the polytope). :meth:`solve` uses the soft one when the measured state is outside
+    the bound, or when the hard one fails (a disturbance left no input that keeps the bound
+    within the other constraints); :attr:`counts` counts each.
+
+    Parameters
+    ----------
+    H : ndarray, shape (n_u, n_u)
+    lb, ub : ndarray, shape (n_u,)
+        The bounds the problem is set up with (updated per solve).
+    rows : LimitRows
+    solver : str
+        Backend name (``"daqp"``, ``"osqp"``, ``"clarabel"``).
+    penalty : float
+        ρ of the soft problem.
+    cones : bool
+        Impose the speed as cones in the hard problem when the backend supports them.
+    soc : tuple of SOC
+        Other cones of the problem (a terminal set), kept in both problems.
+    options : dict, optional
+        Backend settings.
+    """
+
+    def __init__(
+        self, H: Array, lb: Array, ub: Array, rows: LimitRows, solver: str, penalty: float = 1e4,
+        cones: bool = True, soc: tuple[SOC, ...] = (), options: dict[str, object] | None = None,
+    ) -> None:
+        nu = H.shape[0]
+        self.rows, self.nu, self.penalty = rows, nu, float(penalty)
+        opts = dict(options or {})
+        self.hard = make_solver(solver, **opts)
+        self.use_cones = bool(cones and self.hard.supports_soc and rows.cones and rows.v_max is not None)
+        keep = slice(rows.speed_rows, None) if self.use_cones else slice(None)
+        self._hard_rows = keep
+        G = rows.G[keep]
+        cone = tuple(SOC(F, np.zeros(F.shape[0]), float(rows.v_max)) for F, _ in rows.cones) if self.use_cones else ()
+        self._soc = tuple(soc)
+        self.hard.setup(QP(H, np.zeros(nu), lb.copy(), ub.copy(), G if G.shape[0] else None,
+                           np.full(G.shape[0], -np.inf) if G.shape[0] else None,
+                           rows.h[keep].copy() if G.shape[0] else None, soc=self._soc + cone))
+        ns = rows.slacks
+        self.ns = ns
+        Hs = np.zeros((nu + ns, nu + ns))
+        Hs[:nu, :nu] = H
+        Hs[nu:, nu:] = SLACK_WEIGHT * np.eye(ns)
+        fs = np.zeros(nu + ns)
+        fs[nu:] = self.penalty
+        Gs = np.hstack([rows.G, -rows.slack_matrix()])
+        soc_s = tuple(SOC(np.hstack([c.F, np.zeros((c.F.shape[0], ns))]), c.g, c.r) for c in soc)
+        self.soft = make_solver(solver, **opts)
+        self._zs, self._is = np.zeros(ns), np.full(ns, np.inf)
+        self.soft.setup(QP(Hs, fs, np.append(lb, self._zs), np.append(ub, self._is), Gs,
+                           np.full(rows.count, -np.inf), rows.h.copy(), soc=soc_s))
+        self._fs = fs
+        self.H = H
+        #: solves by kind: hard, soft (measured state outside the bound), retried (hard failed)
+        self.counts = {"hard": 0, "soft": 0, "retried": 0}
+        self.last_soft = False
+        self.last_slack = 0.0
+
+    def solve(self, f: Array, lb: Array, ub: Array, s: Array, soc_g: tuple[Array, ...] | None = None) -> Solution:
+        """Solve for the measured vector ``s``; ``soc_g`` the offsets of the other cones."""
+        rows = self.rows
+        upper = rows.upper(s)
+        outside = rows.outside(s)
+        if not outside:
+            cones: tuple[Array, ...] = ()
+            if self.use_cones:
+                cones = tuple(g for _, g in rows.cone_soc(s))
+            soc = None if soc_g is None and not cones else tuple(soc_g or ()) + cones
+            hu = upper[self._hard_rows]
+            self.hard.update(f=f, lb=lb, ub=ub, upper=hu if hu.shape[0] else None, soc_g=soc)
+            sol = self.hard.solve()
+            if sol.status.ok:
+                self.counts["hard"] += 1
+                self.last_soft, self.last_slack = False, 0.0
+                return sol
+            self.counts["retried"] += 1
+        else:
+            self.counts["soft"] += 1
+        fs = self._fs
+        fs[: self.nu] = f
+        self.soft.update(f=fs, lb=np.append(lb, self._zs), ub=np.append(ub, self._is), upper=upper, soc_g=soc_g)
+        sol = self.soft.solve()
+        x = sol.x[: self.nu]
+        self.last_soft = True
+        self.last_slack = float(sol.x[self.nu :].sum()) if sol.status.ok else 0.0
+        cost = float(0.5 * x @ (self.H @ x) + f @ x) if sol.status.ok else float("nan")
+        return Solution(x, sol.status, cost, sol.time, sol.iterations)
+
+
 __all__ = [
+    "LimitedQP",
     "INSIDE_TOL",
     "SLACK_WEIGHT",
     "LimitRows",
