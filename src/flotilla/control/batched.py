@@ -36,10 +36,12 @@ from flotilla.control.base import (
 from flotilla.control.blocks import BlockRequest, Index, MessageBlock
 from flotilla.control.drhc import DRHCSettings, DRHCStructure, build_structure
 from flotilla.control.drhc_terms import successor_terms
+from flotilla.control.mpc.state_limits import SLACK_WEIGHT, LimitedQP
 from flotilla.formation.reference import OffsetSchedule
 from flotilla.models.base import Array, LinearModel
 from flotilla.solvers.base import SolveStatus
 from flotilla.solvers.batched_box import BatchedBoxQP
+from flotilla.solvers.batched_rows import BatchedRowQP, SharedRows
 
 #: members per chunk of the diagnostics (a chunk's arrays stay in cache)
 DIAG_CHUNK = 4096
@@ -55,7 +57,6 @@ def batchable(settings: DRHCSettings) -> bool:
         settings.terminal_epsilon is None
         and settings.solver in ("auto", "daqp")
         and not settings.preview
-        and (settings.limits is None or not settings.limits.active)
     )
 
 
@@ -158,6 +159,25 @@ class BatchedDRHC(Controller):
         self._root_far = np.flatnonzero(~self._root_is_leader) if self._has_root else np.zeros(0, dtype=np.intp)
         self._root_keys = [(self.vehicles[i], self.roots[i]) for i in self._root_far.tolist()]
         self._diag = _diagnostic_maps(st, N * m)
+        # state limits (flotilla.control.mpc.state_limits): the same rows in every member's
+        # problem, −G U + E σ ≥ S x − h with one slack per step (fixed at 0 unless the member's
+        # measured state is outside the bound), solved together by the row batch
+        self._limits = st.limits
+        self._row_qp: BatchedRowQP | None = None
+        self._alone: LimitedQP | None = None
+        #: members' solves by kind (state limits): batched hard, soft, alone (the batch did not converge)
+        self.limit_counts = {"hard": 0, "soft": 0, "alone": 0}
+        if st.limits is not None:
+            lim, nu = st.limits, N * m
+            ns = lim.slacks
+            P = np.zeros((nu + ns, nu + ns))
+            P[:nu, :nu] = st.problem.H
+            P[nu:, nu:] = SLACK_WEIGHT * np.eye(ns)
+            self._row_qp = BatchedRowQP(P)
+            self._shared = SharedRows(np.hstack([-lim.G, lim.slack_matrix()]))
+            assert settings.limits is not None
+            self._alone = LimitedQP(st.problem.H, st.lb0, st.ub0, lim, "daqp", settings.limits.penalty)
+            self._limit_penalty = settings.limits.penalty
 
     # -- the array interface (flotilla.control.blocks) -------------------------------------
     def block_request(self) -> BlockRequest:
@@ -170,6 +190,8 @@ class BatchedDRHC(Controller):
         extra += [("relative", col) for col in self._succ_cols]
         if self.layout.headway:
             extra.append(("absolute", self.vehicles))
+        if self._limits is not None:
+            extra.append(("absolute", self.vehicles))  # the state limits' own state (the last columns)
         return BlockRequest(kind, self.vehicles, self.leaders, (self._N, self._m), tuple(extra))
 
     def block_links(self) -> tuple[tuple[str, ...], tuple[str, ...]]:
@@ -188,6 +210,9 @@ class BatchedDRHC(Controller):
         lay, n, nz, nr = self.layout, self._n, self._nz, self._nr
         b, Nm = len(rows), self._N * self._m
         A = assumed.reshape(assumed.shape[0], Nm)
+        own = None
+        if self._limits is not None:
+            own, measured = measured[:, -n:], measured[:, :-n]
 
         def fill(Q: Array, assumed_now: Array, sel: slice | Index) -> None:
             if not self.terms:
@@ -223,7 +248,7 @@ class BatchedDRHC(Controller):
                 col += n
             assert off == A.shape[0] and col == measured.shape[1], "block rows do not match the links"
 
-        return self._plan_rows(t, rows, fill, t_start)
+        return self._plan_rows(t, rows, fill, t_start, own)
 
     # -- the dict interface (any Fleet) -----------------------------------------------------
     def measurements(self) -> tuple[MeasurementRequest, ...]:
@@ -231,7 +256,7 @@ class BatchedDRHC(Controller):
             out = [MeasurementRequest("relative", v, j) for v, j in self._rel_keys]
             out += [MeasurementRequest("relative", v, r) for v, r in self._root_keys]
             out += [MeasurementRequest("relative", v, c) for v, cs in zip(self.vehicles, self.successors) for c in cs]
-            if self.layout.headway:
+            if self.layout.headway or self._limits is not None:
                 out += [MeasurementRequest("absolute", v) for v in self.vehicles]
             return tuple(out)
         out = []
@@ -296,7 +321,8 @@ class BatchedDRHC(Controller):
         return table
 
     def _plan_rows(
-        self, t: float, rows: Index, fill: Callable[[Array, Array, slice | Index], None], t_start: float
+        self, t: float, rows: Index, fill: Callable[[Array, Array, slice | Index], None], t_start: float,
+        own: Array | None = None,
     ) -> Plan:
         """Plan for members ``rows``; ``fill(Q, assumed_now, sel)`` writes their parameter rows."""
         tm = self.structure
@@ -338,7 +364,13 @@ class BatchedDRHC(Controller):
                 lb[c] = np.maximum(lb0, assumed_now[c] - b)
                 ub[c] = np.minimum(ub0, assumed_now[c] + b)
         warm = self._warm_ok[sel]
-        if warm.all():
+        if self._limits is not None:
+            assert own is not None
+            # the guess: the shifted plan, at the bounds where the last plan's (shifted) were active
+            guess = np.where(warm[:, None] & self._up[sel], ub, assumed_now)
+            guess = np.where(warm[:, None] & self._lo[sel], lb, guess)
+            sol = self._solve_limited(f, lb, ub, own, guess)
+        elif warm.all():
             sol = self._qp.solve(f, lb, ub, self._up[sel], self._lo[sel])
         elif warm.any():
             up = np.where(warm[:, None], self._up[sel], False)
@@ -398,6 +430,41 @@ class BatchedDRHC(Controller):
             block=block,
         )
 
+    def _solve_limited(self, f: Array, lb: Array, ub: Array, own: Array, guess: Array) -> Any:
+        """Every member's problem with the state limits, in one row batch (see ``__init__``).
+
+        Members whose measured state is outside the bound get their slacks; a member the batch
+        did not converge on (e.g. no input keeps the bound within its compatibility box) is
+        solved alone (:class:`~flotilla.control.mpc.state_limits.LimitedQP`: hard, else soft).
+        """
+        lim, qp, alone = self._limits, self._row_qp, self._alone
+        assert lim is not None and qp is not None and alone is not None
+        B, nu = f.shape
+        ns = lim.slacks
+        outside = lim.outside_batch(own)
+        q = np.zeros((B, nu + ns))
+        q[:, :nu] = f
+        q[:, nu:] = self._limit_penalty
+        lbx = np.zeros((B, nu + ns))
+        ubx = np.zeros((B, nu + ns))
+        lbx[:, :nu], ubx[:, :nu] = lb, ub
+        ubx[outside, nu:] = np.inf
+        low = -lim.upper_batch(own)
+        x0 = np.zeros((B, nu + ns))
+        x0[:, :nu] = np.minimum(np.maximum(guess, lb), ub)
+        got = qp.solve(q, lbx, ubx, self._shared, low, x0, rows_at_guess=True)
+        x = got.x[:, :nu].copy()
+        status = [SolveStatus.OPTIMAL] * B
+        for i in np.flatnonzero(~got.converged):
+            s1 = alone.solve(f[i], lb[i], ub[i], own[i])
+            status[i] = s1.status
+            x[i] = s1.x if s1.status.ok else guess[i]
+        n_alone = int((~got.converged).sum())
+        self.limit_counts["alone"] += n_alone
+        self.limit_counts["soft"] += int((outside & got.converged).sum())
+        self.limit_counts["hard"] += int((~outside & got.converged).sum())
+        return _LimitedBatch(x, status, got.iterations, n_alone)
+
     def _diagnostics(self, U: Array, Q: Array) -> tuple[float, float, float]:
         """The group's total cost and first-interval cost, and its largest predicted error norm.
 
@@ -425,6 +492,17 @@ class BatchedDRHC(Controller):
     def __repr__(self) -> str:
         return f"{type(self).__name__}({len(self.vehicles)} followers, model={self.s.model!r})"
 
+
+
+class _LimitedBatch:
+    """A row batch's answer in the shape of :class:`~flotilla.solvers.batched_box.BatchSolution`."""
+
+    def __init__(self, x: Array, status: list[SolveStatus], iterations: int, alone: int) -> None:
+        self.x = x
+        self.status = status
+        self.iterations = iterations
+        self.fallbacks = sum(not s.ok for s in status)
+        self.alone = alone
 
 
 def _diagnostic_maps(st: DRHCStructure, nu: int) -> tuple[Array, Array, Array]:

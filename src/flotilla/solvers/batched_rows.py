@@ -141,6 +141,30 @@ class StackedRows:
         return out
 
 
+@dataclass(frozen=True)
+class SharedRows:
+    """The same rows ``C`` (R, n) in every problem of a batch, ``C x ≥ l_b`` (only the bounds differ).
+
+    E.g. the state limits of a fleet's local problems (:mod:`flotilla.control.mpc.state_limits`):
+    no ``(B, R, n)`` block, the residuals are one matrix product.
+    """
+
+    C: Array
+
+    @property
+    def R(self) -> int:
+        return int(self.C.shape[0])
+
+    def residual(self, work: NDArray[np.intp] | None, x: Array) -> Array:
+        """``C x`` of the problems whose iterates are ``x`` (len(work), n)."""
+        out: Array = x @ self.C.T
+        return out
+
+    def active(self, work: NDArray[np.intp] | None, order: NDArray[np.intp], mask: Bool, n: int) -> Array:
+        out: Array = self.C[order] * mask[:, :, None]
+        return out
+
+
 class _Dense:
     """Dense rows ``C`` (B, R, n), with the interface of :class:`StackedRows`."""
 
@@ -190,10 +214,11 @@ class BatchedRowQP:
         q: Array,
         lb: Array,
         ub: Array,
-        C: Array | StackedRows,
+        C: Array | StackedRows | SharedRows,
         lower: Array,
         guess: Array | None = None,
         guess_tol: float = 1e-6,
+        rows_at_guess: bool = False,
     ) -> BatchRowSolution:
         """Solve the batch.
 
@@ -202,8 +227,9 @@ class BatchedRowQP:
         q : ndarray, shape (B, n)
         lb, ub : ndarray, shape (B, n)
             Bounds (``±inf`` allowed).
-        C : ndarray, shape (B, R, n), or StackedRows
-            The rows, dense or stacked (each problem's rows, without padding).
+        C : ndarray, shape (B, R, n), StackedRows or SharedRows
+            The rows, dense, stacked (each problem's rows, without padding) or shared (the
+            same rows in every problem).
         lower : ndarray, shape (B, R)
             ``C x ≥ lower``; ``−inf`` marks a padding row (never active).
         guess : ndarray, shape (B, n), optional
@@ -211,10 +237,14 @@ class BatchedRowQP:
             ``guess_tol`` of (or beyond) their bound there and the variables at a bound.
             Default: the unconstrained minimizers (rows and bounds they violate).
         guess_tol : float
+        rows_at_guess : bool
+            Start with the rows within ``guess_tol`` of their bound at the guess in the working
+            set too (not only the violated ones): a shifted plan whose rows were active (a
+            speed bound held over many steps) then needs no iteration per row.
         """
         t0 = time.perf_counter()
         B, n = q.shape
-        rows: StackedRows | _Dense = C if isinstance(C, StackedRows) else _Dense(C)
+        rows: StackedRows | SharedRows | _Dense = C if isinstance(C, StackedRows | SharedRows) else _Dense(C)
         R = rows.R
         tol = self.tol
         real = np.isfinite(lower)
@@ -222,8 +252,10 @@ class BatchedRowQP:
         x0 = -q @ self.Pinv if guess is None else np.asarray(guess, float)
         gt = tol if guess is None else guess_tol
         r0 = rows.residual(None, x0) - low
-        act = real & (r0 < -gt)
-        at_lo = np.isfinite(lb) & (x0 <= lb + (0.0 if guess is None else gt))
+        act = real & ((r0 < gt) if rows_at_guess and guess is not None else (r0 < -gt))
+        # a variable with lb = ub (e.g. the slack of a hard row) is fixed for good: never freed
+        pinned = np.isfinite(lb) & (lb == ub)
+        at_lo = (np.isfinite(lb) & (x0 <= lb + (0.0 if guess is None else gt))) | pinned
         at_up = np.isfinite(ub) & (x0 >= ub - (0.0 if guess is None else gt)) & ~at_lo
         x = np.zeros((B, n))
         lam = np.zeros((B, R))
@@ -242,10 +274,12 @@ class BatchedRowQP:
                 lw, qw = low, q
                 lbw, ubw, realw = lb, ub, real
                 aw, lo_w, up_w = act.copy(), at_lo.copy(), at_up.copy()
+                pw = pinned
             else:
                 lw, qw = low[work], q[work]
                 lbw, ubw, realw = lb[work], ub[work], real[work]
                 aw, lo_w, up_w = act[work], at_lo[work], at_up[work]
+                pw = pinned[work]
             fixed = lo_w | up_w
             free = ~fixed
             xF = np.where(up_w, ubw, np.where(lo_w, lbw, 0.0))
@@ -272,7 +306,7 @@ class BatchedRowQP:
             scale = tol * np.maximum(1.0, np.abs(qw).max(axis=1, keepdims=True))
             # one change per problem and iteration: drop the working constraint with the most
             # negative multiplier, else add the most violated one (bounds and rows alike)
-            mult = (np.where(aw, lamw, np.nan), np.where(lo_w, g, np.nan), np.where(up_w, -g, np.nan))
+            mult = (np.where(aw, lamw, np.nan), np.where(lo_w & ~pw, g, np.nan), np.where(up_w & ~pw, -g, np.nan))
             neg = tuple(np.nan_to_num(m_, nan=0.0) for m_ in mult)
             viol = (
                 np.where(realw & ~aw, -r, 0.0),
@@ -411,4 +445,4 @@ class BatchedRowQP:
             self._inverses[key] = got
         return got
 
-__all__ = ["BatchRowSolution", "BatchedRowQP", "StackedRows"]
+__all__ = ["BatchRowSolution", "BatchedRowQP", "SharedRows", "StackedRows"]
