@@ -29,8 +29,10 @@ from flotilla.control.constraints import (
     JointPlanes,
     joint_half_planes,
     solve_with_rows,
+    with_limits,
 )
 from flotilla.control.drhc import DRHCSettings
+from flotilla.control.mpc.state_limits import LimitedQP, LimitRows, fleet_limit_rows
 from flotilla.control.prediction import PredictionModel
 from flotilla.control.terminal import terminal_ingredients
 from flotilla.formation.graph import LeaderFollowerGraph
@@ -133,10 +135,30 @@ class CentralizedMPC(Controller):
         self._vel = np.asarray(base.velocity_indices, dtype=int)
         # keep-out rows (flotilla.control.constraints): (radii, obstacles, settings)
         self._avoid = None if avoidance is None else JointAvoidance(self, self.vehicles, *avoidance)
+        # state limits (flotilla.control.mpc.state_limits) on every vehicle's predicted states
+        self._solver_name = solver
+        self.limits: LimitRows | None = None
+        self._limited: LimitedQP | None = None
+        lim = settings.limits
+        if lim is not None and lim.active:
+            from dataclasses import replace
+
+            Zs = pr.Z.reshape(N + 1, V * n, -1)
+            uidx = (np.arange(N)[:, None, None] * V * m + np.arange(V)[None, :, None] * m
+                    + np.arange(m)[None, None, :])
+            self.limits = fleet_limit_rows(
+                replace(lim, u_max=settings.u_max), base, settings.update_period,
+                Zs[1:, :, : pr.nu], Zs[1:, :, pr.nu :], V, uidx,
+            )
+            self._limited = LimitedQP(pr.H, self._qp0.lb, self._qp0.ub, self.limits, solver, lim.penalty)
 
     def reset(self) -> None:
         """Forget the solver's warm start (set the QP up again) and the keep-out state."""
         self._solver.setup(self._qp0)
+        if getattr(self, "_limited", None) is not None:
+            assert self.limits is not None and self.s.limits is not None
+            qp = self._qp0
+            self._limited = LimitedQP(qp.H, qp.lb, qp.ub, self.limits, self._solver_name, self.s.limits.penalty)
         if getattr(self, "_avoid", None) is not None:
             self._avoid.reset()  # type: ignore[union-attr]
 
@@ -169,10 +191,25 @@ class CentralizedMPC(Controller):
         if self._avoid is not None:
             x0 = z0.reshape(self._V, self._n)[:, self._pos]
             rows = self._avoid.rows(x0, p)
-        if rows is not None and rows.count:
+        lim = self._limited
+        if rows is not None and (rows.count or lim is not None):
             assert self._solver.qp is not None and self._avoid is not None
             qp = self._solver.qp
+            soft = False
+            if lim is not None:
+                soft = lim.rows.outside(p)
+                rows = with_limits(rows, lim.rows, p, soft, lim.penalty)
             sol = solve_with_rows(pr.H, pr.F @ p, qp.lb, qp.ub, rows, self._avoid.s)
+            if lim is not None:
+                if not sol.status.ok and not soft:  # no input keeps the bound: soft, once
+                    lim.counts["retried"] += 1
+                    rows = with_limits(rows, lim.rows, p, True, lim.penalty)
+                    sol = solve_with_rows(pr.H, pr.F @ p, qp.lb, qp.ub, rows, self._avoid.s)
+                else:
+                    lim.counts["soft" if soft else "hard"] += 1
+        elif lim is not None:
+            qp = self._qp0
+            sol = lim.solve(pr.F @ p, qp.lb, qp.ub, p)
         else:
             self._solver.update(f=pr.F @ p)
             sol = self._solver.solve()
@@ -394,6 +431,23 @@ class SparseCentralizedMPC(Controller):
             )
             lower.append(np.full(uidx.size, -settings.u_max))
             upper.append(np.full(uidx.size, settings.u_max))
+        # state limits (flotilla.control.mpc.state_limits): speed polytope and workspace rows on
+        # the state (or input) entries, one slack per vehicle and step after the states and
+        # inputs, pinned at 0 (rows of 0 ≤ σ ≤ 0) unless a measured state is outside the bound
+        self._nl = 0
+        self.limit_counts = {"hard": 0, "soft": 0, "retried": 0}
+        lim = settings.limits
+        if lim is not None and lim.active:
+            ncols = V * nb
+            LA, Lh, Lk = self._limit_rows(lim, xi, ui, ncols)
+            L = V * Nh
+            self._nl = L
+            blocks = [sp.hstack([b_, sp.csc_matrix((b_.shape[0], L))]) for b_ in blocks]
+            E = sp.csc_matrix((np.ones(Lk.size), (np.arange(Lk.size), Lk)), shape=(Lk.size, L))
+            blocks.append(sp.hstack([LA, -E]))
+            blocks.append(sp.hstack([sp.csc_matrix((L, ncols)), sp.identity(L)]))
+            lower += [np.full(Lh.size, -np.inf), np.zeros(L)]
+            upper += [Lh, np.zeros(L)]
         self._A = sp.vstack(blocks, format="csc")
         self._l, self._u = np.concatenate(lower), np.concatenate(upper)
         opts = {
@@ -406,8 +460,11 @@ class SparseCentralizedMPC(Controller):
         opts.update(solver_settings or {})
         self._opts = opts
         self._P = sp.triu(2.0 * self._H, format="csc")
+        if self._nl:
+            self._P = sp.block_diag([self._P, SLACK_WEIGHT * sp.identity(self._nl)], format="csc")
+            self._penalty = np.full(self._nl, lim.penalty if lim is not None else 0.0)
         self._osqp = osqp.OSQP()
-        self._osqp.setup(self._P, np.zeros(nvar), self._A, self._l, self._u, **opts)
+        self._osqp.setup(self._P, np.zeros(nvar + self._nl), self._A, self._l, self._u, **opts)
         self._uidx = np.stack([ui(ar, k) for k in range(Nh)])  # (Nh, V, m)
         self._pos = list(base.position_indices)
         self._vel = list(base.velocity_indices)
@@ -423,6 +480,67 @@ class SparseCentralizedMPC(Controller):
         self.last_planes: JointPlanes | None = None
         self._reset_rows()
 
+    def _limit_rows(self, lim: Any, xi: Any, ui: Any, ncols: int) -> tuple[Any, Array, Array]:
+        """The state-limit rows on the sparse variables: ``(A, upper, slack of each row)``."""
+        import scipy.sparse as sp
+
+        from flotilla.control.mpc.state_limits import speed_polytope
+
+        base, dt = self.base, self.s.update_period
+        V, n, Nh = self._V, self._n, self._N
+        pos = list(base.position_indices)
+        vel = list(base.velocity_indices)
+        d = len(pos)
+        rows, cols, vals, up, slack = [], [], [], [], []
+        r = 0
+        ar = np.arange(V)
+        self._speed_check = bool(vel) and lim.v_max is not None
+        if lim.v_max is not None:
+            F, c = speed_polytope(d, lim.tolerance)
+            for k in range(1, Nh + 1):
+                # velocity entries of x_{v,k} (or the input u_{v,k−1} of a single integrator)
+                idx = xi(ar, k)[:, vel] if vel else ui(ar, k - 1)[:, :d]  # (V, d)
+                for f in range(F.shape[0]):
+                    rows.append(np.repeat(r + ar, d))
+                    cols.append(idx.ravel())
+                    vals.append(np.tile(F[f], V))
+                    up.append(np.full(V, c * lim.v_max))
+                    slack.append(ar * Nh + (k - 1))
+                    r += V
+        self._box = None
+        if lim.workspace is not None:
+            w = np.asarray(lim.workspace, float)
+            m_ = lim.box_margin(dt, bool(vel))
+            box = np.column_stack([w[:, 0] + m_, w[:, 1] - m_])
+            self._box = box
+            for k in range(1, Nh + 1):
+                idx = xi(ar, k)[:, pos]
+                for a in range(d):
+                    for sign, bound in ((1.0, box[a, 1]), (-1.0, -box[a, 0])):
+                        rows.append(r + ar)
+                        cols.append(idx[:, a])
+                        vals.append(np.full(V, sign))
+                        up.append(np.full(V, bound))
+                        slack.append(ar * Nh + (k - 1))
+                        r += V
+        A = sp.csc_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(r, ncols))
+        return A, np.concatenate(up), np.concatenate(slack).astype(np.intp)
+
+    def _limits_outside(self, x0: Array) -> bool:
+        """Whether a measured state is outside the state limits (their rows then go soft)."""
+        from flotilla.control.mpc.state_limits import INSIDE_TOL
+
+        lim = self.s.limits
+        X = x0.reshape(self._V, self._n)
+        if lim is not None and lim.v_max is not None and self._speed_check:
+            sp_ = np.linalg.norm(X[:, self._vel], axis=1)
+            if np.any(sp_ > lim.v_max * (1 + INSIDE_TOL) + INSIDE_TOL):
+                return True
+        if self._box is not None:
+            P = X[:, self._pos]
+            return bool(np.any(P < self._box[:, 0] - INSIDE_TOL) or np.any(P > self._box[:, 1] + INSIDE_TOL))
+        return False
+
     def _reset_rows(self) -> None:
         self.prev: Array | None = None  # (N + 1, V, d): the linearization point
         self._row_solver: Any = None
@@ -434,6 +552,7 @@ class SparseCentralizedMPC(Controller):
         self._osqp = osqp.OSQP()
         self._osqp.setup(self._P, np.zeros(self._P.shape[0]), self._A, self._l, self._u, **self._opts)
         self._reset_rows()
+        self.limit_counts = {"hard": 0, "soft": 0, "retried": 0}
 
     # -- keep-out ---------------------------------------------------------------------------
     def positions(self, y: Array) -> Array:
@@ -477,7 +596,7 @@ class SparseCentralizedMPC(Controller):
             cols.append((base[:, None] + np.arange(n)[None, :]).ravel())
             vals.append(sign * coef[use].ravel())
         A = sp.csc_matrix(
-            (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(R, self._V * nb)
+            (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(R, self._V * nb + self._nl)
         )
         return A, jp.lower.copy()
 
@@ -530,8 +649,8 @@ class SparseCentralizedMPC(Controller):
             self.counts["setups"] += 1
             self._row_pattern = pattern
             if self._row_x is not None:  # warm start from the last plan (slacks at zero)
-                x = np.zeros(nvar + ns)
-                x[:nvar] = self._row_x[:nvar]
+                x = np.zeros(nvar + self._nl + ns)
+                x[: nvar + self._nl] = self._row_x[: nvar + self._nl]
                 self._row_solver.warm_start(x=x)
         res = self._row_solver.solve(raise_error=False)
         status = STATUS.get(str(res.info.status), SolveStatus.ERROR)
@@ -570,9 +689,14 @@ class SparseCentralizedMPC(Controller):
         V, n = self._V, self._n
         x0 = np.concatenate([observation.absolute[v] for v in self.vehicles])
         c = self._references(t)
-        q = self._G @ c
+        q0 = self._G @ c
+        q = np.concatenate([q0, self._penalty]) if self._nl else q0
         self._l[: V * n] = x0
         self._u[: V * n] = x0
+        soft = False
+        if self._nl:
+            soft = self._limits_outside(x0)
+            self._u[-self._nl :] = np.inf if soft else 0.0
         jp = None
         if self.avoid is not None:
             X0 = x0.reshape(V, n)
@@ -580,25 +704,35 @@ class SparseCentralizedMPC(Controller):
             jp = joint_half_planes(X0[:, self._pos], prev, self._radii, self._obstacles, self.avoid, self.update_period)
             self.last_planes = jp
             self.rows_last = jp.count
-        if jp is not None and jp.count:
-            ys, status, iters = self._solve_rows(q, jp)
-            fallback = ys is None
-            y = np.zeros(V * self._nb) if ys is None else ys
-        else:
-            self._osqp.update(q=q, l=self._l, u=self._u)
-            res = self._osqp.solve(raise_error=False)
-            self.counts["plain"] += 1
-            status = STATUS.get(str(res.info.status), SolveStatus.ERROR)
-            fallback = not status.ok or res.x is None
-            y = np.zeros(V * self._nb) if fallback or res.x is None else np.asarray(res.x)
-            iters = int(res.info.iter)
+        for attempt in range(2):
+            if jp is not None and jp.count:
+                ys, status, iters = self._solve_rows(q, jp)
+                fallback = ys is None
+                y = np.zeros(V * self._nb + self._nl) if ys is None else ys
+            else:
+                self._osqp.update(q=q, l=self._l, u=self._u)
+                res = self._osqp.solve(raise_error=False)
+                self.counts["plain"] += 1
+                status = STATUS.get(str(res.info.status), SolveStatus.ERROR)
+                fallback = not status.ok or res.x is None
+                y = np.zeros(V * self._nb + self._nl) if fallback or res.x is None else np.asarray(res.x)
+                iters = int(res.info.iter)
+            if not self._nl or soft or not fallback or attempt:
+                break
+            # no input keeps the state limits (with the other constraints): soft, once
+            self.limit_counts["retried"] += 1
+            soft = True
+            self._u[-self._nl :] = np.inf
+        if self._nl and not fallback:
+            self.limit_counts["soft" if soft else "hard"] += 1
+        y = y[: V * self._nb]
         if self.avoid is not None:
             # the next update's linearization point: this plan (zero input where it failed), shifted
             P = self._hold_still(x0.reshape(V, n)) if fallback else self.positions(y)
             self.prev = np.concatenate([P[1:], P[-1:]], axis=0)
         controls = y[self._uidx]
         elapsed = time.perf_counter() - t0
-        cost = float(y @ (self._H @ y) + q @ y + c @ (self._K @ c))
+        cost = float(y @ (self._H @ y) + q0 @ y + c @ (self._K @ c))
         return Plan(
             self.vehicles,
             t,

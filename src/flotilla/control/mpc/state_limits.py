@@ -379,6 +379,45 @@ def own_limit_rows(limits: StateLimits, base: LinearModel, dt: float, N: int) ->
     return limit_rows(limits, XU, Xx, base.velocity_indices, base.position_indices, dt, inputs)
 
 
+def fleet_limit_rows(
+    limits: StateLimits, base: LinearModel, dt: float, XU: Array, Xs: Array, V: int,
+    input_index: np.ndarray | None = None,
+) -> LimitRows:
+    """The limit rows of ``V`` vehicles whose stacked states are predicted jointly (the centralized MPC).
+
+    Parameters
+    ----------
+    limits : StateLimits
+    base : LinearModel
+        Every vehicle's model; vehicle ``v``'s state is ``x[v n : (v + 1) n]`` of the joint state.
+    dt : float
+    XU, Xs : ndarray, shape (N, V n, n_u) and (N, V n, n_s)
+        The joint states at steps 1..N on the decision and the measured vectors; the joint state
+        at the update is the first ``V n`` entries of ``s``.
+    V : int
+    input_index : ndarray of int, shape (N, V, m), optional
+        Where each vehicle's input of each interval sits in the decision vector (single integrators).
+    """
+    n, m, d = base.n_x, base.n_u, len(base.position_indices)
+    N, _, nu = XU.shape
+    ns = Xs.shape[2]
+    parts = []
+    for v in range(V):
+        vel = tuple(v * n + i for i in base.velocity_indices)
+        pos = tuple(v * n + i for i in base.position_indices)
+        inputs = None
+        if not vel:
+            if input_index is None:
+                raise ValueError("single integrators need the inputs' places for a speed bound")
+            IU = np.zeros((N, d, nu))
+            for k in range(N):
+                IU[k, np.arange(d), input_index[k, v, :d]] = 1.0
+            inputs = (IU, np.zeros((N, d, ns)))
+        parts.append(limit_rows(limits, XU, Xs, vel, pos, dt, inputs))
+    del m
+    return concat_limit_rows(parts)
+
+
 def concat_limit_rows(parts: list[LimitRows]) -> LimitRows:
     """The rows of several vehicles on one joint decision and measured vector (the centralized MPC).
 
@@ -511,6 +550,7 @@ __all__ = [
     "LimitRows",
     "StateLimits",
     "concat_limit_rows",
+    "fleet_limit_rows",
     "limit_rows",
     "own_limit_rows",
     "own_state_maps",
