@@ -480,6 +480,21 @@ class SparseCentralizedMPC(Controller):
         self.last_planes: JointPlanes | None = None
         self._reset_rows()
 
+    def _clarabel(self, P: Any, q: Array, A: Any, lower: Array, upper: Array, keep: int) -> tuple[Array | None, SolveStatus, int]:
+        """One Clarabel solve of ``min ½ yᵀ P̄ y + qᵀ y, lower ≤ A y ≤ upper`` (``P`` upper triangular): the first ``keep`` entries."""
+        import scipy.sparse as sp
+
+        n_all = A.shape[1]
+        full = P + P.T - sp.diags(P.diagonal())  # the symmetric Hessian of ½ yᵀ H y
+        qp = QP(full, q, np.full(n_all, -np.inf), np.full(n_all, np.inf), A, lower, upper)
+        backend = make_solver("clarabel", **CLARABEL_ROWS)
+        backend.setup(qp)
+        self.counts["setups"] += 1
+        sol = backend.solve()  # (its set-up is part of its solve)
+        if not sol.status.ok:
+            return None, sol.status, sol.iterations
+        return np.asarray(sol.x)[:keep], sol.status, sol.iterations
+
     def _limit_rows(self, lim: Any, xi: Any, ui: Any, ncols: int) -> tuple[Any, Array, Array]:
         """The state-limit rows on the sparse variables: ``(A, upper, slack of each row)``."""
         import scipy.sparse as sp
@@ -627,16 +642,7 @@ class SparseCentralizedMPC(Controller):
             upper = np.concatenate([self._u, np.full(R, np.inf)])
         A.sort_indices()
         if self.row_solver == "clarabel":  # an interior point: set up and solved at every update
-            n_all = A.shape[1]
-            full = P + P.T - sp.diags(P.diagonal())  # the symmetric Hessian of ½ yᵀ H y
-            qp = QP(full, qq, np.full(n_all, -np.inf), np.full(n_all, np.inf), A, lower, upper)
-            backend = make_solver("clarabel", **CLARABEL_ROWS)
-            backend.setup(qp)
-            self.counts["setups"] += 1
-            sol = backend.solve()  # (its set-up is part of its solve)
-            if not sol.status.ok:
-                return None, sol.status, sol.iterations
-            return np.asarray(sol.x)[:nvar], sol.status, sol.iterations
+            return self._clarabel(P, qq, A, lower, upper, nvar + self._nl)
         pattern = (A.shape, ns, A.indptr.tobytes(), A.indices.tobytes())
         if self._row_solver is not None and pattern == self._row_pattern:
             self._row_solver.update(q=qq, l=lower, u=upper, Ax=A.data)
@@ -709,6 +715,12 @@ class SparseCentralizedMPC(Controller):
                 ys, status, iters = self._solve_rows(q, jp)
                 fallback = ys is None
                 y = np.zeros(V * self._nb + self._nl) if ys is None else ys
+            elif self._nl and self.row_solver == "clarabel":
+                # OSQP needs thousands of iterations once limit rows are active (1,850 median on a
+                # three-vehicle run at 1e-9, 22,000 with a workspace): the interior point, as for keep-out rows
+                ys, status, iters = self._clarabel(self._P, q, self._A, self._l, self._u, V * self._nb)
+                fallback = ys is None
+                y = np.zeros(V * self._nb) if ys is None else ys
             else:
                 self._osqp.update(q=q, l=self._l, u=self._u)
                 res = self._osqp.solve(raise_error=False)
