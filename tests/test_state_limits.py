@@ -34,7 +34,7 @@ def test_the_polytope_is_inscribed_and_within_one_percent(d: int) -> None:
 
 
 def test_the_polygon_in_2d_has_the_fewest_sides() -> None:
-    A, c = speed_polytope(2, 0.01)
+    A, _ = speed_polytope(2, 0.01)
     M = A.shape[0]
     assert np.cos(np.pi / M) >= 0.99 > np.cos(np.pi / (M - 1))
 
@@ -127,7 +127,7 @@ def test_between_samples_the_speed_stays_bounded(vx: float, vy: float, gx: float
 def test_single_integrator_speed_is_the_input() -> None:
     base = SingleIntegrator(2)
     rows = own_limit_rows(StateLimits(v_max=0.5), base, 0.1, 4)
-    A, c = speed_polytope(2)
+    _, c = speed_polytope(2)
     U = np.zeros(8)
     U[:2] = [0.5 * c, 0.0]
     assert rows.violation(U, np.zeros(2)) <= 1e-12

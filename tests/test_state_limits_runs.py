@@ -139,7 +139,7 @@ def test_keepout_rows_and_limits_in_one_problem_per_vehicle_and_in_the_fleets_ba
         b = build(load("swap-circle", [*over, f"controller.batch={batch}"]))
         r = b.simulator.run()
         out[batch] = (r, compute(r))
-    for r, m in out.values():
+    for _, m in out.values():
         assert m["speed_max"] <= 0.8 + TOL and m["collisions"] == 0 and m["fallbacks"] == 0
     # one by one the problems go to DAQP at its default tolerance (1e-6), the batch solves to 1e-9:
     # poorly conditioned updates differ by ~1e-4 (docs/avoidance.md), and the loop carries it on
@@ -150,9 +150,7 @@ def test_keepout_rows_and_limits_in_one_problem_per_vehicle_and_in_the_fleets_ba
 def test_centralized_mpc_keeps_the_speed(formulation: str) -> None:
     data = two_leaders([[0.0, 0.0], [0.0, 5.0]], [[10.0, 0.0], [-8.0, 5.0]], 1.0)
     data["controller"] = {**data["controller"], "type": "centralized", "formulation": formulation}
-    data["controller"].pop("kappa", None)
-    data["controller"]["kappa"] = 50.0
-    r, m, _ = run(data)
+    _, m, _ = run(data)
     assert m["speed_max"] <= 1.0 + TOL and m["speed_violations"] == 0 and m["fallbacks"] == 0
     assert m["speed_max"] > 0.99
 

@@ -10,7 +10,6 @@ from flotilla import scenario
 from flotilla.bench.record import Record
 from flotilla.build import simulate
 
-
 #: the speed bound of the ``v_max`` records: Simulation 1's leader goes 3 m/s after 3 s, so it binds
 V_MAX = 2.0
 

@@ -502,7 +502,7 @@ class SparseCentralizedMPC(Controller):
         from flotilla.control.mpc.state_limits import speed_polytope
 
         base, dt = self.base, self.s.update_period
-        V, n, Nh = self._V, self._n, self._N
+        V, Nh = self._V, self._N
         pos = list(base.position_indices)
         vel = list(base.velocity_indices)
         d = len(pos)

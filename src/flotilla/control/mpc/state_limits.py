@@ -398,7 +398,7 @@ def fleet_limit_rows(
     input_index : ndarray of int, shape (N, V, m), optional
         Where each vehicle's input of each interval sits in the decision vector (single integrators).
     """
-    n, m, d = base.n_x, base.n_u, len(base.position_indices)
+    n, d = base.n_x, len(base.position_indices)
     N, _, nu = XU.shape
     ns = Xs.shape[2]
     parts = []
@@ -414,7 +414,6 @@ def fleet_limit_rows(
                 IU[k, np.arange(d), input_index[k, v, :d]] = 1.0
             inputs = (IU, np.zeros((N, d, ns)))
         parts.append(limit_rows(limits, XU, Xs, vel, pos, dt, inputs))
-    del m
     return concat_limit_rows(parts)
 
 
@@ -433,13 +432,13 @@ def concat_limit_rows(parts: list[LimitRows]) -> LimitRows:
         got = [getattr(p, name) for p in parts if getattr(p, name) is not None]
         return np.concatenate(got, axis=0) if got else None
 
+    # every part's slacks after the previous parts' (one per vehicle and step); the speed rows
+    # of all parts first (the cones replace them), then the rest
     offs = np.cumsum([0] + [p.slacks for p in parts[:-1]])
-    speed = [p.G[: p.speed_rows] for p in parts]
-    rest = [p.G[p.speed_rows :] for p in parts]
     order = [(p, slice(0, p.speed_rows)) for p in parts] + [(p, slice(p.speed_rows, None)) for p in parts]
     off = dict(zip(map(id, parts), offs, strict=True))
     return LimitRows(
-        np.vstack(speed + rest), np.concatenate([p.h[sl] for p, sl in order]),
+        np.vstack([p.G[sl] for p, sl in order]), np.concatenate([p.h[sl] for p, sl in order]),
         np.vstack([p.S[sl] for p, sl in order]), sum(p.speed_rows for p in parts),
         tuple(c for p in parts for c in p.cones), first.v_max,
         sel("speed_select"), sel("box_select"), first.box,
@@ -487,7 +486,8 @@ class LimitedQP:
         keep = slice(rows.speed_rows, None) if self.use_cones else slice(None)
         self._hard_rows = keep
         G = rows.G[keep]
-        cone = tuple(SOC(F, np.zeros(F.shape[0]), float(rows.v_max)) for F, _ in rows.cones) if self.use_cones else ()
+        vmax = float(rows.v_max) if rows.v_max is not None else np.inf
+        cone = tuple(SOC(F, np.zeros(F.shape[0]), vmax) for F, _ in rows.cones) if self.use_cones else ()
         self._soc = tuple(soc)
         self.hard.setup(QP(H, np.zeros(nu), lb.copy(), ub.copy(), G if G.shape[0] else None,
                            np.full(G.shape[0], -np.inf) if G.shape[0] else None,
@@ -544,10 +544,10 @@ class LimitedQP:
 
 
 __all__ = [
-    "LimitedQP",
     "INSIDE_TOL",
     "SLACK_WEIGHT",
     "LimitRows",
+    "LimitedQP",
     "StateLimits",
     "concat_limit_rows",
     "fleet_limit_rows",
