@@ -173,8 +173,10 @@ class BatchedDRHC(Controller):
             P = np.zeros((nu + ns, nu + ns))
             P[:nu, :nu] = st.problem.H
             P[nu:, nu:] = SLACK_WEIGHT * np.eye(ns)
-            self._row_qp = BatchedRowQP(P)
+            self._row_qp = BatchedRowQP(P)  # members whose measured state is outside: with slacks
             self._shared = SharedRows(np.hstack([-lim.G, lim.slack_matrix()]))
+            self._row_qp_hard = BatchedRowQP(st.problem.H)  # the others: the rows alone, hard
+            self._shared_hard = SharedRows(-lim.G)
             assert settings.limits is not None
             self._alone = LimitedQP(st.problem.H, st.lb0, st.ub0, lim, "daqp", settings.limits.penalty)
             self._limit_penalty = settings.limits.penalty
@@ -437,33 +439,50 @@ class BatchedDRHC(Controller):
         did not converge on (e.g. no input keeps the bound within its compatibility box) is
         solved alone (:class:`~flotilla.control.mpc.state_limits.LimitedQP`: hard, else soft).
         """
-        lim, qp, alone = self._limits, self._row_qp, self._alone
-        assert lim is not None and qp is not None and alone is not None
+        lim, alone = self._limits, self._alone
+        assert lim is not None and self._row_qp is not None and alone is not None
         B, nu = f.shape
-        ns = lim.slacks
         outside = lim.outside_batch(own)
-        q = np.zeros((B, nu + ns))
-        q[:, :nu] = f
-        q[:, nu:] = self._limit_penalty
-        lbx = np.zeros((B, nu + ns))
-        ubx = np.zeros((B, nu + ns))
-        lbx[:, :nu], ubx[:, :nu] = lb, ub
-        ubx[outside, nu:] = np.inf
         low = -lim.upper_batch(own)
-        x0 = np.zeros((B, nu + ns))
-        x0[:, :nu] = np.minimum(np.maximum(guess, lb), ub)
-        got = qp.solve(q, lbx, ubx, self._shared, low, x0, rows_at_guess=True)
-        x = got.x[:, :nu].copy()
-        status = [SolveStatus.OPTIMAL] * B
-        for i in np.flatnonzero(~got.converged):
+        start = np.minimum(np.maximum(guess, lb), ub)
+        x = np.empty((B, nu))
+        converged = np.ones(B, dtype=bool)
+        iters = 0
+        hard = np.flatnonzero(~outside)
+        if hard.size:  # the rows alone (the common case: no slack variables at all)
+            whole = hard.size == B
+            pick = (lambda a: a) if whole else (lambda a: a[hard])  # noqa: E731
+            got = self._row_qp_hard.solve(
+                pick(f), pick(lb), pick(ub), self._shared_hard, pick(low), pick(start), rows_at_guess=True
+            )
+            x[hard] = got.x
+            converged[hard] = got.converged
+            iters = got.iterations
+        soft = np.flatnonzero(outside)
+        if soft.size:  # one slack per step, ρ σ + ½ w σ²
+            ns = lim.slacks
+            q = np.zeros((soft.size, nu + ns))
+            q[:, :nu] = f[soft]
+            q[:, nu:] = self._limit_penalty
+            lbx = np.zeros((soft.size, nu + ns))
+            ubx = np.full((soft.size, nu + ns), np.inf)
+            lbx[:, :nu], ubx[:, :nu] = lb[soft], ub[soft]
+            x0 = np.zeros((soft.size, nu + ns))
+            x0[:, :nu] = start[soft]
+            got = self._row_qp.solve(q, lbx, ubx, self._shared, low[soft], x0, rows_at_guess=True)
+            x[soft] = got.x[:, :nu]
+            converged[soft] = got.converged
+            iters = max(iters, got.iterations)
+        bad = np.flatnonzero(~converged)
+        status = np.full(B, SolveStatus.OPTIMAL, dtype=object)
+        for i in bad:
             s1 = alone.solve(f[i], lb[i], ub[i], own[i])
             status[i] = s1.status
             x[i] = s1.x if s1.status.ok else guess[i]
-        n_alone = int((~got.converged).sum())
-        self.limit_counts["alone"] += n_alone
-        self.limit_counts["soft"] += int((outside & got.converged).sum())
-        self.limit_counts["hard"] += int((~outside & got.converged).sum())
-        return _LimitedBatch(x, status, got.iterations, n_alone)
+        self.limit_counts["alone"] += int(bad.size)
+        self.limit_counts["soft"] += int((outside & converged).sum())
+        self.limit_counts["hard"] += int((~outside & converged).sum())
+        return _LimitedBatch(x, status, iters, sum(not status[i].ok for i in bad))
 
     def _diagnostics(self, U: Array, Q: Array) -> tuple[float, float, float]:
         """The group's total cost and first-interval cost, and its largest predicted error norm.
@@ -497,12 +516,11 @@ class BatchedDRHC(Controller):
 class _LimitedBatch:
     """A row batch's answer in the shape of :class:`~flotilla.solvers.batched_box.BatchSolution`."""
 
-    def __init__(self, x: Array, status: list[SolveStatus], iterations: int, alone: int) -> None:
+    def __init__(self, x: Array, status: np.ndarray, iterations: int, fallbacks: int) -> None:
         self.x = x
         self.status = status
         self.iterations = iterations
-        self.fallbacks = sum(not s.ok for s in status)
-        self.alone = alone
+        self.fallbacks = fallbacks
 
 
 def _diagnostic_maps(st: DRHCStructure, nu: int) -> tuple[Array, Array, Array]:
