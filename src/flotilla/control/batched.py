@@ -451,7 +451,7 @@ class BatchedDRHC(Controller):
         hard = np.flatnonzero(~outside)
         if hard.size:  # the rows alone (the common case: no slack variables at all)
             whole = hard.size == B
-            pick = (lambda a: a) if whole else (lambda a: a[hard])  # noqa: E731
+            pick = (lambda a: a) if whole else (lambda a: a[hard])
             got = self._row_qp_hard.solve(
                 pick(f), pick(lb), pick(ub), self._shared_hard, pick(low), pick(start), rows_at_guess=True
             )
