@@ -77,10 +77,10 @@ def test_the_bound_binds_and_without_it_the_vehicles_are_faster() -> None:
     _, m, _ = run(data)
     free = two_leaders([[0.0, 0.0], [0.0, 5.0]], [[10.0, 0.0], [-8.0, 5.0]], 1.0)
     del free["model"]["v_max"]
-    _, m0, _ = run(free)
+    r0, m0, _ = run(free)
     assert m["speed_max"] == pytest.approx(1.0, abs=1e-3)  # the polygon's vertices touch v_max
-    assert m0["speed_max"] > 2.0
-    assert "speed_violations" not in m0  # no bound, nothing counted (the rest of the metrics as before)
+    assert speeds(r0).max() > 2.0
+    assert "speed_violations" not in m0 and "speed_max" not in m0  # no bound: the metrics as before
 
 
 def test_soft_rows_only_while_the_measured_state_is_outside() -> None:

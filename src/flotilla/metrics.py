@@ -138,15 +138,15 @@ def speeds(r: Result) -> np.ndarray:
 
 
 def limit_metrics(r: Result) -> dict[str, Any]:
-    """``speed_max`` (m/s, every run with velocities), and with ``model.v_max`` / ``model.workspace``
-    (``meta["v_max"]``, ``meta["workspace"]``) the log steps × vehicles over them by more than
-    :data:`LIMIT_TOL`: ``speed_violations``, ``workspace_violations`` (and ``workspace_excess``, m)."""
+    """With ``model.v_max`` (``meta["v_max"]``): ``speed_max`` (m/s) and the log steps × vehicles
+    over ``v_max`` by more than :data:`LIMIT_TOL`, ``speed_violations``; with ``model.workspace``
+    (``meta["workspace"]``): ``workspace_violations`` and ``workspace_excess`` (m). Nothing without
+    them: every other run's metrics stay as they were."""
     out: dict[str, Any] = {}
-    sp = speeds(r)
-    if sp.size:
-        out["speed_max"] = float(sp.max())
     vmax = r.meta.get("v_max")
+    sp = speeds(r) if vmax is not None else np.zeros((0, 0))
     if vmax is not None and sp.size:
+        out["speed_max"] = float(sp.max())
         out["speed_violations"] = int(np.sum(sp > float(vmax) + LIMIT_TOL))
     box = r.meta.get("workspace")
     if box is not None:

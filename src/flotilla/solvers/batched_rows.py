@@ -253,9 +253,7 @@ class BatchedRowQP:
         gt = tol if guess is None else guess_tol
         r0 = rows.residual(None, x0) - low
         act = real & ((r0 < gt) if rows_at_guess and guess is not None else (r0 < -gt))
-        # a variable with lb = ub (e.g. the slack of a hard row) is fixed for good: never freed
-        pinned = np.isfinite(lb) & (lb == ub)
-        at_lo = (np.isfinite(lb) & (x0 <= lb + (0.0 if guess is None else gt))) | pinned
+        at_lo = np.isfinite(lb) & (x0 <= lb + (0.0 if guess is None else gt))
         at_up = np.isfinite(ub) & (x0 >= ub - (0.0 if guess is None else gt)) & ~at_lo
         x = np.zeros((B, n))
         lam = np.zeros((B, R))
@@ -274,12 +272,10 @@ class BatchedRowQP:
                 lw, qw = low, q
                 lbw, ubw, realw = lb, ub, real
                 aw, lo_w, up_w = act.copy(), at_lo.copy(), at_up.copy()
-                pw = pinned
             else:
                 lw, qw = low[work], q[work]
                 lbw, ubw, realw = lb[work], ub[work], real[work]
                 aw, lo_w, up_w = act[work], at_lo[work], at_up[work]
-                pw = pinned[work]
             fixed = lo_w | up_w
             free = ~fixed
             xF = np.where(up_w, ubw, np.where(lo_w, lbw, 0.0))
@@ -306,7 +302,7 @@ class BatchedRowQP:
             scale = tol * np.maximum(1.0, np.abs(qw).max(axis=1, keepdims=True))
             # one change per problem and iteration: drop the working constraint with the most
             # negative multiplier, else add the most violated one (bounds and rows alike)
-            mult = (np.where(aw, lamw, np.nan), np.where(lo_w & ~pw, g, np.nan), np.where(up_w & ~pw, -g, np.nan))
+            mult = (np.where(aw, lamw, np.nan), np.where(lo_w, g, np.nan), np.where(up_w, -g, np.nan))
             neg = tuple(np.nan_to_num(m_, nan=0.0) for m_ in mult)
             viol = (
                 np.where(realw & ~aw, -r, 0.0),
