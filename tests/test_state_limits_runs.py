@@ -211,3 +211,26 @@ def test_limits_in_a_family_without_them_exit_2(capsys, tmp_path: Path) -> None:
     code = main(["run", "elkamel2009-free", "--out", str(tmp_path / "o"), "--set", "model.v_max=1.0"])
     err = capsys.readouterr().err
     assert code == 2 and "model.v_max" in err and len(err.strip().splitlines()) == 1
+
+
+def test_the_row_batch_against_daqp_member_by_member() -> None:
+    """BatchedDRHC's limit solve (hard members without slacks, members outside the bound with
+    them) against one LimitedQP per member on DAQP at a tight tolerance."""
+    from flotilla.control.mpc.state_limits import LimitedQP
+
+    b = build(load("scale", ["vehicles.count=40", "duration=1", "model.v_max=1.0", "controller.batch=always"]))
+    batch = next(c for c in b.parts.controllers if isinstance(c, BatchedDRHC))
+    st = batch.structure
+    rng = np.random.default_rng(3)
+    B, nu = 40, st.problem.nu
+    own = np.column_stack([rng.uniform(-5, 5, B), rng.uniform(-1.6, 1.6, B)])  # some over 1 m/s
+    f = rng.normal(scale=20.0, size=(B, nu))
+    lb, ub = np.full((B, nu), -3.0), np.full((B, nu), 3.0)
+    got = batch._solve_limited(f, lb, ub, own, np.zeros((B, nu)))
+    assert batch.limit_counts["soft"] == int((np.abs(own[:, 1]) > 1.0).sum()) > 0
+    ref = LimitedQP(st.problem.H, st.lb0, st.ub0, st.limits, "daqp", 1e4, options={"primal_tol": 1e-10})
+    for i in range(B):
+        s = ref.solve(f[i], lb[i], ub[i], own[i])
+        assert s.status.ok and got.status[i].ok
+        assert np.abs(got.x[i] - s.x).max() < 1e-6
+        assert ref.last_soft == bool(abs(own[i, 1]) > 1.0)
