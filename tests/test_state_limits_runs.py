@@ -139,6 +139,9 @@ def test_keepout_rows_and_limits_in_one_problem_per_vehicle_and_in_the_fleets_ba
         b = build(load("swap-circle", [*over, f"controller.batch={batch}"]))
         r = b.simulator.run()
         out[batch] = (r, compute(r))
+        if batch == "always":  # the leaders planned with arrays, their limits in the batch
+            arrays = b.parts.controllers[0].arrays
+            assert arrays is not None and arrays.V == 8 and arrays.limit_counts["hard"] > 0
     for _, m in out.values():
         assert m["speed_max"] <= 0.8 + TOL and m["collisions"] == 0 and m["fallbacks"] == 0
     # one by one the problems go to DAQP at its default tolerance (1e-6), the batch solves to 1e-9:

@@ -72,7 +72,6 @@ def eligible(c: DRHCController, first: DRHCController) -> bool:
         and st.reduced
         and st.nlp is None
         and st.soc_F is None
-        and st.limits is None  # state limits: the member's own plan_steps (its rows go to the batch)
         and s.mode in ("soft", "hard")
         and bool(s.batch_solve)
         and f is not None
@@ -162,6 +161,10 @@ class LeaderArrays:
         #: each vehicle does), more in one batched box QP (the same optimum, to its tolerance)
         self.box_alone = 32
         self.solver = solver
+        #: the members' state limits (flotilla.control.mpc.state_limits): the same rows for all,
+        #: appended to each member's keep-out rows (hard; a member outside the bound alone, soft)
+        self.limits = st.limits
+        self.limit_penalty = c0.s.limits.penalty if c0.s.limits is not None else 0.0
         self.reset()
 
     def reset(self) -> None:
@@ -178,6 +181,8 @@ class LeaderArrays:
         self.yield_goal = np.zeros((V, d))
         self.yields = np.zeros(V, dtype=np.intp)
         self.neighbors = np.zeros(V, dtype=np.intp)  # neighbours with rows at the last update
+        #: state-limit solves by kind (as DRHCController's): hard, soft (outside), retried
+        self.limit_counts = {"hard": 0, "soft": 0, "retried": 0}
         #: wall time of the last update's solves (the batches and any alone), s
         self.solve_time = 0.0
 
@@ -241,7 +246,10 @@ class LeaderArrays:
         C = _gemv(self.Pq, Q[:, None, :])  # positions with zero input, steps 1..N + 1, (V, N + 1, d)
         now = X[:, self.pos]
         flat = self._rows(t, now, C, senders, paths, pairs, own)
-        counts = flat.counts
+        counts = flat.counts  # keep-out rows (reported); the state limits come after them
+        outside = np.zeros(V, dtype=bool)
+        if self.limits is not None:
+            flat, outside = self._with_limits(flat, X, lb, ub)
         U = np.zeros((V, N * m))
         cost = np.zeros(V)
         iters = np.zeros(V, dtype=np.intp)
@@ -249,9 +257,12 @@ class LeaderArrays:
         status: dict[int, SolveStatus] = {}
         t_solve = time.perf_counter()
         if not (self.k == 0 and self.others):  # else: the zero first plan, no solve
-            with_rows = counts > 0
-            if with_rows.any():
-                self._solve_rows(np.flatnonzero(with_rows), f, lb, ub, flat, U, cost, iters, ok, status)
+            with_rows = flat.counts > 0
+            batch = with_rows & ~outside
+            if batch.any():
+                self._solve_rows(np.flatnonzero(batch), f, lb, ub, flat, U, cost, iters, ok, status)
+            for i in np.flatnonzero(outside):  # over the bound: soft limits, alone
+                self._solve_alone(int(i), f, lb, ub, flat, U, cost, iters, ok, status, soft=True)
             if not with_rows.all():
                 self._solve_box(np.flatnonzero(~with_rows), f, lb, ub, U, cost, iters, ok, status)
         self.solve_time = time.perf_counter() - t_solve
@@ -400,6 +411,80 @@ class LeaderArrays:
         lower = b - dot_last(n, Ck)
         return FlatRows(A, lower, owner, np.concatenate(groups)[srt], np.bincount(owner, minlength=V))
 
+    def _with_limits(
+        self, flat: FlatRows, X: Array, lb: Array, ub: Array
+    ) -> tuple[FlatRows, NDArray[np.bool_]]:
+        """``flat`` with every member's state-limit rows after its keep-out rows (group −1: hard in
+        the batch; only the rows its input bounds can reach, as
+        :func:`~flotilla.control.constraints.with_limits`), and which members' measured states
+        are outside the bound."""
+        lim = self.limits
+        assert lim is not None
+        V = self.V
+        upper = lim.upper_batch(X)  # (V, R)
+        keep = lim.reachable(lb, ub, upper)
+        mv, mr = np.nonzero(keep)  # member-major: each member's rows in their order
+        nl = np.bincount(mv, minlength=V).astype(np.intp)
+        self._limit_counts = nl
+        self._limit_rows = mr
+        # per member: its keep-out rows, then its limits (scattered to their places, no sort)
+        counts = flat.counts + nl
+        start = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.intp)
+        kstart = np.concatenate([[0], np.cumsum(flat.counts)[:-1]]).astype(np.intp)
+        lstart = np.concatenate([[0], np.cumsum(nl)[:-1]]).astype(np.intp)
+        kpos = start[flat.owner] + (np.arange(flat.owner.shape[0]) - kstart[flat.owner])
+        lpos = start[mv] + flat.counts[mv] + (np.arange(mv.shape[0]) - lstart[mv])
+        total = int(counts.sum())
+        A = np.empty((total, lim.G.shape[1]))
+        A[kpos] = flat.A
+        A[lpos] = -lim.G[mr]
+        lower = np.empty(total)
+        lower[kpos] = flat.lower
+        lower[lpos] = -upper[mv, mr]
+        owner = np.empty(total, np.intp)
+        owner[kpos] = flat.owner
+        owner[lpos] = mv
+        groups = np.empty(total, np.intp)
+        groups[kpos] = flat.groups
+        groups[lpos] = -1
+        return FlatRows(A, lower, owner, groups, counts), lim.outside_batch(X)
+
+    def _member_rows(self, i: int, flat: FlatRows) -> tuple[Rows, NDArray[np.intp]]:
+        """Member ``i``'s rows as one :class:`Rows` (its state limits last, hard), and which of the
+        limit rows they are."""
+        cut = np.concatenate([[0], np.cumsum(flat.counts)])
+        a, e = cut[i], cut[i + 1]
+        nl = int(self._limit_counts[i]) if self.limits is not None else 0
+        lc = np.concatenate([[0], np.cumsum(self._limit_counts)]) if self.limits is not None else None
+        which = self._limit_rows[lc[i] : lc[i + 1]] if lc is not None else np.zeros(0, np.intp)
+        return Rows(flat.A[a:e], flat.lower[a:e], 0, (), flat.groups[a : e - nl], nl), which
+
+    def _solve_alone(
+        self, i: int, f: Array, lb: Array, ub: Array, flat: FlatRows, U: Array, cost: Array,
+        iters: Ix, ok: NDArray[np.bool_], status: dict[int, SolveStatus], soft: bool = False,
+    ) -> None:
+        """Member ``i`` alone (DAQP): its state limits hard (soft when ``soft``, or when hard fails)."""
+        s = self.avoidance
+        rows, which = self._member_rows(i, flat)
+        lim = self.limits
+        if lim is not None and soft:
+            rows = Rows(rows.A, rows.lower, 0, (), rows.groups, rows.limits, lim.steps[which], True, self.limit_penalty)
+            self.limit_counts["soft"] += 1
+        sol = solve_with_rows(self.H, f[i], lb[i], ub[i], rows, s, self.solver_name)
+        if lim is not None and not soft:
+            if not sol.status.ok:
+                self.limit_counts["retried"] += 1
+                rows = Rows(rows.A, rows.lower, 0, (), rows.groups, rows.limits, lim.steps[which], True, self.limit_penalty)
+                sol = solve_with_rows(self.H, f[i], lb[i], ub[i], rows, s, self.solver_name)
+            else:
+                self.limit_counts["hard"] += 1
+        iters[i] = sol.iterations
+        if sol.status.ok:
+            U[i], cost[i] = sol.x, sol.cost
+        else:
+            ok[i] = False
+            status[i] = sol.status
+
     def _solve_rows(
         self, idx: Ix, f: Array, lb: Array, ub: Array, flat: FlatRows, U: Array, cost: Array,
         iters: Ix, ok: NDArray[np.bool_], status: dict[int, SolveStatus],
@@ -409,7 +494,11 @@ class LeaderArrays:
         soft = s.mode == "soft"
         back = np.full(self.V, -1, dtype=np.intp)
         back[idx] = np.arange(idx.size)
-        sub = FlatRows(flat.A, flat.lower, back[flat.owner], flat.groups, flat.counts[idx])
+        if idx.size == self.V:
+            sub = FlatRows(flat.A, flat.lower, back[flat.owner], flat.groups, flat.counts[idx])
+        else:  # some members are solved elsewhere (their state limits soft): their rows left out
+            keep = back[flat.owner] >= 0
+            sub = FlatRows(flat.A[keep], flat.lower[keep], back[flat.owner[keep]], flat.groups[keep], flat.counts[idx])
         got = self.solver.solve_flat(self.H, f[idx], lb[idx], ub[idx], sub, self.assumed[idx], soft, s.penalty)
         conv = got.converged
         good = idx[conv]
@@ -417,19 +506,11 @@ class LeaderArrays:
         cost[good] = got.cost[conv]
         iters[good] = got.iterations
         self.solver.counts["batched"] += int(conv.sum())
-        cut = np.concatenate([[0], np.cumsum(flat.counts)])
+        if self.limits is not None:
+            self.limit_counts["hard"] += int(conv.sum())
         for j in np.flatnonzero(~conv):
-            i = int(idx[j])
-            a, e = cut[i], cut[i + 1]
-            rows = Rows(flat.A[a:e], flat.lower[a:e], 0, (), flat.groups[a:e])
-            sol = solve_with_rows(self.H, f[i], lb[i], ub[i], rows, s, self.solver_name)
             self.solver.counts["unconverged"] += 1
-            iters[i] = sol.iterations
-            if sol.status.ok:
-                U[i], cost[i] = sol.x, sol.cost
-            else:
-                ok[i] = False
-                status[i] = sol.status
+            self._solve_alone(int(idx[j]), f, lb, ub, flat, U, cost, iters, ok, status)
 
     def _solve_box(
         self, idx: Ix, f: Array, lb: Array, ub: Array, U: Array, cost: Array, iters: Ix,

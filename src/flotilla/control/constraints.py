@@ -515,14 +515,25 @@ class Rows:
         return self.count - self.limits
 
 
-def with_limits(rows: Rows, limits: LimitRows, state: Array, soft: bool, penalty: float) -> Rows:
+def with_limits(
+    rows: Rows, limits: LimitRows, state: Array, soft: bool, penalty: float,
+    lb: Array | None = None, ub: Array | None = None,
+) -> Rows:
     """``rows`` (without state limits: any appended before are replaced) and the state-limit rows
-    ``G U ≤ h − S state``, written ``−G U ≥ S state − h``; soft or hard as ``soft`` says."""
+    ``G U ≤ h − S state``, written ``−G U ≥ S state − h``; soft or hard as ``soft`` says.
+
+    With the problem's bounds ``lb``, ``ub`` only the rows an input within them can reach are
+    kept (:meth:`~flotilla.control.mpc.state_limits.LimitRows.reachable`; the rest hold anyway).
+    """
     k = rows.keepout
-    lower = -limits.upper(state)
+    upper = limits.upper(state)
+    G, steps = limits.G, limits.steps
+    if lb is not None and ub is not None:
+        keep = limits.reachable(lb, ub, upper)
+        G, upper, steps = G[keep], upper[keep], steps[keep]
     return Rows(
-        np.vstack([rows.A[:k], -limits.G]), np.concatenate([rows.lower[:k], lower]), rows.vehicle_rows,
-        rows.binary, rows.groups, limits.count, limits.steps if soft else None, soft, float(penalty),
+        np.vstack([rows.A[:k], -G]), np.concatenate([rows.lower[:k], -upper]), rows.vehicle_rows,
+        rows.binary, rows.groups, int(G.shape[0]), steps if soft else None, soft, float(penalty),
     )
 
 

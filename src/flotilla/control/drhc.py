@@ -570,13 +570,13 @@ class DRHCController(Controller):
                 if self._limited is not None:
                     own = np.asarray(observation.absolute[self.vehicle], float)
                     soft = self._limited.rows.outside(own)
-                    rows = with_limits(rows, self._limited.rows, own, soft, self._limited.penalty)
+                    rows = with_limits(rows, self._limited.rows, own, soft, self._limited.penalty, lb, ub)
                 t_out = time.perf_counter()
                 sol = yield (pr.H, f, lb, ub, rows, self._avoid.avoider.s, self.solver_name)
                 if self._limited is not None:
                     if not sol.status.ok and not soft:  # no input keeps the bound: soft, once
                         self._limited.counts["retried"] += 1
-                        rows = with_limits(rows, self._limited.rows, own, True, self._limited.penalty)
+                        rows = with_limits(rows, self._limited.rows, own, True, self._limited.penalty, lb, ub)
                         sol = yield (pr.H, f, lb, ub, rows, self._avoid.avoider.s, self.solver_name)
                     else:
                         self._limited.counts["soft" if soft else "hard"] += 1

@@ -258,6 +258,25 @@ class LimitRows:
         """``h − S s_b`` of many measured states ``Ss`` (B, n_s), shape (B, R)."""
         return self.h[None, :] - Ss @ self.S.T
 
+    def reachable(self, lb: Array, ub: Array, upper: Array) -> np.ndarray:
+        """Rows some ``U`` within ``lb ≤ U ≤ ub`` can meet: ``max G_r U ≥ upper_r`` over the box.
+
+        The others hold for every ``U`` in the box, so dropping them changes no solution.
+        ``lb``, ``ub`` (n_u,) or (B, n_u) and ``upper`` (R,) or (B, R); the mask has ``upper``'s shape.
+        """
+        mid = 0.5 * (lb + ub)
+        half = 0.5 * (ub - lb)
+        finite = np.isfinite(half)
+        if not np.all(finite):  # an unbounded input reaches every row that reads it
+            mid = np.where(finite, mid, 0.0)
+            reach_inf = (~finite).astype(float) @ (np.abs(self.G) > 0).T.astype(float) > 0
+            half = np.where(finite, half, 0.0)
+        else:
+            reach_inf = False
+        top = mid @ self.G.T + half @ np.abs(self.G).T
+        out: np.ndarray = (top >= upper - INSIDE_TOL * (1.0 + np.abs(upper))) | reach_inf
+        return out
+
     def outside(self, s: Array) -> bool:
         """Whether the measured state is outside the bound (then the rows go soft)."""
         return bool(self.outside_batch(np.asarray(s, float)[None, :])[0])
