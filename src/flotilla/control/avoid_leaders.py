@@ -58,6 +58,14 @@ from flotilla.solvers.batched_box import BatchedBoxQP
 
 Ix = NDArray[np.intp]
 
+#: a state-limit row enters a member's first batch when its slack at the shifted plan is below
+#: this (relative to max(1, |bound|)); the others enter only when a solution violates them
+LAZY_MARGIN = 0.05
+#: rounds of adding the violated rows before the members still violating go alone with all rows
+LAZY_ROUNDS = 4
+#: violation of a left-out row that brings it in
+LAZY_TOL = 1e-9
+
 
 def eligible(c: DRHCController, first: DRHCController) -> bool:
     """Whether :class:`LeaderArrays` can plan ``c`` together with ``first`` (see the module)."""
@@ -183,6 +191,8 @@ class LeaderArrays:
         self.neighbors = np.zeros(V, dtype=np.intp)  # neighbours with rows at the last update
         #: state-limit solves by kind (as DRHCController's): hard, soft (outside), retried
         self.limit_counts = {"hard": 0, "soft": 0, "retried": 0}
+        #: extra solves of members whose solution violated a limit row left out (see plan)
+        self.lazy_rounds = 0
         #: wall time of the last update's solves (the batches and any alone), s
         self.solve_time = 0.0
 
@@ -248,8 +258,18 @@ class LeaderArrays:
         flat = self._rows(t, now, C, senders, paths, pairs, own)
         counts = flat.counts  # keep-out rows (reported); the state limits come after them
         outside = np.zeros(V, dtype=bool)
-        if self.limits is not None:
-            flat, outside = self._with_limits(flat, X, lb, ub)
+        keep_flat = flat
+        lim = self.limits
+        if lim is not None:
+            # the limit rows an input within the bounds can reach; of those, first only the ones
+            # near their bound at the shifted plan, then every one a solution violates (below)
+            lim_upper = lim.upper_batch(X)
+            reach = lim.reachable(lb, ub, lim_upper)
+            outside = lim.outside_batch(X)
+            guess = np.minimum(np.maximum(self.assumed, lb), ub)
+            near = lim_upper - guess @ lim.G.T <= LAZY_MARGIN * np.maximum(1.0, np.abs(lim_upper))
+            sel = reach & (near | outside[:, None])
+            flat = self._with_limits(keep_flat, lim_upper, sel)
         U = np.zeros((V, N * m))
         cost = np.zeros(V)
         iters = np.zeros(V, dtype=np.intp)
@@ -259,8 +279,32 @@ class LeaderArrays:
         if not (self.k == 0 and self.others):  # else: the zero first plan, no solve
             with_rows = flat.counts > 0
             batch = with_rows & ~outside
+            retried = self.limit_counts["retried"]
             if batch.any():
-                self._solve_rows(np.flatnonzero(batch), f, lb, ub, flat, U, cost, iters, ok, status)
+                idx = np.flatnonzero(batch)
+                self._solve_rows(idx, f, lb, ub, flat, U, cost, iters, ok, status)
+                for _ in range(LAZY_ROUNDS if lim is not None else 0):
+                    # rows left out that the solutions violate: add them, solve those members again
+                    viol = reach[idx] & ~sel[idx] & (U[idx] @ lim.G.T > lim_upper[idx] + LAZY_TOL)
+                    again = viol.any(axis=1)
+                    if not again.any():
+                        break
+                    idx = idx[again]
+                    sel[idx] |= viol[again]
+                    self.lazy_rounds += 1
+                    flat = self._with_limits(keep_flat, lim_upper, sel)
+                    self._solve_rows(idx, f, lb, ub, flat, U, cost, iters, ok, status)
+                else:
+                    if lim is not None:  # still violated after the rounds: every reachable row, alone
+                        viol = reach[idx] & ~sel[idx] & (U[idx] @ lim.G.T > lim_upper[idx] + LAZY_TOL)
+                        rest = idx[viol.any(axis=1)]
+                        if rest.size:
+                            sel[rest] = reach[rest]
+                            flat = self._with_limits(keep_flat, lim_upper, sel)
+                            for i in rest:
+                                self._solve_alone(int(i), f, lb, ub, flat, U, cost, iters, ok, status)
+            if lim is not None:  # the batch's members solved with hard limits (the rest retried soft)
+                self.limit_counts["hard"] += int(batch.sum()) - (self.limit_counts["retried"] - retried)
             for i in np.flatnonzero(outside):  # over the bound: soft limits, alone
                 self._solve_alone(int(i), f, lb, ub, flat, U, cost, iters, ok, status, soft=True)
             if not with_rows.all():
@@ -411,18 +455,12 @@ class LeaderArrays:
         lower = b - dot_last(n, Ck)
         return FlatRows(A, lower, owner, np.concatenate(groups)[srt], np.bincount(owner, minlength=V))
 
-    def _with_limits(
-        self, flat: FlatRows, X: Array, lb: Array, ub: Array
-    ) -> tuple[FlatRows, NDArray[np.bool_]]:
-        """``flat`` with every member's state-limit rows after its keep-out rows (group −1: hard in
-        the batch; only the rows its input bounds can reach, as
-        :func:`~flotilla.control.constraints.with_limits`), and which members' measured states
-        are outside the bound."""
+    def _with_limits(self, flat: FlatRows, upper: Array, keep: NDArray[np.bool_]) -> FlatRows:
+        """``flat`` with every member's state-limit rows ``keep`` (V, R) after its keep-out rows
+        (group −1: hard in the batch); ``upper`` (V, R) their bounds."""
         lim = self.limits
         assert lim is not None
         V = self.V
-        upper = lim.upper_batch(X)  # (V, R)
-        keep = lim.reachable(lb, ub, upper)
         mv, mr = np.nonzero(keep)  # member-major: each member's rows in their order
         nl = np.bincount(mv, minlength=V).astype(np.intp)
         self._limit_counts = nl
@@ -447,7 +485,7 @@ class LeaderArrays:
         groups = np.empty(total, np.intp)
         groups[kpos] = flat.groups
         groups[lpos] = -1
-        return FlatRows(A, lower, owner, groups, counts), lim.outside_batch(X)
+        return FlatRows(A, lower, owner, groups, counts)
 
     def _member_rows(self, i: int, flat: FlatRows) -> tuple[Rows, NDArray[np.intp]]:
         """Member ``i``'s rows as one :class:`Rows` (its state limits last, hard), and which of the
@@ -476,8 +514,6 @@ class LeaderArrays:
                 self.limit_counts["retried"] += 1
                 rows = Rows(rows.A, rows.lower, 0, (), rows.groups, rows.limits, lim.steps[which], True, self.limit_penalty)
                 sol = solve_with_rows(self.H, f[i], lb[i], ub[i], rows, s, self.solver_name)
-            else:
-                self.limit_counts["hard"] += 1
         iters[i] = sol.iterations
         if sol.status.ok:
             U[i], cost[i] = sol.x, sol.cost
@@ -506,8 +542,6 @@ class LeaderArrays:
         cost[good] = got.cost[conv]
         iters[good] = got.iterations
         self.solver.counts["batched"] += int(conv.sum())
-        if self.limits is not None:
-            self.limit_counts["hard"] += int(conv.sum())
         for j in np.flatnonzero(~conv):
             self.solver.counts["unconverged"] += 1
             self._solve_alone(int(idx[j]), f, lb, ub, flat, U, cost, iters, ok, status)

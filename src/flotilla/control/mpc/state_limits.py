@@ -273,7 +273,11 @@ class LimitRows:
             half = np.where(finite, half, 0.0)
         else:
             reach_inf = False
-        top = mid @ self.G.T + half @ np.abs(self.G).T
+        absG = self.__dict__.get("_absGT")
+        if absG is None:
+            absG = np.ascontiguousarray(np.abs(self.G).T)
+            object.__setattr__(self, "_absGT", absG)
+        top = mid @ self.G.T + half @ absG
         out: np.ndarray = (top >= upper - INSIDE_TOL * (1.0 + np.abs(upper))) | reach_inf
         return out
 
