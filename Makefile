@@ -1,36 +1,78 @@
 # Everything a fresh machine needs: `make demo` runs the main job, `make test` the tests.
+# Both install from the lock (requirements/*.txt, exported from uv.lock: exact versions with
+# hashes); docs/development.md says how the lock is made and kept.
 PYTHON ?= python3
 VENV   ?= .venv
 BIN     = $(VENV)/bin
+LATEST ?= .venv-latest
 OUT    ?= out/wang2011
+JOBS   ?= 2
+REQ     = requirements
+# exact pins with hashes: nothing outside the lock gets in (every dependency is listed, hence --no-deps)
+LOCKED  = $(BIN)/python -m pip install --quiet --require-hashes --no-deps
+# the project itself, from the source tree, with the build backend the bootstrap step pinned
+PROJECT = $(BIN)/python -m pip install --quiet --no-deps --no-build-isolation -e .
+UV_EXPORT = $(BIN)/uv export --frozen --no-emit-project --no-default-groups --format requirements-txt --quiet
 
-.PHONY: demo test install install-test lint bench clean
+.PHONY: demo test test-latest install install-test install-bench lint lint-only pytest-only bench lock clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(LOCKED) -r $(REQ)/bootstrap.txt
 
 install: $(BIN)/python
-	$(BIN)/python -m pip install --quiet -e ".[nlp]"
+	$(LOCKED) -r $(REQ)/demo.txt
+	$(PROJECT)
 
 install-test: $(BIN)/python
-	$(BIN)/python -m pip install --quiet -e ".[test]"
+	$(LOCKED) -r $(REQ)/test.txt
+	$(PROJECT)
+	$(BIN)/python scripts/check_lock.py $(REQ)/bootstrap.txt $(REQ)/test.txt
+
+install-bench: $(BIN)/python
+	$(LOCKED) -r $(REQ)/bench.txt
+	$(PROJECT)
 
 demo: install
 	$(BIN)/flotilla reproduce wang2011 --out $(OUT)
 	@echo "report: $(OUT)/report.md"
 
 lint: install-test
-	$(BIN)/ruff check src tests examples
+	@$(MAKE) --no-print-directory lint-only
+
+lint-only:
+	$(BIN)/ruff check src tests examples scripts
 	$(BIN)/mypy
 	$(BIN)/lint-imports
 
-test: lint
-	$(BIN)/python -m pytest -q
+pytest-only:
+	$(BIN)/python -m pytest -q -n $(JOBS)
 
-bench: $(BIN)/python
-	$(BIN)/python -m pip install --quiet -e ".[nlp,peers]"
+test: lint
+	@$(MAKE) --no-print-directory pytest-only
+
+# The same suite on the newest releases pyproject allows, in a venv of its own made anew each
+# time, so that a break from a new release shows up here before a user meets it. Not in CI.
+test-latest:
+	rm -rf $(LATEST)
+	$(PYTHON) -m venv $(LATEST)
+	$(LATEST)/bin/python -m pip install --quiet --upgrade pip
+	$(LATEST)/bin/python -m pip install --quiet --upgrade --upgrade-strategy eager -e ".[test]"
+	@$(MAKE) --no-print-directory lint-only pytest-only VENV=$(LATEST)
+
+# Regenerate the lock from pyproject after a dependency changed there (pins that still fit stay);
+# `make lock UPGRADE=1` moves every pin to the newest release pyproject allows.
+lock: $(BIN)/python
+	$(LOCKED) -r $(REQ)/lock.txt
+	$(BIN)/uv lock $(if $(UPGRADE),--upgrade)
+	$(UV_EXPORT) --only-group bootstrap -o $(REQ)/bootstrap.txt
+	$(UV_EXPORT) --only-group lock -o $(REQ)/lock.txt
+	$(UV_EXPORT) --extra nlp -o $(REQ)/demo.txt
+	$(UV_EXPORT) --extra test -o $(REQ)/test.txt
+	$(UV_EXPORT) --extra nlp --extra peers -o $(REQ)/bench.txt
+
+bench: install-bench
 	$(BIN)/flotilla bench --out out/bench
 
 clean:
-	rm -rf $(VENV) out build *.egg-info src/*.egg-info
+	rm -rf $(VENV) $(LATEST) out build *.egg-info src/*.egg-info

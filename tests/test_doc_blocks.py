@@ -15,7 +15,8 @@ short so the suite stays quick, in the same way for every line:
   ``--live`` on a free port (``--live 0``);
   an optional part written ``[--flag value]`` runs both without and with it;
 - ``make demo`` / ``make bench`` run their recipe's ``flotilla`` command, made short the same
-  way; ``make test`` is this suite itself: its recipe must run ruff, mypy, lint-imports and pytest;
+  way; ``make test`` is this suite itself: its recipe must run ruff, mypy, lint-imports and pytest
+  (so must ``make test-latest``'s); ``make lock`` (it asks PyPI) must write every lock file;
 - ``ros2 ...`` (ROS 2 is not installable here): the bag it reads must be a rosbag2 folder
   written by the earlier line; the command itself runs only where ``ros2`` is installed;
 - ``pip install -e ".[extras]"``: the extras must exist (the test environment has them all);
@@ -179,10 +180,19 @@ def _variants(line: str) -> list[list[str]]:
 
 
 def _make_recipe(target: str) -> list[str]:
+    """The recipe lines of a Makefile target, with the recipes of the targets it ``$(MAKE)``s."""
     text = (ROOT / "Makefile").read_text()
     m = re.search(rf"^{re.escape(target)}:.*\n((?:\t.*\n?)+)", text, flags=re.M)
     assert m, f"no target {target!r} in the Makefile"
-    return [ln.strip() for ln in m.group(1).splitlines()]
+    out = []
+    for ln in m.group(1).splitlines():
+        ln = ln.strip().lstrip("@")
+        out.append(ln)
+        if ln.startswith("$(MAKE)"):
+            for word in ln.split()[1:]:
+                if not word.startswith("-") and "=" not in word:
+                    out += _make_recipe(word)
+    return out
 
 
 def _install(spec: str, site: Path, extra: list[Path]) -> None:
@@ -254,10 +264,15 @@ def _shell_line(line: str, scratch: Path, site: Path, extra: list[Path]) -> None
         env = _env(site, extra)
         if words[0] == "flotilla":
             _flotilla(words[1:], scratch, env)
-        elif words[:2] == ["make", "test"]:
-            recipe = " ".join(_make_recipe("test") + _make_recipe("lint"))
+        elif words[:2] in (["make", "test"], ["make", "test-latest"]):
+            recipe = " ".join(_make_recipe(words[1]) + _make_recipe("lint"))
             for tool in ("ruff", "mypy", "lint-imports", "pytest"):
-                assert tool in recipe, f"make test does not run {tool}"
+                assert tool in recipe, f"make {words[1]} does not run {tool}"
+        elif words[:2] == ["make", "lock"]:  # writes the lock files from PyPI: only its recipe is checked
+            recipe = _make_recipe("lock")
+            assert any("uv lock" in r for r in recipe), "make lock does not run uv lock"
+            for name in ("bootstrap", "demo", "test", "bench"):
+                assert any(f"{name}.txt" in r for r in recipe), f"make lock does not write {name}.txt"
         elif words[0] == "make":
             cmds = [r for r in _make_recipe(words[1]) if r.startswith("$(BIN)/flotilla")]
             assert cmds, f"make {words[1]} runs no flotilla command"
