@@ -285,6 +285,7 @@ class LeaderArrays:
                 self._solve_rows(idx, f, lb, ub, flat, U, cost, iters, ok, status)
                 for _ in range(LAZY_ROUNDS if lim is not None else 0):
                     # rows left out that the solutions violate: add them, solve those members again
+                    assert lim is not None
                     viol = reach[idx] & ~sel[idx] & (U[idx] @ lim.G.T > lim_upper[idx] + LAZY_TOL)
                     again = viol.any(axis=1)
                     if not again.any():
