@@ -10,7 +10,7 @@ import pytest
 
 from flotilla import scenario
 from flotilla.analyze import summary_lines, write_string_analysis
-from flotilla.control.string_stability import (
+from flotilla.control.drhc.string_stability import (
     CHAIN_SCHEMES,
     chain_model,
     chain_response,

@@ -13,7 +13,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from flotilla.control.apf import (
+from flotilla.control.wheeled.apf import (
     APFSettings,
     ImpedanceFilter,
     ObstacleField,

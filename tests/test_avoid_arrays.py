@@ -1,4 +1,4 @@
-"""The leaders-only array path of the avoiding fleet (control/avoid_leaders.py) and the stacked references.
+"""The leaders-only array path of the avoiding fleet (control/drhc/leaders.py) and the stacked references.
 
 - every reference evaluated at once is each reference's own ``state`` (bit for bit), and the
   formation errors built from them are the per-leader errors;
@@ -19,9 +19,9 @@ import pytest
 from flotilla import scenario as S
 from flotilla.build import build
 from flotilla.control import drhc as drhc_module
-from flotilla.control.avoid_fleet import AvoidingFleet
 from flotilla.control.base import Inbox, Observation
-from flotilla.control.constraints import solve_with_rows
+from flotilla.control.drhc.fleet import AvoidingFleet
+from flotilla.control.keepout.rows import solve_with_rows
 from flotilla.formation.graph import LeaderFollowerGraph
 from flotilla.formation.reference import FunctionReference, OffsetSchedule, PiecewiseLinearReference
 from flotilla.formation.spec import Formation
@@ -96,7 +96,7 @@ def _compare(args: list[str]) -> tuple[AvoidingFleet, AvoidingFleet]:
 def test_the_array_path_equals_every_vehicle_through_its_own_plan() -> None:
     fa, fb = _compare(["vehicles.count=14", "duration=30"])
     assert fa.counts["constrained_solves"] > 0.8 * 14 * 150
-    yields = sum(c._avoid.yields for c in fb.subs)  # type: ignore[union-attr]
+    yields = sum(c._avoid.deadlock.yields for c in fb.subs)  # type: ignore[union-attr]
     assert fa.arrays is not None and int(fa.arrays.yields.sum()) == yields
 
 

@@ -1,4 +1,4 @@
-"""The batched keep-out solve (solvers/batched_rows.py, control/avoid_batch.py, control/avoid_rows.py).
+"""The batched keep-out solve (solvers/batched_rows.py, control/keepout/batch.py, control/keepout/fleet_rows.py).
 
 - the batched active-set method against DAQP, problem by problem (a second solver), on random
   QPs with box bounds and general rows, started cold and from a guess;
@@ -20,15 +20,10 @@ import pytest
 from flotilla import scenario as S
 from flotilla.build import build
 from flotilla.collisions import avoidance_metrics
-from flotilla.control.avoid_batch import RowBatchSolver
-from flotilla.control.avoid_fleet import AvoidingFleet
-from flotilla.control.constraints import (
-    AvoidanceSettings,
-    RowRequest,
-    Rows,
-    RowSolution,
-    solve_with_rows,
-)
+from flotilla.control.drhc.fleet import AvoidingFleet
+from flotilla.control.keepout.batch import RowBatchSolver
+from flotilla.control.keepout.rows import RowRequest, Rows, RowSolution, solve_with_rows
+from flotilla.control.keepout.settings import AvoidanceSettings
 from flotilla.solvers.base import QP, make_solver
 from flotilla.solvers.batched_rows import BatchedRowQP
 
@@ -95,7 +90,7 @@ class _Checked(RowBatchSolver):
         return out
 
     def solve_flat(self, H, f, lb, ub, rows, guesses, soft, penalty):  # type: ignore[no-untyped-def]
-        """The array path's batches (control/avoid_leaders.py): every converged problem against DAQP."""
+        """The array path's batches (control/drhc/leaders.py): every converged problem against DAQP."""
         got = super().solve_flat(H, f, lb, ub, rows, guesses, soft, penalty)
         settings = AvoidanceSettings(mode="soft" if soft else "hard", penalty=float(np.max(penalty)))
         cut = np.concatenate([[0], np.cumsum(rows.counts)])

@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 
 from flotilla import scenario as S
-from flotilla.control.constraints import AvoidanceSettings, keepout_rows
+from flotilla.control.keepout.geometry import keepout_rows
+from flotilla.control.keepout.settings import AvoidanceSettings
 
 
 @pytest.mark.parametrize("share", [0.1, 0.3, 0.5])

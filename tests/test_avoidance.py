@@ -1,4 +1,4 @@
-"""Keep-out of vehicles and obstacles (flotilla.control.constraints).
+"""Keep-out of vehicles and obstacles (flotilla.control.keepout).
 
 - geometry: two vehicles that both satisfy their separating planes are at least D apart;
   a point on the safe side of an obstacle row is at least the keep-out from the obstacle;
@@ -19,14 +19,9 @@ import pytest
 from flotilla import scenario as S
 from flotilla.build import build
 from flotilla.collisions import avoidance_metrics
-from flotilla.control.constraints import (
-    AvoidanceSettings,
-    Rows,
-    keepout_rows,
-    obstacle_rows,
-    sample_distance,
-    solve_with_rows,
-)
+from flotilla.control.keepout.geometry import keepout_rows, obstacle_rows, sample_distance
+from flotilla.control.keepout.rows import Rows, solve_with_rows
+from flotilla.control.keepout.settings import AvoidanceSettings
 from flotilla.solvers.base import QP, make_solver
 from flotilla.world import Box, Circle
 
@@ -165,7 +160,7 @@ def test_the_centralized_mpc_keeps_apart_and_out_of_obstacles() -> None:
 
 def test_the_mixed_integer_keep_out_solves_its_disjunctions_exactly(rng: np.random.Generator) -> None:
     """DAQP's branch and bound (the Fukushima family's backend) against every binary assignment."""
-    from flotilla.control.constraints import polygon_faces
+    from flotilla.control.keepout.geometry import polygon_faces
 
     n = 4
     M = rng.normal(size=(n, n))

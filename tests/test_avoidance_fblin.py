@@ -19,7 +19,7 @@ import numpy as np
 
 from flotilla import scenario as S
 from flotilla.build import build
-from flotilla.control.fblin_mpc import FBLinMPCController
+from flotilla.control.wheeled.fblin_mpc import FBLinMPCController
 
 BODY, MARGIN = 0.2, 0.05
 

@@ -17,11 +17,11 @@ from typing import Any
 import numpy as np
 import pytest
 
-import flotilla.control.centralized as C
+import flotilla.control.drhc.centralized as C
 from flotilla import scenario as S
 from flotilla.build import build
 from flotilla.collisions import avoidance_metrics
-from flotilla.control.centralized import CentralizedMPC, SparseCentralizedMPC
+from flotilla.control.drhc.centralized import CentralizedMPC, SparseCentralizedMPC
 
 ARGS = ["vehicles.count=6", "vehicles.route=straight", "controller.type=centralized"]  # head-on: straight references
 

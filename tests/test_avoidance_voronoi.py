@@ -6,7 +6,7 @@
 - the theory's property in closed loop, on the plant's log step with the between-samples
   margin: two hard-BVC vehicles head-on, and a small fleet with random starts and goals, that
   start at least ``D`` apart stay at least ``D`` apart (clearance ≥ margin) at every time;
-- the fleet's array rows (:func:`flotilla.control.avoid_rows.fleet_rows`) are the
+- the fleet's array rows (:func:`flotilla.control.keepout.fleet_rows.fleet_rows`) are the
   per-vehicle rows: the fleet run with them equals one controller per vehicle to 1e-9;
 - a bad ``planes`` value exits 2 with one line naming the key.
 """
@@ -23,8 +23,9 @@ import pytest
 from flotilla import scenario as S
 from flotilla.build import build
 from flotilla.collisions import avoidance_metrics
-from flotilla.control.avoid_fleet import AvoidingFleet
-from flotilla.control.constraints import AvoidanceSettings, pair_keepout_rows
+from flotilla.control.drhc.fleet import AvoidingFleet
+from flotilla.control.keepout.geometry import pair_keepout_rows
+from flotilla.control.keepout.settings import AvoidanceSettings
 
 RADIUS, MARGIN = 0.25, 0.1
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from flotilla import build, metrics, scenario
-from flotilla.control.batched import BatchedDRHC
+from flotilla.control.drhc.batched import BatchedDRHC
 from flotilla.formation.generate import generate_fleet
 from flotilla.solvers import QP, make_solver
 from flotilla.solvers.batched_box import BatchedBoxQP
@@ -123,7 +123,7 @@ def test_scale_scenario_keeps_the_generator_in_the_resolved_file() -> None:
 
 def test_sparse_centralized_equals_condensed_centralized() -> None:
     from flotilla.control.base import Inbox, Observation
-    from flotilla.control.centralized import CentralizedMPC, SparseCentralizedMPC
+    from flotilla.control.drhc.centralized import CentralizedMPC, SparseCentralizedMPC
     from flotilla.families.drhc import drhc_settings
 
     for extra in ([], ['controller.terminal_cost="riccati"', "controller.u_max=0.5"]):

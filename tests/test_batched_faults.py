@@ -16,7 +16,7 @@ import pytest
 
 from flotilla import metrics, scenario
 from flotilla.build import build
-from flotilla.control.batched import BatchedDRHC
+from flotilla.control.drhc.batched import BatchedDRHC
 from flotilla.sim.result import Result
 
 PAPER = ['controller.topology="predecessor"', 'controller.input_reference="none"']

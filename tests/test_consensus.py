@@ -25,7 +25,7 @@ from flotilla import metrics, scenario
 from flotilla.build import build, simulate
 from flotilla.cli import main
 from flotilla.control.base import Inbox, MeasurementRequest
-from flotilla.control.consensus import (
+from flotilla.control.consensus.controller import (
     ConsensusController,
     ConsensusLaw,
     ConsensusSettings,

@@ -9,7 +9,7 @@ from conftest import requires_casadi
 from flotilla import build, metrics, scenario
 from flotilla.control import CondensedProblem, DRHCController, DRHCSettings, PredictionModel
 from flotilla.control.base import AssumedControl, Inbox, Observation
-from flotilla.control.terminal import lyapunov_residual, terminal_ingredients
+from flotilla.control.mpc.terminal import lyapunov_residual, terminal_ingredients
 from flotilla.formation import OffsetSchedule, PiecewiseLinearReference
 from flotilla.models import DoubleIntegrator
 from flotilla.solvers import QP, make_solver
@@ -31,7 +31,7 @@ def _random_problem(kind: str, rng: np.random.Generator, N: int = 10):
 @requires_casadi
 @pytest.mark.parametrize("kind", ["leader", "relative", "absolute"])
 def test_local_qp_matches_independent_ipopt_solve(kind: str, rng: np.random.Generator) -> None:
-    from flotilla.control.local_nlp import LocalNLP
+    from flotilla.control.mpc.local_nlp import LocalNLP
 
     for _ in range(3):
         pm, Q, R, P, cp, z0, c, w = _random_problem(kind, rng)
@@ -53,7 +53,7 @@ def test_local_qp_matches_independent_ipopt_solve(kind: str, rng: np.random.Gene
 
 @requires_casadi
 def test_terminal_set_socp_matches_ipopt(rng: np.random.Generator) -> None:
-    from flotilla.control.local_nlp import LocalNLP
+    from flotilla.control.mpc.local_nlp import LocalNLP
 
     pm, Q, R, P, cp, z0, c, w = _random_problem("relative", rng)
     eps = 0.05

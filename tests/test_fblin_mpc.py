@@ -14,14 +14,14 @@ import pytest
 from scipy.optimize import minimize
 
 from flotilla.control.base import AssumedControl, Inbox, Observation
-from flotilla.control.condensed_sampled import SampledCondensedProblem, move_blocking
-from flotilla.control.fblin_mpc import (
+from flotilla.control.mpc.condensed_sampled import SampledCondensedProblem, move_blocking
+from flotilla.control.mpc.terminal import discrete_terminal
+from flotilla.control.wheeled.fblin_mpc import (
     FBLinMPCController,
     FBLinMPCSettings,
     UnicycleBroadcast,
     error_model,
 )
-from flotilla.control.terminal import discrete_terminal
 from flotilla.formation.leader_frame import LeaderFrameFormation, OffsetPhases
 from flotilla.formation.paths import Circle, FigureEight, Line, Path
 from flotilla.models.unicycle import Unicycle

@@ -21,7 +21,7 @@ import scipy.linalg
 from flotilla import metrics, scenario
 from flotilla.build import build
 from flotilla.cli import main
-from flotilla.control.fukushima import (
+from flotilla.control.fukushima.controller import (
     PredictedTrajectory,
     VirtualLeader,
     assumption1,

@@ -22,7 +22,7 @@ pytestmark = requires_casadi
 
 
 def _ctrl(path, model=None, **kw):
-    from flotilla.control.nmpc import NMPCController, NMPCSettings
+    from flotilla.control.wheeled.nmpc import NMPCController, NMPCSettings
 
     return NMPCController("1", model or Unicycle(1.0, math.pi), NMPCSettings(0.05, **kw), path)
 

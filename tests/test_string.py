@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 from flotilla import build, metrics, scenario
-from flotilla.control.batched import BatchedDRHC
-from flotilla.control.string_stability import (
+from flotilla.control.drhc.batched import BatchedDRHC
+from flotilla.control.drhc.string_stability import (
     SCHEMES,
     analyze,
     chain_model,

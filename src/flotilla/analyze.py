@@ -1,13 +1,13 @@
 """``flotilla analyze string SCENARIO``: the predicted string behaviour of a DRHC scenario.
 
 For the scenario's own settings and every scheme of
-:data:`flotilla.control.string_stability.SCHEMES` (same weights, horizon and
+:data:`flotilla.control.drhc.string_stability.SCHEMES` (same weights, horizon and
 update period), the link-to-link map of the unconstrained local law, its
 frequency response, ``rho_peak`` (the per-link amplification far down a chain)
 and ``hinf``. The bidirectional topology is not a cascade of links: for it (the
 scenario's own scheme when ``controller.topology = "bidirectional"``, and the
-schemes of :data:`~flotilla.control.string_stability.CHAIN_SCHEMES`) the analysis
-is of finite chains (:func:`~flotilla.control.string_stability.chain_analysis`):
+schemes of :data:`~flotilla.control.drhc.string_stability.CHAIN_SCHEMES`) the analysis
+is of finite chains (:func:`~flotilla.control.drhc.string_stability.chain_analysis`):
 the stacked closed loop's stability and every follower's H∞ gain from the leader's
 reference velocity to its place error, for several chain lengths. Writes
 ``string.json`` and ``string.png`` (magnitudes against ω).
@@ -19,7 +19,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from flotilla.control.string_stability import (
+from flotilla.control.drhc.string_stability import (
     CHAIN_SCHEMES,
     SCHEMES,
     analyze,

@@ -323,7 +323,7 @@ class ControllerSpec(_Strict):
     solver: Literal["auto", "daqp", "osqp", "clarabel", "casadi"] = "auto"
     batch: Literal["auto", "always", "never"] = "auto"
     formulation: Literal["auto", "condensed", "sparse"] = "auto"
-    # string stability of DRHC chains and trees (flotilla.control.drhc_terms, docs/scenarios.md)
+    # string stability of DRHC chains and trees (flotilla.control.drhc.terms, docs/scenarios.md)
     topology: Literal["predecessor", "predecessor-leader", "bidirectional"] = "predecessor"
     Q_leader: list[float] | None = None
     move_weight: float = Field(0.0, ge=0.0)

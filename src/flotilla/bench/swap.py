@@ -4,9 +4,9 @@ Runs ``swap-circle`` with ``vehicles.count = 1000`` (convexified keep-out, the f
 one KD-tree per update) in two windows and two ways:
 
 - ``batched`` (the default): the fleet plans its leaders with arrays
-  (:mod:`flotilla.control.avoid_leaders`: every vehicle's parameters, rows, messages and
+  (:mod:`flotilla.control.drhc.leaders`: every vehicle's parameters, rows, messages and
   diagnostics at once) and solves all local problems with rows in one batch
-  (:mod:`flotilla.control.avoid_batch`);
+  (:mod:`flotilla.control.keepout.batch`);
 - ``one_by_one`` (``controller.avoidance.batch_solve = false``): each vehicle's own plan,
   per-vehicle rows and one DAQP solve per vehicle (opening window only: it is ~10× slower).
 
@@ -34,7 +34,7 @@ import numpy as np
 from flotilla import scenario
 from flotilla.bench.record import Record
 from flotilla.build import build
-from flotilla.control.avoid_fleet import AvoidingFleet
+from flotilla.control.drhc.fleet import AvoidingFleet
 
 
 def _load() -> float:

@@ -13,7 +13,6 @@ Families: :class:`DRHCController` (and :class:`BatchedDRHC` for many followers),
 :func:`terminal_ingredients` (continuous model, input held) and :func:`discrete_terminal`.
 """
 
-from flotilla.control.apf import APFSettings, PotentialFieldCorrection
 from flotilla.control.base import (
     AssumedControl,
     Controller,
@@ -22,27 +21,32 @@ from flotilla.control.base import (
     Observation,
     Plan,
 )
-from flotilla.control.batched import BatchedDRHC
-from flotilla.control.centralized import CentralizedMPC, SparseCentralizedMPC
 from flotilla.control.check import ContractError, check_controller
-from flotilla.control.condensed import CondensedProblem
-from flotilla.control.consensus import (
+from flotilla.control.consensus.controller import (
     ConsensusController,
     ConsensusLaw,
     ConsensusSettings,
     TargetMotion,
 )
-from flotilla.control.drhc import DRHCController, DRHCSettings
-from flotilla.control.fblin_mpc import FBLinMPCController, FBLinMPCSettings
-from flotilla.control.fukushima import (
+from flotilla.control.drhc.batched import BatchedDRHC
+from flotilla.control.drhc.centralized import CentralizedMPC, SparseCentralizedMPC
+from flotilla.control.drhc.controller import DRHCController, DRHCSettings
+from flotilla.control.fukushima.controller import (
     FukushimaFollower,
     FukushimaSettings,
     LocalMIQP,
     VirtualLeader,
 )
-from flotilla.control.nmpc import NMPCController, NMPCSettings
-from flotilla.control.prediction import PredictionModel
-from flotilla.control.terminal import TerminalIngredients, discrete_terminal, terminal_ingredients
+from flotilla.control.mpc.condensed import CondensedProblem
+from flotilla.control.mpc.prediction import PredictionModel
+from flotilla.control.mpc.terminal import (
+    TerminalIngredients,
+    discrete_terminal,
+    terminal_ingredients,
+)
+from flotilla.control.wheeled.apf import APFSettings, PotentialFieldCorrection
+from flotilla.control.wheeled.fblin_mpc import FBLinMPCController, FBLinMPCSettings
+from flotilla.control.wheeled.nmpc import NMPCController, NMPCSettings
 from flotilla.solvers.base import SolveStatus
 
 __all__ = [

@@ -1,6 +1,6 @@
 """Array-native messages and measurements for a group of vehicles planned as one batch.
 
-A batched controller (:class:`~flotilla.control.batched.BatchedDRHC`) commands many
+A batched controller (:class:`~flotilla.control.drhc.batched.BatchedDRHC`) commands many
 vehicles. Building one :class:`~flotilla.control.base.AssumedControl` object per vehicle
 and gathering its measurements from dictionaries costs more than its solve at 10,000
 vehicles, so the simulator talks to such a controller in arrays:

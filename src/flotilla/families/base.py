@@ -199,7 +199,7 @@ DRHC_KEYS = (
     "compatibility",
     "preview",
     "solver",
-    # string stability (flotilla.control.drhc_terms)
+    # string stability (flotilla.control.drhc.terms)
     "topology",
     "Q_leader",
     "move_weight",

@@ -1,7 +1,7 @@
 """The consensus family (El Kamel, Beji & Abichou 2009): target capturing around obstacles.
 
 ``controller.type = "consensus"``: single integrators in the plane, one
-:class:`~flotilla.control.consensus.ConsensusController` per agent, a directed graph
+:class:`~flotilla.control.consensus.controller.ConsensusController` per agent, a directed graph
 (``[controller.consensus] neighbors``) with a spanning tree rooted at the target
 (``[target]``), the desired configuration ``k_i`` around it.
 """
@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 
 from flotilla.control.base import Controller
-from flotilla.control.consensus import (
+from flotilla.control.consensus.controller import (
     ConsensusController,
     ConsensusErrors,
     ConsensusLaw,
@@ -35,7 +35,7 @@ from flotilla.sim.result import Result
 
 
 def make_law(sc: Scenario) -> ConsensusLaw:
-    """The fleet's :class:`~flotilla.control.consensus.ConsensusLaw` from a validated consensus scenario."""
+    """The fleet's :class:`~flotilla.control.consensus.controller.ConsensusLaw` from a validated consensus scenario."""
     spec = sc.controller.consensus
     assert spec is not None and sc.target is not None  # guaranteed by scenario.check
     ids = tuple(v.id for v in sc.vehicles)

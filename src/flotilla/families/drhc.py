@@ -1,10 +1,10 @@
 """The receding-horizon family: DRHC (Wang et al. 2011) and the centralized MPC baseline.
 
-``controller.type = "drhc"``: one :class:`~flotilla.control.drhc.DRHCController` per
+``controller.type = "drhc"``: one :class:`~flotilla.control.drhc.controller.DRHCController` per
 vehicle (relative or absolute prediction model), or, for many followers, one
-:class:`~flotilla.control.batched.BatchedDRHC` for all of them; ``"centralized"``: one
-:class:`~flotilla.control.centralized.CentralizedMPC` (condensed) or
-:class:`~flotilla.control.centralized.SparseCentralizedMPC` for the whole fleet.
+:class:`~flotilla.control.drhc.batched.BatchedDRHC` for all of them; ``"centralized"``: one
+:class:`~flotilla.control.drhc.centralized.CentralizedMPC` (condensed) or
+:class:`~flotilla.control.drhc.centralized.SparseCentralizedMPC` for the whole fleet.
 Integrator models (``model.type = "single_integrator"`` / ``"double_integrator"``).
 """
 
@@ -14,13 +14,19 @@ from typing import Any
 
 import numpy as np
 
-from flotilla.control.avoid_fleet import avoiding_controllers
 from flotilla.control.base import Controller
-from flotilla.control.batched import batchable, make_batch
-from flotilla.control.centralized import CentralizedMPC, SparseCentralizedMPC
-from flotilla.control.constraints import AvoidanceSettings, Avoider
-from flotilla.control.drhc import DRHCController, DRHCSettings, DRHCStructure, build_structure
-from flotilla.control.drhc_terms import make_layout, place_offsets
+from flotilla.control.drhc.batched import batchable, make_batch
+from flotilla.control.drhc.centralized import CentralizedMPC, SparseCentralizedMPC
+from flotilla.control.drhc.controller import (
+    DRHCController,
+    DRHCSettings,
+    DRHCStructure,
+    build_structure,
+)
+from flotilla.control.drhc.fleet import avoiding_controllers
+from flotilla.control.drhc.terms import make_layout, place_offsets
+from flotilla.control.keepout.avoider import Avoider
+from flotilla.control.keepout.settings import AvoidanceSettings
 from flotilla.errors import ScenarioError
 from flotilla.families.base import Family, FleetParts, check_not_unicycle
 from flotilla.formation.graph import LeaderFollowerGraph
@@ -165,7 +171,7 @@ def keepout_meta(sc: Scenario) -> dict[str, Any]:
 
 
 def make_avoiders(sc: Scenario) -> dict[str, Avoider] | None:
-    """Each vehicle's keep-out rows (:mod:`flotilla.control.constraints`), or None without avoidance."""
+    """Each vehicle's keep-out rows (:mod:`flotilla.control.keepout`), or None without avoidance."""
     s = avoidance_settings(sc)
     if s is None:
         return None
@@ -179,7 +185,7 @@ def make_controllers(sc: Scenario, model: LinearModel, formation: Formation) -> 
     """One DRHC controller per vehicle (followers batched when many), or one centralized controller.
 
     With keep-out (:func:`avoidance_settings`), DRHC vehicles get their rows (one
-    :class:`~flotilla.control.avoid_fleet.AvoidingFleet` for many), and the centralized MPC
+    :class:`~flotilla.control.drhc.fleet.AvoidingFleet` for many), and the centralized MPC
     is the condensed one with joint rows (the sparse one, with the same rows in OSQP's
     matrix, for ``formulation = "sparse"`` or many vehicles).
     """

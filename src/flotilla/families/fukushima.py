@@ -1,7 +1,7 @@
 """The fukushima family (Fukushima, Kon & Matsuno 2005): followers of a virtual leader, MIQP collision avoidance.
 
 ``controller.type = "fukushima"``: unicycles, one
-:class:`~flotilla.control.fukushima.FukushimaFollower` per vehicle, usually with
+:class:`~flotilla.control.fukushima.controller.FukushimaFollower` per vehicle, usually with
 ``sim.schedule = "sequential"``; Assumption 1 is checked before a run.
 """
 
@@ -17,7 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from flotilla.control.base import Controller
-from flotilla.control.fukushima import (
+from flotilla.control.fukushima.controller import (
     ASSUMPTION_1,
     COLLISION_TOL,
     FukushimaFollower,
@@ -83,7 +83,7 @@ def fukushima_parts(sc: Scenario, record: bool = False, **overrides: Any) -> Fle
     record : bool
         Controllers keep their local problems' data (for the benchmark).
     **overrides
-        Replace fields of :class:`~flotilla.control.fukushima.FukushimaSettings`
+        Replace fields of :class:`~flotilla.control.fukushima.controller.FukushimaSettings`
         (e.g. ``solver="scip"``).
     """
     spec = sc.controller.fukushima

@@ -13,11 +13,11 @@ from typing import Any
 
 import numpy as np
 
-from flotilla.control.apf import APFSettings
 from flotilla.control.base import Controller
-from flotilla.control.constraints import AvoidanceSettings
-from flotilla.control.fblin_mpc import FBLinMPCController, FBLinMPCSettings
-from flotilla.control.nmpc import NMPCController, NMPCSettings
+from flotilla.control.keepout.settings import AvoidanceSettings
+from flotilla.control.wheeled.apf import APFSettings
+from flotilla.control.wheeled.fblin_mpc import FBLinMPCController, FBLinMPCSettings
+from flotilla.control.wheeled.nmpc import NMPCController, NMPCSettings
 from flotilla.errors import ScenarioError
 from flotilla.families.base import DRHC_KEYS, Family, FleetParts, check_path, controller_keys_unused
 from flotilla.formation.leader_frame import LeaderFrameFormation, OffsetPhases
@@ -217,7 +217,7 @@ def _keepout(sc: Any) -> tuple[dict[str, float], Any] | None:
 
     Each robot's radius is ``model.body_radius`` when set, else its ``radius``. The robots keep
     out of each other with buffered Voronoi cells of their measured positions
-    (:class:`~flotilla.control.fblin_mpc.FBLinMPCController`, "Keep-out").
+    (:class:`~flotilla.control.wheeled.fblin_mpc.FBLinMPCController`, "Keep-out").
     """
     a = sc.controller.avoidance
     if a is None or a.mode == "off" or not (a.obstacles or a.vehicles) or sc.controller.type != "fblin_mpc":

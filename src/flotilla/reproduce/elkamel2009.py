@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from flotilla import scenario
-from flotilla.control.consensus import (
+from flotilla.control.consensus.controller import (
     ConsensusLaw,
     capture_time,
     lyapunov,

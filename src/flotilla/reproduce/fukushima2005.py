@@ -20,7 +20,7 @@ import numpy as np
 from flotilla import scenario
 from flotilla.bench import Record, bench_miqp
 from flotilla.build import build
-from flotilla.control.fukushima import FukushimaFollower, pair_distances_inf
+from flotilla.control.fukushima.controller import FukushimaFollower, pair_distances_inf
 from flotilla.families.fukushima import (
     continuous_offset_points,
     fukushima_parts,

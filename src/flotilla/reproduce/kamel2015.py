@@ -20,8 +20,8 @@ import numpy as np
 from flotilla import scenario
 from flotilla.bench import bench_steps
 from flotilla.build import Run
-from flotilla.control.fblin_mpc import error_model
-from flotilla.control.terminal import discrete_terminal
+from flotilla.control.mpc.terminal import discrete_terminal
+from flotilla.control.wheeled.fblin_mpc import error_model
 from flotilla.families.wheeled import follower_distances, make_path, obstacle_clearance
 from flotilla.files import write_json
 from flotilla.formation.paths import Path as RefPath

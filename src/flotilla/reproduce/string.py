@@ -4,10 +4,10 @@ Seiler, Pant & Hedrick (IEEE TAC 2004): with relative measurements of the
 predecessor only and constant spacing, a string of double integrators is string
 unstable under any linear controller, so errors grow from link to link. This
 reproduction runs the paper's DRHC scheme (Wang et al.) and the string-stable
-options of :mod:`flotilla.control.drhc_terms` on generated chains and balanced
+options of :mod:`flotilla.control.drhc.terms` on generated chains and balanced
 trees of 10 to 10,000 followers (leader speed steps, jittered initial positions,
 60 s), and sets the measured per-link amplification beside the one predicted by
-:mod:`flotilla.control.string_stability`.
+:mod:`flotilla.control.drhc.string_stability`.
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ import numpy as np
 
 from flotilla import metrics, scenario
 from flotilla.build import build
-from flotilla.control.string_stability import (
+from flotilla.control.drhc.string_stability import (
     analyze,
     chain_model,
     chain_radius,
@@ -46,7 +46,7 @@ SCHEMES: dict[str, list[str]] = {
     "default": [],  # generated fleets: predecessor-leader with the leader's input as reference
     "bidirectional": ['controller.topology="bidirectional"', 'controller.input_reference="predecessor"'],
 }
-#: the link analysis' name of each cascade scheme (flotilla.control.string_stability.SCHEMES)
+#: the link analysis' name of each cascade scheme (flotilla.control.drhc.string_stability.SCHEMES)
 ANALYSIS = {"paper": "paper", "headway": "predecessor+headway", "default": "predecessor-leader+input_reference"}
 #: bidirectional schemes, measured against the finite-chain analysis (no link map: not a cascade)
 CHAIN_SCHEMES: dict[str, list[str]] = {
@@ -113,7 +113,7 @@ def bidirectional_amplification(overrides: list[str], n: int = 50, duration: flo
     Both sides: the ℓ2 norm (over the run, per follower) of the place error after the
     leader's speed step from rest, and ``amplification`` = last follower's over the
     first's. Predicted from the place-error transfer functions of the stacked closed
-    loop (:func:`~flotilla.control.string_stability.chain_step_response`).
+    loop (:func:`~flotilla.control.drhc.string_stability.chain_step_response`).
     """
     sets = [f"vehicles.count={n}", f"duration={duration}", "vehicles.jitter=0.0", "sim.plant_step=0.2",
             "controller.compatibility=false", 'vehicles.topology="chain"', *overrides]

@@ -12,8 +12,8 @@ the Fukushima family's MIQP backend), and ``voronoi`` (soft rows on buffered Vor
 where this flotilla has ``controller.avoidance.planes``. Writes ``report.md``,
 ``summary.json`` and figures (paths, closest distance over time, a histogram of closest
 approaches). Collisions are counted on the plant's log step. From N = 64 on the fleet runs
-in one process (:class:`~flotilla.control.avoid_fleet.AvoidingFleet`) and solves its local
-problems with rows in one batch (:mod:`flotilla.control.avoid_batch`).
+in one process (:class:`~flotilla.control.drhc.fleet.AvoidingFleet`) and solves its local
+problems with rows in one batch (:mod:`flotilla.control.keepout.batch`).
 """
 
 from __future__ import annotations
@@ -33,7 +33,7 @@ from tqdm import tqdm
 from flotilla import scenario
 from flotilla.build import build
 from flotilla.collisions import avoidance_metrics, pair_contacts
-from flotilla.control.avoid_fleet import AvoidingFleet
+from flotilla.control.drhc.fleet import AvoidingFleet
 from flotilla.formation.generate import rotary_route, rotary_shrink_default
 from flotilla.reproduce.common import md_table, reproduction
 from flotilla.scenario import AvoidanceSpec

@@ -8,6 +8,7 @@ from flotilla.solvers.base import (
     SolveStatus,
     available_solvers,
     make_solver,
+    solver_defaults,
 )
 
 __all__ = [
@@ -18,4 +19,5 @@ __all__ = [
     "SolveStatus",
     "available_solvers",
     "make_solver",
+    "solver_defaults",
 ]

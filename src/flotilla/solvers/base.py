@@ -227,6 +227,17 @@ def available_solvers() -> tuple[str, ...]:
     return tuple(_BACKENDS)
 
 
+def solver_defaults(name: str) -> dict[str, Any]:
+    """Tight-feasibility settings of a backend for the mixed-integer local problems.
+
+    Used unless told otherwise by the Fukushima family's MIQP and by the exact keep-out rows
+    (DAQP's branch and bound, or the enumeration): ``primal_tol = 1e-9``; none for other backends.
+    """
+    if name in ("daqp", "enumerate"):
+        return {"primal_tol": 1e-9}
+    return {}
+
+
 def make_solver(name: str, **settings: Any) -> QPSolver:
     """Create a QP backend by name (``"daqp"``, ``"osqp"``, ``"clarabel"``).
 

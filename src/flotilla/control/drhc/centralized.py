@@ -21,18 +21,13 @@ import osqp
 from scipy.linalg import block_diag
 
 from flotilla.control.base import Controller, Inbox, MeasurementRequest, Observation, Plan
-from flotilla.control.condensed import CondensedProblem, discretize_interval
-from flotilla.control.constraints import (
-    SLACK_WEIGHT,
-    AvoidanceSettings,
-    JointAvoidance,
-    JointPlanes,
-    joint_half_planes,
-    solve_with_rows,
-)
-from flotilla.control.drhc import DRHCSettings
-from flotilla.control.prediction import PredictionModel
-from flotilla.control.terminal import terminal_ingredients
+from flotilla.control.drhc.controller import DRHCSettings
+from flotilla.control.keepout.centralized import JointAvoidance, JointPlanes, joint_half_planes
+from flotilla.control.keepout.rows import SLACK_WEIGHT, solve_with_rows
+from flotilla.control.keepout.settings import AvoidanceSettings
+from flotilla.control.mpc.condensed import CondensedProblem, discretize_interval
+from flotilla.control.mpc.prediction import PredictionModel
+from flotilla.control.mpc.terminal import terminal_ingredients
 from flotilla.formation.graph import LeaderFollowerGraph
 from flotilla.formation.reference import OffsetSchedule, Reference
 from flotilla.models.base import Array, LinearModel
@@ -131,7 +126,7 @@ class CentralizedMPC(Controller):
         self._solver.setup(self._qp0)
         self._pos = np.asarray(base.position_indices)
         self._vel = np.asarray(base.velocity_indices, dtype=int)
-        # keep-out rows (flotilla.control.constraints): (radii, obstacles, settings)
+        # keep-out rows (flotilla.control.keepout): (radii, obstacles, settings)
         self._avoid = None if avoidance is None else JointAvoidance(self, self.vehicles, *avoidance)
 
     def reset(self) -> None:
@@ -207,12 +202,12 @@ class SparseCentralizedMPC(Controller):
     linearly with the fleet. Per update only the linear term (from the
     references) and the initial-state bounds change.
 
-    Keep-out (``avoidance``): the rows of :func:`~flotilla.control.constraints.joint_half_planes`
+    Keep-out (``avoidance``): the rows of :func:`~flotilla.control.keepout.centralized.joint_half_planes`
     (the condensed form's, linearized about the previous joint plan, pairs within the sensing
     radius from a :class:`scipy.spatial.cKDTree`) become sparse rows of OSQP's constraint
     matrix on the position entries of the states (the assumed tail's step ``N + 1`` on
     ``A_d x_N``), soft with one slack per pair and per vehicle and obstacle (cost
-    ``ρ s + ½ w s²``, ``s ≥ 0``, as :func:`~flotilla.control.constraints.solve_with_rows`) or
+    ``ρ s + ½ w s²``, ``s ≥ 0``, as :func:`~flotilla.control.keepout.rows.solve_with_rows`) or
     hard. While the rows' pattern (pairs, obstacles in range, so rows and slacks) stays the
     same, only the matrix's values, the bounds and the linear term are updated and OSQP keeps
     its factorization's pattern and warm start; when it changes the problem is set up again
@@ -412,7 +407,7 @@ class SparseCentralizedMPC(Controller):
         self._pos = list(base.position_indices)
         self._vel = list(base.velocity_indices)
         self._Ad = Ad
-        # keep-out rows (flotilla.control.constraints.joint_half_planes): (radii, obstacles, settings)
+        # keep-out rows (flotilla.control.keepout.centralized.joint_half_planes): (radii, obstacles, settings)
         self.avoid: AvoidanceSettings | None = None if avoidance is None else avoidance[2]
         if avoidance is not None:
             self._radii = np.array([float(avoidance[0][v]) for v in self.vehicles])

@@ -2,7 +2,7 @@
 
 Without active constraints (no ``u_max``, no compatibility bound) the optimum of a
 follower's local QP is linear in its parameter vector, ``U = L q`` with
-``L = −H⁻¹ F`` (:class:`~flotilla.control.drhc.DRHCStructure`). Write each
+``L = −H⁻¹ F`` (:class:`~flotilla.control.drhc.controller.DRHCStructure`). Write each
 follower ``i`` of a homogeneous chain in coordinates relative to the root leader,
 
     η_i = (ε_i, Ũ_i),   ε_i = x_i − x_0 − D_i,   Ũ_i = û_i − û_0,
@@ -35,8 +35,8 @@ from typing import Any
 
 import numpy as np
 
-from flotilla.control.drhc import DRHCSettings, DRHCStructure, build_structure
-from flotilla.control.drhc_terms import TermLayout, successor_terms
+from flotilla.control.drhc.controller import DRHCSettings, DRHCStructure, build_structure
+from flotilla.control.drhc.terms import TermLayout, successor_terms
 from flotilla.models.base import Array, LinearModel
 
 #: the schemes ``flotilla analyze string`` compares (name -> DRHCSettings fields)
@@ -292,7 +292,7 @@ def chain_model(base: LinearModel, settings: DRHCSettings, followers: int) -> Ch
     """The stacked closed loop of a leader and ``followers`` followers in a chain.
 
     Each follower's law is the unconstrained optimum ``U = L q`` of its local problem
-    (:func:`local_law`), with ``q`` filled as :class:`~flotilla.control.drhc.DRHCController`
+    (:func:`local_law`), with ``q`` filled as :class:`~flotilla.control.drhc.controller.DRHCController`
     fills it; the constant offsets drop out (the fleet at rest in its places, with zero
     plans, is an equilibrium), so ``X`` is the deviation from that rest state.
     """

@@ -1,6 +1,6 @@
 """Nonlinear MPC of a unicycle on its path: the baseline for feedback linearization + linear MPC.
 
-The same tracking problem as :mod:`flotilla.control.fblin_mpc`, solved directly on
+The same tracking problem as :mod:`flotilla.control.wheeled.fblin_mpc`, solved directly on
 the unicycle kinematics with CasADi (multiple shooting, IPOPT). Decision
 ``(X_0 … X_p, U_0 … U_{c−1})`` with ``X_j = (x, y, θ)``, ``U_j = (v, ω)`` held over
 each interval and ``U_j = U_{c−1}`` for ``j ≥ c``::
@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from flotilla.control.base import Controller, Inbox, MeasurementRequest, Observation, Plan
-from flotilla.control.fblin_mpc import UnicycleBroadcast
+from flotilla.control.wheeled.fblin_mpc import UnicycleBroadcast
 from flotilla.formation.paths import Path, feedforward_array
 from flotilla.models.base import Array
 from flotilla.models.discretize import rk4_step

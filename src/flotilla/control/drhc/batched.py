@@ -4,13 +4,13 @@ Followers with the same local problem structure (model, horizon, weights,
 constraint pattern) share one condensed Hessian; :class:`BatchedDRHC` stacks their
 parameter vectors, computes every linear term with one matrix product, and solves
 all box-constrained QPs of an update with :class:`~flotilla.solvers.batched_box.BatchedBoxQP`.
-It is the same algorithm as one :class:`~flotilla.control.drhc.DRHCController` per
+It is the same algorithm as one :class:`~flotilla.control.drhc.controller.DRHCController` per
 follower (same measurements, same messages, same compatibility constraint and
 assumed-control tail), and the tests check that both give the same inputs.
 
 The simulator drives it in arrays (:mod:`flotilla.control.blocks`), with the paper's
 follower (one link: the predecessor) and with the string-stability terms
-(:mod:`flotilla.control.drhc_terms`): a member then listens to several links (its
+(:mod:`flotilla.control.drhc.terms`): a member then listens to several links (its
 predecessor, its root leader's broadcast, its successors), each kept by the network as
 its own link, and takes several measurements (to its predecessor, its root, its
 successors, its own absolute state for a time headway). :meth:`BatchedDRHC.plan` (an
@@ -34,8 +34,8 @@ from flotilla.control.base import (
     Plan,
 )
 from flotilla.control.blocks import BlockRequest, Index, MessageBlock
-from flotilla.control.drhc import DRHCSettings, DRHCStructure, build_structure
-from flotilla.control.drhc_terms import successor_terms
+from flotilla.control.drhc.controller import DRHCSettings, DRHCStructure, build_structure
+from flotilla.control.drhc.terms import successor_terms
 from flotilla.formation.reference import OffsetSchedule
 from flotilla.models.base import Array, LinearModel
 from flotilla.solvers.base import SolveStatus
@@ -66,7 +66,7 @@ class BatchedDRHC(Controller):
     leader of every member whose root is not its predecessor (``topology =
     "predecessor-leader"``); then every member's ``k``-th successor, for each ``k``
     (``topology = "bidirectional"``). A member's own links are thus in the order its own
-    :class:`~flotilla.control.drhc.DRHCController` lists its neighbours.
+    :class:`~flotilla.control.drhc.controller.DRHCController` lists its neighbours.
 
     Parameters
     ----------

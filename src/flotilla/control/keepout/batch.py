@@ -1,7 +1,7 @@
 """The keep-out local problems of a fleet, solved in one batch.
 
-Every vehicle of an :class:`~flotilla.control.avoid_fleet.AvoidingFleet` with keep-out rows
-has the local problem of :func:`~flotilla.control.constraints.solve_with_rows`::
+Every vehicle of an :class:`~flotilla.control.drhc.fleet.AvoidingFleet` with keep-out rows
+has the local problem of :func:`~flotilla.control.keepout.rows.solve_with_rows`::
 
     minimize    ½ UᵀHU + fᵀU + ρ Σ_g s_g + ½ w Σ_g s_g²
     subject to  lb ≤ U ≤ ub,  s ≥ 0,  A U + s_{g(r)} ≥ lower      (soft: exact ℓ1 slacks)
@@ -12,7 +12,7 @@ padding row has ``lower = −inf``), all of them become one
 :class:`~flotilla.solvers.batched_rows.BatchedRowQP` solve, started from each vehicle's
 assumed input (its shifted previous plan, with zero slacks). A problem the batch did not
 converge on, a mixed-integer one (``exact``), or one whose Hessian differs from the
-batch's, is solved alone by :func:`~flotilla.control.constraints.solve_with_rows` (DAQP):
+batch's, is solved alone by :func:`~flotilla.control.keepout.rows.solve_with_rows` (DAQP):
 :class:`RowBatchSolver` counts these.
 """
 
@@ -24,14 +24,14 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from flotilla.control.constraints import SLACK_WEIGHT, RowRequest, RowSolution, solve_with_rows
+from flotilla.control.keepout.rows import SLACK_WEIGHT, RowRequest, RowSolution, solve_with_rows
 from flotilla.models.base import Array
 from flotilla.solvers.base import SolveStatus
 from flotilla.solvers.batched_rows import BatchedRowQP, StackedRows
 
 
 class RowBatchSolver:
-    """Solve many :data:`~flotilla.control.constraints.RowRequest` together (see the module).
+    """Solve many :data:`~flotilla.control.keepout.rows.RowRequest` together (see the module).
 
     Parameters
     ----------

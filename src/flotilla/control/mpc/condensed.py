@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from flotilla.control.prediction import PredictionModel
+from flotilla.control.mpc.prediction import PredictionModel
 from flotilla.models.base import Array
 from flotilla.models.discretize import zoh_cost
 

@@ -36,7 +36,7 @@ Keep-out
 --------
 With ``keepout`` the QP gets linear rows on the predicted output positions
 ``p_k = r_k + Γ_k U + Φ_k z_e`` (``r_k`` the reference extrapolated with its velocity and
-acceleration), soft (ℓ1 slacks) or hard, as :mod:`flotilla.control.constraints` builds them:
+acceleration), soft (ℓ1 slacks) or hard, as :mod:`flotilla.control.keepout` builds them:
 obstacle half-planes, and with ``others`` the other robots. The family sends no predicted
 positions, so the robots keep out of each other with *buffered Voronoi cells* of the current
 measured positions (Zhou et al. 2017): for each robot ``j`` within the sensing radius (nearest
@@ -64,7 +64,6 @@ from typing import Any, Literal
 
 import numpy as np
 
-from flotilla.control.apf import APFSettings, PotentialFieldCorrection
 from flotilla.control.base import (
     AssumedControl,
     Controller,
@@ -73,18 +72,17 @@ from flotilla.control.base import (
     Observation,
     Plan,
 )
-from flotilla.control.condensed_sampled import SampledCondensedProblem
-from flotilla.control.constraints import (
-    AvoidanceSettings,
-    Rows,
+from flotilla.control.keepout.geometry import (
     nearest_within,
     obstacle_rows,
     pair_factor,
     pair_keepout_rows,
-    rows_on_inputs,
-    solve_with_rows,
 )
-from flotilla.control.terminal import discrete_terminal
+from flotilla.control.keepout.rows import Rows, rows_on_inputs, solve_with_rows
+from flotilla.control.keepout.settings import AvoidanceSettings
+from flotilla.control.mpc.condensed_sampled import SampledCondensedProblem
+from flotilla.control.mpc.terminal import discrete_terminal
+from flotilla.control.wheeled.apf import APFSettings, PotentialFieldCorrection
 from flotilla.errors import SolverError
 from flotilla.formation.leader_frame import OffsetPhases, follower_reference
 from flotilla.formation.paths import Path
@@ -316,7 +314,7 @@ class FBLinMPCController(Controller):
         self._H0 = H0
         rows = np.concatenate([np.arange(j * 4, j * 4 + 2) for j in range(p)])
         self._Py = np.hstack([pr.Gamma[rows], pr.Phi[rows]])
-        # obstacle keep-out rows on the predicted positions (flotilla.control.constraints):
+        # obstacle keep-out rows on the predicted positions (flotilla.control.keepout):
         # p_k = r_k + Γ_k U + Φ_k z_e, the reference extrapolated with its velocity and acceleration
         self._keepout = keepout
         self._obstacles = tuple(obstacles) if keepout is None or keepout[1].obstacles else ()

@@ -1,14 +1,14 @@
 """The separating-plane rows of a whole fleet at once.
 
-:meth:`flotilla.control.constraints.Avoider.half_planes` builds one vehicle's rows from its
+:meth:`flotilla.control.keepout.avoider.Avoider.half_planes` builds one vehicle's rows from its
 inbox: its neighbours within the sensing radius, one separating plane per neighbour and
 predicted step, the rows its plan cannot reach within the compatibility bound dropped, at
 most ``max_neighbors`` neighbours (those closest to a conflict). :func:`fleet_rows`
 does the same for every vehicle of a fleet in a few array operations over all candidate
 pairs (found with one KD-tree), the same arithmetic as the per-vehicle path
-(:func:`~flotilla.control.constraints.pair_keepout_rows`), so the rows are the same; the
-:class:`~flotilla.control.avoid_fleet.AvoidingFleet` hands each vehicle its part (:meth:`FleetRows.parts`)
-(:attr:`~flotilla.control.constraints.Avoider.pending`).
+(:func:`~flotilla.control.keepout.geometry.pair_keepout_rows`), so the rows are the same; the
+:class:`~flotilla.control.drhc.fleet.AvoidingFleet` hands each vehicle its part (:meth:`FleetRows.parts`)
+(:attr:`~flotilla.control.keepout.avoider.Avoider.pending`).
 """
 
 from __future__ import annotations
@@ -20,7 +20,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from flotilla.control.constraints import AvoidanceSettings, dot_last, pair_factor, pair_keepout_rows
+from flotilla.control.keepout.geometry import dot_last, pair_factor, pair_keepout_rows
+from flotilla.control.keepout.settings import AvoidanceSettings
 from flotilla.models.base import Array
 
 Part = tuple[Array, Array, NDArray[Any], NDArray[Any], tuple[str, ...]]
@@ -73,7 +74,7 @@ class FleetRows:
         Returns
         -------
         list of (normals (R, d), b (R,), steps (R,), groups (R,), neighbours)
-            Per vehicle, as :meth:`~flotilla.control.constraints.Avoider.half_planes` builds
+            Per vehicle, as :meth:`~flotilla.control.keepout.avoider.Avoider.half_planes` builds
             them (before its obstacle rows).
         """
         neigh = np.asarray(senders, dtype=object)[self.neighbors]
@@ -129,7 +130,7 @@ def fleet_rows(
     Returns
     -------
     FleetRows
-        Per vehicle the rows :meth:`~flotilla.control.constraints.Avoider.half_planes`
+        Per vehicle the rows :meth:`~flotilla.control.keepout.avoider.Avoider.half_planes`
         builds (before its obstacle rows), in its order.
     """
     s = settings

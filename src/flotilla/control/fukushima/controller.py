@@ -74,7 +74,7 @@ from flotilla.formation.paths import Path, feedforward
 from flotilla.models.base import Array, VehicleModel
 from flotilla.models.offset_point import OffsetPoint, error_model
 from flotilla.models.unicycle import wrap_angle
-from flotilla.solvers.base import QP, QPSolver, SolveStatus, make_solver
+from flotilla.solvers.base import QP, QPSolver, SolveStatus, make_solver, solver_defaults
 
 #: Tolerance on the collision constraint when counting violations, m.
 COLLISION_TOL = 1e-6
@@ -142,13 +142,6 @@ class FukushimaSettings:
     def eta_terminal(self) -> float:
         """η_T (η when not given)."""
         return self.eta if self.terminal_bound is None else self.terminal_bound
-
-
-def solver_defaults(name: str) -> dict[str, Any]:
-    """Backend settings the family uses unless told otherwise (tight feasibility)."""
-    if name in ("daqp", "enumerate"):
-        return {"primal_tol": 1e-9}
-    return {}
 
 
 # -- the local MIQP -------------------------------------------------------------------------

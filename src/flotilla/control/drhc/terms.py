@@ -37,7 +37,7 @@ from typing import Any
 import numpy as np
 from scipy.linalg import block_diag
 
-from flotilla.control.prediction import PredictionModel
+from flotilla.control.mpc.prediction import PredictionModel
 from flotilla.formation.reference import OffsetSchedule
 from flotilla.models.base import Array, LinearModel
 
@@ -118,7 +118,7 @@ def successor_terms(layout: TermLayout) -> tuple[str, ...]:
 
 
 def make_layout(base: LinearModel, settings: Any, successors: int = 0) -> TermLayout:
-    """The follower layout of DRHC settings (:class:`~flotilla.control.drhc.DRHCSettings`).
+    """The follower layout of DRHC settings (:class:`~flotilla.control.drhc.controller.DRHCSettings`).
 
     ``successors``: the number of followers of the vehicle (``topology = "bidirectional"``).
     """

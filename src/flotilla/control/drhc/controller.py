@@ -15,7 +15,7 @@ models (``model = "absolute"``, Case A). One :class:`DRHCController` per vehicle
 
 Inputs are piecewise constant over the update period δ, the horizon is
 ``T = N δ``, and the cost is the paper's integral, computed exactly
-(:mod:`flotilla.control.condensed`).
+(:mod:`flotilla.control.mpc.condensed`).
 """
 
 from __future__ import annotations
@@ -37,15 +37,7 @@ from flotilla.control.base import (
     Observation,
     Plan,
 )
-from flotilla.control.condensed import CondensedProblem
-from flotilla.control.constraints import (
-    Avoider,
-    LocalAvoidance,
-    RowRequest,
-    RowSolution,
-    solve_with_rows,
-)
-from flotilla.control.drhc_terms import (
+from flotilla.control.drhc.terms import (
     TermLayout,
     composite_model,
     input_reference_map,
@@ -54,9 +46,13 @@ from flotilla.control.drhc_terms import (
     successor_terms,
     term_weights,
 )
-from flotilla.control.local_nlp import LocalNLP
-from flotilla.control.prediction import PredictionModel
-from flotilla.control.terminal import TerminalIngredients, terminal_ingredients
+from flotilla.control.keepout.avoider import Avoider
+from flotilla.control.keepout.local import LocalAvoidance
+from flotilla.control.keepout.rows import RowRequest, RowSolution, solve_with_rows
+from flotilla.control.mpc.condensed import CondensedProblem
+from flotilla.control.mpc.local_nlp import LocalNLP
+from flotilla.control.mpc.prediction import PredictionModel
+from flotilla.control.mpc.terminal import TerminalIngredients, terminal_ingredients
 from flotilla.errors import SolverError
 from flotilla.formation.reference import OffsetSchedule, Reference
 from flotilla.models.base import Array, LinearModel
@@ -103,7 +99,7 @@ class DRHCSettings:
     topology : {"predecessor", "predecessor-leader", "bidirectional"}
         Information a follower uses: its leader only (the paper), also its root
         leader's state and broadcast plan, or also its own followers' states and plans
-        (:mod:`flotilla.control.drhc_terms`).
+        (:mod:`flotilla.control.drhc.terms`).
     Q_leader : ndarray, shape (n_x, n_x), optional
         Weight of the error to the root leader (default ``Q_rel``).
     move_weight : float
@@ -149,7 +145,7 @@ class DRHCStructure:
     """The read-only structure of one role's local problem, shared by every controller of that role.
 
     A large fleet builds it once (:func:`build_structure`) and every follower (and
-    :class:`~flotilla.control.batched.BatchedDRHC`) reads it.
+    :class:`~flotilla.control.drhc.batched.BatchedDRHC`) reads it.
 
     Attributes
     ----------
@@ -402,7 +398,7 @@ class DRHCController(Controller):
             raise ValueError(f"vehicle {vehicle!r}: the structure has a different number of successors")
         self.neighbors = tuple(nb)
         self._build_solver()
-        # keep-out rows (flotilla.control.constraints): listens to the vehicles it avoids
+        # keep-out rows (flotilla.control.keepout): listens to the vehicles it avoids
         self._avoid = None if avoider is None else LocalAvoidance(self, avoider)
         if avoider is not None:
             self.neighbors = tuple(dict.fromkeys((*self.neighbors, *avoider.others)))
@@ -497,9 +493,9 @@ class DRHCController(Controller):
         """:meth:`plan`, which yields its local problem when it has keep-out rows.
 
         The generator yields ``(H, f, lb, ub, rows, settings, solver)`` (the arguments of
-        :func:`~flotilla.control.constraints.solve_with_rows`) and expects the
-        :class:`~flotilla.control.constraints.RowSolution` back, so that a fleet
-        (:class:`~flotilla.control.avoid_fleet.AvoidingFleet`) can solve the problems of
+        :func:`~flotilla.control.keepout.rows.solve_with_rows`) and expects the
+        :class:`~flotilla.control.keepout.rows.RowSolution` back, so that a fleet
+        (:class:`~flotilla.control.drhc.fleet.AvoidingFleet`) can solve the problems of
         all its vehicles in one batch; it returns the plan.
         """
         t_start = time.perf_counter()
@@ -509,7 +505,7 @@ class DRHCController(Controller):
             self._shift_assumed(t)  # skipped updates (sequential schedule, outage): shift own plan
         q = self._fill_parameters(t, observation, inbox)
         if self._avoid is not None:
-            self._avoid.steer(t, observation, q)  # deadlock resolution (may move the goal)
+            self._avoid.deadlock.steer(t, observation, q)  # deadlock resolution (may move the goal)
         if self._k == 0 or not self.s.compatibility:
             lb, ub = st.lb0, st.ub0
         else:
@@ -641,7 +637,7 @@ class DRHCController(Controller):
         return q
 
     def _fill_terms(self, t: float, obs: Observation, inbox: Inbox, lay: TermLayout) -> Array:
-        """``q`` of a follower with the string-stable terms (:mod:`flotilla.control.drhc_terms`)."""
+        """``q`` of a follower with the string-stable terms (:mod:`flotilla.control.drhc.terms`)."""
         N, m, v = self._N, self._m, self.vehicle
         assert self.leader is not None and self.offsets is not None
         q = self._pr

@@ -1,18 +1,18 @@
 """DRHC with keep-out rows for a whole fleet, and the KD-tree that finds each vehicle's neighbours.
 
 With avoidance every vehicle listens to every other one it may meet (its
-:class:`~flotilla.control.constraints.Avoider` picks, at each update, those within the
+:class:`~flotilla.control.keepout.avoider.Avoider` picks, at each update, those within the
 sensing radius). For a large fleet that is N² messages per update; :class:`AvoidingFleet`
 instead runs the same per-vehicle local problems in one process: it builds one
 :class:`scipy.spatial.cKDTree` over the fleet's predicted positions per update, hands
 each vehicle an inbox with only the neighbours within its sensing radius, and calls
-its :class:`~flotilla.control.drhc.DRHCController`. The result is the same as one
+its :class:`~flotilla.control.drhc.controller.DRHCController`. The result is the same as one
 controller per vehicle on the ideal network (each local problem sees the same
 messages); the tests check it. The fleet builds every vehicle's rows at once
-(:mod:`flotilla.control.avoid_rows`) and solves the local problems with rows in one batch
-(:mod:`flotilla.control.avoid_batch`); its leaders it plans with arrays
-(:mod:`flotilla.control.avoid_leaders`), the others through their own
-:meth:`~flotilla.control.drhc.DRHCController.plan_steps`. :attr:`AvoidingFleet.counts` says
+(:mod:`flotilla.control.keepout.fleet_rows`) and solves the local problems with rows in one batch
+(:mod:`flotilla.control.keepout.batch`); its leaders it plans with arrays
+(:mod:`flotilla.control.drhc.leaders`), the others through their own
+:meth:`~flotilla.control.drhc.controller.DRHCController.plan_steps`. :attr:`AvoidingFleet.counts` says
 how many local problems had rows (a general-inequality QP) and how many did not (the box QP).
 """
 
@@ -26,9 +26,6 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
-from flotilla.control.avoid_batch import RowBatchSolver
-from flotilla.control.avoid_leaders import LeaderArrays, LeaderUpdate, eligible
-from flotilla.control.avoid_rows import fleet_rows
 from flotilla.control.base import (
     AssumedControl,
     Controller,
@@ -37,8 +34,13 @@ from flotilla.control.base import (
     Observation,
     Plan,
 )
-from flotilla.control.constraints import Avoider, RowRequest, RowSolution, predicted_path
-from flotilla.control.drhc import DRHCController, DRHCSettings, drive_plan
+from flotilla.control.drhc.controller import DRHCController, DRHCSettings, drive_plan
+from flotilla.control.drhc.leaders import LeaderArrays, LeaderUpdate, eligible
+from flotilla.control.keepout.avoider import Avoider
+from flotilla.control.keepout.batch import RowBatchSolver
+from flotilla.control.keepout.fleet_rows import fleet_rows
+from flotilla.control.keepout.messages import predicted_path
+from flotilla.control.keepout.rows import RowRequest, RowSolution
 from flotilla.formation.graph import LeaderFollowerGraph
 from flotilla.formation.reference import OffsetSchedule, Reference
 from flotilla.models.base import Array, LinearModel
@@ -53,7 +55,7 @@ class AvoidingFleet(Controller):
     controllers : sequence of DRHCController
         Each built with an avoider.
     arrays : bool
-        Plan the members :class:`~flotilla.control.avoid_leaders.LeaderArrays` can take
+        Plan the members :class:`~flotilla.control.drhc.leaders.LeaderArrays` can take
         (leaders with convexified keep-out solved in a batch) with arrays; False: every
         member through its own :meth:`~DRHCController.plan_steps` (the same result).
     """
@@ -289,7 +291,7 @@ class AvoidingFleet(Controller):
         """Hand the vehicles that can take them their rows of this update, built for all at once.
 
         A vehicle can when it tracks absolute positions, its own prediction is the message the
-        fleet holds, and its keep-out is convexified (see :mod:`flotilla.control.avoid_rows`).
+        fleet holds, and its keep-out is convexified (see :mod:`flotilla.control.keepout.fleet_rows`).
         Returns their indices; the others build their rows from their inboxes.
         """
         if paths is None or not self._fleet_rows:

@@ -1,4 +1,4 @@
-"""The same local problem as :mod:`flotilla.control.condensed`, as an NLP for CasADi/IPOPT.
+"""The same local problem as :mod:`flotilla.control.mpc.condensed`, as an NLP for CasADi/IPOPT.
 
 Built from the vehicle model's CasADi expression and integrated with RK4 (the
 dynamics and the running cost as a quadrature state), it does not share a line
@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from flotilla.control.prediction import PredictionModel
+from flotilla.control.mpc.prediction import PredictionModel
 from flotilla.models.base import Array
 from flotilla.solvers.base import Solution
 from flotilla.solvers.casadi_nlp import CasadiNLP

@@ -1,4 +1,4 @@
-"""The leaders of an :class:`~flotilla.control.avoid_fleet.AvoidingFleet`, planned with arrays.
+"""The leaders of an :class:`~flotilla.control.drhc.fleet.AvoidingFleet`, planned with arrays.
 
 In the antipodal swap every vehicle is a DRHC leader tracking its own reference. Run one
 by one, each of 1,000 leaders spends ~0.25 ms per update in Python around its share of
@@ -9,18 +9,18 @@ deadlock counters) as arrays:
 
 - the parameters ``q = (x, r)`` of all members as one matrix (the references stacked,
   :class:`~flotilla.formation.stacked.StackedReferences`);
-- the deadlock rule of :meth:`~flotilla.control.constraints.LocalAvoidance.steer`,
+- the deadlock rule of :meth:`~flotilla.control.keepout.deadlock.DeadlockRule.steer`,
   vectorized (only a vehicle whose stuck timer runs out draws its yield, by name);
-- the separating planes of the whole fleet (:func:`~flotilla.control.avoid_rows.fleet_rows`)
+- the separating planes of the whole fleet (:func:`~flotilla.control.keepout.fleet_rows.fleet_rows`)
   and the obstacle half-planes, mapped onto the inputs in one ``einsum`` over all rows
   (the members share the prediction matrices);
-- the local problems with rows in one :meth:`~flotilla.control.avoid_batch.RowBatchSolver.solve_flat`
+- the local problems with rows in one :meth:`~flotilla.control.keepout.batch.RowBatchSolver.solve_flat`
   (packed without a loop over vehicles), those without in one
   :class:`~flotilla.solvers.batched_box.BatchedBoxQP`;
 - the predicted positions of every message and the diagnostics as matrix products.
 
-The arithmetic is that of :meth:`~flotilla.control.drhc.DRHCController.plan_steps` with its
-:class:`~flotilla.control.constraints.LocalAvoidance`; the tests compare the two paths. A
+The arithmetic is that of :meth:`~flotilla.control.drhc.controller.DRHCController.plan_steps` with its
+:class:`~flotilla.control.keepout.local.LocalAvoidance`; the tests compare the two paths. A
 member can be taken when it is a leader, shares the fleet's condensed problem (one
 Hessian), holds its reference over the horizon (no preview), has no terminal set and
 its keep-out is convexified (``soft`` or ``hard``), solved in a batch
@@ -39,18 +39,12 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.sparse import csr_matrix
 
-from flotilla.control.avoid_batch import FlatRows, RowBatchSolver
-from flotilla.control.avoid_rows import fleet_rows
-from flotilla.control.constraints import (
-    PredictedControl,
-    Rows,
-    dot_last,
-    obstacle_rows,
-    pair_factor,
-    rotate_normals,
-    solve_with_rows,
-)
-from flotilla.control.drhc import DRHCController
+from flotilla.control.drhc.controller import DRHCController
+from flotilla.control.keepout.batch import FlatRows, RowBatchSolver
+from flotilla.control.keepout.fleet_rows import fleet_rows
+from flotilla.control.keepout.geometry import dot_last, obstacle_rows, pair_factor, rotate_normals
+from flotilla.control.keepout.messages import PredictedControl
+from flotilla.control.keepout.rows import Rows, solve_with_rows
 from flotilla.formation.stacked import StackedReferences
 from flotilla.models.base import Array
 from flotilla.solvers.base import SolveStatus
@@ -184,7 +178,7 @@ class LeaderArrays:
     def predicted(self, t: float, steps: int) -> Array | None:
         """Each member's last predicted positions at ``t + k δ``, ``k = 0..steps``, shape (V, steps + 1, d).
 
-        As :func:`~flotilla.control.constraints.predicted_path` shifts one message; None
+        As :func:`~flotilla.control.keepout.messages.predicted_path` shifts one message; None
         before the first plan.
         """
         P = self.paths
@@ -308,7 +302,7 @@ class LeaderArrays:
         self.assumed_t0 = t
 
     def _steer(self, t: float, X: Array, Q: Array) -> None:
-        """:meth:`~flotilla.control.constraints.LocalAvoidance.steer` of every member: edits ``Q``."""
+        """:meth:`~flotilla.control.keepout.deadlock.DeadlockRule.steer` of every member: edits ``Q``."""
         s = self.avoidance
         if s.stuck_time <= 0:
             return

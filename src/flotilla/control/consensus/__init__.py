@@ -1,0 +1,1 @@
+"""The consensus family (El Kamel et al. 2009)."""

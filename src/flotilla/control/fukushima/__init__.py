@@ -1,0 +1,1 @@
+"""The Fukushima family: sequential local MIQPs (Fukushima et al. 2005)."""

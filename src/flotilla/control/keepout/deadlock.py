@@ -1,0 +1,101 @@
+"""The deadlock rule of a vehicle that tracks its own goal (a leader): stuck timer, yields, right-hand rule.
+
+:class:`DeadlockRule` is the rule of one vehicle (:class:`~flotilla.control.keepout.local.LocalAvoidance` holds one);
+:class:`~flotilla.control.drhc.leaders.LeaderArrays` runs the same rule on arrays of vehicles.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from flotilla.control.keepout.avoider import Avoider
+from flotilla.control.keepout.geometry import (
+    pair_factor,
+    rotate_normals,
+)
+from flotilla.models.base import Array
+
+
+class DeadlockRule:
+    """The deadlock rule of one vehicle tracking its own goal (see :meth:`steer`).
+
+    Parameters
+    ----------
+    ctrl : DRHCController
+        The vehicle's controller (its structure, prediction model and δ).
+    avoider : Avoider
+        Its keep-out rows (their settings and the neighbours of the last update).
+    pos : list of int
+        The position components of the state.
+    """
+
+    def __init__(self, ctrl: Any, avoider: Avoider, pos: list[int]) -> None:
+        self.ctrl = ctrl
+        self.avoider = avoider
+        self.pos = pos
+        self.reset()
+
+    def reset(self) -> None:
+        self.stuck = 0.0
+        self.attempt = 0
+        self.yield_until = -np.inf
+        self.yield_goal = np.zeros(len(self.pos))
+        self.yields = 0
+
+    def steer(self, t: float, observation: Any, q: Array) -> None:
+        """Deadlock resolution of a vehicle tracking its own goal (a leader): edit ``q``.
+
+        A vehicle stopped short of its goal with neighbours for ``stuck_time`` s is in a
+        deadlock (e.g. a ring of identical vehicles, each blocked by the separating planes of
+        the others). Each time it is, a number that only (vehicle, attempt) decides makes it
+        *yield* with probability ``yield_share``: for ``yield_time`` s its goal is
+        ``yield_distance`` away, turned ``yield_angle`` from straight back (default: to its
+        right). Yielding to the right turns a jam into a roundabout (everybody circulates
+        the same way) and the vehicles pass.
+        """
+        ctrl = self.ctrl
+        s = self.avoider.s
+        if ctrl.leader is not None or not ctrl.structure.reduced or s.stuck_time <= 0:
+            return
+        nz, d = ctrl.pm.nz, len(self.pos)
+        x = np.asarray(observation.absolute[ctrl.vehicle], float)
+        p = x[self.pos]
+        if t < self.yield_until:
+            q[nz : nz + d] = self.yield_goal
+            q[nz + d : nz + 2 * d] = 0.0
+            return
+        goal = q[nz : nz + d]
+        vel = list(ctrl.base.velocity_indices)
+        speed = float(np.linalg.norm(x[vel])) if vel else 0.0
+        far = float(np.linalg.norm(goal - p)) > s.goal_tolerance
+        if far and speed < s.stuck_speed and self.avoider.last_neighbors:
+            self.stuck += ctrl.update_period
+        else:
+            self.stuck = 0.0
+        if self.stuck >= s.stuck_time - 1e-9:
+            self.stuck = 0.0
+            self.attempt += 1
+            if pair_factor(ctrl.vehicle, f"yield{self.attempt}") - 0.5 < s.yield_share:
+                away = p - goal
+                away /= max(float(np.linalg.norm(away)), 1e-9)
+                away = rotate_normals(away[None], s.yield_angle)[0]  # back, turned (to the right)
+                self.yield_goal = p + s.yield_distance * away
+                self.yield_until = t + s.yield_time
+                self.yields += 1
+                q[nz : nz + d] = self.yield_goal
+                q[nz + d : nz + 2 * d] = 0.0
+                return
+        if s.tangential_bias and far:
+            # the right-hand rule: aim beside the goal, to the right of the straight line by
+            # tangential_bias × the distance (vanishing at the goal), so that vehicles crossing a
+            # common centre all pass it on the same side and circulate instead of meeting head-on
+            side = rotate_normals((goal - p)[None], -math.pi / 2)[0]
+            q[nz : nz + d] = goal + s.tangential_bias * side
+
+
+__all__ = [
+    "DeadlockRule",
+]

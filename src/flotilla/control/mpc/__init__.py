@@ -1,0 +1,1 @@
+"""Shared MPC pieces: condensing (exact and sampled), prediction models, terminal ingredients, the local NLP."""
