@@ -17,7 +17,8 @@ from flotilla.control.drhc.string_stability import (
     scheme_settings,
     unconstrained,
 )
-from flotilla.families.drhc import drhc_settings, make_model
+from flotilla.families.common import integrator_model
+from flotilla.families.drhc import drhc_settings
 
 
 def test_analyze_string_writes_the_bidirectional_chains(tmp_path: Path) -> None:
@@ -49,7 +50,7 @@ def test_chain_frequency_response_is_the_sinusoidal_steady_state() -> None:
     sc = scenario.load("scale", ["controller.compatibility=false"])
     settings = scheme_settings(unconstrained(drhc_settings(sc)), "bidirectional+input_reference+move")
     n, dt = 6, settings.update_period
-    cm = chain_model(make_model(sc), settings, n)
+    cm = chain_model(integrator_model(sc), settings, n)
     assert np.abs(np.linalg.eigvals(cm.A.toarray())).max() < 1.0
     omega = 0.7  # rad/s
     place, _ = chain_response(cm, np.array([np.exp(1j * omega * dt)]))

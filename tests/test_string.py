@@ -23,7 +23,8 @@ from flotilla.control.drhc.string_stability import (
     scheme_settings,
     unconstrained,
 )
-from flotilla.families.drhc import drhc_settings, make_model
+from flotilla.families.common import integrator_model
+from flotilla.families.drhc import drhc_settings
 from flotilla.formation_metrics import pair_distances, place_errors, tree_order, warnings
 from flotilla.sim.result import Result
 
@@ -123,7 +124,7 @@ def test_analysis_predicts_the_amplification_along_a_50_vehicle_chain(name: str)
     sc = scenario.load("scale", sets)
     sc.controller.u_max = None  # the analysis is of the unconstrained law
     r = build.simulate(sc)
-    predicted = analyze(make_model(sc), unconstrained(drhc_settings(sc)), n_freq=200)
+    predicted = analyze(integrator_model(sc), unconstrained(drhc_settings(sc)), n_freq=200)
     order, _, _ = tree_order(r)
     e = r.errors[:, order][:, :, list(r.position_indices)]
     l2 = np.sqrt((e**2).sum(axis=2).sum(axis=0))
@@ -169,7 +170,7 @@ def test_chain_analysis_predicts_a_bidirectional_50_vehicle_chain(input_referenc
     sc.controller.u_max = None  # the analysis is of the unconstrained law
     r = build.simulate(sc)
     measured = np.sqrt((place_errors(r) ** 2).sum(axis=0))
-    cm = chain_model(make_model(sc), unconstrained(drhc_settings(sc)), n)
+    cm = chain_model(integrator_model(sc), unconstrained(drhc_settings(sc)), n)
     y = chain_step_response(cm, [(0, np.array([1.0]))], len(r.times) - 1)
     predicted = np.sqrt((y**2).sum(axis=(0, 2)))
     assert predicted[-1] / predicted[0] == pytest.approx(measured[-1] / measured[0], rel=0.10)
@@ -186,7 +187,7 @@ def test_chain_model_of_a_cascade_holds_the_link_map(name: str) -> None:
     """
     sc = scenario.load("scale", ["controller.compatibility=false"])
     settings = scheme_settings(unconstrained(drhc_settings(sc)), name)
-    base = make_model(sc)
+    base = integrator_model(sc)
     lm = link_model(base, settings)
     chain = np.linalg.eigvals(chain_model(base, settings, 1).A.toarray())
     for lam in np.linalg.eigvals(lm.A):

@@ -28,7 +28,8 @@ from flotilla.control.drhc.string_stability import (
     unconstrained,
 )
 from flotilla.errors import ScenarioError
-from flotilla.families.drhc import drhc_settings, make_model
+from flotilla.families.common import integrator_model
+from flotilla.families.drhc import drhc_settings
 from flotilla.scenario import Scenario
 
 #: chain lengths of the bidirectional analysis (the scenario's own scheme, the comparison schemes)
@@ -54,7 +55,7 @@ def string_analysis(
         raise ScenarioError("controller.model", "the string analysis covers the relative model")
     if sc.controller.preview:
         raise ScenarioError("controller.preview", "the string analysis needs preview = false")
-    base = make_model(sc)
+    base = integrator_model(sc)
     own = unconstrained(drhc_settings(sc))
     bidir = own.topology == "bidirectional"
     n_chain = max(10, n_freq // 2)

@@ -13,7 +13,8 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 from flotilla import registry
-from flotilla.families.base import Family, FleetParts, make_meta, mujoco_settings
+from flotilla.families.base import Family, FleetParts, make_meta
+from flotilla.families.physics import mujoco_settings
 from flotilla.models.base import VehicleModel
 from flotilla.scenario import Scenario, make_obstacles
 from flotilla.sim.mujoco_plant import MujocoPlantFactory, describe

@@ -9,7 +9,8 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from flotilla.errors import ScenarioError
 from flotilla.families import Family, FleetParts
-from flotilla.families.drhc import initial_states, make_formation, make_model
+from flotilla.families.common import integrator_model, integrator_states
+from flotilla.families.drhc import make_formation
 from flotilla.scenario import Scenario
 from flotilla.sim import Result
 from flotilla_proportional.control import ProportionalController, ProportionalSettings
@@ -39,14 +40,14 @@ class ProportionalFamily(Family):
         """Integrators, the scenario's formation, one proportional controller per vehicle."""
         opt = self.settings(sc)
         s = ProportionalSettings(sc.controller.update_period, opt.gain, opt.speed_max)
-        model, formation = make_model(sc), make_formation(sc)
+        model, formation = integrator_model(sc), make_formation(sc)
         g = formation.graph
         controllers = [
             ProportionalController(v, s, reference=formation.references[v]) if g.is_leader(v)
             else ProportionalController(v, s, leader=g.leader_of[v], offsets=formation.offsets)
             for v in g.vehicles
         ]  # fmt: skip
-        return FleetParts(model, formation, g.vehicles, initial_states(sc, model), list(controllers),
+        return FleetParts(model, formation, g.vehicles, integrator_states(sc, model), list(controllers),
                           pairs=list(g.pairs), leaders=list(g.roots), meta={"gain": opt.gain})  # fmt: skip
 
     def metrics(self, r: Result) -> dict[str, Any]:

@@ -27,7 +27,7 @@ from flotilla.control.consensus.controller import (
 )
 from flotilla.errors import ScenarioError
 from flotilla.families.base import Family, FleetParts, check_not_unicycle
-from flotilla.families.drhc import initial_states, make_model
+from flotilla.families.common import integrator_model, integrator_states
 from flotilla.formation.digraph import TARGET, TargetDigraph, decay_rate, lyapunov_weights
 from flotilla.models.base import Array
 from flotilla.scenario import Scenario, check_finite
@@ -213,9 +213,9 @@ class ConsensusFamily(Family):
     def parts(self, sc: Scenario) -> FleetParts:
         """Single integrators, one consensus controller per agent."""
         law = make_law(sc)
-        model = make_model(sc)
+        model = integrator_model(sc)
         g = law.graph
-        x0 = initial_states(sc, model)
+        x0 = integrator_states(sc, model)
         sides = law.sides(x0)
         M = law.M
         p = lyapunov_weights(M)

@@ -29,11 +29,11 @@ from flotilla.control.keepout.avoider import Avoider
 from flotilla.control.keepout.settings import AvoidanceSettings
 from flotilla.errors import ScenarioError
 from flotilla.families.base import Family, FleetParts, check_not_unicycle
+from flotilla.families.common import integrator_model, integrator_states
 from flotilla.formation.graph import LeaderFollowerGraph
 from flotilla.formation.reference import OffsetSchedule, PiecewiseLinearReference, Reference
 from flotilla.formation.spec import Formation
 from flotilla.models.base import Array, LinearModel
-from flotilla.models.integrators import DoubleIntegrator, SingleIntegrator
 from flotilla.scenario import STRING_KEYS, AvoidanceSpec, ControllerSpec, Scenario, make_obstacles
 from flotilla.sim.result import Result
 
@@ -41,23 +41,6 @@ from flotilla.sim.result import Result
 BATCH_MIN = 64
 #: with ``controller.formulation = "auto"``, the centralized MPC is sparse above this many vehicles
 SPARSE_MIN = 20
-
-
-def make_model(sc: Scenario) -> LinearModel:
-    """The integrator model of a scenario."""
-    if sc.model.type == "single_integrator":
-        return SingleIntegrator(sc.model.dimension)
-    return DoubleIntegrator(sc.model.dimension)
-
-
-def initial_states(sc: Scenario, model: LinearModel) -> Array:
-    """Initial states of integrators, shape (n_vehicles, n_x)."""
-    x0 = np.zeros((len(sc.vehicles), model.n_x))
-    for k, v in enumerate(sc.vehicles):
-        x0[k, list(model.position_indices)] = v.position
-        if v.velocity is not None:
-            x0[k, list(model.velocity_indices)] = v.velocity
-    return x0
 
 
 def make_formation(sc: Scenario) -> Formation:
@@ -407,7 +390,7 @@ class DRHCFamily(Family):
 
     def parts(self, sc: Scenario) -> FleetParts:
         """Integrators, the leader-follower formation, DRHC or centralized controllers."""
-        model = make_model(sc)
+        model = integrator_model(sc)
         formation = make_formation(sc)
         settings = drhc_settings(sc)
         c = sc.controller
@@ -416,7 +399,7 @@ class DRHCFamily(Family):
             model=model,
             errors=formation,
             vehicles=g.vehicles,
-            x0=initial_states(sc, model),
+            x0=integrator_states(sc, model),
             controllers=make_controllers(sc, model, formation),
             pairs=[(f, j) for f, j in g.pairs],
             leaders=list(g.roots),
@@ -454,13 +437,11 @@ __all__ = [
     "avoidance_settings",
     "check_string",
     "drhc_settings",
-    "initial_states",
     "keepout_meta",
     "lyapunov_check",
     "make_avoiders",
     "make_controllers",
     "make_formation",
-    "make_model",
     "string_settings",
     "string_wiring",
 ]

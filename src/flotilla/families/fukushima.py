@@ -29,7 +29,7 @@ from flotilla.control.fukushima.controller import (
 )
 from flotilla.errors import ScenarioError
 from flotilla.families.base import DRHC_KEYS, Family, FleetParts, check_path, controller_keys_unused
-from flotilla.families.wheeled import make_path
+from flotilla.families.common import make_path
 from flotilla.models.base import Array
 from flotilla.models.offset_point import OffsetPoint, error_model
 from flotilla.models.unicycle import Unicycle

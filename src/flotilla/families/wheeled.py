@@ -20,30 +20,14 @@ from flotilla.control.wheeled.fblin_mpc import FBLinMPCController, FBLinMPCSetti
 from flotilla.control.wheeled.nmpc import NMPCController, NMPCSettings
 from flotilla.errors import ScenarioError
 from flotilla.families.base import DRHC_KEYS, Family, FleetParts, check_path, controller_keys_unused
+from flotilla.families.common import make_path
 from flotilla.formation.leader_frame import LeaderFrameFormation, OffsetPhases
-from flotilla.formation.paths import Circle, Ellipse, FigureEight, Line, Path, WaypointSpline
+from flotilla.formation.paths import Path
 from flotilla.models.unicycle import Unicycle
 from flotilla.scenario import FBLinSpec, NMPCSpec, Scenario, make_obstacles
 from flotilla.sim.result import Result
 from flotilla.world import Box
 from flotilla.world import Circle as CircleObstacle
-
-
-def make_path(spec: Any) -> Path:
-    """The :class:`~flotilla.formation.paths.Path` of a ``[leaders.<id>.path]`` table."""
-    t = spec.type
-    if t == "figure_eight":
-        return FigureEight(tuple(spec.center), tuple(spec.amplitude), spec.period, spec.phase)
-    if t == "circle":
-        return Circle(tuple(spec.center), spec.radius, spec.rate, spec.phase)
-    if t == "ellipse":
-        return Ellipse(tuple(spec.center), tuple(spec.radii), spec.rate, spec.phase)
-    if t == "line":
-        return Line(tuple(spec.start), tuple(spec.velocity))
-    if t == "spline":
-        w = np.asarray(spec.waypoints, float)
-        return WaypointSpline(tuple(w[:, 0]), tuple(map(tuple, w[:, 1:])), spec.boundary)
-    raise ValueError(f"unknown path type {t!r}")
 
 
 def make_model(sc: Scenario) -> Unicycle:
@@ -556,7 +540,6 @@ __all__ = [
     "check_wheeled",
     "follower_distances",
     "make_formation",
-    "make_path",
     "obstacle_clearance",
     "wheeled_metrics",
     "wheeled_parts",

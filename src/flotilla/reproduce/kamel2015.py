@@ -22,7 +22,8 @@ from flotilla.bench import bench_steps
 from flotilla.build import Run
 from flotilla.control.mpc.terminal import discrete_terminal
 from flotilla.control.wheeled.fblin_mpc import error_model
-from flotilla.families.wheeled import follower_distances, make_path, obstacle_clearance
+from flotilla.families.common import make_path
+from flotilla.families.wheeled import follower_distances, obstacle_clearance
 from flotilla.files import write_json
 from flotilla.formation.paths import Path as RefPath
 from flotilla.formation.paths import feedforward_array

@@ -28,7 +28,8 @@ from flotilla.control.drhc.string_stability import (
     measured_amplification,
     unconstrained,
 )
-from flotilla.families.drhc import drhc_settings, make_model
+from flotilla.families.common import integrator_model
+from flotilla.families.drhc import drhc_settings
 from flotilla.formation_metrics import head_tail_peaks, place_errors, tree_order
 from flotilla.reproduce.common import md_table, reproduction
 from flotilla.runio import write_json
@@ -103,7 +104,7 @@ def _amplification(scheme: str, n: int = 50) -> dict[str, float | None]:
     order, _, _ = tree_order(r)
     e = r.errors[:, order][:, :, list(r.position_indices)]
     l2 = np.sqrt((e**2).sum(axis=2).sum(axis=0))
-    a = analyze(make_model(sc), unconstrained(drhc_settings(sc)), n_freq=300)
+    a = analyze(integrator_model(sc), unconstrained(drhc_settings(sc)), n_freq=300)
     return {"predicted": a["rho_peak"], "hinf": a["hinf"], "measured": measured_amplification(l2)}
 
 
@@ -122,7 +123,7 @@ def bidirectional_amplification(overrides: list[str], n: int = 50, duration: flo
     r = build(sc).simulator.run()
     measured = np.sqrt((place_errors(r) ** 2).sum(axis=0))
     settings = unconstrained(drhc_settings(sc))
-    cm = chain_model(make_model(sc), settings, n)
+    cm = chain_model(integrator_model(sc), settings, n)
     radius = chain_radius(cm)
     phases = sc.formation.phases
     steps, v_prev = [], np.zeros(len(r.position_indices))
