@@ -23,7 +23,9 @@ STATUS = {
     "problem non convex": SolveStatus.NUMERICAL,
 }
 
-_DEFAULTS: dict[str, Any] = {
+#: OSQP settings unless told otherwise (tight tolerances, no polishing): :class:`OSQPSolver`'s and
+#: :class:`OSQPWorkspace`'s
+DEFAULTS: dict[str, Any] = {
     "verbose": False,
     "eps_abs": 1e-9,
     "eps_rel": 1e-9,
@@ -45,7 +47,7 @@ class OSQPSolver(QPSolver):
     name = "osqp"
 
     def __init__(self, **settings: Any) -> None:
-        super().__init__(**{**_DEFAULTS, **settings})
+        super().__init__(**{**DEFAULTS, **settings})
         import osqp
 
         self._osqp = osqp
@@ -101,3 +103,41 @@ class OSQPSolver(QPSolver):
             status = SolveStatus.NUMERICAL
         cost = qp.objective(x) if status.ok else float("nan")
         return Solution(x, status, cost, elapsed, int(res.info.iter))
+
+
+class OSQPWorkspace:
+    """One OSQP workspace on a problem already in OSQP's own form, for callers that update its matrices.
+
+    ``min ½ yᵀ P y + qᵀ y`` s.t. ``l ≤ A y ≤ u``, with ``P`` the upper triangle (CSC) and the
+    bounds already among the rows of ``A``: the sparse centralized MPC builds these once and
+    per update changes ``q``, ``l``, ``u`` (and ``A``'s values). :class:`OSQPSolver` is the
+    :class:`~flotilla.solvers.base.QPSolver` for a :class:`~flotilla.solvers.base.QP`.
+
+    Parameters
+    ----------
+    P, q, A, l, u
+        OSQP's problem data.
+    **settings
+        OSQP settings (the caller's; see :data:`DEFAULTS`).
+    """
+
+    def __init__(self, P: Any, q: Array, A: Any, l: Array, u: Array, **settings: Any) -> None:
+        import osqp
+
+        self._solver = osqp.OSQP()
+        self._solver.setup(P, q, A, l, u, **settings)
+
+    def update(self, **data: Any) -> None:
+        """New problem data (OSQP's ``update``: ``q``, ``l``, ``u``, ``Px``, ``Ax``)."""
+        self._solver.update(**data)
+
+    def warm_start(self, x: Array) -> None:
+        """Start the next solve from the primal point ``x``."""
+        self._solver.warm_start(x=x)
+
+    def solve(self) -> tuple[Array | None, SolveStatus, int]:
+        """Solve: the primal solution (None when OSQP gives none), its status and OSQP's iterations."""
+        res = self._solver.solve(raise_error=False)
+        status = STATUS.get(str(res.info.status), SolveStatus.ERROR)
+        x = None if res.x is None else np.asarray(res.x)
+        return x, status, int(res.info.iter)

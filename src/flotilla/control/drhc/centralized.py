@@ -17,7 +17,6 @@ from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
-import osqp
 from scipy.linalg import block_diag
 
 from flotilla.control.base import Controller, Inbox, MeasurementRequest, Observation, Plan
@@ -32,7 +31,8 @@ from flotilla.formation.graph import LeaderFollowerGraph
 from flotilla.formation.reference import OffsetSchedule, Reference
 from flotilla.models.base import Array, LinearModel
 from flotilla.solvers.base import QP, SolveStatus, make_solver
-from flotilla.solvers.osqp_backend import STATUS
+from flotilla.solvers.osqp_backend import DEFAULTS as OSQP_DEFAULTS
+from flotilla.solvers.osqp_backend import OSQPWorkspace
 
 #: Clarabel's settings for the sparse centralized MPC's updates with keep-out rows
 CLARABEL_ROWS = {"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10, "tol_feas": 1e-10, "verbose": False}
@@ -391,18 +391,11 @@ class SparseCentralizedMPC(Controller):
             upper.append(np.full(uidx.size, settings.u_max))
         self._A = sp.vstack(blocks, format="csc")
         self._l, self._u = np.concatenate(lower), np.concatenate(upper)
-        opts = {
-            "verbose": False,
-            "eps_abs": 1e-9,
-            "eps_rel": 1e-9,
-            "polishing": False,
-            "max_iter": 200000,
-        }
+        opts = dict(OSQP_DEFAULTS)
         opts.update(solver_settings or {})
         self._opts = opts
         self._P = sp.triu(2.0 * self._H, format="csc")
-        self._osqp = osqp.OSQP()
-        self._osqp.setup(self._P, np.zeros(nvar), self._A, self._l, self._u, **opts)
+        self._osqp = OSQPWorkspace(self._P, np.zeros(nvar), self._A, self._l, self._u, **opts)
         self._uidx = np.stack([ui(ar, k) for k in range(Nh)])  # (Nh, V, m)
         self._pos = list(base.position_indices)
         self._vel = list(base.velocity_indices)
@@ -426,8 +419,7 @@ class SparseCentralizedMPC(Controller):
 
     def reset(self) -> None:
         """Forget OSQP's warm start and adapted step (set the QP up again), and the keep-out state."""
-        self._osqp = osqp.OSQP()
-        self._osqp.setup(self._P, np.zeros(self._P.shape[0]), self._A, self._l, self._u, **self._opts)
+        self._osqp = OSQPWorkspace(self._P, np.zeros(self._P.shape[0]), self._A, self._l, self._u, **self._opts)
         self._reset_rows()
 
     # -- keep-out ---------------------------------------------------------------------------
@@ -519,22 +511,19 @@ class SparseCentralizedMPC(Controller):
             self.counts["updates"] += 1
         else:
             t0 = time.perf_counter()
-            self._row_solver = osqp.OSQP()
-            self._row_solver.setup(P, qq, A, lower, upper, **self._opts)
+            self._row_solver = OSQPWorkspace(P, qq, A, lower, upper, **self._opts)
             self.setup_time += time.perf_counter() - t0
             self.counts["setups"] += 1
             self._row_pattern = pattern
             if self._row_x is not None:  # warm start from the last plan (slacks at zero)
                 x = np.zeros(nvar + ns)
                 x[:nvar] = self._row_x[:nvar]
-                self._row_solver.warm_start(x=x)
-        res = self._row_solver.solve(raise_error=False)
-        status = STATUS.get(str(res.info.status), SolveStatus.ERROR)
-        if not status.ok or res.x is None:
-            return None, status, int(res.info.iter)
-        y = np.asarray(res.x)
+                self._row_solver.warm_start(x)
+        y, status, iters = self._row_solver.solve()
+        if not status.ok or y is None:
+            return None, status, iters
         self._row_x = y
-        return y[:nvar], status, int(res.info.iter)
+        return y[:nvar], status, iters
 
     def _terminal_weight(self, Q: Array, R: Array) -> Array:
         if self.s.terminal_cost == "riccati":
@@ -581,12 +570,10 @@ class SparseCentralizedMPC(Controller):
             y = np.zeros(V * self._nb) if ys is None else ys
         else:
             self._osqp.update(q=q, l=self._l, u=self._u)
-            res = self._osqp.solve(raise_error=False)
+            yp, status, iters = self._osqp.solve()
             self.counts["plain"] += 1
-            status = STATUS.get(str(res.info.status), SolveStatus.ERROR)
-            fallback = not status.ok or res.x is None
-            y = np.zeros(V * self._nb) if fallback or res.x is None else np.asarray(res.x)
-            iters = int(res.info.iter)
+            fallback = not status.ok or yp is None
+            y = np.zeros(V * self._nb) if fallback or yp is None else yp
         if self.avoid is not None:
             # the next update's linearization point: this plan (zero input where it failed), shifted
             P = self._hold_still(x0.reshape(V, n)) if fallback else self.positions(y)
