@@ -18,8 +18,8 @@ import pytest
 
 from flotilla import scenario as S
 from flotilla.build import build
-from flotilla.control import drhc as drhc_module
 from flotilla.control.base import Inbox, Observation
+from flotilla.control.drhc import controller as drhc_module
 from flotilla.control.drhc.fleet import AvoidingFleet
 from flotilla.control.keepout.rows import solve_with_rows
 from flotilla.formation.graph import LeaderFollowerGraph

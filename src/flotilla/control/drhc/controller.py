@@ -404,6 +404,14 @@ class DRHCController(Controller):
             self.neighbors = tuple(dict.fromkeys((*self.neighbors, *avoider.others)))
         self.reset()
 
+    @property
+    def avoider(self) -> Avoider | None:
+        """The vehicle's keep-out rows (None without keep-out): its radius, the others' radii, settings, δ.
+
+        Fleet objects read them here (and hand the :class:`Avoider` its ``pending`` rows).
+        """
+        return None if self._avoid is None else self._avoid.avoider
+
     # -- structure, read through public attributes of DRHCStructure ------------------------
     @property
     def pm(self) -> PredictionModel:

@@ -71,9 +71,14 @@ class AvoidingFleet(Controller):
         self._inside = frozenset(self.vehicles)
         self.update_period = self.subs[0].update_period
         self.compatibility_bound = self.subs[0].compatibility_bound
-        av = self.subs[0]._avoid
-        assert av is not None
-        self.sensing_radius = av.avoider.s.sensing_radius
+        #: every member's keep-out rows (:attr:`DRHCController.avoider`)
+        self.avoiders: list[Avoider] = []
+        for c in self.subs:
+            if c.avoider is None:
+                raise ValueError(f"vehicle {c.vehicle!r} of a fleet has no keep-out (avoider)")
+            self.avoiders.append(c.avoider)
+        av = self.avoiders[0]
+        self.sensing_radius = av.s.sensing_radius
         self._requests = tuple(dict.fromkeys(r for c in self.subs for r in c.measurements()))
         # besides the vehicles within the sensing radius, each listens to its leader and outsiders
         self._extra = [
@@ -81,8 +86,8 @@ class AvoidingFleet(Controller):
         ]
         #: the local problems with rows are solved in one batch (else one by one), and their
         #: rows against the other vehicles built for the whole fleet at once
-        self.batched = bool(av.avoider.s.batch_solve)
-        self._fleet_rows = self.batched and av.avoider.s.mode != "exact" and bool(av.avoider.others)
+        self.batched = bool(av.s.batch_solve)
+        self._fleet_rows = self.batched and av.s.mode != "exact" and bool(av.others)
         self._steps = self.subs[0]._avoid.N + 1  # type: ignore[union-attr]
         self._no_dev = np.full(self._steps, np.inf)
         self.arrays: LeaderArrays | None = None
@@ -107,7 +112,7 @@ class AvoidingFleet(Controller):
         first = self.subs[0]
         take = [i for i, c in enumerate(self.subs) if on and eligible(c, first)]
         #: the members planned with arrays (None: none), and the rest (their own plan_steps)
-        self.arrays = LeaderArrays([self.subs[i] for i in take], self._solver) if take else None
+        self.arrays = LeaderArrays([self.subs[i] for i in take], [self.avoiders[i] for i in take], self._solver) if take else None
         self._array_idx = np.asarray(take, dtype=np.intp)
         taken = set(take)
         self._loose = [i for i in range(len(self.subs)) if i not in taken]
@@ -315,12 +320,11 @@ class AvoidingFleet(Controller):
         back[own] = np.arange(len(idx))
         sel = back[pairs[:, 0]] >= 0 if pairs.size else np.zeros(0, dtype=bool)
         vp = np.column_stack([back[pairs[sel, 0]], pairs[sel, 1]]) if pairs.size else pairs
-        av0 = self.subs[0]._avoid
-        assert av0 is not None
-        radii = av0.avoider.radii
+        av0 = self.avoiders[0]
+        radii = av0.radii
         parts = fleet_rows(
             [self.subs[i].vehicle for i in idx],
-            np.array([self.subs[i]._avoid.avoider.radius for i in idx]),  # type: ignore[union-attr]
+            np.array([self.avoiders[i].radius for i in idx]),
             np.asarray(now, float),
             np.asarray(prev),
             own,
@@ -329,11 +333,11 @@ class AvoidingFleet(Controller):
             np.array([radii.get(v, np.nan) for v in names]),
             paths,
             vp,
-            av0.avoider.s,
-            av0.avoider.dt,
+            av0.s,
+            av0.dt,
         ).parts(names)
         for i, part in zip(idx, parts, strict=True):
-            self.subs[i]._avoid.avoider.pending = (t, *part)  # type: ignore[union-attr]
+            self.avoiders[i].pending = (t, *part)
         return set(idx)
 
     def _drive(self, steps: list[Generator[RowRequest, RowSolution, Plan]], members: Sequence[int]) -> list[Plan]:

@@ -40,6 +40,7 @@ from numpy.typing import NDArray
 from scipy.sparse import csr_matrix
 
 from flotilla.control.drhc.controller import DRHCController
+from flotilla.control.keepout.avoider import Avoider
 from flotilla.control.keepout.batch import FlatRows, RowBatchSolver
 from flotilla.control.keepout.fleet_rows import fleet_rows
 from flotilla.control.keepout.geometry import dot_last, obstacle_rows, pair_factor, rotate_normals
@@ -55,12 +56,12 @@ Ix = NDArray[np.intp]
 
 def eligible(c: DRHCController, first: DRHCController) -> bool:
     """Whether :class:`LeaderArrays` can plan ``c`` together with ``first`` (see the module)."""
-    la = c._avoid
-    if la is None or c.leader is not None or c._qp_solver is None:
+    a = c.avoider
+    if a is None or c.leader is not None or c._qp_solver is None:
         return False
     st = c.structure
-    s = la.avoider.s
-    f = first._avoid
+    s = a.s
+    f = first.avoider
     return (
         st is first.structure
         and st.reduced
@@ -69,10 +70,10 @@ def eligible(c: DRHCController, first: DRHCController) -> bool:
         and s.mode in ("soft", "hard")
         and bool(s.batch_solve)
         and f is not None
-        and s == f.avoider.s
-        and la.avoider.obstacles == f.avoider.obstacles
-        and la.avoider.dt == f.avoider.dt
-        and bool(la.avoider.others) == bool(f.avoider.others)
+        and s == f.s
+        and a.obstacles == f.obstacles
+        and a.dt == f.dt
+        and bool(a.others) == bool(f.others)
         and c.s == first.s
     )
 
@@ -116,11 +117,15 @@ class LeaderArrays:
     controllers : sequence of DRHCController
         All :func:`eligible` with the first; their settings and structure are read, and
         from then on their state lives here.
+    avoiders : sequence of Avoider
+        Their keep-out rows (:attr:`DRHCController.avoider`): radii, settings, obstacles.
     solver : RowBatchSolver
         Solves the problems with rows (its counters count them).
     """
 
-    def __init__(self, controllers: Sequence[DRHCController], solver: RowBatchSolver) -> None:
+    def __init__(
+        self, controllers: Sequence[DRHCController], avoiders: Sequence[Avoider], solver: RowBatchSolver
+    ) -> None:
         c0 = controllers[0]
         la0 = c0._avoid
         assert la0 is not None
@@ -133,16 +138,16 @@ class LeaderArrays:
         self.dt = c0.update_period
         self.st = st
         self.settings = c0.s
-        self.avoidance = la0.avoider.s
-        self.obstacles = la0.avoider.obstacles
-        self.others = bool(la0.avoider.others)
-        self.sender_radii = la0.avoider.radii
+        self.avoidance = avoiders[0].s
+        self.obstacles = avoiders[0].obstacles
+        self.others = bool(avoiders[0].others)
+        self.sender_radii = avoiders[0].radii
         self.solver_name = c0.solver_name
         self.pos = np.asarray(la0.pos, dtype=np.intp)
         self.vel = np.asarray(list(c0.base.velocity_indices), dtype=np.intp)
         self.d = int(self.pos.shape[0])
         self.refs = StackedReferences([c.reference for c in controllers])  # type: ignore[misc]
-        self.radii = np.array([c._avoid.avoider.radius for c in controllers])  # type: ignore[union-attr]
+        self.radii = np.array([a.radius for a in avoiders])
         self.PU = la0.PU  # (N + 1, d, n_u N): shared by every member
         self.Pq = la0.Pq  # (N + 1, d, n_q)
         self._PU_flat = self.PU.reshape(-1, self.PU.shape[2])
