@@ -17,7 +17,8 @@ import pytest
 
 from flotilla import scenario
 from flotilla.build import build
-from flotilla.control.fukushima.controller import FukushimaSettings, LocalMIQP
+from flotilla.control.fukushima.miqp import LocalMIQP
+from flotilla.control.fukushima.settings import FukushimaSettings
 from flotilla.errors import SolverError
 from flotilla.families.fukushima import fukushima_parts
 from flotilla.solvers import QP, SolveStatus, make_solver

@@ -11,7 +11,9 @@ import numpy as np
 from flotilla import scenario
 from flotilla.bench.record import Record
 from flotilla.build import build
-from flotilla.control.fukushima.controller import FukushimaFollower, FukushimaSettings, LocalMIQP
+from flotilla.control.fukushima.controller import FukushimaFollower
+from flotilla.control.fukushima.miqp import LocalMIQP
+from flotilla.control.fukushima.settings import FukushimaSettings
 from flotilla.families.fukushima import fukushima_parts
 
 #: (label, built-in scenario) of the benchmark: 2 and 4 followers

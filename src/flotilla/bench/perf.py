@@ -24,7 +24,8 @@ from flotilla import metrics, scenario
 from flotilla.bench.record import Record
 from flotilla.build import build, simulate
 from flotilla.control.base import Inbox, Observation
-from flotilla.control.drhc.controller import DRHCController, DRHCSettings
+from flotilla.control.drhc.controller import DRHCController
+from flotilla.control.drhc.structure import DRHCSettings
 from flotilla.formation.reference import OffsetSchedule
 from flotilla.models.discretize import zoh_cost
 from flotilla.models.integrators import DoubleIntegrator

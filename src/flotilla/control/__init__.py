@@ -30,13 +30,11 @@ from flotilla.control.consensus.controller import (
 )
 from flotilla.control.drhc.batched import BatchedDRHC
 from flotilla.control.drhc.centralized import CentralizedMPC, SparseCentralizedMPC
-from flotilla.control.drhc.controller import DRHCController, DRHCSettings
-from flotilla.control.fukushima.controller import (
-    FukushimaFollower,
-    FukushimaSettings,
-    LocalMIQP,
-    VirtualLeader,
-)
+from flotilla.control.drhc.controller import DRHCController
+from flotilla.control.drhc.structure import DRHCSettings
+from flotilla.control.fukushima.controller import FukushimaFollower, VirtualLeader
+from flotilla.control.fukushima.miqp import LocalMIQP
+from flotilla.control.fukushima.settings import FukushimaSettings
 from flotilla.control.mpc.condensed import CondensedProblem
 from flotilla.control.mpc.prediction import PredictionModel
 from flotilla.control.mpc.terminal import (

@@ -17,13 +17,9 @@ import numpy as np
 from flotilla.control.base import Controller
 from flotilla.control.drhc.batched import batchable, make_batch
 from flotilla.control.drhc.centralized import CentralizedMPC, SparseCentralizedMPC
-from flotilla.control.drhc.controller import (
-    DRHCController,
-    DRHCSettings,
-    DRHCStructure,
-    build_structure,
-)
+from flotilla.control.drhc.controller import DRHCController
 from flotilla.control.drhc.fleet import avoiding_controllers
+from flotilla.control.drhc.structure import DRHCSettings, DRHCStructure, build_structure
 from flotilla.control.drhc.terms import make_layout, place_offsets
 from flotilla.control.keepout.avoider import Avoider
 from flotilla.control.keepout.settings import AvoidanceSettings

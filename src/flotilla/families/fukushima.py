@@ -22,11 +22,11 @@ from flotilla.control.fukushima.controller import (
     COLLISION_TOL,
     FukushimaFollower,
     FukushimaFormation,
-    FukushimaSettings,
     VirtualLeader,
     assumption1,
     pair_distances_inf,
 )
+from flotilla.control.fukushima.settings import FukushimaSettings
 from flotilla.errors import ScenarioError
 from flotilla.families.base import DRHC_KEYS, Family, FleetParts, check_path, controller_keys_unused
 from flotilla.families.common import make_path
@@ -83,7 +83,7 @@ def fukushima_parts(sc: Scenario, record: bool = False, **overrides: Any) -> Fle
     record : bool
         Controllers keep their local problems' data (for the benchmark).
     **overrides
-        Replace fields of :class:`~flotilla.control.fukushima.controller.FukushimaSettings`
+        Replace fields of :class:`~flotilla.control.fukushima.settings.FukushimaSettings`
         (e.g. ``solver="scip"``).
     """
     spec = sc.controller.fukushima

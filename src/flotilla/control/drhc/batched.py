@@ -34,7 +34,7 @@ from flotilla.control.base import (
     Plan,
 )
 from flotilla.control.blocks import BlockRequest, Index, MessageBlock
-from flotilla.control.drhc.controller import DRHCSettings, DRHCStructure, build_structure
+from flotilla.control.drhc.structure import DRHCSettings, DRHCStructure, build_structure
 from flotilla.control.drhc.terms import successor_terms
 from flotilla.formation.reference import OffsetSchedule
 from flotilla.models.base import Array, LinearModel

@@ -20,7 +20,7 @@ import numpy as np
 from scipy.linalg import block_diag
 
 from flotilla.control.base import Controller, Inbox, MeasurementRequest, Observation, Plan
-from flotilla.control.drhc.controller import DRHCSettings
+from flotilla.control.drhc.structure import DRHCSettings
 from flotilla.control.keepout.centralized import JointAvoidance, JointPlanes, joint_half_planes
 from flotilla.control.keepout.rows import SLACK_WEIGHT, solve_with_rows
 from flotilla.control.keepout.settings import AvoidanceSettings

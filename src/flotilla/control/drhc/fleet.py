@@ -34,8 +34,9 @@ from flotilla.control.base import (
     Observation,
     Plan,
 )
-from flotilla.control.drhc.controller import DRHCController, DRHCSettings, drive_plan
+from flotilla.control.drhc.controller import DRHCController, drive_plan
 from flotilla.control.drhc.leaders import LeaderArrays, LeaderUpdate, eligible
+from flotilla.control.drhc.structure import DRHCSettings
 from flotilla.control.keepout.avoider import Avoider
 from flotilla.control.keepout.batch import RowBatchSolver
 from flotilla.control.keepout.fleet_rows import fleet_rows

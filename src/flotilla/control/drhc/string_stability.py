@@ -2,7 +2,7 @@
 
 Without active constraints (no ``u_max``, no compatibility bound) the optimum of a
 follower's local QP is linear in its parameter vector, ``U = L q`` with
-``L = −H⁻¹ F`` (:class:`~flotilla.control.drhc.controller.DRHCStructure`). Write each
+``L = −H⁻¹ F`` (:class:`~flotilla.control.drhc.structure.DRHCStructure`). Write each
 follower ``i`` of a homogeneous chain in coordinates relative to the root leader,
 
     η_i = (ε_i, Ũ_i),   ε_i = x_i − x_0 − D_i,   Ũ_i = û_i − û_0,
@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from flotilla.control.drhc.controller import DRHCSettings, DRHCStructure, build_structure
+from flotilla.control.drhc.structure import DRHCSettings, DRHCStructure, build_structure
 from flotilla.control.drhc.terms import TermLayout, successor_terms
 from flotilla.models.base import Array, LinearModel
 

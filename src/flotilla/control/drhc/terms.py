@@ -118,7 +118,7 @@ def successor_terms(layout: TermLayout) -> tuple[str, ...]:
 
 
 def make_layout(base: LinearModel, settings: Any, successors: int = 0) -> TermLayout:
-    """The follower layout of DRHC settings (:class:`~flotilla.control.drhc.controller.DRHCSettings`).
+    """The follower layout of DRHC settings (:class:`~flotilla.control.drhc.structure.DRHCSettings`).
 
     ``successors``: the number of followers of the vehicle (``topology = "bidirectional"``).
     """
