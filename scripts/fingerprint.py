@@ -3,7 +3,8 @@
 Runs each scenario of ``flotilla list`` through the CLI (``flotilla run NAME --no-figures -q``) into a temporary
 folder and records its ``metrics.json`` plus a SHA-256 of every array in ``result.npz``; runs the reproductions
 named in ``REPRODUCTIONS`` and records their ``summary.json``. Timing fields (wall clock, solve times) are stored
-but left out of the comparison.
+but left out of the comparison, and so are the bench records a summary holds whose unit is a unit
+of time.
 
 Usage::
 
@@ -32,6 +33,8 @@ REPRODUCTIONS = ("wang2011", "elkamel2009", "kamel2015", "fukushima2005", "netwo
 TIMING_ARRAYS = {"solve_times"}
 #: Keys (anywhere in a JSON tree) that hold wall-clock measurements.
 TIMING_KEY = re.compile(r"(time_ms|solve_time|wall|elapsed|_ms$|_us$|timing|seconds|runtime|per_second|realtime)")
+#: Units of bench records ``{"name", "metric", "value", "unit"}`` that are wall-clock measurements.
+TIMING_UNITS = {"s", "ms", "us", "ns"}
 
 
 def _flotilla() -> str:
@@ -85,8 +88,13 @@ def strip_timing(tree: Any) -> Any:
     if isinstance(tree, dict):
         return {k: strip_timing(v) for k, v in tree.items() if not TIMING_KEY.search(k) and k != "stderr"}
     if isinstance(tree, list):
-        return [strip_timing(v) for v in tree]
+        return [strip_timing(v) for v in tree if not _timing_record(v)]
     return tree
+
+
+def _timing_record(item: Any) -> bool:
+    """A bench record of a wall-clock measurement (its unit a unit of time)."""
+    return isinstance(item, dict) and "metric" in item and item.get("unit") in TIMING_UNITS
 
 
 def differences(a: Any, b: Any, path: str = "") -> list[str]:
