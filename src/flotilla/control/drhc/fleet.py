@@ -1,18 +1,18 @@
 """DRHC with keep-out rows for a whole fleet, and the KD-tree that finds each vehicle's neighbours.
 
 With avoidance every vehicle listens to every other one it may meet (its
-:class:`~flotilla.control.constraints.Avoider` picks, at each update, those within the
+:class:`~flotilla.control.keepout.avoider.Avoider` picks, at each update, those within the
 sensing radius). For a large fleet that is N² messages per update; :class:`AvoidingFleet`
 instead runs the same per-vehicle local problems in one process: it builds one
 :class:`scipy.spatial.cKDTree` over the fleet's predicted positions per update, hands
 each vehicle an inbox with only the neighbours within its sensing radius, and calls
-its :class:`~flotilla.control.drhc.DRHCController`. The result is the same as one
+its :class:`~flotilla.control.drhc.controller.DRHCController`. The result is the same as one
 controller per vehicle on the ideal network (each local problem sees the same
 messages); the tests check it. The fleet builds every vehicle's rows at once
-(:mod:`flotilla.control.avoid_rows`) and solves the local problems with rows in one batch
-(:mod:`flotilla.control.avoid_batch`); its leaders it plans with arrays
-(:mod:`flotilla.control.avoid_leaders`), the others through their own
-:meth:`~flotilla.control.drhc.DRHCController.plan_steps`. :attr:`AvoidingFleet.counts` says
+(:mod:`flotilla.control.keepout.fleet_rows`) and solves the local problems with rows in one batch
+(:mod:`flotilla.control.keepout.batch`); its leaders it plans with arrays
+(:mod:`flotilla.control.drhc.leaders`), the others through their own
+:meth:`~flotilla.control.drhc.controller.DRHCController.plan_steps`. :attr:`AvoidingFleet.counts` says
 how many local problems had rows (a general-inequality QP) and how many did not (the box QP).
 """
 
@@ -26,9 +26,6 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
-from flotilla.control.avoid_batch import RowBatchSolver
-from flotilla.control.avoid_leaders import LeaderArrays, LeaderUpdate, eligible
-from flotilla.control.avoid_rows import fleet_rows
 from flotilla.control.base import (
     AssumedControl,
     Controller,
@@ -37,8 +34,14 @@ from flotilla.control.base import (
     Observation,
     Plan,
 )
-from flotilla.control.constraints import Avoider, RowRequest, RowSolution, predicted_path
-from flotilla.control.drhc import DRHCController, DRHCSettings, drive_plan
+from flotilla.control.drhc.controller import DRHCController, drive_plan
+from flotilla.control.drhc.leaders import LeaderArrays, LeaderUpdate, eligible
+from flotilla.control.drhc.structure import DRHCSettings
+from flotilla.control.keepout.avoider import Avoider
+from flotilla.control.keepout.batch import RowBatchSolver
+from flotilla.control.keepout.fleet_rows import fleet_rows
+from flotilla.control.keepout.messages import predicted_path
+from flotilla.control.keepout.rows import RowRequest, RowSolution
 from flotilla.formation.graph import LeaderFollowerGraph
 from flotilla.formation.reference import OffsetSchedule, Reference
 from flotilla.models.base import Array, LinearModel
@@ -53,7 +56,7 @@ class AvoidingFleet(Controller):
     controllers : sequence of DRHCController
         Each built with an avoider.
     arrays : bool
-        Plan the members :class:`~flotilla.control.avoid_leaders.LeaderArrays` can take
+        Plan the members :class:`~flotilla.control.drhc.leaders.LeaderArrays` can take
         (leaders with convexified keep-out solved in a batch) with arrays; False: every
         member through its own :meth:`~DRHCController.plan_steps` (the same result).
     """
@@ -69,9 +72,14 @@ class AvoidingFleet(Controller):
         self._inside = frozenset(self.vehicles)
         self.update_period = self.subs[0].update_period
         self.compatibility_bound = self.subs[0].compatibility_bound
-        av = self.subs[0]._avoid
-        assert av is not None
-        self.sensing_radius = av.avoider.s.sensing_radius
+        #: every member's keep-out rows (:attr:`DRHCController.avoider`)
+        self.avoiders: list[Avoider] = []
+        for c in self.subs:
+            if c.avoider is None:
+                raise ValueError(f"vehicle {c.vehicle!r} of a fleet has no keep-out (avoider)")
+            self.avoiders.append(c.avoider)
+        av = self.avoiders[0]
+        self.sensing_radius = av.s.sensing_radius
         self._requests = tuple(dict.fromkeys(r for c in self.subs for r in c.measurements()))
         # besides the vehicles within the sensing radius, each listens to its leader and outsiders
         self._extra = [
@@ -79,8 +87,8 @@ class AvoidingFleet(Controller):
         ]
         #: the local problems with rows are solved in one batch (else one by one), and their
         #: rows against the other vehicles built for the whole fleet at once
-        self.batched = bool(av.avoider.s.batch_solve)
-        self._fleet_rows = self.batched and av.avoider.s.mode != "exact" and bool(av.avoider.others)
+        self.batched = bool(av.s.batch_solve)
+        self._fleet_rows = self.batched and av.s.mode != "exact" and bool(av.others)
         self._steps = self.subs[0]._avoid.N + 1  # type: ignore[union-attr]
         self._no_dev = np.full(self._steps, np.inf)
         self.arrays: LeaderArrays | None = None
@@ -105,7 +113,7 @@ class AvoidingFleet(Controller):
         first = self.subs[0]
         take = [i for i, c in enumerate(self.subs) if on and eligible(c, first)]
         #: the members planned with arrays (None: none), and the rest (their own plan_steps)
-        self.arrays = LeaderArrays([self.subs[i] for i in take], self._solver) if take else None
+        self.arrays = LeaderArrays([self.subs[i] for i in take], [self.avoiders[i] for i in take], self._solver) if take else None
         self._array_idx = np.asarray(take, dtype=np.intp)
         taken = set(take)
         self._loose = [i for i in range(len(self.subs)) if i not in taken]
@@ -289,7 +297,7 @@ class AvoidingFleet(Controller):
         """Hand the vehicles that can take them their rows of this update, built for all at once.
 
         A vehicle can when it tracks absolute positions, its own prediction is the message the
-        fleet holds, and its keep-out is convexified (see :mod:`flotilla.control.avoid_rows`).
+        fleet holds, and its keep-out is convexified (see :mod:`flotilla.control.keepout.fleet_rows`).
         Returns their indices; the others build their rows from their inboxes.
         """
         if paths is None or not self._fleet_rows:
@@ -313,12 +321,11 @@ class AvoidingFleet(Controller):
         back[own] = np.arange(len(idx))
         sel = back[pairs[:, 0]] >= 0 if pairs.size else np.zeros(0, dtype=bool)
         vp = np.column_stack([back[pairs[sel, 0]], pairs[sel, 1]]) if pairs.size else pairs
-        av0 = self.subs[0]._avoid
-        assert av0 is not None
-        radii = av0.avoider.radii
+        av0 = self.avoiders[0]
+        radii = av0.radii
         parts = fleet_rows(
             [self.subs[i].vehicle for i in idx],
-            np.array([self.subs[i]._avoid.avoider.radius for i in idx]),  # type: ignore[union-attr]
+            np.array([self.avoiders[i].radius for i in idx]),
             np.asarray(now, float),
             np.asarray(prev),
             own,
@@ -327,11 +334,11 @@ class AvoidingFleet(Controller):
             np.array([radii.get(v, np.nan) for v in names]),
             paths,
             vp,
-            av0.avoider.s,
-            av0.avoider.dt,
+            av0.s,
+            av0.dt,
         ).parts(names)
         for i, part in zip(idx, parts, strict=True):
-            self.subs[i]._avoid.avoider.pending = (t, *part)  # type: ignore[union-attr]
+            self.avoiders[i].pending = (t, *part)
         return set(idx)
 
     def _drive(self, steps: list[Generator[RowRequest, RowSolution, Plan]], members: Sequence[int]) -> list[Plan]:
