@@ -12,8 +12,8 @@ from hypothesis import strategies as st
 
 from flotilla.build import build
 from flotilla.cli import main
-from flotilla.control.batched import BatchedDRHC
-from flotilla.control.drhc import DRHCController
+from flotilla.control.drhc.batched import BatchedDRHC
+from flotilla.control.drhc.controller import DRHCController
 from flotilla.metrics import LIMIT_TOL, compute, speeds
 from flotilla.scenario import from_dict, load
 

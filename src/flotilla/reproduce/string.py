@@ -4,10 +4,10 @@ Seiler, Pant & Hedrick (IEEE TAC 2004): with relative measurements of the
 predecessor only and constant spacing, a string of double integrators is string
 unstable under any linear controller, so errors grow from link to link. This
 reproduction runs the paper's DRHC scheme (Wang et al.) and the string-stable
-options of :mod:`flotilla.control.drhc_terms` on generated chains and balanced
+options of :mod:`flotilla.control.drhc.terms` on generated chains and balanced
 trees of 10 to 10,000 followers (leader speed steps, jittered initial positions,
 60 s), and sets the measured per-link amplification beside the one predicted by
-:mod:`flotilla.control.string_stability`.
+:mod:`flotilla.control.drhc.string_stability`.
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ import numpy as np
 
 from flotilla import metrics, scenario
 from flotilla.build import build
-from flotilla.control.string_stability import (
+from flotilla.control.drhc.string_stability import (
     analyze,
     chain_model,
     chain_radius,
@@ -28,7 +28,8 @@ from flotilla.control.string_stability import (
     measured_amplification,
     unconstrained,
 )
-from flotilla.families.drhc import drhc_settings, make_model
+from flotilla.families.common import integrator_model
+from flotilla.families.drhc import drhc_settings
 from flotilla.formation_metrics import head_tail_peaks, place_errors, tree_order
 from flotilla.reproduce.common import md_table, reproduction
 from flotilla.runio import write_json
@@ -46,7 +47,7 @@ SCHEMES: dict[str, list[str]] = {
     "default": [],  # generated fleets: predecessor-leader with the leader's input as reference
     "bidirectional": ['controller.topology="bidirectional"', 'controller.input_reference="predecessor"'],
 }
-#: the link analysis' name of each cascade scheme (flotilla.control.string_stability.SCHEMES)
+#: the link analysis' name of each cascade scheme (flotilla.control.drhc.string_stability.SCHEMES)
 ANALYSIS = {"paper": "paper", "headway": "predecessor+headway", "default": "predecessor-leader+input_reference"}
 #: bidirectional schemes, measured against the finite-chain analysis (no link map: not a cascade)
 CHAIN_SCHEMES: dict[str, list[str]] = {
@@ -103,7 +104,7 @@ def _amplification(scheme: str, n: int = 50) -> dict[str, float | None]:
     order, _, _ = tree_order(r)
     e = r.errors[:, order][:, :, list(r.position_indices)]
     l2 = np.sqrt((e**2).sum(axis=2).sum(axis=0))
-    a = analyze(make_model(sc), unconstrained(drhc_settings(sc)), n_freq=300)
+    a = analyze(integrator_model(sc), unconstrained(drhc_settings(sc)), n_freq=300)
     return {"predicted": a["rho_peak"], "hinf": a["hinf"], "measured": measured_amplification(l2)}
 
 
@@ -113,7 +114,7 @@ def bidirectional_amplification(overrides: list[str], n: int = 50, duration: flo
     Both sides: the ℓ2 norm (over the run, per follower) of the place error after the
     leader's speed step from rest, and ``amplification`` = last follower's over the
     first's. Predicted from the place-error transfer functions of the stacked closed
-    loop (:func:`~flotilla.control.string_stability.chain_step_response`).
+    loop (:func:`~flotilla.control.drhc.string_stability.chain_step_response`).
     """
     sets = [f"vehicles.count={n}", f"duration={duration}", "vehicles.jitter=0.0", "sim.plant_step=0.2",
             "controller.compatibility=false", 'vehicles.topology="chain"', *overrides]
@@ -122,7 +123,7 @@ def bidirectional_amplification(overrides: list[str], n: int = 50, duration: flo
     r = build(sc).simulator.run()
     measured = np.sqrt((place_errors(r) ** 2).sum(axis=0))
     settings = unconstrained(drhc_settings(sc))
-    cm = chain_model(make_model(sc), settings, n)
+    cm = chain_model(integrator_model(sc), settings, n)
     radius = chain_radius(cm)
     phases = sc.formation.phases
     steps, v_prev = [], np.zeros(len(r.position_indices))

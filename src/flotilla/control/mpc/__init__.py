@@ -1,1 +1,1 @@
-"""Shared pieces of the linear MPC families (condensing, prediction, state limits)."""
+"""Shared MPC pieces: condensing (exact and sampled), prediction models, terminal ingredients, the local NLP."""

@@ -1,4 +1,4 @@
-"""The leaders of an :class:`~flotilla.control.avoid_fleet.AvoidingFleet`, planned with arrays.
+"""The leaders of an :class:`~flotilla.control.drhc.fleet.AvoidingFleet`, planned with arrays.
 
 In the antipodal swap every vehicle is a DRHC leader tracking its own reference. Run one
 by one, each of 1,000 leaders spends ~0.25 ms per update in Python around its share of
@@ -9,18 +9,18 @@ deadlock counters) as arrays:
 
 - the parameters ``q = (x, r)`` of all members as one matrix (the references stacked,
   :class:`~flotilla.formation.stacked.StackedReferences`);
-- the deadlock rule of :meth:`~flotilla.control.constraints.LocalAvoidance.steer`,
+- the deadlock rule of :meth:`~flotilla.control.keepout.deadlock.DeadlockRule.steer`,
   vectorized (only a vehicle whose stuck timer runs out draws its yield, by name);
-- the separating planes of the whole fleet (:func:`~flotilla.control.avoid_rows.fleet_rows`)
+- the separating planes of the whole fleet (:func:`~flotilla.control.keepout.fleet_rows.fleet_rows`)
   and the obstacle half-planes, mapped onto the inputs in one ``einsum`` over all rows
   (the members share the prediction matrices);
-- the local problems with rows in one :meth:`~flotilla.control.avoid_batch.RowBatchSolver.solve_flat`
+- the local problems with rows in one :meth:`~flotilla.control.keepout.batch.RowBatchSolver.solve_flat`
   (packed without a loop over vehicles), those without in one
   :class:`~flotilla.solvers.batched_box.BatchedBoxQP`;
 - the predicted positions of every message and the diagnostics as matrix products.
 
-The arithmetic is that of :meth:`~flotilla.control.drhc.DRHCController.plan_steps` with its
-:class:`~flotilla.control.constraints.LocalAvoidance`; the tests compare the two paths. A
+The arithmetic is that of :meth:`~flotilla.control.drhc.controller.DRHCController.plan_steps` with its
+:class:`~flotilla.control.keepout.local.LocalAvoidance`; the tests compare the two paths. A
 member can be taken when it is a leader, shares the fleet's condensed problem (one
 Hessian), holds its reference over the horizon (no preview), has no terminal set and
 its keep-out is convexified (``soft`` or ``hard``), solved in a batch
@@ -39,18 +39,13 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.sparse import csr_matrix
 
-from flotilla.control.avoid_batch import FlatRows, RowBatchSolver
-from flotilla.control.avoid_rows import fleet_rows
-from flotilla.control.constraints import (
-    PredictedControl,
-    Rows,
-    dot_last,
-    obstacle_rows,
-    pair_factor,
-    rotate_normals,
-    solve_with_rows,
-)
-from flotilla.control.drhc import DRHCController
+from flotilla.control.drhc.controller import DRHCController
+from flotilla.control.keepout.avoider import Avoider
+from flotilla.control.keepout.batch import FlatRows, RowBatchSolver
+from flotilla.control.keepout.fleet_rows import fleet_rows
+from flotilla.control.keepout.geometry import dot_last, obstacle_rows, pair_factor, rotate_normals
+from flotilla.control.keepout.messages import PredictedControl
+from flotilla.control.keepout.rows import Rows, solve_with_rows
 from flotilla.formation.stacked import StackedReferences
 from flotilla.models.base import Array
 from flotilla.solvers.base import SolveStatus
@@ -69,12 +64,12 @@ LAZY_TOL = 1e-9
 
 def eligible(c: DRHCController, first: DRHCController) -> bool:
     """Whether :class:`LeaderArrays` can plan ``c`` together with ``first`` (see the module)."""
-    la = c._avoid
-    if la is None or c.leader is not None or c._qp_solver is None:
+    a = c.avoider
+    if a is None or c.leader is not None or c._qp_solver is None:
         return False
     st = c.structure
-    s = la.avoider.s
-    f = first._avoid
+    s = a.s
+    f = first.avoider
     return (
         st is first.structure
         and st.reduced
@@ -83,10 +78,10 @@ def eligible(c: DRHCController, first: DRHCController) -> bool:
         and s.mode in ("soft", "hard")
         and bool(s.batch_solve)
         and f is not None
-        and s == f.avoider.s
-        and la.avoider.obstacles == f.avoider.obstacles
-        and la.avoider.dt == f.avoider.dt
-        and bool(la.avoider.others) == bool(f.avoider.others)
+        and s == f.s
+        and a.obstacles == f.obstacles
+        and a.dt == f.dt
+        and bool(a.others) == bool(f.others)
         and c.s == first.s
     )
 
@@ -130,11 +125,15 @@ class LeaderArrays:
     controllers : sequence of DRHCController
         All :func:`eligible` with the first; their settings and structure are read, and
         from then on their state lives here.
+    avoiders : sequence of Avoider
+        Their keep-out rows (:attr:`DRHCController.avoider`): radii, settings, obstacles.
     solver : RowBatchSolver
         Solves the problems with rows (its counters count them).
     """
 
-    def __init__(self, controllers: Sequence[DRHCController], solver: RowBatchSolver) -> None:
+    def __init__(
+        self, controllers: Sequence[DRHCController], avoiders: Sequence[Avoider], solver: RowBatchSolver
+    ) -> None:
         c0 = controllers[0]
         la0 = c0._avoid
         assert la0 is not None
@@ -147,16 +146,16 @@ class LeaderArrays:
         self.dt = c0.update_period
         self.st = st
         self.settings = c0.s
-        self.avoidance = la0.avoider.s
-        self.obstacles = la0.avoider.obstacles
-        self.others = bool(la0.avoider.others)
-        self.sender_radii = la0.avoider.radii
+        self.avoidance = avoiders[0].s
+        self.obstacles = avoiders[0].obstacles
+        self.others = bool(avoiders[0].others)
+        self.sender_radii = avoiders[0].radii
         self.solver_name = c0.solver_name
         self.pos = np.asarray(la0.pos, dtype=np.intp)
         self.vel = np.asarray(list(c0.base.velocity_indices), dtype=np.intp)
         self.d = int(self.pos.shape[0])
         self.refs = StackedReferences([c.reference for c in controllers])  # type: ignore[misc]
-        self.radii = np.array([c._avoid.avoider.radius for c in controllers])  # type: ignore[union-attr]
+        self.radii = np.array([a.radius for a in avoiders])
         self.PU = la0.PU  # (N + 1, d, n_u N): shared by every member
         self.Pq = la0.Pq  # (N + 1, d, n_q)
         self._PU_flat = self.PU.reshape(-1, self.PU.shape[2])
@@ -200,7 +199,7 @@ class LeaderArrays:
     def predicted(self, t: float, steps: int) -> Array | None:
         """Each member's last predicted positions at ``t + k δ``, ``k = 0..steps``, shape (V, steps + 1, d).
 
-        As :func:`~flotilla.control.constraints.predicted_path` shifts one message; None
+        As :func:`~flotilla.control.keepout.messages.predicted_path` shifts one message; None
         before the first plan.
         """
         P = self.paths
@@ -365,7 +364,7 @@ class LeaderArrays:
         self.assumed_t0 = t
 
     def _steer(self, t: float, X: Array, Q: Array) -> None:
-        """:meth:`~flotilla.control.constraints.LocalAvoidance.steer` of every member: edits ``Q``."""
+        """:meth:`~flotilla.control.keepout.deadlock.DeadlockRule.steer` of every member: edits ``Q``."""
         s = self.avoidance
         if s.stuck_time <= 0:
             return
