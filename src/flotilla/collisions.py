@@ -1,4 +1,4 @@
-"""Keep-out metrics of a run: collisions, clearances, success, time to finish, deadlocks.
+"""Keep-out metrics of a run: collisions, clearances, success, time to finish, deadlocks, livelocks.
 
 Everything is counted on the plant's log step (``Result.times``), not only at the
 updates, so a collision between two samples counts. Vehicle ``i`` is a disc (a ball in
@@ -10,10 +10,12 @@ a fleet of thousands costs ``O(T N log N)``.
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.ndimage import maximum_filter1d, minimum_filter1d
 from scipy.spatial import cKDTree
 
 from flotilla.models.base import Array
@@ -26,6 +28,11 @@ GOAL_TOLERANCE = 0.1
 STOP_SPEED = 0.05
 #: stopped short of its goal for longer than this is a deadlock, s
 DEADLOCK_TIME = 5.0
+#: a vehicle away from its goal that gets no closer to it than this within ``LIVELOCK_TIME`` s
+#: is in a livelock, m (whatever its speed)
+LIVELOCK_PROGRESS = 0.1
+#: the window of the livelock test, s
+LIVELOCK_TIME = 5.0
 
 
 def pair_contacts(P: Array, radii: Array) -> tuple[int, int, float, Array]:
@@ -139,46 +146,142 @@ def deadlocks(
     return longest_stops(P, V, goals, times, tol, speed) > duration + 1e-9
 
 
+def livelocks(
+    P: Array, goals: Array, times: Array, tol: float = GOAL_TOLERANCE,
+    progress: float = LIVELOCK_PROGRESS, window: float = LIVELOCK_TIME,
+) -> NDArray[np.bool_]:
+    """Vehicles that once got no ``progress`` m closer to their goal within ``window`` s while away from it.
+
+    Vehicle ``v`` is in a livelock when for some log time ``t`` the window ``[t, t + window]``
+    lies in the run, the vehicle is farther than ``tol`` from its goal at every log time of
+    it, and its smallest distance to the goal in it is more than ``dist(t) − progress``.
+    Its speed does not matter: a vehicle that jitters or circles in place counts as one
+    that stands (a deadlock is the special case of a stop, :func:`deadlocks`). The window's
+    minimum is a running minimum filter (``scipy.ndimage``), so the cost is ``O(T V)``.
+
+    Parameters
+    ----------
+    P : ndarray, shape (T, V, d)
+        Positions at the log steps (evenly spaced in time), m.
+    goals : ndarray, shape (V, d)
+    times : ndarray, shape (T,)
+    tol, progress, window : float
+        m, m, s.
+
+    Returns
+    -------
+    ndarray of bool, shape (V,)
+    """
+    T = P.shape[0]
+    if T < 2:
+        return np.zeros(P.shape[1], bool)
+    dt = float(times[-1] - times[0]) / (T - 1)
+    w = int(math.ceil(window / dt - 1e-9))  # the window spans w log steps (w + 1 log times)
+    if w >= T:
+        return np.zeros(P.shape[1], bool)
+    err = np.sqrt(((P - goals[None]) ** 2).sum(axis=2))  # (T, V)
+    # forward windows [k, k + w]: a centred filter of size w + 1 shifted by origin
+    origin = -((w + 1) // 2)
+    ahead_min = minimum_filter1d(err, w + 1, axis=0, origin=origin, mode="nearest")
+    near = maximum_filter1d((err <= tol).astype(np.uint8), w + 1, axis=0, origin=origin, mode="nearest")
+    start = slice(0, T - w)  # windows that end inside the run
+    stuck = (near[start] == 0) & (ahead_min[start] > err[start] - progress)
+    return np.asarray(stuck.any(axis=0))
+
+
 def avoidance_metrics(r: Result) -> dict[str, Any]:
     """The keep-out metrics of a run (``meta["radii"]``, and ``meta["goals"]`` / ``meta["obstacles"]`` if any)."""
     radii = r.meta.get("radii")
     if radii is None:
         return {}
-    rad = np.asarray(radii, float)
     P = r.states[:, :, list(r.position_indices)]
     vel = list(r.velocity_indices)
     Vel = r.states[:, :, vel] if vel else np.zeros((P.shape[0], P.shape[1], 0))
+    obs = r.meta.get("obstacles") or []
+    shapes = [
+        Circle(np.asarray(o["center"], float), float(o["radius"]))
+        if o["shape"] == "circle"
+        else Box(np.asarray(o["center"], float), np.asarray(o["size"], float))
+        for o in obs
+    ]
+    goals = r.meta.get("goals")
+    return trajectory_metrics(r.times, P, Vel, np.asarray(radii, float), goals, shapes)
+
+
+def trajectory_metrics(
+    times: Array, P: Array, Vel: Array, radii: Array, goals: Any = None, obstacles: list[Any] | None = None
+) -> dict[str, Any]:
+    """The keep-out metrics of a trajectory (any source: a flotilla run, a peer such as ORCA).
+
+    Parameters
+    ----------
+    times : ndarray, shape (T,)
+        Log times (evenly spaced), s.
+    P, Vel : ndarray, shape (T, V, d)
+        Positions and velocities (``Vel`` may have 0 columns: every vehicle counts as stopped).
+    radii : ndarray, shape (V,)
+    goals : array-like, shape (V, d), optional
+        With goals: ``success``, ``success_rate``, ``unfinished``, ``time_to_finish``,
+        ``deadlocks``, ``longest_stop``, ``livelocks``.
+    obstacles : list of Circle or Box, optional
+    """
+    rad = np.asarray(radii, float)
     pairs, psteps, vclear, _ = pair_contacts(P, rad)
     out: dict[str, Any] = {
         "vehicle_collisions": pairs,
         "vehicle_collision_steps": psteps,
         "min_vehicle_clearance": vclear if np.isfinite(vclear) else None,
     }
-    obs = r.meta.get("obstacles") or []
-    if obs:
-        shapes = [
-            Circle(np.asarray(o["center"], float), float(o["radius"]))
-            if o["shape"] == "circle"
-            else Box(np.asarray(o["center"], float), np.asarray(o["size"], float))
-            for o in obs
-        ]
-        opairs, osteps, oclear = obstacle_contacts(P, rad, shapes)
+    if obstacles:
+        opairs, osteps, oclear = obstacle_contacts(P, rad, obstacles)
         out.update(
             obstacle_collisions=opairs, obstacle_collision_steps=osteps, min_obstacle_clearance=oclear
         )
-    goals = r.meta.get("goals")
     if goals is not None:
         G = np.asarray(goals, float)
-        at_end, t_arr = arrival(P, G, r.times)
-        stops = longest_stops(P, Vel, G, r.times)
+        at_end, t_arr = arrival(P, G, times)
+        stops = longest_stops(P, Vel, G, times)
         out.update(
             success=bool(at_end.all()),
             success_rate=float(at_end.mean()),
+            unfinished=int(at_end.size - np.count_nonzero(at_end)),
             time_to_finish=float(np.nanmax(t_arr)) if at_end.all() else None,
             deadlocks=int((stops > DEADLOCK_TIME + 1e-9).sum()),
             longest_stop=float(stops.max()) if stops.size else 0.0,
+            livelocks=int(livelocks(P, G, times).sum()),
         )
     return out
 
 
-__all__ = ["arrival", "avoidance_metrics", "deadlocks", "longest_stops", "obstacle_contacts", "pair_contacts"]
+def goal_warnings(m: dict[str, Any]) -> list[str]:
+    """One-line warnings on the goal metrics of :func:`avoidance_metrics` (``unfinished``, ``deadlocks``, ``livelocks``)."""
+    out = []
+    if m.get("unfinished"):
+        out.append(
+            f"{m['unfinished']} vehicles ended farther than {GOAL_TOLERANCE:g} m from their goals "
+            "(unfinished; a longer duration, or see deadlocks and livelocks)"
+        )
+    if m.get("deadlocks"):
+        out.append(
+            f"{m['deadlocks']} vehicles stood (< {STOP_SPEED:g} m/s) short of their goals for more than "
+            f"{DEADLOCK_TIME:g} s (deadlocks; longest stop {m.get('longest_stop', 0.0):.3g} s)"
+        )
+    if m.get("livelocks"):
+        out.append(
+            f"{m['livelocks']} vehicles got no {LIVELOCK_PROGRESS:g} m closer to their goals within "
+            f"{LIVELOCK_TIME:g} s while away from them (livelocks, at any speed)"
+        )
+    return out
+
+
+__all__ = [
+    "arrival",
+    "avoidance_metrics",
+    "deadlocks",
+    "goal_warnings",
+    "livelocks",
+    "longest_stops",
+    "obstacle_contacts",
+    "pair_contacts",
+    "trajectory_metrics",
+]

@@ -31,6 +31,7 @@ from typing import Any
 
 import numpy as np
 
+from flotilla.collisions import goal_warnings
 from flotilla.pairs import min_pair_distance
 from flotilla.sim.result import Result
 
@@ -203,7 +204,7 @@ def formation_metrics(r: Result) -> dict[str, Any]:
 
 
 def warnings(m: dict[str, Any]) -> list[str]:
-    """One-line warnings about a run's metrics (string instability, drift off the places, collisions)."""
+    """One-line warnings about a run's metrics (string instability, drift off the places, collisions, goals)."""
     out = []
     g, growth = m.get("string_gain"), m.get("string_growth")
     if g is not None and g > 1.0 and growth is not None and growth > GROWTH_WARN:
@@ -223,6 +224,7 @@ def warnings(m: dict[str, Any]) -> list[str]:
             f"{m['collisions']} pairs of vehicles came closer than their radii "
             f"(min_pair_distance {m.get('min_pair_distance', 0.0):.3g} m)"
         )
+    out.extend(goal_warnings(m))  # unfinished, deadlocks, livelocks
     return out
 
 
