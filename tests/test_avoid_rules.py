@@ -38,10 +38,7 @@ def test_uneven_shares_of_the_gap_keep_two_vehicles_apart(rng: np.random.Generat
 
 def test_speed_spread_staggers_the_references_by_id() -> None:
     sc = S.load("swap-circle", ["vehicles.count=10", "vehicles.route=straight", "vehicles.speed_spread=0.5"])
-    arrive = np.array([sc.leaders[v.id].waypoints[-1][0] for v in sc.vehicles])  # type: ignore[index]
-    dist = np.array(
-        [np.linalg.norm(np.subtract(sc.leaders[v.id].waypoints[-1][1:], v.position)) for v in sc.vehicles]  # type: ignore[index]
-    )
-    speed = dist / arrive
+    speed = np.array([v.speed for v in sc.vehicles], float)
+    assert all(v.goal is not None for v in sc.vehicles) and not sc.leaders
     assert speed.max() == pytest.approx(1.0, abs=0.05) and speed.min() >= 0.5 - 1e-9
     assert np.unique(np.round(speed, 3)).size >= 8  # not all alike

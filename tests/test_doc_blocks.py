@@ -129,7 +129,8 @@ def _duration_for(target: str, cwd: Path, args: list[str]) -> float:
         if a == "--kill":
             times = args[i + 1].rpartition("@")[2].split(":")
             want = max(want, max(float(x) for x in times) + 1.0)
-    return max(dt, min(float(data["duration"]), round(want / dt) * dt))
+    given = float(data["duration"]) if "duration" in data else want  # none: the goals' default
+    return max(dt, min(given, round(want / dt) * dt))
 
 
 def short(args: list[str], cwd: Path) -> list[str]:

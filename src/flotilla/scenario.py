@@ -23,6 +23,7 @@ from flotilla.errors import ScenarioError
 from flotilla.formation.generate import (
     generate_fleet,
     generate_swap,
+    generate_transitions,
     rotary_route,
     rotary_shrink_default,
 )
@@ -76,6 +77,10 @@ class VehicleSpec(_Strict):
     offset: list[float] | None = None  # desired q_i - q_leader in the first phase (generated fleets)
     #: m; the vehicle is a disc (ball in 3-D) of this radius for collision counts and keep-out
     radius: float = Field(0.25, gt=0.0)
+    #: m; a leader's goal: its reference runs straight from ``position`` to it at ``speed``
+    goal: list[float] | None = None
+    #: m/s along the straight reference to ``goal`` (default ``GOAL_SPEED``)
+    speed: float | None = Field(None, gt=0.0)
 
     @field_validator("id", "leader", mode="before")
     @classmethod
@@ -421,8 +426,15 @@ class FleetSpec(_Strict):
     count: int = Field(ge=1)
     topology: Literal["chain", "tree"] = "chain"
     branching: int = Field(2, ge=1)
+    #: start-to-goal transitions of ``count`` independent vehicles: "swap" (antipodal points of a
+    #: circle or sphere, the shapes "circle" / "sphere") or "random" (separated starts and goals
+    #: uniform in the shapes "disc" / "box"); none: a formation (or the swap, with those shapes)
+    transitions: Literal["random", "swap"] | None = None
     #: "circle" / "sphere": ``count`` independent vehicles swapping to antipodal points
-    shape: Literal["line", "grid", "v", "circle", "sphere"] = "line"
+    shape: Literal["line", "grid", "v", "circle", "sphere", "disc", "box"] = "line"
+    #: m, "disc" / "box": the disc's (ball's) radius or the box's half-width (default: an area of
+    #: π spacing² per vehicle, ``flotilla.formation.generate.default_extent``)
+    extent: float | None = Field(None, gt=0.0)
     spacing: float = Field(1.0, gt=0.0)
     jitter: float = Field(0.0, ge=0.0)
     leader_position: list[float] | None = None
@@ -439,6 +451,84 @@ class FleetSpec(_Strict):
     #: "rotary": the ring's shrink c at mid route (neighbours pass (1 − c) × spacing apart);
     #: default 1 − 1.25 (2 radius + margin) / spacing, at least 0
     rotary_shrink: float | None = Field(None, ge=0.0, lt=1.0)
+
+
+#: m/s, a vehicle's ``speed`` to its ``goal`` when it gives none
+GOAL_SPEED = 1.0
+#: the default ``duration`` of vehicles with goals: this many times the longest reference's
+#: time to its goal, plus ``DURATION_MARGIN`` (docs/scenarios.md)
+DURATION_FACTOR = 1.2
+#: s, see ``DURATION_FACTOR``
+DURATION_MARGIN = 20.0
+
+
+def goal_route(v: VehicleSpec) -> list[list[float]] | None:
+    """A vehicle's ``goal`` as timed waypoints ``[[0, position], [t, goal]]`` at its ``speed`` (None without one)."""
+    if v.goal is None:
+        return None
+    speed = v.speed if v.speed is not None else GOAL_SPEED
+    arrive = math.dist(v.position, v.goal) / speed
+    return [[0.0, *v.position], [max(arrive, 1e-3), *v.goal]]
+
+
+def reference_end(
+    vehicles: list[VehicleSpec], leaders: dict[str, Any], v_max: float | None = None
+) -> float | None:
+    """When the last leader's reference reaches its goal (a ``goal``, or ``waypoints``), s.
+
+    With a speed bound ``v_max`` (m/s) a reference is given at least its path's length over
+    ``v_max``. None when some leader has no goal (its reference never ends).
+    """
+    end = 0.0
+    for v in vehicles:
+        if v.leader is not None:
+            continue
+        spec = leaders.get(v.id)
+        rows = goal_route(v)
+        if rows is None:
+            w = spec.get("waypoints") if isinstance(spec, dict) else getattr(spec, "waypoints", None)
+            if not w:
+                return None
+            rows = w
+        t = float(rows[-1][0])
+        if v_max is not None:
+            pts = np.asarray(rows, float)[:, 1:]
+            t = max(t, float(np.linalg.norm(np.diff(pts, axis=0), axis=1).sum()) / v_max)
+        end = max(end, t)
+    return end
+
+
+def default_duration(reference_end: float) -> float:
+    """The ``duration`` of a run whose references reach their goals at ``reference_end`` s."""
+    return round(DURATION_FACTOR * reference_end + DURATION_MARGIN, 1)
+
+
+def _v_max(data: dict[str, Any]) -> float | None:
+    """``model.v_max`` of a scenario dict, if it is a positive number."""
+    model = data.get("model")
+    v = model.get("v_max") if isinstance(model, dict) else None
+    return float(v) if isinstance(v, int | float) and not isinstance(v, bool) and v > 0 else None
+
+
+def _default_duration(data: Any) -> Any:
+    """Before validation: a list of vehicles with goals and no ``duration`` gets ``default_duration``."""
+    if not isinstance(data, dict) or "duration" in data or not isinstance(data.get("vehicles"), list):
+        return data
+    vehicles = []
+    for i, v in enumerate(data["vehicles"]):
+        try:
+            vehicles.append(VehicleSpec.model_validate(v))
+        except ValidationError as exc:
+            raise _error(exc, ("vehicles", i)) from None
+    leaders_any = data.get("leaders")
+    leaders: dict[str, Any] = {}
+    for key, spec in (leaders_any.items() if isinstance(leaders_any, dict) else ()):
+        try:
+            leaders[key] = LeaderSpec.model_validate(spec)
+        except ValidationError as exc:
+            raise _error(exc, ("leaders", key)) from None
+    end = reference_end(vehicles, leaders, _v_max(data))
+    return data if end is None else {**data, "duration": default_duration(end)}
 
 
 #: the DRHC scheme generated fleets default to (string stable, see docs/scenarios.md)
@@ -469,6 +559,7 @@ def _expand_fleet(data: Any) -> Any:
         raise _error(exc, ("model",)) from None
     if spec.leader_position is not None and len(spec.leader_position) != dim:
         raise ScenarioError("vehicles.leader_position", f"has {len(spec.leader_position)} components, model.dimension is {dim}")
+    spec = _transition_shape(spec, "shape" in data["vehicles"], int(dim))
     if spec.route != "straight" and spec.shape != "circle":
         why = " (no rotation of 3-D space takes every point of a sphere to its antipode)" if spec.shape == "sphere" else ""
         raise ScenarioError(
@@ -476,8 +567,10 @@ def _expand_fleet(data: Any) -> Any:
         )
     if spec.rotary_shrink is not None and spec.route != "rotary":
         raise ScenarioError("vehicles.rotary_shrink", "is for route = 'rotary'")
-    if spec.shape in ("circle", "sphere"):
+    if spec.transitions == "swap":
         return _expand_swap(data, spec, int(dim))
+    if spec.transitions == "random":
+        return _expand_random(data, spec, int(dim))
     seed = data.get("seed", 0)
     try:
         fleet = generate_fleet(
@@ -509,6 +602,73 @@ def _expand_fleet(data: Any) -> Any:
     return out
 
 
+def _transition_shape(spec: FleetSpec, shape_given: bool, dim: int) -> FleetSpec:
+    """``transitions`` and ``shape`` together: the shape a kind of transitions defaults to, checked."""
+    kind = spec.transitions
+    if kind is None and spec.shape in ("circle", "sphere"):
+        kind = "swap"  # the antipodal swap, as before ``transitions`` existed
+    if kind is None:
+        if spec.shape in ("disc", "box"):
+            raise ScenarioError("vehicles.shape", f"{spec.shape!r} is for transitions = 'random'")
+        if spec.extent is not None:
+            raise ScenarioError("vehicles.extent", "is for transitions = 'random'")
+        return spec
+    if spec.transitions is not None and dim not in (2, 3):
+        raise ScenarioError("vehicles.transitions", f"needs model.dimension = 2 or 3, got {dim}")
+    shapes = ("circle", "sphere") if kind == "swap" else ("disc", "box")
+    shape = spec.shape if shape_given else {("swap", 2): "circle", ("swap", 3): "sphere"}.get((kind, dim), "disc")
+    if shape not in shapes:
+        raise ScenarioError(
+            "vehicles.shape", f"transitions = {kind!r} takes {' or '.join(map(repr, shapes))}, got {shape!r}"
+        )
+    if kind == "swap" and spec.extent is not None:
+        raise ScenarioError("vehicles.extent", "is for transitions = 'random' (a swap's circle follows from spacing)")
+    if 2 * spec.radius > spec.spacing:
+        raise ScenarioError(
+            "vehicles.spacing",
+            f"{spec.spacing:g} m is less than 2 radius = {2 * spec.radius:g} m: vehicles would start in contact",
+        )
+    return spec.model_copy(update={"transitions": kind, "shape": shape})
+
+
+def _seed(data: dict[str, Any]) -> int:
+    """The scenario's seed for a generator (0 until validation reports a bad one)."""
+    seed = data.get("seed", 0)
+    return seed if isinstance(seed, int) and not isinstance(seed, bool) and seed >= 0 else 0
+
+
+def _goal_vehicles(
+    data: dict[str, Any], spec: FleetSpec, fleet: Any, routed: dict[str, Any]
+) -> dict[str, Any]:
+    """The vehicles of transitions: a ``goal`` and ``speed`` each (none where ``routed`` has waypoints)."""
+    given_any = data.get("leaders")
+    given: dict[str, Any] = given_any if isinstance(given_any, dict) else {}
+    vehicles = []
+    for k, vid in enumerate(fleet.ids):
+        v: dict[str, Any] = {"id": vid, "position": fleet.positions[k].tolist(), "radius": spec.radius}
+        if vid not in routed and vid not in given:
+            v["goal"] = fleet.goals[k].tolist()
+            v["speed"] = spec.speed * (1.0 - spec.speed_spread * ((k * 0.6180339887498949) % 1.0))
+        vehicles.append(v)
+    out = {**data, "vehicles": vehicles, "leaders": {**routed, **given}, "fleet": spec.model_dump()}
+    if "duration" not in data:
+        end = reference_end([VehicleSpec.model_construct(**v) for v in vehicles], out["leaders"], _v_max(data))
+        if end is not None:
+            out["duration"] = default_duration(end)
+    return out
+
+
+def _expand_random(data: dict[str, Any], spec: FleetSpec, dim: int) -> dict[str, Any]:
+    """``[vehicles]`` with ``transitions = "random"``: separated random starts and goals."""
+    try:
+        fleet = generate_transitions(
+            spec.count, spec.shape, dim, spec.spacing, spec.extent, spec.leader_position, _seed(data)
+        )
+    except ValueError as exc:
+        raise ScenarioError("vehicles.spacing", str(exc)) from None
+    return _goal_vehicles(data, spec, fleet, {})
+
+
 def _expand_swap(data: dict[str, Any], spec: FleetSpec, dim: int) -> dict[str, Any]:
     """``[vehicles]`` with ``shape = "circle" | "sphere"``: the antipodal swap (all leaders)."""
     need = 2 if spec.shape == "circle" else 3
@@ -516,26 +676,9 @@ def _expand_swap(data: dict[str, Any], spec: FleetSpec, dim: int) -> dict[str, A
         raise ScenarioError("vehicles.shape", f"{spec.shape!r} needs model.dimension = {need}, got {dim}")
     if spec.count < 2:
         raise ScenarioError("vehicles.count", "a swap needs at least 2 vehicles")
-    seed_any = data.get("seed", 0)
-    seed = seed_any if isinstance(seed_any, int) and not isinstance(seed_any, bool) and seed_any >= 0 else 0
-    fleet = generate_swap(spec.count, spec.shape, spec.spacing, spec.jitter, spec.leader_position, seed)
-    vehicles = [
-        {"id": vid, "position": fleet.positions[k].tolist(), "radius": spec.radius}
-        for k, vid in enumerate(fleet.ids)
-    ]
-    leaders: dict[str, Any] = {}
-    if spec.route == "rotary":
-        leaders = _rotary_leaders(data, spec, fleet)
-    for k, vid in enumerate(fleet.ids):
-        if vid in leaders:
-            continue
-        start, goal = fleet.positions[k], fleet.goals[k]
-        speed = spec.speed * (1.0 - spec.speed_spread * ((k * 0.6180339887498949) % 1.0))
-        arrive = float(np.linalg.norm(goal - start)) / speed
-        leaders[vid] = {"waypoints": [[0.0, *start.tolist()], [max(arrive, 1e-3), *goal.tolist()]]}
-    given_any = data.get("leaders")
-    given: dict[str, Any] = given_any if isinstance(given_any, dict) else {}
-    return {**data, "vehicles": vehicles, "leaders": {**leaders, **given}, "fleet": spec.model_dump()}
+    fleet = generate_swap(spec.count, spec.shape, spec.spacing, spec.jitter, spec.leader_position, _seed(data))
+    routed = _rotary_leaders(data, spec, fleet) if spec.route == "rotary" else {}
+    return _goal_vehicles(data, spec, fleet, routed)
 
 
 def _rotary_leaders(data: dict[str, Any], spec: FleetSpec, fleet: Any) -> dict[str, Any]:
@@ -602,7 +745,7 @@ class Scenario(_Strict):
     @model_validator(mode="before")
     @classmethod
     def _generate(cls, data: Any) -> Any:
-        return _expand_fleet(data)
+        return _default_duration(_expand_fleet(data))
     target: TargetSpec | None = None
 
     # -- derived -------------------------------------------------------------------------
@@ -644,8 +787,8 @@ class Scenario(_Strict):
         fleet = data.pop("fleet", None)
         if fleet is not None:
             data["vehicles"] = fleet  # write the generator, not its ten thousand vehicles
-            if fleet.get("shape") in ("circle", "sphere"):
-                data.pop("leaders", None)  # the swap's goals: regenerated from the generator
+            if fleet.get("transitions") is not None:
+                data.pop("leaders", None)  # the transitions' goals: regenerated from the generator
         return tomli_w.dumps(data)
 
 
@@ -708,11 +851,14 @@ def from_dict(data: dict[str, Any], allow_large: bool = False) -> Scenario:
     """
     if not isinstance(data, dict):
         raise ScenarioError("", f"a scenario is a table of keys, got {quote(data)}")
-    limits.check(data, allow_large)  # before the vehicles of a generator are made
+    # before the vehicles of a generator are made; a default duration is at least its margin
+    limits.check(data if "duration" in data else {**data, "duration": DURATION_MARGIN}, allow_large)
     try:
         sc = Scenario.model_validate(data)
     except ValidationError as exc:
         raise _error(exc) from None
+    if "duration" not in data:  # the default duration (the references' end): before the log is made
+        limits.check({**data, "duration": sc.duration}, allow_large)
     check(sc)
     return sc
 
@@ -863,6 +1009,16 @@ def check(sc: Scenario) -> None:
                     f"has {len(v.velocity)} components, model.dimension is {d}",
                 )
         check_finite(f"vehicles[{i}].position", v.position)
+        if v.goal is not None:
+            if len(v.goal) != d:
+                raise ScenarioError(f"vehicles[{i}].goal", f"has {len(v.goal)} components, model.dimension is {d}")
+            check_finite(f"vehicles[{i}].goal", v.goal)
+            if v.leader is not None:
+                raise ScenarioError(f"vehicles[{i}].goal", f"vehicle {v.id!r} follows {v.leader!r}; only leaders have a goal")
+            if v.id in sc.leaders:
+                raise ScenarioError(f"vehicles[{i}].goal", f"give either a goal or [leaders.{v.id}], not both")
+        elif v.speed is not None:
+            raise ScenarioError(f"vehicles[{i}].speed", "is the speed to the vehicle's goal: give a goal")
     for i, v in enumerate(sc.vehicles):
         if v.leader is not None:
             if v.leader not in seen:
@@ -1012,7 +1168,10 @@ def _check_owned_keys(sc: Scenario) -> None:
         for key in fam.owns:
             node: Any = sc
             for part in key.split("."):
-                node = getattr(node, part, None)
+                if isinstance(node, list):  # a key of list items (``vehicles.goal``): set in any
+                    node = next((x for x in (getattr(n, part, None) for n in node) if x is not None), None)
+                else:
+                    node = getattr(node, part, None)
             if node is not None:
                 kinds = " or ".join(repr(t) for t in fam.controller_types)
                 raise ScenarioError(key, f"only used with controller.type = {kinds} (got {c.type!r})")

@@ -107,8 +107,9 @@ def _run(n: int, start: float, end: float, batched: bool, window: str) -> list[R
 def mid_route(n: int) -> float:
     """Half the time the swap's references take to their goals, s (the ring at its densest)."""
     sc = scenario.load("swap-circle", [f"vehicles.count={n}", "duration=1.0"])
-    ends = [float(np.asarray(w.waypoints, float)[-1, 0]) for w in sc.leaders.values() if w.waypoints]
-    return 0.5 * max(ends)
+    end = scenario.reference_end(sc.vehicles, sc.leaders)
+    assert end is not None  # every vehicle of the swap has a goal
+    return 0.5 * end
 
 
 def swap_suite(quick: bool) -> list[Record]:

@@ -28,7 +28,14 @@ from flotilla.formation.reference import OffsetSchedule, PiecewiseLinearReferenc
 from flotilla.formation.spec import Formation
 from flotilla.models.base import Array, LinearModel
 from flotilla.models.integrators import DoubleIntegrator, SingleIntegrator
-from flotilla.scenario import STRING_KEYS, AvoidanceSpec, ControllerSpec, Scenario, make_obstacles
+from flotilla.scenario import (
+    STRING_KEYS,
+    AvoidanceSpec,
+    ControllerSpec,
+    Scenario,
+    goal_route,
+    make_obstacles,
+)
 from flotilla.sim.result import Result
 
 #: with ``controller.batch = "auto"``, followers are batched from this many on
@@ -70,10 +77,12 @@ def make_formation(sc: Scenario) -> Formation:
         offsets.append(dict(current))
     refs: dict[str, Reference] = {}
     pos0 = {v.id: v.position for v in sc.vehicles}
+    by_id = {v.id: v for v in sc.vehicles}
     for leader in graph.roots:
         spec = sc.leaders.get(leader)
-        if spec is not None and spec.waypoints is not None:
-            w = np.asarray(spec.waypoints, float)
+        rows = goal_route(by_id[leader]) or (spec.waypoints if spec is not None else None)
+        if rows is not None:
+            w = np.asarray(rows, float)
             refs[leader] = PiecewiseLinearReference.from_waypoints(w[:, 0], w[:, 1:])
             continue
         vel = []
@@ -157,6 +166,9 @@ def keepout_meta(sc: Scenario) -> dict[str, Any]:
     goals = []
     for v in sc.vehicles:
         spec = sc.leaders.get(v.id)
+        if v.goal is not None:
+            goals.append(v.goal)
+            continue
         if v.leader is not None or spec is None or spec.waypoints is None:
             return out
         goals.append(spec.waypoints[-1][1:])
@@ -388,6 +400,7 @@ class DRHCFamily(Family):
 
     name = "drhc"
     controller_types = ("drhc", "centralized")
+    owns = ("vehicles.goal",)  # a leader's straight reference to its goal
     requires = ("horizon", "kappa")
 
     def check(self, sc: Scenario) -> None:

@@ -330,3 +330,136 @@ def rotary_route(
     points += (1.0 - s)[None, :, None] * (starts - places)[:, None, :]
     points[:, -1] = goals  # z(1) = −1 exactly, up to rounding
     return times, points
+
+
+# -- random transitions ------------------------------------------------------------------------
+#: volume of the unit ball in 2-D and 3-D (the default extent keeps this area per vehicle)
+UNIT_BALL = {2: math.pi, 3: 4.0 * math.pi / 3.0}
+#: rounds of the separated sampler before it gives up (each draws twice the missing points)
+SAMPLER_ROUNDS = 400
+
+
+@dataclass(frozen=True)
+class Transitions:
+    """Vehicles going from separated random starts to separated random goals.
+
+    Attributes
+    ----------
+    ids : list of str
+        ``"0"`` … ``"N−1"``.
+    positions, goals : ndarray, shape (N, dimension)
+        Starts and goals, m; any two starts (any two goals) at least ``spacing`` apart.
+    extent : float
+        The disc's (ball's) radius or the box's half-width, m.
+    """
+
+    ids: list[str]
+    positions: Array
+    goals: Array
+    extent: float
+
+
+def default_extent(count: int, shape: str, dimension: int, spacing: float) -> float:
+    """The region of ``count`` vehicles with the area (volume) of a ``spacing``-ball each, m.
+
+    The disc's (ball's) radius is ``spacing × count^(1/d)`` (so at a fixed ``spacing`` the
+    density is the same for every N, the radius growing as √N in 2-D); the box has the same
+    area as that disc: half-width ``(count × V_d)^(1/d) spacing / 2``, ``V_d`` the unit ball.
+    """
+    if shape == "disc":
+        return spacing * count ** (1.0 / dimension)
+    return 0.5 * spacing * (count * UNIT_BALL[dimension]) ** (1.0 / dimension)
+
+
+def _uniform(rng: np.random.Generator, m: int, shape: str, dimension: int, extent: float) -> Array:
+    """``m`` points uniform in the disc / ball of radius ``extent`` or the box of half-width ``extent``."""
+    if shape == "box":
+        return extent * rng.uniform(-1.0, 1.0, (m, dimension))
+    g = rng.standard_normal((m, dimension))
+    g /= np.linalg.norm(g, axis=1, keepdims=True)
+    return extent * g * rng.uniform(0.0, 1.0, (m, 1)) ** (1.0 / dimension)
+
+
+def separated_points(
+    count: int, shape: str, dimension: int, extent: float, spacing: float, rng: np.random.Generator
+) -> Array:
+    """``count`` points uniform in a region, no two closer than ``spacing`` (vectorized dart throwing).
+
+    Each round draws twice the missing points uniformly, drops those within ``spacing`` of a
+    kept point (one KD-tree query), then, of every close pair among the new ones, the later
+    one (one ``query_pairs``), and keeps the first of the rest that are still missing. The
+    points are in draw order: a random sequential deposition (the hard-core process of
+    rejection sampling) done in batches. Raises ValueError when the region is too full to
+    reach ``count`` within ``SAMPLER_ROUNDS`` rounds.
+    """
+    from scipy.spatial import cKDTree
+
+    kept = np.empty((0, dimension))
+    for _ in range(SAMPLER_ROUNDS):
+        need = count - len(kept)
+        if need <= 0:
+            break
+        cand = _uniform(rng, max(2 * need, 16), shape, dimension, extent)
+        if len(kept):
+            dist, _ = cKDTree(kept).query(cand, distance_upper_bound=spacing)
+            cand = cand[~(dist < spacing)]
+        pairs = cKDTree(cand).query_pairs(spacing, output_type="ndarray")
+        drop = np.zeros(len(cand), bool)
+        if len(pairs):
+            drop[pairs.max(axis=1)] = True
+        kept = np.concatenate([kept, cand[~drop][:need]])
+    if len(kept) < count:
+        raise ValueError(
+            f"could not place {count} points {spacing:g} m apart in the {shape} of extent {extent:g} m "
+            f"({len(kept)} placed): the region is too full (a larger extent or a smaller spacing)"
+        )
+    return kept
+
+
+def generate_transitions(
+    count: int,
+    shape: str = "disc",
+    dimension: int = 2,
+    spacing: float = 1.0,
+    extent: float | None = None,
+    origin: Any = None,
+    seed: int = 0,
+) -> Transitions:
+    """Random transitions: separated starts and separated goals, uniform in a disc, ball or box.
+
+    Parameters
+    ----------
+    count : int
+        N ≥ 1 vehicles.
+    shape : {"disc", "box"}
+        A disc (a ball in 3-D) of radius ``extent`` or an axis-aligned box of half-width ``extent``.
+    dimension : int
+        2 or 3.
+    spacing : float
+        Smallest distance between two starts, and between two goals, m.
+    extent : float, optional
+        m; default :func:`default_extent` (the same density for every N).
+    origin : ndarray, optional
+        The region's centre (default the origin).
+    seed : int
+        Seeds the starts and goals (a stream of their own).
+
+    Examples
+    --------
+    >>> f = generate_transitions(50, "disc", 2, spacing=1.0, seed=1)
+    >>> from scipy.spatial.distance import pdist
+    >>> bool(pdist(f.positions).min() >= 1.0), bool(pdist(f.goals).min() >= 1.0), round(f.extent, 3)
+    (True, True, 7.071)
+    """
+    if shape not in ("disc", "box"):
+        raise ValueError(f"unknown transition region {shape!r} (choose from 'disc', 'box')")
+    if dimension not in UNIT_BALL:
+        raise ValueError(f"random transitions need a planar or spatial model, got dimension {dimension}")
+    ext = default_extent(count, shape, dimension, spacing) if extent is None else float(extent)
+    rng = np.random.default_rng(np.random.SeedSequence([seed, 0x5CA1E, 3]))
+    starts = separated_points(count, shape, dimension, ext, spacing, rng)
+    goals = separated_points(count, shape, dimension, ext, spacing, rng)
+    if origin is not None:
+        starts = starts + np.asarray(origin, float)
+        goals = goals + np.asarray(origin, float)
+    return Transitions([str(k) for k in range(count)], starts, goals, ext)
