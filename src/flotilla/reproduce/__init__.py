@@ -17,6 +17,7 @@ PAPERS: dict[str, str] = {
     "fukushima2005": "flotilla.reproduce.fukushima2005",
     "network": "flotilla.reproduce.network",
     "swap": "flotilla.reproduce.swap",
+    "transitions": "flotilla.reproduce.transitions",
     "string": "flotilla.reproduce.string",
 }
 

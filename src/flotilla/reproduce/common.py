@@ -87,6 +87,8 @@ class Job:
         Replaces the scenario's seed.
     folder : str, optional
         Run folder written under ``OUT/runs/`` (none when None).
+    allow_large : bool
+        Skip the memory estimate's check (a study's own large runs, ``--allow-large``).
     """
 
     label: str
@@ -94,6 +96,7 @@ class Job:
     overrides: tuple[str, ...] = ()
     seed: int | None = None
     folder: str | None = None
+    allow_large: bool = False
 
 
 @dataclass(frozen=True)
@@ -113,7 +116,7 @@ Measure = Callable[[Job, Run, Result], dict[str, Any]]
 
 def run_job(job: Job, out: Path | None = None, measure: Measure | None = None) -> Outcome:
     """Load, build, run and measure one job; write its run folder under ``out/runs``."""
-    sc = scenario.load(job.scenario, list(job.overrides), job.seed)
+    sc = scenario.load(job.scenario, list(job.overrides), job.seed, allow_large=job.allow_large)
     run = build(sc)
     r = run.simulator.run()
     m = metrics.compute(r)
