@@ -83,6 +83,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
             "string_gain",
             "min_pair_distance",
             "collisions",
+            "unfinished",
+            "deadlocks",
+            "livelocks",
             "cost_mean",
             "fallbacks",
             "compat_violations",
@@ -437,7 +440,7 @@ def parser() -> argparse.ArgumentParser:
     sp.add_argument("paper", help="paper key, e.g. wang2011")
     sp.add_argument("--out", help="output folder (default out/<paper>)")
     sp.add_argument("--seeds", type=int, help="noise seeds where the paper averages over noise")
-    sp.add_argument("--sizes", metavar="N,N,...", help="fleet sizes, for studies that take them (swap: 10,25,100,1000)")
+    sp.add_argument("--sizes", metavar="N,N,...", help="fleet sizes, for studies that take them (swap: 10,25,100,1000; transitions: 10,100,1000)")
     sp.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     sp.set_defaults(func=_cmd_reproduce)
 

@@ -67,10 +67,11 @@ DURATION_MARGIN = 30.0
 LOG_STEP = 0.02
 #: ORCA with flotilla's numbers: keep-out radius r + margin / 2, step δ, τ = T
 ORCA_SAME = OrcaSettings(radius=0.3, max_speed=1.0, time_step=0.2, time_horizon=2.0, neighbor_dist=10.0, max_neighbors=10)
-#: ORCA's tuning sweep (every combination, on ``ORCA_SAME``'s other values)
+#: ORCA's tuning sweep (every combination, on ``ORCA_SAME``'s other values; a first sweep at
+#: N = 100 found τ = 2 s slower and the step δ = 0.2 s colliding on the swap, docs/avoidance.md)
 ORCA_GRID: dict[str, tuple[float, ...]] = {
     "radius": (0.3, 0.35),
-    "time_horizon": (0.5, 1.0, 2.0),
+    "time_horizon": (0.5, 1.0),
     "time_step": (0.05, 0.1),
     "perturbation": (0.0, 0.05),
 }
