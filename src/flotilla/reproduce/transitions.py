@@ -244,7 +244,7 @@ def reproduce(
         Keys of ``METHODS`` (default all; from ``LARGE`` on only ``LARGE_METHODS``).
     orca_grid : dict, optional
         ORCA's sweep (default ``ORCA_GRID``), run on ``min(seeds, TUNE_SEEDS)`` geometries at
-        the largest size up to ``TUNE_SIZE``.
+        the largest study size up to ``TUNE_SIZE`` (at ``TUNE_SIZE`` when all are larger).
 
     Returns
     -------
@@ -256,7 +256,7 @@ def reproduce(
         if m not in METHODS:
             raise ValueError(f"unknown method {m!r} (choose from {', '.join(METHODS)})")
     spec = ORCA_GRID if orca_grid is None else orca_grid
-    tune_n = max([n for n in sizes if n <= TUNE_SIZE] or [min(sizes)])
+    tune_n = max([n for n in sizes if n <= TUNE_SIZE] or [TUNE_SIZE])
     walls: dict[str, float] = {}
     t0 = time.perf_counter()
     best: dict[str, OrcaSettings] = {}
