@@ -1,10 +1,10 @@
 """The receding-horizon family: DRHC (Wang et al. 2011) and the centralized MPC baseline.
 
-``controller.type = "drhc"``: one :class:`~flotilla.control.drhc.DRHCController` per
+``controller.type = "drhc"``: one :class:`~flotilla.control.drhc.controller.DRHCController` per
 vehicle (relative or absolute prediction model), or, for many followers, one
-:class:`~flotilla.control.batched.BatchedDRHC` for all of them; ``"centralized"``: one
-:class:`~flotilla.control.centralized.CentralizedMPC` (condensed) or
-:class:`~flotilla.control.centralized.SparseCentralizedMPC` for the whole fleet.
+:class:`~flotilla.control.drhc.batched.BatchedDRHC` for all of them; ``"centralized"``: one
+:class:`~flotilla.control.drhc.centralized.CentralizedMPC` (condensed) or
+:class:`~flotilla.control.drhc.centralized.SparseCentralizedMPC` for the whole fleet.
 Integrator models (``model.type = "single_integrator"`` / ``"double_integrator"``).
 """
 
@@ -14,20 +14,22 @@ from typing import Any
 
 import numpy as np
 
-from flotilla.control.avoid_fleet import avoiding_controllers
 from flotilla.control.base import Controller
-from flotilla.control.batched import batchable, make_batch
-from flotilla.control.centralized import CentralizedMPC, SparseCentralizedMPC
-from flotilla.control.constraints import AvoidanceSettings, Avoider
-from flotilla.control.drhc import DRHCController, DRHCSettings, DRHCStructure, build_structure
-from flotilla.control.drhc_terms import make_layout, place_offsets
+from flotilla.control.drhc.batched import batchable, make_batch
+from flotilla.control.drhc.centralized import CentralizedMPC, SparseCentralizedMPC
+from flotilla.control.drhc.controller import DRHCController
+from flotilla.control.drhc.fleet import avoiding_controllers
+from flotilla.control.drhc.structure import DRHCSettings, DRHCStructure, build_structure
+from flotilla.control.drhc.terms import make_layout, place_offsets
+from flotilla.control.keepout.avoider import Avoider
+from flotilla.control.keepout.settings import AvoidanceSettings
 from flotilla.errors import ScenarioError
 from flotilla.families.base import Family, FleetParts, check_not_unicycle
+from flotilla.families.common import integrator_model, integrator_states
 from flotilla.formation.graph import LeaderFollowerGraph
 from flotilla.formation.reference import OffsetSchedule, PiecewiseLinearReference, Reference
 from flotilla.formation.spec import Formation
 from flotilla.models.base import Array, LinearModel
-from flotilla.models.integrators import DoubleIntegrator, SingleIntegrator
 from flotilla.scenario import (
     STRING_KEYS,
     AvoidanceSpec,
@@ -42,23 +44,6 @@ from flotilla.sim.result import Result
 BATCH_MIN = 64
 #: with ``controller.formulation = "auto"``, the centralized MPC is sparse above this many vehicles
 SPARSE_MIN = 20
-
-
-def make_model(sc: Scenario) -> LinearModel:
-    """The integrator model of a scenario."""
-    if sc.model.type == "single_integrator":
-        return SingleIntegrator(sc.model.dimension)
-    return DoubleIntegrator(sc.model.dimension)
-
-
-def initial_states(sc: Scenario, model: LinearModel) -> Array:
-    """Initial states of integrators, shape (n_vehicles, n_x)."""
-    x0 = np.zeros((len(sc.vehicles), model.n_x))
-    for k, v in enumerate(sc.vehicles):
-        x0[k, list(model.position_indices)] = v.position
-        if v.velocity is not None:
-            x0[k, list(model.velocity_indices)] = v.velocity
-    return x0
 
 
 def make_formation(sc: Scenario) -> Formation:
@@ -177,7 +162,7 @@ def keepout_meta(sc: Scenario) -> dict[str, Any]:
 
 
 def make_avoiders(sc: Scenario) -> dict[str, Avoider] | None:
-    """Each vehicle's keep-out rows (:mod:`flotilla.control.constraints`), or None without avoidance."""
+    """Each vehicle's keep-out rows (:mod:`flotilla.control.keepout`), or None without avoidance."""
     s = avoidance_settings(sc)
     if s is None:
         return None
@@ -191,7 +176,7 @@ def make_controllers(sc: Scenario, model: LinearModel, formation: Formation) -> 
     """One DRHC controller per vehicle (followers batched when many), or one centralized controller.
 
     With keep-out (:func:`avoidance_settings`), DRHC vehicles get their rows (one
-    :class:`~flotilla.control.avoid_fleet.AvoidingFleet` for many), and the centralized MPC
+    :class:`~flotilla.control.drhc.fleet.AvoidingFleet` for many), and the centralized MPC
     is the condensed one with joint rows (the sparse one, with the same rows in OSQP's
     matrix, for ``formulation = "sparse"`` or many vehicles).
     """
@@ -414,7 +399,7 @@ class DRHCFamily(Family):
 
     def parts(self, sc: Scenario) -> FleetParts:
         """Integrators, the leader-follower formation, DRHC or centralized controllers."""
-        model = make_model(sc)
+        model = integrator_model(sc)
         formation = make_formation(sc)
         settings = drhc_settings(sc)
         c = sc.controller
@@ -423,7 +408,7 @@ class DRHCFamily(Family):
             model=model,
             errors=formation,
             vehicles=g.vehicles,
-            x0=initial_states(sc, model),
+            x0=integrator_states(sc, model),
             controllers=make_controllers(sc, model, formation),
             pairs=[(f, j) for f, j in g.pairs],
             leaders=list(g.roots),
@@ -461,13 +446,11 @@ __all__ = [
     "avoidance_settings",
     "check_string",
     "drhc_settings",
-    "initial_states",
     "keepout_meta",
     "lyapunov_check",
     "make_avoiders",
     "make_controllers",
     "make_formation",
-    "make_model",
     "string_settings",
     "string_wiring",
 ]

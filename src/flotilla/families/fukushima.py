@@ -1,7 +1,7 @@
 """The fukushima family (Fukushima, Kon & Matsuno 2005): followers of a virtual leader, MIQP collision avoidance.
 
 ``controller.type = "fukushima"``: unicycles, one
-:class:`~flotilla.control.fukushima.FukushimaFollower` per vehicle, usually with
+:class:`~flotilla.control.fukushima.controller.FukushimaFollower` per vehicle, usually with
 ``sim.schedule = "sequential"``; Assumption 1 is checked before a run.
 """
 
@@ -17,19 +17,19 @@ import numpy as np
 from numpy.typing import NDArray
 
 from flotilla.control.base import Controller
-from flotilla.control.fukushima import (
+from flotilla.control.fukushima.controller import (
     ASSUMPTION_1,
     COLLISION_TOL,
     FukushimaFollower,
     FukushimaFormation,
-    FukushimaSettings,
     VirtualLeader,
     assumption1,
     pair_distances_inf,
 )
+from flotilla.control.fukushima.settings import FukushimaSettings
 from flotilla.errors import ScenarioError
 from flotilla.families.base import DRHC_KEYS, Family, FleetParts, check_path, controller_keys_unused
-from flotilla.families.wheeled import make_path
+from flotilla.families.common import make_path
 from flotilla.models.base import Array
 from flotilla.models.offset_point import OffsetPoint, error_model
 from flotilla.models.unicycle import Unicycle
@@ -83,7 +83,7 @@ def fukushima_parts(sc: Scenario, record: bool = False, **overrides: Any) -> Fle
     record : bool
         Controllers keep their local problems' data (for the benchmark).
     **overrides
-        Replace fields of :class:`~flotilla.control.fukushima.FukushimaSettings`
+        Replace fields of :class:`~flotilla.control.fukushima.settings.FukushimaSettings`
         (e.g. ``solver="scip"``).
     """
     spec = sc.controller.fukushima

@@ -17,27 +17,22 @@ from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
-import osqp
 from scipy.linalg import block_diag
 
 from flotilla.control.base import Controller, Inbox, MeasurementRequest, Observation, Plan
-from flotilla.control.condensed import CondensedProblem, discretize_interval
-from flotilla.control.constraints import (
-    SLACK_WEIGHT,
-    AvoidanceSettings,
-    JointAvoidance,
-    JointPlanes,
-    joint_half_planes,
-    solve_with_rows,
-)
-from flotilla.control.drhc import DRHCSettings
-from flotilla.control.prediction import PredictionModel
-from flotilla.control.terminal import terminal_ingredients
+from flotilla.control.drhc.structure import DRHCSettings
+from flotilla.control.keepout.centralized import JointAvoidance, JointPlanes, joint_half_planes
+from flotilla.control.keepout.rows import SLACK_WEIGHT, solve_with_rows
+from flotilla.control.keepout.settings import AvoidanceSettings
+from flotilla.control.mpc.condensed import CondensedProblem, discretize_interval
+from flotilla.control.mpc.prediction import PredictionModel
+from flotilla.control.mpc.terminal import terminal_ingredients
 from flotilla.formation.graph import LeaderFollowerGraph
 from flotilla.formation.reference import OffsetSchedule, Reference
 from flotilla.models.base import Array, LinearModel
 from flotilla.solvers.base import QP, SolveStatus, make_solver
-from flotilla.solvers.osqp_backend import STATUS
+from flotilla.solvers.osqp_backend import DEFAULTS as OSQP_DEFAULTS
+from flotilla.solvers.osqp_backend import OSQPWorkspace
 
 #: Clarabel's settings for the sparse centralized MPC's updates with keep-out rows
 CLARABEL_ROWS = {"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10, "tol_feas": 1e-10, "verbose": False}
@@ -131,7 +126,7 @@ class CentralizedMPC(Controller):
         self._solver.setup(self._qp0)
         self._pos = np.asarray(base.position_indices)
         self._vel = np.asarray(base.velocity_indices, dtype=int)
-        # keep-out rows (flotilla.control.constraints): (radii, obstacles, settings)
+        # keep-out rows (flotilla.control.keepout): (radii, obstacles, settings)
         self._avoid = None if avoidance is None else JointAvoidance(self, self.vehicles, *avoidance)
 
     def reset(self) -> None:
@@ -207,12 +202,12 @@ class SparseCentralizedMPC(Controller):
     linearly with the fleet. Per update only the linear term (from the
     references) and the initial-state bounds change.
 
-    Keep-out (``avoidance``): the rows of :func:`~flotilla.control.constraints.joint_half_planes`
+    Keep-out (``avoidance``): the rows of :func:`~flotilla.control.keepout.centralized.joint_half_planes`
     (the condensed form's, linearized about the previous joint plan, pairs within the sensing
     radius from a :class:`scipy.spatial.cKDTree`) become sparse rows of OSQP's constraint
     matrix on the position entries of the states (the assumed tail's step ``N + 1`` on
     ``A_d x_N``), soft with one slack per pair and per vehicle and obstacle (cost
-    ``ρ s + ½ w s²``, ``s ≥ 0``, as :func:`~flotilla.control.constraints.solve_with_rows`) or
+    ``ρ s + ½ w s²``, ``s ≥ 0``, as :func:`~flotilla.control.keepout.rows.solve_with_rows`) or
     hard. While the rows' pattern (pairs, obstacles in range, so rows and slacks) stays the
     same, only the matrix's values, the bounds and the linear term are updated and OSQP keeps
     its factorization's pattern and warm start; when it changes the problem is set up again
@@ -396,23 +391,16 @@ class SparseCentralizedMPC(Controller):
             upper.append(np.full(uidx.size, settings.u_max))
         self._A = sp.vstack(blocks, format="csc")
         self._l, self._u = np.concatenate(lower), np.concatenate(upper)
-        opts = {
-            "verbose": False,
-            "eps_abs": 1e-9,
-            "eps_rel": 1e-9,
-            "polishing": False,
-            "max_iter": 200000,
-        }
+        opts = dict(OSQP_DEFAULTS)
         opts.update(solver_settings or {})
         self._opts = opts
         self._P = sp.triu(2.0 * self._H, format="csc")
-        self._osqp = osqp.OSQP()
-        self._osqp.setup(self._P, np.zeros(nvar), self._A, self._l, self._u, **opts)
+        self._osqp = OSQPWorkspace(self._P, np.zeros(nvar), self._A, self._l, self._u, **opts)
         self._uidx = np.stack([ui(ar, k) for k in range(Nh)])  # (Nh, V, m)
         self._pos = list(base.position_indices)
         self._vel = list(base.velocity_indices)
         self._Ad = Ad
-        # keep-out rows (flotilla.control.constraints.joint_half_planes): (radii, obstacles, settings)
+        # keep-out rows (flotilla.control.keepout.centralized.joint_half_planes): (radii, obstacles, settings)
         self.avoid: AvoidanceSettings | None = None if avoidance is None else avoidance[2]
         if avoidance is not None:
             self._radii = np.array([float(avoidance[0][v]) for v in self.vehicles])
@@ -431,8 +419,7 @@ class SparseCentralizedMPC(Controller):
 
     def reset(self) -> None:
         """Forget OSQP's warm start and adapted step (set the QP up again), and the keep-out state."""
-        self._osqp = osqp.OSQP()
-        self._osqp.setup(self._P, np.zeros(self._P.shape[0]), self._A, self._l, self._u, **self._opts)
+        self._osqp = OSQPWorkspace(self._P, np.zeros(self._P.shape[0]), self._A, self._l, self._u, **self._opts)
         self._reset_rows()
 
     # -- keep-out ---------------------------------------------------------------------------
@@ -524,22 +511,19 @@ class SparseCentralizedMPC(Controller):
             self.counts["updates"] += 1
         else:
             t0 = time.perf_counter()
-            self._row_solver = osqp.OSQP()
-            self._row_solver.setup(P, qq, A, lower, upper, **self._opts)
+            self._row_solver = OSQPWorkspace(P, qq, A, lower, upper, **self._opts)
             self.setup_time += time.perf_counter() - t0
             self.counts["setups"] += 1
             self._row_pattern = pattern
             if self._row_x is not None:  # warm start from the last plan (slacks at zero)
                 x = np.zeros(nvar + ns)
                 x[:nvar] = self._row_x[:nvar]
-                self._row_solver.warm_start(x=x)
-        res = self._row_solver.solve(raise_error=False)
-        status = STATUS.get(str(res.info.status), SolveStatus.ERROR)
-        if not status.ok or res.x is None:
-            return None, status, int(res.info.iter)
-        y = np.asarray(res.x)
+                self._row_solver.warm_start(x)
+        y, status, iters = self._row_solver.solve()
+        if not status.ok or y is None:
+            return None, status, iters
         self._row_x = y
-        return y[:nvar], status, int(res.info.iter)
+        return y[:nvar], status, iters
 
     def _terminal_weight(self, Q: Array, R: Array) -> Array:
         if self.s.terminal_cost == "riccati":
@@ -586,12 +570,10 @@ class SparseCentralizedMPC(Controller):
             y = np.zeros(V * self._nb) if ys is None else ys
         else:
             self._osqp.update(q=q, l=self._l, u=self._u)
-            res = self._osqp.solve(raise_error=False)
+            yp, status, iters = self._osqp.solve()
             self.counts["plain"] += 1
-            status = STATUS.get(str(res.info.status), SolveStatus.ERROR)
-            fallback = not status.ok or res.x is None
-            y = np.zeros(V * self._nb) if fallback or res.x is None else np.asarray(res.x)
-            iters = int(res.info.iter)
+            fallback = not status.ok or yp is None
+            y = np.zeros(V * self._nb) if fallback or yp is None else yp
         if self.avoid is not None:
             # the next update's linearization point: this plan (zero input where it failed), shifted
             P = self._hold_still(x0.reshape(V, n)) if fallback else self.positions(y)
