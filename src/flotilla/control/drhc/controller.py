@@ -43,9 +43,10 @@ from flotilla.control.drhc.terms import (
 )
 from flotilla.control.keepout.avoider import Avoider
 from flotilla.control.keepout.local import LocalAvoidance
-from flotilla.control.keepout.rows import RowRequest, RowSolution, solve_with_rows
+from flotilla.control.keepout.rows import RowRequest, RowSolution, solve_with_rows, with_limits
 from flotilla.control.mpc.condensed import CondensedProblem
 from flotilla.control.mpc.prediction import PredictionModel
+from flotilla.control.mpc.state_limits import LimitedQP
 from flotilla.control.mpc.terminal import TerminalIngredients
 from flotilla.errors import SolverError
 from flotilla.formation.reference import OffsetSchedule, Reference
@@ -204,6 +205,12 @@ class DRHCController(Controller):
                 raise SolverError(f"solver {solver!r} cannot impose the terminal set (needs cones)")
             self._qp = QP(pr.H, np.zeros(pr.nu), st.lb0.copy(), st.ub0.copy(), soc=soc)
             self._qp_solver.setup(self._qp)
+        #: the local problem with state limits (hard, soft when the measured state is outside)
+        self._limited: LimitedQP | None = None
+        if st.limits is not None and solver != "casadi":
+            assert settings.limits is not None
+            soc_l = () if st.soc_F is None else self._qp.soc
+            self._limited = LimitedQP(pr.H, st.lb0, st.ub0, st.limits, solver, settings.limits.penalty, soc=soc_l)
         self._pos = _as_index(self.base.position_indices)
         self._vel = _as_index(self.base.velocity_indices)
         self._c = np.zeros((N + 1, self.pm.ne))  # velocities of follower references stay zero
@@ -216,6 +223,14 @@ class DRHCController(Controller):
     def measurements(self) -> tuple[MeasurementRequest, ...]:
         if self.leader is None:
             return (MeasurementRequest("absolute", self.vehicle),)
+        own = MeasurementRequest("absolute", self.vehicle)
+        got = self._measurements()
+        if self.structure.limits is not None and own not in got:
+            got = (*got, own)  # the state limits are on the own absolute state
+        return got
+
+    def _measurements(self) -> tuple[MeasurementRequest, ...]:
+        assert self.leader is not None
         if self.s.model == "relative":
             out = [MeasurementRequest("relative", self.vehicle, self.leader)]
             if self.root is not None and self.root != self.leader:
@@ -298,10 +313,27 @@ class DRHCController(Controller):
             rows = None if self._avoid is None else self._avoid.rows(t, observation, inbox, q, self._assumed_flat)
             if self._avoid is not None and self._k == 0 and self._avoid.avoider.others:
                 sol = self._avoid.initial_plan()  # a plan the neighbours can trust from the start
-            elif rows is not None and rows.count:
+            elif (rows is not None and rows.count) or (rows is not None and self._limited is not None):
+                assert self._avoid is not None
+                soft = False
+                if self._limited is not None:
+                    own = np.asarray(observation.absolute[self.vehicle], float)
+                    soft = self._limited.rows.outside(own)
+                    rows = with_limits(rows, self._limited.rows, own, soft, self._limited.penalty, lb, ub)
                 t_out = time.perf_counter()
-                sol = yield (pr.H, f, lb, ub, rows, self._avoid.avoider.s, self.solver_name)  # type: ignore[union-attr]
+                sol = yield (pr.H, f, lb, ub, rows, self._avoid.avoider.s, self.solver_name)
+                if self._limited is not None:
+                    if not sol.status.ok and not soft:  # no input keeps the bound: soft, once
+                        self._limited.counts["retried"] += 1
+                        rows = with_limits(rows, self._limited.rows, own, True, self._limited.penalty, lb, ub)
+                        sol = yield (pr.H, f, lb, ub, rows, self._avoid.avoider.s, self.solver_name)
+                    else:
+                        self._limited.counts["soft" if soft else "hard"] += 1
                 t_start += time.perf_counter() - t_out  # the time away is the solver's, not this plan's
+            elif self._limited is not None:
+                soc_g = None if st.soc_G is None else (st.soc_G @ q,)
+                own = np.asarray(observation.absolute[self.vehicle], float)
+                sol = self._limited.solve(f, lb, ub, own, soc_g)
             else:
                 soc_g = None if st.soc_G is None else (st.soc_G @ q,)
                 self._qp_solver.update(f=f, lb=lb, ub=ub, soc_g=soc_g)

@@ -53,6 +53,14 @@ from flotilla.solvers.batched_box import BatchedBoxQP
 
 Ix = NDArray[np.intp]
 
+#: a state-limit row enters a member's first batch when its slack at the shifted plan is below
+#: this (relative to max(1, |bound|)); the others enter only when a solution violates them
+LAZY_MARGIN = 0.05
+#: rounds of adding the violated rows before the members still violating go alone with all rows
+LAZY_ROUNDS = 4
+#: violation of a left-out row that brings it in
+LAZY_TOL = 1e-9
+
 
 def eligible(c: DRHCController, first: DRHCController) -> bool:
     """Whether :class:`LeaderArrays` can plan ``c`` together with ``first`` (see the module)."""
@@ -160,6 +168,10 @@ class LeaderArrays:
         #: each vehicle does), more in one batched box QP (the same optimum, to its tolerance)
         self.box_alone = 32
         self.solver = solver
+        #: the members' state limits (flotilla.control.mpc.state_limits): the same rows for all,
+        #: appended to each member's keep-out rows (hard; a member outside the bound alone, soft)
+        self.limits = st.limits
+        self.limit_penalty = c0.s.limits.penalty if c0.s.limits is not None else 0.0
         self.reset()
 
     def reset(self) -> None:
@@ -176,6 +188,10 @@ class LeaderArrays:
         self.yield_goal = np.zeros((V, d))
         self.yields = np.zeros(V, dtype=np.intp)
         self.neighbors = np.zeros(V, dtype=np.intp)  # neighbours with rows at the last update
+        #: state-limit solves by kind (as DRHCController's): hard, soft (outside), retried
+        self.limit_counts = {"hard": 0, "soft": 0, "retried": 0}
+        #: extra solves of members whose solution violated a limit row left out (see plan)
+        self.lazy_rounds = 0
         #: wall time of the last update's solves (the batches and any alone), s
         self.solve_time = 0.0
 
@@ -239,7 +255,20 @@ class LeaderArrays:
         C = _gemv(self.Pq, Q[:, None, :])  # positions with zero input, steps 1..N + 1, (V, N + 1, d)
         now = X[:, self.pos]
         flat = self._rows(t, now, C, senders, paths, pairs, own)
-        counts = flat.counts
+        counts = flat.counts  # keep-out rows (reported); the state limits come after them
+        outside = np.zeros(V, dtype=bool)
+        keep_flat = flat
+        lim = self.limits
+        if lim is not None:
+            # the limit rows an input within the bounds can reach; of those, first only the ones
+            # near their bound at the shifted plan, then every one a solution violates (below)
+            lim_upper = lim.upper_batch(X)
+            reach = lim.reachable(lb, ub, lim_upper)
+            outside = lim.outside_batch(X)
+            guess = np.minimum(np.maximum(self.assumed, lb), ub)
+            near = lim_upper - guess @ lim.G.T <= LAZY_MARGIN * np.maximum(1.0, np.abs(lim_upper))
+            sel = reach & (near | outside[:, None])
+            flat = self._with_limits(keep_flat, lim_upper, sel)
         U = np.zeros((V, N * m))
         cost = np.zeros(V)
         iters = np.zeros(V, dtype=np.intp)
@@ -247,9 +276,37 @@ class LeaderArrays:
         status: dict[int, SolveStatus] = {}
         t_solve = time.perf_counter()
         if not (self.k == 0 and self.others):  # else: the zero first plan, no solve
-            with_rows = counts > 0
-            if with_rows.any():
-                self._solve_rows(np.flatnonzero(with_rows), f, lb, ub, flat, U, cost, iters, ok, status)
+            with_rows = flat.counts > 0
+            batch = with_rows & ~outside
+            retried = self.limit_counts["retried"]
+            if batch.any():
+                idx = np.flatnonzero(batch)
+                self._solve_rows(idx, f, lb, ub, flat, U, cost, iters, ok, status)
+                for _ in range(LAZY_ROUNDS if lim is not None else 0):
+                    # rows left out that the solutions violate: add them, solve those members again
+                    assert lim is not None
+                    viol = reach[idx] & ~sel[idx] & (U[idx] @ lim.G.T > lim_upper[idx] + LAZY_TOL)
+                    again = viol.any(axis=1)
+                    if not again.any():
+                        break
+                    idx = idx[again]
+                    sel[idx] |= viol[again]
+                    self.lazy_rounds += 1
+                    flat = self._with_limits(keep_flat, lim_upper, sel)
+                    self._solve_rows(idx, f, lb, ub, flat, U, cost, iters, ok, status)
+                else:
+                    if lim is not None:  # still violated after the rounds: every reachable row, alone
+                        viol = reach[idx] & ~sel[idx] & (U[idx] @ lim.G.T > lim_upper[idx] + LAZY_TOL)
+                        rest = idx[viol.any(axis=1)]
+                        if rest.size:
+                            sel[rest] = reach[rest]
+                            flat = self._with_limits(keep_flat, lim_upper, sel)
+                            for i in rest:
+                                self._solve_alone(int(i), f, lb, ub, flat, U, cost, iters, ok, status)
+            if lim is not None:  # the batch's members solved with hard limits (the rest retried soft)
+                self.limit_counts["hard"] += int(batch.sum()) - (self.limit_counts["retried"] - retried)
+            for i in np.flatnonzero(outside):  # over the bound: soft limits, alone
+                self._solve_alone(int(i), f, lb, ub, flat, U, cost, iters, ok, status, soft=True)
             if not with_rows.all():
                 self._solve_box(np.flatnonzero(~with_rows), f, lb, ub, U, cost, iters, ok, status)
         self.solve_time = time.perf_counter() - t_solve
@@ -398,6 +455,72 @@ class LeaderArrays:
         lower = b - dot_last(n, Ck)
         return FlatRows(A, lower, owner, np.concatenate(groups)[srt], np.bincount(owner, minlength=V))
 
+    def _with_limits(self, flat: FlatRows, upper: Array, keep: NDArray[np.bool_]) -> FlatRows:
+        """``flat`` with every member's state-limit rows ``keep`` (V, R) after its keep-out rows
+        (group −1: hard in the batch); ``upper`` (V, R) their bounds."""
+        lim = self.limits
+        assert lim is not None
+        V = self.V
+        mv, mr = np.nonzero(keep)  # member-major: each member's rows in their order
+        nl = np.bincount(mv, minlength=V).astype(np.intp)
+        self._limit_counts = nl
+        self._limit_rows = mr
+        # per member: its keep-out rows, then its limits (scattered to their places, no sort)
+        counts = flat.counts + nl
+        start = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.intp)
+        kstart = np.concatenate([[0], np.cumsum(flat.counts)[:-1]]).astype(np.intp)
+        lstart = np.concatenate([[0], np.cumsum(nl)[:-1]]).astype(np.intp)
+        kpos = start[flat.owner] + (np.arange(flat.owner.shape[0]) - kstart[flat.owner])
+        lpos = start[mv] + flat.counts[mv] + (np.arange(mv.shape[0]) - lstart[mv])
+        total = int(counts.sum())
+        A = np.empty((total, lim.G.shape[1]))
+        A[kpos] = flat.A
+        A[lpos] = -lim.G[mr]
+        lower = np.empty(total)
+        lower[kpos] = flat.lower
+        lower[lpos] = -upper[mv, mr]
+        owner = np.empty(total, np.intp)
+        owner[kpos] = flat.owner
+        owner[lpos] = mv
+        groups = np.empty(total, np.intp)
+        groups[kpos] = flat.groups
+        groups[lpos] = -1
+        return FlatRows(A, lower, owner, groups, counts)
+
+    def _member_rows(self, i: int, flat: FlatRows) -> tuple[Rows, NDArray[np.intp]]:
+        """Member ``i``'s rows as one :class:`Rows` (its state limits last, hard), and which of the
+        limit rows they are."""
+        cut = np.concatenate([[0], np.cumsum(flat.counts)])
+        a, e = cut[i], cut[i + 1]
+        nl = int(self._limit_counts[i]) if self.limits is not None else 0
+        lc = np.concatenate([[0], np.cumsum(self._limit_counts)]) if self.limits is not None else None
+        which = self._limit_rows[lc[i] : lc[i + 1]] if lc is not None else np.zeros(0, np.intp)
+        return Rows(flat.A[a:e], flat.lower[a:e], 0, (), flat.groups[a : e - nl], nl), which
+
+    def _solve_alone(
+        self, i: int, f: Array, lb: Array, ub: Array, flat: FlatRows, U: Array, cost: Array,
+        iters: Ix, ok: NDArray[np.bool_], status: dict[int, SolveStatus], soft: bool = False,
+    ) -> None:
+        """Member ``i`` alone (DAQP): its state limits hard (soft when ``soft``, or when hard fails)."""
+        s = self.avoidance
+        rows, which = self._member_rows(i, flat)
+        lim = self.limits
+        if lim is not None and soft:
+            rows = Rows(rows.A, rows.lower, 0, (), rows.groups, rows.limits, lim.steps[which], True, self.limit_penalty)
+            self.limit_counts["soft"] += 1
+        sol = solve_with_rows(self.H, f[i], lb[i], ub[i], rows, s, self.solver_name)
+        if lim is not None and not soft:
+            if not sol.status.ok:
+                self.limit_counts["retried"] += 1
+                rows = Rows(rows.A, rows.lower, 0, (), rows.groups, rows.limits, lim.steps[which], True, self.limit_penalty)
+                sol = solve_with_rows(self.H, f[i], lb[i], ub[i], rows, s, self.solver_name)
+        iters[i] = sol.iterations
+        if sol.status.ok:
+            U[i], cost[i] = sol.x, sol.cost
+        else:
+            ok[i] = False
+            status[i] = sol.status
+
     def _solve_rows(
         self, idx: Ix, f: Array, lb: Array, ub: Array, flat: FlatRows, U: Array, cost: Array,
         iters: Ix, ok: NDArray[np.bool_], status: dict[int, SolveStatus],
@@ -407,7 +530,11 @@ class LeaderArrays:
         soft = s.mode == "soft"
         back = np.full(self.V, -1, dtype=np.intp)
         back[idx] = np.arange(idx.size)
-        sub = FlatRows(flat.A, flat.lower, back[flat.owner], flat.groups, flat.counts[idx])
+        if idx.size == self.V:
+            sub = FlatRows(flat.A, flat.lower, back[flat.owner], flat.groups, flat.counts[idx])
+        else:  # some members are solved elsewhere (their state limits soft): their rows left out
+            keep = back[flat.owner] >= 0
+            sub = FlatRows(flat.A[keep], flat.lower[keep], back[flat.owner[keep]], flat.groups[keep], flat.counts[idx])
         got = self.solver.solve_flat(self.H, f[idx], lb[idx], ub[idx], sub, self.assumed[idx], soft, s.penalty)
         conv = got.converged
         good = idx[conv]
@@ -415,19 +542,9 @@ class LeaderArrays:
         cost[good] = got.cost[conv]
         iters[good] = got.iterations
         self.solver.counts["batched"] += int(conv.sum())
-        cut = np.concatenate([[0], np.cumsum(flat.counts)])
         for j in np.flatnonzero(~conv):
-            i = int(idx[j])
-            a, e = cut[i], cut[i + 1]
-            rows = Rows(flat.A[a:e], flat.lower[a:e], 0, (), flat.groups[a:e])
-            sol = solve_with_rows(self.H, f[i], lb[i], ub[i], rows, s, self.solver_name)
             self.solver.counts["unconverged"] += 1
-            iters[i] = sol.iterations
-            if sol.status.ok:
-                U[i], cost[i] = sol.x, sol.cost
-            else:
-                ok[i] = False
-                status[i] = sol.status
+            self._solve_alone(int(idx[j]), f, lb, ub, flat, U, cost, iters, ok, status)
 
     def _solve_box(
         self, idx: Ix, f: Array, lb: Array, ub: Array, U: Array, cost: Array, iters: Ix,

@@ -8,7 +8,7 @@ or follower), the condensed problem, terminal ingredients and parameter maps
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, Literal
 
 import numpy as np
@@ -26,6 +26,7 @@ from flotilla.control.drhc.terms import (
 from flotilla.control.mpc.condensed import CondensedProblem
 from flotilla.control.mpc.local_nlp import LocalNLP
 from flotilla.control.mpc.prediction import PredictionModel
+from flotilla.control.mpc.state_limits import LimitRows, StateLimits, own_limit_rows
 from flotilla.control.mpc.terminal import TerminalIngredients, terminal_ingredients
 from flotilla.models.base import Array, LinearModel
 
@@ -81,6 +82,10 @@ class DRHCSettings:
         Time headway h, s.
     input_reference : {"none", "predecessor", "leader"}
         Penalize ``u − u_ref`` with the predecessor's or root leader's assumed input.
+    limits : StateLimits, optional
+        Speed bound and workspace box on the vehicle's own state at every predicted step
+        (:mod:`flotilla.control.mpc.state_limits`); a vehicle then also measures its own
+        absolute state.
     """
 
     update_period: float
@@ -104,6 +109,7 @@ class DRHCSettings:
     spacing: Literal["distance", "headway"] = "distance"
     headway: float = 0.0
     input_reference: Literal["none", "predecessor", "leader"] = "none"
+    limits: StateLimits | None = None
 
     @property
     def compatibility_bound(self) -> float:
@@ -146,6 +152,8 @@ class DRHCStructure:
         Support and block of the first interval's cost.
     layout : TermLayout or None
         A follower's cost terms and where they sit in ``q`` (None for a leader).
+    limits : LimitRows or None
+        The state limits on the own inputs and the own measured absolute state.
     """
 
     leader: bool
@@ -168,6 +176,7 @@ class DRHCStructure:
     h0_idx: NDArray[np.intp]
     h0: Array
     layout: TermLayout | None
+    limits: LimitRows | None = None
 
     @property
     def pad_rows(self) -> slice:
@@ -259,9 +268,14 @@ def build_structure(
     # the first interval's cost involves only z0, c0, u0, w0: keep that block of H0
     h0_idx = np.flatnonzero(np.abs(pr.H0).sum(axis=0) > 0)
     h0 = pr.H0[np.ix_(h0_idx, h0_idx)]
+    limits = None
+    if settings.limits is not None and settings.limits.active:
+        if settings.solver == "casadi":
+            raise ValueError("state limits (model.v_max, model.workspace) need a QP solver (not 'casadi')")
+        limits = own_limit_rows(replace(settings.limits, u_max=settings.u_max), base, dt, N)
     return DRHCStructure(
         leader, pm, Q, R, P, terminal, problem, lb0, ub0, soc_F, soc_G, nlp, reduced, T, F,
-        EN_U, EN_p, h0_idx, h0, layout,
+        EN_U, EN_p, h0_idx, h0, layout, limits,
     )
 
 
