@@ -12,6 +12,7 @@ from __future__ import annotations
 import csv
 import json
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -206,6 +207,21 @@ def test_interrupted_sweeps_resume_to_the_same_table(tmp_path: Path) -> None:
     print(f"sweep trials: {N_SWEEP_TRIALS}, interrupted {interrupted}")
 
 
+#: CPython's own report of a SIGINT that lands inside importlib's frozen bootstrap (a weakref
+#: callback, where no code of flotilla can catch it): printed by the interpreter during start-up
+_IMPORT_INTERRUPT = re.compile(
+    r"Exception ignored in: <function _get_module_lock\.<locals>\.cb at 0x[0-9a-f]+>\n"
+    r"Traceback \(most recent call last\):\n"
+    r"(?:  File \"<frozen importlib\._bootstrap>\".*\n)+"
+    r"KeyboardInterrupt: ?\n?"
+)
+
+
+def flotilla_traceback(err: str) -> bool:
+    """A traceback in ``err`` other than the interpreter's own start-up report above."""
+    return "Traceback" in _IMPORT_INTERRUPT.sub("", err)
+
+
 def test_two_writers_on_one_folder_never_crash(tmp_path: Path) -> None:
     out = tmp_path / "o"
     for _ in range(N_RUN_PAIRS):
@@ -224,7 +240,7 @@ def test_two_writers_on_one_folder_never_crash(tmp_path: Path) -> None:
         results = [(p.wait(timeout=300), p.communicate()[1]) for p in ps]
         assert any(code == 0 for code, _ in results), results
         for code, err in results:
-            assert "Traceback" not in err, err
+            assert not flotilla_traceback(err), err
             if code != 0:
                 assert code == 2 and "another flotilla sweep" in err and len(err.strip().splitlines()) == 1, err
                 refused += 1
@@ -261,7 +277,7 @@ def _agents_trials(tmp_path: Path) -> None:
             shutil.rmtree(out)
         before = (out / fsio.MARKER).stat().st_ino if out.exists() else None
         code, err, pid = interrupt(agents_args(out), sig, moments.draw(), tmp_path, moments)
-        assert "Traceback" not in err, err
+        assert not flotilla_traceback(err), err
         # a killed launcher's plant and agents end by themselves (the plant hears its pipe close)
         deadline = time.monotonic() + 60
         while not no_process_mentions(str(tmp_path)) and time.monotonic() < deadline:
