@@ -18,11 +18,10 @@ from flotilla.collisions import (
     LIVELOCK_PROGRESS,
     arrival,
     deadlocks,
-    goal_warnings,
     livelocks,
     trajectory_metrics,
 )
-from flotilla.formation_metrics import warnings
+from flotilla.warn import check
 
 DT = 0.02
 T_END = 30.0
@@ -116,10 +115,9 @@ def test_a_run_shorter_than_the_window_has_no_livelock() -> None:
 def test_flotilla_run_warns_once_per_goal_metric() -> None:
     P, goals, _ = fleet()
     m = trajectory_metrics(t, P, velocity(P), np.full(P.shape[1], 0.25), goals)
-    lines = goal_warnings(m)
-    assert len(lines) == 3
-    for line, word in zip(lines, ("(unfinished", "(deadlocks", "(livelocks")):
-        assert word in line
-    assert all("\n" not in line for line in lines)
-    assert set(lines) <= set(warnings(m))  # what flotilla run prints
-    assert goal_warnings({"unfinished": 0, "deadlocks": 0, "livelocks": 0}) == []
+    found = {w["name"]: w for w in check(m)}
+    assert {"unfinished", "deadlocks", "livelocks"} <= set(found)
+    for word in ("unfinished", "deadlocks", "livelocks"):
+        assert f"({word}" in found[word]["message"] and "\n" not in found[word]["message"]
+        assert found[word]["value"] == m[word] > 0
+    assert check({"unfinished": 0, "deadlocks": 0, "livelocks": 0}) == []

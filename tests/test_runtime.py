@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from flotilla import scenario
+from flotilla import metrics, scenario, warn
 from flotilla.control.base import Observation
 from flotilla.runtime import schema
 from flotilla.runtime.schema import SCHEMA_VERSION, Expectations
@@ -65,6 +65,11 @@ def test_same_trajectory_as_flotilla_run(workdir: Path, name: str, overrides: li
     m = json.loads((workdir / "metrics.json").read_text())
     assert m["runtime"]["processes"] == len(a.controllers) + 1
     assert m["faults"]["updates_missed"] == 0
+    # the same warnings as flotilla run on the same trajectory (BASE for 3 s: place_drift), printed
+    assert [w["name"] for w in m["warnings"]] == [w["name"] for w in metrics.compute(b)["warnings"]]
+    assert [ln for ln in p.stderr.splitlines() if ln.startswith("flotilla: warning: ")] == warn.lines(m["warnings"])
+    if name == BASE:
+        assert "place_drift" in [w["name"] for w in m["warnings"]]
 
 
 def test_under_30_percent_loss_the_run_completes_and_fallbacks_are_counted(workdir: Path) -> None:

@@ -137,7 +137,9 @@ def test_a_foreign_peer_sees_no_traffic_and_changes_nothing(workdir: Path, tmp_p
             s.close()
     assert run.proc.returncode == 0, run.err[-2000:]
     assert seen == []  # not one sample of the run reached a foreign peer
-    _check_run_untouched(workdir, _reference("duration=4.0"))
+    m = _check_run_untouched(workdir, _reference("duration=4.0"))
+    assert "messages_rejected" not in [w["name"] for w in m["warnings"]]  # nothing got through to be refused
+    assert "messages were rejected" not in run.err
     assert not private.exists()  # keys removed at the end
     assert sorted(os.listdir(workdir.parent)) == ["run"]  # and the live folder with them
 
@@ -202,6 +204,10 @@ def test_insecure_mode_still_drops_forged_and_replayed_messages(workdir: Path) -
     net = m["network"]
     assert net.get("rejected_signature", 0) + net.get("rejected_unsigned", 0) > 0, net
     assert net.get("rejected_replay", 0) > 0, net
+    # warned (flotilla.warn), with its counters, though the run itself was untouched
+    (w,) = [w for w in m["warnings"] if w["name"] == "messages_rejected"]
+    assert w["value"] == sum(v for k, v in net.items() if k.startswith("rejected_")) and "rejected_replay" in w["message"]
+    assert f"flotilla: warning: {w['message']}" in run.err
 
 
 def test_seals_drop_tampering_replays_and_old_epochs() -> None:

@@ -25,8 +25,13 @@ from flotilla.control.drhc.string_stability import (
 )
 from flotilla.families.common import integrator_model
 from flotilla.families.drhc import drhc_settings
-from flotilla.formation_metrics import pair_distances, place_errors, tree_order, warnings
+from flotilla.formation_metrics import pair_distances, place_errors, tree_order
 from flotilla.sim.result import Result
+
+
+def warnings(m: dict) -> list[str]:
+    """The messages of the run's warnings (flotilla.warn, as metrics.compute put them)."""
+    return [w["message"] for w in m["warnings"]]
 
 OPTIONS = {
     "predecessor-leader": ['controller.topology="predecessor-leader"', 'controller.input_reference="none"'],
@@ -87,7 +92,7 @@ def test_pair_distances_match_all_pairs() -> None:
     got = pair_distances(r, [0.25] * P.shape[1])
     assert got["min_pair_distance"] == pytest.approx(brute.min(), abs=1e-12)
     assert got["collisions"] == int((brute < 0.5).any(axis=0).sum()) > 0
-    assert any("closer than their radii" in w for w in warnings(metrics.compute(r)))
+    assert any("pairs of vehicles came closer" in w for w in warnings(metrics.compute(r)))
 
 
 def test_paper_scheme_is_string_unstable_and_warned() -> None:

@@ -70,10 +70,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
             print(live.summary(), file=sys.stderr)
         m = metrics.compute(result)
         write_run(tmp, sc, result, m, figures=not args.no_figures)
-    from flotilla.formation_metrics import warnings
-
-    for line in warnings(m):
-        print(f"flotilla: warning: {line}", file=sys.stderr)
+    _print_warnings(m)
     if not args.quiet:
         keys = (
             "formation_error_final",
@@ -93,6 +90,14 @@ def _cmd_run(args: argparse.Namespace) -> int:
         print(json.dumps({k: m[k] for k in keys if k in m}, indent=1))
         print(f"wrote {out}/")
     return 0
+
+
+def _print_warnings(m: dict[str, Any]) -> None:
+    """A run's warnings (``metrics["warnings"]``, :mod:`flotilla.warn`), one line each on stderr."""
+    from flotilla import warn
+
+    for line in warn.lines(m.get("warnings") or []):
+        print(line, file=sys.stderr)
 
 
 def _cmd_analyze(args: argparse.Namespace) -> int:
@@ -173,6 +178,10 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
         kwargs["sizes"] = sizes
     # atomic (reproduce.common.reproduction): renamed into place whole at the end
     report = Path(mod.reproduce(out, progress=not args.quiet, **kwargs))
+    from flotilla.reproduce.common import warning_summary
+
+    for line in warning_summary(report.parent):
+        print(line, file=sys.stderr)
     print(f"report: {report}")
     return 0
 
@@ -236,6 +245,8 @@ def _cmd_agents(args: argparse.Namespace) -> int:
     code = run_agents(sc, out, options)
     if code not in (0, 130):
         raise FlotillaError(f"the plant process failed (status {code}); see {out}/runtime/logs/")
+    if (out / "metrics.json").exists():
+        _print_warnings(summary(out))  # the same checks as flotilla run, on the plant's metrics
     if not args.quiet and (out / "metrics.json").exists():
         m = summary(out)
         keys = ("formation_error_final", "formation_error_rms", "cost_mean", "fallbacks", "stopped_at")
@@ -278,6 +289,8 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         print(f"flotilla: interrupted; finished runs are kept in {out}/runs/ (rerun to resume)", file=sys.stderr)
         return 130
+    for line in sweep.warning_summary(all_jobs, out):
+        print(line, file=sys.stderr)
     if not args.quiet:
         print(f"{len(all_jobs)} runs; wrote {table}")
     return 0

@@ -253,32 +253,10 @@ def trajectory_metrics(
     return out
 
 
-def goal_warnings(m: dict[str, Any]) -> list[str]:
-    """One-line warnings on the goal metrics of :func:`avoidance_metrics` (``unfinished``, ``deadlocks``, ``livelocks``)."""
-    out = []
-    if m.get("unfinished"):
-        out.append(
-            f"{m['unfinished']} vehicles ended farther than {GOAL_TOLERANCE:g} m from their goals "
-            "(unfinished; a longer duration, or see deadlocks and livelocks)"
-        )
-    if m.get("deadlocks"):
-        out.append(
-            f"{m['deadlocks']} vehicles stood (< {STOP_SPEED:g} m/s) short of their goals for more than "
-            f"{DEADLOCK_TIME:g} s (deadlocks; longest stop {m.get('longest_stop', 0.0):.3g} s)"
-        )
-    if m.get("livelocks"):
-        out.append(
-            f"{m['livelocks']} vehicles got no {LIVELOCK_PROGRESS:g} m closer to their goals within "
-            f"{LIVELOCK_TIME:g} s while away from them (livelocks, at any speed)"
-        )
-    return out
-
-
 __all__ = [
     "arrival",
     "avoidance_metrics",
     "deadlocks",
-    "goal_warnings",
     "livelocks",
     "longest_stops",
     "obstacle_contacts",

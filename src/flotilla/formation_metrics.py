@@ -4,15 +4,18 @@
   The desired ``q_i − q_root`` is the sum of the desired offsets along the path to
   the root, so the place error is the sum of the link (per-pair) errors along the
   path: what a user means by "the formation holds".
-- ``string_gain``: how link errors grow along the tree. Per follower, the peak (and
-  ℓ2) norm of its link error over the run, divided by ``|e_i(0)| + median_j |e_j(0)|``
+- ``string_gain``: how link errors grow along the tree, measured on the error a
+  follower inherits. Per follower, the peak (and ℓ2) norm of its link error up to its
+  own first offset step (``meta["offset_steps"]``: a phase that changes the follower's
+  own offset makes an error that is its own, not passed down the chain; what its
+  followers get from that step still counts), divided by ``|e_i(0)| + median_j |e_j(0)|``
   (so that a follower's own initial error, e.g. the jitter of a generated fleet,
   does not count as amplification); the gain is ``exp(b)`` with ``b`` the
   least-squares slope of the logarithm of that ratio against the depth in the tree,
   over the depths the leader's motion can reach during the run (one link per
   update). ``> 1`` means errors grow along the chain (string instability).
   ``string_growth = string_gain ** (depth range)`` is the fitted growth from the
-  first followers to the last; ``flotilla run`` warns when ``string_gain > 1`` and
+  first followers to the last; :mod:`flotilla.warn` warns when ``string_gain > 1`` and
   ``string_growth > GROWTH_WARN`` (a fit over jittered fleets has noise).
 - ``link_spacing``: the median desired distance of a follower from its leader (m), from
   the final state and link error (``q_i − q_j − e_i``). ``flotilla run`` warns when
@@ -31,12 +34,8 @@ from typing import Any
 
 import numpy as np
 
-from flotilla.collisions import goal_warnings
 from flotilla.pairs import min_pair_distance
 from flotilla.sim.result import Result
-
-#: the fitted head-to-tail growth of link errors above which ``flotilla run`` warns
-GROWTH_WARN = 2.0
 
 
 def tree_order(r: Result) -> tuple[list[int], list[int], list[int]]:
@@ -105,27 +104,42 @@ def place_errors(r: Result) -> np.ndarray:
 def string_gain(r: Result) -> dict[str, Any]:
     """``string_gain`` (peak), ``string_gain_l2`` and ``string_growth`` (see the module docstring)."""
     order, _, depth = tree_order(r)
+    none = {"string_gain": None, "string_gain_l2": None, "string_growth": None}
     if len(order) < 2:
-        return {"string_gain": None, "string_gain_l2": None, "string_growth": None}
+        return none
     pos = list(r.position_indices)
     e = r.errors[:, order][:, :, pos]
     norm = np.sqrt((e * e).sum(axis=2))
-    dt = np.diff(r.times)
-    peak = norm.max(axis=0)
-    l2 = np.sqrt((dt[:, None] * norm[:-1] ** 2).sum(axis=0)) if dt.size else peak
+    t = np.asarray(r.times, float)
+    # each follower up to its own first offset step: what comes after is its own error
+    steps = r.meta.get("offset_steps") or {}
+    first = [min(steps.get(r.vehicles[u]) or [np.inf]) for u in order]
+    inside = t[:, None] < np.asarray(first, float)[None, :]  # (T, followers)
+    kept = inside.sum(axis=0) >= 2
+    if not kept.any():
+        return none
+    masked = np.where(inside, norm, 0.0)
+    peak = masked.max(axis=0)
+    dt = np.diff(t)
+    if dt.size:
+        l2 = np.sqrt((dt[:, None] * masked[:-1] ** 2 * inside[1:]).sum(axis=0))
+        last = np.asarray([t[inside[:, k]].max() if inside[:, k].any() else t[0] for k in range(len(order))])
+        span = np.sqrt(np.maximum(last - t[0], 1e-12))
+    else:
+        l2, span = peak, np.ones(len(order))
     d = np.asarray([depth[u] for u in order], float)
     e0 = norm[0]
     m0 = float(np.median(e0))
     scale = e0 + (m0 if m0 > 0 else 1.0)
     reach = max(2, len(r.update_times))
-    keep = d <= reach
-    d = d[keep]
+    keep = (d <= reach) & kept
+    if not keep.any():
+        return none
     out: dict[str, Any] = {}
-    span = float(np.sqrt(r.times[-1] - r.times[0])) if r.times.size > 1 else 1.0
     for name, values in (("string_gain", peak / scale), ("string_gain_l2", l2 / (scale * span))):
-        out[name] = _fit_gain(d, values[keep])
-    dmax = float(d.max() - d.min())
+        out[name] = _fit_gain(d[keep], values[keep])
     g = out["string_gain"]
+    dmax = float(np.ptp(d[keep]))
     out["string_growth"] = None if g is None else float(g**dmax)
     return out
 
@@ -201,31 +215,6 @@ def formation_metrics(r: Result) -> dict[str, Any]:
         out["link_spacing"] = link_spacing(r)
         out.update(string_gain(r))
     return out  # collisions and min_pair_distance: flotilla.collisions, flotilla.pairs
-
-
-def warnings(m: dict[str, Any]) -> list[str]:
-    """One-line warnings about a run's metrics (string instability, drift off the places, collisions, goals)."""
-    out = []
-    g, growth = m.get("string_gain"), m.get("string_growth")
-    if g is not None and g > 1.0 and growth is not None and growth > GROWTH_WARN:
-        out.append(
-            f"string_gain {g:.3g} > 1: link errors grow along the formation "
-            f"(x{growth:.3g} from the first followers to the last; see docs/scenarios.md)"
-        )
-    pe, spacing = m.get("place_error_final"), m.get("link_spacing")
-    if pe is not None and spacing and pe > spacing:
-        out.append(
-            f"place_error_final {pe:.3g} m > link_spacing {spacing:.3g} m: the formation ended off "
-            "its places by more than its spacing (drifted as a whole or did not converge; a "
-            "headway spacing stretches by design; see docs/scenarios.md)"
-        )
-    if m.get("collisions"):
-        out.append(
-            f"{m['collisions']} pairs of vehicles came closer than their radii "
-            f"(min_pair_distance {m.get('min_pair_distance', 0.0):.3g} m)"
-        )
-    out.extend(goal_warnings(m))  # unfinished, deadlocks, livelocks
-    return out
 
 
 def head_tail_peaks(r: Result, k: int = 10) -> tuple[float, float]:

@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from flotilla import registry
+from flotilla import registry, warn
 from flotilla.collisions import avoidance_metrics
 from flotilla.formation_metrics import formation_metrics
 from flotilla.pairs import min_pair_distance
@@ -80,7 +80,8 @@ def compute(r: Result) -> dict[str, Any]:
     """All metrics of a run (see ``docs/scenarios.md`` for their meaning and units).
 
     The common ones (:func:`common`), then those of the run's family
-    (``meta["family"]``, looked up in :mod:`flotilla.registry`), which override them.
+    (``meta["family"]``, looked up in :mod:`flotilla.registry`), which override them,
+    then ``warnings``: the checks of :mod:`flotilla.warn` that fired on them.
     """
     out = common(r)
     name = str(r.meta.get("family", ""))
@@ -88,8 +89,10 @@ def compute(r: Result) -> dict[str, Any]:
         try:
             family = registry.get(name)
         except KeyError:
-            return out  # a family that is not installed here: the common metrics only
-        out.update(family.metrics(r))
+            family = None  # a family that is not installed here: the common metrics only
+        if family is not None:
+            out.update(family.metrics(r))
+    out["warnings"] = warn.check(out)
     return out
 
 

@@ -13,7 +13,8 @@ with the scenario's network faults) and keeps its metrics. The sweep folder hold
   was edited (or that an older flotilla computed) is run again. A job file that is
   empty or not a valid record is run again too;
 - ``results.csv``: one row per run (in grid order), parameters then metrics as
-  columns (nested metrics flattened with dots). Wall-time metrics (solve times) vary
+  columns (nested metrics flattened with dots; ``warnings`` the names of the run's
+  warnings, :mod:`flotilla.warn`, joined by ``;``). Wall-time metrics (solve times) vary
   from run to run and are left out of the table (they stay in ``runs/``), so a
   sweep interrupted and resumed gives the same table as one run through;
 - ``summary.png``: the main metrics against the first grid key, mean ± standard
@@ -44,7 +45,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from flotilla import __version__, metrics
+from flotilla import __version__, metrics, warn
 from flotilla import scenario as scenario_mod
 from flotilla.build import simulate
 from flotilla.errors import ScenarioError
@@ -191,7 +192,9 @@ def run_job(job: Job) -> dict[str, Any]:
     else:
         sc = scenario_mod.load(job.scenario, list(job.overrides), job.seed)
     m = metrics.compute(simulate(sc))
-    return {"id": job.id, "job": job.record(), "metrics": flatten(m)}
+    flat = flatten(m)
+    flat["warnings"] = warn.names(m.get("warnings") or [])  # the table's column; the records below
+    return {"id": job.id, "job": job.record(), "metrics": flat, "warnings": m.get("warnings") or []}
 
 
 def _worker_init() -> None:
@@ -417,6 +420,22 @@ def rows(all_jobs: Iterable[Job], store: Store) -> tuple[list[str], list[dict[st
         row.update({k: rec["metrics"].get(k) for k in metric_keys})
         out.append(row)
     return header, out
+
+
+def warning_summary(all_jobs: Sequence[Job], out: str | Path) -> list[str]:
+    """One line per warning over the sweep's finished runs (:func:`flotilla.warn.summarise`).
+
+    A run is labelled by its grid point and seed (``key=value ...``); its warnings are the
+    ``warnings`` column of ``results.csv``.
+    """
+    store = Store(out)
+    done = store.done()
+    runs: dict[str, list[str]] = {}
+    for j in all_jobs:
+        if j.id in done:
+            label = " ".join(f"{k}={v}" for k, v in j.params.items()) or j.id
+            runs[label] = str(store.load(j.id)["metrics"].get("warnings") or "").split(";")
+    return warn.summarise(runs)
 
 
 def write_table(all_jobs: Sequence[Job], store: Store) -> Path:

@@ -80,6 +80,29 @@ class FleetParts:
     family: str | None = None
 
 
+def offset_steps(sc: Scenario) -> dict[str, list[float]]:
+    """Per follower, the phase starts at which its own desired offset changes (s); only followers that step.
+
+    A phase that names no offset for a follower keeps the one before (the first phase's
+    offset may come from the vehicle's ``offset``). The string gain leaves these steps out
+    (:func:`flotilla.formation_metrics.string_gain`): a follower's own step is not an error
+    passed down the chain.
+    """
+    formation = getattr(sc, "formation", None)
+    phases = list(getattr(formation, "phases", None) or [])
+    if not phases:
+        return {}
+    current: dict[str, list[float]] = {v.id: list(v.offset) for v in sc.vehicles if v.offset is not None}
+    current.update({k: list(v) for k, v in phases[0].offsets.items()})
+    out: dict[str, list[float]] = {}
+    for ph in phases[1:]:
+        for vid, off in ph.offsets.items():
+            if vid in current and list(off) != current[vid]:
+                out.setdefault(vid, []).append(float(ph.start))
+            current[vid] = list(off)
+    return out
+
+
 def make_meta(sc: Scenario, family: Family, parts: FleetParts) -> dict[str, Any]:
     """A run's ``meta``: the common entries from the scenario and the parts, then the family's.
 
@@ -102,6 +125,7 @@ def make_meta(sc: Scenario, family: Family, parts: FleetParts) -> dict[str, Any]
         "update_period": sc.controller.update_period,
         "duration": sc.duration,
         "pairs": [[f, j] for f, j in parts.pairs],
+        "offset_steps": offset_steps(sc),
         "leaders": list(parts.leaders),
         "Q": weight(parts.Q, eye_e),
         "Q_rel": weight(parts.Q_rel, eye_e),

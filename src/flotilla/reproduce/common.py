@@ -17,7 +17,7 @@ from typing import Any, Concatenate, ParamSpec
 import numpy as np
 from tqdm import tqdm
 
-from flotilla import metrics, scenario
+from flotilla import metrics, scenario, warn
 from flotilla.bench import Record
 from flotilla.build import Run, build
 from flotilla.files import write_json
@@ -122,6 +122,7 @@ def run_job(job: Job, out: Path | None = None, measure: Measure | None = None) -
     m = metrics.compute(r)
     if measure is not None:
         m.update(measure(job, run, r))
+        m["warnings"] = warn.check(m)  # on the measured metrics too
     if out is not None and job.folder is not None:
         write_run(out / "runs" / job.folder, sc, r, m, figures=False)
     return Outcome(job, sc, r, m)
@@ -154,6 +155,26 @@ def finish(out: Path, summary: dict[str, Any], report: str) -> Path:
     return path
 
 
+def warning_summary(out: str | Path) -> list[str]:
+    """One line per warning over the run folders of a reproduction (``OUT/runs/*/metrics.json``).
+
+    :func:`flotilla.warn.summarise` of the ``warnings`` every run folder's metrics hold;
+    ``flotilla reproduce`` prints them. A reproduction runs bad configurations on purpose
+    (the paper's unstable scheme, a swap without keep-out): its warnings say which runs
+    a reader should not take for working ones.
+    """
+    import json
+
+    runs: dict[str, list[str]] = {}
+    for p in sorted(Path(out).glob("runs/**/metrics.json")):
+        try:
+            ws = json.loads(p.read_text(encoding="utf-8")).get("warnings") or []
+        except (OSError, ValueError, AttributeError):
+            continue
+        runs[str(p.parent.relative_to(Path(out) / "runs"))] = [str(w.get("name", "")) for w in ws]
+    return warn.summarise(runs)
+
+
 def records_json(records: Iterable[Record]) -> list[dict[str, Any]]:
     """Benchmark records as JSON-ready dicts (for a summary)."""
     return [{"name": b.name, "metric": b.metric, "value": b.value, "unit": b.unit} for b in records]
@@ -170,4 +191,5 @@ __all__ = [
     "reproduction",
     "run_job",
     "run_jobs",
+    "warning_summary",
 ]

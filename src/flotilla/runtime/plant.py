@@ -40,7 +40,7 @@ from typing import IO, Any
 
 import numpy as np
 
-from flotilla import metrics, scenario
+from flotilla import metrics, scenario, warn
 from flotilla.build import build
 from flotilla.control.base import Plan
 from flotilla.fsio import atomic_write
@@ -426,7 +426,7 @@ def mark_dead_updates(result: Any, fleet: RemoteFleet) -> int:
 
 def rejected_total(network: dict[str, Any]) -> int:
     """Messages dropped by any check (the sum of the ``rejected_*`` counters)."""
-    return int(sum(v for k, v in network.items() if k.startswith("rejected_")))
+    return int(sum(warn.rejected(network).values()))
 
 
 def runtime_metrics(fleet: RemoteFleet) -> dict[str, Any]:
@@ -501,6 +501,7 @@ def serve(spec: RunSpec, supervisor: PipeSupervisor | None, progress: bool) -> i
         m["runtime"] = result.meta["runtime"]
         if "stopped_at" in result.meta:
             m["stopped_at"] = result.meta["stopped_at"]
+        m["warnings"] = warn.check(m)  # after the runtime's counters: the same checks as flotilla run
         write_run(out, sc, result, m, figures=not bool(spec.extra.get("no_figures")))
         return 130 if fleet.stop_requested else 0
     finally:
