@@ -227,6 +227,12 @@ def _cmd_agents(args: argparse.Namespace) -> int:
     for flag, value in (("--deadline", args.deadline), ("--start-timeout", args.start_timeout)):
         if value is not None and not 0 < value < 1e6:
             raise ScenarioError(flag, f"must be a positive number of seconds, got {value}")
+    from flotilla.runtime.transport import host_problem
+
+    for flag, host in (("--host", args.host), ("--live-host", args.live_host if args.live is not None else None)):
+        problem = None if host is None else host_problem(host)
+        if problem:
+            raise ScenarioError(flag, problem)
     if args.port_base is not None and not 1 <= args.port_base <= 65535 - len(sc.vehicles):
         raise ScenarioError("--port-base", f"must leave a port for the plant and each agent within 1..65535, got {args.port_base}")
     options = AgentOptions(

@@ -310,35 +310,36 @@ def run_sweep(
 
     if workers is not None and workers < 1:
         raise ScenarioError("--workers", f"must be at least 1, got {workers}")
-    with SweepFolder(out):
-        store = Store(out)
-        done = store.done()
-        todo = [j for j in all_jobs if j.id not in done]
-        try:
-            with tqdm(
-                total=len(all_jobs),
-                initial=len(all_jobs) - len(todo),
-                desc="sweep",
-                unit="run",
-                disable=not progress,
-            ) as bar:
-                if todo:
-                    runner = _run_ray if executor == "ray" else _run_local
-                    runner(todo, store, bar.update, workers, ray_address)
-        finally:
-            table = write_table(all_jobs, store)
-        if figure:
-            write_figure(all_jobs, store, Path(out) / "summary.png")
+    # Ray first: a Ray that cannot start or be reached is one line, and no sweep folder is made
+    ray_session = _RaySession(workers, ray_address) if executor == "ray" else None
+    try:
+        with SweepFolder(out):
+            store = Store(out)
+            done = store.done()
+            todo = [j for j in all_jobs if j.id not in done]
+            try:
+                with tqdm(
+                    total=len(all_jobs),
+                    initial=len(all_jobs) - len(todo),
+                    desc="sweep",
+                    unit="run",
+                    disable=not progress,
+                ) as bar:
+                    if todo and ray_session is not None:
+                        _run_ray(todo, store, bar.update, ray_session)
+                    elif todo:
+                        _run_local(todo, store, bar.update, workers)
+            finally:
+                table = write_table(all_jobs, store)
+            if figure:
+                write_figure(all_jobs, store, Path(out) / "summary.png")
+    finally:
+        if ray_session is not None:
+            ray_session.close()
     return table
 
 
-def _run_local(
-    todo: Sequence[Job],
-    store: Store,
-    tick: Callable[[int], Any],
-    workers: int | None,
-    ray_address: str | None,
-) -> None:
+def _run_local(todo: Sequence[Job], store: Store, tick: Callable[[int], Any], workers: int | None) -> None:
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
     n = workers or os.cpu_count() or 1
@@ -364,40 +365,85 @@ def _run_local(
     pool.shutdown(wait=True)
 
 
-def _run_ray(
-    todo: Sequence[Job],
-    store: Store,
-    tick: Callable[[int], Any],
-    workers: int | None,
-    ray_address: str | None,
-) -> None:
-    try:
-        import ray
-    except ImportError:
-        raise ScenarioError(
-            "--executor", "ray is not installed (pip install 'flotilla[distributed]')"
-        ) from None
-    started = False
-    if not ray.is_initialized():
+class _RaySession:
+    """A Ray connection for one sweep: a local Ray started for it (``workers`` CPUs), or the
+    cluster at ``address``. A failure to start or reach it (Ray's own timeouts included) is
+    one line (:class:`~flotilla.errors.ScenarioError` naming ``--executor`` or
+    ``--ray-address``)."""
+
+    def __init__(self, workers: int | None, address: str | None) -> None:
+        try:
+            import ray
+        except ImportError:
+            raise ScenarioError(
+                "--executor", "ray is not installed (pip install 'flotilla[distributed]')"
+            ) from None
+        self.ray = ray
+        self.started = False
+        if ray.is_initialized():
+            return
         kwargs: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False}
-        if ray_address:
-            kwargs["address"] = ray_address
+        if address:
+            kwargs["address"] = address
         elif workers:
             kwargs["num_cpus"] = workers
-        ray.init(**kwargs)
-        started = True
+        what = ("--ray-address", f"cannot reach the Ray cluster at {address!r}") if address else (
+            "--executor", "cannot start a local Ray")
+        if address:  # ray.init retries an address nobody answers on for minutes: ask first
+            problem = _unreachable(address)
+            if problem:
+                raise ScenarioError("--ray-address", f"cannot reach the Ray cluster at {address!r}: {problem}")
+        try:
+            ray.init(**kwargs)
+        except Exception as e:  # Ray's own errors: a node start that timed out, a refused address...
+            self._shutdown()
+            first = (str(e).strip().splitlines() or [type(e).__name__])[0]
+            raise ScenarioError(what[0], f"{what[1]}: {first}") from None
+        self.started = True
+
+    def _shutdown(self) -> None:
+        try:
+            self.ray.shutdown()
+        except Exception:  # nothing to stop
+            pass
+
+    def close(self) -> None:
+        """Stop the Ray this session started (a cluster it joined keeps running)."""
+        if self.started:
+            self._shutdown()
+
+
+#: how long the head node of a cluster may take to accept a TCP connection, s
+RAY_CONNECT_TIMEOUT = 5.0
+
+
+def _unreachable(address: str) -> str | None:
+    """Why nothing accepts a TCP connection at a Ray address ``[ray://]HOST:PORT`` (None: something
+    does, or the address is not of that form, e.g. ``auto``)."""
+    import socket
+
+    rest = address.removeprefix("ray://")
+    host, sep, port = rest.rpartition(":")
+    if not sep or not port.isdigit() or not host:
+        return None
+    host = host.strip("[]")
     try:
-        task = ray.remote(run_job)
-        refs = {task.remote(j): j for j in todo}
-        pending = list(refs)
-        while pending:
-            ready, pending = ray.wait(pending, num_returns=1)
-            for r in ready:
-                store.save(ray.get(r))
-                tick(1)
-    finally:
-        if started:
-            ray.shutdown()
+        with socket.create_connection((host, int(port)), timeout=RAY_CONNECT_TIMEOUT):
+            return None
+    except (OSError, ValueError, OverflowError) as e:
+        return str(getattr(e, "strerror", None) or e or type(e).__name__)
+
+
+def _run_ray(todo: Sequence[Job], store: Store, tick: Callable[[int], Any], session: _RaySession) -> None:
+    ray = session.ray
+    task = ray.remote(run_job)
+    refs = {task.remote(j): j for j in todo}
+    pending = list(refs)
+    while pending:
+        ready, pending = ray.wait(pending, num_returns=1)
+        for r in ready:
+            store.save(ray.get(r))
+            tick(1)
 
 
 def rows(all_jobs: Iterable[Job], store: Store) -> tuple[list[str], list[dict[str, Any]]]:

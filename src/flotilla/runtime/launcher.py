@@ -70,8 +70,19 @@ class AgentsFailed(FlotillaError):
     """
 
     def __init__(self, status: int, logs: Path) -> None:
-        super().__init__(f"the plant process failed (status {status}); see {logs}/")
+        why = _last_plant_line(logs)
+        super().__init__(f"the plant process failed (status {status}{': ' + why if why else ''}); see {logs}/")
         self.status, self.logs = status, logs
+
+
+def _last_plant_line(logs: Path) -> str:
+    """The plant's own one-line reason (its last ``plant: ...`` line on stderr), if it wrote one."""
+    try:
+        text = (logs / "plant-stderr.log").read_text(errors="replace")
+    except OSError:
+        return ""
+    lines = [ln.strip() for ln in text.splitlines() if ln.startswith("plant: ")]
+    return lines[-1].removeprefix("plant: ") if lines else ""
 
 
 @dataclass(frozen=True)

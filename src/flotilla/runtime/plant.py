@@ -531,7 +531,16 @@ def main(argv: list[str] | None = None) -> int:
     if args.fds:
         r, w = (int(x) for x in args.fds.split(","))
         supervisor = PipeSupervisor(r, os.fdopen(w, "w"))
-    return serve(spec, supervisor, progress=not args.quiet)
+    try:
+        return serve(spec, supervisor, progress=not args.quiet)
+    except Exception as e:  # one line where the user looks (stderr), the traceback in the log (stdout)
+        import traceback
+
+        traceback.print_exc(file=sys.stdout)
+        sys.stdout.flush()
+        first = (str(e).strip().splitlines() or [""])[0]
+        print(f"plant: {type(e).__name__}: {first} (traceback in runtime/logs/plant.log)", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -101,6 +101,33 @@ def port_in_use(host: str, port: int) -> bool:
     return False
 
 
+def host_problem(host: str) -> str | None:
+    """Why no process of a run could listen on ``host`` (None when one can).
+
+    ``host`` must be an IPv4 or IPv6 address or a name that resolves, and an address of
+    this machine (a TCP socket binds it); checked before any process starts, so that a bad
+    ``--host`` is one line, never a transport's traceback.
+    """
+    import ipaddress
+
+    try:
+        ipaddress.ip_address(host)
+    except ValueError:
+        if not host or any(c.isspace() or c in "/[]" for c in host):
+            return f"{host!r} is not an IP address or a host name"
+        try:
+            socket.getaddrinfo(host, None, type=socket.SOCK_STREAM)
+        except (OSError, UnicodeError) as e:
+            return f"{host!r} is not an IP address and does not resolve ({e})"
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    try:
+        with socket.socket(family, socket.SOCK_STREAM) as s:
+            s.bind((host, 0))
+    except (OSError, UnicodeError, ValueError, OverflowError) as e:
+        return f"cannot listen on {host!r} ({getattr(e, 'strerror', None) or e}): not an address of this machine?"
+    return None
+
+
 def free_ports(n: int, host: str = "127.0.0.1", seed: int | None = None) -> list[int]:
     """``n`` distinct TCP ports free on ``host`` now, outside the kernel's ephemeral range.
 
