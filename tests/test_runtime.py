@@ -256,8 +256,11 @@ def test_zenoh_config_is_peer_mode_with_explicit_endpoints_and_no_scouting() -> 
     assert json.loads(conf.get_json("scouting/gossip/enabled")) is False
 
 
-def test_a_stalled_agent_misses_the_deadline_and_its_vehicle_holds_its_plan(workdir: Path) -> None:
-    with running(workdir, "--set", "duration=6.0", "--realtime", "--deadline", "0.4") as run:
+def test_a_stalled_agent_is_named_stalled_its_updates_are_down_and_its_vehicle_holds_its_plan(workdir: Path) -> None:
+    """SIGSTOP stops the agent's heartbeat thread too: the plant names it stalled (an event), does
+    not wait for it (no deadline miss, although the deadline is long) and counts its updates down
+    until it beats again."""
+    with running(workdir, "--set", "duration=6.0", "--realtime", "--deadline", "5.0") as run:
         stalled = run.pid("3")
         run.under_way("3", after=1.0)  # the run is under way (realtime: 0.2 s per update)
         os.kill(stalled, signal.SIGSTOP)
@@ -265,14 +268,16 @@ def test_a_stalled_agent_misses_the_deadline_and_its_vehicle_holds_its_plan(work
         os.kill(stalled, signal.SIGCONT)
     assert run.proc.returncode == 0, run.err[-2000:]
     m = json.loads((workdir / "metrics.json").read_text())
-    assert (
-        m["faults"]["updates_missed"] > 0
-        and m["faults"]["deadline_miss"] == m["faults"]["updates_missed"]
-    )
+    assert m["faults"]["agent_stalled"] == 1 and m["faults"]["updates_down"] > 0
+    assert m["faults"]["updates_missed"] == 0 and m["faults"]["deadline_miss"] == 0
+    assert "updates_down" in [w["name"] for w in m["warnings"]]
     r = Result.load(workdir)
-    missed = np.flatnonzero(r.statuses[:, 2] == "missed")
-    assert missed.size and np.isfinite(r.states).all()
-    # while it missed, vehicle 3 executed its last plan, shifted
-    k0 = missed[0] - 1
-    row = int(round(r.update_times[missed[0]] / 0.2 * 10))
+    kinds = [e["kind"] for e in r.events if e.get("vehicles") == ["3"]]
+    assert kinds.index("agent_stalled") < kinds.index("agent_resumed")
+    down = np.flatnonzero(r.statuses[:, 2] == "down")
+    assert down.size == m["faults"]["updates_down"] and np.isfinite(r.states).all()
+    assert (r.statuses[down[-1] + 1 :, 2] != "down").all()  # it rejoined
+    # while it was down, vehicle 3 executed its last plan, shifted
+    k0 = down[0] - 1
+    row = int(round(r.update_times[down[0]] / 0.2 * 10))
     assert r.inputs[row, 2, 0] == pytest.approx(r.plans[k0, 2, 1, 0])

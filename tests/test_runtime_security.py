@@ -229,7 +229,7 @@ def test_access_rules_name_each_peer_by_certificate_and_allow_only_its_keys() ->
     acl = security.access_control("r", "plant", table)
     assert acl["enabled"] and acl["default_permission"] == "deny"
     by_id = {r["id"]: r for r in acl["rules"]}
-    assert by_id["in-s-agent-2"]["key_exprs"] == ["flotilla/r/2/control"]
+    assert by_id["in-s-agent-2"]["key_exprs"] == ["flotilla/r/2/control", "flotilla/r/2/heartbeat"]
     assert by_id["out-s-agent-2"]["key_exprs"] == ["flotilla/r/2/measurement"]
     subj = {s["id"]: s["cert_common_names"] for s in acl["subjects"]}
     assert subj["s-agent-1"] == ["flotilla-r-agent-1"]

@@ -224,7 +224,7 @@ def _cmd_agents(args: argparse.Namespace) -> int:
     from flotilla.fsio import check_target
 
     check_target(out, "--out", "folder")
-    for flag, value in (("--deadline", args.deadline), ("--start-timeout", args.start_timeout)):
+    for flag, value in (("--deadline", args.deadline), ("--start-timeout", args.start_timeout), ("--stall-after", args.stall_after)):
         if value is not None and not 0 < value < 1e6:
             raise ScenarioError(flag, f"must be a positive number of seconds, got {value}")
     from flotilla.runtime.transport import host_problem
@@ -247,6 +247,7 @@ def _cmd_agents(args: argparse.Namespace) -> int:
         insecure=args.insecure,
         respawn=args.respawn,
         live=_agents_live(args),
+        stall_after=args.stall_after,
     )
     code = run_agents(sc, out, options)
     if code not in (0, 130):
@@ -506,6 +507,7 @@ def parser() -> argparse.ArgumentParser:
     g.add_argument("--realtime", action="store_true", help="pace updates at δ of wall time")
     g.add_argument("--insecure", action="store_true", help="plain TCP links, no certificates or access control (debugging; messages are still signed)")
     g.add_argument("--respawn", action="store_true", help="restart an agent process that dies unasked")
+    g.add_argument("--stall-after", dest="stall_after", type=float, metavar="S", help="an agent whose heartbeats stop for S s of wall time is stalled: not waited for, its updates down (default δ, at least 0.1)")
     sp.add_argument("--no-figures", action="store_true", help="do not draw the PNG figures")
     sp.add_argument("-q", "--quiet", action="store_true", help="print nothing on success")
     _live_options(sp)

@@ -176,6 +176,7 @@ FAULT_KINDS = (
     "deadline_miss",
     "message_late",
     "message_rejected",
+    "agent_stalled",
 )
 
 

@@ -40,6 +40,7 @@ from typing import Any
 from flotilla import scenario
 from flotilla.build import build
 from flotilla.runtime import schema
+from flotilla.runtime.liveness import Heartbeat, exit_with, heartbeat_period
 from flotilla.runtime.schema import (
     SCHEMA_VERSION,
     Expectations,
@@ -118,6 +119,9 @@ class Agent:
     # -- the loop ----------------------------------------------------------------------------
     def run(self) -> int:
         """Serve until stopped; the exit status."""
+        beat = str(self.incarnation).encode()
+        key = self.keys.heartbeat(self.name)
+        heart = Heartbeat(lambda: self.bus.put(key, beat), heartbeat_period(self.spec.stall_after))
         try:
             while not self.stopping:
                 item = self._deferred.pop(0) if self._deferred else self.bus.recv(0.25)
@@ -127,6 +131,7 @@ class Agent:
                     self._handle(*item)
             return 0
         finally:
+            heart.stop()
             self.bus.close()
 
     def _gone(self) -> bool:
@@ -305,7 +310,10 @@ class Agent:
 
 
 def _sigterm(signum: int, frame: FrameType | None) -> None:
-    raise SystemExit(0)
+    """The launcher ends the run: nothing of an agent's is kept, so leave at once."""
+    for stream in (sys.stdout, sys.stderr):
+        stream.flush()
+    os._exit(0)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -320,6 +328,7 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, _sigterm)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the launcher stops us (via the plant)
     spec = RunSpec.load(args[0])
+    exit_with(spec.launcher or os.getppid())  # never outlive the launcher (a kill -9 of it included)
     try:
         spec.check_port(args[1], spec.ports[args[1]])  # before the (slower) build
         agent = Agent(spec, args[1], int(args[2]))

@@ -50,7 +50,7 @@ from flotilla import fsio, scenario
 from flotilla.build import build
 from flotilla.errors import FlotillaError, ScenarioError
 from flotilla.fsio import atomic_write
-from flotilla.runtime import security
+from flotilla.runtime import liveness, security
 from flotilla.runtime.schema import MAX_MESSAGE_BYTES
 from flotilla.runtime.spec import PORT_IN_USE, RunSpec
 from flotilla.runtime.transport import chunk, free_ports, port_in_use
@@ -116,6 +116,9 @@ class AgentOptions:
         Restart an agent process that dies unasked.
     live : dict of str to str
         ``--live``: ``{"live": "HOST:PORT", "live_wait": S}`` for the plant (:func:`flotilla.live.from_spec`).
+    stall_after : float, optional
+        Heartbeats stopped this long (s of wall time) make an agent stalled (default
+        :func:`flotilla.runtime.liveness.stall_after` of δ: δ, at least 0.1 s).
     """
 
     host: str = "127.0.0.1"
@@ -132,6 +135,7 @@ class AgentOptions:
     insecure: bool = False
     respawn: bool = False
     live: dict[str, str] = field(default_factory=dict)
+    stall_after: float | None = None
 
 
 class Supervisor:
@@ -354,6 +358,7 @@ def prepare(sc: Scenario, out: Path, live: Path, options: AgentOptions) -> RunSp
         extra={"no_figures": "" if options.figures else "1", **options.live},
         live=str(live.resolve()),
         launcher=os.getpid(),
+        stall_after=options.stall_after if options.stall_after is not None else liveness.stall_after(sc.controller.update_period),
     )
     spec.save(live / "runtime.json")
     return spec

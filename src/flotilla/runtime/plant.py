@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import shutil
 import signal
 import sys
 import time
@@ -48,6 +49,7 @@ from flotilla.live import from_spec, scenario_obstacles
 from flotilla.models.base import Array
 from flotilla.runio import write_run
 from flotilla.runtime import schema
+from flotilla.runtime.liveness import exit_with
 from flotilla.runtime.schema import (
     SCHEMA_VERSION,
     Control,
@@ -160,6 +162,12 @@ class RemoteFleet:
         self.keys = Keys(spec.run)
         for a in spec.agents:  # one key each: access rules match exact keys, not wildcards
             bus.subscribe(self.keys.control(a))
+            bus.subscribe(self.keys.heartbeat(a), self._on_heartbeat)
+        #: agent → wall time (monotonic) of its current incarnation's last heartbeat
+        self.beats: dict[str, float] = {}
+        self._beat_agent = {self.keys.heartbeat(a): a for a in spec.agents}
+        #: agents whose heartbeats stopped (SIGSTOP, a hung host): not waited for, updates down
+        self.stalled: set[str] = set()
         self.names = [controller_name(c) for c in sim.controllers]
         if self.names != list(spec.agents):
             raise RuntimeError("the run spec's agents do not match the scenario's controllers")
@@ -213,9 +221,10 @@ class RemoteFleet:
                     self.dead.add(name)
                     self._gave_up.add(name)
         pending: dict[str, int] = {}
+        self._check_stalls(t, set(self.names[c] for c in active))
         for c in active:
             name = self.names[c]
-            if name in self.dead:
+            if name in self.dead or name in self.stalled:
                 self.dead_updates.append((k, c))
                 continue  # not waited for: its vehicle holds its last plan
             obs = sim.sensors.observe(sim.controllers[c].vehicles[0], t, x, self.requests[c])
@@ -226,10 +235,11 @@ class RemoteFleet:
         got: dict[int, Plan] = {}
         until = deadline_after(spec.deadline)
         # an interrupt does not cut an update short: the run stops before the next one
+        tick = min(0.1, self.spec.stall_after / 5.0)
         while pending:
-            item = self.bus.recv(min(remaining(until), 0.1))
-            if self._check_deaths(t):
-                for name in self.dead:
+            item = self.bus.recv(min(remaining(until), tick))
+            if self._check_deaths(t) | self._check_stalls(t, set(pending)):
+                for name in self.dead | self.stalled:
                     if pending.pop(name, None) is not None:
                         self.dead_updates.append((k, self.names.index(name)))
             if item is None:
@@ -261,6 +271,34 @@ class RemoteFleet:
                         self.expect[listener].append((a.sender, k, 1))
         self.update_wall.append(time.perf_counter() - start)
         return got
+
+    def _on_heartbeat(self, key: str, payload: bytes) -> None:
+        """A (sealed, checked) heartbeat, on the transport's thread: note when it came."""
+        name = self._beat_agent.get(key)
+        if name is not None and payload == str(self.incarnation[name]).encode():
+            self.beats[name] = time.monotonic()
+
+    def _check_stalls(self, t: float, among: set[str]) -> bool:
+        """Name the agents of ``among`` whose heartbeats stopped ``stall_after`` s ago ``stalled``
+        and the stalled ones that beat again ``resumed``; True when one became stalled."""
+        now = time.monotonic()
+        new = False
+        for name in sorted(among):
+            last = self.beats.get(name)
+            if last is None or name in self.dead or not self.alive[name]:
+                continue  # no heartbeat yet (or not alive): the deadline applies
+            silent = now - last
+            if name not in self.stalled and silent > self.spec.stall_after:
+                self.stalled.add(name)
+                self.counts["agent_stalled"] += 1
+                self.events.append({"t": t, "kind": "agent_stalled", "vehicles": [name], "silent_s": silent})
+                print(f"plant: {time.time():.3f} agent {name} stalled (no heartbeat for {silent:.3f} s)", flush=True)
+                new = True
+            elif name in self.stalled and silent <= self.spec.stall_after:
+                self.stalled.discard(name)
+                self.events.append({"t": t, "kind": "agent_resumed", "vehicles": [name]})
+                print(f"plant: {time.time():.3f} agent {name} resumed", flush=True)
+        return new
 
     def _bad_control(self, name: str, msg: Control) -> str:
         """Why a (decoded) control cannot be this agent's plan; empty when it can."""
@@ -308,6 +346,8 @@ class RemoteFleet:
         if self.supervisor is None:
             raise RuntimeError("outages need the launcher (flotilla agents)")
         self.incarnation[name] += 1
+        self.beats.pop(name, None)  # the new process's heartbeats start its clock again
+        self.stalled.discard(name)
         self.supervisor.start(name, self.incarnation[name])
         self.alive[name] = True
         required = {name} | {
@@ -531,6 +571,13 @@ def main(argv: list[str] | None = None) -> int:
     if args.fds:
         r, w = (int(x) for x in args.fds.split(","))
         supervisor = PipeSupervisor(r, os.fdopen(w, "w"))
+
+        def orphaned() -> None:  # the launcher is gone: nobody can publish this run, so nothing is kept
+            if spec.private:
+                remove_private(Path(spec.private))
+            shutil.rmtree(spec.out, ignore_errors=True)
+
+        exit_with(spec.launcher, orphaned)
     try:
         return serve(spec, supervisor, progress=not args.quiet)
     except Exception as e:  # one line where the user looks (stderr), the traceback in the log (stdout)

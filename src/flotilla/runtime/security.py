@@ -186,12 +186,13 @@ def topics(
     keys = Keys(run)
     out = {
         PLANT: Topics(
-            tuple(keys.measurement(a) for a in agents), tuple(keys.control(a) for a in agents)
+            tuple(keys.measurement(a) for a in agents),
+            (*(keys.control(a) for a in agents), *(keys.heartbeat(a) for a in agents)),
         )
     }
     for a in agents:
         out[a] = Topics(
-            (keys.control(a), *(keys.plan(v) for v in vehicles[a])),
+            (keys.control(a), keys.heartbeat(a), *(keys.plan(v) for v in vehicles[a])),
             (keys.measurement(a), *(keys.plan(v) for v in neighbors[a])),
         )
     return out

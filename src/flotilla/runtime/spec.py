@@ -71,6 +71,10 @@ class RunSpec:
     launcher : int
         The launcher's pid: an agent whose parent is not (or no longer) this process
         exits. 0: the agent's parent when it started.
+    stall_after : float
+        An agent whose heartbeats stopped this long (s of wall time) is stalled: its
+        updates are not waited for and count as ``down`` until it beats again
+        (:mod:`flotilla.runtime.liveness`).
     """
 
     run: str
@@ -94,6 +98,7 @@ class RunSpec:
     extra: dict[str, str] = field(default_factory=dict)
     live: str = ""
     launcher: int = 0
+    stall_after: float = 0.2
 
     @property
     def plant_endpoint(self) -> str:

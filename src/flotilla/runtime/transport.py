@@ -23,6 +23,7 @@ import socket
 import threading
 import time
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 from urllib.parse import quote
@@ -70,6 +71,10 @@ class Keys:
     def plan(self, vehicle: str) -> str:
         """Agent → listeners of ``vehicle``."""
         return f"{ROOT}/{chunk(self.run)}/{chunk(vehicle)}/plan"
+
+    def heartbeat(self, agent: str) -> str:
+        """Agent → plant: its heartbeat (:mod:`flotilla.runtime.liveness`)."""
+        return f"{ROOT}/{chunk(self.run)}/{chunk(agent)}/heartbeat"
 
     def all_controls(self) -> str:
         """Every agent's control key (the plant subscribes to this)."""
@@ -304,15 +309,19 @@ class Bus:
             out.update(self.sealer.counts)
         return +out
 
-    def subscribe(self, key: str) -> None:
-        """Receive samples of ``key`` (a key expression) into :attr:`queue`."""
-        self._subs.append(self.session.declare_subscriber(key, self._on_sample))
+    def subscribe(self, key: str, callback: Callable[[str, bytes], Any] | None = None) -> None:
+        """Receive samples of ``key`` (a key expression) into :attr:`queue`, or, with ``callback``,
+        hand each (checked) one to ``callback(key, payload)`` on the transport's thread instead."""
+        if callback is None:
+            self._subs.append(self.session.declare_subscriber(key, self._on_sample))
+        else:
+            self._subs.append(self.session.declare_subscriber(key, lambda s: self._on_sample(s, callback)))
 
     def _count(self, what: str) -> None:
         with self._lock:
             self._counts[what] += 1
 
-    def _on_sample(self, sample: Any) -> None:
+    def _on_sample(self, sample: Any, callback: Callable[[str, bytes], Any] | None = None) -> None:
         payload = sample.payload
         if len(payload) > self.max_bytes + self._overhead:
             self._count("rejected_oversized")
@@ -330,6 +339,9 @@ class Bus:
             ok = limit.take(time.monotonic())
         if not ok:
             self._count("rejected_rate")
+            return
+        if callback is not None:
+            callback(key, data)  # type: ignore[arg-type]
             return
         try:
             self.queue.put_nowait((key, data))  # type: ignore[arg-type]
