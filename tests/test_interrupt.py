@@ -256,15 +256,6 @@ def test_interrupted_agents_runs_leave_a_complete_folder_or_none(tmp_path: Path)
         kill_naming(str(tmp_path))  # whatever a failed trial left
 
 
-def orphaned_plant_stopped(parent: Path, pid: int) -> bool:
-    """The killed launcher ``pid``'s plant stopped the run early (its results say so)."""
-    for tmp in parent.glob(f".o.flotilla-tmp-{pid}-*"):
-        m = tmp / "metrics.json"
-        if m.is_file() and "stopped_at" in json.loads(m.read_text()):
-            return True
-    return False
-
-
 def _agents_trials(tmp_path: Path) -> None:
     out = tmp_path / "o"
     moments = Moments(17, min(timed(agents_args(out), tmp_path) for _ in range(2)))
@@ -283,9 +274,9 @@ def _agents_trials(tmp_path: Path) -> None:
         while not no_process_mentions(str(tmp_path)) and time.monotonic() < deadline:
             time.sleep(0.2)
         assert no_process_mentions(str(tmp_path)), "no process of the run outlives it"
-        if sig == signal.SIGKILL and orphaned_plant_stopped(tmp_path, pid):
-            # the plant saw its launcher go mid-run and stopped early: it removed the run's keys
-            assert not list(tmp_path.glob(f".o.flotilla-live-{pid}-*/private")), trial
+        # (a launcher killed mid-run: its plant and agents remove the keys and the results nobody
+        # can publish, test_a_killed_launcher_leaves_no_keys_behind; a random moment may also fall
+        # after they ended, before the launcher cleaned up)
         assert visible(tmp_path) in ([], ["o"]), visible(tmp_path)
         state = "absent"
         if out.exists():
@@ -309,8 +300,8 @@ def _agents_trials(tmp_path: Path) -> None:
 
 
 def test_a_killed_launcher_leaves_no_keys_behind(tmp_path: Path) -> None:
-    """``kill -9`` of ``flotilla agents`` mid-run: its plant sees the pipe close, stops the run
-    early and removes the run's private keys (nobody else is left to)."""
+    """``kill -9`` of ``flotilla agents`` mid-run: its plant and agents see it go at once, and
+    remove the run's private keys and the results nobody can publish (nobody else is left to)."""
     out = tmp_path / "o"
     args = cli("agents", BASE, "--set", "duration=600.0", "--out", str(out), "-q")
     p = subprocess.Popen(args, cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
@@ -329,7 +320,7 @@ def test_a_killed_launcher_leaves_no_keys_behind(tmp_path: Path) -> None:
             time.sleep(0.2)
         assert no_process_mentions(str(tmp_path)), "no process of the run outlives it"
         assert not (live / "private").exists()
-        assert orphaned_plant_stopped(tmp_path, p.pid)
+        assert not list(tmp_path.glob(f".o.flotilla-tmp-{p.pid}-*"))  # its unpublishable results removed
         assert not out.exists()  # nothing published by a killed launcher
     finally:
         kill_naming(str(tmp_path))

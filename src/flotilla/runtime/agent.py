@@ -34,6 +34,7 @@ import sys
 import time
 import traceback
 from collections import Counter
+from pathlib import Path
 from types import FrameType
 from typing import Any
 
@@ -52,6 +53,7 @@ from flotilla.runtime.schema import (
     Rejected,
     Stop,
 )
+from flotilla.runtime.security import remove_private
 from flotilla.runtime.spec import PORT_IN_USE, PortInUse, RunSpec
 from flotilla.runtime.transport import (
     QUEUE_SIZE,
@@ -328,7 +330,8 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, _sigterm)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the launcher stops us (via the plant)
     spec = RunSpec.load(args[0])
-    exit_with(spec.launcher or os.getppid())  # never outlive the launcher (a kill -9 of it included)
+    # never outlive the launcher (a kill -9 of it included); the run's keys go with it
+    exit_with(spec.launcher or os.getppid(), lambda: remove_private(Path(spec.private)) if spec.private else None)
     try:
         spec.check_port(args[1], spec.ports[args[1]])  # before the (slower) build
         agent = Agent(spec, args[1], int(args[2]))
