@@ -82,17 +82,18 @@ def test_place_errors_against_the_generated_places() -> None:
 
 
 def test_pair_distances_match_all_pairs() -> None:
-    sc = scenario.load("scale", ["vehicles.count=30", "duration=3.0", "vehicles.spacing=0.4", "vehicles.jitter=0.3",
+    """Against every pair by brute force, with radii (0.3 m) larger than the start's spacing allows."""
+    sc = scenario.load("scale", ["vehicles.count=30", "duration=3.0", "vehicles.spacing=0.55", "vehicles.jitter=0.0",
                                  'controller.topology="predecessor"', 'controller.input_reference="none"'])
     r = build.simulate(sc)
     P = r.states[:, :, list(r.position_indices)]
     D = np.linalg.norm(P[:, :, None] - P[:, None, :], axis=3)
     iu = np.triu_indices(P.shape[1], 1)
     brute = D[:, iu[0], iu[1]]
-    got = pair_distances(r, [0.25] * P.shape[1])
+    got = pair_distances(r, [0.3] * P.shape[1])
     assert got["min_pair_distance"] == pytest.approx(brute.min(), abs=1e-12)
-    assert got["collisions"] == int((brute < 0.5).any(axis=0).sum()) > 0
-    assert any("pairs of vehicles came closer" in w for w in warnings(metrics.compute(r)))
+    assert got["collisions"] == int((brute < 0.6).any(axis=0).sum()) > 0
+    assert pair_distances(r)["collisions"] == int((brute < 0.5).any(axis=0).sum())  # the run's own 0.25 m
 
 
 def test_paper_scheme_is_string_unstable_and_warned() -> None:

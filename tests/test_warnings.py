@@ -104,6 +104,38 @@ type = "fblin_mpc"
 update_period = 0.05
 """
 
+#: 1-D: two followers of a standing leader swap places at 1 s, so they must pass through each other
+CROSS = """
+name = "cross"
+duration = 4.0
+[model]
+type = "double_integrator"
+dimension = 1
+[[vehicles]]
+id = "a"
+position = [0.0]
+[[vehicles]]
+id = "b"
+position = [-1.0]
+leader = "a"
+[[vehicles]]
+id = "c"
+position = [-2.0]
+leader = "a"
+[[formation.phases]]
+start = 0.0
+offsets = { b = [-1.0], c = [-2.0] }
+leader_velocity = { a = [0.0] }
+[[formation.phases]]
+start = 1.0
+offsets = { b = [-2.0], c = [-1.0] }
+[controller]
+update_period = 0.2
+horizon = 2.0
+kappa = 25.0
+u_max = 2.0
+"""
+
 SCALE_PRED = ['controller.topology="predecessor"', 'controller.input_reference="none"']
 SWAP4 = ["vehicles.count=4", 'controller.avoidance.mode="off"']
 
@@ -112,10 +144,7 @@ CASES: dict[str, tuple[tuple[str, list[str]], tuple[str, list[str]]]] = {
     # Seiler, Pant & Hedrick: predecessor following with constant spacing amplifies link errors
     "string_gain": (("scale", ["vehicles.count=20", "duration=8.0", *SCALE_PRED]), ("TREES", [])),
     "place_drift": ((BASE, ["duration=3.0"]), ("scale", ["vehicles.count=12", "duration=2.0"])),
-    "vehicle_collisions": (
-        ("scale", ["vehicles.count=12", "duration=2.0", "vehicles.spacing=0.4", "vehicles.jitter=0.3", *SCALE_PRED]),
-        ("scale", ["vehicles.count=12", "duration=2.0"]),
-    ),
+    "vehicle_collisions": (("CROSS", []), ("CROSS", ["formation.phases.1.start=3.9"])),
     "obstacle_collisions": (("WHEELED", ["obstacles.0.center=[2.0, 0.0]"]), ("WHEELED", ["obstacles.0.center=[2.0, 5.0]"])),
     "unfinished": (("swap-circle", [*SWAP4, "duration=3.0"]), ("swap-circle", SWAP4)),
     "updates_down": (
@@ -127,9 +156,9 @@ CASES: dict[str, tuple[tuple[str, list[str]], tuple[str, list[str]]]] = {
 
 def _run(tmp_path: Path, capsys: pytest.CaptureFixture[str], name: str, sets: list[str]) -> tuple[list[str], list[str]]:
     """``flotilla run``: the names in its metrics.json's warnings, and its warning lines on stderr."""
-    if name in ("TREES", "WHEELED"):
+    if name in ("TREES", "WHEELED", "CROSS"):
         path = tmp_path / f"{name.lower()}.toml"
-        path.write_text(TREES if name == "TREES" else WHEELED.replace("BOX", "[2.0, 0.0]"))
+        path.write_text({"TREES": TREES, "CROSS": CROSS, "WHEELED": WHEELED.replace("BOX", "[2.0, 0.0]")}[name])
         name = str(path)
     out = tmp_path / f"out{len(list(tmp_path.iterdir()))}"
     args = ["run", name, "--out", str(out), "--no-figures", "-q"]
@@ -211,6 +240,31 @@ def test_rejected_messages_are_warned_and_none_is_not() -> None:
     assert w["name"] == "messages_rejected" and w["value"] == 99 and "rejected_replay 99" in w["message"]
     assert "rejected_signature" not in w["message"]
     assert warn.check({"network": {"rejected_replay": 0, "delivered": 500}}) == []
+
+
+@pytest.mark.parametrize(
+    ("sets", "key"),
+    [
+        (["vehicles.spacing=0.4"], "vehicles.spacing"),  # places closer than 2 radius = 0.5 m
+        (["vehicles.spacing=0.6", "vehicles.jitter=0.3"], "vehicles.jitter"),  # a start moved into contact
+    ],
+)
+def test_a_generated_fleet_that_would_start_in_contact_is_refused(
+    sets: list[str], key: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    code = main(["run", "scale", "--out", str(tmp_path / "o"), "-q", "--set", "vehicles.count=30",
+                 *[x for s in sets for x in ("--set", s)]])  # fmt: skip
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and err[0].startswith(f"flotilla: error: {key}:"), err
+    assert "2 radius = 0.5 m" in err[0]
+    # the start the check refused, measured independently: some pair within 2 radius
+    from scipy.spatial.distance import pdist
+
+    from flotilla.formation.generate import generate_fleet
+
+    spacing = float(sets[0].split("=")[1])
+    jitter = float(sets[1].split("=")[1]) if len(sets) > 1 else 0.0
+    assert pdist(generate_fleet(30, spacing=spacing, jitter=jitter, seed=0).positions).min() < 0.5
 
 
 def test_every_check_is_documented_with_its_threshold() -> None:

@@ -580,14 +580,46 @@ def _terminated(signum: int, frame: Any) -> None:
     raise SystemExit(128 + signum)  # unwinds like Ctrl-C: temporary folders are removed
 
 
+class _Interrupts:
+    """SIGINT: raise KeyboardInterrupt, as Python's own handler does, and count it.
+
+    A KeyboardInterrupt raised where the interpreter swallows exceptions (a weakref
+    callback of the import machinery, a ``__del__``: "Exception ignored in ...") would be
+    a lost Ctrl-C: the command ran on and exited 0. :func:`main` exits 130 whenever one
+    was counted.
+    """
+
+    def __init__(self) -> None:
+        self.count = 0
+
+    def __call__(self, signum: int, frame: Any) -> None:
+        self.count += 1
+        raise KeyboardInterrupt
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``flotilla`` console script."""
-    args = parser().parse_args(argv)
+    interrupts = _Interrupts()
+    in_main = threading.current_thread() is threading.main_thread()
+    previous_int = signal.getsignal(signal.SIGINT)
+    if in_main and previous_int is signal.default_int_handler:  # (not when the caller ignores it)
+        signal.signal(signal.SIGINT, interrupts)
+    try:
+        return _main(argv, interrupts)
+    finally:
+        if in_main and previous_int is signal.default_int_handler:
+            signal.signal(signal.SIGINT, previous_int)
+
+
+def _main(argv: list[str] | None, interrupts: _Interrupts) -> int:
     previous = signal.getsignal(signal.SIGTERM)
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGTERM, _terminated)
     try:
+        args = parser().parse_args(argv)
         code: int = args.func(args)
+        if interrupts.count and code != 130:  # a Ctrl-C the interpreter swallowed
+            raise KeyboardInterrupt
     except (ScenarioError, FlotillaError) as exc:
         print(f"flotilla: error: {exc}", file=sys.stderr)
         return 2

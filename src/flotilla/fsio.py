@@ -304,11 +304,19 @@ def live_folder(target: str | Path, key: str = "--out") -> Path:
     p = Path(os.path.abspath(target))
     _mkdirs(p.parent, key)
     live = p.parent / f".{p.name}.flotilla-live-{os.getpid()}-{secrets.token_hex(4)}"
+    made = False
     try:
-        live.mkdir(mode=0o700)
-    except OSError as exc:
-        raise ScenarioError(key, f"cannot write in {str(p.parent)!r}: {_one_line(exc)}") from None
-    os.chmod(live, 0o700)  # whatever the umask
+        with _signals_deferred():  # made and returned whole, or removed (see OutputFolder)
+            try:
+                live.mkdir(mode=0o700)
+            except OSError as exc:
+                raise ScenarioError(key, f"cannot write in {str(p.parent)!r}: {_one_line(exc)}") from None
+            made = True
+            os.chmod(live, 0o700)  # whatever the umask
+    except BaseException:
+        if made:
+            shutil.rmtree(live, ignore_errors=True)
+        raise
     return live
 
 
@@ -404,12 +412,22 @@ class OutputFolder:
         _mkdirs(parent, self.key)
         clean_stale(parent, p.name)
         tmp = parent / f".{p.name}.flotilla-tmp-{os.getpid()}-{secrets.token_hex(4)}"
+        # a Ctrl-C between the mkdir and the caller's ``with`` body would leave the folder
+        # behind (__exit__ is not called for a failed __enter__): held until it is recorded,
+        # and the folder removed if one comes right after
         try:
-            tmp.mkdir()
-        except OSError as exc:
-            raise ScenarioError(self.key, f"cannot write in {str(parent)!r}: {_one_line(exc)}") from None
-        self.tmp = tmp
-        self._abs = p
+            with _signals_deferred():
+                try:
+                    tmp.mkdir()
+                except OSError as exc:
+                    raise ScenarioError(self.key, f"cannot write in {str(parent)!r}: {_one_line(exc)}") from None
+                self.tmp = tmp
+                self._abs = p
+        except BaseException:
+            if self.tmp is not None:
+                shutil.rmtree(tmp, ignore_errors=True)
+                self.tmp = None
+            raise
         return tmp
 
     def __exit__(

@@ -584,6 +584,7 @@ def _expand_fleet(data: Any) -> Any:
         )
     except ValueError as exc:
         raise ScenarioError("vehicles.shape", str(exc)) from None
+    _check_start_apart(fleet.places, fleet.positions, spec, seed)
     vehicles = []
     for k, vid in enumerate(fleet.ids):
         v: dict[str, Any] = {"id": vid, "position": fleet.positions[k].tolist(), "radius": spec.radius}
@@ -604,6 +605,40 @@ def _expand_fleet(data: Any) -> Any:
             scheme["input_reference"] = "none"  # the leader's input needs the leader's broadcast
         out["controller"] = {**scheme, **ctrl}
     return out
+
+
+def _check_start_apart(places: Any, positions: Any, spec: FleetSpec, seed: Any, places_checked: bool = False) -> None:
+    """Refuse a generated formation whose start puts two vehicles in contact (closer than 2 radius).
+
+    A KD-tree query of the pairs within ``2 radius``, O(N log N). The places too close is
+    ``vehicles.spacing``'s fault; a start made so by the jitter is ``vehicles.jitter``'s
+    (a collision study starts them apart and lets them meet: without keep-out they do).
+    """
+    from scipy.spatial import cKDTree
+
+    reach = 2.0 * spec.radius
+    for what, pts in (("places", places), ("start", positions)):
+        if what == "places" and places_checked:
+            continue  # (a swap's ring spacing is checked with its shape)
+        P = np.asarray(pts, float)
+        if len(P) < 2:
+            return
+        pairs = cKDTree(P).query_pairs(reach, output_type="ndarray")
+        if pairs.size == 0:
+            continue
+        d = float(np.sqrt(((P[pairs[:, 0]] - P[pairs[:, 1]]) ** 2).sum(axis=1)).min())
+        if what == "places":
+            raise ScenarioError(
+                "vehicles.spacing",
+                f"{spec.spacing:g} m puts {len(pairs)} pairs of places closer than 2 radius = {reach:g} m "
+                f"(closest {d:.3g} m): vehicles would start in contact",
+            )
+        raise ScenarioError(
+            "vehicles.jitter",
+            f"{spec.jitter:g} m moves {len(pairs)} pairs of vehicles closer than 2 radius = {reach:g} m at the "
+            f"start (closest {d:.3g} m, seed {seed}): lower vehicles.jitter, raise vehicles.spacing, "
+            "or change the seed",
+        )
 
 
 def _transition_shape(spec: FleetSpec, shape_given: bool, dim: int) -> FleetSpec:
@@ -681,6 +716,7 @@ def _expand_swap(data: dict[str, Any], spec: FleetSpec, dim: int) -> dict[str, A
     if spec.count < 2:
         raise ScenarioError("vehicles.count", "a swap needs at least 2 vehicles")
     fleet = generate_swap(spec.count, spec.shape, spec.spacing, spec.jitter, spec.leader_position, _seed(data))
+    _check_start_apart(fleet.positions, fleet.positions, spec, _seed(data), places_checked=True)
     routed = _rotary_leaders(data, spec, fleet) if spec.route == "rotary" else {}
     return _goal_vehicles(data, spec, fleet, routed)
 

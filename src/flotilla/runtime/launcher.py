@@ -394,9 +394,10 @@ def run_agents(sc: Scenario, out: str | Path, options: AgentOptions | None = Non
             update={"controller": sc.controller.model_copy(update={"batch": "never"})}
         )
     with fsio.OutputFolder(out, kind="run") as tmp:
-        live = fsio.live_folder(out)
         keep = False
+        live: Path | None = None
         try:
+            live = fsio.live_folder(out)
             code, interrupted, failure = _run(sc, tmp, live, options)
             if failure:
                 raise FlotillaError(failure)
@@ -411,9 +412,10 @@ def run_agents(sc: Scenario, out: str | Path, options: AgentOptions | None = Non
                 (tmp / "runtime").mkdir(exist_ok=True)
                 os.replace(live / "logs", tmp / "runtime" / "logs")
         finally:
-            security.remove_private(live / "private")
-            if not keep:
-                shutil.rmtree(live, ignore_errors=True)
+            if live is not None:
+                security.remove_private(live / "private")
+                if not keep:
+                    shutil.rmtree(live, ignore_errors=True)
     return code
 
 
