@@ -290,7 +290,7 @@ def test_the_plant_refuses_a_short_plan_and_an_assumed_control_of_another_sender
     class _Bus:
         counts: dict[str, int] = {}  # noqa: RUF012
 
-        def subscribe(self, key: str) -> None:
+        def subscribe(self, key: str, callback: Any = None) -> None:
             pass
 
     sc = scenario.load(BASE, ["duration=1.0"])
