@@ -278,7 +278,8 @@ class FukushimaSpec(_Strict):
 class AvoidanceSpec(_Strict):
     """``[controller.avoidance]``: keep-out of vehicles and obstacles (DRHC, see docs/avoidance.md)."""
 
-    mode: Literal["off", "soft", "hard", "exact"] = "soft"
+    #: corridor (linear safe corridors: hard, feasible by construction) is DRHC's default
+    mode: Literal["off", "soft", "hard", "exact", "corridor"] = "corridor"
     vehicles: bool = True
     obstacles: bool = True
     margin: float = Field(0.05, ge=0.0)  # m, added to r_i + r_j
@@ -295,6 +296,9 @@ class AvoidanceSpec(_Strict):
     tangential_bias: float = Field(0.0, ge=0.0, le=1.0)  # right-hand rule: aim beside the goal (x distance)
     priority_share: float = Field(0.0, ge=0.0, le=0.5)  # priority by id: the larger id's extra share of a gap
     planes: Literal["predicted", "voronoi"] = "predicted"  # separating planes of the predictions, or BVC
+    # deadlock rule (flotilla.control.keepout.subgoals): priority-based subgoals (LSC), the
+    # right-hand perturbation (Zhou et al.), or none
+    deadlock: Literal["priority", "right_hand", "none"] = "right_hand"
     exact_steps: int = Field(2, ge=1)
     exact_neighbors: int = Field(2, ge=1)
     big_m: float = Field(100.0, gt=0.0)  # m

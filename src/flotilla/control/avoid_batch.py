@@ -67,7 +67,7 @@ class RowBatchSolver:
         batch: list[int] = []
         H0 = requests[0][0] if requests else None
         for i, (H, _, _, _, rows, s, _) in enumerate(requests):
-            if s.mode in ("soft", "hard") and not rows.binary and H is H0 and rows.count:
+            if s.mode in ("soft", "hard", "corridor") and not rows.binary and H is H0 and rows.count:
                 batch.append(i)
             else:
                 out[i] = solve_with_rows(*requests[i])
@@ -81,8 +81,8 @@ class RowBatchSolver:
         self, requests: Sequence[RowRequest], guesses: Sequence[Array], batch: list[int],
         out: list[RowSolution | None],
     ) -> None:
-        # one batch per mode (hard problems have no slacks)
-        for mode in ("soft", "hard"):
+        # one batch per mode (hard problems and corridors have no slacks)
+        for mode in ("soft", "hard", "corridor"):
             idx = [i for i in batch if requests[i][5].mode == mode]
             if idx:
                 self._solve_mode(requests, guesses, idx, out, mode == "soft")

@@ -294,7 +294,7 @@ class AvoidingFleet(Controller):
         """
         if paths is None or not self._fleet_rows:
             return set()
-        idx, now, prev, dev = [], [], [], []
+        idx, now, prev, dev, start = [], [], [], [], []
         for i in self._loose:
             c = self.subs[i]
             la = c._avoid
@@ -305,6 +305,7 @@ class AvoidingFleet(Controller):
             idx.append(i)
             now.append(observation.absolute[c.vehicle][la.pos])
             prev.append(paths[k, 1:])
+            start.append(paths[k, 0])
             dev.append(la.deviation if c._k else self._no_dev)
         if not idx:
             return set()
@@ -329,6 +330,7 @@ class AvoidingFleet(Controller):
             vp,
             av0.avoider.s,
             av0.avoider.dt,
+            np.asarray(start, float),
         ).parts(names)
         for i, part in zip(idx, parts, strict=True):
             self.subs[i]._avoid.avoider.pending = (t, *part)  # type: ignore[union-attr]

@@ -51,6 +51,7 @@ from flotilla.control.constraints import (
     solve_with_rows,
 )
 from flotilla.control.drhc import DRHCController
+from flotilla.control.keepout.corridors import terminal_rows
 from flotilla.formation.stacked import StackedReferences
 from flotilla.models.base import Array
 from flotilla.solvers.base import SolveStatus
@@ -72,7 +73,7 @@ def eligible(c: DRHCController, first: DRHCController) -> bool:
         and st.reduced
         and st.nlp is None
         and st.soc_F is None
-        and s.mode in ("soft", "hard")
+        and s.mode in ("soft", "hard", "corridor")
         and bool(s.batch_solve)
         and f is not None
         and s == f.avoider.s
@@ -154,6 +155,8 @@ class LeaderArrays:
         self._PU_flat = self.PU.reshape(-1, self.PU.shape[2])
         self.ZN_U, self.ZN_q, self.Az, self.Bu = la0.ZN_U, la0.ZN_q, la0.Az, la0.Bu
         self.deviation = la0.deviation
+        self.stop_U = la0.stop_U if la0.stop is not None else None
+        self.stop_q = la0.stop_q if la0.stop is not None else None
         self.bound = c0.compatibility_bound
         self.H = st.problem.H
         self.box = BatchedBoxQP(self.H, threads=1)
@@ -239,7 +242,7 @@ class LeaderArrays:
         f = _gemv(st.F, Q)
         C = _gemv(self.Pq, Q[:, None, :])  # positions with zero input, steps 1..N + 1, (V, N + 1, d)
         now = X[:, self.pos]
-        flat = self._rows(t, now, C, senders, paths, pairs, own)
+        flat = self._rows(t, now, C, senders, paths, pairs, own, Q)
         counts = flat.counts
         U = np.zeros((V, N * m))
         cost = np.zeros(V)
@@ -260,7 +263,9 @@ class LeaderArrays:
         controls = U.reshape(V, N, m)
         assumed = np.empty((V, N, m))
         assumed[:, :-1] = controls[:, 1:]
-        if self.settings.padding == "terminal":
+        if self.stop_U is not None:  # corridors: every plan ends at rest
+            assumed[:, -1] = _gemv(self.stop_U, U) + _gemv(self.stop_q, Q)
+        elif self.settings.padding == "terminal":
             eN = _gemv(st.EN_U, U) + _gemv(st.EN_p, Q)
             pad = _gemv(st.terminal.K, eN[:, st.pad_rows])
             if self.settings.u_max is not None:
@@ -349,7 +354,8 @@ class LeaderArrays:
                 Q[bias, goal_sl] = goal[bias] + s.tangential_bias * side
 
     def _rows(
-        self, t: float, now: Array, C: Array, senders: Sequence[str], paths: Array | None, pairs: Ix, own: Ix
+        self, t: float, now: Array, C: Array, senders: Sequence[str], paths: Array | None, pairs: Ix, own: Ix,
+        Q: Array,
     ) -> FlatRows:
         """Every member's rows ``A U ≥ lower`` (vehicles, then obstacles), flat."""
         V, N1 = self.V, self.N + 1
@@ -362,7 +368,8 @@ class LeaderArrays:
             dev = np.broadcast_to(self.deviation if self.k else np.full(N1, np.inf), (V, N1))
             radii = np.array([self.sender_radii.get(v, np.nan) for v in senders])
             fr = fleet_rows(
-                self.vehicles, self.radii, now, own_prev, own, dev, senders, radii, paths, pairs, s, self.dt
+                self.vehicles, self.radii, now, own_prev, own, dev, senders, radii, paths, pairs, s, self.dt,
+                prev[:, 0] if prev is not None else None,
             )
             normals.append(fr.normals)
             bs.append(fr.b)
@@ -381,23 +388,39 @@ class LeaderArrays:
                     groups.append(n_groups[i] + np.arange(k.shape[0]) // N1)
                     owners.append(np.full(k.shape[0], i, dtype=np.intp))
         nu = self.PU.shape[2]
-        if not normals:
+        if not normals and self.stop_U is None:
             return FlatRows(np.zeros((0, nu)), np.zeros(0), np.zeros(0, np.intp), np.zeros(0, np.intp), np.zeros(V, np.intp))
-        owner = np.concatenate(owners)
-        srt = np.argsort(owner, kind="stable")  # each member's vehicle rows, then its obstacle rows
-        n = np.concatenate(normals)[srt]
-        b = np.concatenate(bs)[srt]
-        k = np.concatenate(steps)[srt]
-        owner = owner[srt]
-        # rows_on_inputs of every member at once, p_k = PU[k] U + C[v, k]: A = W PU with W the
-        # sparse (R, (N + 1) d) matrix of each row's normal at its step's columns
-        R, d = n.shape
-        cols = (k[:, None] * d + np.arange(d)[None, :]).reshape(-1)
-        W = csr_matrix((n.reshape(-1), cols, np.arange(0, R * d + 1, d)), shape=(R, N1 * d))
-        A = np.asarray(W @ self._PU_flat)
-        Ck = C[owner, k]
-        lower = b - dot_last(n, Ck)
-        return FlatRows(A, lower, owner, np.concatenate(groups)[srt], np.bincount(owner, minlength=V))
+        if normals:
+            owner = np.concatenate(owners)
+            srt = np.argsort(owner, kind="stable")  # each member's vehicle rows, then its obstacle rows
+            n = np.concatenate(normals)[srt]
+            b = np.concatenate(bs)[srt]
+            k = np.concatenate(steps)[srt]
+            owner = owner[srt]
+            grp = np.concatenate(groups)[srt]
+            # rows_on_inputs of every member at once, p_k = PU[k] U + C[v, k]: A = W PU with W the
+            # sparse (R, (N + 1) d) matrix of each row's normal at its step's columns
+            R, d = n.shape
+            cols = (k[:, None] * d + np.arange(d)[None, :]).reshape(-1)
+            W = csr_matrix((n.reshape(-1), cols, np.arange(0, R * d + 1, d)), shape=(R, N1 * d))
+            A = np.asarray(W @ self._PU_flat)
+            Ck = C[owner, k]
+            lower = b - dot_last(n, Ck)
+        else:
+            A, lower = np.zeros((0, nu)), np.zeros(0)
+            owner, grp = np.zeros(0, np.intp), np.zeros(0, np.intp)
+        if self.stop_U is not None:
+            # corridors: every member's stop input within the input bound, after its other rows
+            At, lt = terminal_rows(self.stop_U, self.stop_q, Q, self.settings.u_max)
+            T = At.shape[0]
+            if T:
+                A = np.vstack([A, np.tile(At, (V, 1))])
+                lower = np.concatenate([lower, lt.reshape(-1)])
+                owner = np.concatenate([owner, np.repeat(np.arange(V, dtype=np.intp), T)])
+                grp = np.concatenate([grp, np.zeros(V * T, np.intp)])
+                srt = np.argsort(owner, kind="stable")
+                A, lower, owner, grp = A[srt], lower[srt], owner[srt], grp[srt]
+        return FlatRows(A, lower, owner, grp, np.bincount(owner, minlength=V))
 
     def _solve_rows(
         self, idx: Ix, f: Array, lb: Array, ub: Array, flat: FlatRows, U: Array, cost: Array,

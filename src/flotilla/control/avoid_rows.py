@@ -21,6 +21,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from flotilla.control.constraints import AvoidanceSettings, dot_last, pair_factor, pair_keepout_rows
+from flotilla.control.keepout.corridors import bend_margin, corridor_rows
 from flotilla.models.base import Array
 
 Part = tuple[Array, Array, NDArray[Any], NDArray[Any], tuple[str, ...]]
@@ -100,6 +101,7 @@ def fleet_rows(
     pairs: NDArray[Any],
     settings: AvoidanceSettings,
     dt: float,
+    own_start: Array | None = None,
 ) -> FleetRows:
     """Every vehicle's rows against its neighbours' predictions, as flat arrays.
 
@@ -125,6 +127,8 @@ def fleet_rows(
         radius is checked here from the vehicle's position, as one vehicle does).
     settings : AvoidanceSettings
     dt : float
+    own_start : ndarray, shape (V, d), optional
+        Corridor mode: each vehicle's previous plan at ``t`` (its sample 0; default ``own_now``).
 
     Returns
     -------
@@ -149,14 +153,27 @@ def fleet_rows(
         ang = np.zeros(vi.shape[0])
     dist = radii[vi] + sender_radii[sj] + s.margin
     prev = own_prev[vi]
-    n, b = pair_keepout_rows(own_now[vi], prev, paths[sj, 0], paths[sj, 1:], dist, s, dt, order, ang)
-    slack = dot_last(n, prev) - b
-    live = slack <= deviation[vi]
+    corridor = s.mode == "corridor"
+    if corridor:
+        # linear safe corridors (flotilla.control.keepout.corridors): two rows per segment
+        start = own_now if own_start is None else own_start
+        own_full = np.concatenate([start[:, None], own_prev], axis=1)
+        bend = bend_margin(s.u_max, dt, d, s.double_integrator)
+        n, b, k_row = corridor_rows(own_full[vi], paths[sj], dist, bend, order, s.priority_share)
+        slack = dot_last(n, prev[:, k_row]) - b
+        live = slack <= deviation[vi][:, k_row]
+    else:
+        n, b = pair_keepout_rows(own_now[vi], prev, paths[sj, 0], paths[sj, 1:], dist, s, dt, order, ang)
+        k_row = np.arange(N)
+        slack = dot_last(n, prev) - b
+        live = slack <= deviation[vi]
+    R = k_row.shape[0]
     rank = np.where(live, slack, np.inf).min(axis=1) if N else np.full(vi.shape[0], np.inf)
     srt = np.lexsort((near, rank, vi))  # per vehicle: least slack first, then nearest
     vs = vi[srt]
     pos = np.arange(srt.shape[0]) - np.searchsorted(vs, vs, side="left")
-    take = (pos < s.max_neighbors) & np.isfinite(rank[srt])
+    # corridors keep every neighbour (the guarantee needs both rows of every pair)
+    take = ((pos < s.max_neighbors) | corridor) & np.isfinite(rank[srt])
     keep, kpos = srt[take], pos[take]
     kv = vi[keep]
     nK = n[keep]
@@ -164,12 +181,12 @@ def fleet_rows(
     liveK = live[keep]
     bK[~liveK] = -np.inf
     use = liveK.reshape(-1)
-    rows_of = np.repeat(kv, N)[use]
+    rows_of = np.repeat(kv, R)[use]
     return FleetRows(
         nK.reshape(-1, d)[use],
         bK.reshape(-1)[use],
-        np.tile(np.arange(N), keep.shape[0])[use],
-        np.repeat(kpos, N)[use],
+        np.tile(k_row, keep.shape[0])[use],
+        np.repeat(kpos, R)[use],
         rows_of,
         np.searchsorted(rows_of, np.arange(V + 1)),
         sj[keep],

@@ -61,11 +61,13 @@ from scipy.spatial import cKDTree
 
 from flotilla.control.base import AssumedControl, Inbox
 from flotilla.control.fukushima import solver_defaults
+from flotilla.control.keepout.corridors import bend_margin, corridor_rows, stop_gain, terminal_rows
 from flotilla.models.base import Array
 from flotilla.solvers.base import QP, SolveStatus, make_solver
 from flotilla.world import Circle
 
-Mode = Literal["soft", "hard", "exact"]
+Mode = Literal["soft", "hard", "exact", "corridor"]
+Deadlock = Literal["priority", "right_hand", "none"]
 Planes = Literal["predicted", "voronoi"]
 
 
@@ -75,8 +77,10 @@ class AvoidanceSettings:
 
     Parameters
     ----------
-    mode : {"soft", "hard", "exact"}
-        ℓ1-softened half-planes, hard half-planes, or mixed-integer keep-out (see the module).
+    mode : {"soft", "hard", "exact", "corridor"}
+        ℓ1-softened half-planes, hard half-planes, mixed-integer keep-out (see the module), or
+        linear safe corridors: hard rows on the segments of plans that end at rest, feasible
+        by construction (:mod:`flotilla.control.keepout.corridors`).
     vehicles : bool
         Keep out of the other vehicles (their communicated predictions).
     obstacles : bool
@@ -131,6 +135,12 @@ class AvoidanceSettings:
         The inter-vehicle half-planes: the separating planes of the communicated
         predictions, one per neighbour and step, or the buffered Voronoi cell of the
         current positions (Zhou et al. 2017), the same plane on every step (see the module).
+    deadlock : {"priority", "right_hand", "none"}
+        The deadlock rule of a vehicle tracking its own goal: priority-based subgoals (a
+        vehicle near a higher-priority one that is, or that itself is, stuck steps aside to
+        its right; Park & Kim's LSC), the right-hand perturbation (a stuck vehicle aims to
+        the right of its goal for a while; Zhou et al. 2017), or none
+        (:mod:`flotilla.control.keepout.subgoals`).
     batch_solve : bool
         A fleet run in one process (:class:`~flotilla.control.avoid_fleet.AvoidingFleet`)
         solves its vehicles' local problems with rows in one batch
@@ -163,6 +173,7 @@ class AvoidanceSettings:
     tangential_bias: float = 0.0
     priority_share: float = 0.0
     planes: Planes = "predicted"
+    deadlock: Deadlock = "right_hand"
 
     def curvature_margin(self, dt: float, dimension: int, relative: bool) -> float:
         """``⅛ a_max δ²``: how far a path bends away from its chord over one interval, m."""
@@ -630,6 +641,11 @@ class Avoider:
         self.s = settings
         self.d = int(dimension)
         self.dt = float(dt)
+        #: corridor mode: the bend of a relative path from its chord within one interval, m
+        self.bend = (
+            bend_margin(settings.u_max, self.dt, self.d, settings.double_integrator)
+            if settings.mode == "corridor" else 0.0
+        )
         self.last_rows = 0
         self.last_vehicle_rows = 0
         self.last_neighbors: tuple[str, ...] = ()
@@ -642,7 +658,7 @@ class Avoider:
 
     def half_planes(
         self, t: float, own_now: Array, own_prev: Array, inbox: Inbox, N: int,
-        deviation: Array | None = None,
+        deviation: Array | None = None, own_start: Array | None = None,
     ) -> tuple[Array, Array, NDArray[Any], int, list[tuple[Array, Array, NDArray[Any]]]]:
         """All half-planes ``nᵀ p_k ≥ b`` of this update.
 
@@ -659,6 +675,9 @@ class Avoider:
             How far the new plan can move from the previous prediction at each step, m (from
             the compatibility bound): rows with more slack than that cannot be active and
             are dropped.
+        own_start : ndarray, shape (d,), optional
+            Corridor mode: where the own previous plan put the vehicle at ``t`` (its sample 0,
+            the start of the first segment; default ``own_now``).
 
         Returns
         -------
@@ -706,19 +725,34 @@ class Avoider:
                 others = np.asarray([paths[i] for i in sel])
                 dist = np.array([self.radius + self.radii[names[i]] + s.margin for i in sel])
                 order = np.array([1.0 if self.vehicle > names[i] else -1.0 for i in sel])
-                ang = s.rotation * np.array([pair_factor(self.vehicle, names[i]) for i in sel])
-                n, b = keepout_rows(own_now, own_prev, pts[sel], others, dist, s, self.dt, order, ang)
+                corridor = s.mode == "corridor"
+                if corridor:
+                    start = own_now if own_start is None else own_start
+                    own_full = np.concatenate([start[None], own_prev])[None]
+                    full = np.concatenate([pts[sel][:, None], others], axis=1)
+                    n, b, k_row = corridor_rows(
+                        np.broadcast_to(own_full, full.shape), full, dist, self.bend, order, s.priority_share
+                    )
+                    slack = dot_last(n, own_prev[k_row][None]) - b
+                    dev_rows = None if deviation is None else deviation[k_row]
+                else:
+                    ang = s.rotation * np.array([pair_factor(self.vehicle, names[i]) for i in sel])
+                    n, b = keepout_rows(own_now, own_prev, pts[sel], others, dist, s, self.dt, order, ang)
+                    k_row = np.arange(N)
+                    slack = (n * own_prev[None]).sum(axis=-1) - b
+                    dev_rows = deviation
                 # a row the own plan cannot reach within its deviation bound is inactive: drop it;
                 # keep the neighbours closest to a conflict (least slack), at most max_neighbors
-                slack = (n * own_prev[None]).sum(axis=-1) - b
-                live = slack <= (np.inf if deviation is None else deviation[None, :])
+                # (corridors: all of them, the guarantee needs every pair's rows)
+                live = slack <= (np.inf if dev_rows is None else dev_rows[None, :])
                 rank = np.where(live, slack, np.inf).min(axis=1)
-                keep = np.argsort(rank, kind="stable")[: s.max_neighbors]
+                near = np.sqrt(dot_last(pts[sel] - own_now, pts[sel] - own_now))
+                keep = np.lexsort((near, rank)) if corridor else np.argsort(rank, kind="stable")[: s.max_neighbors]
                 keep = keep[np.isfinite(rank[keep])]
                 self.last_neighbors = tuple(names[sel[i]] for i in keep)
                 n, b, others, dist, live = n[keep], b[keep], others[keep], dist[keep], live[keep]
                 M = n.shape[0]
-                k_idx = np.tile(np.arange(N), M)
+                k_idx = np.tile(k_row, M)
                 n, b = n.copy(), b.copy()
                 b[~live] = -np.inf  # dropped below (inactive)
                 if s.mode == "exact":
@@ -734,7 +768,7 @@ class Avoider:
                 normals.append(n.reshape(-1, self.d)[use])
                 bs.append(b.reshape(-1)[use])
                 steps.append(k_idx[use])
-                groups.append(np.repeat(np.arange(M), N)[use])
+                groups.append(np.repeat(np.arange(M), k_row.shape[0])[use])
                 n_groups = M
                 nv = int(sum(x.shape[0] for x in normals))
         if self.obstacles:
@@ -776,13 +810,23 @@ class LocalAvoidance:
         T = ctrl.structure.T
         self.Az = pr.interval.Az
         self.Bu = pr.interval.Bu
-        # steps 1..N of the plan and N + 1 (the assumed tail's, with zero input)
-        Zx = np.concatenate([Zs[1:], (self.Az @ Zs[N])[None]], axis=0)
+        #: corridor mode: the stop input ``K z_N`` pads every plan (it ends at rest one interval
+        #: after the horizon), kept within the input bound by the terminal rows
+        self.stop: Array | None = None
+        if avoider.s.mode == "corridor":
+            vel = [i for i in ctrl.base.velocity_indices]
+            self.stop = stop_gain(self.Az, self.Bu, vel)
+        # steps 1..N of the plan and N + 1 (the assumed tail's: zero input, or the stop)
+        tail = self.Az if self.stop is None else self.Az + self.Bu @ self.stop
+        Zx = np.concatenate([Zs[1:], (tail @ Zs[N])[None]], axis=0)
         Zp = Zx[:, pos, :]
         self.PU = np.ascontiguousarray(Zp[:, :, :nu])
         self.Pq = np.ascontiguousarray(Zp[:, :, nu:] @ T)
         self.ZN_U = Zs[N, :, :nu]
         self.ZN_q = Zs[N, :, nu:] @ T
+        if self.stop is not None:
+            self.stop_U = self.stop @ self.ZN_U
+            self.stop_q = self.stop @ self.ZN_q
         self.relative = ctrl.leader is not None and ctrl.s.model == "relative"
         # ‖p_k − p̄_k‖ ≤ deviation[k]: |u − û| ≤ b per component moves a double integrator at
         # most √d b (kδ)²/2 (a single integrator √d b kδ) from the previous prediction
@@ -890,11 +934,25 @@ class LocalAvoidance:
         prev = predicted_path(self.last, t, self.N + 1)
         own_prev = prev[1:] if prev is not None else (self.PU @ assumed + c)
         dev = self.deviation if self.ctrl._k else None
-        n, b, steps, nv, exact = self.avoider.half_planes(t, now, own_prev, inbox, self.N + 1, dev)
+        start = prev[0] if prev is not None else None
+        n, b, steps, nv, exact = self.avoider.half_planes(t, now, own_prev, inbox, self.N + 1, dev, start)
         A, lower = rows_on_inputs(n, b, steps, self.PU, c)
         groups = tuple(rows_on_inputs(fn, fb, fk, self.PU, c) for fn, fb, fk in exact)
+        grp = self.avoider.last_groups
+        if self.stop is not None:
+            # the stop input stays within the input bound (the plan can end at rest), always:
+            # a plan that could not stop would not be a feasible shifted plan at the next update
+            At, lt = terminal_rows(self.stop_U, self.stop_q, q, self.ctrl.s.u_max)
+            A, lower = np.vstack([A, At]), np.concatenate([lower, lt])
+            grp = np.concatenate([grp, np.zeros(lt.shape[0], dtype=int)])
         self.rows_last = A.shape[0] + len(groups)
-        return Rows(A, lower, nv, groups, self.avoider.last_groups)
+        return Rows(A, lower, nv, groups, grp)
+
+    def stop_input(self, U: Array, q: Array) -> Array:
+        """Corridor mode: the input after the horizon that brings the plan to rest, ``K z_N``."""
+        assert self.stop is not None
+        out: Array = self.stop_U @ U + self.stop_q @ q
+        return out
 
     def message(
         self, t: float, U: Array, q: Array, pad: Array, assumed: Array, seq: int, inbox: Inbox

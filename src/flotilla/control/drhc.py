@@ -554,7 +554,9 @@ class DRHCController(Controller):
         controls = U.reshape(N, m)
         assumed = np.empty((N, m))
         assumed[:-1] = controls[1:]
-        if self.s.padding == "terminal":
+        if self._avoid is not None and self._avoid.stop is not None:
+            assumed[-1] = self._avoid.stop_input(U, q)  # corridors: every plan ends at rest
+        elif self.s.padding == "terminal":
             eN = st.EN_U @ U + st.EN_p @ q
             pad = self.terminal.K @ eN[st.pad_rows]
             if self.s.u_max is not None:

@@ -143,7 +143,7 @@ def avoidance_settings(sc: Scenario) -> AvoidanceSettings | None:
         obstacle_rotation=float(np.deg2rad(a.obstacle_rotation)), stuck_time=a.stuck_time,
         yield_angle=float(np.deg2rad(a.yield_angle)), yield_share=a.yield_share,
         batch_solve=a.batch_solve, tangential_bias=a.tangential_bias, priority_share=a.priority_share,
-        planes=a.planes,
+        planes=a.planes, deadlock=a.deadlock,
     )
 
 

@@ -1,0 +1,1 @@
+"""Keep-out rows shared by the QP families (temporary package: the floor-plan move brings its own)."""
