@@ -27,7 +27,7 @@ from numpy.typing import NDArray
 from flotilla.control.constraints import SLACK_WEIGHT, RowRequest, RowSolution, solve_with_rows
 from flotilla.models.base import Array
 from flotilla.solvers.base import SolveStatus
-from flotilla.solvers.batched_rows import BatchedRowQP, StackedRows
+from flotilla.solvers.batched_rows import BatchedRowQP, BatchRowSolution, StackedRows
 
 
 class RowBatchSolver:
@@ -45,6 +45,11 @@ class RowBatchSolver:
         self.max_iter = max_iter
         self.tol = tol
         self._qps: dict[tuple[int, int], tuple[Array, BatchedRowQP]] = {}
+        #: hard rows (``hard``, ``corridor``) by constraint generation: first the rows within
+        #: this of their bound at the guess (in the rows' units: m for keep-out), then any
+        #: violated row, at most ``lazy_rounds`` solves
+        self.lazy_margin = 0.05
+        self.lazy_rounds = 8
         #: problems solved in the batch, alone because the batch did not converge, alone by kind
         self.counts = {"batched": 0, "unconverged": 0, "alone": 0, "iterations": 0}
 
@@ -123,6 +128,46 @@ class RowBatchSolver:
             out[i] = RowSolution(got.x[b].copy(), SolveStatus.OPTIMAL, float(got.cost[b]), got.iterations, float(got.slack[b]))
             self.counts["batched"] += 1
 
+    def _solve_lazy(
+        self, H: Array, q: Array, lb: Array, ub: Array, rows: FlatRows, x0: Array
+    ) -> tuple[Array, NDArray[np.bool_], int]:
+        """Hard rows by constraint generation: the batch sees only the rows that can bind.
+
+        The first solve takes the rows within :attr:`lazy_margin` of their bound at the guess
+        (the shifted plans: most of a corridor's rows are far from binding); then every row is
+        checked at the solutions, and the problems whose solution violates one solve again
+        with those rows added, from their solution. A solution of the rows it saw that
+        satisfies all of them is the optimum with all (the KKT conditions hold with zero
+        multipliers on the rest): the same optimum as one solve with every row.
+        """
+        B = q.shape[0]
+        qp = self._qp(H, 0)
+        own = rows.owner
+        margin = np.einsum("ij,ij->i", rows.A, x0[own]) - rows.lower
+        keep = margin <= self.lazy_margin
+        x = x0.copy()
+        conv = np.zeros(B, dtype=bool)
+        todo = np.arange(B, dtype=np.intp)
+        iters = 0
+        for _ in range(self.lazy_rounds):
+            C, low = _pack(rows, keep, todo, B)
+            sol = qp.solve(q[todo], lb[todo], ub[todo], C, low, x0[todo])  # from the guess: feasible
+            iters += sol.iterations
+            x[todo] = sol.x
+            conv[todo] = sol.converged
+            r = np.einsum("ij,ij->i", rows.A, x[own]) - rows.lower
+            scale = self.tol * np.maximum(1.0, np.abs(rows.lower))
+            bad = (r < -scale) & ~keep & conv[own]
+            if not bad.any():
+                return x, conv, iters
+            todo = np.unique(own[bad])
+            # the violated rows, and of those problems every row near binding at the new point
+            again = np.zeros(B, dtype=bool)
+            again[todo] = True
+            keep |= bad | (again[own] & (r <= self.lazy_margin))
+            conv[todo] = False
+        return x, conv, iters
+
     def solve_flat(
         self, H: Array, f: Array, lb: Array, ub: Array, rows: FlatRows, guesses: Array, soft: bool,
         penalty: Array | float,
@@ -169,13 +214,32 @@ class RowBatchSolver:
         if soft:
             q[:, nu:] = np.asarray(penalty, float).reshape(-1, 1) if np.ndim(penalty) else penalty
             ubx[:, nu:] = np.where(np.arange(G)[None, :] < ng[:, None], np.inf, 0.0)
-        C = StackedRows(rows.A, own, pos, nu + grp if soft else None, B, R)
-        sol = self._qp(H, G).solve(q, lbx, ubx, C, low, x0)
+        if not soft and own.size:
+            xs, conv, its = self._solve_lazy(H, q, lbx, ubx, rows, x0)
+            sol = BatchRowSolution(xs, np.zeros((B, 0)), conv, its, 0.0)
+        else:
+            C = StackedRows(rows.A, own, pos, nu + grp if soft else None, B, R)
+            sol = self._qp(H, G).solve(q, lbx, ubx, C, low, x0)
         self.counts["iterations"] += sol.iterations
         x = sol.x[:, :nu]
         cost = 0.5 * np.einsum("bi,ij,bj->b", x, H, x) + (f * x).sum(axis=1)
         slack = np.where(np.arange(G)[None, :] < ng[:, None], sol.x[:, nu:], 0.0).sum(axis=1) if soft else np.zeros(B)
         return FlatSolution(x, sol.converged, cost, slack, sol.iterations)
+
+
+def _pack(rows: FlatRows, keep: NDArray[np.bool_], problems: NDArray[np.intp], B: int) -> tuple[StackedRows, Array]:
+    """The rows ``keep`` of the problems ``problems`` (of ``B``), as a batch of ``len(problems)``."""
+    back = np.full(B, -1, dtype=np.intp)
+    back[problems] = np.arange(problems.shape[0])
+    sel = keep & (back[rows.owner] >= 0)
+    own = back[rows.owner[sel]]
+    cnt = np.bincount(own, minlength=problems.shape[0])
+    start = np.concatenate([[0], np.cumsum(cnt)[:-1]]) if problems.size else np.zeros(0, dtype=np.intp)
+    pos = np.arange(own.shape[0]) - start[own]
+    R = max(int(cnt.max()) if problems.size else 0, 1)  # one padding row at least (never active)
+    low = np.full((problems.shape[0], R), -np.inf)
+    low[own, pos] = rows.lower[sel]
+    return StackedRows(rows.A[sel], own, pos, None, problems.shape[0], R), low
 
 
 @dataclass(frozen=True)

@@ -37,7 +37,7 @@ from flotilla.control.base import (
     Observation,
     Plan,
 )
-from flotilla.control.constraints import Avoider, RowRequest, RowSolution, predicted_path
+from flotilla.control.constraints import Avoider, PredictedControl, RowRequest, RowSolution, predicted_path
 from flotilla.control.drhc import DRHCController, DRHCSettings, drive_plan
 from flotilla.formation.graph import LeaderFollowerGraph
 from flotilla.formation.reference import OffsetSchedule, Reference
@@ -169,6 +169,10 @@ class AvoidingFleet(Controller):
             sel = back[pairs[:, 0]] >= 0
             vp = np.column_stack([back[pairs[sel, 0]], pairs[sel, 1]])
             X = np.asarray([observation.absolute[v] for v in arr.vehicles], float)
+            if arr.avoidance.deadlock == "priority":
+                arr._sender_info = {
+                    v: (m.to_goal, m.waiting) for v, m in msgs.items() if isinstance(m, PredictedControl)
+                }
             up = arr.plan(t, X, names, Pall if names else None, vp, own)
             self.times["arrays_s"] += time.perf_counter() - t_arr
             self.times["batch_s"] += arr.solve_time

@@ -52,6 +52,7 @@ from flotilla.control.constraints import (
 )
 from flotilla.control.drhc import DRHCController
 from flotilla.control.keepout.corridors import terminal_rows
+from flotilla.control.keepout.subgoals import REACH, priority_yields, right_of
 from flotilla.formation.stacked import StackedReferences
 from flotilla.models.base import Array
 from flotilla.solvers.base import SolveStatus
@@ -150,6 +151,9 @@ class LeaderArrays:
         self.d = int(self.pos.shape[0])
         self.refs = StackedReferences([c.reference for c in controllers])  # type: ignore[misc]
         self.radii = np.array([c._avoid.avoider.radius for c in controllers])  # type: ignore[union-attr]
+        goals = [c._avoid.goal for c in controllers]  # type: ignore[union-attr]
+        self.has_goal = np.array([g is not None for g in goals])
+        self.goals = np.array([np.full(len(la0.pos), np.nan) if g is None else g for g in goals])
         self.PU = la0.PU  # (N + 1, d, n_u N): shared by every member
         self.Pq = la0.Pq  # (N + 1, d, n_q)
         self._PU_flat = self.PU.reshape(-1, self.PU.shape[2])
@@ -179,7 +183,10 @@ class LeaderArrays:
         self.yield_until = np.full(V, -np.inf)
         self.yield_goal = np.zeros((V, d))
         self.yields = np.zeros(V, dtype=np.intp)
+        self.sent_to_goal = np.full(V, -1.0)  # each member's distance to its goal, as last sent
         self.neighbors = np.zeros(V, dtype=np.intp)  # neighbours with rows at the last update
+        #: every sender's (distance to its goal, time stuck) of its last message (the fleet sets it)
+        self._sender_info: dict[str, tuple[float, float]] = {}
         #: wall time of the last update's solves (the batches and any alone), s
         self.solve_time = 0.0
 
@@ -228,7 +235,7 @@ class LeaderArrays:
         Q[:, :nz] = X
         ref = self.refs.states(t)
         Q[:, nz : nz + ref.shape[1]] = ref
-        self._steer(t, X, Q)
+        self._steer(t, X, Q, senders, paths, pairs, own)
         if self.k == 0 or not self.settings.compatibility:
             lb = np.broadcast_to(st.lb0, (V, st.lb0.shape[0]))
             ub = np.broadcast_to(st.ub0, (V, st.ub0.shape[0]))
@@ -312,7 +319,10 @@ class LeaderArrays:
         self.assumed = a.reshape(self.V, N * m)
         self.assumed_t0 = t
 
-    def _steer(self, t: float, X: Array, Q: Array) -> None:
+    def _steer(
+        self, t: float, X: Array, Q: Array, senders: Sequence[str] = (), paths: Array | None = None,
+        pairs: Ix | None = None, own: Ix | None = None,
+    ) -> None:
         """:meth:`~flotilla.control.constraints.LocalAvoidance.steer` of every member: edits ``Q``."""
         s = self.avoidance
         if s.stuck_time <= 0:
@@ -332,8 +342,15 @@ class LeaderArrays:
         far = np.sqrt((gap * gap).sum(axis=1)) > s.goal_tolerance
         blocked = far & (speed < s.stuck_speed) & (self.neighbors > 0)
         self.stuck = np.where(free, np.where(blocked, self.stuck + self.dt, 0.0), self.stuck)
-        hit = free & (self.stuck >= s.stuck_time - 1e-9)
         yielded = np.zeros(self.V, dtype=bool)
+        if s.deadlock == "priority":
+            if paths is not None and pairs is not None and own is not None and len(senders):
+                self._priority(t, p, Q, free, senders, paths, pairs, own, goal_sl, vel_sl, yielded)
+            hit = np.zeros(self.V, dtype=bool)
+        elif s.deadlock == "right_hand":
+            hit = free & (self.stuck >= s.stuck_time - 1e-9)
+        else:
+            hit = np.zeros(self.V, dtype=bool)
         for i in np.flatnonzero(hit):  # rare: a vehicle whose timer ran out draws its yield
             self.stuck[i] = 0.0
             self.attempt[i] += 1
@@ -352,6 +369,38 @@ class LeaderArrays:
             if bias.any():
                 side = rotate_normals(gap[bias], -math.pi / 2)
                 Q[bias, goal_sl] = goal[bias] + s.tangential_bias * side
+
+    def _priority(
+        self, t: float, p: Array, Q: Array, free: NDArray[np.bool_], senders: Sequence[str], paths: Array,
+        pairs: Ix, own: Ix, goal_sl: slice, vel_sl: slice, yielded: NDArray[np.bool_],
+    ) -> None:
+        """The priority rule (:mod:`flotilla.control.keepout.subgoals`) for every free member with a goal."""
+        s = self.avoidance
+        vi, sj = pairs[:, 0], pairs[:, 1]
+        ok = free[vi] & self.has_goal[vi] & (sj != own[vi])
+        vi, sj = vi[ok], sj[ok]
+        if vi.size == 0:
+            return
+        gap_v = p[vi] - paths[sj, 0]
+        gap = np.sqrt(dot_last(gap_v, gap_v))
+        msgs = self._sender_info
+        tg = np.array([msgs.get(v, (-1.0, 0.0))[0] for v in senders])
+        wt = np.array([msgs.get(v, (-1.0, 0.0))[1] for v in senders])
+        reach = REACH * (2 * self.radii[vi] + s.margin)
+        names = np.asarray(self.vehicles, dtype=object)
+        k = priority_yields(
+            vi, sj, gap, self.sent_to_goal, names, self.stuck >= s.stuck_time - 1e-9, tg,
+            np.asarray(senders, dtype=object), wt >= s.stuck_time - 1e-9, reach, s.goal_tolerance, self.V,
+        )
+        for i in np.flatnonzero(k >= 0):  # rare: step out of the higher-priority neighbour's way
+            j = paths[sj[k[i]], 0]
+            self.stuck[i] = 0.0
+            self.yield_goal[i] = p[i] + s.yield_distance * right_of((j - p[i])[None])[0]
+            self.yield_until[i] = t + s.yield_time
+            self.yields[i] += 1
+            Q[i, goal_sl] = self.yield_goal[i]
+            Q[i, vel_sl] = 0.0
+            yielded[i] = True
 
     def _rows(
         self, t: float, now: Array, C: Array, senders: Sequence[str], paths: Array | None, pairs: Ix, own: Ix,
@@ -494,8 +543,13 @@ class LeaderArrays:
         self.paths_t0 = t + dt
         flatP = P.reshape(V, -1)
         k = self.k
+        gap = Q[:, self.pos] - self.goals
+        to_goal = np.where(self.has_goal, np.sqrt(dot_last(gap, gap)), -1.0)
+        self.sent_to_goal = to_goal
+        tg, wt = to_goal.tolist(), self.stuck.tolist()
         return tuple(
-            PredictedControl(v, t + dt, dt, assumed[i], k, flatP[i], d) for i, v in enumerate(self.vehicles)
+            PredictedControl(v, t + dt, dt, assumed[i], k, flatP[i], d, tg[i], wt[i])
+            for i, v in enumerate(self.vehicles)
         )
 
     def state_of(self, i: int) -> dict[str, Any]:

@@ -62,6 +62,7 @@ from scipy.spatial import cKDTree
 from flotilla.control.base import AssumedControl, Inbox
 from flotilla.control.fukushima import solver_defaults
 from flotilla.control.keepout.corridors import bend_margin, corridor_rows, stop_gain, terminal_rows
+from flotilla.control.keepout.subgoals import REACH, goal_of, priority_yields, right_of
 from flotilla.models.base import Array
 from flotilla.solvers.base import QP, SolveStatus, make_solver
 from flotilla.world import Circle
@@ -196,6 +197,10 @@ class PredictedControl(AssumedControl):
 
     positions: Array = field(default_factory=lambda: np.zeros(0))
     dim: int = 0
+    #: the sender's distance to its own final goal when it sent this, m (negative: no goal)
+    to_goal: float = -1.0
+    #: how long the sender had been stuck short of its goal, s (the deadlock rules)
+    waiting: float = 0.0
 
     def path(self) -> Array:
         """The predicted positions, shape (N + 1, dim)."""
@@ -839,6 +844,8 @@ class LocalAvoidance:
         self.deviation = dev * (1 + 1e-6) + 1e-9
         self.last: PredictedControl | None = None
         self.rows_last = 0
+        #: the final goal of a leader's reference that comes to rest (the priority rule's)
+        self.goal = goal_of(ctrl.reference) if ctrl.leader is None else None
         self.reset()
 
     def reset(self) -> None:
@@ -849,7 +856,7 @@ class LocalAvoidance:
         self.yield_goal = np.zeros(len(self.pos))
         self.yields = 0
 
-    def steer(self, t: float, observation: Any, q: Array) -> None:
+    def steer(self, t: float, observation: Any, q: Array, inbox: Inbox | None = None) -> None:
         """Deadlock resolution of a vehicle tracking its own goal (a leader): edit ``q``.
 
         A vehicle stopped short of its goal with neighbours for ``stuck_time`` s is in a
@@ -879,7 +886,17 @@ class LocalAvoidance:
             self.stuck += ctrl.update_period
         else:
             self.stuck = 0.0
-        if self.stuck >= s.stuck_time - 1e-9:
+        if s.deadlock == "priority":
+            j = self._priority_yield(p, inbox)
+            if j is not None:  # step out of the higher-priority neighbour's way, to the right
+                self.stuck = 0.0
+                self.yield_goal = p + s.yield_distance * right_of((j - p)[None])[0]
+                self.yield_until = t + s.yield_time
+                self.yields += 1
+                q[nz : nz + d] = self.yield_goal
+                q[nz + d : nz + 2 * d] = 0.0
+                return
+        elif s.deadlock == "right_hand" and self.stuck >= s.stuck_time - 1e-9:
             self.stuck = 0.0
             self.attempt += 1
             if pair_factor(ctrl.vehicle, f"yield{self.attempt}") - 0.5 < s.yield_share:
@@ -898,6 +915,34 @@ class LocalAvoidance:
             # common centre all pass it on the same side and circulate instead of meeting head-on
             side = rotate_normals((goal - p)[None], -math.pi / 2)[0]
             q[nz : nz + d] = goal + s.tangential_bias * side
+
+    def _priority_yield(self, p: Array, inbox: Inbox | None) -> Array | None:
+        """The priority rule (:mod:`flotilla.control.keepout.subgoals`): the position to yield to, or None."""
+        s = self.avoider.s
+        if inbox is None or self.goal is None:
+            return None
+        names, pos, tg, wt = [], [], [], []
+        for v, msg in inbox.messages.items():
+            if v == self.ctrl.vehicle or not isinstance(msg, PredictedControl) or msg.dim == 0:
+                continue
+            names.append(v)
+            pos.append(msg.path()[0])
+            tg.append(msg.to_goal)
+            wt.append(msg.waiting)
+        if not names:
+            return None
+        P = np.asarray(pos)
+        gap = np.sqrt(dot_last(P - p, P - p))
+        own_tg = self.last.to_goal if self.last is not None else -1.0
+        sj = np.arange(len(names), dtype=np.intp)
+        reach = REACH * (2 * self.avoider.radius + s.margin)
+        k = priority_yields(
+            np.zeros(len(names), dtype=np.intp), sj, gap, np.array([own_tg]),
+            np.array([self.ctrl.vehicle], dtype=object), np.array([self.stuck >= s.stuck_time - 1e-9]),
+            np.asarray(tg, float), np.asarray(names, dtype=object), np.asarray(wt, float) >= s.stuck_time - 1e-9,
+            reach, s.goal_tolerance, 1,
+        )[0]
+        return None if k < 0 else P[k]
 
     def initial_plan(self) -> RowSolution:
         """Update 0 with neighbours to avoid: zero input, no solve.
@@ -971,7 +1016,13 @@ class LocalAvoidance:
                 dim, P = 0, np.zeros((0, 1))  # own absolute positions unknown: send none
             else:
                 P += lp[1 : N + 2]
-        msg = PredictedControl(ctrl.vehicle, t + dt, dt, assumed, seq, P.reshape(-1).copy(), dim)
+        to_goal = -1.0
+        if self.goal is not None and not self.relative:
+            gap = q[self.pos] - self.goal
+            to_goal = float(np.sqrt(dot_last(gap, gap)))
+        msg = PredictedControl(
+            ctrl.vehicle, t + dt, dt, assumed, seq, P.reshape(-1).copy(), dim, to_goal, float(self.stuck)
+        )
         self.last = msg
         return msg
 

@@ -509,7 +509,7 @@ class DRHCController(Controller):
             self._shift_assumed(t)  # skipped updates (sequential schedule, outage): shift own plan
         q = self._fill_parameters(t, observation, inbox)
         if self._avoid is not None:
-            self._avoid.steer(t, observation, q)  # deadlock resolution (may move the goal)
+            self._avoid.steer(t, observation, q, inbox)  # deadlock resolution (may move the goal)
         if self._k == 0 or not self.s.compatibility:
             lb, ub = st.lb0, st.ub0
         else:
