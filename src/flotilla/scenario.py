@@ -278,8 +278,9 @@ class FukushimaSpec(_Strict):
 class AvoidanceSpec(_Strict):
     """``[controller.avoidance]``: keep-out of vehicles and obstacles (DRHC, see docs/avoidance.md)."""
 
-    #: corridor (linear safe corridors: hard, feasible by construction) is DRHC's default
-    mode: Literal["off", "soft", "hard", "exact", "corridor"] = "corridor"
+    #: None: "corridor" (linear safe corridors: hard, feasible by construction) for DRHC
+    #: vehicles that plan absolute positions with bounded inputs, else "soft" (keepout_mode)
+    mode: Literal["off", "soft", "hard", "exact", "corridor"] | None = None
     vehicles: bool = True
     obstacles: bool = True
     margin: float = Field(0.05, ge=0.0)  # m, added to r_i + r_j
@@ -298,7 +299,7 @@ class AvoidanceSpec(_Strict):
     planes: Literal["predicted", "voronoi"] = "predicted"  # separating planes of the predictions, or BVC
     # deadlock rule (flotilla.control.keepout.subgoals): priority-based subgoals (LSC), the
     # right-hand perturbation (Zhou et al.), or none
-    deadlock: Literal["priority", "right_hand", "none"] = "right_hand"
+    deadlock: Literal["priority", "right_hand", "none"] = "priority"
     exact_steps: int = Field(2, ge=1)
     exact_neighbors: int = Field(2, ge=1)
     big_m: float = Field(100.0, gt=0.0)  # m
@@ -1050,11 +1051,37 @@ def _check_plant(sc: Scenario) -> None:
         )
 
 
+def corridor_obstacle(sc: Scenario) -> str | None:
+    """Why linear safe corridors cannot keep this scenario's vehicles apart (None: they can)."""
+    c = sc.controller
+    if c.type != "drhc":
+        return f"'corridor' is built for controller.type = 'drhc', not {c.type!r}"
+    if c.model == "relative" and any(v.leader is not None for v in sc.vehicles):
+        return "'corridor' needs every vehicle to plan absolute positions: followers with controller.model = 'absolute'"
+    if sc.model.type == "double_integrator" and c.u_max is None:
+        return "'corridor' of double integrators needs an input bound, controller.u_max"
+    if sc.model.type not in ("double_integrator", "single_integrator"):
+        return f"'corridor' is built for integrator models, not {sc.model.type!r}"
+    return None
+
+
+def keepout_mode(sc: Scenario) -> str:
+    """``controller.avoidance.mode`` as resolved: the given one, else "corridor" where it applies, else "soft"."""
+    a = sc.controller.avoidance
+    if a is not None and a.mode is not None:
+        return a.mode
+    return "corridor" if corridor_obstacle(sc) is None else "soft"
+
+
 def _check_avoidance(sc: Scenario) -> None:
     """``[controller.avoidance]``: the DRHC family, with a QP solver and no terminal set."""
     a = sc.controller.avoidance
     if a is None or a.mode == "off":
         return
+    if a.mode == "corridor":
+        why = corridor_obstacle(sc)
+        if why is not None:
+            raise ScenarioError("controller.avoidance.mode", why)
     c = sc.controller
     if c.type == "fblin_mpc":
         if a.vehicles and a.planes == "predicted" and "planes" in a.model_fields_set:

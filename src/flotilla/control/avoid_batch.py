@@ -50,6 +50,12 @@ class RowBatchSolver:
         #: violated row, at most ``lazy_rounds`` solves
         self.lazy_margin = 0.05
         self.lazy_rounds = 8
+        #: hard rows within this of their bound at the guess start in the working set
+        self.warm_rows: float | None = 1e-7
+        #: who solves the hard problems (``hard``, ``corridor``): each by DAQP ("daqp", the
+        #: faster for their many rows: docs/avoidance.md) or the batch ("batched")
+        self.hard = "daqp"
+        self.daqp_tol = 1e-9
         #: problems solved in the batch, alone because the batch did not converge, alone by kind
         self.counts = {"batched": 0, "unconverged": 0, "alone": 0, "iterations": 0}
 
@@ -151,7 +157,8 @@ class RowBatchSolver:
         iters = 0
         for _ in range(self.lazy_rounds):
             C, low = _pack(rows, keep, todo, B)
-            sol = qp.solve(q[todo], lb[todo], ub[todo], C, low, x0[todo])  # from the guess: feasible
+            # from the guess (it satisfies every row), its binding rows in the first working set
+            sol = qp.solve(q[todo], lb[todo], ub[todo], C, low, x0[todo], warm_rows=self.warm_rows)
             iters += sol.iterations
             x[todo] = sol.x
             conv[todo] = sol.converged
@@ -162,6 +169,56 @@ class RowBatchSolver:
                 return x, conv, iters
             todo = np.unique(own[bad])
             # the violated rows, and of those problems every row near binding at the new point
+            again = np.zeros(B, dtype=bool)
+            again[todo] = True
+            keep |= bad | (again[own] & (r <= self.lazy_margin))
+            conv[todo] = False
+        return x, conv, iters
+
+    def _solve_daqp(
+        self, H: Array, q: Array, lb: Array, ub: Array, rows: FlatRows, x0: Array
+    ) -> tuple[Array, NDArray[np.bool_], int]:
+        """Hard rows by constraint generation (as :meth:`_solve_lazy`), each problem by DAQP.
+
+        The rows' margins are checked for all problems at once; each problem's QP with the rows
+        it needs goes to DAQP (``primal_tol`` 1e-9), a few microseconds of set-up each.
+        """
+        import daqp
+
+        B, nu = q.shape
+        own = rows.owner
+        cut = np.concatenate([[0], np.cumsum(rows.counts)]).astype(np.intp)
+        margin = np.einsum("ij,ij->i", rows.A, x0[own]) - rows.lower
+        keep = margin <= self.lazy_margin
+        x = x0.copy()
+        conv = np.zeros(B, dtype=bool)
+        todo = np.arange(B, dtype=np.intp)
+        Hc = np.ascontiguousarray(H)
+        bu0 = np.minimum(ub, 1e30)
+        bl0 = np.maximum(lb, -1e30)
+        iters = 0
+        for _ in range(self.lazy_rounds):
+            for b in todo.tolist():
+                a, e = cut[b], cut[b + 1]
+                sel = np.flatnonzero(keep[a:e]) + a
+                A = np.ascontiguousarray(rows.A[sel])
+                m = sel.shape[0]
+                bu = np.concatenate([bu0[b], np.full(m, 1e30)])
+                bl = np.concatenate([bl0[b], rows.lower[sel]])
+                xb, _, flag, info = daqp.solve(
+                    Hc, q[b], A, bu, bl, np.zeros(nu + m, dtype=np.intc), primal_tol=self.daqp_tol
+                )
+                ok = flag in (1, 2)
+                conv[b] = ok
+                if ok:
+                    x[b] = xb
+                iters = max(iters, int(info.get("iterations", 0)))
+            r = np.einsum("ij,ij->i", rows.A, x[own]) - rows.lower
+            scale = self.tol * np.maximum(1.0, np.abs(rows.lower))
+            bad = (r < -scale - self.daqp_tol) & ~keep & conv[own]
+            if not bad.any():
+                return x, conv, iters
+            todo = np.unique(own[bad])
             again = np.zeros(B, dtype=bool)
             again[todo] = True
             keep |= bad | (again[own] & (r <= self.lazy_margin))
@@ -215,7 +272,8 @@ class RowBatchSolver:
             q[:, nu:] = np.asarray(penalty, float).reshape(-1, 1) if np.ndim(penalty) else penalty
             ubx[:, nu:] = np.where(np.arange(G)[None, :] < ng[:, None], np.inf, 0.0)
         if not soft and own.size:
-            xs, conv, its = self._solve_lazy(H, q, lbx, ubx, rows, x0)
+            lazy = self._solve_daqp if self.hard == "daqp" else self._solve_lazy
+            xs, conv, its = lazy(H, q, lbx, ubx, rows, x0)
             sol = BatchRowSolution(xs, np.zeros((B, 0)), conv, its, 0.0)
         else:
             C = StackedRows(rows.A, own, pos, nu + grp if soft else None, B, R)

@@ -51,7 +51,7 @@ from flotilla.control.constraints import (
     solve_with_rows,
 )
 from flotilla.control.drhc import DRHCController
-from flotilla.control.keepout.corridors import terminal_rows
+from flotilla.control.keepout.corridors import obstacle_corridor_rows, terminal_rows
 from flotilla.control.keepout.subgoals import REACH, priority_yields, right_of
 from flotilla.formation.stacked import StackedReferences
 from flotilla.models.base import Array
@@ -159,6 +159,7 @@ class LeaderArrays:
         self._PU_flat = self.PU.reshape(-1, self.PU.shape[2])
         self.ZN_U, self.ZN_q, self.Az, self.Bu = la0.ZN_U, la0.ZN_q, la0.Az, la0.Bu
         self.deviation = la0.deviation
+        self.bend = la0.avoider.bend
         self.stop_U = la0.stop_U if la0.stop is not None else None
         self.stop_q = la0.stop_q if la0.stop is not None else None
         self.bound = c0.compatibility_bound
@@ -428,8 +429,16 @@ class LeaderArrays:
             n_groups = fr.neighbor_counts
         self.neighbors = n_groups
         if self.obstacles:
+            corridor = s.mode == "corridor"
+            start = now if prev is None else prev[:, 0]
             for i in range(V):
-                n, b, k = obstacle_rows(now[i], own_prev[i], self.obstacles, float(self.radii[i]), s, self.dt)
+                if corridor:
+                    n, b, k = obstacle_corridor_rows(
+                        np.concatenate([start[i][None], own_prev[i]]), self.obstacles,
+                        float(self.radii[i]) + s.margin + 0.5 * self.bend, s.obstacle_rotation, s.sensing_radius,
+                    )
+                else:
+                    n, b, k = obstacle_rows(now[i], own_prev[i], self.obstacles, float(self.radii[i]), s, self.dt)
                 if k.size:
                     normals.append(n)
                     bs.append(b)

@@ -61,7 +61,13 @@ from scipy.spatial import cKDTree
 
 from flotilla.control.base import AssumedControl, Inbox
 from flotilla.control.fukushima import solver_defaults
-from flotilla.control.keepout.corridors import bend_margin, corridor_rows, stop_gain, terminal_rows
+from flotilla.control.keepout.corridors import (
+    bend_margin,
+    corridor_rows,
+    obstacle_corridor_rows,
+    stop_gain,
+    terminal_rows,
+)
 from flotilla.control.keepout.subgoals import REACH, goal_of, priority_yields, right_of
 from flotilla.models.base import Array
 from flotilla.solvers.base import QP, SolveStatus, make_solver
@@ -776,7 +782,17 @@ class Avoider:
                 groups.append(np.repeat(np.arange(M), k_row.shape[0])[use])
                 n_groups = M
                 nv = int(sum(x.shape[0] for x in normals))
-        if self.obstacles:
+        if self.obstacles and s.mode == "corridor":
+            start = own_now if own_start is None else own_start
+            n, b, k = obstacle_corridor_rows(
+                np.concatenate([start[None], own_prev]), self.obstacles,
+                self.radius + s.margin + 0.5 * self.bend, s.obstacle_rotation, s.sensing_radius,
+            )
+            normals.append(n)
+            bs.append(b)
+            steps.append(k)
+            groups.append(n_groups + np.arange(k.shape[0]) // N)
+        elif self.obstacles:
             n, b, k = obstacle_rows(own_now, own_prev, self.obstacles, self.radius, s, self.dt)
             normals.append(n)
             bs.append(b)
@@ -784,8 +800,12 @@ class Avoider:
             groups.append(n_groups + np.arange(k.shape[0]) // N)
         self.last_groups = np.concatenate(groups) if groups else np.zeros(0, dtype=int)
         if not normals:
-            return np.zeros((0, self.d)), np.zeros(0), np.zeros(0, dtype=int), 0, exact
-        return np.vstack(normals), np.concatenate(bs), np.concatenate(steps), nv, exact
+            out = np.zeros((0, self.d)), np.zeros(0), np.zeros(0, dtype=int)
+        else:
+            out = np.vstack(normals), np.concatenate(bs), np.concatenate(steps)
+        #: the half-planes of the last update, ``(normals, b, steps)`` (for checks: tests/test_corridors.py)
+        self.last_half_planes = out
+        return (*out, nv, exact)
 
 
 class LocalAvoidance:

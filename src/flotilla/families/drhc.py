@@ -28,7 +28,7 @@ from flotilla.formation.reference import OffsetSchedule, PiecewiseLinearReferenc
 from flotilla.formation.spec import Formation
 from flotilla.models.base import Array, LinearModel
 from flotilla.models.integrators import DoubleIntegrator, SingleIntegrator
-from flotilla.scenario import STRING_KEYS, AvoidanceSpec, ControllerSpec, Scenario, make_obstacles
+from flotilla.scenario import STRING_KEYS, AvoidanceSpec, ControllerSpec, Scenario, keepout_mode, make_obstacles
 from flotilla.sim.result import Result
 
 #: with ``controller.batch = "auto"``, followers are batched from this many on
@@ -132,10 +132,11 @@ def avoidance_settings(sc: Scenario) -> AvoidanceSettings | None:
         if not sc.obstacles or sc.controller.solver == "casadi" or sc.controller.terminal_set is not None:
             return None
         a = AvoidanceSpec.model_validate({"vehicles": False})
-    if a.mode == "off":
+    mode: Any = keepout_mode(sc)
+    if mode == "off":
         return None
     return AvoidanceSettings(
-        mode=a.mode, vehicles=a.vehicles, obstacles=a.obstacles, margin=a.margin,
+        mode=mode, vehicles=a.vehicles, obstacles=a.obstacles, margin=a.margin,
         sensing_radius=a.sensing_radius, max_neighbors=a.max_neighbors, penalty=a.penalty,
         between_samples=a.between_samples, rotation=float(np.deg2rad(a.rotation)),
         exact_steps=a.exact_steps, exact_neighbors=a.exact_neighbors, big_m=a.big_m,

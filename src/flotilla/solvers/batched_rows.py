@@ -194,6 +194,7 @@ class BatchedRowQP:
         lower: Array,
         guess: Array | None = None,
         guess_tol: float = 1e-6,
+        warm_rows: float | None = None,
     ) -> BatchRowSolution:
         """Solve the batch.
 
@@ -211,6 +212,10 @@ class BatchedRowQP:
             ``guess_tol`` of (or beyond) their bound there and the variables at a bound.
             Default: the unconstrained minimizers (rows and bounds they violate).
         guess_tol : float
+        warm_rows : float, optional
+            With a guess: the rows within this of their bound at the guess (not only those
+            violated) start in the working set (a guess that satisfies every row, with the
+            rows that bound it at the margin ~0: the shifted plan of the last solution).
         """
         t0 = time.perf_counter()
         B, n = q.shape
@@ -222,7 +227,7 @@ class BatchedRowQP:
         x0 = -q @ self.Pinv if guess is None else np.asarray(guess, float)
         gt = tol if guess is None else guess_tol
         r0 = rows.residual(None, x0) - low
-        act = real & (r0 < -gt)
+        act = real & (r0 < (-gt if warm_rows is None or guess is None else warm_rows))
         at_lo = np.isfinite(lb) & (x0 <= lb + (0.0 if guess is None else gt))
         at_up = np.isfinite(ub) & (x0 >= ub - (0.0 if guess is None else gt)) & ~at_lo
         x = np.zeros((B, n))

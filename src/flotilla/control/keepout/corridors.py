@@ -34,6 +34,8 @@ The proof, with its assumptions, is in docs/avoidance.md ("Linear safe corridors
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -161,6 +163,122 @@ def corridor_rows(
     return n, b, smp - 1
 
 
+def _closest_on_chords(a: Array, step: Array, dist: Any) -> Array:
+    """The parameter ``s ∈ [0, 1]`` of the point of each chord ``a + s step`` closest to a convex set.
+
+    ``dist`` maps points (..., 2) to their distance from the set (convex in ``s``): golden-section
+    search, to ~1e-12 of the chord.
+    """
+    lo = np.zeros(a.shape[:-1])
+    hi = np.ones(a.shape[:-1])
+    g = (math.sqrt(5.0) - 1.0) / 2.0
+    c, d = hi - g * (hi - lo), lo + g * (hi - lo)
+    fc, fd = dist(a + c[..., None] * step), dist(a + d[..., None] * step)
+    for _ in range(60):
+        left = fc < fd
+        hi = np.where(left, d, hi)
+        lo = np.where(left, lo, c)
+        c2, d2 = hi - g * (hi - lo), lo + g * (hi - lo)
+        fc, fd = dist(a + c2[..., None] * step), dist(a + d2[..., None] * step)
+        c, d = c2, d2
+    s = 0.5 * (lo + hi)
+    # the ends themselves, where the minimum sits on one (the search only approaches it)
+    f0, f1, fs = dist(a), dist(a + step), dist(a + s[..., None] * step)
+    s = np.where(f0 <= np.minimum(fs, f1), 0.0, np.where(f1 <= fs, 1.0, s))
+    return s
+
+
+def obstacle_corridor_rows(
+    own: Array, obstacles: Sequence[Any], clearance: float, rotation: float, sensing_radius: float
+) -> tuple[Array, Array, NDArray[np.intp]]:
+    """Corridor half-planes ``nᵀ p_k ≥ b`` of one vehicle against static convex obstacles.
+
+    For each obstacle within ``sensing_radius`` of the plan's sample 0 and each segment of the
+    vehicle's previous plan ``own`` (samples ``0 … N + 1``), the plane through the chord's point
+    closest to the obstacle, normal to the direction from the obstacle's closest point ``o``
+    (``n = (x − o)/‖x − o‖``), at the obstacle's support ``h(n)`` plus ``clearance`` (the
+    vehicle's radius, the margin and its own bend from the chord). Every point ``y`` of a
+    chord at least ``c`` from the obstacle has ``nᵀ y − h(n) ≥ ‖x − o‖ ≥ c``, so the shifted
+    previous plan satisfies the new rows. The normal is turned by ``rotation`` (so a vehicle
+    heading straight at an obstacle slides around it), or by a half, a quarter of it or not
+    at all: the largest turn with which both ends of the previous chord still satisfy the row.
+
+    Parameters
+    ----------
+    own : ndarray, shape (N + 2, d)
+    obstacles : sequence of flotilla.world.Circle or Box
+    clearance : float
+        ``r_i + margin + bend``, m.
+    rotation : float
+        rad, about z.
+    sensing_radius : float
+        m.
+
+    Returns
+    -------
+    normals : ndarray, shape (R, d)
+    b : ndarray, shape (R,)
+    steps : ndarray of int, shape (R,)
+        ``k − 1`` of each row's sample.
+    """
+    N = own.shape[0] - 2
+    d = own.shape[1]
+    seg, smp = row_layout(N)
+    normals, bs, steps = [], [], []
+    a, step = own[:-1, :2], own[1:, :2] - own[:-1, :2]
+    for ob in obstacles:
+        if float(ob.distance(own[0, :2])) > sensing_radius:
+            continue
+        s = _closest_on_chords(a, step, lambda x, ob=ob: np.maximum(ob.distance(x), 0.0))
+        x = a + s[:, None] * step
+        o = ob.closest_point(x)
+        n0, _ = _unit_rows(x - o, x - np.asarray(ob.center, float))
+        best_n, best_b = None, None
+        ok_all = np.zeros(n0.shape[0], dtype=bool)
+        for frac in (1.0, 0.5, 0.25, 0.0):
+            n = _turn(n0, frac * rotation)
+            h = _support(ob, n)
+            b = h + clearance
+            ends_ok = np.minimum(_dot(n, own[:-1, :2]), _dot(n, own[1:, :2])) - b >= -1e-9
+            take = ~ok_all & (ends_ok | (frac == 0.0))
+            if best_n is None:
+                best_n, best_b = np.zeros_like(n), np.zeros_like(b)
+            best_n[take], best_b[take] = n[take], b[take]
+            ok_all |= take
+        assert best_n is not None and best_b is not None
+        full = np.zeros((seg.shape[0], d))
+        full[:, :2] = best_n[seg]
+        normals.append(full)
+        bs.append(best_b[seg])
+        steps.append(smp - 1)
+    if not normals:
+        return np.zeros((0, d)), np.zeros(0), np.zeros(0, dtype=np.intp)
+    return np.vstack(normals), np.concatenate(bs), np.concatenate(steps).astype(np.intp)
+
+
+def _unit_rows(v: Array, fallback: Array) -> tuple[Array, Array]:
+    g = np.sqrt(_dot(v, v))
+    fb_g = np.sqrt(_dot(fallback, fallback))
+    small = g < 1e-9
+    u = np.where(small[:, None], fallback / np.maximum(fb_g, 1e-12)[:, None], v / np.where(small, 1.0, g)[:, None])
+    return u, g
+
+
+def _turn(n: Array, angle: float) -> Array:
+    if not angle:
+        return n
+    c, s = math.cos(angle), math.sin(angle)
+    return np.column_stack([c * n[:, 0] - s * n[:, 1], s * n[:, 0] + c * n[:, 1]])
+
+
+def _support(ob: Any, n: Array) -> Array:
+    """``h(n) = max over the obstacle of nᵀ o``."""
+    centre = np.asarray(ob.center, float)
+    if hasattr(ob, "radius"):
+        return n @ centre + float(ob.radius)
+    return n @ centre + 0.5 * np.abs(n) @ np.asarray(ob.size, float)
+
+
 def corridor_margin(normals: Array, b: Array, steps: NDArray[np.intp], plan: Array) -> Array:
     """``nᵀ p_k − b`` of rows on a plan ``p`` (samples ``1 … N + 1``): ≥ 0 where the plan satisfies them.
 
@@ -230,6 +348,7 @@ __all__ = [
     "bend_margin",
     "corridor_margin",
     "corridor_rows",
+    "obstacle_corridor_rows",
     "row_layout",
     "segment_normals",
     "stop_gain",

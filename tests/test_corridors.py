@@ -1,0 +1,286 @@
+"""Linear safe corridors (control/keepout/corridors.py) and the priority rule (control/keepout/subgoals.py).
+
+- the chord's closest point against a brute-force search; the two vehicles' rows of a pair are
+  one plane whose offsets add up to the keep-out;
+- in every update of dense runs (a random transition of 24 vehicles in a 3 m disc, a straight
+  antipodal swap of 20) each vehicle's shifted previous plan satisfies its new rows, evaluated
+  here on the previous message's positions (and on the inputs, with the terminal rows); no
+  local problem is infeasible; the plant's log step keeps every pair ``2 r + margin`` apart;
+- obstacle rows: the closest point of a chord to a box or circle against brute force, and a
+  run through obstacles with the shifted plans feasible;
+- the priority order is a strict total order; the scenario resolves the default mode.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from typing import Any
+
+import numpy as np
+import pytest
+
+from flotilla import scenario as S
+from flotilla.build import build
+from flotilla.control import drhc as drhc_module
+from flotilla.control.constraints import predicted_path
+from flotilla.control.keepout.corridors import (
+    corridor_margin,
+    corridor_rows,
+    obstacle_corridor_rows,
+    segment_normals,
+    stop_gain,
+)
+from flotilla.control.keepout.subgoals import higher_priority, priority_yields
+from flotilla.errors import ScenarioError
+from flotilla.models import DoubleIntegrator
+from flotilla.world import Box, Circle
+
+
+def _chord_distance_brute(a: np.ndarray, c: np.ndarray, centre: np.ndarray) -> float:
+    s = np.linspace(0.0, 1.0, 20001)[:, None]
+    return float(np.sqrt((((a + s * (c - a)) - centre) ** 2).sum(axis=1)).min())
+
+
+def test_segment_normals_point_at_the_chords_closest_point(rng: np.random.Generator) -> None:
+    rel = rng.normal(size=(50, 6, 2)) * 2.0
+    n, g = segment_normals(rel, np.tile([1.0, 0.0], (50, 1, 1)))
+    for m in range(50):
+        for k in range(5):
+            want = _chord_distance_brute(rel[m, k], rel[m, k + 1], np.zeros(2))
+            assert g[m, k] == pytest.approx(want, abs=1e-6)
+            # every point of the chord is at least that far along the normal
+            s = np.linspace(0, 1, 101)[:, None]
+            pts = rel[m, k] + s * (rel[m, k + 1] - rel[m, k])
+            assert (pts @ n[m, k]).min() >= g[m, k] - 1e-9
+
+
+def test_the_two_vehicles_rows_are_one_plane_that_keeps_them_apart(rng: np.random.Generator) -> None:
+    N, M, D, bend = 6, 40, 0.6, 0.01
+    own = rng.normal(size=(M, N + 2, 2)) * 3
+    other = rng.normal(size=(M, N + 2, 2)) * 3
+    order = np.where(rng.random(M) < 0.5, 1.0, -1.0)
+    ni, bi, ki = corridor_rows(own, other, np.full(M, D), bend, order, 0.2)
+    nj, bj, kj = corridor_rows(other, own, np.full(M, D), bend, -order, 0.2)
+    np.testing.assert_array_equal(ki, kj)
+    np.testing.assert_allclose(ni, -nj, atol=1e-12)
+    # i's row nᵀp_i ≥ b_i and j's row −nᵀp_j ≥ b_j add up to nᵀ(p_i − p_j) ≥ D + bend
+    np.testing.assert_allclose(bi + bj, D + bend, atol=1e-9)
+
+
+def test_plans_that_kept_the_corridor_satisfy_the_next_one(rng: np.random.Generator) -> None:
+    """Recursive feasibility on its own: plans apart along every chord pass their next rows shifted."""
+    N, D, bend = 8, 0.6, 0.01
+    tried = 0
+    for _ in range(300):
+        a = np.cumsum(rng.normal(scale=0.2, size=(N + 3, 2)), axis=0)
+        b = np.cumsum(rng.normal(scale=0.2, size=(N + 3, 2)), axis=0) + rng.normal(scale=1.5, size=2)
+        rel = a - b
+        _, g = segment_normals(rel[None], np.array([[[1.0, 0.0]]]))
+        if g.min() < D + bend:
+            continue
+        tried += 1
+        # the next update's rows from the plans shifted by one sample (held at the end)
+        sa = np.concatenate([a[1:], a[-1:]])
+        sb = np.concatenate([b[1:], b[-1:]])
+        n, bb, k = corridor_rows(sa[None, : N + 2], sb[None, : N + 2], np.array([D]), bend)
+        assert corridor_margin(n, bb, k, sa[None, 1 : N + 2]).min() >= -1e-9
+    assert tried > 20
+
+
+def test_the_stop_gain_stops_a_double_integrator_in_one_interval() -> None:
+    Az, Bu = DoubleIntegrator(2).discretize(0.2)
+    K = stop_gain(Az, Bu, [2, 3])
+    z = np.array([1.0, -2.0, 0.7, -0.3])
+    z1 = Az @ z + Bu @ (K @ z)
+    np.testing.assert_allclose(z1[2:], 0.0, atol=1e-12)
+    np.testing.assert_allclose(K @ z, -z[2:] / 0.2, atol=1e-12)
+
+
+# -- closed loop ----------------------------------------------------------------------------------
+def _transition_dict(n: int, radius: float, seed: int, duration: float) -> dict[str, Any]:
+    """A random start-to-goal transition in a disc (starts and goals ≥ 0.8 m apart), 1 m/s references."""
+    rng = np.random.default_rng(seed)
+
+    def points() -> np.ndarray:
+        out: list[np.ndarray] = []
+        while len(out) < n:
+            r, a = radius * np.sqrt(rng.random()), 2 * np.pi * rng.random()
+            p = np.array([r * np.cos(a), r * np.sin(a)])
+            if all(np.linalg.norm(p - q) >= 0.8 for q in out):
+                out.append(p)
+        return np.array(out)
+
+    starts, goals = points(), points()
+    d = S.read_dict("swap-circle")
+    d.pop("vehicles")
+    d["vehicles"] = [{"id": f"v{k:02d}", "position": s.tolist(), "radius": 0.25} for k, s in enumerate(starts)]
+    d["leaders"] = {
+        f"v{k:02d}": {"waypoints": [[0.0, *s.tolist()], [max(float(np.linalg.norm(g - s)), 1e-3), *g.tolist()]]}
+        for k, (s, g) in enumerate(zip(starts, goals, strict=True))
+    }
+    d["duration"] = duration
+    return d
+
+
+def _transition(n: int, radius: float, seed: int, duration: float, extra: list[str]) -> S.Scenario:
+    return S.from_dict(S.apply_overrides(_transition_dict(n, radius, seed, duration), extra))
+
+
+class _Watch:
+    """At every update of every vehicle: its new rows evaluated on its shifted previous plan."""
+
+    def __init__(self) -> None:
+        self.positions = np.inf  # worst nᵀp − b over the position rows, on the previous message
+        self.inputs = np.inf  # worst A U − lower over all rows (terminal ones too), on the shifted inputs
+        self.updates = 0
+
+
+@pytest.fixture
+def watch(monkeypatch: pytest.MonkeyPatch) -> Iterator[_Watch]:
+    w = _Watch()
+    orig = drhc_module.DRHCController.plan_steps
+
+    def plan_steps(self: Any, t: float, obs: Any, inbox: Any) -> Any:
+        shifted = self._assumed_flat.copy()
+        first = self._k > 0
+        la = self._avoid
+        prev = predicted_path(la.last, t, la.N + 1) if la is not None else None
+        gen = orig(self, t, obs, inbox)
+        try:
+            req = next(gen)
+        except StopIteration as done:
+            return done.value
+        rows = req[4]
+        if first and prev is not None:
+            av = la.avoider
+            n, b, k = av.last_half_planes
+            if k.size:
+                w.positions = min(w.positions, float(corridor_margin(n, b, k, prev[1:]).min()))
+            w.inputs = min(w.inputs, float((rows.A @ shifted - rows.lower).min()))
+            w.updates += 1
+        sol = yield req
+        try:
+            gen.send(sol)
+        except StopIteration as done:
+            return done.value
+        raise AssertionError("a second solve")
+
+    monkeypatch.setattr(drhc_module.DRHCController, "plan_steps", plan_steps)
+    yield w
+
+
+def _pair_distance(r: Any) -> float:
+    P = r.states[:, :, list(r.position_indices)]
+    iu = np.triu_indices(P.shape[1], 1)
+    return float(np.sqrt(((P[:, iu[0]] - P[:, iu[1]]) ** 2).sum(axis=-1)).min())
+
+
+@pytest.mark.parametrize(
+    "case",
+    [
+        ("transition", ["controller.batch=never"]),
+        ("swap", ["vehicles.count=20", "vehicles.route=straight", "duration=14", "controller.batch=never"]),
+    ],
+)
+def test_every_shifted_plan_satisfies_the_next_rows_in_a_dense_run(watch: _Watch, case: tuple[str, list[str]]) -> None:
+    kind, args = case
+    sc = _transition(24, 3.0, 1, 12.0, args) if kind == "transition" else S.load("swap-circle", args)
+    assert S.keepout_mode(sc) == "corridor"
+    r = build(sc).simulator.run()
+    assert watch.updates > 0.8 * len(sc.vehicles) * 55
+    assert watch.positions >= -1e-6 and watch.inputs >= -1e-6  # DAQP's primal tolerance
+    assert int(r.fallbacks.sum()) == 0  # never infeasible
+    assert _pair_distance(r) >= 2 * 0.25 + 0.1 - 1e-6  # on the plant's log step, margin included
+
+
+def test_the_fleets_arrays_keep_a_dense_transition_apart() -> None:
+    sc = _transition(30, 3.5, 2, 10.0, ["controller.batch=always"])
+    sim = build(sc).simulator
+    r = sim.run()
+    fleet = sim.controllers[0]
+    assert fleet.arrays is not None and fleet.arrays.V == 30  # type: ignore[attr-defined]
+    assert int(r.fallbacks.sum()) == 0
+    assert _pair_distance(r) >= 0.6 - 1e-6
+
+
+# -- obstacles ------------------------------------------------------------------------------------
+def test_obstacle_rows_sit_at_the_chords_closest_point(rng: np.random.Generator) -> None:
+    obs = [Circle(np.array([0.5, 0.0]), 0.7), Box(np.array([-1.0, 2.0]), np.array([1.0, 0.6]))]
+    for _ in range(30):
+        plan = np.cumsum(rng.normal(scale=0.3, size=(6, 2)), axis=0) + rng.normal(scale=2.5, size=2)
+        if min(float(o.distance(plan).min()) for o in obs) < 0.05:
+            continue
+        n, b, k = obstacle_corridor_rows(plan, obs, 0.3, 0.0, 100.0)
+        R = n.shape[0] // 2
+        for o, (nn, bb) in zip(obs, ((n[:R], b[:R]), (n[R:], b[R:])), strict=True):
+            # the row at each end of a segment: the chord's distance from the obstacle, less the clearance
+            s = np.linspace(0, 1, 4001)[:, None]
+            for r_, (kk, seg) in enumerate(zip(k[:R], [0, 1, 1, 2, 2, 3, 3, 4, 4], strict=True)):
+                pts = plan[seg] + s * (plan[seg + 1] - plan[seg])
+                gap = float(o.distance(pts).min())
+                margin = float(nn[r_] @ plan[kk + 1] - bb[r_])
+                assert margin >= gap - 0.3 - 1e-4  # the plane keeps at least the chord's distance
+
+
+def test_a_run_through_obstacles_keeps_the_shifted_plans_feasible(watch: _Watch) -> None:
+    raw = _transition_dict(12, 3.0, 4, 10.0)
+    raw["obstacles"] = [
+        {"shape": "circle", "center": [0.0, 0.0], "radius": 0.4},
+        {"shape": "box", "center": [1.5, -1.0], "size": [0.6, 0.4]},
+    ]
+    keep = [v for v in raw["vehicles"] if min(np.hypot(v["position"][0], v["position"][1]) - 0.4,
+                                               np.hypot(v["position"][0] - 1.5, v["position"][1] + 1.0) - 0.5) > 0.5]
+    raw["vehicles"] = keep
+    raw["leaders"] = {v["id"]: raw["leaders"][v["id"]] for v in keep}
+    raw["controller"]["batch"] = "never"
+    sc = S.from_dict(raw)
+    r = build(sc).simulator.run()
+    assert watch.updates > 0 and watch.positions >= -1e-6 and watch.inputs >= -1e-6
+    assert int(r.fallbacks.sum()) == 0
+
+
+# -- priorities, settings -------------------------------------------------------------------------
+def test_the_priority_order_is_strict_and_total(rng: np.random.Generator) -> None:
+    M = 60
+    tg = np.round(rng.uniform(-0.5, 3.0, size=M), 1)  # ties on purpose; negative: no goal
+    names = np.array([f"v{i:02d}" for i in rng.permutation(M)], dtype=object)
+    A = higher_priority(tg[:, None], names[:, None], tg[None, :], names[None, :], 0.1)
+    has = tg >= 0
+    sub = A[np.ix_(has, has)]
+    assert not np.any(sub & sub.T)  # antisymmetric
+    off = ~np.eye(sub.shape[0], dtype=bool)
+    assert np.all((sub | sub.T)[off])  # total among vehicles with goals
+    assert np.all(~np.diag(sub))
+    assert not A[~has].any() and not A[:, ~has].any()
+    # transitive: a ranking exists (count of the ones each beats is a permutation)
+    assert sorted(sub.sum(axis=1).tolist()) == list(range(sub.shape[0]))
+
+
+def test_a_vehicle_yields_to_the_closest_higher_priority_neighbour() -> None:
+    first = np.array([0, 0, 0, 1], dtype=np.intp)
+    second = np.array([0, 1, 2, 0], dtype=np.intp)
+    gap = np.array([1.0, 0.5, 0.8, 0.9])
+    own_tg = np.array([2.0, 0.05])  # vehicle 1 is at its goal
+    names = np.array(["a", "b"], dtype=object)
+    other_tg = np.array([1.0, 3.0, 1.5])  # neighbour 1 is farther from its goal: lower priority
+    other_names = np.array(["x", "y", "z"], dtype=object)
+    stuck = np.array([True, False])
+    other_stuck = np.array([False, False, True])
+    k = priority_yields(first, second, gap, own_tg, names, stuck, other_tg, other_names, other_stuck, 1.2, 0.1, 2)
+    assert k[0] == 2  # neighbours 0 and 2 outrank it; 2 is closer
+    assert k[1] == -1  # at its goal; its neighbour 0 outranks it but neither is stuck
+    far = priority_yields(first, second, gap, own_tg, names, stuck, other_tg, other_names, other_stuck, 0.7, 0.1, 2)
+    assert far[0] == -1  # both beyond reach
+
+
+def test_the_default_mode_is_corridor_where_it_applies_and_refused_where_not() -> None:
+    assert S.keepout_mode(S.load("swap-circle")) == "corridor"
+    assert S.keepout_mode(S.load("swap-sphere")) == "corridor"
+    assert S.keepout_mode(S.load("formation-through-obstacles", ["controller.avoidance.mode=soft"])) == "soft"
+    with pytest.raises(ScenarioError, match="controller.avoidance.mode"):
+        S.load("formation-through-obstacles", ["controller.avoidance.mode=corridor"])
+    raw = S.read_dict("swap-circle")
+    del raw["controller"]["u_max"]
+    raw["controller"]["avoidance"]["mode"] = "corridor"
+    with pytest.raises(ScenarioError, match="u_max"):
+        S.from_dict(raw)
