@@ -277,7 +277,7 @@ def test_the_default_mode_is_corridor_where_it_applies_and_refused_where_not() -
     assert S.keepout_mode(S.load("swap-circle")) == "corridor"
     assert S.keepout_mode(S.load("swap-sphere")) == "corridor"
     assert S.keepout_mode(S.load("formation-through-obstacles", ["controller.avoidance.mode=soft"])) == "soft"
-    with pytest.raises(ScenarioError, match="controller.avoidance.mode"):
+    with pytest.raises(ScenarioError, match=r"controller\.avoidance\.mode"):
         S.load("formation-through-obstacles", ["controller.avoidance.mode=corridor"])
     raw = S.read_dict("swap-circle")
     del raw["controller"]["u_max"]

@@ -27,6 +27,7 @@ from numpy.typing import NDArray
 from flotilla.control.constraints import SLACK_WEIGHT, RowRequest, RowSolution, solve_with_rows
 from flotilla.models.base import Array
 from flotilla.solvers.base import SolveStatus
+from flotilla.solvers.batched_box import BatchedBoxQP
 from flotilla.solvers.batched_rows import BatchedRowQP, BatchRowSolution, StackedRows
 
 
@@ -45,6 +46,7 @@ class RowBatchSolver:
         self.max_iter = max_iter
         self.tol = tol
         self._qps: dict[tuple[int, int], tuple[Array, BatchedRowQP]] = {}
+        self._boxes: dict[int, tuple[Array, BatchedBoxQP]] = {}
         #: hard rows (``hard``, ``corridor``) by constraint generation: first the rows within
         #: this of their bound at the guess (in the rows' units: m for keep-out), then any
         #: violated row, at most ``lazy_rounds`` solves
@@ -58,6 +60,14 @@ class RowBatchSolver:
         self.daqp_tol = 1e-9
         #: problems solved in the batch, alone because the batch did not converge, alone by kind
         self.counts = {"batched": 0, "unconverged": 0, "alone": 0, "iterations": 0}
+
+    def _box(self, H: Array) -> BatchedBoxQP:
+        got = self._boxes.get(id(H))
+        if got is not None and got[0] is H:
+            return got[1]
+        box = BatchedBoxQP(H, threads=1)
+        self._boxes[id(H)] = (H, box)
+        return box
 
     def _qp(self, H: Array, slacks: int) -> BatchedRowQP:
         key = (id(H), slacks)
@@ -192,12 +202,30 @@ class RowBatchSolver:
         keep = margin <= self.lazy_margin
         x = x0.copy()
         conv = np.zeros(B, dtype=bool)
-        todo = np.arange(B, dtype=np.intp)
+        # round 0: without rows, all at once (the box QP batch); a problem whose box optimum
+        # satisfies its rows is solved (the rows' multipliers are zero)
+        box = self._box(H)
+        lo, up = np.ascontiguousarray(lb), np.ascontiguousarray(ub)
+        warm_up, warm_lo = BatchedBoxQP.active_sets(np.clip(x0, lo, up), lo, up)
+        got = box.solve(np.ascontiguousarray(q), lo, up, warm_up, warm_lo)
+        ok_box = np.array([st.ok for st in got.status], dtype=bool)
+        r = np.einsum("ij,ij->i", rows.A, got.x[own]) - rows.lower
+        scale = self.tol * np.maximum(1.0, np.abs(rows.lower))
+        viol = r < -scale
+        hit = np.zeros(B, dtype=bool)
+        np.logical_or.at(hit, own, viol)
+        done = ok_box & ~hit
+        x[done] = got.x[done]
+        conv[done] = True
+        keep |= viol
+        todo = np.flatnonzero(~done).astype(np.intp)
+        iters = got.iterations
         Hc = np.ascontiguousarray(H)
         bu0 = np.minimum(ub, 1e30)
         bl0 = np.maximum(lb, -1e30)
-        iters = 0
         for _ in range(self.lazy_rounds):
+            if todo.size == 0:
+                return x, conv, iters
             for b in todo.tolist():
                 a, e = cut[b], cut[b + 1]
                 sel = np.flatnonzero(keep[a:e]) + a

@@ -37,7 +37,13 @@ from flotilla.control.base import (
     Observation,
     Plan,
 )
-from flotilla.control.constraints import Avoider, PredictedControl, RowRequest, RowSolution, predicted_path
+from flotilla.control.constraints import (
+    Avoider,
+    PredictedControl,
+    RowRequest,
+    RowSolution,
+    predicted_path,
+)
 from flotilla.control.drhc import DRHCController, DRHCSettings, drive_plan
 from flotilla.formation.graph import LeaderFollowerGraph
 from flotilla.formation.reference import OffsetSchedule, Reference
@@ -81,6 +87,7 @@ class AvoidingFleet(Controller):
         #: rows against the other vehicles built for the whole fleet at once
         self.batched = bool(av.avoider.s.batch_solve)
         self._fleet_rows = self.batched and av.avoider.s.mode != "exact" and bool(av.avoider.others)
+        self._priority = av.avoider.s.deadlock == "priority" and bool(av.avoider.others)
         self._steps = self.subs[0]._avoid.N + 1  # type: ignore[union-attr]
         self._no_dev = np.full(self._steps, np.inf)
         self.arrays: LeaderArrays | None = None
@@ -146,12 +153,14 @@ class AvoidingFleet(Controller):
         if loose:
             ready = self._vehicle_rows(t, observation, msgs, names, where, Pall if names else None, pairs)
             near: dict[int, list[str]] = {}
-            if len(ready) < len(loose) and names:
+            # the priority rule reads the neighbours' messages even when the fleet built the rows
+            listen = self._priority
+            if (len(ready) < len(loose) or listen) and names:
                 for a, b in pairs:
                     near.setdefault(int(a), []).append(names[b])
             for i, c in zip(self._loose, loose, strict=True):
                 box = {}
-                if i not in ready and c.vehicle in where:
+                if (i not in ready or listen) and c.vehicle in where:
                     box = {j: msgs[j] for j in near.get(where[c.vehicle], [])}
                 for j in self._extra[i]:
                     if j in msgs:

@@ -21,7 +21,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from flotilla.control.constraints import AvoidanceSettings, dot_last, pair_factor, pair_keepout_rows
-from flotilla.control.keepout.corridors import bend_margin, corridor_rows
+from flotilla.control.keepout.corridors import bend_margin, live_corridor_rows
 from flotilla.models.base import Array
 
 Part = tuple[Array, Array, NDArray[Any], NDArray[Any], tuple[str, ...]]
@@ -153,27 +153,20 @@ def fleet_rows(
         ang = np.zeros(vi.shape[0])
     dist = radii[vi] + sender_radii[sj] + s.margin
     prev = own_prev[vi]
-    corridor = s.mode == "corridor"
-    if corridor:
-        # linear safe corridors (flotilla.control.keepout.corridors): two rows per segment
+    if s.mode == "corridor":
         start = own_now if own_start is None else own_start
         own_full = np.concatenate([start[:, None], own_prev], axis=1)
-        bend = bend_margin(s.u_max, dt, d, s.double_integrator)
-        n, b, k_row = corridor_rows(own_full[vi], paths[sj], dist, bend, order, s.priority_share)
-        slack = dot_last(n, prev[:, k_row]) - b
-        live = slack <= deviation[vi][:, k_row]
-    else:
-        n, b = pair_keepout_rows(own_now[vi], prev, paths[sj, 0], paths[sj, 1:], dist, s, dt, order, ang)
-        k_row = np.arange(N)
-        slack = dot_last(n, prev) - b
-        live = slack <= deviation[vi]
+        return _corridor_rows(V, d, vi, sj, near, own_full, paths, dist, deviation, order, s, dt)
+    n, b = pair_keepout_rows(own_now[vi], prev, paths[sj, 0], paths[sj, 1:], dist, s, dt, order, ang)
+    k_row = np.arange(N)
+    slack = dot_last(n, prev) - b
+    live = slack <= deviation[vi]
     R = k_row.shape[0]
     rank = np.where(live, slack, np.inf).min(axis=1) if N else np.full(vi.shape[0], np.inf)
     srt = np.lexsort((near, rank, vi))  # per vehicle: least slack first, then nearest
     vs = vi[srt]
     pos = np.arange(srt.shape[0]) - np.searchsorted(vs, vs, side="left")
-    # corridors keep every neighbour (the guarantee needs both rows of every pair)
-    take = ((pos < s.max_neighbors) | corridor) & np.isfinite(rank[srt])
+    take = (pos < s.max_neighbors) & np.isfinite(rank[srt])
     keep, kpos = srt[take], pos[take]
     kv = vi[keep]
     nK = n[keep]
@@ -190,6 +183,31 @@ def fleet_rows(
         rows_of,
         np.searchsorted(rows_of, np.arange(V + 1)),
         sj[keep],
+        np.searchsorted(kv, np.arange(V + 1)),
+    )
+
+
+def _corridor_rows(
+    V: int, d: int, vi: NDArray[np.intp], sj: NDArray[np.intp], near: Array, own_full: Array, paths: Array,
+    dist: Array, deviation: Array, order: Array, s: AvoidanceSettings, dt: float,
+) -> FleetRows:
+    """The corridor rows of the candidate pairs (every neighbour with a row it can reach is kept)."""
+    bend = bend_margin(s.u_max, dt, d, s.double_integrator)
+    pm, n, b, k, rank = live_corridor_rows(own_full[vi], paths[sj], dist, bend, deviation[vi], order, s.priority_share)
+    srt = np.lexsort((near, rank, vi))  # per vehicle: least margin first, then nearest
+    srt = srt[np.isfinite(rank[srt])]
+    kv = vi[srt]
+    kpos_sorted = np.arange(srt.shape[0]) - np.searchsorted(kv, kv, side="left")
+    kpos = np.full(vi.shape[0], -1, dtype=np.intp)
+    kpos[srt] = kpos_sorted
+    # the rows vehicle by vehicle, neighbour by neighbour (as kept), each pair's in its own order
+    ro = np.lexsort((np.arange(pm.shape[0]), kpos[pm], vi[pm]))
+    pm = pm[ro]
+    owner = vi[pm]
+    return FleetRows(
+        n[ro], b[ro], k[ro], kpos[pm], owner,
+        np.searchsorted(owner, np.arange(V + 1)),
+        sj[srt],
         np.searchsorted(kv, np.arange(V + 1)),
     )
 

@@ -63,7 +63,7 @@ from flotilla.control.base import AssumedControl, Inbox
 from flotilla.control.fukushima import solver_defaults
 from flotilla.control.keepout.corridors import (
     bend_margin,
-    corridor_rows,
+    live_corridor_rows,
     obstacle_corridor_rows,
     stop_gain,
     terminal_rows,
@@ -741,47 +741,58 @@ class Avoider:
                     start = own_now if own_start is None else own_start
                     own_full = np.concatenate([start[None], own_prev])[None]
                     full = np.concatenate([pts[sel][:, None], others], axis=1)
-                    n, b, k_row = corridor_rows(
-                        np.broadcast_to(own_full, full.shape), full, dist, self.bend, order, s.priority_share
+                    M0 = full.shape[0]
+                    dev_p = None if deviation is None else np.broadcast_to(deviation, (M0, N))
+                    pm, n_r, b_r, k_r, rank = live_corridor_rows(
+                        np.broadcast_to(own_full, full.shape), full, dist, self.bend, dev_p, order, s.priority_share
                     )
-                    slack = dot_last(n, own_prev[k_row][None]) - b
-                    dev_rows = None if deviation is None else deviation[k_row]
+                    near = np.sqrt(dot_last(pts[sel] - own_now, pts[sel] - own_now))
+                    keep = np.lexsort((near, rank))
+                    keep = keep[np.isfinite(rank[keep])]
+                    self.last_neighbors = tuple(names[sel[i]] for i in keep)
+                    kpos = np.full(M0, -1, dtype=np.intp)
+                    kpos[keep] = np.arange(keep.shape[0])
+                    ro = np.lexsort((np.arange(pm.shape[0]), kpos[pm]))
+                    ro = ro[kpos[pm[ro]] >= 0]
+                    normals.append(n_r[ro])
+                    bs.append(b_r[ro])
+                    steps.append(k_r[ro])
+                    groups.append(kpos[pm[ro]])
+                    n_groups = int(keep.shape[0])
+                    nv = int(ro.shape[0])
                 else:
                     ang = s.rotation * np.array([pair_factor(self.vehicle, names[i]) for i in sel])
                     n, b = keepout_rows(own_now, own_prev, pts[sel], others, dist, s, self.dt, order, ang)
                     k_row = np.arange(N)
                     slack = (n * own_prev[None]).sum(axis=-1) - b
-                    dev_rows = deviation
-                # a row the own plan cannot reach within its deviation bound is inactive: drop it;
-                # keep the neighbours closest to a conflict (least slack), at most max_neighbors
-                # (corridors: all of them, the guarantee needs every pair's rows)
-                live = slack <= (np.inf if dev_rows is None else dev_rows[None, :])
-                rank = np.where(live, slack, np.inf).min(axis=1)
-                near = np.sqrt(dot_last(pts[sel] - own_now, pts[sel] - own_now))
-                keep = np.lexsort((near, rank)) if corridor else np.argsort(rank, kind="stable")[: s.max_neighbors]
-                keep = keep[np.isfinite(rank[keep])]
-                self.last_neighbors = tuple(names[sel[i]] for i in keep)
-                n, b, others, dist, live = n[keep], b[keep], others[keep], dist[keep], live[keep]
-                M = n.shape[0]
-                k_idx = np.tile(k_row, M)
-                n, b = n.copy(), b.copy()
-                b[~live] = -np.inf  # dropped below (inactive)
-                if s.mode == "exact":
-                    ex = np.zeros((M, N), dtype=bool)
-                    ex[: s.exact_neighbors, : s.exact_steps] = True
-                    fn = polygon_faces(self.d)
-                    for m_, k in zip(*np.nonzero(ex), strict=True):
-                        fb = fn @ others[m_, k] + dist[m_]
-                        exact.append((fn, fb, np.full(fn.shape[0], k)))
-                    use = ~ex.reshape(-1) & live.reshape(-1)
-                else:
-                    use = live.reshape(-1)
-                normals.append(n.reshape(-1, self.d)[use])
-                bs.append(b.reshape(-1)[use])
-                steps.append(k_idx[use])
-                groups.append(np.repeat(np.arange(M), k_row.shape[0])[use])
-                n_groups = M
-                nv = int(sum(x.shape[0] for x in normals))
+                    # a row the own plan cannot reach within its deviation bound is inactive: drop it;
+                    # keep the neighbours closest to a conflict (least slack), at most max_neighbors
+                    live = slack <= (np.inf if deviation is None else deviation[None, :])
+                    rank = np.where(live, slack, np.inf).min(axis=1)
+                    keep = np.argsort(rank, kind="stable")[: s.max_neighbors]
+                    keep = keep[np.isfinite(rank[keep])]
+                    self.last_neighbors = tuple(names[sel[i]] for i in keep)
+                    n, b, others, dist, live = n[keep], b[keep], others[keep], dist[keep], live[keep]
+                    M = n.shape[0]
+                    k_idx = np.tile(k_row, M)
+                    n, b = n.copy(), b.copy()
+                    b[~live] = -np.inf  # dropped below (inactive)
+                    if s.mode == "exact":
+                        ex = np.zeros((M, N), dtype=bool)
+                        ex[: s.exact_neighbors, : s.exact_steps] = True
+                        fn = polygon_faces(self.d)
+                        for m_, k in zip(*np.nonzero(ex), strict=True):
+                            fb = fn @ others[m_, k] + dist[m_]
+                            exact.append((fn, fb, np.full(fn.shape[0], k)))
+                        use = ~ex.reshape(-1) & live.reshape(-1)
+                    else:
+                        use = live.reshape(-1)
+                    normals.append(n.reshape(-1, self.d)[use])
+                    bs.append(b.reshape(-1)[use])
+                    steps.append(k_idx[use])
+                    groups.append(np.repeat(np.arange(M), k_row.shape[0])[use])
+                    n_groups = M
+                    nv = int(sum(x.shape[0] for x in normals))
         if self.obstacles and s.mode == "corridor":
             start = own_now if own_start is None else own_start
             n, b, k = obstacle_corridor_rows(

@@ -28,7 +28,14 @@ from flotilla.formation.reference import OffsetSchedule, PiecewiseLinearReferenc
 from flotilla.formation.spec import Formation
 from flotilla.models.base import Array, LinearModel
 from flotilla.models.integrators import DoubleIntegrator, SingleIntegrator
-from flotilla.scenario import STRING_KEYS, AvoidanceSpec, ControllerSpec, Scenario, keepout_mode, make_obstacles
+from flotilla.scenario import (
+    STRING_KEYS,
+    AvoidanceSpec,
+    ControllerSpec,
+    Scenario,
+    keepout_mode,
+    make_obstacles,
+)
 from flotilla.sim.result import Result
 
 #: with ``controller.batch = "auto"``, followers are batched from this many on

@@ -279,6 +279,70 @@ def _support(ob: Any, n: Array) -> Array:
     return n @ centre + 0.5 * np.abs(n) @ np.asarray(ob.size, float)
 
 
+def live_corridor_rows(
+    own: Array,
+    others: Array,
+    distance: Array,
+    bend: float,
+    deviation: Array | None,
+    order: Array | None = None,
+    share: float = 0.0,
+) -> tuple[NDArray[np.intp], Array, Array, NDArray[np.intp], Array]:
+    """:func:`corridor_rows` of ``M`` pairs, only the rows the new plan can reach.
+
+    A row's margin on the vehicle's previous plan is ``w_i (s_e − D')``; a plan that moves at
+    most ``deviation[k − 1]`` from its previous one at sample ``k`` cannot violate a row whose
+    margin is larger, so the row is left out (exactly: it cannot be active). The per-vehicle
+    path and the fleet's arrays both call this (the same rows, the same bits).
+
+    Parameters
+    ----------
+    own, others, distance, bend, order, share
+        As :func:`corridor_rows`.
+    deviation : ndarray, shape (M, N + 1), or None
+        How far each pair's vehicle can move from its previous plan at samples ``1 … N + 1``
+        (None: any distance, every row).
+
+    Returns
+    -------
+    pair : ndarray of int, shape (R,)
+        The pair of each row (non-decreasing; within a pair, in the order of :func:`row_layout`).
+    normals : ndarray, shape (R, d)
+    b : ndarray, shape (R,)
+    steps : ndarray of int, shape (R,)
+    rank : ndarray, shape (M,)
+        Each pair's least margin over its rows (``inf``: no row).
+    """
+    M, S2, d = others.shape
+    N = S2 - 2
+    rel = own - others
+    fb = np.zeros((M, 1, d))
+    fb[:, 0, 0] = 1.0 if order is None else order
+    n_seg, _ = segment_normals(rel, fb)  # (M, N + 1, d)
+    seg, smp = row_layout(N)
+    # per segment its two ends, then laid out as the rows (segment 0: its far end only)
+    s_lo = _dot(n_seg, rel[:, :-1])  # end k of segment k
+    s_hi = _dot(n_seg, rel[:, 1:])  # end k + 1
+    s = np.empty((M, seg.shape[0]))
+    s[:, 0] = s_hi[:, 0]
+    s[:, 1::2] = s_lo[:, 1:]
+    s[:, 2::2] = s_hi[:, 1:]
+    Dp = (np.asarray(distance, float) + bend)[:, None]
+    if share and order is not None:
+        w = np.clip(0.5 + share * np.asarray(order, float), 0.0, 1.0)[:, None]
+    else:
+        w = np.full((M, 1), 0.5)
+    margin = w * (s - Dp)
+    live = np.ones(margin.shape, dtype=bool) if deviation is None else margin <= deviation[:, smp - 1]
+    rank = np.where(live, margin, np.inf).min(axis=1) if seg.size else np.full(M, np.inf)
+    pm, rr = np.nonzero(live)
+    sg, sp = seg[rr], smp[rr]
+    n = n_seg[pm, sg]
+    sv = s[pm, rr]
+    b = _dot(n, others[pm, sp]) + Dp[pm, 0] + (1.0 - w[pm, 0]) * (sv - Dp[pm, 0])
+    return pm.astype(np.intp), n, b, (sp - 1).astype(np.intp), rank
+
+
 def corridor_margin(normals: Array, b: Array, steps: NDArray[np.intp], plan: Array) -> Array:
     """``nᵀ p_k − b`` of rows on a plan ``p`` (samples ``1 … N + 1``): ≥ 0 where the plan satisfies them.
 
@@ -330,7 +394,7 @@ def terminal_rows(KU: Array, Kq: Array, q: Array, u_max: float | None) -> tuple[
     lower : ndarray, shape (2 m,) or (V, 2 m)
     """
     if u_max is None:
-        return np.zeros((0, KU.shape[1])), np.zeros(q.shape[:-1] + (0,))
+        return np.zeros((0, KU.shape[1])), np.zeros((*q.shape[:-1], 0))
     c = q @ Kq.T
     A = np.vstack([KU, -KU])
     lower = np.concatenate([-u_max - c, -u_max + c], axis=-1)
@@ -348,6 +412,7 @@ __all__ = [
     "bend_margin",
     "corridor_margin",
     "corridor_rows",
+    "live_corridor_rows",
     "obstacle_corridor_rows",
     "row_layout",
     "segment_normals",
