@@ -223,18 +223,19 @@ class RowBatchSolver:
         Hc = np.ascontiguousarray(H)
         bu0 = np.minimum(ub, 1e30)
         bl0 = np.maximum(lb, -1e30)
+        big = np.full(int(rows.counts.max()) if B else 0, 1e30)
+        sense = np.zeros(nu + big.shape[0], dtype=np.intc)
         for _ in range(self.lazy_rounds):
             if todo.size == 0:
                 return x, conv, iters
+            kidx = np.flatnonzero(keep)
+            per = np.split(kidx, np.searchsorted(kidx, cut[1:-1]))
             for b in todo.tolist():
-                a, e = cut[b], cut[b + 1]
-                sel = np.flatnonzero(keep[a:e]) + a
-                A = np.ascontiguousarray(rows.A[sel])
+                sel = per[b]
                 m = sel.shape[0]
-                bu = np.concatenate([bu0[b], np.full(m, 1e30)])
-                bl = np.concatenate([bl0[b], rows.lower[sel]])
                 xb, _, flag, info = daqp.solve(
-                    Hc, q[b], A, bu, bl, np.zeros(nu + m, dtype=np.intc), primal_tol=self.daqp_tol
+                    Hc, q[b], rows.A[sel], np.concatenate((bu0[b], big[:m])),
+                    np.concatenate((bl0[b], rows.lower[sel])), sense[: nu + m], primal_tol=self.daqp_tol,
                 )
                 ok = flag in (1, 2)
                 conv[b] = ok

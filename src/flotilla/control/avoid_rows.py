@@ -200,8 +200,12 @@ def _corridor_rows(
     kpos_sorted = np.arange(srt.shape[0]) - np.searchsorted(kv, kv, side="left")
     kpos = np.full(vi.shape[0], -1, dtype=np.intp)
     kpos[srt] = kpos_sorted
-    # the rows vehicle by vehicle, neighbour by neighbour (as kept), each pair's in its own order
-    ro = np.lexsort((np.arange(pm.shape[0]), kpos[pm], vi[pm]))
+    # the rows vehicle by vehicle, neighbour by neighbour (as kept), each pair's in its own
+    # order: the pairs' row ranges (pm is non-decreasing) taken in the kept order
+    cnt = np.bincount(pm, minlength=vi.shape[0])
+    first = np.concatenate([[0], np.cumsum(cnt)[:-1]])
+    c_s = cnt[srt]
+    ro = np.repeat(first[srt] - np.concatenate([[0], np.cumsum(c_s)[:-1]]), c_s) + np.arange(int(c_s.sum()))
     pm = pm[ro]
     owner = vi[pm]
     return FleetRows(

@@ -335,11 +335,15 @@ def live_corridor_rows(
     margin = w * (s - Dp)
     live = np.ones(margin.shape, dtype=bool) if deviation is None else margin <= deviation[:, smp - 1]
     rank = np.where(live, margin, np.inf).min(axis=1) if seg.size else np.full(M, np.inf)
-    pm, rr = np.nonzero(live)
+    flat = np.flatnonzero(live)  # row-major: pair by pair, each pair's rows in order
+    R = seg.shape[0]
+    pm = flat // R
+    rr = flat - pm * R
     sg, sp = seg[rr], smp[rr]
-    n = n_seg[pm, sg]
-    sv = s[pm, rr]
-    b = _dot(n, others[pm, sp]) + Dp[pm, 0] + (1.0 - w[pm, 0]) * (sv - Dp[pm, 0])
+    n = n_seg.reshape(-1, d)[pm * (N + 1) + sg]
+    sv = s.reshape(-1)[flat]
+    Dr = Dp[:, 0][pm]
+    b = _dot(n, others.reshape(-1, d)[pm * (N + 2) + sp]) + Dr + (1.0 - w[:, 0][pm]) * (sv - Dr)
     return pm.astype(np.intp), n, b, (sp - 1).astype(np.intp), rank
 
 
