@@ -103,7 +103,10 @@ def test_the_array_path_equals_every_vehicle_through_its_own_plan() -> None:
 @pytest.mark.parametrize(
     "extra",
     [
-        ["controller.avoidance.tangential_bias=0.2", "controller.avoidance.priority_share=0.0"],
+        ["controller.avoidance.mode=soft"],
+        ["controller.avoidance.mode=soft", "controller.avoidance.deadlock=right_hand",
+         "controller.avoidance.tangential_bias=0.2", "controller.avoidance.priority_share=0.0"],
+        ["controller.avoidance.deadlock=right_hand", "controller.avoidance.priority_share=0.2"],
         ["controller.avoidance.mode=hard"],
         ["controller.avoidance.rotation=0.3", "controller.padding=terminal"],
         ["controller.avoidance.planes=voronoi"],

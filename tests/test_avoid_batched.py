@@ -113,11 +113,18 @@ class _Checked(RowBatchSolver):
         self.checked += 1
 
 
-def test_every_batched_local_problem_of_a_swap_equals_daqps() -> None:
-    sim = build(S.load("swap-circle", ["vehicles.count=16", "duration=14", "controller.batch=always"])).simulator
+@pytest.mark.parametrize(
+    ("mode", "hard"),
+    # corridors: the hard rows by constraint generation, in the batch or each by DAQP
+    [("soft", "batched"), ("corridor", "batched"), ("corridor", "daqp")],
+)
+def test_every_batched_local_problem_of_a_swap_equals_daqps(mode: str, hard: str) -> None:
+    args = ["vehicles.count=16", "duration=14", "controller.batch=always", f"controller.avoidance.mode={mode}"]
+    sim = build(S.load("swap-circle", args)).simulator
     fleet = sim.controllers[0]
     assert isinstance(fleet, AvoidingFleet) and fleet.batched
     fleet.solver = checked = _Checked()
+    checked.hard = hard
     m = avoidance_metrics(sim.run())
     solved = checked.counts["batched"] + checked.counts["unconverged"]  # the latter: DAQP alone
     assert checked.checked >= checked.counts["batched"] > 0.9 * solved and solved > 1000

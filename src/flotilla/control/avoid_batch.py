@@ -145,7 +145,7 @@ class RowBatchSolver:
             self.counts["batched"] += 1
 
     def _solve_lazy(
-        self, H: Array, q: Array, lb: Array, ub: Array, rows: FlatRows, x0: Array
+        self, H: Array, q: Array, lb: Array, ub: Array, rows: FlatRows | PositionRows, x0: Array
     ) -> tuple[Array, NDArray[np.bool_], int]:
         """Hard rows by constraint generation: the batch sees only the rows that can bind.
 
@@ -159,7 +159,7 @@ class RowBatchSolver:
         B = q.shape[0]
         qp = self._qp(H, 0)
         own = rows.owner
-        margin = np.einsum("ij,ij->i", rows.A, x0[own]) - rows.lower
+        margin = rows.margins(x0)
         keep = margin <= self.lazy_margin
         x = x0.copy()
         conv = np.zeros(B, dtype=bool)
@@ -172,9 +172,8 @@ class RowBatchSolver:
             iters += sol.iterations
             x[todo] = sol.x
             conv[todo] = sol.converged
-            r = np.einsum("ij,ij->i", rows.A, x[own]) - rows.lower
-            scale = self.tol * np.maximum(1.0, np.abs(rows.lower))
-            bad = (r < -scale) & ~keep & conv[own]
+            r = rows.margins(x)
+            bad = (r < -self.tol) & ~keep & conv[own]
             if not bad.any():
                 return x, conv, iters
             todo = np.unique(own[bad])
@@ -186,7 +185,7 @@ class RowBatchSolver:
         return x, conv, iters
 
     def _solve_daqp(
-        self, H: Array, q: Array, lb: Array, ub: Array, rows: FlatRows, x0: Array
+        self, H: Array, q: Array, lb: Array, ub: Array, rows: FlatRows | PositionRows, x0: Array
     ) -> tuple[Array, NDArray[np.bool_], int]:
         """Hard rows by constraint generation (as :meth:`_solve_lazy`), each problem by DAQP.
 
@@ -197,8 +196,7 @@ class RowBatchSolver:
 
         B, nu = q.shape
         own = rows.owner
-        cut = np.concatenate([[0], np.cumsum(rows.counts)]).astype(np.intp)
-        margin = np.einsum("ij,ij->i", rows.A, x0[own]) - rows.lower
+        margin = rows.margins(x0)
         keep = margin <= self.lazy_margin
         x = x0.copy()
         conv = np.zeros(B, dtype=bool)
@@ -209,9 +207,8 @@ class RowBatchSolver:
         warm_up, warm_lo = BatchedBoxQP.active_sets(np.clip(x0, lo, up), lo, up)
         got = box.solve(np.ascontiguousarray(q), lo, up, warm_up, warm_lo)
         ok_box = np.array([st.ok for st in got.status], dtype=bool)
-        r = np.einsum("ij,ij->i", rows.A, got.x[own]) - rows.lower
-        scale = self.tol * np.maximum(1.0, np.abs(rows.lower))
-        viol = r < -scale
+        r = rows.margins(got.x)
+        viol = r < -self.tol
         hit = np.zeros(B, dtype=bool)
         np.logical_or.at(hit, own, viol)
         done = ok_box & ~hit
@@ -228,23 +225,25 @@ class RowBatchSolver:
         for _ in range(self.lazy_rounds):
             if todo.size == 0:
                 return x, conv, iters
-            kidx = np.flatnonzero(keep)
-            per = np.split(kidx, np.searchsorted(kidx, cut[1:-1]))
+            mine = np.zeros(B, dtype=bool)
+            mine[todo] = True
+            kidx = np.flatnonzero(keep & mine[own])
+            A_all, low_all = rows.take(kidx)  # the rows these problems see, mapped onto the inputs
+            at = np.searchsorted(own[kidx], np.arange(B + 1))
             for b in todo.tolist():
-                sel = per[b]
-                m = sel.shape[0]
+                a, e = at[b], at[b + 1]
+                m = e - a
                 xb, _, flag, info = daqp.solve(
-                    Hc, q[b], rows.A[sel], np.concatenate((bu0[b], big[:m])),
-                    np.concatenate((bl0[b], rows.lower[sel])), sense[: nu + m], primal_tol=self.daqp_tol,
+                    Hc, q[b], A_all[a:e], np.concatenate((bu0[b], big[:m])),
+                    np.concatenate((bl0[b], low_all[a:e])), sense[: nu + m], primal_tol=self.daqp_tol,
                 )
                 ok = flag in (1, 2)
                 conv[b] = ok
                 if ok:
                     x[b] = xb
                 iters = max(iters, int(info.get("iterations", 0)))
-            r = np.einsum("ij,ij->i", rows.A, x[own]) - rows.lower
-            scale = self.tol * np.maximum(1.0, np.abs(rows.lower))
-            bad = (r < -scale - self.daqp_tol) & ~keep & conv[own]
+            r = rows.margins(x)
+            bad = (r < -self.tol - self.daqp_tol) & ~keep & conv[own]
             if not bad.any():
                 return x, conv, iters
             todo = np.unique(own[bad])
@@ -255,7 +254,7 @@ class RowBatchSolver:
         return x, conv, iters
 
     def solve_flat(
-        self, H: Array, f: Array, lb: Array, ub: Array, rows: FlatRows, guesses: Array, soft: bool,
+        self, H: Array, f: Array, lb: Array, ub: Array, rows: FlatRows | PositionRows, guesses: Array, soft: bool,
         penalty: Array | float,
     ) -> FlatSolution:
         """Solve ``B`` problems with the Hessian ``H`` whose rows come as one :class:`FlatRows`.
@@ -293,8 +292,6 @@ class RowBatchSolver:
         lbx = np.zeros((B, n))
         ubx = np.zeros((B, n))
         lbx[:, :nu], ubx[:, :nu] = lb, ub
-        low = np.full((B, R), -np.inf)
-        low[own, pos] = rows.lower
         x0 = np.zeros((B, n))
         x0[:, :nu] = np.minimum(np.maximum(guesses, lb), ub)
         if soft:
@@ -305,6 +302,8 @@ class RowBatchSolver:
             xs, conv, its = lazy(H, q, lbx, ubx, rows, x0)
             sol = BatchRowSolution(xs, np.zeros((B, 0)), conv, its, 0.0)
         else:
+            low = np.full((B, R), -np.inf)
+            low[own, pos] = rows.lower
             C = StackedRows(rows.A, own, pos, nu + grp if soft else None, B, R)
             sol = self._qp(H, G).solve(q, lbx, ubx, C, low, x0)
         self.counts["iterations"] += sol.iterations
@@ -314,7 +313,7 @@ class RowBatchSolver:
         return FlatSolution(x, sol.converged, cost, slack, sol.iterations)
 
 
-def _pack(rows: FlatRows, keep: NDArray[np.bool_], problems: NDArray[np.intp], B: int) -> tuple[StackedRows, Array]:
+def _pack(rows: FlatRows | PositionRows, keep: NDArray[np.bool_], problems: NDArray[np.intp], B: int) -> tuple[StackedRows, Array]:
     """The rows ``keep`` of the problems ``problems`` (of ``B``), as a batch of ``len(problems)``."""
     back = np.full(B, -1, dtype=np.intp)
     back[problems] = np.arange(problems.shape[0])
@@ -324,9 +323,10 @@ def _pack(rows: FlatRows, keep: NDArray[np.bool_], problems: NDArray[np.intp], B
     start = np.concatenate([[0], np.cumsum(cnt)[:-1]]) if problems.size else np.zeros(0, dtype=np.intp)
     pos = np.arange(own.shape[0]) - start[own]
     R = max(int(cnt.max()) if problems.size else 0, 1)  # one padding row at least (never active)
+    A, lower = rows.take(np.flatnonzero(sel))
     low = np.full((problems.shape[0], R), -np.inf)
-    low[own, pos] = rows.lower[sel]
-    return StackedRows(rows.A[sel], own, pos, None, problems.shape[0], R), low
+    low[own, pos] = lower
+    return StackedRows(A, own, pos, None, problems.shape[0], R), low
 
 
 @dataclass(frozen=True)
@@ -352,6 +352,74 @@ class FlatRows:
     groups: NDArray[np.intp]
     counts: NDArray[np.intp]
 
+    def margins(self, x: Array) -> Array:
+        """``A U − lower`` of every row at the problems' points ``x`` (B, n_u)."""
+        out: Array = np.einsum("ij,ij->i", self.A, x[self.owner]) - self.lower
+        return out
+
+    def take(self, rows: NDArray[np.intp]) -> tuple[Array, Array]:
+        """``A`` and ``lower`` of the rows ``rows``."""
+        return self.A[rows], self.lower[rows]
+
+
+@dataclass(frozen=True)
+class PositionRows:
+    """Rows ``nᵀ p_k ≥ b`` on positions ``p_k = PU[k] U + C[owner, k]``, mapped onto the inputs on demand.
+
+    A fleet's corridors have a few hundred rows per vehicle of which a few bind: the batch's
+    constraint generation checks them all in position space (a dot product over ``d`` per row)
+    and maps onto the inputs only those it passes to a solver. The interface of
+    :class:`FlatRows` (``A`` materializes every row).
+
+    Attributes
+    ----------
+    normals : ndarray, shape (R, d)
+    b : ndarray, shape (R,)
+    steps : ndarray of int, shape (R,)
+        The sample of each row (an index into ``PU``).
+    owner, groups, counts
+        As :class:`FlatRows`.
+    PU : ndarray, shape (K, d, n_u)
+        Shared by every problem.
+    C : ndarray, shape (B, K, d)
+        Each problem's positions with zero input.
+    """
+
+    normals: Array
+    b: Array
+    steps: NDArray[np.intp]
+    owner: NDArray[np.intp]
+    groups: NDArray[np.intp]
+    counts: NDArray[np.intp]
+    PU: Array
+    C: Array
+
+    @property
+    def A(self) -> Array:  # noqa: N802 (the rows' matrix, as FlatRows.A)
+        return self.take(np.arange(self.b.shape[0]))[0]
+
+    @property
+    def lower(self) -> Array:
+        return self.take(np.arange(self.b.shape[0]))[1]
+
+    def margins(self, x: Array) -> Array:
+        """``nᵀ p_k − b`` of every row at the problems' inputs ``x`` (B, n_u)."""
+        P = np.einsum("kdu,bu->bkd", self.PU, x) + self.C
+        return _dot(self.normals, P[self.owner, self.steps]) - self.b
+
+    def take(self, rows: NDArray[np.intp]) -> tuple[Array, Array]:
+        """``A`` and ``lower`` of the rows ``rows`` (as :func:`~flotilla.control.constraints.rows_on_inputs`)."""
+        n, k = self.normals[rows], self.steps[rows]
+        A = np.einsum("rd,rdu->ru", n, self.PU[k])
+        return A, self.b[rows] - _dot(n, self.C[self.owner[rows], k])
+
+
+def _dot(a: Array, b: Array) -> Array:
+    out = a[..., 0] * b[..., 0]
+    for i in range(1, a.shape[-1]):
+        out = out + a[..., i] * b[..., i]
+    return out
+
 
 @dataclass(frozen=True)
 class FlatSolution:
@@ -376,4 +444,4 @@ class FlatSolution:
     iterations: int
 
 
-__all__ = ["FlatRows", "FlatSolution", "RowBatchSolver"]
+__all__ = ["FlatRows", "FlatSolution", "PositionRows", "RowBatchSolver"]

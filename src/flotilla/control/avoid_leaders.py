@@ -39,7 +39,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.sparse import csr_matrix
 
-from flotilla.control.avoid_batch import FlatRows, RowBatchSolver
+from flotilla.control.avoid_batch import FlatRows, PositionRows, RowBatchSolver
 from flotilla.control.avoid_rows import fleet_rows
 from flotilla.control.constraints import (
     PredictedControl,
@@ -162,6 +162,11 @@ class LeaderArrays:
         self.bend = la0.avoider.bend
         self.stop_U = la0.stop_U if la0.stop is not None else None
         self.stop_q = la0.stop_q if la0.stop is not None else None
+        #: corridors: the positions' map with the stop input as one more "sample" (its bounds
+        #: are rows on it), so every row stays in position space (:class:`PositionRows`)
+        self.PU_ext: Array | None = None
+        if self.stop_U is not None and self.stop_U.shape[0] == self.d:
+            self.PU_ext = np.concatenate([self.PU, self.stop_U[None]], axis=0)
         self.bound = c0.compatibility_bound
         self.H = st.problem.H
         self.box = BatchedBoxQP(self.H, threads=1)
@@ -406,7 +411,7 @@ class LeaderArrays:
     def _rows(
         self, t: float, now: Array, C: Array, senders: Sequence[str], paths: Array | None, pairs: Ix, own: Ix,
         Q: Array,
-    ) -> FlatRows:
+    ) -> FlatRows | PositionRows:
         """Every member's rows ``A U ≥ lower`` (vehicles, then obstacles), flat."""
         V, N1 = self.V, self.N + 1
         prev = self.predicted(t, N1)
@@ -446,6 +451,8 @@ class LeaderArrays:
                     groups.append(n_groups[i] + np.arange(k.shape[0]) // N1)
                     owners.append(np.full(k.shape[0], i, dtype=np.intp))
         nu = self.PU.shape[2]
+        if self.PU_ext is not None:
+            return self._position_rows(normals, bs, steps, groups, owners, C, Q)
         if not normals and self.stop_U is None:
             return FlatRows(np.zeros((0, nu)), np.zeros(0), np.zeros(0, np.intp), np.zeros(0, np.intp), np.zeros(V, np.intp))
         if normals:
@@ -480,8 +487,35 @@ class LeaderArrays:
                 A, lower, owner, grp = A[srt], lower[srt], owner[srt], grp[srt]
         return FlatRows(A, lower, owner, grp, np.bincount(owner, minlength=V))
 
+    def _position_rows(
+        self, normals: list[Array], bs: list[Array], steps: list[Ix], groups: list[Ix], owners: list[Ix],
+        C: Array, Q: Array,
+    ) -> PositionRows:
+        """Corridors: every member's rows in position space, the stop input's bounds as one more "sample"."""
+        V, N1, d = self.V, self.N + 1, self.d
+        assert self.PU_ext is not None and self.stop_q is not None
+        u_max = self.settings.u_max
+        if u_max is not None:  # ±e_c ᵀ (K z_N) ≥ −u_max at the extra sample N + 1
+            eye = np.eye(d)
+            normals.append(np.tile(np.vstack([eye, -eye]), (V, 1)))
+            bs.append(np.full(2 * d * V, -float(u_max)))
+            steps.append(np.full(2 * d * V, N1, dtype=np.intp))
+            groups.append(np.zeros(2 * d * V, dtype=np.intp))
+            owners.append(np.repeat(np.arange(V, dtype=np.intp), 2 * d))
+        if not normals:
+            z = np.zeros(0, dtype=np.intp)
+            return PositionRows(np.zeros((0, d)), np.zeros(0), z, z, z, np.zeros(V, np.intp), self.PU_ext, C)
+        owner = np.concatenate(owners)
+        srt = np.argsort(owner, kind="stable")  # vehicle rows, obstacle rows, the stop input's
+        C_ext = np.concatenate([C, (Q @ self.stop_q.T)[:, None, :]], axis=1)
+        return PositionRows(
+            np.concatenate(normals)[srt], np.concatenate(bs)[srt], np.concatenate(steps)[srt].astype(np.intp),
+            owner[srt], np.concatenate(groups)[srt].astype(np.intp), np.bincount(owner, minlength=V),
+            self.PU_ext, C_ext,
+        )
+
     def _solve_rows(
-        self, idx: Ix, f: Array, lb: Array, ub: Array, flat: FlatRows, U: Array, cost: Array,
+        self, idx: Ix, f: Array, lb: Array, ub: Array, flat: FlatRows | PositionRows, U: Array, cost: Array,
         iters: Ix, ok: NDArray[np.bool_], status: dict[int, SolveStatus],
     ) -> None:
         """The members ``idx`` (each with rows) in one batch; the unconverged alone (DAQP)."""
@@ -489,7 +523,13 @@ class LeaderArrays:
         soft = s.mode == "soft"
         back = np.full(self.V, -1, dtype=np.intp)
         back[idx] = np.arange(idx.size)
-        sub = FlatRows(flat.A, flat.lower, back[flat.owner], flat.groups, flat.counts[idx])
+        sub: FlatRows | PositionRows
+        if isinstance(flat, PositionRows):
+            sub = PositionRows(
+                flat.normals, flat.b, flat.steps, back[flat.owner], flat.groups, flat.counts[idx], flat.PU, flat.C[idx]
+            )
+        else:
+            sub = FlatRows(flat.A, flat.lower, back[flat.owner], flat.groups, flat.counts[idx])
         got = self.solver.solve_flat(self.H, f[idx], lb[idx], ub[idx], sub, self.assumed[idx], soft, s.penalty)
         conv = got.converged
         good = idx[conv]
@@ -501,7 +541,8 @@ class LeaderArrays:
         for j in np.flatnonzero(~conv):
             i = int(idx[j])
             a, e = cut[i], cut[i + 1]
-            rows = Rows(flat.A[a:e], flat.lower[a:e], 0, (), flat.groups[a:e])
+            A_i, low_i = flat.take(np.arange(a, e))
+            rows = Rows(A_i, low_i, 0, (), flat.groups[a:e])
             sol = solve_with_rows(self.H, f[i], lb[i], ub[i], rows, s, self.solver_name)
             self.solver.counts["unconverged"] += 1
             iters[i] = sol.iterations
