@@ -395,7 +395,7 @@ class PositionRows:
     C: Array
 
     @property
-    def A(self) -> Array:  # noqa: N802 (the rows' matrix, as FlatRows.A)
+    def A(self) -> Array:
         return self.take(np.arange(self.b.shape[0]))[0]
 
     @property
