@@ -160,8 +160,8 @@ class LeaderArrays:
         self.ZN_U, self.ZN_q, self.Az, self.Bu = la0.ZN_U, la0.ZN_q, la0.Az, la0.Bu
         self.deviation = la0.deviation
         self.bend = la0.avoider.bend
-        self.stop_U = la0.stop_U if la0.stop is not None else None
-        self.stop_q = la0.stop_q if la0.stop is not None else None
+        self.stop_U: Array | None = la0.stop_U if la0.stop is not None else None
+        self.stop_q: Array = la0.stop_q if la0.stop is not None else np.zeros((0, self.Pq.shape[2]))
         #: corridors: the positions' map with the stop input as one more "sample" (its bounds
         #: are rows on it), so every row stays in position space (:class:`PositionRows`)
         self.PU_ext: Array | None = None

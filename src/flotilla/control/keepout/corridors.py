@@ -233,19 +233,15 @@ def obstacle_corridor_rows(
         x = a + s[:, None] * step
         o = ob.closest_point(x)
         n0, _ = _unit_rows(x - o, x - np.asarray(ob.center, float))
-        best_n, best_b = None, None
+        best_n, best_b = np.zeros_like(n0), np.zeros(n0.shape[0])
         ok_all = np.zeros(n0.shape[0], dtype=bool)
         for frac in (1.0, 0.5, 0.25, 0.0):
             n = _turn(n0, frac * rotation)
-            h = _support(ob, n)
-            b = h + clearance
+            b = _support(ob, n) + clearance
             ends_ok = np.minimum(_dot(n, own[:-1, :2]), _dot(n, own[1:, :2])) - b >= -1e-9
             take = ~ok_all & (ends_ok | (frac == 0.0))
-            if best_n is None:
-                best_n, best_b = np.zeros_like(n), np.zeros_like(b)
             best_n[take], best_b[take] = n[take], b[take]
             ok_all |= take
-        assert best_n is not None and best_b is not None
         full = np.zeros((seg.shape[0], d))
         full[:, :2] = best_n[seg]
         normals.append(full)
