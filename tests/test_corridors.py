@@ -264,13 +264,14 @@ def test_a_vehicle_yields_to_the_closest_higher_priority_neighbour() -> None:
     names = np.array(["a", "b"], dtype=object)
     other_tg = np.array([1.0, 3.0, 1.5])  # neighbour 1 is farther from its goal: lower priority
     other_names = np.array(["x", "y", "z"], dtype=object)
-    stuck = np.array([True, False])
-    other_stuck = np.array([False, False, True])
-    k = priority_yields(first, second, gap, own_tg, names, stuck, other_tg, other_names, other_stuck, 1.2, 0.1, 2)
-    assert k[0] == 2  # neighbours 0 and 2 outrank it; 2 is closer
-    assert k[1] == -1  # at its goal; its neighbour 0 outranks it but neither is stuck
-    far = priority_yields(first, second, gap, own_tg, names, stuck, other_tg, other_names, other_stuck, 0.7, 0.1, 2)
+    other_stuck = np.array([True, False, True])
+    k = priority_yields(first, second, gap, own_tg, names, other_tg, other_names, other_stuck, 1.2, 0.1, 2)
+    assert k[0] == 2  # neighbours 0 and 2 outrank it and are stuck; 2 is closer
+    assert k[1] == 0  # parked at its goal: the stuck neighbour 0 outranks it
+    far = priority_yields(first, second, gap, own_tg, names, other_tg, other_names, other_stuck, 0.7, 0.1, 2)
     assert far[0] == -1  # both beyond reach
+    calm = priority_yields(first, second, gap, own_tg, names, other_tg, other_names, ~other_stuck, 1.2, 0.1, 2)
+    assert calm[0] == -1 and calm[1] == -1  # nobody that outranks them is stuck
 
 
 def test_the_default_mode_is_corridor_where_it_applies_and_refused_where_not() -> None:

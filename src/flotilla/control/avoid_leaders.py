@@ -349,12 +349,10 @@ class LeaderArrays:
         blocked = far & (speed < s.stuck_speed) & (self.neighbors > 0)
         self.stuck = np.where(free, np.where(blocked, self.stuck + self.dt, 0.0), self.stuck)
         yielded = np.zeros(self.V, dtype=bool)
-        if s.deadlock == "priority":
-            if paths is not None and pairs is not None and own is not None and len(senders):
-                self._priority(t, p, Q, free, senders, paths, pairs, own, goal_sl, vel_sl, yielded)
-            hit = np.zeros(self.V, dtype=bool)
-        elif s.deadlock == "right_hand":
-            hit = free & (self.stuck >= s.stuck_time - 1e-9)
+        if s.deadlock == "priority" and paths is not None and pairs is not None and own is not None and len(senders):
+            self._priority(t, p, Q, free, senders, paths, pairs, own, goal_sl, vel_sl, yielded)
+        if s.deadlock in ("priority", "right_hand"):
+            hit = free & ~yielded & (self.stuck >= s.stuck_time - 1e-9)
         else:
             hit = np.zeros(self.V, dtype=bool)
         for i in np.flatnonzero(hit):  # rare: a vehicle whose timer ran out draws its yield
@@ -395,7 +393,7 @@ class LeaderArrays:
         reach = REACH * (2 * self.radii[vi] + s.margin)
         names = np.asarray(self.vehicles, dtype=object)
         k = priority_yields(
-            vi, sj, gap, self.sent_to_goal, names, self.stuck >= s.stuck_time - 1e-9, tg,
+            vi, sj, gap, self.sent_to_goal, names, tg,
             np.asarray(senders, dtype=object), wt >= s.stuck_time - 1e-9, reach, s.goal_tolerance, self.V,
         )
         for i in np.flatnonzero(k >= 0):  # rare: step out of the higher-priority neighbour's way

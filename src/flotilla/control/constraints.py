@@ -927,7 +927,7 @@ class LocalAvoidance:
                 q[nz : nz + d] = self.yield_goal
                 q[nz + d : nz + 2 * d] = 0.0
                 return
-        elif s.deadlock == "right_hand" and self.stuck >= s.stuck_time - 1e-9:
+        if s.deadlock in ("priority", "right_hand") and self.stuck >= s.stuck_time - 1e-9:
             self.stuck = 0.0
             self.attempt += 1
             if pair_factor(ctrl.vehicle, f"yield{self.attempt}") - 0.5 < s.yield_share:
@@ -969,7 +969,7 @@ class LocalAvoidance:
         reach = REACH * (2 * self.avoider.radius + s.margin)
         k = priority_yields(
             np.zeros(len(names), dtype=np.intp), sj, gap, np.array([own_tg]),
-            np.array([self.ctrl.vehicle], dtype=object), np.array([self.stuck >= s.stuck_time - 1e-9]),
+            np.array([self.ctrl.vehicle], dtype=object),
             np.asarray(tg, float), np.asarray(names, dtype=object), np.asarray(wt, float) >= s.stuck_time - 1e-9,
             reach, s.goal_tolerance, 1,
         )[0]

@@ -4,19 +4,19 @@ Corridors (:mod:`flotilla.control.keepout.corridors`) keep every vehicle safe wh
 at, so a deadlock rule only has to change *where a vehicle aims*, never its rows. Two rules
 are selectable with ``[controller.avoidance] deadlock``:
 
-``"priority"`` (the default; Park & Kim's priority-based goal planning in LSC, RA-L 2022)
+``"priority"`` (the default; after Park & Kim's priority-based goal planning in LSC, RA-L 2022)
     Every vehicle sends, with its plan, its distance to its own final goal and how long it has
     been stuck (slower than ``stuck_speed``, farther than ``goal_tolerance`` from its goal, with
     neighbours). A vehicle has *higher priority* than another when it is not at its goal and
     the other is, or both are (or are not) and it is nearer to its goal, ties by id
     (:func:`higher_priority`: a strict total order, the same numbers for both, since both read
-    them from the messages). A vehicle ``i`` *yields* when a higher-priority neighbour ``j``
-    is within ``yield_reach`` and one of the two is stuck (``i`` for ``stuck_time``, or
-    ``j`` by its message): for ``yield_time`` its goal is ``yield_distance`` to its right of
-    the direction to ``j`` (LSC's right-hand direction, ``(p_j − p_i) × z``), so it steps out
-    of ``j``'s way; a vehicle parked at its goal counts as lowest priority and steps aside
-    for any stuck vehicle that reaches it. The highest-priority vehicle of a jam never yields
-    and the others clear its way, so it gets through, then the next one.
+    them from the messages). A vehicle ``i`` that has a *stuck* higher-priority neighbour ``j``
+    within ``yield_reach`` makes way: for ``yield_time`` its goal is ``yield_distance`` to its
+    right of the direction to ``j`` (LSC's right-hand direction, ``(p_j − p_i) × z``); a vehicle
+    parked at its goal ranks lowest, so it steps aside for any stuck vehicle that reaches it
+    (the transition that never finished: a vehicle jittering beside parked ones). A vehicle that
+    is stuck itself yields by the right-hand rule below (a symmetric jam, a swap, turns into a
+    roundabout).
 ``"right_hand"`` (Zhou, Wang, Bandyopadhyay & Schwager, RA-L 2017; LSC's right-hand rule)
     A vehicle stuck for ``stuck_time`` yields with probability ``yield_share``: for
     ``yield_time`` its goal is ``yield_distance`` away, turned ``yield_angle`` from straight
@@ -65,7 +65,6 @@ def priority_yields(
     gap: Array,
     own_to_goal: Array,
     own_names: NDArray[Any],
-    own_stuck: NDArray[np.bool_],
     other_to_goal: Array,
     other_names: NDArray[Any],
     other_stuck: NDArray[np.bool_],
@@ -81,8 +80,8 @@ def priority_yields(
         Candidate pairs: vehicle ``first[k]`` and neighbour ``second[k]``.
     gap : ndarray, shape (K,)
         Their distance, m.
-    own_to_goal, own_names, own_stuck : ndarray, shape (V,)
-        Each vehicle's distance to its goal (from its last message), id, and whether it is stuck.
+    own_to_goal, own_names : ndarray, shape (V,)
+        Each vehicle's distance to its goal (from its last message) and id.
     other_to_goal, other_names, other_stuck : ndarray, shape (S,)
         The neighbours' (from their messages).
     reach : float or ndarray, shape (K,)
@@ -102,7 +101,7 @@ def priority_yields(
     ok = (gap <= reach) & higher_priority(
         other_to_goal[second], other_names[second], own_to_goal[first], own_names[first], tolerance
     )
-    ok &= own_stuck[first] | other_stuck[second]
+    ok &= other_stuck[second]
     k = np.flatnonzero(ok)
     if k.size == 0:
         return out
