@@ -190,6 +190,7 @@ class LeaderArrays:
         self.yield_goal = np.zeros((V, d))
         self.yields = np.zeros(V, dtype=np.intp)
         self.sent_to_goal = np.full(V, -1.0)  # each member's distance to its goal, as last sent
+        self.waited = np.zeros(V)  # each member's time stuck, as its messages tell
         self.neighbors = np.zeros(V, dtype=np.intp)  # neighbours with rows at the last update
         #: every sender's (distance to its goal, time stuck) of its last message (the fleet sets it)
         self._sender_info: dict[str, tuple[float, float]] = {}
@@ -348,6 +349,7 @@ class LeaderArrays:
         far = np.sqrt((gap * gap).sum(axis=1)) > s.goal_tolerance
         blocked = far & (speed < s.stuck_speed) & (self.neighbors > 0)
         self.stuck = np.where(free, np.where(blocked, self.stuck + self.dt, 0.0), self.stuck)
+        self.waited = np.where(free, self.stuck, self.waited)  # what the messages tell (before a yield resets it)
         yielded = np.zeros(self.V, dtype=bool)
         if s.deadlock == "priority" and paths is not None and pairs is not None and own is not None and len(senders):
             self._priority(t, p, Q, free, senders, paths, pairs, own, goal_sl, vel_sl, yielded)
@@ -594,7 +596,7 @@ class LeaderArrays:
         gap = Q[:, self.pos] - self.goals
         to_goal = np.where(self.has_goal, np.sqrt(dot_last(gap, gap)), -1.0)
         self.sent_to_goal = to_goal
-        tg, wt = to_goal.tolist(), self.stuck.tolist()
+        tg, wt = to_goal.tolist(), self.waited.tolist()
         return tuple(
             PredictedControl(v, t + dt, dt, assumed[i], k, flatP[i], d, tg[i], wt[i])
             for i, v in enumerate(self.vehicles)

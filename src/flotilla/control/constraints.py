@@ -886,6 +886,7 @@ class LocalAvoidance:
         self.yield_until = -np.inf
         self.yield_goal = np.zeros(len(self.pos))
         self.yields = 0
+        self.waited = 0.0
 
     def steer(self, t: float, observation: Any, q: Array, inbox: Inbox | None = None) -> None:
         """Deadlock resolution of a vehicle tracking its own goal (a leader): edit ``q``.
@@ -917,6 +918,7 @@ class LocalAvoidance:
             self.stuck += ctrl.update_period
         else:
             self.stuck = 0.0
+        self.waited = self.stuck  # what the messages tell (before a yield resets it)
         if s.deadlock == "priority":
             j = self._priority_yield(p, inbox)
             if j is not None:  # step out of the higher-priority neighbour's way, to the right
@@ -1052,7 +1054,7 @@ class LocalAvoidance:
             gap = q[self.pos] - self.goal
             to_goal = float(np.sqrt(dot_last(gap, gap)))
         msg = PredictedControl(
-            ctrl.vehicle, t + dt, dt, assumed, seq, P.reshape(-1).copy(), dim, to_goal, float(self.stuck)
+            ctrl.vehicle, t + dt, dt, assumed, seq, P.reshape(-1).copy(), dim, to_goal, float(self.waited)
         )
         self.last = msg
         return msg
