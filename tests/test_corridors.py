@@ -266,11 +266,14 @@ def test_a_vehicle_yields_to_the_closest_higher_priority_neighbour() -> None:
     other_names = np.array(["x", "y", "z"], dtype=object)
     other_stuck = np.array([True, False, True])
     k = priority_yields(first, second, gap, own_tg, names, other_tg, other_names, other_stuck, 1.2, 0.1, 2)
-    assert k[0] == 2  # neighbours 0 and 2 outrank it and are stuck; 2 is closer
+    assert k[0] == -1  # on its way (not parked): it yields only by the right-hand rule, when stuck
     assert k[1] == 3  # parked at its goal: the stuck neighbour 0 outranks it (pair 3)
-    far = priority_yields(first, second, gap, own_tg, names, other_tg, other_names, other_stuck, 0.7, 0.1, 2)
+    parked = np.array([0.05, 0.05])
+    k = priority_yields(first, second, gap, parked, names, other_tg, other_names, other_stuck, 1.2, 0.1, 2)
+    assert k[0] == 2  # neighbours 0 and 2 outrank it and are stuck; 2 is closer
+    far = priority_yields(first, second, gap, parked, names, other_tg, other_names, other_stuck, 0.7, 0.1, 2)
     assert far[0] == -1  # both beyond reach
-    calm = priority_yields(first, second, gap, own_tg, names, other_tg, other_names, ~other_stuck, 1.2, 0.1, 2)
+    calm = priority_yields(first, second, gap, parked, names, other_tg, other_names, other_stuck & False, 1.2, 0.1, 2)
     assert calm[0] == -1 and calm[1] == -1  # nobody that outranks them is stuck
 
 

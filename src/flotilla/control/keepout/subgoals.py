@@ -5,18 +5,20 @@ at, so a deadlock rule only has to change *where a vehicle aims*, never its rows
 are selectable with ``[controller.avoidance] deadlock``:
 
 ``"priority"`` (the default; after Park & Kim's priority-based goal planning in LSC, RA-L 2022)
-    Every vehicle sends, with its plan, its distance to its own final goal and how long it has
+    Every vehicle sends, with its plan, its distance to its own final goal and how long it had
     been stuck (slower than ``stuck_speed``, farther than ``goal_tolerance`` from its goal, with
-    neighbours). A vehicle has *higher priority* than another when it is not at its goal and
-    the other is, or both are (or are not) and it is nearer to its goal, ties by id
-    (:func:`higher_priority`: a strict total order, the same numbers for both, since both read
-    them from the messages). A vehicle ``i`` that has a *stuck* higher-priority neighbour ``j``
-    within ``yield_reach`` makes way: for ``yield_time`` its goal is ``yield_distance`` to its
-    right of the direction to ``j`` (LSC's right-hand direction, ``(p_j − p_i) × z``); a vehicle
-    parked at its goal ranks lowest, so it steps aside for any stuck vehicle that reaches it
-    (the transition that never finished: a vehicle jittering beside parked ones). A vehicle that
-    is stuck itself yields by the right-hand rule below (a symmetric jam, a swap, turns into a
-    roundabout).
+    neighbours) when it sent it. As in LSC, a vehicle at its goal ranks below every vehicle that
+    is not (:func:`higher_priority` orders them all: parked last, then by distance to the goal,
+    ties by id; the same numbers for both, read from the messages). A vehicle parked at its goal
+    with a *stuck* higher-priority neighbour within ``yield_reach`` makes way: for
+    ``yield_time`` its goal is ``yield_distance`` to its right of the direction to that
+    neighbour (LSC's right-hand direction, ``(p_j − p_i) × z``), then it returns. This is what
+    the transition that never finished lacked (a vehicle jittering beside parked ones). A
+    vehicle that is stuck itself yields by the right-hand rule below (a symmetric jam, a swap,
+    turns into a roundabout). Making way among moving vehicles by distance to the goal, or
+    stepping right of a higher-priority neighbour when stuck, jammed the straight swap (N = 40:
+    5 and 16 vehicles stopped for more than 5 s, against 0 with the right-hand rule; measured in
+    docs/avoidance.md) and is not used.
 ``"right_hand"`` (Zhou, Wang, Bandyopadhyay & Schwager, RA-L 2017; LSC's right-hand rule)
     A vehicle stuck for ``stuck_time`` yields with probability ``yield_share``: for
     ``yield_time`` its goal is ``yield_distance`` away, turned ``yield_angle`` from straight
@@ -72,7 +74,7 @@ def priority_yields(
     tolerance: float,
     V: int,
 ) -> NDArray[np.intp]:
-    """Which candidate pair makes each vehicle yield (the closest qualifying one), or −1.
+    """Which candidate pair makes each parked vehicle make way (the closest stuck one that outranks it), or −1.
 
     Parameters
     ----------
@@ -101,7 +103,7 @@ def priority_yields(
     ok = (gap <= reach) & higher_priority(
         other_to_goal[second], other_names[second], own_to_goal[first], own_names[first], tolerance
     )
-    ok &= other_stuck[second]
+    ok &= other_stuck[second] & (own_to_goal[first] >= 0) & (own_to_goal[first] <= tolerance)
     k = np.flatnonzero(ok)
     if k.size == 0:
         return out
