@@ -109,7 +109,7 @@ def test_the_array_path_equals_every_vehicle_through_its_own_plan() -> None:
         ["controller.avoidance.deadlock=right_hand", "controller.avoidance.priority_share=0.2"],
         ["controller.avoidance.mode=hard"],
         ["controller.avoidance.rotation=0.3", "controller.padding=terminal"],
-        ["controller.avoidance.planes=voronoi"],
+        ["controller.avoidance.mode=soft", "controller.avoidance.planes=voronoi"],
     ],
 )
 def test_the_array_path_equals_the_per_vehicle_path_with_other_rules(extra: list[str]) -> None:

@@ -115,7 +115,7 @@ def test_hard_voronoi_vehicles_that_start_apart_stay_apart_on_the_log_step(case:
 
 
 def test_the_fleets_voronoi_rows_are_the_per_vehicle_rows() -> None:
-    args = ["vehicles.count=10", "duration=8", "controller.avoidance.planes=voronoi"]
+    args = ["vehicles.count=10", "duration=8", "controller.avoidance.mode=soft", "controller.avoidance.planes=voronoi"]
     a = build(S.load("swap-circle", [*args, "controller.batch=always"])).simulator
     fleet = a.controllers[0]
     assert isinstance(fleet, AvoidingFleet) and fleet._fleet_rows
@@ -125,7 +125,7 @@ def test_the_fleets_voronoi_rows_are_the_per_vehicle_rows() -> None:
     np.testing.assert_allclose(ra.states, rb.states, rtol=0, atol=1e-9)
     assert fleet.counts["constrained_solves"] > 0
     # and the option changes the plan (the rows are not the predicted planes')
-    c = build(S.load("swap-circle", ["vehicles.count=10", "duration=8", "controller.batch=never"])).simulator
+    c = build(S.load("swap-circle", ["vehicles.count=10", "duration=8", "controller.avoidance.mode=soft", "controller.batch=never"])).simulator
     assert np.abs(c.run().states - rb.states).max() > 1e-3
 
 

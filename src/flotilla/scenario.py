@@ -1082,6 +1082,10 @@ def _check_avoidance(sc: Scenario) -> None:
         why = corridor_obstacle(sc)
         if why is not None:
             raise ScenarioError("controller.avoidance.mode", why)
+    if keepout_mode(sc) == "corridor" and a.planes != "predicted" and "planes" in a.model_fields_set:
+        raise ScenarioError(
+            "controller.avoidance.planes", "is for the modes 'soft', 'hard' and 'exact' (corridors build their own planes)"
+        )
     c = sc.controller
     if c.type == "fblin_mpc":
         if a.vehicles and a.planes == "predicted" and "planes" in a.model_fields_set:
