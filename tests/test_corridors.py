@@ -21,8 +21,7 @@ import pytest
 
 from flotilla import scenario as S
 from flotilla.build import build
-from flotilla.control import drhc as drhc_module
-from flotilla.control.constraints import predicted_path
+from flotilla.control.drhc import controller as drhc_module
 from flotilla.control.keepout.corridors import (
     corridor_margin,
     corridor_rows,
@@ -30,6 +29,7 @@ from flotilla.control.keepout.corridors import (
     segment_normals,
     stop_gain,
 )
+from flotilla.control.keepout.messages import predicted_path
 from flotilla.control.keepout.subgoals import higher_priority, priority_yields
 from flotilla.errors import ScenarioError
 from flotilla.models import DoubleIntegrator

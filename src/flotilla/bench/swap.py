@@ -4,9 +4,9 @@ Runs ``swap-circle`` with ``vehicles.count = 1000`` (convexified keep-out, the f
 one KD-tree per update) in two windows and two ways:
 
 - ``batched`` (the default): the fleet plans its leaders with arrays
-  (:mod:`flotilla.control.avoid_leaders`: every vehicle's parameters, rows, messages and
+  (:mod:`flotilla.control.drhc.leaders`: every vehicle's parameters, rows, messages and
   diagnostics at once) and solves all local problems with rows in one batch
-  (:mod:`flotilla.control.avoid_batch`);
+  (:mod:`flotilla.control.keepout.batch`);
 - ``one_by_one`` (``controller.avoidance.batch_solve = false``): each vehicle's own plan,
   per-vehicle rows and one DAQP solve per vehicle (opening window only: it is ~10× slower).
 
@@ -34,7 +34,7 @@ import numpy as np
 from flotilla import scenario
 from flotilla.bench.record import Record
 from flotilla.build import build
-from flotilla.control.avoid_fleet import AvoidingFleet
+from flotilla.control.drhc.fleet import AvoidingFleet
 
 
 def _load() -> float:
@@ -107,8 +107,9 @@ def _run(n: int, start: float, end: float, batched: bool, window: str) -> list[R
 def mid_route(n: int) -> float:
     """Half the time the swap's references take to their goals, s (the ring at its densest)."""
     sc = scenario.load("swap-circle", [f"vehicles.count={n}", "duration=1.0"])
-    ends = [float(np.asarray(w.waypoints, float)[-1, 0]) for w in sc.leaders.values() if w.waypoints]
-    return 0.5 * max(ends)
+    end = scenario.reference_end(sc.vehicles, sc.leaders)
+    assert end is not None  # every vehicle of the swap has a goal
+    return 0.5 * end
 
 
 def swap_suite(quick: bool) -> list[Record]:

@@ -1,7 +1,7 @@
 """The consensus family (El Kamel, Beji & Abichou 2009): target capturing around obstacles.
 
 ``controller.type = "consensus"``: single integrators in the plane, one
-:class:`~flotilla.control.consensus.ConsensusController` per agent, a directed graph
+:class:`~flotilla.control.consensus.controller.ConsensusController` per agent, a directed graph
 (``[controller.consensus] neighbors``) with a spanning tree rooted at the target
 (``[target]``), the desired configuration ``k_i`` around it.
 """
@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 
 from flotilla.control.base import Controller
-from flotilla.control.consensus import (
+from flotilla.control.consensus.controller import (
     ConsensusController,
     ConsensusErrors,
     ConsensusLaw,
@@ -26,8 +26,8 @@ from flotilla.control.consensus import (
     side_switches,
 )
 from flotilla.errors import ScenarioError
-from flotilla.families.base import Family, FleetParts, check_not_unicycle
-from flotilla.families.drhc import initial_states, make_model
+from flotilla.families.base import Family, FleetParts, check_no_state_limits, check_not_unicycle
+from flotilla.families.common import integrator_model, integrator_states
 from flotilla.formation.digraph import TARGET, TargetDigraph, decay_rate, lyapunov_weights
 from flotilla.models.base import Array
 from flotilla.scenario import Scenario, check_finite
@@ -35,7 +35,7 @@ from flotilla.sim.result import Result
 
 
 def make_law(sc: Scenario) -> ConsensusLaw:
-    """The fleet's :class:`~flotilla.control.consensus.ConsensusLaw` from a validated consensus scenario."""
+    """The fleet's :class:`~flotilla.control.consensus.controller.ConsensusLaw` from a validated consensus scenario."""
     spec = sc.controller.consensus
     assert spec is not None and sc.target is not None  # guaranteed by scenario.check
     ids = tuple(v.id for v in sc.vehicles)
@@ -122,6 +122,7 @@ def check_consensus(sc: Scenario) -> None:
                     f"the desired place of vehicle {vid!r} (target + k = ({a[0]:g}, {a[1]:g})) {where} obstacles[{j}]",
                 )
     check_not_unicycle(sc)
+    check_no_state_limits(sc, "the consensus family (a feedback law, no QP)")
 
 
 def update_rows(r: Result) -> np.ndarray:
@@ -213,9 +214,9 @@ class ConsensusFamily(Family):
     def parts(self, sc: Scenario) -> FleetParts:
         """Single integrators, one consensus controller per agent."""
         law = make_law(sc)
-        model = make_model(sc)
+        model = integrator_model(sc)
         g = law.graph
-        x0 = initial_states(sc, model)
+        x0 = integrator_states(sc, model)
         sides = law.sides(x0)
         M = law.M
         p = lyapunov_weights(M)

@@ -1,10 +1,10 @@
 """The receding-horizon family: DRHC (Wang et al. 2011) and the centralized MPC baseline.
 
-``controller.type = "drhc"``: one :class:`~flotilla.control.drhc.DRHCController` per
+``controller.type = "drhc"``: one :class:`~flotilla.control.drhc.controller.DRHCController` per
 vehicle (relative or absolute prediction model), or, for many followers, one
-:class:`~flotilla.control.batched.BatchedDRHC` for all of them; ``"centralized"``: one
-:class:`~flotilla.control.centralized.CentralizedMPC` (condensed) or
-:class:`~flotilla.control.centralized.SparseCentralizedMPC` for the whole fleet.
+:class:`~flotilla.control.drhc.batched.BatchedDRHC` for all of them; ``"centralized"``: one
+:class:`~flotilla.control.drhc.centralized.CentralizedMPC` (condensed) or
+:class:`~flotilla.control.drhc.centralized.SparseCentralizedMPC` for the whole fleet.
 Integrator models (``model.type = "single_integrator"`` / ``"double_integrator"``).
 """
 
@@ -14,25 +14,29 @@ from typing import Any
 
 import numpy as np
 
-from flotilla.control.avoid_fleet import avoiding_controllers
 from flotilla.control.base import Controller
-from flotilla.control.batched import batchable, make_batch
-from flotilla.control.centralized import CentralizedMPC, SparseCentralizedMPC
-from flotilla.control.constraints import AvoidanceSettings, Avoider
-from flotilla.control.drhc import DRHCController, DRHCSettings, DRHCStructure, build_structure
-from flotilla.control.drhc_terms import make_layout, place_offsets
+from flotilla.control.drhc.batched import batchable, make_batch
+from flotilla.control.drhc.centralized import CentralizedMPC, SparseCentralizedMPC
+from flotilla.control.drhc.controller import DRHCController
+from flotilla.control.drhc.fleet import avoiding_controllers
+from flotilla.control.drhc.structure import DRHCSettings, DRHCStructure, build_structure
+from flotilla.control.drhc.terms import make_layout, place_offsets
+from flotilla.control.keepout.avoider import Avoider
+from flotilla.control.keepout.settings import AvoidanceSettings
+from flotilla.control.mpc.state_limits import StateLimits
 from flotilla.errors import ScenarioError
 from flotilla.families.base import Family, FleetParts, check_not_unicycle
+from flotilla.families.common import integrator_model, integrator_states
 from flotilla.formation.graph import LeaderFollowerGraph
 from flotilla.formation.reference import OffsetSchedule, PiecewiseLinearReference, Reference
 from flotilla.formation.spec import Formation
 from flotilla.models.base import Array, LinearModel
-from flotilla.models.integrators import DoubleIntegrator, SingleIntegrator
 from flotilla.scenario import (
     STRING_KEYS,
     AvoidanceSpec,
     ControllerSpec,
     Scenario,
+    goal_route,
     keepout_mode,
     make_obstacles,
 )
@@ -42,23 +46,6 @@ from flotilla.sim.result import Result
 BATCH_MIN = 64
 #: with ``controller.formulation = "auto"``, the centralized MPC is sparse above this many vehicles
 SPARSE_MIN = 20
-
-
-def make_model(sc: Scenario) -> LinearModel:
-    """The integrator model of a scenario."""
-    if sc.model.type == "single_integrator":
-        return SingleIntegrator(sc.model.dimension)
-    return DoubleIntegrator(sc.model.dimension)
-
-
-def initial_states(sc: Scenario, model: LinearModel) -> Array:
-    """Initial states of integrators, shape (n_vehicles, n_x)."""
-    x0 = np.zeros((len(sc.vehicles), model.n_x))
-    for k, v in enumerate(sc.vehicles):
-        x0[k, list(model.position_indices)] = v.position
-        if v.velocity is not None:
-            x0[k, list(model.velocity_indices)] = v.velocity
-    return x0
 
 
 def make_formation(sc: Scenario) -> Formation:
@@ -77,10 +64,12 @@ def make_formation(sc: Scenario) -> Formation:
         offsets.append(dict(current))
     refs: dict[str, Reference] = {}
     pos0 = {v.id: v.position for v in sc.vehicles}
+    by_id = {v.id: v for v in sc.vehicles}
     for leader in graph.roots:
         spec = sc.leaders.get(leader)
-        if spec is not None and spec.waypoints is not None:
-            w = np.asarray(spec.waypoints, float)
+        rows = goal_route(by_id[leader]) or (spec.waypoints if spec is not None else None)
+        if rows is not None:
+            w = np.asarray(rows, float)
             refs[leader] = PiecewiseLinearReference.from_waypoints(w[:, 0], w[:, 1:])
             continue
         vel = []
@@ -116,8 +105,30 @@ def drhc_settings(sc: Scenario) -> DRHCSettings:
         compatibility=c.compatibility,
         preview=c.preview,
         solver=c.solver,
+        limits=state_limits(sc),
         **string_settings(c),
     )
+
+
+def state_limits(sc: Scenario) -> StateLimits | None:
+    """``model.v_max`` and ``model.workspace`` as :class:`StateLimits` (None without either)."""
+    m = sc.model
+    if m.v_max is None and m.workspace is None:
+        return None
+    box = None if m.workspace is None else tuple((float(a), float(b)) for a, b in m.workspace)
+    return StateLimits(v_max=m.v_max, workspace=box, u_max=sc.controller.u_max)
+
+
+def limits_meta(sc: Scenario) -> dict[str, Any]:
+    """What the limit metrics need (:func:`flotilla.metrics.limit_metrics`)."""
+    out: dict[str, Any] = {}
+    if sc.model.v_max is not None:
+        out["v_max"] = sc.model.v_max
+    if sc.model.workspace is not None:
+        out["workspace"] = sc.model.workspace
+    if sc.model.type == "single_integrator":
+        out["speed_is_input"] = True
+    return out
 
 
 def string_settings(c: ControllerSpec) -> dict[str, Any]:
@@ -151,7 +162,8 @@ def avoidance_settings(sc: Scenario) -> AvoidanceSettings | None:
         obstacle_rotation=float(np.deg2rad(a.obstacle_rotation)), stuck_time=a.stuck_time,
         yield_angle=float(np.deg2rad(a.yield_angle)), yield_share=a.yield_share,
         batch_solve=a.batch_solve, tangential_bias=a.tangential_bias, priority_share=a.priority_share,
-        planes=a.planes, deadlock=a.deadlock,
+        planes=a.planes,
+        deadlock=a.deadlock or ("priority" if mode == "corridor" else "right_hand"),
     )
 
 
@@ -165,6 +177,9 @@ def keepout_meta(sc: Scenario) -> dict[str, Any]:
     goals = []
     for v in sc.vehicles:
         spec = sc.leaders.get(v.id)
+        if v.goal is not None:
+            goals.append(v.goal)
+            continue
         if v.leader is not None or spec is None or spec.waypoints is None:
             return out
         goals.append(spec.waypoints[-1][1:])
@@ -173,7 +188,7 @@ def keepout_meta(sc: Scenario) -> dict[str, Any]:
 
 
 def make_avoiders(sc: Scenario) -> dict[str, Avoider] | None:
-    """Each vehicle's keep-out rows (:mod:`flotilla.control.constraints`), or None without avoidance."""
+    """Each vehicle's keep-out rows (:mod:`flotilla.control.keepout`), or None without avoidance."""
     s = avoidance_settings(sc)
     if s is None:
         return None
@@ -187,7 +202,7 @@ def make_controllers(sc: Scenario, model: LinearModel, formation: Formation) -> 
     """One DRHC controller per vehicle (followers batched when many), or one centralized controller.
 
     With keep-out (:func:`avoidance_settings`), DRHC vehicles get their rows (one
-    :class:`~flotilla.control.avoid_fleet.AvoidingFleet` for many), and the centralized MPC
+    :class:`~flotilla.control.drhc.fleet.AvoidingFleet` for many), and the centralized MPC
     is the condensed one with joint rows (the sparse one, with the same rows in OSQP's
     matrix, for ``formulation = "sparse"`` or many vehicles).
     """
@@ -396,12 +411,17 @@ class DRHCFamily(Family):
 
     name = "drhc"
     controller_types = ("drhc", "centralized")
+    owns = ("vehicles.goal",)  # a leader's straight reference to its goal
     requires = ("horizon", "kappa")
 
     def check(self, sc: Scenario) -> None:
         """Unicycle keys are errors; the centralized MPC has no terminal set."""
         check_not_unicycle(sc)
         check_string(sc)
+        if sc.controller.solver == "casadi":
+            for key in ("v_max", "workspace"):
+                if getattr(sc.model, key) is not None:
+                    raise ScenarioError(f"model.{key}", "needs a QP solver (controller.solver is 'casadi')")
         if sc.controller.type == "centralized" and sc.controller.terminal_set is not None:
             raise ScenarioError(
                 "controller.terminal_set", "not supported by the centralized controller"
@@ -409,7 +429,7 @@ class DRHCFamily(Family):
 
     def parts(self, sc: Scenario) -> FleetParts:
         """Integrators, the leader-follower formation, DRHC or centralized controllers."""
-        model = make_model(sc)
+        model = integrator_model(sc)
         formation = make_formation(sc)
         settings = drhc_settings(sc)
         c = sc.controller
@@ -418,7 +438,7 @@ class DRHCFamily(Family):
             model=model,
             errors=formation,
             vehicles=g.vehicles,
-            x0=initial_states(sc, model),
+            x0=integrator_states(sc, model),
             controllers=make_controllers(sc, model, formation),
             pairs=[(f, j) for f, j in g.pairs],
             leaders=list(g.roots),
@@ -432,6 +452,7 @@ class DRHCFamily(Family):
                 "phase_starts": list(formation.offsets.starts),
                 "string_scheme": {k: v for k, v in string_settings(c).items() if k != "Q_leader"},
                 **keepout_meta(sc),
+                **limits_meta(sc),
             },
             family=c.type,
         )
@@ -456,13 +477,13 @@ __all__ = [
     "avoidance_settings",
     "check_string",
     "drhc_settings",
-    "initial_states",
     "keepout_meta",
+    "limits_meta",
     "lyapunov_check",
     "make_avoiders",
     "make_controllers",
     "make_formation",
-    "make_model",
+    "state_limits",
     "string_settings",
     "string_wiring",
 ]

@@ -13,37 +13,21 @@ from typing import Any
 
 import numpy as np
 
-from flotilla.control.apf import APFSettings
 from flotilla.control.base import Controller
-from flotilla.control.constraints import AvoidanceSettings
-from flotilla.control.fblin_mpc import FBLinMPCController, FBLinMPCSettings
-from flotilla.control.nmpc import NMPCController, NMPCSettings
+from flotilla.control.keepout.settings import AvoidanceSettings
+from flotilla.control.wheeled.apf import APFSettings
+from flotilla.control.wheeled.fblin_mpc import FBLinMPCController, FBLinMPCSettings
+from flotilla.control.wheeled.nmpc import NMPCController, NMPCSettings
 from flotilla.errors import ScenarioError
 from flotilla.families.base import DRHC_KEYS, Family, FleetParts, check_path, controller_keys_unused
+from flotilla.families.common import make_path
 from flotilla.formation.leader_frame import LeaderFrameFormation, OffsetPhases
-from flotilla.formation.paths import Circle, Ellipse, FigureEight, Line, Path, WaypointSpline
+from flotilla.formation.paths import Path
 from flotilla.models.unicycle import Unicycle
 from flotilla.scenario import FBLinSpec, NMPCSpec, Scenario, make_obstacles
 from flotilla.sim.result import Result
 from flotilla.world import Box
 from flotilla.world import Circle as CircleObstacle
-
-
-def make_path(spec: Any) -> Path:
-    """The :class:`~flotilla.formation.paths.Path` of a ``[leaders.<id>.path]`` table."""
-    t = spec.type
-    if t == "figure_eight":
-        return FigureEight(tuple(spec.center), tuple(spec.amplitude), spec.period, spec.phase)
-    if t == "circle":
-        return Circle(tuple(spec.center), spec.radius, spec.rate, spec.phase)
-    if t == "ellipse":
-        return Ellipse(tuple(spec.center), tuple(spec.radii), spec.rate, spec.phase)
-    if t == "line":
-        return Line(tuple(spec.start), tuple(spec.velocity))
-    if t == "spline":
-        w = np.asarray(spec.waypoints, float)
-        return WaypointSpline(tuple(w[:, 0]), tuple(map(tuple, w[:, 1:])), spec.boundary)
-    raise ValueError(f"unknown path type {t!r}")
 
 
 def make_model(sc: Scenario) -> Unicycle:
@@ -217,7 +201,7 @@ def _keepout(sc: Any) -> tuple[dict[str, float], Any] | None:
 
     Each robot's radius is ``model.body_radius`` when set, else its ``radius``. The robots keep
     out of each other with buffered Voronoi cells of their measured positions
-    (:class:`~flotilla.control.fblin_mpc.FBLinMPCController`, "Keep-out").
+    (:class:`~flotilla.control.wheeled.fblin_mpc.FBLinMPCController`, "Keep-out").
     """
     a = sc.controller.avoidance
     if a is None or a.mode == "off" or not (a.obstacles or a.vehicles) or sc.controller.type != "fblin_mpc":
@@ -538,6 +522,8 @@ class WheeledFamily(Family):
     def check(self, sc: Scenario) -> None:
         """:func:`check_wheeled`."""
         check_wheeled(sc)
+        if sc.model.workspace is not None:
+            raise ScenarioError("model.workspace", "not used by the wheeled family (integrators only)")
 
     def parts(self, sc: Scenario) -> FleetParts:
         """:func:`wheeled_parts`."""
@@ -556,7 +542,6 @@ __all__ = [
     "check_wheeled",
     "follower_distances",
     "make_formation",
-    "make_path",
     "obstacle_clearance",
     "wheeled_metrics",
     "wheeled_parts",

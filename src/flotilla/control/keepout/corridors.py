@@ -3,7 +3,7 @@
 Park & Kim's linear safe corridors (LSC; "Online distributed trajectory planning for quadrotor
 swarm with feasibility guarantee using linear safe corridor", IEEE RA-L 2022), written for the
 piecewise-constant inputs of the DRHC local problem. Every vehicle keeps the plan it sent last
-(its :class:`~flotilla.control.constraints.PredictedControl`: positions at the samples
+(its :class:`~flotilla.control.keepout.messages.PredictedControl`: positions at the samples
 ``t + k δ``, ``k = 0 … N + 1``), and its plans **end at rest**: the assumed input beyond the
 horizon is the *stop input* (:func:`stop_gain`), which brings the velocity to zero within one
 interval, and the local problem keeps that input within the input bound

@@ -22,7 +22,7 @@ are selectable with ``[controller.avoidance] deadlock``:
 ``"right_hand"`` (Zhou, Wang, Bandyopadhyay & Schwager, RA-L 2017; LSC's right-hand rule)
     A vehicle stuck for ``stuck_time`` yields with probability ``yield_share``: for
     ``yield_time`` its goal is ``yield_distance`` away, turned ``yield_angle`` from straight
-    back (default to the right), as :meth:`~flotilla.control.constraints.LocalAvoidance.steer`
+    back (default to the right), as :meth:`~flotilla.control.keepout.deadlock.DeadlockRule.steer`
     always did. It needs no messages; everybody turning right makes jams circulate.
 
 :func:`priority_yields` decides the first rule for many vehicles at once, from candidate

@@ -1,4 +1,4 @@
-"""The leaders of an :class:`~flotilla.control.avoid_fleet.AvoidingFleet`, planned with arrays.
+"""The leaders of an :class:`~flotilla.control.drhc.fleet.AvoidingFleet`, planned with arrays.
 
 In the antipodal swap every vehicle is a DRHC leader tracking its own reference. Run one
 by one, each of 1,000 leaders spends ~0.25 ms per update in Python around its share of
@@ -9,18 +9,18 @@ deadlock counters) as arrays:
 
 - the parameters ``q = (x, r)`` of all members as one matrix (the references stacked,
   :class:`~flotilla.formation.stacked.StackedReferences`);
-- the deadlock rule of :meth:`~flotilla.control.constraints.LocalAvoidance.steer`,
+- the deadlock rule of :meth:`~flotilla.control.keepout.deadlock.DeadlockRule.steer`,
   vectorized (only a vehicle whose stuck timer runs out draws its yield, by name);
-- the separating planes of the whole fleet (:func:`~flotilla.control.avoid_rows.fleet_rows`)
+- the separating planes of the whole fleet (:func:`~flotilla.control.keepout.fleet_rows.fleet_rows`)
   and the obstacle half-planes, mapped onto the inputs in one ``einsum`` over all rows
   (the members share the prediction matrices);
-- the local problems with rows in one :meth:`~flotilla.control.avoid_batch.RowBatchSolver.solve_flat`
+- the local problems with rows in one :meth:`~flotilla.control.keepout.batch.RowBatchSolver.solve_flat`
   (packed without a loop over vehicles), those without in one
   :class:`~flotilla.solvers.batched_box.BatchedBoxQP`;
 - the predicted positions of every message and the diagnostics as matrix products.
 
-The arithmetic is that of :meth:`~flotilla.control.drhc.DRHCController.plan_steps` with its
-:class:`~flotilla.control.constraints.LocalAvoidance`; the tests compare the two paths. A
+The arithmetic is that of :meth:`~flotilla.control.drhc.controller.DRHCController.plan_steps` with its
+:class:`~flotilla.control.keepout.local.LocalAvoidance`; the tests compare the two paths. A
 member can be taken when it is a leader, shares the fleet's condensed problem (one
 Hessian), holds its reference over the horizon (no preview), has no terminal set and
 its keep-out is convexified (``soft`` or ``hard``), solved in a batch
@@ -39,19 +39,14 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.sparse import csr_matrix
 
-from flotilla.control.avoid_batch import FlatRows, PositionRows, RowBatchSolver
-from flotilla.control.avoid_rows import fleet_rows
-from flotilla.control.constraints import (
-    PredictedControl,
-    Rows,
-    dot_last,
-    obstacle_rows,
-    pair_factor,
-    rotate_normals,
-    solve_with_rows,
-)
-from flotilla.control.drhc import DRHCController
+from flotilla.control.drhc.controller import DRHCController
+from flotilla.control.keepout.avoider import Avoider
+from flotilla.control.keepout.batch import FlatRows, PositionRows, RowBatchSolver
 from flotilla.control.keepout.corridors import obstacle_corridor_rows, terminal_rows
+from flotilla.control.keepout.fleet_rows import fleet_rows
+from flotilla.control.keepout.geometry import dot_last, obstacle_rows, pair_factor, rotate_normals
+from flotilla.control.keepout.messages import PredictedControl
+from flotilla.control.keepout.rows import Rows, solve_with_rows
 from flotilla.control.keepout.subgoals import REACH, priority_yields, right_of
 from flotilla.formation.stacked import StackedReferences
 from flotilla.models.base import Array
@@ -60,15 +55,23 @@ from flotilla.solvers.batched_box import BatchedBoxQP
 
 Ix = NDArray[np.intp]
 
+#: a state-limit row enters a member's first batch when its slack at the shifted plan is below
+#: this (relative to max(1, |bound|)); the others enter only when a solution violates them
+LAZY_MARGIN = 0.05
+#: rounds of adding the violated rows before the members still violating go alone with all rows
+LAZY_ROUNDS = 4
+#: violation of a left-out row that brings it in
+LAZY_TOL = 1e-9
+
 
 def eligible(c: DRHCController, first: DRHCController) -> bool:
     """Whether :class:`LeaderArrays` can plan ``c`` together with ``first`` (see the module)."""
-    la = c._avoid
-    if la is None or c.leader is not None or c._qp_solver is None:
+    a = c.avoider
+    if a is None or c.leader is not None or c._qp_solver is None:
         return False
     st = c.structure
-    s = la.avoider.s
-    f = first._avoid
+    s = a.s
+    f = first.avoider
     return (
         st is first.structure
         and st.reduced
@@ -77,10 +80,10 @@ def eligible(c: DRHCController, first: DRHCController) -> bool:
         and s.mode in ("soft", "hard", "corridor")
         and bool(s.batch_solve)
         and f is not None
-        and s == f.avoider.s
-        and la.avoider.obstacles == f.avoider.obstacles
-        and la.avoider.dt == f.avoider.dt
-        and bool(la.avoider.others) == bool(f.avoider.others)
+        and s == f.s
+        and a.obstacles == f.obstacles
+        and a.dt == f.dt
+        and bool(a.others) == bool(f.others)
         and c.s == first.s
     )
 
@@ -124,11 +127,15 @@ class LeaderArrays:
     controllers : sequence of DRHCController
         All :func:`eligible` with the first; their settings and structure are read, and
         from then on their state lives here.
+    avoiders : sequence of Avoider
+        Their keep-out rows (:attr:`DRHCController.avoider`): radii, settings, obstacles.
     solver : RowBatchSolver
         Solves the problems with rows (its counters count them).
     """
 
-    def __init__(self, controllers: Sequence[DRHCController], solver: RowBatchSolver) -> None:
+    def __init__(
+        self, controllers: Sequence[DRHCController], avoiders: Sequence[Avoider], solver: RowBatchSolver
+    ) -> None:
         c0 = controllers[0]
         la0 = c0._avoid
         assert la0 is not None
@@ -141,17 +148,17 @@ class LeaderArrays:
         self.dt = c0.update_period
         self.st = st
         self.settings = c0.s
-        self.avoidance = la0.avoider.s
-        self.obstacles = la0.avoider.obstacles
-        self.others = bool(la0.avoider.others)
-        self.sender_radii = la0.avoider.radii
+        self.avoidance = avoiders[0].s
+        self.obstacles = avoiders[0].obstacles
+        self.others = bool(avoiders[0].others)
+        self.sender_radii = avoiders[0].radii
         self.solver_name = c0.solver_name
         self.pos = np.asarray(la0.pos, dtype=np.intp)
         self.vel = np.asarray(list(c0.base.velocity_indices), dtype=np.intp)
         self.d = int(self.pos.shape[0])
         self.refs = StackedReferences([c.reference for c in controllers])  # type: ignore[misc]
-        self.radii = np.array([c._avoid.avoider.radius for c in controllers])  # type: ignore[union-attr]
-        goals = [c._avoid.goal for c in controllers]  # type: ignore[union-attr]
+        self.radii = np.array([a.radius for a in avoiders])
+        goals = [c._avoid.deadlock.goal for c in controllers]  # type: ignore[union-attr]
         self.has_goal = np.array([g is not None for g in goals])
         self.goals = np.array([np.full(len(la0.pos), np.nan) if g is None else g for g in goals])
         self.PU = la0.PU  # (N + 1, d, n_u N): shared by every member
@@ -174,6 +181,10 @@ class LeaderArrays:
         #: each vehicle does), more in one batched box QP (the same optimum, to its tolerance)
         self.box_alone = 32
         self.solver = solver
+        #: the members' state limits (flotilla.control.mpc.state_limits): the same rows for all,
+        #: appended to each member's keep-out rows (hard; a member outside the bound alone, soft)
+        self.limits = st.limits
+        self.limit_penalty = c0.s.limits.penalty if c0.s.limits is not None else 0.0
         self.reset()
 
     def reset(self) -> None:
@@ -194,6 +205,10 @@ class LeaderArrays:
         self.neighbors = np.zeros(V, dtype=np.intp)  # neighbours with rows at the last update
         #: every sender's (distance to its goal, time stuck) of its last message (the fleet sets it)
         self._sender_info: dict[str, tuple[float, float]] = {}
+        #: state-limit solves by kind (as DRHCController's): hard, soft (outside), retried
+        self.limit_counts = {"hard": 0, "soft": 0, "retried": 0}
+        #: extra solves of members whose solution violated a limit row left out (see plan)
+        self.lazy_rounds = 0
         #: wall time of the last update's solves (the batches and any alone), s
         self.solve_time = 0.0
 
@@ -201,7 +216,7 @@ class LeaderArrays:
     def predicted(self, t: float, steps: int) -> Array | None:
         """Each member's last predicted positions at ``t + k δ``, ``k = 0..steps``, shape (V, steps + 1, d).
 
-        As :func:`~flotilla.control.constraints.predicted_path` shifts one message; None
+        As :func:`~flotilla.control.keepout.messages.predicted_path` shifts one message; None
         before the first plan.
         """
         P = self.paths
@@ -257,7 +272,20 @@ class LeaderArrays:
         C = _gemv(self.Pq, Q[:, None, :])  # positions with zero input, steps 1..N + 1, (V, N + 1, d)
         now = X[:, self.pos]
         flat = self._rows(t, now, C, senders, paths, pairs, own, Q)
-        counts = flat.counts
+        counts = flat.counts  # keep-out rows (reported); the state limits come after them
+        outside = np.zeros(V, dtype=bool)
+        lim = self.limits
+        keep_flat = flat.on_inputs() if lim is not None and isinstance(flat, PositionRows) else flat
+        if lim is not None:  # (corridors with state limits: their rows on the inputs)
+            # the limit rows an input within the bounds can reach; of those, first only the ones
+            # near their bound at the shifted plan, then every one a solution violates (below)
+            lim_upper = lim.upper_batch(X)
+            reach = lim.reachable(lb, ub, lim_upper)
+            outside = lim.outside_batch(X)
+            guess = np.minimum(np.maximum(self.assumed, lb), ub)
+            near = lim_upper - guess @ lim.G.T <= LAZY_MARGIN * np.maximum(1.0, np.abs(lim_upper))
+            sel = reach & (near | outside[:, None])
+            flat = self._with_limits(keep_flat, lim_upper, sel)
         U = np.zeros((V, N * m))
         cost = np.zeros(V)
         iters = np.zeros(V, dtype=np.intp)
@@ -265,9 +293,37 @@ class LeaderArrays:
         status: dict[int, SolveStatus] = {}
         t_solve = time.perf_counter()
         if not (self.k == 0 and self.others):  # else: the zero first plan, no solve
-            with_rows = counts > 0
-            if with_rows.any():
-                self._solve_rows(np.flatnonzero(with_rows), f, lb, ub, flat, U, cost, iters, ok, status)
+            with_rows = flat.counts > 0
+            batch = with_rows & ~outside
+            retried = self.limit_counts["retried"]
+            if batch.any():
+                idx = np.flatnonzero(batch)
+                self._solve_rows(idx, f, lb, ub, flat, U, cost, iters, ok, status)
+                for _ in range(LAZY_ROUNDS if lim is not None else 0):
+                    # rows left out that the solutions violate: add them, solve those members again
+                    assert lim is not None
+                    viol = reach[idx] & ~sel[idx] & (U[idx] @ lim.G.T > lim_upper[idx] + LAZY_TOL)
+                    again = viol.any(axis=1)
+                    if not again.any():
+                        break
+                    idx = idx[again]
+                    sel[idx] |= viol[again]
+                    self.lazy_rounds += 1
+                    flat = self._with_limits(keep_flat, lim_upper, sel)
+                    self._solve_rows(idx, f, lb, ub, flat, U, cost, iters, ok, status)
+                else:
+                    if lim is not None:  # still violated after the rounds: every reachable row, alone
+                        viol = reach[idx] & ~sel[idx] & (U[idx] @ lim.G.T > lim_upper[idx] + LAZY_TOL)
+                        rest = idx[viol.any(axis=1)]
+                        if rest.size:
+                            sel[rest] = reach[rest]
+                            flat = self._with_limits(keep_flat, lim_upper, sel)
+                            for i in rest:
+                                self._solve_alone(int(i), f, lb, ub, flat, U, cost, iters, ok, status)
+            if lim is not None:  # the batch's members solved with hard limits (the rest retried soft)
+                self.limit_counts["hard"] += int(batch.sum()) - (self.limit_counts["retried"] - retried)
+            for i in np.flatnonzero(outside):  # over the bound: soft limits, alone
+                self._solve_alone(int(i), f, lb, ub, flat, U, cost, iters, ok, status, soft=True)
             if not with_rows.all():
                 self._solve_box(np.flatnonzero(~with_rows), f, lb, ub, U, cost, iters, ok, status)
         self.solve_time = time.perf_counter() - t_solve
@@ -330,7 +386,7 @@ class LeaderArrays:
         self, t: float, X: Array, Q: Array, senders: Sequence[str] = (), paths: Array | None = None,
         pairs: Ix | None = None, own: Ix | None = None,
     ) -> None:
-        """:meth:`~flotilla.control.constraints.LocalAvoidance.steer` of every member: edits ``Q``."""
+        """:meth:`~flotilla.control.keepout.deadlock.DeadlockRule.steer` of every member: edits ``Q``."""
         s = self.avoidance
         if s.stuck_time <= 0:
             return
@@ -514,6 +570,73 @@ class LeaderArrays:
             self.PU_ext, C_ext,
         )
 
+    def _with_limits(self, flat: FlatRows | PositionRows, upper: Array, keep: NDArray[np.bool_]) -> FlatRows:
+        """``flat`` with every member's state-limit rows ``keep`` (V, R) after its keep-out rows
+        (group −1: hard in the batch); ``upper`` (V, R) their bounds."""
+        lim = self.limits
+        assert lim is not None and isinstance(flat, FlatRows)
+        V = self.V
+        mv, mr = np.nonzero(keep)  # member-major: each member's rows in their order
+        nl = np.bincount(mv, minlength=V).astype(np.intp)
+        self._limit_counts = nl
+        self._limit_rows = mr
+        # per member: its keep-out rows, then its limits (scattered to their places, no sort)
+        counts = flat.counts + nl
+        start = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.intp)
+        kstart = np.concatenate([[0], np.cumsum(flat.counts)[:-1]]).astype(np.intp)
+        lstart = np.concatenate([[0], np.cumsum(nl)[:-1]]).astype(np.intp)
+        kpos = start[flat.owner] + (np.arange(flat.owner.shape[0]) - kstart[flat.owner])
+        lpos = start[mv] + flat.counts[mv] + (np.arange(mv.shape[0]) - lstart[mv])
+        total = int(counts.sum())
+        A = np.empty((total, lim.G.shape[1]))
+        A[kpos] = flat.A
+        A[lpos] = -lim.G[mr]
+        lower = np.empty(total)
+        lower[kpos] = flat.lower
+        lower[lpos] = -upper[mv, mr]
+        owner = np.empty(total, np.intp)
+        owner[kpos] = flat.owner
+        owner[lpos] = mv
+        groups = np.empty(total, np.intp)
+        groups[kpos] = flat.groups
+        groups[lpos] = -1
+        return FlatRows(A, lower, owner, groups, counts)
+
+    def _member_rows(self, i: int, flat: FlatRows | PositionRows) -> tuple[Rows, NDArray[np.intp]]:
+        """Member ``i``'s rows as one :class:`Rows` (its state limits last, hard), and which of the
+        limit rows they are."""
+        cut = np.concatenate([[0], np.cumsum(flat.counts)])
+        a, e = cut[i], cut[i + 1]
+        nl = int(self._limit_counts[i]) if self.limits is not None else 0
+        lc = np.concatenate([[0], np.cumsum(self._limit_counts)]) if self.limits is not None else None
+        which = self._limit_rows[lc[i] : lc[i + 1]] if lc is not None else np.zeros(0, np.intp)
+        A, lower = flat.take(np.arange(a, e))
+        return Rows(A, lower, 0, (), flat.groups[a : e - nl], nl), which
+
+    def _solve_alone(
+        self, i: int, f: Array, lb: Array, ub: Array, flat: FlatRows | PositionRows, U: Array, cost: Array,
+        iters: Ix, ok: NDArray[np.bool_], status: dict[int, SolveStatus], soft: bool = False,
+    ) -> None:
+        """Member ``i`` alone (DAQP): its state limits hard (soft when ``soft``, or when hard fails)."""
+        s = self.avoidance
+        rows, which = self._member_rows(i, flat)
+        lim = self.limits
+        if lim is not None and soft:
+            rows = Rows(rows.A, rows.lower, 0, (), rows.groups, rows.limits, lim.steps[which], True, self.limit_penalty)
+            self.limit_counts["soft"] += 1
+        sol = solve_with_rows(self.H, f[i], lb[i], ub[i], rows, s, self.solver_name)
+        if lim is not None and not soft:
+            if not sol.status.ok:
+                self.limit_counts["retried"] += 1
+                rows = Rows(rows.A, rows.lower, 0, (), rows.groups, rows.limits, lim.steps[which], True, self.limit_penalty)
+                sol = solve_with_rows(self.H, f[i], lb[i], ub[i], rows, s, self.solver_name)
+        iters[i] = sol.iterations
+        if sol.status.ok:
+            U[i], cost[i] = sol.x, sol.cost
+        else:
+            ok[i] = False
+            status[i] = sol.status
+
     def _solve_rows(
         self, idx: Ix, f: Array, lb: Array, ub: Array, flat: FlatRows | PositionRows, U: Array, cost: Array,
         iters: Ix, ok: NDArray[np.bool_], status: dict[int, SolveStatus],
@@ -523,34 +646,21 @@ class LeaderArrays:
         soft = s.mode == "soft"
         back = np.full(self.V, -1, dtype=np.intp)
         back[idx] = np.arange(idx.size)
-        sub: FlatRows | PositionRows
-        if isinstance(flat, PositionRows):
-            sub = PositionRows(
-                flat.normals, flat.b, flat.steps, back[flat.owner], flat.groups, flat.counts[idx], flat.PU, flat.C[idx]
-            )
-        else:
-            sub = FlatRows(flat.A, flat.lower, back[flat.owner], flat.groups, flat.counts[idx])
-        got = self.solver.solve_flat(self.H, f[idx], lb[idx], ub[idx], sub, self.assumed[idx], soft, s.penalty)
+        # some members may be solved elsewhere (their state limits soft): their rows left out
+        keep = None if idx.size == self.V else back[flat.owner] >= 0
+        sub = flat.problems(back, flat.counts[idx], keep)
+        got = self.solver.solve_flat(
+            self.H, f[idx], lb[idx], ub[idx], sub, self.assumed[idx], soft, s.penalty, s.mode == "corridor"
+        )
         conv = got.converged
         good = idx[conv]
         U[good] = got.x[conv]
         cost[good] = got.cost[conv]
         iters[good] = got.iterations
         self.solver.counts["batched"] += int(conv.sum())
-        cut = np.concatenate([[0], np.cumsum(flat.counts)])
         for j in np.flatnonzero(~conv):
-            i = int(idx[j])
-            a, e = cut[i], cut[i + 1]
-            A_i, low_i = flat.take(np.arange(a, e))
-            rows = Rows(A_i, low_i, 0, (), flat.groups[a:e])
-            sol = solve_with_rows(self.H, f[i], lb[i], ub[i], rows, s, self.solver_name)
             self.solver.counts["unconverged"] += 1
-            iters[i] = sol.iterations
-            if sol.status.ok:
-                U[i], cost[i] = sol.x, sol.cost
-            else:
-                ok[i] = False
-                status[i] = sol.status
+            self._solve_alone(int(idx[j]), f, lb, ub, flat, U, cost, iters, ok, status)
 
     def _solve_box(
         self, idx: Ix, f: Array, lb: Array, ub: Array, U: Array, cost: Array, iters: Ix,

@@ -4,13 +4,13 @@ Followers with the same local problem structure (model, horizon, weights,
 constraint pattern) share one condensed Hessian; :class:`BatchedDRHC` stacks their
 parameter vectors, computes every linear term with one matrix product, and solves
 all box-constrained QPs of an update with :class:`~flotilla.solvers.batched_box.BatchedBoxQP`.
-It is the same algorithm as one :class:`~flotilla.control.drhc.DRHCController` per
+It is the same algorithm as one :class:`~flotilla.control.drhc.controller.DRHCController` per
 follower (same measurements, same messages, same compatibility constraint and
 assumed-control tail), and the tests check that both give the same inputs.
 
 The simulator drives it in arrays (:mod:`flotilla.control.blocks`), with the paper's
 follower (one link: the predecessor) and with the string-stability terms
-(:mod:`flotilla.control.drhc_terms`): a member then listens to several links (its
+(:mod:`flotilla.control.drhc.terms`): a member then listens to several links (its
 predecessor, its root leader's broadcast, its successors), each kept by the network as
 its own link, and takes several measurements (to its predecessor, its root, its
 successors, its own absolute state for a time headway). :meth:`BatchedDRHC.plan` (an
@@ -34,12 +34,14 @@ from flotilla.control.base import (
     Plan,
 )
 from flotilla.control.blocks import BlockRequest, Index, MessageBlock
-from flotilla.control.drhc import DRHCSettings, DRHCStructure, build_structure
-from flotilla.control.drhc_terms import successor_terms
+from flotilla.control.drhc.structure import DRHCSettings, DRHCStructure, build_structure
+from flotilla.control.drhc.terms import successor_terms
+from flotilla.control.mpc.state_limits import SLACK_WEIGHT, LimitedQP
 from flotilla.formation.reference import OffsetSchedule
 from flotilla.models.base import Array, LinearModel
 from flotilla.solvers.base import SolveStatus
 from flotilla.solvers.batched_box import BatchedBoxQP
+from flotilla.solvers.batched_rows import BatchedRowQP, SharedRows
 
 #: members per chunk of the diagnostics (a chunk's arrays stay in cache)
 DIAG_CHUNK = 4096
@@ -66,7 +68,7 @@ class BatchedDRHC(Controller):
     leader of every member whose root is not its predecessor (``topology =
     "predecessor-leader"``); then every member's ``k``-th successor, for each ``k``
     (``topology = "bidirectional"``). A member's own links are thus in the order its own
-    :class:`~flotilla.control.drhc.DRHCController` lists its neighbours.
+    :class:`~flotilla.control.drhc.controller.DRHCController` lists its neighbours.
 
     Parameters
     ----------
@@ -157,6 +159,27 @@ class BatchedDRHC(Controller):
         self._root_far = np.flatnonzero(~self._root_is_leader) if self._has_root else np.zeros(0, dtype=np.intp)
         self._root_keys = [(self.vehicles[i], self.roots[i]) for i in self._root_far.tolist()]
         self._diag = _diagnostic_maps(st, N * m)
+        # state limits (flotilla.control.mpc.state_limits): the same rows in every member's
+        # problem, −G U + E σ ≥ S x − h with one slack per step (fixed at 0 unless the member's
+        # measured state is outside the bound), solved together by the row batch
+        self._limits = st.limits
+        self._row_qp: BatchedRowQP | None = None
+        self._alone: LimitedQP | None = None
+        #: members' solves by kind (state limits): batched hard, soft, alone (the batch did not converge)
+        self.limit_counts = {"hard": 0, "soft": 0, "alone": 0}
+        if st.limits is not None:
+            lim, nu = st.limits, N * m
+            ns = lim.slacks
+            P = np.zeros((nu + ns, nu + ns))
+            P[:nu, :nu] = st.problem.H
+            P[nu:, nu:] = SLACK_WEIGHT * np.eye(ns)
+            self._row_qp = BatchedRowQP(P)  # members whose measured state is outside: with slacks
+            self._shared = SharedRows(np.hstack([-lim.G, lim.slack_matrix()]))
+            self._row_qp_hard = BatchedRowQP(st.problem.H)  # the others: the rows alone, hard
+            self._shared_hard = SharedRows(-lim.G)
+            assert settings.limits is not None
+            self._alone = LimitedQP(st.problem.H, st.lb0, st.ub0, lim, "daqp", settings.limits.penalty)
+            self._limit_penalty = settings.limits.penalty
 
     # -- the array interface (flotilla.control.blocks) -------------------------------------
     def block_request(self) -> BlockRequest:
@@ -169,6 +192,8 @@ class BatchedDRHC(Controller):
         extra += [("relative", col) for col in self._succ_cols]
         if self.layout.headway:
             extra.append(("absolute", self.vehicles))
+        if self._limits is not None:
+            extra.append(("absolute", self.vehicles))  # the state limits' own state (the last columns)
         return BlockRequest(kind, self.vehicles, self.leaders, (self._N, self._m), tuple(extra))
 
     def block_links(self) -> tuple[tuple[str, ...], tuple[str, ...]]:
@@ -187,6 +212,9 @@ class BatchedDRHC(Controller):
         lay, n, nz, nr = self.layout, self._n, self._nz, self._nr
         b, Nm = len(rows), self._N * self._m
         A = assumed.reshape(assumed.shape[0], Nm)
+        own = None
+        if self._limits is not None:
+            own, measured = measured[:, -n:], measured[:, :-n]
 
         def fill(Q: Array, assumed_now: Array, sel: slice | Index) -> None:
             if not self.terms:
@@ -222,7 +250,7 @@ class BatchedDRHC(Controller):
                 col += n
             assert off == A.shape[0] and col == measured.shape[1], "block rows do not match the links"
 
-        return self._plan_rows(t, rows, fill, t_start)
+        return self._plan_rows(t, rows, fill, t_start, own)
 
     # -- the dict interface (any Fleet) -----------------------------------------------------
     def measurements(self) -> tuple[MeasurementRequest, ...]:
@@ -230,7 +258,7 @@ class BatchedDRHC(Controller):
             out = [MeasurementRequest("relative", v, j) for v, j in self._rel_keys]
             out += [MeasurementRequest("relative", v, r) for v, r in self._root_keys]
             out += [MeasurementRequest("relative", v, c) for v, cs in zip(self.vehicles, self.successors) for c in cs]
-            if self.layout.headway:
+            if self.layout.headway or self._limits is not None:
                 out += [MeasurementRequest("absolute", v) for v in self.vehicles]
             return tuple(out)
         out = []
@@ -295,7 +323,8 @@ class BatchedDRHC(Controller):
         return table
 
     def _plan_rows(
-        self, t: float, rows: Index, fill: Callable[[Array, Array, slice | Index], None], t_start: float
+        self, t: float, rows: Index, fill: Callable[[Array, Array, slice | Index], None], t_start: float,
+        own: Array | None = None,
     ) -> Plan:
         """Plan for members ``rows``; ``fill(Q, assumed_now, sel)`` writes their parameter rows."""
         tm = self.structure
@@ -337,7 +366,13 @@ class BatchedDRHC(Controller):
                 lb[c] = np.maximum(lb0, assumed_now[c] - b)
                 ub[c] = np.minimum(ub0, assumed_now[c] + b)
         warm = self._warm_ok[sel]
-        if warm.all():
+        if self._limits is not None:
+            assert own is not None
+            # the guess: the shifted plan, at the bounds where the last plan's (shifted) were active
+            guess = np.where(warm[:, None] & self._up[sel], ub, assumed_now)
+            guess = np.where(warm[:, None] & self._lo[sel], lb, guess)
+            sol = self._solve_limited(f, lb, ub, own, guess)
+        elif warm.all():
             sol = self._qp.solve(f, lb, ub, self._up[sel], self._lo[sel])
         elif warm.any():
             up = np.where(warm[:, None], self._up[sel], False)
@@ -397,6 +432,58 @@ class BatchedDRHC(Controller):
             block=block,
         )
 
+    def _solve_limited(self, f: Array, lb: Array, ub: Array, own: Array, guess: Array) -> Any:
+        """Every member's problem with the state limits, in one row batch (see ``__init__``).
+
+        Members whose measured state is outside the bound get their slacks; a member the batch
+        did not converge on (e.g. no input keeps the bound within its compatibility box) is
+        solved alone (:class:`~flotilla.control.mpc.state_limits.LimitedQP`: hard, else soft).
+        """
+        lim, alone = self._limits, self._alone
+        assert lim is not None and self._row_qp is not None and alone is not None
+        B, nu = f.shape
+        outside = lim.outside_batch(own)
+        low = -lim.upper_batch(own)
+        start = np.minimum(np.maximum(guess, lb), ub)
+        x = np.empty((B, nu))
+        converged = np.ones(B, dtype=bool)
+        iters = 0
+        hard = np.flatnonzero(~outside)
+        if hard.size:  # the rows alone (the common case: no slack variables at all)
+            whole = hard.size == B
+            pick = (lambda a: a) if whole else (lambda a: a[hard])
+            got = self._row_qp_hard.solve(
+                pick(f), pick(lb), pick(ub), self._shared_hard, pick(low), pick(start), rows_at_guess=True
+            )
+            x[hard] = got.x
+            converged[hard] = got.converged
+            iters = got.iterations
+        soft = np.flatnonzero(outside)
+        if soft.size:  # one slack per step, ρ σ + ½ w σ²
+            ns = lim.slacks
+            q = np.zeros((soft.size, nu + ns))
+            q[:, :nu] = f[soft]
+            q[:, nu:] = self._limit_penalty
+            lbx = np.zeros((soft.size, nu + ns))
+            ubx = np.full((soft.size, nu + ns), np.inf)
+            lbx[:, :nu], ubx[:, :nu] = lb[soft], ub[soft]
+            x0 = np.zeros((soft.size, nu + ns))
+            x0[:, :nu] = start[soft]
+            got = self._row_qp.solve(q, lbx, ubx, self._shared, low[soft], x0, rows_at_guess=True)
+            x[soft] = got.x[:, :nu]
+            converged[soft] = got.converged
+            iters = max(iters, got.iterations)
+        bad = np.flatnonzero(~converged)
+        status = np.full(B, SolveStatus.OPTIMAL, dtype=object)
+        for i in bad:
+            s1 = alone.solve(f[i], lb[i], ub[i], own[i])
+            status[i] = s1.status
+            x[i] = s1.x if s1.status.ok else guess[i]
+        self.limit_counts["alone"] += int(bad.size)
+        self.limit_counts["soft"] += int((outside & converged).sum())
+        self.limit_counts["hard"] += int((~outside & converged).sum())
+        return _LimitedBatch(x, status, iters, sum(not status[i].ok for i in bad))
+
     def _diagnostics(self, U: Array, Q: Array) -> tuple[float, float, float]:
         """The group's total cost and first-interval cost, and its largest predicted error norm.
 
@@ -424,6 +511,16 @@ class BatchedDRHC(Controller):
     def __repr__(self) -> str:
         return f"{type(self).__name__}({len(self.vehicles)} followers, model={self.s.model!r})"
 
+
+
+class _LimitedBatch:
+    """A row batch's answer in the shape of :class:`~flotilla.solvers.batched_box.BatchSolution`."""
+
+    def __init__(self, x: Array, status: np.ndarray, iterations: int, fallbacks: int) -> None:
+        self.x = x
+        self.status = status
+        self.iterations = iterations
+        self.fallbacks = fallbacks
 
 
 def _diagnostic_maps(st: DRHCStructure, nu: int) -> tuple[Array, Array, Array]:

@@ -1,7 +1,7 @@
 """The keep-out local problems of a fleet, solved in one batch.
 
-Every vehicle of an :class:`~flotilla.control.avoid_fleet.AvoidingFleet` with keep-out rows
-has the local problem of :func:`~flotilla.control.constraints.solve_with_rows`::
+Every vehicle of an :class:`~flotilla.control.drhc.fleet.AvoidingFleet` with keep-out rows
+has the local problem of :func:`~flotilla.control.keepout.rows.solve_with_rows`::
 
     minimize    ½ UᵀHU + fᵀU + ρ Σ_g s_g + ½ w Σ_g s_g²
     subject to  lb ≤ U ≤ ub,  s ≥ 0,  A U + s_{g(r)} ≥ lower      (soft: exact ℓ1 slacks)
@@ -12,7 +12,7 @@ padding row has ``lower = −inf``), all of them become one
 :class:`~flotilla.solvers.batched_rows.BatchedRowQP` solve, started from each vehicle's
 assumed input (its shifted previous plan, with zero slacks). A problem the batch did not
 converge on, a mixed-integer one (``exact``), or one whose Hessian differs from the
-batch's, is solved alone by :func:`~flotilla.control.constraints.solve_with_rows` (DAQP):
+batch's, is solved alone by :func:`~flotilla.control.keepout.rows.solve_with_rows` (DAQP):
 :class:`RowBatchSolver` counts these.
 """
 
@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from flotilla.control.constraints import SLACK_WEIGHT, RowRequest, RowSolution, solve_with_rows
+from flotilla.control.keepout.rows import SLACK_WEIGHT, RowRequest, RowSolution, solve_with_rows
 from flotilla.models.base import Array
 from flotilla.solvers.base import SolveStatus
 from flotilla.solvers.batched_box import BatchedBoxQP
@@ -32,7 +32,7 @@ from flotilla.solvers.batched_rows import BatchedRowQP, BatchRowSolution, Stacke
 
 
 class RowBatchSolver:
-    """Solve many :data:`~flotilla.control.constraints.RowRequest` together (see the module).
+    """Solve many :data:`~flotilla.control.keepout.rows.RowRequest` together (see the module).
 
     Parameters
     ----------
@@ -47,14 +47,12 @@ class RowBatchSolver:
         self.tol = tol
         self._qps: dict[tuple[int, int], tuple[Array, BatchedRowQP]] = {}
         self._boxes: dict[int, tuple[Array, BatchedBoxQP]] = {}
-        #: hard rows (``hard``, ``corridor``) by constraint generation: first the rows within
+        #: hard rows (``corridor``) by constraint generation: first the rows within
         #: this of their bound at the guess (in the rows' units: m for keep-out), then any
         #: violated row, at most ``lazy_rounds`` solves
         self.lazy_margin = 0.05
         self.lazy_rounds = 8
-        #: hard rows within this of their bound at the guess start in the working set
-        self.warm_rows: float | None = 1e-7
-        #: who solves the hard problems (``hard``, ``corridor``): each by DAQP ("daqp", the
+        #: who solves the problems by constraint generation (``corridor``): each by DAQP ("daqp", the
         #: faster for their many rows: docs/avoidance.md) or the batch ("batched")
         self.hard = "daqp"
         self.daqp_tol = 1e-9
@@ -88,7 +86,7 @@ class RowBatchSolver:
         batch: list[int] = []
         H0 = requests[0][0] if requests else None
         for i, (H, _, _, _, rows, s, _) in enumerate(requests):
-            if s.mode in ("soft", "hard", "corridor") and not rows.binary and H is H0 and rows.count:
+            if s.mode in ("soft", "hard", "corridor") and not rows.binary and H is H0 and rows.count and not rows.limit_soft:
                 batch.append(i)
             else:
                 out[i] = solve_with_rows(*requests[i])
@@ -106,17 +104,20 @@ class RowBatchSolver:
         for mode in ("soft", "hard", "corridor"):
             idx = [i for i in batch if requests[i][5].mode == mode]
             if idx:
-                self._solve_mode(requests, guesses, idx, out, mode == "soft")
+                self._solve_mode(requests, guesses, idx, out, mode == "soft", mode == "corridor")
 
     def _solve_mode(
         self, requests: Sequence[RowRequest], guesses: Sequence[Array], idx: list[int],
-        out: list[RowSolution | None], soft: bool,
+        out: list[RowSolution | None], soft: bool, generate: bool = False,
     ) -> None:
         H = requests[idx[0]][0]
         rows = [requests[i][4] for i in idx]
         counts = np.array([r.count for r in rows], dtype=np.intp)
         groups = [
-            r.groups if r.groups is not None and r.groups.shape[0] == r.count else np.arange(r.count)
+            np.concatenate([
+                r.groups if r.groups is not None and r.groups.shape[0] == r.keepout else np.arange(r.keepout),
+                np.full(r.limits, -1),  # hard state limits (flotilla.control.mpc.state_limits)
+            ])
             for r in rows
         ]
         flat = FlatRows(
@@ -135,6 +136,7 @@ class RowBatchSolver:
             np.asarray([guesses[i] for i in idx]),
             soft,
             np.array([requests[i][5].penalty for i in idx]),
+            generate,
         )
         for b, i in enumerate(idx):
             if not got.converged[b]:
@@ -168,7 +170,7 @@ class RowBatchSolver:
         for _ in range(self.lazy_rounds):
             C, low = _pack(rows, keep, todo, B)
             # from the guess (it satisfies every row), its binding rows in the first working set
-            sol = qp.solve(q[todo], lb[todo], ub[todo], C, low, x0[todo], warm_rows=self.warm_rows)
+            sol = qp.solve(q[todo], lb[todo], ub[todo], C, low, x0[todo], rows_at_guess=True)
             iters += sol.iterations
             x[todo] = sol.x
             conv[todo] = sol.converged
@@ -255,7 +257,7 @@ class RowBatchSolver:
 
     def solve_flat(
         self, H: Array, f: Array, lb: Array, ub: Array, rows: FlatRows | PositionRows, guesses: Array, soft: bool,
-        penalty: Array | float,
+        penalty: Array | float, generate: bool = False,
     ) -> FlatSolution:
         """Solve ``B`` problems with the Hessian ``H`` whose rows come as one :class:`FlatRows`.
 
@@ -266,9 +268,14 @@ class RowBatchSolver:
         rows : FlatRows
             Every problem's rows (each problem at least one).
         soft : bool
-            Exact ℓ1 slacks, one per row group (else hard rows).
+            Exact ℓ1 slacks, one per row group (else hard rows); a row of group ``−1`` is
+            hard either way (a state limit: its slack is a column fixed at 0).
         penalty : float or ndarray, shape (B,)
             ρ of each problem's slacks.
+        generate : bool
+            Hard rows by constraint generation (:meth:`_solve_daqp` or :meth:`_solve_lazy`, as
+            :attr:`hard` says; corridors: most of their rows are far from binding), else all
+            rows in one batch.
 
         Returns
         -------
@@ -285,6 +292,10 @@ class RowBatchSolver:
         if soft and own.size:
             np.maximum.at(ng, own, grp + 1)
         G = int(ng.max()) if soft and B else 0
+        hard = grp < 0
+        if soft and hard.any():
+            grp = np.where(hard, G, grp)  # one more column, beyond every problem's groups: fixed at 0
+            G += 1
         R = int(cnt.max()) if B else 0
         n = nu + G
         q = np.zeros((B, n))
@@ -297,7 +308,7 @@ class RowBatchSolver:
         if soft:
             q[:, nu:] = np.asarray(penalty, float).reshape(-1, 1) if np.ndim(penalty) else penalty
             ubx[:, nu:] = np.where(np.arange(G)[None, :] < ng[:, None], np.inf, 0.0)
-        if not soft and own.size:
+        if generate and not soft and own.size:
             lazy = self._solve_daqp if self.hard == "daqp" else self._solve_lazy
             xs, conv, its = lazy(H, q, lbx, ubx, rows, x0)
             sol = BatchRowSolution(xs, np.zeros((B, 0)), conv, its, 0.0)
@@ -361,6 +372,13 @@ class FlatRows:
         """``A`` and ``lower`` of the rows ``rows``."""
         return self.A[rows], self.lower[rows]
 
+    def problems(self, back: NDArray[np.intp], counts: NDArray[np.intp], keep: NDArray[np.bool_] | None) -> FlatRows:
+        """The rows of some problems, renumbered by ``back`` (old index to new), their ``counts``;
+        ``keep``: the rows of those problems (None: every row)."""
+        if keep is None:
+            return FlatRows(self.A, self.lower, back[self.owner], self.groups, counts)
+        return FlatRows(self.A[keep], self.lower[keep], back[self.owner[keep]], self.groups[keep], counts)
+
 
 @dataclass(frozen=True)
 class PositionRows:
@@ -408,10 +426,28 @@ class PositionRows:
         return _dot(self.normals, P[self.owner, self.steps]) - self.b
 
     def take(self, rows: NDArray[np.intp]) -> tuple[Array, Array]:
-        """``A`` and ``lower`` of the rows ``rows`` (as :func:`~flotilla.control.constraints.rows_on_inputs`)."""
+        """``A`` and ``lower`` of the rows ``rows`` (as :func:`~flotilla.control.keepout.rows.rows_on_inputs`)."""
         n, k = self.normals[rows], self.steps[rows]
         A = np.einsum("rd,rdu->ru", n, self.PU[k])
         return A, self.b[rows] - _dot(n, self.C[self.owner[rows], k])
+
+    def on_inputs(self) -> FlatRows:
+        """Every row mapped onto the inputs."""
+        A, lower = self.take(np.arange(self.b.shape[0]))
+        return FlatRows(A, lower, self.owner, self.groups, self.counts)
+
+    def problems(
+        self, back: NDArray[np.intp], counts: NDArray[np.intp], keep: NDArray[np.bool_] | None
+    ) -> PositionRows:
+        """As :meth:`FlatRows.problems` (``C`` of the problems kept)."""
+        sel = np.flatnonzero(back >= 0)
+        C = self.C[sel[np.argsort(back[sel])]]
+        if keep is None:
+            return PositionRows(self.normals, self.b, self.steps, back[self.owner], self.groups, counts, self.PU, C)
+        return PositionRows(
+            self.normals[keep], self.b[keep], self.steps[keep], back[self.owner[keep]], self.groups[keep], counts,
+            self.PU, C,
+        )
 
 
 def _dot(a: Array, b: Array) -> Array:
