@@ -180,27 +180,55 @@ def _pair_distance(r: Any) -> float:
     [
         ("transition", ["controller.batch=never"]),
         ("swap", ["vehicles.count=20", "vehicles.route=straight", "duration=14", "controller.batch=never"]),
+        # hard speed rows and a workspace just around the starts and goals: the same QP, still feasible
+        ("transition", ["controller.batch=never", "model.v_max=0.8", "BOX"]),
     ],
 )
 def test_every_shifted_plan_satisfies_the_next_rows_in_a_dense_run(watch: _Watch, case: tuple[str, list[str]]) -> None:
     kind, args = case
+    if "BOX" in args:
+        args = [a for a in args if a != "BOX"] + [_box(_transition_dict(24, 3.0, 1, 12.0))]
     sc = _transition(24, 3.0, 1, 12.0, args) if kind == "transition" else S.load("swap-circle", args)
     assert S.keepout_mode(sc) == "corridor"
     r = build(sc).simulator.run()
     assert watch.updates > 0.8 * len(sc.vehicles) * 55
-    assert watch.positions >= -1e-6 and watch.inputs >= -1e-6  # DAQP's primal tolerance
+    # every row of the solve (keep-out, terminal, and the state limits when set) holds at the
+    # shifted plan: DAQP's primal tolerance
+    assert watch.positions >= -1e-6 and watch.inputs >= -1e-6
     assert int(r.fallbacks.sum()) == 0  # never infeasible
     assert _pair_distance(r) >= 2 * 0.25 + 0.1 - 1e-6  # on the plant's log step, margin included
+    _check_limits(sc, r)
 
 
-def test_the_fleets_arrays_keep_a_dense_transition_apart() -> None:
-    sc = _transition(30, 3.5, 2, 10.0, ["controller.batch=always"])
+def _box(d: dict[str, Any], room: float = 0.02) -> str:
+    """``model.workspace`` just around a transition's starts and goals (paths that swerve press on it)."""
+    pts = [v["position"] for v in d["vehicles"]] + [w["waypoints"][-1][1:] for w in d["leaders"].values()]
+    w = float(np.abs(np.asarray(pts)).max()) + room
+    return f"model.workspace=[[{-w}, {w}], [{-w}, {w}]]"
+
+
+def _check_limits(sc: S.Scenario, r: Any) -> None:
+    """The plant's log step keeps ``model.v_max`` and ``model.workspace`` (when set)."""
+    if sc.model.v_max is not None:
+        V = r.states[:, :, list(r.velocity_indices)]
+        assert float(np.sqrt((V * V).sum(axis=-1)).max()) <= sc.model.v_max + 1e-6
+    if sc.model.workspace is not None:
+        P = r.states[:, :, list(r.position_indices)]
+        w = np.asarray(sc.model.workspace, float)
+        assert (P >= w[:, 0] - 1e-6).all() and (P <= w[:, 1] + 1e-6).all()
+
+
+@pytest.mark.parametrize("limits", [False, True])
+def test_the_fleets_arrays_keep_a_dense_transition_apart(limits: bool) -> None:
+    extra = ["model.v_max=0.8", _box(_transition_dict(30, 3.5, 2, 10.0))] if limits else []
+    sc = _transition(30, 3.5, 2, 10.0, ["controller.batch=always", *extra])
     sim = build(sc).simulator
     r = sim.run()
     fleet = sim.controllers[0]
     assert fleet.arrays is not None and fleet.arrays.V == 30  # type: ignore[attr-defined]
     assert int(r.fallbacks.sum()) == 0
     assert _pair_distance(r) >= 0.6 - 1e-6
+    _check_limits(sc, r)
 
 
 # -- obstacles ------------------------------------------------------------------------------------

@@ -7,7 +7,7 @@ transitions (``vehicles.transitions = "random"``: starts and goals uniform in a 
 √N m, no two starts and no two goals closer than 1 m). Radius 0.25 m, a seeded 0.05 m jitter of
 the swap's starts, DRHC with δ = 0.2 s, T = 2 s, |u| ≤ 1 m/s², keep-out margin 0.1 m. For
 every geometry flotilla runs each of ``METHODS`` (keep-out modes and deadlock rules, each a
-list of ``--set`` overrides), and ORCA (RVO2 through ``pyrvo``, :mod:`flotilla.reproduce.orca`)
+list of ``--set`` overrides; the first is the default, corridors with the priority rule), and ORCA (RVO2 through ``pyrvo``, :mod:`flotilla.reproduce.orca`)
 runs the same starts and goals at the same speed cap (1 m/s): once with the settings that
 match flotilla's (``ORCA_SAME``: radius 0.3 m = r + margin / 2, the step δ, τ = T) and once with
 its best collision-free setting from a small tuning sweep (``ORCA_GRID``, at N = 100 or the
@@ -50,14 +50,23 @@ LARGE_SEEDS = 3
 #: flotilla's keep-out modes and deadlock rules: label -> ``--set`` overrides (a new mode or
 #: rule is one line here)
 METHODS: dict[str, tuple[str, ...]] = {
-    "soft": (),  # the built-in's: ℓ1-soft separating planes, the yield rule
-    "soft, priority": ("controller.avoidance.priority_share=0.3",),  # priority by id (the straight swap's best rule)
+    # the default where keep-out is on: linear safe corridors with the priority rule
+    "corridor, priority": ("controller.avoidance.mode=corridor", "controller.avoidance.deadlock=priority"),
+    "corridor, right-hand": ("controller.avoidance.mode=corridor", "controller.avoidance.deadlock=right_hand"),
+    "soft": ("controller.avoidance.mode=soft",),  # ℓ1-soft separating planes, the yield rule
+    # priority by id (the straight swap's best rule for soft planes)
+    "soft, priority": ("controller.avoidance.mode=soft", "controller.avoidance.priority_share=0.3"),
     "hard": ("controller.avoidance.mode=hard",),  # no slack; an infeasible update falls back
 }
+#: the speed cap of both, flotilla's ``model.v_max`` and ORCA's ``max_speed``, m/s
+SPEED = 1.0
 #: the methods run from ``LARGE`` vehicles on
-LARGE_METHODS = ("soft",)
+LARGE_METHODS = ("corridor, priority",)
 #: the overrides of every run, and from ``LARGE`` on
-COMMON_SETS = ("vehicles.route=straight", "vehicles.jitter=0.05", "controller.avoidance.priority_share=0.0")
+COMMON_SETS = (
+    "vehicles.route=straight", "vehicles.jitter=0.05", "controller.avoidance.priority_share=0.0",
+    f"model.v_max={SPEED:g}",  # ORCA's speed cap (its max_speed)
+)
 LARGE_SETS = ("controller.batch=always", "sim.keep_plans=none")
 #: the study runs long enough to measure a makespan: this × the free-flight time + 30 s
 #: (the default duration, 1.2 × + 20 s, ends jammed straight swaps too early to time them)
@@ -66,7 +75,7 @@ DURATION_MARGIN = 30.0
 #: the log step of every trajectory (flotilla's plant step: δ / 10), s
 LOG_STEP = 0.02
 #: ORCA with flotilla's numbers: keep-out radius r + margin / 2, step δ, τ = T
-ORCA_SAME = OrcaSettings(radius=0.3, max_speed=1.0, time_step=0.2, time_horizon=2.0, neighbor_dist=10.0, max_neighbors=10)
+ORCA_SAME = OrcaSettings(radius=0.3, max_speed=SPEED, time_step=0.2, time_horizon=2.0, neighbor_dist=10.0, max_neighbors=10)
 #: ORCA's tuning sweep (every combination, on ``ORCA_SAME``'s other values; a first sweep at
 #: N = 100 found τ = 2 s slower and the step δ = 0.2 s colliding on the swap, docs/avoidance.md)
 ORCA_GRID: dict[str, tuple[float, ...]] = {
@@ -138,7 +147,11 @@ def run_flotilla(case: str, n: int, seed: int, method: str, sets: Sequence[str],
     def measure(job: Job, run: Run, r: Result) -> dict[str, Any]:
         st = r.solve_times
         solves = max(int(r.meta["solves"]), 1)
-        return {"compute_per_agent_ms": 1e3 * float(st.sum()) / solves}
+        vel = r.states[:, :, list(r.velocity_indices)]
+        return {
+            "compute_per_agent_ms": 1e3 * float(st.sum()) / solves,
+            "max_speed": float(np.sqrt((vel * vel).sum(axis=-1)).max()),
+        }
 
     t0 = time.perf_counter()
     out = run_job(job, None, measure)
@@ -146,6 +159,7 @@ def run_flotilla(case: str, n: int, seed: int, method: str, sets: Sequence[str],
     row.update(
         case=case, n=n, seed=seed, method=f"flotilla {method}", wall_s=time.perf_counter() - t0,
         compute_per_agent_ms=out.metrics["compute_per_agent_ms"], fallbacks=out.metrics["fallbacks"],
+        max_speed=out.metrics["max_speed"],
     )
     return row
 
@@ -165,6 +179,7 @@ def run_peer(
     row.update(
         seed=sc.seed, wall_s=time.perf_counter() - t0, compute_per_agent_ms=1e3 * float(run.step_times.mean()) / len(radii),
         orca_keepout_depth=2 * settings.radius - closest,
+        max_speed=float(np.sqrt((run.velocities**2).sum(axis=-1)).max()),
     )
     return row, {"times": run.times, "positions": run.positions}
 
@@ -317,12 +332,13 @@ def table(runs: list[dict[str, Any]]) -> tuple[list[str], list[list[Any]]]:
                 sum(r["deadlocks"] for r in rs),
                 sum(r["livelocks"] for r in rs),
                 f"{np.mean([r['compute_per_agent_ms'] for r in rs]):.3f}",
+                f"{max(r.get('max_speed', math.nan) for r in rs):.3f}",
             ]
         )
     header = [
         "case", "N", "method", "runs", "colliding pairs", "min clearance (m)", "success", "unfinished",
         "makespan (s)", "makespan / free flight", "longest stop (s)", "deadlocks", "livelocks",
-        "compute per agent per update (ms)",
+        "compute per agent per update (ms)", "max speed (m/s)",
     ]
     return header, rows
 

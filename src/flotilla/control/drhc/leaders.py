@@ -42,7 +42,7 @@ from scipy.sparse import csr_matrix
 from flotilla.control.drhc.controller import DRHCController
 from flotilla.control.keepout.avoider import Avoider
 from flotilla.control.keepout.batch import FlatRows, PositionRows, RowBatchSolver
-from flotilla.control.keepout.corridors import obstacle_corridor_rows, terminal_rows
+from flotilla.control.keepout.corridors import obstacle_corridor_rows, rest_box_rows, terminal_rows
 from flotilla.control.keepout.fleet_rows import fleet_rows
 from flotilla.control.keepout.geometry import dot_last, obstacle_rows, pair_factor, rotate_normals
 from flotilla.control.keepout.messages import PredictedControl
@@ -506,6 +506,14 @@ class LeaderArrays:
                     steps.append(k)
                     groups.append(n_groups[i] + np.arange(k.shape[0]) // N1)
                     owners.append(np.full(k.shape[0], i, dtype=np.intp))
+        if self.stop_U is not None and self.limits is not None and self.limits.box is not None:
+            # corridors with a workspace: every member's rest point in the box (rest_box_rows)
+            bn, bb, bk = rest_box_rows(self.limits.box, self.N)
+            normals.append(np.tile(bn, (V, 1)))
+            bs.append(np.tile(bb, V))
+            steps.append(np.tile(bk, V))
+            groups.append(np.zeros(V * bk.shape[0], dtype=np.intp))
+            owners.append(np.repeat(np.arange(V, dtype=np.intp), bk.shape[0]))
         nu = self.PU.shape[2]
         if self.PU_ext is not None:
             return self._position_rows(normals, bs, steps, groups, owners, C, Q)

@@ -401,6 +401,31 @@ def terminal_rows(KU: Array, Kq: Array, q: Array, u_max: float | None) -> tuple[
     return A, lower
 
 
+def rest_box_rows(box: Array, step: int) -> tuple[Array, Array, NDArray[np.intp]]:
+    """Half-planes ``nᵀ p ≥ b`` that keep the rest point (the sample after the stop input) in a box.
+
+    The state limits (:mod:`flotilla.control.mpc.state_limits`) keep samples ``1 … N`` in the
+    workspace shrunk by the bend, ``box``; the shifted plan's sample ``N`` is the old rest point,
+    so that one is kept in the same box too (the corridors' recursive feasibility with a workspace).
+
+    Parameters
+    ----------
+    box : ndarray, shape (d, 2)
+        ``[lo, hi]`` per axis.
+    step : int
+        The rest point's index among the rows' samples.
+
+    Returns
+    -------
+    normals : ndarray, shape (2 d, d)
+    b : ndarray, shape (2 d,)
+    steps : ndarray of int, shape (2 d,)
+    """
+    d = box.shape[0]
+    eye = np.eye(d)
+    return np.vstack([eye, -eye]), np.concatenate([box[:, 0], -box[:, 1]]), np.full(2 * d, step, dtype=np.intp)
+
+
 def _dot(a: Array, b: Array) -> Array:
     out = a[..., 0] * b[..., 0]
     for i in range(1, a.shape[-1]):
@@ -414,6 +439,7 @@ __all__ = [
     "corridor_rows",
     "live_corridor_rows",
     "obstacle_corridor_rows",
+    "rest_box_rows",
     "row_layout",
     "segment_normals",
     "stop_gain",

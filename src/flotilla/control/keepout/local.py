@@ -10,7 +10,7 @@ import numpy as np
 
 from flotilla.control.base import Inbox
 from flotilla.control.keepout.avoider import Avoider
-from flotilla.control.keepout.corridors import stop_gain, terminal_rows
+from flotilla.control.keepout.corridors import rest_box_rows, stop_gain, terminal_rows
 from flotilla.control.keepout.deadlock import DeadlockRule
 from flotilla.control.keepout.geometry import dot_last
 from flotilla.control.keepout.messages import PredictedControl, predicted_path
@@ -49,6 +49,7 @@ class LocalAvoidance:
         #: corridor mode: the stop input ``K z_N`` pads every plan (it ends at rest one interval
         #: after the horizon), kept within the input bound by the terminal rows
         self.stop: Array | None = None
+        self.rest_box: tuple[Array, Array, Any] | None = None
         if avoider.s.mode == "corridor":
             self.stop = stop_gain(self.Az, self.Bu, list(ctrl.base.velocity_indices))
         # steps 1..N of the plan and N + 1 (the assumed tail's: zero input, or the stop)
@@ -62,6 +63,9 @@ class LocalAvoidance:
         if self.stop is not None:
             self.stop_U = self.stop @ self.ZN_U
             self.stop_q = self.stop @ self.ZN_q
+            # with a workspace: the rest point in the same box as the samples (see rest_box_rows)
+            lim = ctrl.structure.limits
+            self.rest_box = None if lim is None or lim.box is None else rest_box_rows(lim.box, N)
         self.relative = ctrl.leader is not None and ctrl.s.model == "relative"
         # ‖p_k − p̄_k‖ ≤ deviation[k]: |u − û| ≤ b per component moves a double integrator at
         # most √d b (kδ)²/2 (a single integrator √d b kδ) from the previous prediction
@@ -126,6 +130,9 @@ class LocalAvoidance:
             # the stop input stays within the input bound (the plan can end at rest), always:
             # a plan that could not stop would not be a feasible shifted plan at the next update
             At, lt = terminal_rows(self.stop_U, self.stop_q, q, self.ctrl.s.u_max)
+            if self.rest_box is not None:
+                Ab, lb_ = rows_on_inputs(*self.rest_box, self.PU, c)
+                At, lt = np.vstack([At, Ab]), np.concatenate([lt, lb_])
             A, lower = np.vstack([A, At]), np.concatenate([lower, lt])
             grp = np.concatenate([grp, np.zeros(lt.shape[0], dtype=int)])
         self.rows_last = A.shape[0] + len(groups)
