@@ -89,14 +89,15 @@ class _Checked(RowBatchSolver):
             self._check(req, got.status.ok, got.x, got.slack)
         return out
 
-    def solve_flat(self, H, f, lb, ub, rows, guesses, soft, penalty):  # type: ignore[no-untyped-def]
+    def solve_flat(self, H, f, lb, ub, rows, guesses, soft, penalty, generate=False):  # type: ignore[no-untyped-def]
         """The array path's batches (control/drhc/leaders.py): every converged problem against DAQP."""
-        got = super().solve_flat(H, f, lb, ub, rows, guesses, soft, penalty)
+        got = super().solve_flat(H, f, lb, ub, rows, guesses, soft, penalty, generate)
         settings = AvoidanceSettings(mode="soft" if soft else "hard", penalty=float(np.max(penalty)))
         cut = np.concatenate([[0], np.cumsum(rows.counts)])
         for b in np.flatnonzero(got.converged):
             a, e = cut[b], cut[b + 1]
-            r = Rows(rows.A[a:e], rows.lower[a:e], 0, (), rows.groups[a:e])
+            A, lower = rows.take(np.arange(a, e))  # (corridors: position rows mapped onto the inputs)
+            r = Rows(A, lower, 0, (), rows.groups[a:e])
             self._check((H, f[b], lb[b], ub[b], r, settings, "daqp"), True, got.x[b], got.slack[b])
         return got
 
@@ -108,11 +109,18 @@ class _Checked(RowBatchSolver):
         self.checked += 1
 
 
-def test_every_batched_local_problem_of_a_swap_equals_daqps() -> None:
-    sim = build(S.load("swap-circle", ["vehicles.count=16", "duration=14", "controller.batch=always"])).simulator
+@pytest.mark.parametrize(
+    ("mode", "hard"),
+    # corridors: the hard rows by constraint generation, in the batch or each by DAQP
+    [("soft", "batched"), ("corridor", "batched"), ("corridor", "daqp")],
+)
+def test_every_batched_local_problem_of_a_swap_equals_daqps(mode: str, hard: str) -> None:
+    args = ["vehicles.count=16", "duration=14", "controller.batch=always", f"controller.avoidance.mode={mode}"]
+    sim = build(S.load("swap-circle", args)).simulator
     fleet = sim.controllers[0]
     assert isinstance(fleet, AvoidingFleet) and fleet.batched
     fleet.solver = checked = _Checked()
+    checked.hard = hard
     m = avoidance_metrics(sim.run())
     solved = checked.counts["batched"] + checked.counts["unconverged"]  # the latter: DAQP alone
     assert checked.checked >= checked.counts["batched"] > 0.9 * solved and solved > 1000

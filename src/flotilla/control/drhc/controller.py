@@ -287,7 +287,7 @@ class DRHCController(Controller):
             self._shift_assumed(t)  # skipped updates (sequential schedule, outage): shift own plan
         q = self._fill_parameters(t, observation, inbox)
         if self._avoid is not None:
-            self._avoid.deadlock.steer(t, observation, q)  # deadlock resolution (may move the goal)
+            self._avoid.deadlock.steer(t, observation, q, inbox)  # deadlock resolution (may move the goal)
         if self._k == 0 or not self.s.compatibility:
             lb, ub = st.lb0, st.ub0
         else:
@@ -349,7 +349,9 @@ class DRHCController(Controller):
         controls = U.reshape(N, m)
         assumed = np.empty((N, m))
         assumed[:-1] = controls[1:]
-        if self.s.padding == "terminal":
+        if self._avoid is not None and self._avoid.stop is not None:
+            assumed[-1] = self._avoid.stop_input(U, q)  # corridors: every plan ends at rest
+        elif self.s.padding == "terminal":
             eN = st.EN_U @ U + st.EN_p @ q
             pad = self.terminal.K @ eN[st.pad_rows]
             if self.s.u_max is not None:

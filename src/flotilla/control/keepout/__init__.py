@@ -21,6 +21,11 @@ Every vehicle sends, with its assumed control, the positions it predicts for its
    keep-out of the nearest neighbours on the first steps as the ∞-norm disjunction of
    the Fukushima family, with binaries on the same backends).
 
+``mode = "corridor"`` (the default where it applies) writes other rows in step 2: Park & Kim's
+linear safe corridors, hard rows on the segments of plans that end at rest, which the shifted
+previous plan always satisfies (:mod:`flotilla.control.keepout.corridors`); the deadlock rules
+are in :mod:`flotilla.control.keepout.subgoals`.
+
 Buffered Voronoi cells
 ----------------------
 With ``planes = "voronoi"`` step 2 writes instead, for every step, the face of the buffered

@@ -27,7 +27,8 @@ from numpy.typing import NDArray
 from flotilla.control.keepout.rows import SLACK_WEIGHT, RowRequest, RowSolution, solve_with_rows
 from flotilla.models.base import Array
 from flotilla.solvers.base import SolveStatus
-from flotilla.solvers.batched_rows import BatchedRowQP, StackedRows
+from flotilla.solvers.batched_box import BatchedBoxQP
+from flotilla.solvers.batched_rows import BatchedRowQP, BatchRowSolution, StackedRows
 
 
 class RowBatchSolver:
@@ -45,8 +46,26 @@ class RowBatchSolver:
         self.max_iter = max_iter
         self.tol = tol
         self._qps: dict[tuple[int, int], tuple[Array, BatchedRowQP]] = {}
+        self._boxes: dict[int, tuple[Array, BatchedBoxQP]] = {}
+        #: hard rows (``corridor``) by constraint generation: first the rows within
+        #: this of their bound at the guess (in the rows' units: m for keep-out), then any
+        #: violated row, at most ``lazy_rounds`` solves
+        self.lazy_margin = 0.05
+        self.lazy_rounds = 8
+        #: who solves the problems by constraint generation (``corridor``): each by DAQP ("daqp", the
+        #: faster for their many rows: docs/avoidance.md) or the batch ("batched")
+        self.hard = "daqp"
+        self.daqp_tol = 1e-9
         #: problems solved in the batch, alone because the batch did not converge, alone by kind
         self.counts = {"batched": 0, "unconverged": 0, "alone": 0, "iterations": 0}
+
+    def _box(self, H: Array) -> BatchedBoxQP:
+        got = self._boxes.get(id(H))
+        if got is not None and got[0] is H:
+            return got[1]
+        box = BatchedBoxQP(H, threads=1)
+        self._boxes[id(H)] = (H, box)
+        return box
 
     def _qp(self, H: Array, slacks: int) -> BatchedRowQP:
         key = (id(H), slacks)
@@ -67,7 +86,7 @@ class RowBatchSolver:
         batch: list[int] = []
         H0 = requests[0][0] if requests else None
         for i, (H, _, _, _, rows, s, _) in enumerate(requests):
-            if s.mode in ("soft", "hard") and not rows.binary and H is H0 and rows.count and not rows.limit_soft:
+            if s.mode in ("soft", "hard", "corridor") and not rows.binary and H is H0 and rows.count and not rows.limit_soft:
                 batch.append(i)
             else:
                 out[i] = solve_with_rows(*requests[i])
@@ -81,15 +100,15 @@ class RowBatchSolver:
         self, requests: Sequence[RowRequest], guesses: Sequence[Array], batch: list[int],
         out: list[RowSolution | None],
     ) -> None:
-        # one batch per mode (hard problems have no slacks)
-        for mode in ("soft", "hard"):
+        # one batch per mode (hard problems and corridors have no slacks)
+        for mode in ("soft", "hard", "corridor"):
             idx = [i for i in batch if requests[i][5].mode == mode]
             if idx:
-                self._solve_mode(requests, guesses, idx, out, mode == "soft")
+                self._solve_mode(requests, guesses, idx, out, mode == "soft", mode == "corridor")
 
     def _solve_mode(
         self, requests: Sequence[RowRequest], guesses: Sequence[Array], idx: list[int],
-        out: list[RowSolution | None], soft: bool,
+        out: list[RowSolution | None], soft: bool, generate: bool = False,
     ) -> None:
         H = requests[idx[0]][0]
         rows = [requests[i][4] for i in idx]
@@ -117,6 +136,7 @@ class RowBatchSolver:
             np.asarray([guesses[i] for i in idx]),
             soft,
             np.array([requests[i][5].penalty for i in idx]),
+            generate,
         )
         for b, i in enumerate(idx):
             if not got.converged[b]:
@@ -126,9 +146,118 @@ class RowBatchSolver:
             out[i] = RowSolution(got.x[b].copy(), SolveStatus.OPTIMAL, float(got.cost[b]), got.iterations, float(got.slack[b]))
             self.counts["batched"] += 1
 
+    def _solve_lazy(
+        self, H: Array, q: Array, lb: Array, ub: Array, rows: FlatRows | PositionRows, x0: Array
+    ) -> tuple[Array, NDArray[np.bool_], int]:
+        """Hard rows by constraint generation: the batch sees only the rows that can bind.
+
+        The first solve takes the rows within :attr:`lazy_margin` of their bound at the guess
+        (the shifted plans: most of a corridor's rows are far from binding); then every row is
+        checked at the solutions, and the problems whose solution violates one solve again
+        with those rows added, from their solution. A solution of the rows it saw that
+        satisfies all of them is the optimum with all (the KKT conditions hold with zero
+        multipliers on the rest): the same optimum as one solve with every row.
+        """
+        B = q.shape[0]
+        qp = self._qp(H, 0)
+        own = rows.owner
+        margin = rows.margins(x0)
+        keep = margin <= self.lazy_margin
+        x = x0.copy()
+        conv = np.zeros(B, dtype=bool)
+        todo = np.arange(B, dtype=np.intp)
+        iters = 0
+        for _ in range(self.lazy_rounds):
+            C, low = _pack(rows, keep, todo, B)
+            # from the guess (it satisfies every row), its binding rows in the first working set
+            sol = qp.solve(q[todo], lb[todo], ub[todo], C, low, x0[todo], rows_at_guess=True)
+            iters += sol.iterations
+            x[todo] = sol.x
+            conv[todo] = sol.converged
+            r = rows.margins(x)
+            bad = (r < -self.tol) & ~keep & conv[own]
+            if not bad.any():
+                return x, conv, iters
+            todo = np.unique(own[bad])
+            # the violated rows, and of those problems every row near binding at the new point
+            again = np.zeros(B, dtype=bool)
+            again[todo] = True
+            keep |= bad | (again[own] & (r <= self.lazy_margin))
+            conv[todo] = False
+        return x, conv, iters
+
+    def _solve_daqp(
+        self, H: Array, q: Array, lb: Array, ub: Array, rows: FlatRows | PositionRows, x0: Array
+    ) -> tuple[Array, NDArray[np.bool_], int]:
+        """Hard rows by constraint generation (as :meth:`_solve_lazy`), each problem by DAQP.
+
+        The rows' margins are checked for all problems at once; each problem's QP with the rows
+        it needs goes to DAQP (``primal_tol`` 1e-9), a few microseconds of set-up each.
+        """
+        import daqp
+
+        B, nu = q.shape
+        own = rows.owner
+        margin = rows.margins(x0)
+        keep = margin <= self.lazy_margin
+        x = x0.copy()
+        conv = np.zeros(B, dtype=bool)
+        # round 0: without rows, all at once (the box QP batch); a problem whose box optimum
+        # satisfies its rows is solved (the rows' multipliers are zero)
+        box = self._box(H)
+        lo, up = np.ascontiguousarray(lb), np.ascontiguousarray(ub)
+        warm_up, warm_lo = BatchedBoxQP.active_sets(np.clip(x0, lo, up), lo, up)
+        got = box.solve(np.ascontiguousarray(q), lo, up, warm_up, warm_lo)
+        ok_box = np.array([st.ok for st in got.status], dtype=bool)
+        r = rows.margins(got.x)
+        viol = r < -self.tol
+        hit = np.zeros(B, dtype=bool)
+        np.logical_or.at(hit, own, viol)
+        done = ok_box & ~hit
+        x[done] = got.x[done]
+        conv[done] = True
+        keep |= viol
+        todo = np.flatnonzero(~done).astype(np.intp)
+        iters = got.iterations
+        Hc = np.ascontiguousarray(H)
+        bu0 = np.minimum(ub, 1e30)
+        bl0 = np.maximum(lb, -1e30)
+        big = np.full(int(rows.counts.max()) if B else 0, 1e30)
+        sense = np.zeros(nu + big.shape[0], dtype=np.intc)
+        for _ in range(self.lazy_rounds):
+            if todo.size == 0:
+                return x, conv, iters
+            mine = np.zeros(B, dtype=bool)
+            mine[todo] = True
+            kidx = np.flatnonzero(keep & mine[own])
+            A_all, low_all = rows.take(kidx)  # the rows these problems see, mapped onto the inputs
+            at = np.searchsorted(own[kidx], np.arange(B + 1))
+            for b in todo.tolist():
+                a, e = at[b], at[b + 1]
+                m = e - a
+                xb, _, flag, info = daqp.solve(
+                    Hc, q[b], A_all[a:e], np.concatenate((bu0[b], big[:m])),
+                    np.concatenate((bl0[b], low_all[a:e])), sense[: nu + m], primal_tol=self.daqp_tol,
+                )
+                ok = flag in (1, 2)
+                conv[b] = ok
+                if ok:
+                    x[b] = xb
+                iters = max(iters, int(info.get("iterations", 0)))
+            r = rows.margins(x)
+            bad = (r < -self.tol - self.daqp_tol) & ~keep & conv[own]
+            if not bad.any():
+                return x, conv, iters
+            todo = np.unique(own[bad])
+            again = np.zeros(B, dtype=bool)
+            again[todo] = True
+            keep |= bad | (again[own] & (r <= self.lazy_margin))
+            conv[todo] = False
+        return x, conv, iters
+
     def solve_flat(
-        self, H: Array, f: Array, lb: Array, ub: Array, rows: FlatRows, guesses: Array, soft: bool,
-        penalty: Array | float,
+        self, H: Array, f: Array, lb: Array, ub: Array, rows: FlatRows | PositionRows, guesses: Array, soft: bool,
+        penalty: Array | float, generate: bool = False,
     ) -> FlatSolution:
         """Solve ``B`` problems with the Hessian ``H`` whose rows come as one :class:`FlatRows`.
 
@@ -143,6 +272,10 @@ class RowBatchSolver:
             hard either way (a state limit: its slack is a column fixed at 0).
         penalty : float or ndarray, shape (B,)
             ρ of each problem's slacks.
+        generate : bool
+            Hard rows by constraint generation (:meth:`_solve_daqp` or :meth:`_solve_lazy`, as
+            :attr:`hard` says; corridors: most of their rows are far from binding), else all
+            rows in one batch.
 
         Returns
         -------
@@ -170,20 +303,41 @@ class RowBatchSolver:
         lbx = np.zeros((B, n))
         ubx = np.zeros((B, n))
         lbx[:, :nu], ubx[:, :nu] = lb, ub
-        low = np.full((B, R), -np.inf)
-        low[own, pos] = rows.lower
         x0 = np.zeros((B, n))
         x0[:, :nu] = np.minimum(np.maximum(guesses, lb), ub)
         if soft:
             q[:, nu:] = np.asarray(penalty, float).reshape(-1, 1) if np.ndim(penalty) else penalty
             ubx[:, nu:] = np.where(np.arange(G)[None, :] < ng[:, None], np.inf, 0.0)
-        C = StackedRows(rows.A, own, pos, nu + grp if soft else None, B, R)
-        sol = self._qp(H, G).solve(q, lbx, ubx, C, low, x0)
+        if generate and not soft and own.size:
+            lazy = self._solve_daqp if self.hard == "daqp" else self._solve_lazy
+            xs, conv, its = lazy(H, q, lbx, ubx, rows, x0)
+            sol = BatchRowSolution(xs, np.zeros((B, 0)), conv, its, 0.0)
+        else:
+            low = np.full((B, R), -np.inf)
+            low[own, pos] = rows.lower
+            C = StackedRows(rows.A, own, pos, nu + grp if soft else None, B, R)
+            sol = self._qp(H, G).solve(q, lbx, ubx, C, low, x0)
         self.counts["iterations"] += sol.iterations
         x = sol.x[:, :nu]
         cost = 0.5 * np.einsum("bi,ij,bj->b", x, H, x) + (f * x).sum(axis=1)
         slack = np.where(np.arange(G)[None, :] < ng[:, None], sol.x[:, nu:], 0.0).sum(axis=1) if soft else np.zeros(B)
         return FlatSolution(x, sol.converged, cost, slack, sol.iterations)
+
+
+def _pack(rows: FlatRows | PositionRows, keep: NDArray[np.bool_], problems: NDArray[np.intp], B: int) -> tuple[StackedRows, Array]:
+    """The rows ``keep`` of the problems ``problems`` (of ``B``), as a batch of ``len(problems)``."""
+    back = np.full(B, -1, dtype=np.intp)
+    back[problems] = np.arange(problems.shape[0])
+    sel = keep & (back[rows.owner] >= 0)
+    own = back[rows.owner[sel]]
+    cnt = np.bincount(own, minlength=problems.shape[0])
+    start = np.concatenate([[0], np.cumsum(cnt)[:-1]]) if problems.size else np.zeros(0, dtype=np.intp)
+    pos = np.arange(own.shape[0]) - start[own]
+    R = max(int(cnt.max()) if problems.size else 0, 1)  # one padding row at least (never active)
+    A, lower = rows.take(np.flatnonzero(sel))
+    low = np.full((problems.shape[0], R), -np.inf)
+    low[own, pos] = lower
+    return StackedRows(A, own, pos, None, problems.shape[0], R), low
 
 
 @dataclass(frozen=True)
@@ -209,6 +363,99 @@ class FlatRows:
     groups: NDArray[np.intp]
     counts: NDArray[np.intp]
 
+    def margins(self, x: Array) -> Array:
+        """``A U − lower`` of every row at the problems' points ``x`` (B, n_u)."""
+        out: Array = np.einsum("ij,ij->i", self.A, x[self.owner]) - self.lower
+        return out
+
+    def take(self, rows: NDArray[np.intp]) -> tuple[Array, Array]:
+        """``A`` and ``lower`` of the rows ``rows``."""
+        return self.A[rows], self.lower[rows]
+
+    def problems(self, back: NDArray[np.intp], counts: NDArray[np.intp], keep: NDArray[np.bool_] | None) -> FlatRows:
+        """The rows of some problems, renumbered by ``back`` (old index to new), their ``counts``;
+        ``keep``: the rows of those problems (None: every row)."""
+        if keep is None:
+            return FlatRows(self.A, self.lower, back[self.owner], self.groups, counts)
+        return FlatRows(self.A[keep], self.lower[keep], back[self.owner[keep]], self.groups[keep], counts)
+
+
+@dataclass(frozen=True)
+class PositionRows:
+    """Rows ``nᵀ p_k ≥ b`` on positions ``p_k = PU[k] U + C[owner, k]``, mapped onto the inputs on demand.
+
+    A fleet's corridors have a few hundred rows per vehicle of which a few bind: the batch's
+    constraint generation checks them all in position space (a dot product over ``d`` per row)
+    and maps onto the inputs only those it passes to a solver. The interface of
+    :class:`FlatRows` (``A`` materializes every row).
+
+    Attributes
+    ----------
+    normals : ndarray, shape (R, d)
+    b : ndarray, shape (R,)
+    steps : ndarray of int, shape (R,)
+        The sample of each row (an index into ``PU``).
+    owner, groups, counts
+        As :class:`FlatRows`.
+    PU : ndarray, shape (K, d, n_u)
+        Shared by every problem.
+    C : ndarray, shape (B, K, d)
+        Each problem's positions with zero input.
+    """
+
+    normals: Array
+    b: Array
+    steps: NDArray[np.intp]
+    owner: NDArray[np.intp]
+    groups: NDArray[np.intp]
+    counts: NDArray[np.intp]
+    PU: Array
+    C: Array
+
+    @property
+    def A(self) -> Array:
+        return self.take(np.arange(self.b.shape[0]))[0]
+
+    @property
+    def lower(self) -> Array:
+        return self.take(np.arange(self.b.shape[0]))[1]
+
+    def margins(self, x: Array) -> Array:
+        """``nᵀ p_k − b`` of every row at the problems' inputs ``x`` (B, n_u)."""
+        P = np.einsum("kdu,bu->bkd", self.PU, x) + self.C
+        return _dot(self.normals, P[self.owner, self.steps]) - self.b
+
+    def take(self, rows: NDArray[np.intp]) -> tuple[Array, Array]:
+        """``A`` and ``lower`` of the rows ``rows`` (as :func:`~flotilla.control.keepout.rows.rows_on_inputs`)."""
+        n, k = self.normals[rows], self.steps[rows]
+        A = np.einsum("rd,rdu->ru", n, self.PU[k])
+        return A, self.b[rows] - _dot(n, self.C[self.owner[rows], k])
+
+    def on_inputs(self) -> FlatRows:
+        """Every row mapped onto the inputs."""
+        A, lower = self.take(np.arange(self.b.shape[0]))
+        return FlatRows(A, lower, self.owner, self.groups, self.counts)
+
+    def problems(
+        self, back: NDArray[np.intp], counts: NDArray[np.intp], keep: NDArray[np.bool_] | None
+    ) -> PositionRows:
+        """As :meth:`FlatRows.problems` (``C`` of the problems kept)."""
+        sel = np.flatnonzero(back >= 0)
+        C = self.C[sel[np.argsort(back[sel])]]
+        if keep is None:
+            return PositionRows(self.normals, self.b, self.steps, back[self.owner], self.groups, counts, self.PU, C)
+        return PositionRows(
+            self.normals[keep], self.b[keep], self.steps[keep], back[self.owner[keep]], self.groups[keep], counts,
+            self.PU, C,
+        )
+
+
+def _dot(a: Array, b: Array) -> Array:
+    out = a[..., 0] * b[..., 0]
+    for i in range(1, a.shape[-1]):
+        out = out + a[..., i] * b[..., i]
+    return out
+
 
 @dataclass(frozen=True)
 class FlatSolution:
@@ -233,4 +480,4 @@ class FlatSolution:
     iterations: int
 
 
-__all__ = ["FlatRows", "FlatSolution", "RowBatchSolver"]
+__all__ = ["FlatRows", "FlatSolution", "PositionRows", "RowBatchSolver"]

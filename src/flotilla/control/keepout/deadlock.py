@@ -1,5 +1,8 @@
 """The deadlock rule of a vehicle that tracks its own goal (a leader): stuck timer, yields, right-hand rule.
 
+``controller.avoidance.deadlock`` selects it: the priority rule (priority-based subgoals after
+LSC), the right-hand yield, or none (:mod:`flotilla.control.keepout.subgoals`).
+
 :class:`DeadlockRule` is the rule of one vehicle (:class:`~flotilla.control.keepout.local.LocalAvoidance` holds one);
 :class:`~flotilla.control.drhc.leaders.LeaderArrays` runs the same rule on arrays of vehicles.
 """
@@ -11,11 +14,15 @@ from typing import Any
 
 import numpy as np
 
+from flotilla.control.base import Inbox
 from flotilla.control.keepout.avoider import Avoider
 from flotilla.control.keepout.geometry import (
+    dot_last,
     pair_factor,
     rotate_normals,
 )
+from flotilla.control.keepout.messages import PredictedControl
+from flotilla.control.keepout.subgoals import REACH, goal_of, priority_yields, right_of
 from flotilla.models.base import Array
 
 
@@ -36,6 +43,8 @@ class DeadlockRule:
         self.ctrl = ctrl
         self.avoider = avoider
         self.pos = pos
+        #: the final goal of a leader's reference that comes to rest (the priority rule's)
+        self.goal = goal_of(ctrl.reference) if ctrl.leader is None else None
         self.reset()
 
     def reset(self) -> None:
@@ -44,8 +53,12 @@ class DeadlockRule:
         self.yield_until = -np.inf
         self.yield_goal = np.zeros(len(self.pos))
         self.yields = 0
+        #: how long the vehicle had been stuck, as its messages tell (before a yield resets it), s
+        self.waited = 0.0
+        #: its distance to its goal as its last message told (negative: none), m
+        self.sent_to_goal = -1.0
 
-    def steer(self, t: float, observation: Any, q: Array) -> None:
+    def steer(self, t: float, observation: Any, q: Array, inbox: Inbox | None = None) -> None:
         """Deadlock resolution of a vehicle tracking its own goal (a leader): edit ``q``.
 
         A vehicle stopped short of its goal with neighbours for ``stuck_time`` s is in a
@@ -54,7 +67,9 @@ class DeadlockRule:
         *yield* with probability ``yield_share``: for ``yield_time`` s its goal is
         ``yield_distance`` away, turned ``yield_angle`` from straight back (default: to its
         right). Yielding to the right turns a jam into a roundabout (everybody circulates
-        the same way) and the vehicles pass.
+        the same way) and the vehicles pass. With ``deadlock = "priority"`` a vehicle parked
+        at its goal first makes way for a stuck higher-priority neighbour (read from the
+        ``inbox``; :mod:`flotilla.control.keepout.subgoals`); with ``"none"`` nobody yields.
         """
         ctrl = self.ctrl
         s = self.avoider.s
@@ -75,7 +90,18 @@ class DeadlockRule:
             self.stuck += ctrl.update_period
         else:
             self.stuck = 0.0
-        if self.stuck >= s.stuck_time - 1e-9:
+        self.waited = self.stuck  # what the messages tell (before a yield resets it)
+        if s.deadlock == "priority":
+            j = self._priority_yield(p, inbox)
+            if j is not None:  # step out of the higher-priority neighbour's way, to the right
+                self.stuck = 0.0
+                self.yield_goal = p + s.yield_distance * right_of((j - p)[None])[0]
+                self.yield_until = t + s.yield_time
+                self.yields += 1
+                q[nz : nz + d] = self.yield_goal
+                q[nz + d : nz + 2 * d] = 0.0
+                return
+        if s.deadlock != "none" and self.stuck >= s.stuck_time - 1e-9:
             self.stuck = 0.0
             self.attempt += 1
             if pair_factor(ctrl.vehicle, f"yield{self.attempt}") - 0.5 < s.yield_share:
@@ -94,6 +120,33 @@ class DeadlockRule:
             # common centre all pass it on the same side and circulate instead of meeting head-on
             side = rotate_normals((goal - p)[None], -math.pi / 2)[0]
             q[nz : nz + d] = goal + s.tangential_bias * side
+
+    def _priority_yield(self, p: Array, inbox: Inbox | None) -> Array | None:
+        """The priority rule (:mod:`flotilla.control.keepout.subgoals`): the position to yield to, or None."""
+        s = self.avoider.s
+        if inbox is None or self.goal is None:
+            return None
+        names, pos, tg, wt = [], [], [], []
+        for v, msg in inbox.messages.items():
+            if v == self.ctrl.vehicle or not isinstance(msg, PredictedControl) or msg.dim == 0:
+                continue
+            names.append(v)
+            pos.append(msg.path()[0])
+            tg.append(msg.to_goal)
+            wt.append(msg.waiting)
+        if not names:
+            return None
+        P = np.asarray(pos)
+        gap = np.sqrt(dot_last(P - p, P - p))
+        sj = np.arange(len(names), dtype=np.intp)
+        reach = REACH * (2 * self.avoider.radius + s.margin)
+        k = priority_yields(
+            np.zeros(len(names), dtype=np.intp), sj, gap, np.array([self.sent_to_goal]),
+            np.array([self.ctrl.vehicle], dtype=object),
+            np.asarray(tg, float), np.asarray(names, dtype=object), np.asarray(wt, float) >= s.stuck_time - 1e-9,
+            reach, s.goal_tolerance, 1,
+        )[0]
+        return None if k < 0 else P[k]
 
 
 __all__ = [

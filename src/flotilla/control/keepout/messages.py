@@ -23,6 +23,10 @@ class PredictedControl(AssumedControl):
 
     positions: Array = field(default_factory=lambda: np.zeros(0))
     dim: int = 0
+    #: the sender's distance to its own final goal when it sent this, m (negative: no goal)
+    to_goal: float = -1.0
+    #: how long the sender had been stuck short of its goal, s (the deadlock rules)
+    waiting: float = 0.0
 
     def path(self) -> Array:
         """The predicted positions, shape (N + 1, dim)."""

@@ -7,7 +7,8 @@ import math
 from dataclasses import dataclass
 from typing import Literal
 
-Mode = Literal["soft", "hard", "exact"]
+Mode = Literal["soft", "hard", "exact", "corridor"]
+Deadlock = Literal["priority", "right_hand", "none"]
 Planes = Literal["predicted", "voronoi"]
 
 
@@ -17,8 +18,11 @@ class AvoidanceSettings:
 
     Parameters
     ----------
-    mode : {"soft", "hard", "exact"}
-        ℓ1-softened half-planes, hard half-planes, or mixed-integer keep-out (see the module).
+    mode : {"soft", "hard", "exact", "corridor"}
+        ℓ1-softened half-planes, hard half-planes, mixed-integer keep-out (see
+        :mod:`flotilla.control.keepout`), or linear safe corridors: hard rows on the segments
+        of plans that end at rest, feasible by construction
+        (:mod:`flotilla.control.keepout.corridors`).
     vehicles : bool
         Keep out of the other vehicles (their communicated predictions).
     obstacles : bool
@@ -73,6 +77,12 @@ class AvoidanceSettings:
         The inter-vehicle half-planes: the separating planes of the communicated
         predictions, one per neighbour and step, or the buffered Voronoi cell of the
         current positions (Zhou et al. 2017), the same plane on every step (see the module).
+    deadlock : {"priority", "right_hand", "none"}
+        The deadlock rule of a vehicle tracking its own goal: priority-based subgoals (a
+        vehicle near a higher-priority one that is, or that itself is, stuck steps aside to
+        its right; Park & Kim's LSC), the right-hand perturbation (a stuck vehicle aims to
+        the right of its goal for a while; Zhou et al. 2017), or none
+        (:mod:`flotilla.control.keepout.subgoals`).
     batch_solve : bool
         A fleet run in one process (:class:`~flotilla.control.drhc.fleet.AvoidingFleet`)
         solves its vehicles' local problems with rows in one batch
@@ -105,6 +115,7 @@ class AvoidanceSettings:
     tangential_bias: float = 0.0
     priority_share: float = 0.0
     planes: Planes = "predicted"
+    deadlock: Deadlock = "right_hand"
 
     def curvature_margin(self, dt: float, dimension: int, relative: bool) -> float:
         """``⅛ a_max δ²``: how far a path bends away from its chord over one interval, m."""
@@ -116,6 +127,7 @@ class AvoidanceSettings:
 
 __all__ = [
     "AvoidanceSettings",
+    "Deadlock",
     "Mode",
     "Planes",
 ]
