@@ -19,6 +19,7 @@ from scipy.ndimage import maximum_filter1d, minimum_filter1d
 from scipy.spatial import cKDTree
 
 from flotilla.models.base import Array
+from flotilla.pairs import ALL_PAIRS_MAX, pair_distance_blocks, pair_indices
 from flotilla.sim.result import Result
 from flotilla.world import Box, Circle
 
@@ -63,6 +64,8 @@ def pair_contacts(P: Array, radii: Array) -> tuple[int, int, float, Array]:
     closest = np.full(V, np.inf)
     if V < 2:
         return 0, 0, float("inf"), closest
+    if V <= ALL_PAIRS_MAX:
+        return _pair_contacts_all_pairs(P, radii, reach)
     for k in range(T):
         tree = cKDTree(P[k])
         d, _ = tree.query(P[k], k=2)
@@ -82,6 +85,37 @@ def pair_contacts(P: Array, radii: Array) -> tuple[int, int, float, Array]:
         i = int(np.argmin(closest))
         clear = float(closest[i] - 2 * radii.max())
     return len(touched), steps, clear, closest
+
+
+def _pair_contacts_all_pairs(P: Array, radii: Array, reach: float) -> tuple[int, int, float, Array]:
+    """:func:`pair_contacts` of a small fleet: every pair at once over blocks of log steps.
+
+    The same numbers as the KD-tree path: the clearance over the pairs within ``reach``
+    (those ``query_pairs`` gives), each vehicle's closest approach over all the others.
+    """
+    V = P.shape[1]
+    i, j = pair_indices(V)
+    ri, rj = radii[i], radii[j]
+    touched = np.zeros(i.size, bool)
+    steps = 0
+    clear = np.inf
+    near = np.full(i.size, np.inf)  # each pair's closest approach
+    for _, D in pair_distance_blocks(P, i, j):
+        np.minimum(near, D.min(axis=0), out=near)
+        gap = D - ri - rj  # in the KD-tree path's order, to the last bit
+        within = D <= reach
+        if within.any():
+            clear = min(clear, float(gap[within].min()))
+        hit = gap < 0
+        steps += int(hit.sum())
+        touched |= hit.any(axis=0)
+    closest = np.full(V, np.inf)
+    np.minimum.at(closest, i, near)
+    np.minimum.at(closest, j, near)
+    if not np.isfinite(clear):
+        k = int(np.argmin(closest))
+        clear = float(closest[k] - 2 * radii.max())
+    return int(touched.sum()), steps, clear, closest
 
 
 def obstacle_contacts(P: Array, radii: Array, obstacles: list[Any]) -> tuple[int, int, float]:
