@@ -46,7 +46,7 @@ lint-only:
 	$(BIN)/lint-imports
 
 pytest-only:
-	$(BIN)/python -m pytest -q -n $(JOBS)
+	$(BIN)/python -m pytest -q -n $(JOBS) --dist loadgroup
 
 test: lint
 	@$(MAKE) --no-print-directory pytest-only

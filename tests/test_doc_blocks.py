@@ -25,7 +25,15 @@ short so the suite stays quick, in the same way for every line:
   what the installation writes).
 
 Each shell line is a test of its own (after the earlier lines of its block that it needs);
-the lines that run benchmarks, the network study or Ray are marked ``slow``.
+the lines that run benchmarks, the network study or Ray are marked ``slow``. So that the
+suite stays quick, a test process runs each computation once:
+
+- an earlier line that a test needs runs the first time; later tests get a copy of the
+  folders and files it wrote (the line's own test always runs it);
+- a benchmark line whose suites ran already (``--quick``, whatever its ``--out``/``--json``)
+  is not run again: ``make bench`` and ``flotilla bench --quick`` are one computation, and
+  writing the report is the same code for every suite (``bench scale centralized --out``
+  runs it). The benchmark lines share one xdist worker (``--dist loadgroup``) for that.
 """
 
 from __future__ import annotations
@@ -54,6 +62,7 @@ OPTIONAL = re.compile(r"\[(--[^\]]+)\]")
 #: are timed by ``flotilla bench scale``; here the common metrics' pairwise distances would dominate)
 FLEET_MAX = 200
 SLOW = re.compile(r"flotilla bench|make bench|reproduce network|--executor ray")
+BENCH = re.compile(r"flotilla bench|make bench")
 
 
 def blocks() -> list[tuple[str, int, str, str]]:
@@ -217,17 +226,23 @@ def _install(spec: str, site: Path, extra: list[Path]) -> None:
     extra.append(pkg)
 
 
-#: benchmark commands already run in this session that write nothing (run once)
-_DONE: set[tuple[str, ...]] = set()
+#: benchmark computations already run in this process: (plugins installed, suites, quick)
+_DONE: set[tuple[object, ...]] = set()
+
+
+def _bench_key(argv: list[str], env: dict[str, str]) -> tuple[object, ...]:
+    """What a ``flotilla bench`` line computes: its suites (all when none) and ``--quick``."""
+    suites = [w for k, w in enumerate(argv[1:], 1) if not w.startswith("-") and argv[k - 1] not in ("--out", "--json")]
+    return (env["PYTHONPATH"].count(os.pathsep) > 1, tuple(sorted(suites)), "--quick" in argv)
 
 
 def _flotilla(args: list[str], cwd: Path, env: dict[str, str]) -> None:
     argv = short(args, cwd)
-    key = (env["PYTHONPATH"].count(os.pathsep) > 1, *argv)
+    key = _bench_key(argv, env) if argv[0] == "bench" else None
     if key in _DONE:
-        return  # e.g. `flotilla bench --quick`, in the README and in docs/performance.md
+        return  # e.g. `make bench` and `flotilla bench --quick` (module docstring)
     _run([sys.executable, "-m", "flotilla.cli", *argv], cwd, env)
-    if argv[0] == "bench" and "--out" not in argv and "--json" not in argv:
+    if key is not None:
         _DONE.add(key)
 
 
@@ -247,6 +262,8 @@ def _shell_params() -> list:
             continue
         for i, line in enumerate(_lines(b[3])):
             marks = [pytest.mark.slow] if SLOW.search(line) else []
+            if BENCH.search(line):
+                marks.append(pytest.mark.xdist_group("bench"))  # one worker: each suite runs once
             out.append(pytest.param(b, i, id=f"{_id(b)}:{i}", marks=marks))
     return out
 
@@ -302,11 +319,51 @@ def _earlier(block: tuple[str, int, str, str], index: int) -> list[str]:
     return out + _lines(block[3])[:index]
 
 
+#: what the lines run in this process wrote, by (the installs before it, the line): a copy
+_WRITTEN: dict[tuple[str, ...], Path] = {}
+
+
+@pytest.fixture(scope="session")
+def written(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Where :data:`_WRITTEN` keeps its copies."""
+    return tmp_path_factory.mktemp("written")
+
+
+def _keep(key: tuple[str, ...], outputs: list[str], scratch: Path, store: Path) -> None:
+    """Copy what a line wrote (all of it, or nothing is kept) for the later tests that need it."""
+    if key in _WRITTEN or not outputs or not all((scratch / o).exists() for o in outputs):
+        return
+    dest = store / str(len(_WRITTEN))
+    for o in outputs:
+        src, dst = scratch / o, dest / o
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        if src.is_dir():
+            shutil.copytree(src, dst, symlinks=True)
+        else:
+            shutil.copy2(src, dst)
+    _WRITTEN[key] = dest
+
+
+def _restore(key: tuple[str, ...], outputs: list[str], scratch: Path) -> bool:
+    """Put a copy of what the line of ``key`` wrote into ``scratch``; False if there is none."""
+    if key not in _WRITTEN:
+        return False
+    for o in outputs:
+        src, dst = _WRITTEN[key] / o, scratch / o
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        if src.is_dir():
+            shutil.copytree(src, dst, symlinks=True, dirs_exist_ok=True)
+        else:
+            shutil.copy2(src, dst)
+    return True
+
+
 @pytest.mark.parametrize(("block", "index"), _shell_params())
-def test_shell_line(block: tuple[str, int, str, str], index: int, scratch: Path) -> None:
+def test_shell_line(block: tuple[str, int, str, str], index: int, scratch: Path, written: Path) -> None:
     """One line of a shell block, after the earlier lines of its document that it needs.
 
-    Those are the installs and, transitively, the lines that write a folder or file it reads.
+    Those are the installs and, transitively, the lines that write a folder or file it reads
+    (run once per test process, then copied: module docstring).
     """
     line = _lines(block[3])[index]
     before = _earlier(block, index)
@@ -317,9 +374,17 @@ def test_shell_line(block: tuple[str, int, str, str], index: int, scratch: Path)
             chosen.insert(0, prev)
             needed |= set(shlex.split(OPTIONAL.sub("", prev)))
     site, extra = scratch / "site", []
+    installs: list[str] = []
     for prev in chosen:
+        key = (block[0], *installs, prev)
+        if prev.startswith("pip install -e "):
+            installs.append(prev)
+        elif _restore(key, _outputs(prev), scratch):
+            continue
         _shell_line(prev, scratch, site, extra)
+        _keep(key, _outputs(prev), scratch, written)
     _shell_line(line, scratch, site, extra)
+    _keep((block[0], *installs, line), _outputs(line), scratch, written)
 
 
 @pytest.mark.parametrize("block", _params("python"))

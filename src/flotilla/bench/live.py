@@ -28,7 +28,7 @@ def live(quick: bool = False, vehicles: int = 100, duration: float | None = None
     ``budget=1``: every update published, the raw cost). The records of ``flotilla bench live``.
     """
     reps = 2 if quick else 5
-    dur = duration if duration is not None else (20.0 if quick else 100.0)
+    dur = duration if duration is not None else (8.0 if quick else 100.0)  # quick: 40 updates
     sc = scenario.load("scale", [f"vehicles.count={vehicles}", f"duration={dur!r}"])
     modes = ("off", "live", "live+client", "live+client,every")
     wall: dict[str, list[float]] = {m: [] for m in modes}
