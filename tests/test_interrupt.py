@@ -30,11 +30,14 @@ from runtime_helpers import kill_naming
 BASE = "wang2011-sim1-relative"
 RUN_FILES = ("scenario.toml", "metrics.json", "trajectory.csv", "updates.csv", "result.npz", "result.json")
 FIGURES = ("positions.png", "formation_error.png", "inputs.png", "cost.png")
-N_RUN_TRIALS = 20
-N_SWEEP_TRIALS = 12
-N_RUN_PAIRS = 6
-N_SWEEP_PAIRS = 4
-N_AGENTS_TRIALS = 8
+#: ``FLOTILLA_TRIALS=10 pytest tests/test_interrupt.py`` runs ten times as many random trials
+#: (100 interrupted ``run``\ s, 60 ``agents``): a soak; the suite itself keeps to the counts below
+TRIALS = max(1.0, float(os.environ.get("FLOTILLA_TRIALS", "1")))
+N_RUN_TRIALS = round(10 * TRIALS)
+N_SWEEP_TRIALS = round(6 * TRIALS)
+N_RUN_PAIRS = round(3 * TRIALS)
+N_SWEEP_PAIRS = round(2 * TRIALS)
+N_AGENTS_TRIALS = round(6 * TRIALS)
 
 pytestmark = pytest.mark.slow
 

@@ -160,15 +160,16 @@ if __name__ == "__main__":  # pragma: no cover
 def suite(quick: bool) -> list[Record]:
     """The ``runtime`` suite of ``flotilla bench``: ``runtime.latency`` and ``runtime.n<N>.update``.
 
-    ``--quick``: 500 messages and 3 and 30 vehicle processes; otherwise 2000 messages
-    and 3, 30 and 100 processes.
+    ``--quick``: 500 messages and 3 and 10 vehicle processes (each process's start-up,
+    about a second of CPU, is most of a quick suite's time); otherwise 2000 messages and
+    3, 30 and 100 processes.
     """
     lat = latency(500 if quick else 2000)
     out = [
         Record("runtime.latency", "median", float(np.median(lat)), "ms"),
         Record("runtime.latency", "p99", float(np.percentile(lat, 99)), "ms"),
     ]
-    for n in (3, 30) if quick else (3, 30, 100):
+    for n in (3, 10) if quick else (3, 30, 100):
         r = update_time(n, duration=2.0 if quick else 4.0)
         out.append(Record(f"runtime.n{n}.update", "median", float(r["update_ms"]["median"]), "ms"))
     return out
