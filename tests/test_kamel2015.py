@@ -12,7 +12,7 @@ from flotilla import metrics, scenario
 from flotilla.build import simulate
 from flotilla.cli import main
 from flotilla.families.wheeled import follower_distances, obstacle_clearance
-from flotilla.reproduce.kamel2015 import ELLIPSE_MIXED
+from flotilla.reproduce.kamel2015 import ELLIPSE_MIXED, NOISE_STD
 from flotilla.sim.result import Result
 
 NAMES = (
@@ -28,12 +28,19 @@ def test_the_five_scenarios_are_built_in() -> None:
     assert set(NAMES) <= set(scenario.builtin_names())
 
 
+#: the reproduction's robustness runs: 5 mm position noise, seed 1
+NOISY = [f"sensors.absolute_position_std={NOISE_STD}", "seed=1"]
+
+
 @pytest.mark.parametrize(
     "name, overrides",
     [
         ("kamel2015-obstacles", []),
         ("kamel2015-ellipse", []),
         ("kamel2015-ellipse", [ELLIPSE_MIXED]),
+        ("kamel2015-obstacles", NOISY),
+        ("kamel2015-ellipse", NOISY),
+        ("kamel2015-ellipse", [ELLIPSE_MIXED, *NOISY]),
     ],
 )
 def test_no_collision_in_the_obstacle_scenarios(name: str, overrides: list[str]) -> None:
@@ -173,7 +180,8 @@ def test_bench_records(tmp_path: Path) -> None:
 def test_reproduce_kamel2015(tmp_path: Path) -> None:
     from flotilla.reproduce import get
 
-    get("kamel2015").reproduce(tmp_path, progress=False, seeds=1, bench=False)
+    # the report's shape from 12 s runs; the full runs' keep-out, noisy ones too, is checked above
+    get("kamel2015").reproduce(tmp_path, progress=False, seeds=1, bench=False, duration=12.0)
     report = (tmp_path / "report.md").read_text()
     assert "FL + linear MPC vs NMPC" in report
     summary = json.loads((tmp_path / "summary.json").read_text())

@@ -95,7 +95,9 @@ def _guards(job: Job, run: Run, r: Result) -> dict[str, Any]:
 
 
 @reproduction
-def reproduce(out: str | Path, progress: bool = True, seeds: int = 3, bench: bool = True) -> Path:
+def reproduce(
+    out: str | Path, progress: bool = True, seeds: int = 3, bench: bool = True, duration: float | None = None
+) -> Path:
     """Run every experiment and write the report.
 
     Parameters
@@ -109,6 +111,9 @@ def reproduce(out: str | Path, progress: bool = True, seeds: int = 3, bench: boo
         (``flotilla reproduce kamel2015 --seeds N``; position noise of 5 mm).
     bench : bool
         Also time the controllers (the ``wheeled`` bench suite) for the report.
+    duration : float, optional
+        Cut every run to this many simulated seconds: the report's whole shape in a fraction
+        of the time, not the paper's numbers (the obstacles are met after 20-40 s).
 
     Returns
     -------
@@ -117,12 +122,13 @@ def reproduce(out: str | Path, progress: bool = True, seeds: int = 3, bench: boo
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    jobs = [Job(label, name, tuple(ov), folder=label) for label, (name, ov) in RUNS.items()]
+    cut = () if duration is None else (f"duration={float(duration)!r}",)
+    jobs = [Job(label, name, (*ov, *cut), folder=label) for label, (name, ov) in RUNS.items()]
     for name in ("obstacles", "ellipse-equal", "ellipse-mixed"):
         base, ov = RUNS[name]
         for s in range(1, seeds + 1):
             jobs.append(
-                Job(f"{name}-noise-{s}", base, (*ov, f"sensors.absolute_position_std={NOISE_STD}"), s)
+                Job(f"{name}-noise-{s}", base, (*ov, f"sensors.absolute_position_std={NOISE_STD}", *cut), s)
             )
     done = run_jobs(NAME, jobs, out, progress, _guards)
     summary: dict[str, Any] = {k: o.metrics for k, o in done.items()}
@@ -139,7 +145,7 @@ def reproduce(out: str | Path, progress: bool = True, seeds: int = 3, bench: boo
         summary["bench"] = records_json(records)
     figs = _figures(results, out)
     report = finish(out, summary, _report(summary, figs, seeds, records))
-    _physics_comparison(out, results, summary, report, progress)
+    _physics_comparison(out, results, summary, report, progress, cut)
     return report
 
 
@@ -582,7 +588,12 @@ Per-run folders (resolved scenario, metrics, trajectory) are in `runs/`; every m
 
 # -- kinematic vs physics (MuJoCo) --------------------------------------------------------
 def _physics_comparison(
-    out: Path, results: dict[str, Result], summary: dict[str, Any], report: Path, progress: bool
+    out: Path,
+    results: dict[str, Result],
+    summary: dict[str, Any],
+    report: Path,
+    progress: bool,
+    cut: tuple[str, ...] = (),
 ) -> None:
     """Run the triangle and the ten squares on MuJoCo robots and append kinematic vs physics.
 
@@ -604,7 +615,7 @@ def _physics_comparison(
     }  # fmt: skip
     for _, _, base in jobs.values():
         if base not in results:
-            results[base] = run_job(Job(base, RUNS[base][0], tuple(RUNS[base][1]))).result
+            results[base] = run_job(Job(base, RUNS[base][0], (*RUNS[base][1], *cut))).result
 
     def versus_kinematic(job: Job, run: Run, r: Result) -> dict[str, Any]:
         dev = np.linalg.norm(r.states[:, :, :2] - results[jobs[job.label][2]].states[:, :, :2], axis=2)
@@ -617,7 +628,7 @@ def _physics_comparison(
 
     done = run_jobs(
         "kamel2015 physics",
-        [Job(label, name, tuple(ov), folder=label) for label, (name, ov, _) in jobs.items()],
+        [Job(label, name, (*ov, *cut), folder=label) for label, (name, ov, _) in jobs.items()],
         out,
         progress,
         versus_kinematic,
