@@ -37,6 +37,7 @@ from flotilla.scenario import (
     ControllerSpec,
     Scenario,
     goal_route,
+    keepout_mode,
     make_obstacles,
 )
 from flotilla.sim.result import Result
@@ -149,10 +150,11 @@ def avoidance_settings(sc: Scenario) -> AvoidanceSettings | None:
         if not sc.obstacles or sc.controller.solver == "casadi" or sc.controller.terminal_set is not None:
             return None
         a = AvoidanceSpec.model_validate({"vehicles": False})
-    if a.mode == "off":
+    mode: Any = keepout_mode(sc)
+    if mode == "off":
         return None
     return AvoidanceSettings(
-        mode=a.mode, vehicles=a.vehicles, obstacles=a.obstacles, margin=a.margin,
+        mode=mode, vehicles=a.vehicles, obstacles=a.obstacles, margin=a.margin,
         sensing_radius=a.sensing_radius, max_neighbors=a.max_neighbors, penalty=a.penalty,
         between_samples=a.between_samples, rotation=float(np.deg2rad(a.rotation)),
         exact_steps=a.exact_steps, exact_neighbors=a.exact_neighbors, big_m=a.big_m,
@@ -161,6 +163,7 @@ def avoidance_settings(sc: Scenario) -> AvoidanceSettings | None:
         yield_angle=float(np.deg2rad(a.yield_angle)), yield_share=a.yield_share,
         batch_solve=a.batch_solve, tangential_bias=a.tangential_bias, priority_share=a.priority_share,
         planes=a.planes,
+        deadlock=a.deadlock or ("priority" if mode == "corridor" else "right_hand"),
     )
 
 

@@ -40,7 +40,7 @@ from flotilla.control.drhc.structure import DRHCSettings
 from flotilla.control.keepout.avoider import Avoider
 from flotilla.control.keepout.batch import RowBatchSolver
 from flotilla.control.keepout.fleet_rows import fleet_rows
-from flotilla.control.keepout.messages import predicted_path
+from flotilla.control.keepout.messages import PredictedControl, predicted_path
 from flotilla.control.keepout.rows import RowRequest, RowSolution
 from flotilla.formation.graph import LeaderFollowerGraph
 from flotilla.formation.reference import OffsetSchedule, Reference
@@ -89,6 +89,7 @@ class AvoidingFleet(Controller):
         #: rows against the other vehicles built for the whole fleet at once
         self.batched = bool(av.s.batch_solve)
         self._fleet_rows = self.batched and av.s.mode != "exact" and bool(av.others)
+        self._priority = av.s.deadlock == "priority" and bool(av.others)
         self._steps = self.subs[0]._avoid.N + 1  # type: ignore[union-attr]
         self._no_dev = np.full(self._steps, np.inf)
         self.arrays: LeaderArrays | None = None
@@ -154,12 +155,14 @@ class AvoidingFleet(Controller):
         if loose:
             ready = self._vehicle_rows(t, observation, msgs, names, where, Pall if names else None, pairs)
             near: dict[int, list[str]] = {}
-            if len(ready) < len(loose) and names:
+            # the priority rule reads the neighbours' messages even when the fleet built the rows
+            listen = self._priority
+            if (len(ready) < len(loose) or listen) and names:
                 for a, b in pairs:
                     near.setdefault(int(a), []).append(names[b])
             for i, c in zip(self._loose, loose, strict=True):
                 box = {}
-                if i not in ready and c.vehicle in where:
+                if (i not in ready or listen) and c.vehicle in where:
                     box = {j: msgs[j] for j in near.get(where[c.vehicle], [])}
                 for j in self._extra[i]:
                     if j in msgs:
@@ -177,6 +180,10 @@ class AvoidingFleet(Controller):
             sel = back[pairs[:, 0]] >= 0
             vp = np.column_stack([back[pairs[sel, 0]], pairs[sel, 1]])
             X = np.asarray([observation.absolute[v] for v in arr.vehicles], float)
+            if arr.avoidance.deadlock == "priority":
+                arr._sender_info = {
+                    v: (m.to_goal, m.waiting) for v, m in msgs.items() if isinstance(m, PredictedControl)
+                }
             up = arr.plan(t, X, names, Pall if names else None, vp, own)
             self.times["arrays_s"] += time.perf_counter() - t_arr
             self.times["batch_s"] += arr.solve_time
@@ -302,7 +309,7 @@ class AvoidingFleet(Controller):
         """
         if paths is None or not self._fleet_rows:
             return set()
-        idx, now, prev, dev = [], [], [], []
+        idx, now, prev, dev, start = [], [], [], [], []
         for i in self._loose:
             c = self.subs[i]
             la = c._avoid
@@ -313,6 +320,7 @@ class AvoidingFleet(Controller):
             idx.append(i)
             now.append(observation.absolute[c.vehicle][la.pos])
             prev.append(paths[k, 1:])
+            start.append(paths[k, 0])
             dev.append(la.deviation if c._k else self._no_dev)
         if not idx:
             return set()
@@ -336,6 +344,7 @@ class AvoidingFleet(Controller):
             vp,
             av0.s,
             av0.dt,
+            np.asarray(start, float),
         ).parts(names)
         for i, part in zip(idx, parts, strict=True):
             self.avoiders[i].pending = (t, *part)

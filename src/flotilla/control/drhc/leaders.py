@@ -41,11 +41,13 @@ from scipy.sparse import csr_matrix
 
 from flotilla.control.drhc.controller import DRHCController
 from flotilla.control.keepout.avoider import Avoider
-from flotilla.control.keepout.batch import FlatRows, RowBatchSolver
+from flotilla.control.keepout.batch import FlatRows, PositionRows, RowBatchSolver
+from flotilla.control.keepout.corridors import obstacle_corridor_rows, rest_box_rows, terminal_rows
 from flotilla.control.keepout.fleet_rows import fleet_rows
 from flotilla.control.keepout.geometry import dot_last, obstacle_rows, pair_factor, rotate_normals
 from flotilla.control.keepout.messages import PredictedControl
 from flotilla.control.keepout.rows import Rows, solve_with_rows
+from flotilla.control.keepout.subgoals import REACH, priority_yields, right_of
 from flotilla.formation.stacked import StackedReferences
 from flotilla.models.base import Array
 from flotilla.solvers.base import SolveStatus
@@ -75,7 +77,7 @@ def eligible(c: DRHCController, first: DRHCController) -> bool:
         and st.reduced
         and st.nlp is None
         and st.soc_F is None
-        and s.mode in ("soft", "hard")
+        and s.mode in ("soft", "hard", "corridor")
         and bool(s.batch_solve)
         and f is not None
         and s == f.s
@@ -156,11 +158,22 @@ class LeaderArrays:
         self.d = int(self.pos.shape[0])
         self.refs = StackedReferences([c.reference for c in controllers])  # type: ignore[misc]
         self.radii = np.array([a.radius for a in avoiders])
+        goals = [c._avoid.deadlock.goal for c in controllers]  # type: ignore[union-attr]
+        self.has_goal = np.array([g is not None for g in goals])
+        self.goals = np.array([np.full(len(la0.pos), np.nan) if g is None else g for g in goals])
         self.PU = la0.PU  # (N + 1, d, n_u N): shared by every member
         self.Pq = la0.Pq  # (N + 1, d, n_q)
         self._PU_flat = self.PU.reshape(-1, self.PU.shape[2])
         self.ZN_U, self.ZN_q, self.Az, self.Bu = la0.ZN_U, la0.ZN_q, la0.Az, la0.Bu
         self.deviation = la0.deviation
+        self.bend = la0.avoider.bend
+        self.stop_U: Array | None = la0.stop_U if la0.stop is not None else None
+        self.stop_q: Array = la0.stop_q if la0.stop is not None else np.zeros((0, self.Pq.shape[2]))
+        #: corridors: the positions' map with the stop input as one more "sample" (its bounds
+        #: are rows on it), so every row stays in position space (:class:`PositionRows`)
+        self.PU_ext: Array | None = None
+        if self.stop_U is not None and self.stop_U.shape[0] == self.d:
+            self.PU_ext = np.concatenate([self.PU, self.stop_U[None]], axis=0)
         self.bound = c0.compatibility_bound
         self.H = st.problem.H
         self.box = BatchedBoxQP(self.H, threads=1)
@@ -187,7 +200,11 @@ class LeaderArrays:
         self.yield_until = np.full(V, -np.inf)
         self.yield_goal = np.zeros((V, d))
         self.yields = np.zeros(V, dtype=np.intp)
+        self.sent_to_goal = np.full(V, -1.0)  # each member's distance to its goal, as last sent
+        self.waited = np.zeros(V)  # each member's time stuck, as its messages tell
         self.neighbors = np.zeros(V, dtype=np.intp)  # neighbours with rows at the last update
+        #: every sender's (distance to its goal, time stuck) of its last message (the fleet sets it)
+        self._sender_info: dict[str, tuple[float, float]] = {}
         #: state-limit solves by kind (as DRHCController's): hard, soft (outside), retried
         self.limit_counts = {"hard": 0, "soft": 0, "retried": 0}
         #: extra solves of members whose solution violated a limit row left out (see plan)
@@ -240,7 +257,7 @@ class LeaderArrays:
         Q[:, :nz] = X
         ref = self.refs.states(t)
         Q[:, nz : nz + ref.shape[1]] = ref
-        self._steer(t, X, Q)
+        self._steer(t, X, Q, senders, paths, pairs, own)
         if self.k == 0 or not self.settings.compatibility:
             lb = np.broadcast_to(st.lb0, (V, st.lb0.shape[0]))
             ub = np.broadcast_to(st.ub0, (V, st.ub0.shape[0]))
@@ -254,12 +271,12 @@ class LeaderArrays:
         f = _gemv(st.F, Q)
         C = _gemv(self.Pq, Q[:, None, :])  # positions with zero input, steps 1..N + 1, (V, N + 1, d)
         now = X[:, self.pos]
-        flat = self._rows(t, now, C, senders, paths, pairs, own)
+        flat = self._rows(t, now, C, senders, paths, pairs, own, Q)
         counts = flat.counts  # keep-out rows (reported); the state limits come after them
         outside = np.zeros(V, dtype=bool)
-        keep_flat = flat
         lim = self.limits
-        if lim is not None:
+        keep_flat = flat.on_inputs() if lim is not None and isinstance(flat, PositionRows) else flat
+        if lim is not None:  # (corridors with state limits: their rows on the inputs)
             # the limit rows an input within the bounds can reach; of those, first only the ones
             # near their bound at the shifted plan, then every one a solution violates (below)
             lim_upper = lim.upper_batch(X)
@@ -316,7 +333,9 @@ class LeaderArrays:
         controls = U.reshape(V, N, m)
         assumed = np.empty((V, N, m))
         assumed[:, :-1] = controls[:, 1:]
-        if self.settings.padding == "terminal":
+        if self.stop_U is not None:  # corridors: every plan ends at rest
+            assumed[:, -1] = _gemv(self.stop_U, U) + _gemv(self.stop_q, Q)
+        elif self.settings.padding == "terminal":
             eN = _gemv(st.EN_U, U) + _gemv(st.EN_p, Q)
             pad = _gemv(st.terminal.K, eN[:, st.pad_rows])
             if self.settings.u_max is not None:
@@ -363,7 +382,10 @@ class LeaderArrays:
         self.assumed = a.reshape(self.V, N * m)
         self.assumed_t0 = t
 
-    def _steer(self, t: float, X: Array, Q: Array) -> None:
+    def _steer(
+        self, t: float, X: Array, Q: Array, senders: Sequence[str] = (), paths: Array | None = None,
+        pairs: Ix | None = None, own: Ix | None = None,
+    ) -> None:
         """:meth:`~flotilla.control.keepout.deadlock.DeadlockRule.steer` of every member: edits ``Q``."""
         s = self.avoidance
         if s.stuck_time <= 0:
@@ -383,8 +405,14 @@ class LeaderArrays:
         far = np.sqrt((gap * gap).sum(axis=1)) > s.goal_tolerance
         blocked = far & (speed < s.stuck_speed) & (self.neighbors > 0)
         self.stuck = np.where(free, np.where(blocked, self.stuck + self.dt, 0.0), self.stuck)
-        hit = free & (self.stuck >= s.stuck_time - 1e-9)
+        self.waited = np.where(free, self.stuck, self.waited)  # what the messages tell (before a yield resets it)
         yielded = np.zeros(self.V, dtype=bool)
+        if s.deadlock == "priority" and paths is not None and pairs is not None and own is not None and len(senders):
+            self._priority(t, p, Q, free, senders, paths, pairs, own, goal_sl, vel_sl, yielded)
+        if s.deadlock in ("priority", "right_hand"):
+            hit = free & ~yielded & (self.stuck >= s.stuck_time - 1e-9)
+        else:
+            hit = np.zeros(self.V, dtype=bool)
         for i in np.flatnonzero(hit):  # rare: a vehicle whose timer ran out draws its yield
             self.stuck[i] = 0.0
             self.attempt[i] += 1
@@ -404,9 +432,42 @@ class LeaderArrays:
                 side = rotate_normals(gap[bias], -math.pi / 2)
                 Q[bias, goal_sl] = goal[bias] + s.tangential_bias * side
 
+    def _priority(
+        self, t: float, p: Array, Q: Array, free: NDArray[np.bool_], senders: Sequence[str], paths: Array,
+        pairs: Ix, own: Ix, goal_sl: slice, vel_sl: slice, yielded: NDArray[np.bool_],
+    ) -> None:
+        """The priority rule (:mod:`flotilla.control.keepout.subgoals`) for every free member with a goal."""
+        s = self.avoidance
+        vi, sj = pairs[:, 0], pairs[:, 1]
+        ok = free[vi] & self.has_goal[vi] & (sj != own[vi])
+        vi, sj = vi[ok], sj[ok]
+        if vi.size == 0:
+            return
+        gap_v = p[vi] - paths[sj, 0]
+        gap = np.sqrt(dot_last(gap_v, gap_v))
+        msgs = self._sender_info
+        tg = np.array([msgs.get(v, (-1.0, 0.0))[0] for v in senders])
+        wt = np.array([msgs.get(v, (-1.0, 0.0))[1] for v in senders])
+        reach = REACH * (2 * self.radii[vi] + s.margin)
+        names = np.asarray(self.vehicles, dtype=object)
+        k = priority_yields(
+            vi, sj, gap, self.sent_to_goal, names, tg,
+            np.asarray(senders, dtype=object), wt >= s.stuck_time - 1e-9, reach, s.goal_tolerance, self.V,
+        )
+        for i in np.flatnonzero(k >= 0):  # rare: step out of the higher-priority neighbour's way
+            j = paths[sj[k[i]], 0]
+            self.stuck[i] = 0.0
+            self.yield_goal[i] = p[i] + s.yield_distance * right_of((j - p[i])[None])[0]
+            self.yield_until[i] = t + s.yield_time
+            self.yields[i] += 1
+            Q[i, goal_sl] = self.yield_goal[i]
+            Q[i, vel_sl] = 0.0
+            yielded[i] = True
+
     def _rows(
-        self, t: float, now: Array, C: Array, senders: Sequence[str], paths: Array | None, pairs: Ix, own: Ix
-    ) -> FlatRows:
+        self, t: float, now: Array, C: Array, senders: Sequence[str], paths: Array | None, pairs: Ix, own: Ix,
+        Q: Array,
+    ) -> FlatRows | PositionRows:
         """Every member's rows ``A U ≥ lower`` (vehicles, then obstacles), flat."""
         V, N1 = self.V, self.N + 1
         prev = self.predicted(t, N1)
@@ -418,7 +479,8 @@ class LeaderArrays:
             dev = np.broadcast_to(self.deviation if self.k else np.full(N1, np.inf), (V, N1))
             radii = np.array([self.sender_radii.get(v, np.nan) for v in senders])
             fr = fleet_rows(
-                self.vehicles, self.radii, now, own_prev, own, dev, senders, radii, paths, pairs, s, self.dt
+                self.vehicles, self.radii, now, own_prev, own, dev, senders, radii, paths, pairs, s, self.dt,
+                prev[:, 0] if prev is not None else None,
             )
             normals.append(fr.normals)
             bs.append(fr.b)
@@ -428,38 +490,99 @@ class LeaderArrays:
             n_groups = fr.neighbor_counts
         self.neighbors = n_groups
         if self.obstacles:
+            corridor = s.mode == "corridor"
+            start = now if prev is None else prev[:, 0]
             for i in range(V):
-                n, b, k = obstacle_rows(now[i], own_prev[i], self.obstacles, float(self.radii[i]), s, self.dt)
+                if corridor:
+                    n, b, k = obstacle_corridor_rows(
+                        np.concatenate([start[i][None], own_prev[i]]), self.obstacles,
+                        float(self.radii[i]) + s.margin + 0.5 * self.bend, s.obstacle_rotation, s.sensing_radius,
+                    )
+                else:
+                    n, b, k = obstacle_rows(now[i], own_prev[i], self.obstacles, float(self.radii[i]), s, self.dt)
                 if k.size:
                     normals.append(n)
                     bs.append(b)
                     steps.append(k)
                     groups.append(n_groups[i] + np.arange(k.shape[0]) // N1)
                     owners.append(np.full(k.shape[0], i, dtype=np.intp))
+        if self.stop_U is not None and self.limits is not None and self.limits.box is not None:
+            # corridors with a workspace: every member's rest point in the box (rest_box_rows)
+            bn, bb, bk = rest_box_rows(self.limits.box, self.N)
+            normals.append(np.tile(bn, (V, 1)))
+            bs.append(np.tile(bb, V))
+            steps.append(np.tile(bk, V))
+            groups.append(np.zeros(V * bk.shape[0], dtype=np.intp))
+            owners.append(np.repeat(np.arange(V, dtype=np.intp), bk.shape[0]))
         nu = self.PU.shape[2]
-        if not normals:
+        if self.PU_ext is not None:
+            return self._position_rows(normals, bs, steps, groups, owners, C, Q)
+        if not normals and self.stop_U is None:
             return FlatRows(np.zeros((0, nu)), np.zeros(0), np.zeros(0, np.intp), np.zeros(0, np.intp), np.zeros(V, np.intp))
-        owner = np.concatenate(owners)
-        srt = np.argsort(owner, kind="stable")  # each member's vehicle rows, then its obstacle rows
-        n = np.concatenate(normals)[srt]
-        b = np.concatenate(bs)[srt]
-        k = np.concatenate(steps)[srt]
-        owner = owner[srt]
-        # rows_on_inputs of every member at once, p_k = PU[k] U + C[v, k]: A = W PU with W the
-        # sparse (R, (N + 1) d) matrix of each row's normal at its step's columns
-        R, d = n.shape
-        cols = (k[:, None] * d + np.arange(d)[None, :]).reshape(-1)
-        W = csr_matrix((n.reshape(-1), cols, np.arange(0, R * d + 1, d)), shape=(R, N1 * d))
-        A = np.asarray(W @ self._PU_flat)
-        Ck = C[owner, k]
-        lower = b - dot_last(n, Ck)
-        return FlatRows(A, lower, owner, np.concatenate(groups)[srt], np.bincount(owner, minlength=V))
+        if normals:
+            owner = np.concatenate(owners)
+            srt = np.argsort(owner, kind="stable")  # each member's vehicle rows, then its obstacle rows
+            n = np.concatenate(normals)[srt]
+            b = np.concatenate(bs)[srt]
+            k = np.concatenate(steps)[srt]
+            owner = owner[srt]
+            grp = np.concatenate(groups)[srt]
+            # rows_on_inputs of every member at once, p_k = PU[k] U + C[v, k]: A = W PU with W the
+            # sparse (R, (N + 1) d) matrix of each row's normal at its step's columns
+            R, d = n.shape
+            cols = (k[:, None] * d + np.arange(d)[None, :]).reshape(-1)
+            W = csr_matrix((n.reshape(-1), cols, np.arange(0, R * d + 1, d)), shape=(R, N1 * d))
+            A = np.asarray(W @ self._PU_flat)
+            Ck = C[owner, k]
+            lower = b - dot_last(n, Ck)
+        else:
+            A, lower = np.zeros((0, nu)), np.zeros(0)
+            owner, grp = np.zeros(0, np.intp), np.zeros(0, np.intp)
+        if self.stop_U is not None:
+            # corridors: every member's stop input within the input bound, after its other rows
+            At, lt = terminal_rows(self.stop_U, self.stop_q, Q, self.settings.u_max)
+            T = At.shape[0]
+            if T:
+                A = np.vstack([A, np.tile(At, (V, 1))])
+                lower = np.concatenate([lower, lt.reshape(-1)])
+                owner = np.concatenate([owner, np.repeat(np.arange(V, dtype=np.intp), T)])
+                grp = np.concatenate([grp, np.zeros(V * T, np.intp)])
+                srt = np.argsort(owner, kind="stable")
+                A, lower, owner, grp = A[srt], lower[srt], owner[srt], grp[srt]
+        return FlatRows(A, lower, owner, grp, np.bincount(owner, minlength=V))
 
-    def _with_limits(self, flat: FlatRows, upper: Array, keep: NDArray[np.bool_]) -> FlatRows:
+    def _position_rows(
+        self, normals: list[Array], bs: list[Array], steps: list[Ix], groups: list[Ix], owners: list[Ix],
+        C: Array, Q: Array,
+    ) -> PositionRows:
+        """Corridors: every member's rows in position space, the stop input's bounds as one more "sample"."""
+        V, N1, d = self.V, self.N + 1, self.d
+        assert self.PU_ext is not None and self.stop_q is not None
+        u_max = self.settings.u_max
+        if u_max is not None:  # ±e_c ᵀ (K z_N) ≥ −u_max at the extra sample N + 1
+            eye = np.eye(d)
+            normals.append(np.tile(np.vstack([eye, -eye]), (V, 1)))
+            bs.append(np.full(2 * d * V, -float(u_max)))
+            steps.append(np.full(2 * d * V, N1, dtype=np.intp))
+            groups.append(np.zeros(2 * d * V, dtype=np.intp))
+            owners.append(np.repeat(np.arange(V, dtype=np.intp), 2 * d))
+        if not normals:
+            z = np.zeros(0, dtype=np.intp)
+            return PositionRows(np.zeros((0, d)), np.zeros(0), z, z, z, np.zeros(V, np.intp), self.PU_ext, C)
+        owner = np.concatenate(owners)
+        srt = np.argsort(owner, kind="stable")  # vehicle rows, obstacle rows, the stop input's
+        C_ext = np.concatenate([C, (Q @ self.stop_q.T)[:, None, :]], axis=1)
+        return PositionRows(
+            np.concatenate(normals)[srt], np.concatenate(bs)[srt], np.concatenate(steps)[srt].astype(np.intp),
+            owner[srt], np.concatenate(groups)[srt].astype(np.intp), np.bincount(owner, minlength=V),
+            self.PU_ext, C_ext,
+        )
+
+    def _with_limits(self, flat: FlatRows | PositionRows, upper: Array, keep: NDArray[np.bool_]) -> FlatRows:
         """``flat`` with every member's state-limit rows ``keep`` (V, R) after its keep-out rows
         (group −1: hard in the batch); ``upper`` (V, R) their bounds."""
         lim = self.limits
-        assert lim is not None
+        assert lim is not None and isinstance(flat, FlatRows)
         V = self.V
         mv, mr = np.nonzero(keep)  # member-major: each member's rows in their order
         nl = np.bincount(mv, minlength=V).astype(np.intp)
@@ -487,7 +610,7 @@ class LeaderArrays:
         groups[lpos] = -1
         return FlatRows(A, lower, owner, groups, counts)
 
-    def _member_rows(self, i: int, flat: FlatRows) -> tuple[Rows, NDArray[np.intp]]:
+    def _member_rows(self, i: int, flat: FlatRows | PositionRows) -> tuple[Rows, NDArray[np.intp]]:
         """Member ``i``'s rows as one :class:`Rows` (its state limits last, hard), and which of the
         limit rows they are."""
         cut = np.concatenate([[0], np.cumsum(flat.counts)])
@@ -495,10 +618,11 @@ class LeaderArrays:
         nl = int(self._limit_counts[i]) if self.limits is not None else 0
         lc = np.concatenate([[0], np.cumsum(self._limit_counts)]) if self.limits is not None else None
         which = self._limit_rows[lc[i] : lc[i + 1]] if lc is not None else np.zeros(0, np.intp)
-        return Rows(flat.A[a:e], flat.lower[a:e], 0, (), flat.groups[a : e - nl], nl), which
+        A, lower = flat.take(np.arange(a, e))
+        return Rows(A, lower, 0, (), flat.groups[a : e - nl], nl), which
 
     def _solve_alone(
-        self, i: int, f: Array, lb: Array, ub: Array, flat: FlatRows, U: Array, cost: Array,
+        self, i: int, f: Array, lb: Array, ub: Array, flat: FlatRows | PositionRows, U: Array, cost: Array,
         iters: Ix, ok: NDArray[np.bool_], status: dict[int, SolveStatus], soft: bool = False,
     ) -> None:
         """Member ``i`` alone (DAQP): its state limits hard (soft when ``soft``, or when hard fails)."""
@@ -522,7 +646,7 @@ class LeaderArrays:
             status[i] = sol.status
 
     def _solve_rows(
-        self, idx: Ix, f: Array, lb: Array, ub: Array, flat: FlatRows, U: Array, cost: Array,
+        self, idx: Ix, f: Array, lb: Array, ub: Array, flat: FlatRows | PositionRows, U: Array, cost: Array,
         iters: Ix, ok: NDArray[np.bool_], status: dict[int, SolveStatus],
     ) -> None:
         """The members ``idx`` (each with rows) in one batch; the unconverged alone (DAQP)."""
@@ -530,12 +654,12 @@ class LeaderArrays:
         soft = s.mode == "soft"
         back = np.full(self.V, -1, dtype=np.intp)
         back[idx] = np.arange(idx.size)
-        if idx.size == self.V:
-            sub = FlatRows(flat.A, flat.lower, back[flat.owner], flat.groups, flat.counts[idx])
-        else:  # some members are solved elsewhere (their state limits soft): their rows left out
-            keep = back[flat.owner] >= 0
-            sub = FlatRows(flat.A[keep], flat.lower[keep], back[flat.owner[keep]], flat.groups[keep], flat.counts[idx])
-        got = self.solver.solve_flat(self.H, f[idx], lb[idx], ub[idx], sub, self.assumed[idx], soft, s.penalty)
+        # some members may be solved elsewhere (their state limits soft): their rows left out
+        keep = None if idx.size == self.V else back[flat.owner] >= 0
+        sub = flat.problems(back, flat.counts[idx], keep)
+        got = self.solver.solve_flat(
+            self.H, f[idx], lb[idx], ub[idx], sub, self.assumed[idx], soft, s.penalty, s.mode == "corridor"
+        )
         conv = got.converged
         good = idx[conv]
         U[good] = got.x[conv]
@@ -587,8 +711,13 @@ class LeaderArrays:
         self.paths_t0 = t + dt
         flatP = P.reshape(V, -1)
         k = self.k
+        gap = Q[:, self.pos] - self.goals
+        to_goal = np.where(self.has_goal, np.sqrt(dot_last(gap, gap)), -1.0)
+        self.sent_to_goal = to_goal
+        tg, wt = to_goal.tolist(), self.waited.tolist()
         return tuple(
-            PredictedControl(v, t + dt, dt, assumed[i], k, flatP[i], d) for i, v in enumerate(self.vehicles)
+            PredictedControl(v, t + dt, dt, assumed[i], k, flatP[i], d, tg[i], wt[i])
+            for i, v in enumerate(self.vehicles)
         )
 
     def state_of(self, i: int) -> dict[str, Any]:

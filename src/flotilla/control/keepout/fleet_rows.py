@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from flotilla.control.keepout.corridors import bend_margin, live_corridor_rows
 from flotilla.control.keepout.geometry import dot_last, pair_factor, pair_keepout_rows
 from flotilla.control.keepout.settings import AvoidanceSettings
 from flotilla.models.base import Array
@@ -101,6 +102,7 @@ def fleet_rows(
     pairs: NDArray[Any],
     settings: AvoidanceSettings,
     dt: float,
+    own_start: Array | None = None,
 ) -> FleetRows:
     """Every vehicle's rows against its neighbours' predictions, as flat arrays.
 
@@ -126,6 +128,8 @@ def fleet_rows(
         radius is checked here from the vehicle's position, as one vehicle does).
     settings : AvoidanceSettings
     dt : float
+    own_start : ndarray, shape (V, d), optional
+        Corridor mode: each vehicle's previous plan at ``t`` (its sample 0; default ``own_now``).
 
     Returns
     -------
@@ -150,9 +154,15 @@ def fleet_rows(
         ang = np.zeros(vi.shape[0])
     dist = radii[vi] + sender_radii[sj] + s.margin
     prev = own_prev[vi]
+    if s.mode == "corridor":
+        start = own_now if own_start is None else own_start
+        own_full = np.concatenate([start[:, None], own_prev], axis=1)
+        return _corridor_rows(V, d, vi, sj, near, own_full, paths, dist, deviation, order, s, dt)
     n, b = pair_keepout_rows(own_now[vi], prev, paths[sj, 0], paths[sj, 1:], dist, s, dt, order, ang)
+    k_row = np.arange(N)
     slack = dot_last(n, prev) - b
     live = slack <= deviation[vi]
+    R = k_row.shape[0]
     rank = np.where(live, slack, np.inf).min(axis=1) if N else np.full(vi.shape[0], np.inf)
     srt = np.lexsort((near, rank, vi))  # per vehicle: least slack first, then nearest
     vs = vi[srt]
@@ -165,15 +175,44 @@ def fleet_rows(
     liveK = live[keep]
     bK[~liveK] = -np.inf
     use = liveK.reshape(-1)
-    rows_of = np.repeat(kv, N)[use]
+    rows_of = np.repeat(kv, R)[use]
     return FleetRows(
         nK.reshape(-1, d)[use],
         bK.reshape(-1)[use],
-        np.tile(np.arange(N), keep.shape[0])[use],
-        np.repeat(kpos, N)[use],
+        np.tile(k_row, keep.shape[0])[use],
+        np.repeat(kpos, R)[use],
         rows_of,
         np.searchsorted(rows_of, np.arange(V + 1)),
         sj[keep],
+        np.searchsorted(kv, np.arange(V + 1)),
+    )
+
+
+def _corridor_rows(
+    V: int, d: int, vi: NDArray[np.intp], sj: NDArray[np.intp], near: Array, own_full: Array, paths: Array,
+    dist: Array, deviation: Array, order: Array, s: AvoidanceSettings, dt: float,
+) -> FleetRows:
+    """The corridor rows of the candidate pairs (every neighbour with a row it can reach is kept)."""
+    bend = bend_margin(s.u_max, dt, d, s.double_integrator)
+    pm, n, b, k, rank = live_corridor_rows(own_full[vi], paths[sj], dist, bend, deviation[vi], order, s.priority_share)
+    srt = np.lexsort((near, rank, vi))  # per vehicle: least margin first, then nearest
+    srt = srt[np.isfinite(rank[srt])]
+    kv = vi[srt]
+    kpos_sorted = np.arange(srt.shape[0]) - np.searchsorted(kv, kv, side="left")
+    kpos = np.full(vi.shape[0], -1, dtype=np.intp)
+    kpos[srt] = kpos_sorted
+    # the rows vehicle by vehicle, neighbour by neighbour (as kept), each pair's in its own
+    # order: the pairs' row ranges (pm is non-decreasing) taken in the kept order
+    cnt = np.bincount(pm, minlength=vi.shape[0])
+    first = np.concatenate([[0], np.cumsum(cnt)[:-1]])
+    c_s = cnt[srt]
+    ro = np.repeat(first[srt] - np.concatenate([[0], np.cumsum(c_s)[:-1]]), c_s) + np.arange(int(c_s.sum()))
+    pm = pm[ro]
+    owner = vi[pm]
+    return FleetRows(
+        n[ro], b[ro], k[ro], kpos[pm], owner,
+        np.searchsorted(owner, np.arange(V + 1)),
+        sj[srt],
         np.searchsorted(kv, np.arange(V + 1)),
     )
 
