@@ -70,10 +70,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
             print(live.summary(), file=sys.stderr)
         m = metrics.compute(result)
         write_run(tmp, sc, result, m, figures=not args.no_figures)
-    from flotilla.formation_metrics import warnings
-
-    for line in warnings(m):
-        print(f"flotilla: warning: {line}", file=sys.stderr)
+    _print_warnings(m)
     if not args.quiet:
         keys = (
             "formation_error_final",
@@ -93,6 +90,14 @@ def _cmd_run(args: argparse.Namespace) -> int:
         print(json.dumps({k: m[k] for k in keys if k in m}, indent=1))
         print(f"wrote {out}/")
     return 0
+
+
+def _print_warnings(m: dict[str, Any]) -> None:
+    """A run's warnings (``metrics["warnings"]``, :mod:`flotilla.warn`), one line each on stderr."""
+    from flotilla import warn
+
+    for line in warn.lines(m.get("warnings") or []):
+        print(line, file=sys.stderr)
 
 
 def _cmd_analyze(args: argparse.Namespace) -> int:
@@ -173,6 +178,10 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
         kwargs["sizes"] = sizes
     # atomic (reproduce.common.reproduction): renamed into place whole at the end
     report = Path(mod.reproduce(out, progress=not args.quiet, **kwargs))
+    from flotilla.reproduce.common import warning_summary
+
+    for line in warning_summary(report.parent):
+        print(line, file=sys.stderr)
     print(f"report: {report}")
     return 0
 
@@ -215,9 +224,15 @@ def _cmd_agents(args: argparse.Namespace) -> int:
     from flotilla.fsio import check_target
 
     check_target(out, "--out", "folder")
-    for flag, value in (("--deadline", args.deadline), ("--start-timeout", args.start_timeout)):
+    for flag, value in (("--deadline", args.deadline), ("--start-timeout", args.start_timeout), ("--stall-after", args.stall_after)):
         if value is not None and not 0 < value < 1e6:
             raise ScenarioError(flag, f"must be a positive number of seconds, got {value}")
+    from flotilla.runtime.transport import host_problem
+
+    for flag, host in (("--host", args.host), ("--live-host", args.live_host if args.live is not None else None)):
+        problem = None if host is None else host_problem(host)
+        if problem:
+            raise ScenarioError(flag, problem)
     if args.port_base is not None and not 1 <= args.port_base <= 65535 - len(sc.vehicles):
         raise ScenarioError("--port-base", f"must leave a port for the plant and each agent within 1..65535, got {args.port_base}")
     options = AgentOptions(
@@ -232,10 +247,13 @@ def _cmd_agents(args: argparse.Namespace) -> int:
         insecure=args.insecure,
         respawn=args.respawn,
         live=_agents_live(args),
+        stall_after=args.stall_after,
     )
     code = run_agents(sc, out, options)
     if code not in (0, 130):
         raise FlotillaError(f"the plant process failed (status {code}); see {out}/runtime/logs/")
+    if (out / "metrics.json").exists():
+        _print_warnings(summary(out))  # the same checks as flotilla run, on the plant's metrics
     if not args.quiet and (out / "metrics.json").exists():
         m = summary(out)
         keys = ("formation_error_final", "formation_error_rms", "cost_mean", "fallbacks", "stopped_at")
@@ -278,6 +296,8 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         print(f"flotilla: interrupted; finished runs are kept in {out}/runs/ (rerun to resume)", file=sys.stderr)
         return 130
+    for line in sweep.warning_summary(all_jobs, out):
+        print(line, file=sys.stderr)
     if not args.quiet:
         print(f"{len(all_jobs)} runs; wrote {table}")
     return 0
@@ -487,6 +507,7 @@ def parser() -> argparse.ArgumentParser:
     g.add_argument("--realtime", action="store_true", help="pace updates at δ of wall time")
     g.add_argument("--insecure", action="store_true", help="plain TCP links, no certificates or access control (debugging; messages are still signed)")
     g.add_argument("--respawn", action="store_true", help="restart an agent process that dies unasked")
+    g.add_argument("--stall-after", dest="stall_after", type=float, metavar="S", help="an agent whose heartbeats stop for S s of wall time is stalled: not waited for, its updates down (default δ, at least 0.1)")
     sp.add_argument("--no-figures", action="store_true", help="do not draw the PNG figures")
     sp.add_argument("-q", "--quiet", action="store_true", help="print nothing on success")
     _live_options(sp)
@@ -559,14 +580,46 @@ def _terminated(signum: int, frame: Any) -> None:
     raise SystemExit(128 + signum)  # unwinds like Ctrl-C: temporary folders are removed
 
 
+class _Interrupts:
+    """SIGINT: raise KeyboardInterrupt, as Python's own handler does, and count it.
+
+    A KeyboardInterrupt raised where the interpreter swallows exceptions (a weakref
+    callback of the import machinery, a ``__del__``: "Exception ignored in ...") would be
+    a lost Ctrl-C: the command ran on and exited 0. :func:`main` exits 130 whenever one
+    was counted.
+    """
+
+    def __init__(self) -> None:
+        self.count = 0
+
+    def __call__(self, signum: int, frame: Any) -> None:
+        self.count += 1
+        raise KeyboardInterrupt
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``flotilla`` console script."""
-    args = parser().parse_args(argv)
+    interrupts = _Interrupts()
+    in_main = threading.current_thread() is threading.main_thread()
+    previous_int = signal.getsignal(signal.SIGINT)
+    if in_main and previous_int is signal.default_int_handler:  # (not when the caller ignores it)
+        signal.signal(signal.SIGINT, interrupts)
+    try:
+        return _main(argv, interrupts)
+    finally:
+        if in_main and previous_int is signal.default_int_handler:
+            signal.signal(signal.SIGINT, previous_int)
+
+
+def _main(argv: list[str] | None, interrupts: _Interrupts) -> int:
     previous = signal.getsignal(signal.SIGTERM)
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGTERM, _terminated)
     try:
+        args = parser().parse_args(argv)
         code: int = args.func(args)
+        if interrupts.count and code != 130:  # a Ctrl-C the interpreter swallowed
+            raise KeyboardInterrupt
     except (ScenarioError, FlotillaError) as exc:
         print(f"flotilla: error: {exc}", file=sys.stderr)
         return 2

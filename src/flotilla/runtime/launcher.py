@@ -50,7 +50,7 @@ from flotilla import fsio, scenario
 from flotilla.build import build
 from flotilla.errors import FlotillaError, ScenarioError
 from flotilla.fsio import atomic_write
-from flotilla.runtime import security
+from flotilla.runtime import liveness, security
 from flotilla.runtime.schema import MAX_MESSAGE_BYTES
 from flotilla.runtime.spec import PORT_IN_USE, RunSpec
 from flotilla.runtime.transport import chunk, free_ports, port_in_use
@@ -70,8 +70,19 @@ class AgentsFailed(FlotillaError):
     """
 
     def __init__(self, status: int, logs: Path) -> None:
-        super().__init__(f"the plant process failed (status {status}); see {logs}/")
+        why = _last_plant_line(logs)
+        super().__init__(f"the plant process failed (status {status}{': ' + why if why else ''}); see {logs}/")
         self.status, self.logs = status, logs
+
+
+def _last_plant_line(logs: Path) -> str:
+    """The plant's own one-line reason (its last ``plant: ...`` line on stderr), if it wrote one."""
+    try:
+        text = (logs / "plant-stderr.log").read_text(errors="replace")
+    except OSError:
+        return ""
+    lines = [ln.strip() for ln in text.splitlines() if ln.startswith("plant: ")]
+    return lines[-1].removeprefix("plant: ") if lines else ""
 
 
 @dataclass(frozen=True)
@@ -105,6 +116,9 @@ class AgentOptions:
         Restart an agent process that dies unasked.
     live : dict of str to str
         ``--live``: ``{"live": "HOST:PORT", "live_wait": S}`` for the plant (:func:`flotilla.live.from_spec`).
+    stall_after : float, optional
+        Heartbeats stopped this long (s of wall time) make an agent stalled (default
+        :func:`flotilla.runtime.liveness.stall_after` of δ: δ, at least 0.1 s).
     """
 
     host: str = "127.0.0.1"
@@ -121,6 +135,7 @@ class AgentOptions:
     insecure: bool = False
     respawn: bool = False
     live: dict[str, str] = field(default_factory=dict)
+    stall_after: float | None = None
 
 
 class Supervisor:
@@ -343,6 +358,7 @@ def prepare(sc: Scenario, out: Path, live: Path, options: AgentOptions) -> RunSp
         extra={"no_figures": "" if options.figures else "1", **options.live},
         live=str(live.resolve()),
         launcher=os.getpid(),
+        stall_after=options.stall_after if options.stall_after is not None else liveness.stall_after(sc.controller.update_period),
     )
     spec.save(live / "runtime.json")
     return spec
@@ -378,9 +394,10 @@ def run_agents(sc: Scenario, out: str | Path, options: AgentOptions | None = Non
             update={"controller": sc.controller.model_copy(update={"batch": "never"})}
         )
     with fsio.OutputFolder(out, kind="run") as tmp:
-        live = fsio.live_folder(out)
         keep = False
+        live: Path | None = None
         try:
+            live = fsio.live_folder(out)
             code, interrupted, failure = _run(sc, tmp, live, options)
             if failure:
                 raise FlotillaError(failure)
@@ -395,9 +412,10 @@ def run_agents(sc: Scenario, out: str | Path, options: AgentOptions | None = Non
                 (tmp / "runtime").mkdir(exist_ok=True)
                 os.replace(live / "logs", tmp / "runtime" / "logs")
         finally:
-            security.remove_private(live / "private")
-            if not keep:
-                shutil.rmtree(live, ignore_errors=True)
+            if live is not None:
+                security.remove_private(live / "private")
+                if not keep:
+                    shutil.rmtree(live, ignore_errors=True)
     return code
 
 
