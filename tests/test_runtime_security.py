@@ -479,7 +479,9 @@ def test_fault_and_attack_soak(tmp_path: Path) -> None:
     """
     rng = np.random.default_rng(16)
     faults = ["kill_agent", "stall_agent", "loss_and_forgeries", "kill_plant"]
-    rounds = [*faults, *rng.choice(faults, size=2)]
+    # each fault once; ``FLOTILLA_TRIALS=N`` adds 4 (N - 1) random rounds (a soak, as in test_interrupt.py)
+    extra = round(4 * (max(1.0, float(os.environ.get("FLOTILLA_TRIALS", "1"))) - 1))
+    rounds = [*faults, *rng.choice(faults, size=extra)]
     for i, fault in enumerate(rounds):
         out = tmp_path / f"round{i}-{fault}"
         victim = str(rng.choice(["1", "2", "3"]))
