@@ -82,6 +82,8 @@ def trial(args: list[str], out: Path, delay: float, cwd: Path) -> tuple[str, flo
     key = f"{what}, {state}" + (", TEMP LEFT" if left else "") + (", TRACEBACK" if tb else "")
     for e in left:
         shutil.rmtree(cwd / e, ignore_errors=True)
+    if tb or "LOST" in key:
+        print(f"--- {key} (signal at {delay:.3f} s):\n{err[-3000:]}", flush=True)
     return key, after
 
 

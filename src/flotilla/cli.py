@@ -630,13 +630,24 @@ def _main(argv: list[str] | None, interrupts: _Interrupts) -> int:
         print("flotilla: error: out of memory (make the run smaller: vehicles, duration, horizon)", file=sys.stderr)
         return 2
     except OSError as exc:  # the file system said no (disk full, permissions changed mid-run...)
+        if interrupts.count:
+            return _interrupted()
         where = f"{exc.filename}: " if exc.filename else ""
         print(f"flotilla: error: {where}{exc.strerror or exc}", file=sys.stderr)
         return 2
+    except Exception:
+        if interrupts.count:  # a failure that a swallowed Ctrl-C caused (a module left half imported...)
+            return _interrupted()
+        raise
     finally:
         if threading.current_thread() is threading.main_thread():
             signal.signal(signal.SIGTERM, previous)
     return code
+
+
+def _interrupted() -> int:
+    print("flotilla: interrupted", file=sys.stderr)
+    return 130
 
 
 if __name__ == "__main__":  # pragma: no cover
