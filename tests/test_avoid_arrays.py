@@ -110,6 +110,9 @@ def test_the_array_path_equals_every_vehicle_through_its_own_plan() -> None:
         ["controller.avoidance.mode=hard"],
         ["controller.avoidance.rotation=0.3", "controller.padding=terminal"],
         ["controller.avoidance.mode=soft", "controller.avoidance.planes=voronoi"],
+        # corridors with the priority rule seeking straight goals, past parked vehicles, under v_max
+        ["vehicles.route=straight", "vehicles.transitions=random", "vehicles.shape=disc", "model.v_max=1.0"],
+        ["vehicles.route=straight", "model.v_max=0.9"],
     ],
 )
 def test_the_array_path_equals_the_per_vehicle_path_with_other_rules(extra: list[str]) -> None:

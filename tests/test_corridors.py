@@ -30,7 +30,13 @@ from flotilla.control.keepout.corridors import (
     stop_gain,
 )
 from flotilla.control.keepout.messages import predicted_path
-from flotilla.control.keepout.subgoals import higher_priority, priority_yields
+from flotilla.control.keepout.subgoals import (
+    DETOUR,
+    detour_aims,
+    higher_priority,
+    priority_yields,
+    seek,
+)
 from flotilla.errors import ScenarioError
 from flotilla.models import DoubleIntegrator
 from flotilla.world import Box, Circle
@@ -316,3 +322,33 @@ def test_the_default_mode_is_corridor_where_it_applies_and_refused_where_not() -
     raw["controller"]["avoidance"]["mode"] = "corridor"
     with pytest.raises(ScenarioError, match="u_max"):
         S.from_dict(raw)
+
+
+# -- the priority rule's subgoals -------------------------------------------------------------------
+def test_a_parked_neighbour_on_the_line_is_passed_beside_it() -> None:
+    D = 0.6
+    own, goal = np.array([[0.0, 0.0]]), np.array([[5.0, 0.0]])
+    others = np.array([[1.0, 0.1], [1.5, -0.2], [-1.0, 0.0], [1.2, 2.0], [4.0, 0.0]])
+    parked = np.array([True, True, True, True, True])
+    first = np.zeros(5, dtype=np.intp)
+    aim = detour_aims(first, np.arange(5, dtype=np.intp), own, goal, others, parked, D, 1)[0]
+    # the nearest ahead within 1.05 D of the line and 3 D ahead is neighbour 0 (1 m ahead, 0.1 m
+    # to the left): pass it on the right, DETOUR × D beside it
+    np.testing.assert_allclose(aim, [1.0, 0.1 - DETOUR * D], atol=1e-12)
+    # moving neighbours are left to the corridors; behind, far to the side or too far ahead: none
+    moving = np.array([False, False, True, True, True])
+    assert np.isnan(detour_aims(first, np.arange(5, dtype=np.intp), own, goal, others, moving, D, 1)).all()
+
+
+def test_seeking_a_goal_runs_at_the_speed_then_brakes_into_it() -> None:
+    own = np.array([[0.0, 0.0], [0.0, 0.0], [0.0, 0.0]])
+    target = np.array([[10.0, 0.0], [0.0, 0.3], [0.02, 0.0]])
+    e = np.sqrt((target**2).sum(axis=1))
+    pos, vel = seek(own, target, e, np.full(3, 1.0), 0.5, 0.05, True, 2.0)
+    speed = np.sqrt((vel**2).sum(axis=1))
+    np.testing.assert_allclose(speed[:2], [1.0, np.sqrt(2 * 0.5 * 0.3)], atol=1e-12)
+    np.testing.assert_allclose(vel[0] / speed[0], [1.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(pos[0], [1.0, 0.0], atol=1e-12)  # half the horizon at the speed
+    np.testing.assert_allclose(pos[1], [0.0, min(0.3, 0.5 * 2.0 * speed[1])], atol=1e-12)
+    np.testing.assert_allclose(pos[2], target[2])  # within the hold distance: the goal, at rest
+    np.testing.assert_allclose(vel[2], 0.0)

@@ -41,13 +41,25 @@ from scipy.sparse import csr_matrix
 
 from flotilla.control.drhc.controller import DRHCController
 from flotilla.control.keepout.avoider import Avoider
-from flotilla.control.keepout.batch import FlatRows, PositionRows, RowBatchSolver
+from flotilla.control.keepout.batch import (
+    FlatRows,
+    LimitedPositionRows,
+    PositionRows,
+    RowBatchSolver,
+)
 from flotilla.control.keepout.corridors import obstacle_corridor_rows, rest_box_rows, terminal_rows
 from flotilla.control.keepout.fleet_rows import fleet_rows
 from flotilla.control.keepout.geometry import dot_last, obstacle_rows, pair_factor, rotate_normals
 from flotilla.control.keepout.messages import PredictedControl
 from flotilla.control.keepout.rows import Rows, solve_with_rows
-from flotilla.control.keepout.subgoals import REACH, priority_yields, right_of
+from flotilla.control.keepout.subgoals import (
+    REACH,
+    SEEK_DECEL,
+    detour_aims,
+    priority_yields,
+    right_of,
+    seek,
+)
 from flotilla.formation.stacked import StackedReferences
 from flotilla.models.base import Array
 from flotilla.solvers.base import SolveStatus
@@ -159,6 +171,8 @@ class LeaderArrays:
         self.refs = StackedReferences([c.reference for c in controllers])  # type: ignore[misc]
         self.radii = np.array([a.radius for a in avoiders])
         goals = [c._avoid.deadlock.goal for c in controllers]  # type: ignore[union-attr]
+        speeds = [c._avoid.deadlock.speed for c in controllers]  # type: ignore[union-attr]
+        self.speeds = np.array([np.nan if v is None else v for v in speeds], dtype=float)
         self.has_goal = np.array([g is not None for g in goals])
         self.goals = np.array([np.full(len(la0.pos), np.nan) if g is None else g for g in goals])
         self.PU = la0.PU  # (N + 1, d, n_u N): shared by every member
@@ -271,12 +285,12 @@ class LeaderArrays:
         f = _gemv(st.F, Q)
         C = _gemv(self.Pq, Q[:, None, :])  # positions with zero input, steps 1..N + 1, (V, N + 1, d)
         now = X[:, self.pos]
-        flat = self._rows(t, now, C, senders, paths, pairs, own, Q)
+        flat: FlatRows | PositionRows | LimitedPositionRows = self._rows(t, now, C, senders, paths, pairs, own, Q)
         counts = flat.counts  # keep-out rows (reported); the state limits come after them
         outside = np.zeros(V, dtype=bool)
         lim = self.limits
-        keep_flat = flat.on_inputs() if lim is not None and isinstance(flat, PositionRows) else flat
-        if lim is not None:  # (corridors with state limits: their rows on the inputs)
+        keep_flat = flat
+        if lim is not None:
             # the limit rows an input within the bounds can reach; of those, first only the ones
             # near their bound at the shifted plan, then every one a solution violates (below)
             lim_upper = lim.upper_batch(X)
@@ -285,7 +299,14 @@ class LeaderArrays:
             guess = np.minimum(np.maximum(self.assumed, lb), ub)
             near = lim_upper - guess @ lim.G.T <= LAZY_MARGIN * np.maximum(1.0, np.abs(lim_upper))
             sel = reach & (near | outside[:, None])
-            flat = self._with_limits(keep_flat, lim_upper, sel)
+            if isinstance(flat, PositionRows):
+                # corridors: every reachable limit row, on the inputs only when the constraint
+                # generation of the solve needs it (it checks them all: no rounds here)
+                sel = reach.copy()
+                mv, mr = np.nonzero(sel)
+                flat = LimitedPositionRows(flat, lim.G, lim_upper, mv.astype(np.intp), mr.astype(np.intp))
+            else:
+                flat = self._with_limits(keep_flat, lim_upper, sel)
         U = np.zeros((V, N * m))
         cost = np.zeros(V)
         iters = np.zeros(V, dtype=np.intp)
@@ -426,11 +447,47 @@ class LeaderArrays:
                 Q[i, goal_sl] = self.yield_goal[i]
                 Q[i, vel_sl] = 0.0
                 yielded[i] = True
+        if s.deadlock == "priority":  # seek the goal from here (or a subgoal past the parked neighbour ahead)
+            act = free & ~yielded & self.has_goal & np.isfinite(self.speeds)
+            aim = self.goals.copy()
+            if paths is not None and pairs is not None and own is not None and len(senders):
+                det = self._detour(p, act & far, senders, paths, pairs, own)
+                hit = ~np.isnan(det[:, 0])
+                aim[hit] = det[hit]
+            if act.any():
+                gap_g = self.goals[act] - p[act]
+                u_max = self.settings.u_max
+                pos, vel = seek(
+                    p[act], aim[act], np.sqrt(dot_last(gap_g, gap_g)), self.speeds[act],
+                    SEEK_DECEL * (u_max or np.inf), 0.5 * s.goal_tolerance, bool(self.vel.size), self.N * self.dt,
+                )
+                Q[act, goal_sl] = pos
+                if self.vel.size:
+                    Q[act, vel_sl] = vel
+                yielded |= act  # (no tangential bias)
         if s.tangential_bias:
             bias = free & ~yielded & far
             if bias.any():
                 side = rotate_normals(gap[bias], -math.pi / 2)
                 Q[bias, goal_sl] = goal[bias] + s.tangential_bias * side
+
+    def _detour(
+        self, p: Array, act: NDArray[np.bool_], senders: Sequence[str], paths: Array, pairs: Ix, own: Ix,
+    ) -> Array:
+        """The priority rule's subgoals past parked neighbours (:func:`detour_aims`) of the members ``act`` (NaN: none)."""
+        s = self.avoidance
+        vi, sj = pairs[:, 0], pairs[:, 1]
+        ok = act[vi] & (sj != own[vi])
+        vi, sj = vi[ok], sj[ok]
+        if vi.size == 0:
+            return np.full((self.V, self.d), np.nan)
+        msgs = self._sender_info
+        tg = np.array([msgs.get(v, (-1.0, 0.0))[0] for v in senders])
+        radii = np.array([self.sender_radii.get(v, np.nan) for v in senders])
+        return detour_aims(
+            vi, sj, p, self.goals, paths[:, 0], (tg >= 0.0) & (tg <= s.goal_tolerance),
+            self.radii[vi] + radii[sj] + s.margin, self.V,
+        )
 
     def _priority(
         self, t: float, p: Array, Q: Array, free: NDArray[np.bool_], senders: Sequence[str], paths: Array,
@@ -578,7 +635,9 @@ class LeaderArrays:
             self.PU_ext, C_ext,
         )
 
-    def _with_limits(self, flat: FlatRows | PositionRows, upper: Array, keep: NDArray[np.bool_]) -> FlatRows:
+    def _with_limits(
+        self, flat: FlatRows | PositionRows | LimitedPositionRows, upper: Array, keep: NDArray[np.bool_]
+    ) -> FlatRows:
         """``flat`` with every member's state-limit rows ``keep`` (V, R) after its keep-out rows
         (group −1: hard in the batch); ``upper`` (V, R) their bounds."""
         lim = self.limits
@@ -610,9 +669,13 @@ class LeaderArrays:
         groups[lpos] = -1
         return FlatRows(A, lower, owner, groups, counts)
 
-    def _member_rows(self, i: int, flat: FlatRows | PositionRows) -> tuple[Rows, NDArray[np.intp]]:
+    def _member_rows(self, i: int, flat: FlatRows | PositionRows | LimitedPositionRows) -> tuple[Rows, NDArray[np.intp]]:
         """Member ``i``'s rows as one :class:`Rows` (its state limits last, hard), and which of the
         limit rows they are."""
+        if isinstance(flat, LimitedPositionRows):
+            idx, nl, which = flat.of_problem(i)
+            A, lower = flat.take(idx)
+            return Rows(A, lower, 0, (), flat.position.groups[idx[: idx.shape[0] - nl]], nl), which
         cut = np.concatenate([[0], np.cumsum(flat.counts)])
         a, e = cut[i], cut[i + 1]
         nl = int(self._limit_counts[i]) if self.limits is not None else 0
@@ -622,7 +685,7 @@ class LeaderArrays:
         return Rows(A, lower, 0, (), flat.groups[a : e - nl], nl), which
 
     def _solve_alone(
-        self, i: int, f: Array, lb: Array, ub: Array, flat: FlatRows | PositionRows, U: Array, cost: Array,
+        self, i: int, f: Array, lb: Array, ub: Array, flat: FlatRows | PositionRows | LimitedPositionRows, U: Array, cost: Array,
         iters: Ix, ok: NDArray[np.bool_], status: dict[int, SolveStatus], soft: bool = False,
     ) -> None:
         """Member ``i`` alone (DAQP): its state limits hard (soft when ``soft``, or when hard fails)."""
@@ -646,8 +709,8 @@ class LeaderArrays:
             status[i] = sol.status
 
     def _solve_rows(
-        self, idx: Ix, f: Array, lb: Array, ub: Array, flat: FlatRows | PositionRows, U: Array, cost: Array,
-        iters: Ix, ok: NDArray[np.bool_], status: dict[int, SolveStatus],
+        self, idx: Ix, f: Array, lb: Array, ub: Array, flat: FlatRows | PositionRows | LimitedPositionRows, U: Array,
+        cost: Array, iters: Ix, ok: NDArray[np.bool_], status: dict[int, SolveStatus],
     ) -> None:
         """The members ``idx`` (each with rows) in one batch; the unconverged alone (DAQP)."""
         s = self.avoidance

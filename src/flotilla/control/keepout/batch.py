@@ -147,7 +147,7 @@ class RowBatchSolver:
             self.counts["batched"] += 1
 
     def _solve_lazy(
-        self, H: Array, q: Array, lb: Array, ub: Array, rows: FlatRows | PositionRows, x0: Array
+        self, H: Array, q: Array, lb: Array, ub: Array, rows: FlatRows | PositionRows | LimitedPositionRows, x0: Array
     ) -> tuple[Array, NDArray[np.bool_], int]:
         """Hard rows by constraint generation: the batch sees only the rows that can bind.
 
@@ -187,7 +187,7 @@ class RowBatchSolver:
         return x, conv, iters
 
     def _solve_daqp(
-        self, H: Array, q: Array, lb: Array, ub: Array, rows: FlatRows | PositionRows, x0: Array
+        self, H: Array, q: Array, lb: Array, ub: Array, rows: FlatRows | PositionRows | LimitedPositionRows, x0: Array
     ) -> tuple[Array, NDArray[np.bool_], int]:
         """Hard rows by constraint generation (as :meth:`_solve_lazy`), each problem by DAQP.
 
@@ -230,6 +230,7 @@ class RowBatchSolver:
             mine = np.zeros(B, dtype=bool)
             mine[todo] = True
             kidx = np.flatnonzero(keep & mine[own])
+            kidx = kidx[np.argsort(own[kidx], kind="stable")]  # problem by problem (rows need not be)
             A_all, low_all = rows.take(kidx)  # the rows these problems see, mapped onto the inputs
             at = np.searchsorted(own[kidx], np.arange(B + 1))
             for b in todo.tolist():
@@ -256,7 +257,7 @@ class RowBatchSolver:
         return x, conv, iters
 
     def solve_flat(
-        self, H: Array, f: Array, lb: Array, ub: Array, rows: FlatRows | PositionRows, guesses: Array, soft: bool,
+        self, H: Array, f: Array, lb: Array, ub: Array, rows: FlatRows | PositionRows | LimitedPositionRows, guesses: Array, soft: bool,
         penalty: Array | float, generate: bool = False,
     ) -> FlatSolution:
         """Solve ``B`` problems with the Hessian ``H`` whose rows come as one :class:`FlatRows`.
@@ -324,17 +325,18 @@ class RowBatchSolver:
         return FlatSolution(x, sol.converged, cost, slack, sol.iterations)
 
 
-def _pack(rows: FlatRows | PositionRows, keep: NDArray[np.bool_], problems: NDArray[np.intp], B: int) -> tuple[StackedRows, Array]:
+def _pack(rows: FlatRows | PositionRows | LimitedPositionRows, keep: NDArray[np.bool_], problems: NDArray[np.intp], B: int) -> tuple[StackedRows, Array]:
     """The rows ``keep`` of the problems ``problems`` (of ``B``), as a batch of ``len(problems)``."""
     back = np.full(B, -1, dtype=np.intp)
     back[problems] = np.arange(problems.shape[0])
-    sel = keep & (back[rows.owner] >= 0)
+    sel = np.flatnonzero(keep & (back[rows.owner] >= 0))
+    sel = sel[np.argsort(back[rows.owner[sel]], kind="stable")]  # problem by problem
     own = back[rows.owner[sel]]
     cnt = np.bincount(own, minlength=problems.shape[0])
     start = np.concatenate([[0], np.cumsum(cnt)[:-1]]) if problems.size else np.zeros(0, dtype=np.intp)
     pos = np.arange(own.shape[0]) - start[own]
     R = max(int(cnt.max()) if problems.size else 0, 1)  # one padding row at least (never active)
-    A, lower = rows.take(np.flatnonzero(sel))
+    A, lower = rows.take(sel)
     low = np.full((problems.shape[0], R), -np.inf)
     low[own, pos] = lower
     return StackedRows(A, own, pos, None, problems.shape[0], R), low
@@ -450,6 +452,84 @@ class PositionRows:
         )
 
 
+@dataclass(frozen=True)
+class LimitedPositionRows:
+    """:class:`PositionRows` and the state limits of the same problems, ``−G U ≥ −upper_b``, on the inputs.
+
+    The limit rows are the same ``G`` for every problem (:mod:`flotilla.control.mpc.state_limits`),
+    so their margins are one matrix product and a row is mapped only when a solver needs it, as
+    the position rows are. Rows are numbered: the position rows, then the limit rows ``(owner,
+    row)`` listed in ``limit_owner``, ``limit_row`` (the rows are not sorted by problem: the
+    solvers here group them). Interface of :class:`FlatRows`.
+    """
+
+    position: PositionRows
+    G: Array
+    upper: Array
+    limit_owner: NDArray[np.intp]
+    limit_row: NDArray[np.intp]
+
+    @property
+    def owner(self) -> NDArray[np.intp]:
+        return np.concatenate([self.position.owner, self.limit_owner])
+
+    @property
+    def groups(self) -> NDArray[np.intp]:
+        return np.concatenate([self.position.groups, np.full(self.limit_owner.shape[0], -1, dtype=np.intp)])
+
+    @property
+    def counts(self) -> NDArray[np.intp]:
+        B = self.position.counts.shape[0]
+        return self.position.counts + np.bincount(self.limit_owner, minlength=B).astype(np.intp)
+
+    @property
+    def A(self) -> Array:
+        return self.take(np.arange(self.owner.shape[0]))[0]
+
+    @property
+    def lower(self) -> Array:
+        return self.take(np.arange(self.owner.shape[0]))[1]
+
+    def margins(self, x: Array) -> Array:
+        """``A U − lower`` of every row at the problems' inputs ``x`` (B, n_u)."""
+        lim = (self.upper - x @ self.G.T)[self.limit_owner, self.limit_row]
+        return np.concatenate([self.position.margins(x), lim])
+
+    def take(self, rows: NDArray[np.intp]) -> tuple[Array, Array]:
+        """``A`` and ``lower`` of the rows ``rows``."""
+        R = self.position.b.shape[0]
+        rows = np.asarray(rows, dtype=np.intp)
+        pos, lim = rows < R, rows >= R
+        A = np.empty((rows.shape[0], self.G.shape[1]))
+        lower = np.empty(rows.shape[0])
+        if pos.any():
+            A[pos], lower[pos] = self.position.take(rows[pos])
+        if lim.any():
+            li = rows[lim] - R
+            A[lim] = -self.G[self.limit_row[li]]
+            lower[lim] = -self.upper[self.limit_owner[li], self.limit_row[li]]
+        return A, lower
+
+    def problems(
+        self, back: NDArray[np.intp], counts: NDArray[np.intp], keep: NDArray[np.bool_] | None
+    ) -> LimitedPositionRows:
+        """As :meth:`FlatRows.problems` (``keep`` over every row, position rows first)."""
+        R = self.position.b.shape[0]
+        kp = None if keep is None else keep[:R]
+        kl = np.ones(self.limit_owner.shape[0], dtype=bool) if keep is None else keep[R:]
+        lim_counts = np.bincount(back[self.limit_owner[kl]], minlength=counts.shape[0]).astype(np.intp)
+        pos = self.position.problems(back, counts - lim_counts, kp)
+        sel = np.flatnonzero(back >= 0)
+        upper = self.upper[sel[np.argsort(back[sel])]]
+        return LimitedPositionRows(pos, self.G, upper, back[self.limit_owner[kl]], self.limit_row[kl])
+
+    def of_problem(self, i: int) -> tuple[NDArray[np.intp], int, NDArray[np.intp]]:
+        """Problem ``i``'s rows (its position rows, then its limit rows), how many are limits, and which."""
+        R = self.position.b.shape[0]
+        mine = np.flatnonzero(self.limit_owner == i)
+        return np.concatenate([np.flatnonzero(self.position.owner == i), R + mine]), int(mine.shape[0]), self.limit_row[mine]
+
+
 def _dot(a: Array, b: Array) -> Array:
     out = a[..., 0] * b[..., 0]
     for i in range(1, a.shape[-1]):
@@ -480,4 +560,4 @@ class FlatSolution:
     iterations: int
 
 
-__all__ = ["FlatRows", "FlatSolution", "PositionRows", "RowBatchSolver"]
+__all__ = ["FlatRows", "FlatSolution", "LimitedPositionRows", "PositionRows", "RowBatchSolver"]

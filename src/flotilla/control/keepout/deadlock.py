@@ -22,7 +22,16 @@ from flotilla.control.keepout.geometry import (
     rotate_normals,
 )
 from flotilla.control.keepout.messages import PredictedControl
-from flotilla.control.keepout.subgoals import REACH, goal_of, priority_yields, right_of
+from flotilla.control.keepout.subgoals import (
+    REACH,
+    SEEK_DECEL,
+    detour_aims,
+    goal_of,
+    goal_speed,
+    priority_yields,
+    right_of,
+    seek,
+)
 from flotilla.models.base import Array
 
 
@@ -45,6 +54,8 @@ class DeadlockRule:
         self.pos = pos
         #: the final goal of a leader's reference that comes to rest (the priority rule's)
         self.goal = goal_of(ctrl.reference) if ctrl.leader is None else None
+        #: and its speed (the priority rule seeks the goal at it: subgoals.seek)
+        self.speed = goal_speed(ctrl.reference) if self.goal is not None else None
         self.reset()
 
     def reset(self) -> None:
@@ -114,12 +125,46 @@ class DeadlockRule:
                 q[nz : nz + d] = self.yield_goal
                 q[nz + d : nz + 2 * d] = 0.0
                 return
+        if s.deadlock == "priority" and self.goal is not None and self.speed is not None:
+            # seek the goal from here (or a subgoal past the parked neighbour ahead)
+            aim = self._detour(p, inbox) if far else None
+            gap = self.goal - p
+            pos, vel_ref = seek(
+                p[None], (self.goal if aim is None else aim)[None], np.sqrt(dot_last(gap, gap))[None],
+                np.array([self.speed]), SEEK_DECEL * (ctrl.s.u_max or np.inf), 0.5 * s.goal_tolerance, bool(vel),
+                ctrl._N * ctrl.update_period,
+            )
+            q[nz : nz + d] = pos[0]
+            if vel:
+                q[nz + d : nz + 2 * d] = vel_ref[0]
+            return
         if s.tangential_bias and far:
             # the right-hand rule: aim beside the goal, to the right of the straight line by
             # tangential_bias × the distance (vanishing at the goal), so that vehicles crossing a
             # common centre all pass it on the same side and circulate instead of meeting head-on
             side = rotate_normals((goal - p)[None], -math.pi / 2)[0]
             q[nz : nz + d] = goal + s.tangential_bias * side
+
+    def _detour(self, p: Array, inbox: Inbox | None) -> Array | None:
+        """The priority rule's subgoal past the nearest parked neighbour ahead (:func:`detour_aims`), or None."""
+        s = self.avoider.s
+        if inbox is None or self.goal is None:
+            return None
+        pos, park, dist = [], [], []
+        for v, msg in inbox.messages.items():
+            if v == self.ctrl.vehicle or not isinstance(msg, PredictedControl) or msg.dim == 0 or v not in self.avoider.radii:
+                continue
+            pos.append(msg.path()[0])
+            park.append(0.0 <= msg.to_goal <= s.goal_tolerance)
+            dist.append(self.avoider.radius + self.avoider.radii[v] + s.margin)
+        if not pos:
+            return None
+        k = np.arange(len(pos), dtype=np.intp)
+        aim = detour_aims(
+            np.zeros(len(pos), dtype=np.intp), k, p[None], self.goal[None], np.asarray(pos, float),
+            np.asarray(park, dtype=bool), np.asarray(dist, float), 1,
+        )[0]
+        return None if np.isnan(aim[0]) else aim
 
     def _priority_yield(self, p: Array, inbox: Inbox | None) -> Array | None:
         """The priority rule (:mod:`flotilla.control.keepout.subgoals`): the position to yield to, or None."""

@@ -37,6 +37,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from flotilla.control.keepout.geometry import dot_last
 from flotilla.models.base import Array
 
 
@@ -115,6 +116,143 @@ def priority_yields(
     return out
 
 
+def detour_aims(
+    first: NDArray[np.intp],
+    second: NDArray[np.intp],
+    own: Array,
+    goal: Array,
+    other: Array,
+    parked: NDArray[np.bool_],
+    keepout: float | Array,
+    V: int,
+) -> Array:
+    """Where each vehicle aims to pass the nearest parked neighbour on its way, or NaN (the priority rule).
+
+    A neighbour parked at its goal ranks below every moving vehicle (:func:`higher_priority`), and
+    corridors never push it: a vehicle whose straight line to its goal runs into it would stop in
+    front of it. So a moving vehicle plans *around* it, as around an obstacle: of the parked
+    neighbours ahead (``0 < s < min(‖g − p‖ + c, LOOKAHEAD × D)`` along the line, less than
+    ``c = DETOUR × D`` from it, ``D`` the keep-out distance) the nearest gives a subgoal ``c`` beside
+    it, on the side of the line away from it (its right when it sits on the line).
+
+    Parameters
+    ----------
+    first, second : ndarray of int, shape (K,)
+        Candidate pairs: vehicle ``first[k]`` and neighbour ``second[k]``.
+    own, goal : ndarray, shape (V, d)
+        Each vehicle's position and final goal.
+    other : ndarray, shape (S, d)
+        The neighbours' positions.
+    parked : ndarray of bool, shape (S,)
+        Which neighbours are at their goals (their messages).
+    keepout : float or ndarray, shape (K,)
+        ``D`` of each pair, m.
+    V : int
+
+    Returns
+    -------
+    ndarray, shape (V, d)
+        The subgoal of each vehicle, NaN where none.
+    """
+    d = own.shape[1]
+    out = np.full((V, d), np.nan)
+    if first.size == 0:
+        return out
+    line = goal[first] - own[first]
+    L = np.sqrt(dot_last(line, line))
+    u = line / np.maximum(L, 1e-12)[:, None]
+    rel = other[second] - own[first]
+    s_ = dot_last(rel, u)
+    off = rel - s_[:, None] * u
+    e = np.sqrt(dot_last(off, off))
+    D = np.asarray(keepout, float)
+    c = DETOUR * D
+    ok = parked[second] & (L > 1e-9) & (s_ > 0) & (s_ < np.minimum(L, LOOKAHEAD * D)) & (e < BLOCKS * D)
+    k = np.flatnonzero(ok)
+    if k.size == 0:
+        return out
+    srt = k[np.lexsort((second[k], s_[k], first[k]))]  # per vehicle: the nearest first
+    v = first[srt]
+    head = np.ones(srt.shape[0], dtype=bool)
+    head[1:] = v[1:] != v[:-1]
+    kk = srt[head]
+    side = np.where((e[kk] > 1e-9)[:, None], -off[kk] / np.maximum(e[kk], 1e-12)[:, None], right_of(u[kk]))
+    cc = np.reshape(c if np.ndim(c) == 0 else c[kk], (-1, 1))
+    # a subgoal that another parked neighbour blocks: the other side; both blocked: none
+    Dk = np.broadcast_to(D, first.shape)
+    park = np.flatnonzero(parked[second])
+    for sign in (1.0, -1.0):
+        aim = other[second[kk]] + sign * cc * side
+        out[first[kk]] = aim
+        gap = out[first[park]] - other[second[park]]
+        hit = np.zeros(V, dtype=bool)
+        hit[first[park[np.sqrt(dot_last(gap, gap)) < BLOCKS * Dk[park]]]] = True
+        bad = hit[first[kk]]
+        if not bad.any():
+            return out
+        if sign > 0:
+            kk, side, cc = kk[bad], side[bad], cc[bad]
+    out[first[kk]] = np.nan
+    return out
+
+
+def goal_speed(reference: Any) -> float | None:
+    """The speed of a straight reference to a goal (two waypoints, then at rest), else None.
+
+    Only those are sought from where the vehicle is (:func:`seek`): a route of several waypoints
+    (e.g. the swap's rotary route) is a path to follow, on time, not a goal.
+    """
+    pos = getattr(reference, "positions", None)
+    times = getattr(reference, "times", None)
+    if pos is None or times is None or goal_of(reference) is None or len(times) != 2:
+        return None
+    step = np.diff(np.asarray(pos, float), axis=0)
+    dt = float(times[1]) - float(times[0])
+    return float(np.sqrt(dot_last(step, step))[0] / max(dt, 1e-12))
+
+
+def seek(
+    own: Array, target: Array, to_goal: Array, speed: Array, decel: float, hold: float, velocity: bool,
+    horizon: float,
+) -> tuple[Array, Array]:
+    """The reference of a vehicle that seeks its goal from where it is (the priority rule's subgoal).
+
+    A time-parameterized reference runs away from a vehicle that fell behind it, and once it has
+    reached the goal it pulls the vehicle in with zero velocity, slowly; LSC's planners seek the
+    (sub)goal instead. So: velocity reference toward ``target`` at
+    ``v = min(speed, √(2 decel ‖g − p‖))`` (full speed, then the braking profile of ``decel`` into
+    the goal), position reference ahead of the own position by ``v`` over half the ``horizon``
+    (at most to the target: the reference is held over the horizon, so this is where a vehicle
+    moving at ``v`` is on average); within ``hold`` of the goal the goal itself, at rest.
+
+    Parameters
+    ----------
+    own, target : ndarray, shape (V, d)
+    to_goal, speed : ndarray, shape (V,)
+        Distance to the final goal, m, and the goal speed, m/s.
+    decel : float
+        m/s².
+    hold : float
+        m.
+    velocity : bool
+        The state has velocities.
+    horizon : float
+        s.
+
+    Returns
+    -------
+    position, velocity : ndarray, shape (V, d)
+    """
+    way = target - own
+    L = np.sqrt(dot_last(way, way))
+    u = way / np.maximum(L, 1e-12)[:, None]
+    v = np.minimum(speed, np.sqrt(2.0 * decel * to_goal))
+    at = (to_goal <= hold)[:, None]
+    lead = np.minimum(0.5 * v * horizon, L)[:, None]
+    vel = np.where(at, 0.0, v[:, None] * u) if velocity else np.zeros_like(own)
+    return np.where(at, target, own + lead * u), vel
+
+
 def right_of(direction: Array) -> Array:
     """Unit vectors to the right of ``direction`` (..., d) in the x-y plane (``direction × z``)."""
     out = np.zeros_like(direction)
@@ -126,4 +264,13 @@ def right_of(direction: Array) -> Array:
 
 #: the reach of the priority rule, in keep-out distances: a neighbour within it blocks
 REACH = 2.0
-__all__ = ["REACH", "goal_of", "higher_priority", "priority_yields", "right_of"]
+#: a parked neighbour this many keep-out distances from the line to the goal is passed (:func:`detour_aims`),
+#: and the subgoal is as far beside it
+DETOUR = 1.5
+#: the braking of :func:`seek`, as a share of the input bound (m/s² per m/s² of ``u_max``)
+SEEK_DECEL = 0.5
+#: a parked neighbour blocks the way when it is less than this many keep-out distances from the line
+BLOCKS = 1.05
+#: parked neighbours at most this many keep-out distances ahead are passed
+LOOKAHEAD = 3.0
+__all__ = ["BLOCKS", "DETOUR", "LOOKAHEAD", "REACH", "SEEK_DECEL", "detour_aims", "goal_of", "goal_speed", "higher_priority", "priority_yields", "right_of", "seek"]
