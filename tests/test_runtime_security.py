@@ -137,7 +137,9 @@ def test_a_foreign_peer_sees_no_traffic_and_changes_nothing(workdir: Path, tmp_p
             s.close()
     assert run.proc.returncode == 0, run.err[-2000:]
     assert seen == []  # not one sample of the run reached a foreign peer
-    _check_run_untouched(workdir, _reference("duration=4.0"))
+    m = _check_run_untouched(workdir, _reference("duration=4.0"))
+    assert "messages_rejected" not in [w["name"] for w in m["warnings"]]  # nothing got through to be refused
+    assert "messages were rejected" not in run.err
     assert not private.exists()  # keys removed at the end
     assert sorted(os.listdir(workdir.parent)) == ["run"]  # and the live folder with them
 
@@ -202,6 +204,10 @@ def test_insecure_mode_still_drops_forged_and_replayed_messages(workdir: Path) -
     net = m["network"]
     assert net.get("rejected_signature", 0) + net.get("rejected_unsigned", 0) > 0, net
     assert net.get("rejected_replay", 0) > 0, net
+    # warned (flotilla.warn), with its counters, though the run itself was untouched
+    (w,) = [w for w in m["warnings"] if w["name"] == "messages_rejected"]
+    assert w["value"] == sum(v for k, v in net.items() if k.startswith("rejected_")) and "rejected_replay" in w["message"]
+    assert f"flotilla: warning: {w['message']}" in run.err
 
 
 def test_seals_drop_tampering_replays_and_old_epochs() -> None:
@@ -223,7 +229,7 @@ def test_access_rules_name_each_peer_by_certificate_and_allow_only_its_keys() ->
     acl = security.access_control("r", "plant", table)
     assert acl["enabled"] and acl["default_permission"] == "deny"
     by_id = {r["id"]: r for r in acl["rules"]}
-    assert by_id["in-s-agent-2"]["key_exprs"] == ["flotilla/r/2/control"]
+    assert by_id["in-s-agent-2"]["key_exprs"] == ["flotilla/r/2/control", "flotilla/r/2/heartbeat"]
     assert by_id["out-s-agent-2"]["key_exprs"] == ["flotilla/r/2/measurement"]
     subj = {s["id"]: s["cert_common_names"] for s in acl["subjects"]}
     assert subj["s-agent-1"] == ["flotilla-r-agent-1"]
@@ -284,7 +290,7 @@ def test_the_plant_refuses_a_short_plan_and_an_assumed_control_of_another_sender
     class _Bus:
         counts: dict[str, int] = {}  # noqa: RUF012
 
-        def subscribe(self, key: str) -> None:
+        def subscribe(self, key: str, callback: Any = None) -> None:
             pass
 
     sc = scenario.load(BASE, ["duration=1.0"])

@@ -23,6 +23,7 @@ import socket
 import threading
 import time
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 from urllib.parse import quote
@@ -71,6 +72,10 @@ class Keys:
         """Agent → listeners of ``vehicle``."""
         return f"{ROOT}/{chunk(self.run)}/{chunk(vehicle)}/plan"
 
+    def heartbeat(self, agent: str) -> str:
+        """Agent → plant: its heartbeat (:mod:`flotilla.runtime.liveness`)."""
+        return f"{ROOT}/{chunk(self.run)}/{chunk(agent)}/heartbeat"
+
     def all_controls(self) -> str:
         """Every agent's control key (the plant subscribes to this)."""
         return f"{ROOT}/{chunk(self.run)}/*/control"
@@ -99,6 +104,33 @@ def port_in_use(host: str, port: int) -> bool:
         except OSError as e:
             return e.errno in (errno.EADDRINUSE, errno.EACCES)
     return False
+
+
+def host_problem(host: str) -> str | None:
+    """Why no process of a run could listen on ``host`` (None when one can).
+
+    ``host`` must be an IPv4 or IPv6 address or a name that resolves, and an address of
+    this machine (a TCP socket binds it); checked before any process starts, so that a bad
+    ``--host`` is one line, never a transport's traceback.
+    """
+    import ipaddress
+
+    try:
+        ipaddress.ip_address(host)
+    except ValueError:
+        if not host or any(c.isspace() or c in "/[]" for c in host):
+            return f"{host!r} is not an IP address or a host name"
+        try:
+            socket.getaddrinfo(host, None, type=socket.SOCK_STREAM)
+        except (OSError, UnicodeError) as e:
+            return f"{host!r} is not an IP address and does not resolve ({e})"
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    try:
+        with socket.socket(family, socket.SOCK_STREAM) as s:
+            s.bind((host, 0))
+    except (OSError, UnicodeError, ValueError, OverflowError) as e:
+        return f"cannot listen on {host!r} ({getattr(e, 'strerror', None) or e}): not an address of this machine?"
+    return None
 
 
 def free_ports(n: int, host: str = "127.0.0.1", seed: int | None = None) -> list[int]:
@@ -277,15 +309,19 @@ class Bus:
             out.update(self.sealer.counts)
         return +out
 
-    def subscribe(self, key: str) -> None:
-        """Receive samples of ``key`` (a key expression) into :attr:`queue`."""
-        self._subs.append(self.session.declare_subscriber(key, self._on_sample))
+    def subscribe(self, key: str, callback: Callable[[str, bytes], Any] | None = None) -> None:
+        """Receive samples of ``key`` (a key expression) into :attr:`queue`, or, with ``callback``,
+        hand each (checked) one to ``callback(key, payload)`` on the transport's thread instead."""
+        if callback is None:
+            self._subs.append(self.session.declare_subscriber(key, self._on_sample))
+        else:
+            self._subs.append(self.session.declare_subscriber(key, lambda s: self._on_sample(s, callback)))
 
     def _count(self, what: str) -> None:
         with self._lock:
             self._counts[what] += 1
 
-    def _on_sample(self, sample: Any) -> None:
+    def _on_sample(self, sample: Any, callback: Callable[[str, bytes], Any] | None = None) -> None:
         payload = sample.payload
         if len(payload) > self.max_bytes + self._overhead:
             self._count("rejected_oversized")
@@ -303,6 +339,9 @@ class Bus:
             ok = limit.take(time.monotonic())
         if not ok:
             self._count("rejected_rate")
+            return
+        if callback is not None:
+            callback(key, data)  # type: ignore[arg-type]
             return
         try:
             self.queue.put_nowait((key, data))  # type: ignore[arg-type]
