@@ -8,8 +8,10 @@ LATEST ?= .venv-latest
 OUT    ?= out/wang2011
 JOBS   ?= 2
 REQ     = requirements
-# exact pins with hashes: nothing outside the lock gets in (every dependency is listed, hence --no-deps)
-LOCKED  = $(BIN)/python -m pip install --quiet --require-hashes --no-deps
+# exact pins with hashes: nothing outside the lock gets in (every dependency is listed, hence --no-deps);
+# --no-compile: the interpreter compiles what is imported when it is first imported, not all of every
+# package at install (~30 s of one core on the test venv, most of it for modules no test imports)
+LOCKED  = $(BIN)/python -m pip install --quiet --no-compile --require-hashes --no-deps
 # the project itself, from the source tree, with the build backend the bootstrap step pinned
 PROJECT = $(BIN)/python -m pip install --quiet --no-deps --no-build-isolation -e .
 UV_EXPORT = $(BIN)/uv export --frozen --no-emit-project --no-default-groups --format requirements-txt --quiet
@@ -48,8 +50,10 @@ lint-only:
 pytest-only:
 	$(BIN)/python -m pytest -q -n $(JOBS) --dist loadgroup
 
-test: lint
-	@$(MAKE) --no-print-directory pytest-only
+# the lint tools beside pytest: mypy's ~30 s of one core fit beside the two xdist workers, which
+# leave about a quarter of the machine idle while they wait on the processes the tests start
+test: install-test
+	@$(MAKE) --no-print-directory -j2 lint-only pytest-only
 
 # The same suite on the newest releases pyproject allows, in a venv of its own made anew each
 # time, so that a break from a new release shows up here before a user meets it. Not in CI.

@@ -156,9 +156,10 @@ def reproduce(
     sizes : tuple of int
         Follower counts of the chains and trees.
     seeds : int, optional
-        Given (``flotilla reproduce string --seeds N``): a quick run, chains and trees of
-        10 and 30 followers and the done-when cases at 100 (the runs are deterministic:
-        one seed, the scenario's).
+        Given (``flotilla reproduce string --seeds N``): a quick run of the report's whole
+        shape, chains and trees of 10 and 30 followers for 30 s, the done-when cases at 100 and
+        the bidirectional chain of 20 for 30 s (the runs are deterministic: one seed, the
+        scenario's; tests/test_string.py checks the 50-vehicle analyses in full).
 
     Returns
     -------
@@ -172,11 +173,13 @@ def reproduce(
     quick = seeds is not None
     if quick:
         sizes = (10, 30)
+    length_s, chain_n, chain_s = (30.0, 20, 30.0) if quick else (60.0, 50, 60.0)
+    length = f"duration={length_s:g}"
     cases: list[tuple[str, str, int, list[str]]] = []
     for scheme, sets in SCHEMES.items():
         for topo in ("chain", "tree"):
             for n in sizes:
-                extra = [f"vehicles.count={n}", f'vehicles.topology="{topo}"', "duration=60"]
+                extra = [f"vehicles.count={n}", f'vehicles.topology="{topo}"', length]
                 cases.append((scheme, topo, n, [*extra, *sets]))
     big, mid = ("100", "100") if quick else ("10000", "1000")
     v_chain = [
@@ -211,11 +214,12 @@ def reproduce(
         bar.update(1)
     bidir = {}
     for scheme, sets in CHAIN_SCHEMES.items():
-        bidir[scheme] = bidirectional_amplification(sets)
+        bidir[scheme] = bidirectional_amplification(sets, n=chain_n, duration=chain_s)
         bar.update(1)
     bar.close()
     summary = {
         "runs": runs, "done_when": dw, "amplification": amp, "bidirectional": bidir, "sizes": list(sizes),
+        "duration_s": length_s, "bidirectional_chain": {"followers": chain_n, "duration_s": chain_s},
         "wall_s": float(sum(r["wall_s"] for r in runs) + sum(r["wall_s"] for r in dw.values() if not r.get("reused"))),
     }
     write_json(out / "summary.json", summary)
@@ -304,7 +308,7 @@ def _report(s: dict[str, Any]) -> str:
 
 Generated fleets (`scale`): 1-D double integrators 2 m apart with 0.2 m initial jitter
 (radius 0.25 m), δ = 0.2 s, T = 2 s, Q = I, R = 1, κ = 50, |u| ≤ 3; the leader
-steps from rest to 1 m/s at t = 0 (`scale`'s own phase); 60 s. Schemes:
+steps from rest to 1 m/s at t = 0 (`scale`'s own phase); {s["duration_s"]:g} s. Schemes:
 
 - `paper`: predecessor following with constant distance (Wang et al.);
 - `headway`: predecessor following with a constant time headway h = 0.5 s (its places
@@ -334,7 +338,7 @@ against the peak over ω of the spectral radius of the link-to-link map
 
 Bidirectional chains (every follower also weighs its own follower's relative state and
 plan) are not a cascade: the analysis is of the stacked closed loop of the whole chain.
-Same 50-vehicle unconstrained chain, 60 s, after the leader's step from rest to 1 m/s:
+Unconstrained {s["bidirectional_chain"]["followers"]}-vehicle chain, {s["bidirectional_chain"]["duration_s"]:g} s, after the leader's step from rest to 1 m/s:
 each follower's ℓ2 place error, predicted from the chain's transfer functions, against the
 simulated one; "tail/first" is the last follower's over the first's.
 
