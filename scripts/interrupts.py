@@ -33,7 +33,7 @@ RUN_FILES = ("scenario.toml", "metrics.json", "trajectory.csv", "updates.csv", "
 
 
 def cli(*args: str) -> list[str]:
-    return [sys.executable, "-m", "flotilla.cli", *args]
+    return [sys.executable, "-m", "flotilla", *args]
 
 
 def complete(d: Path) -> bool:
@@ -82,7 +82,7 @@ def trial(args: list[str], out: Path, delay: float, cwd: Path) -> tuple[str, flo
     key = f"{what}, {state}" + (", TEMP LEFT" if left else "") + (", TRACEBACK" if tb else "")
     for e in left:
         shutil.rmtree(cwd / e, ignore_errors=True)
-    if tb or "LOST" in key:
+    if tb or "LOST" in key or code not in (0, 130, -signal.SIGINT):
         print(f"--- {key} (signal at {delay:.3f} s):\n{err[-3000:]}", flush=True)
     return key, after
 

@@ -34,7 +34,7 @@ DELTA = 0.2  # its update period, s
 
 
 def cli(*args: str) -> list[str]:
-    return [sys.executable, "-m", "flotilla.cli", *args]
+    return [sys.executable, "-m", "flotilla", *args]
 
 
 def procs(needle: str, module: str) -> list[int]:

@@ -68,7 +68,7 @@ def wait_for(pred: Callable[[], Any], timeout: float) -> bool:
 def agents_cmd(out: Path, *args: str, name: str = BASE) -> list[str]:
     """``flotilla agents NAME --out OUT -q --no-figures ARGS``."""
     flags = ["--out", str(out), "-q", "--no-figures"]
-    return [sys.executable, "-m", "flotilla.cli", "agents", name, *flags, *args]
+    return [sys.executable, "-m", "flotilla", "agents", name, *flags, *args]
 
 
 def agents(out: Path, *args: str, name: str = BASE) -> subprocess.CompletedProcess[str]:

@@ -140,7 +140,7 @@ def test_flotilla_agents_on_a_swap_equals_flotilla_run(tmp_path: object) -> None
     pytest.importorskip("zenoh")
     out = Path(str(tmp_path)) / "agents"
     sets = ["vehicles.count=10", "duration=3.0"]
-    cmd = [sys.executable, "-m", "flotilla.cli", "agents", "swap-circle", "--out", str(out), "-q", "--no-figures"]
+    cmd = [sys.executable, "-m", "flotilla", "agents", "swap-circle", "--out", str(out), "-q", "--no-figures"]
     p = subprocess.run([*cmd, *[x for s in sets for x in ("--set", s)]], capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stderr[-2000:]
     a = Result.load(out)

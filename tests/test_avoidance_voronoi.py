@@ -134,7 +134,7 @@ def test_a_bad_planes_value_exits_2_naming_the_key(tmp_path: object) -> None:
     with pytest.raises(S.ScenarioError, match=r"controller\.avoidance\.planes"):
         S.load("swap-circle", ["controller.avoidance.planes=cells"])
     out = str(tmp_path)
-    cmd = [sys.executable, "-m", "flotilla.cli", "run", "swap-circle", "--out", out, "-q", "--set", "controller.avoidance.planes=cells"]
+    cmd = [sys.executable, "-m", "flotilla", "run", "swap-circle", "--out", out, "-q", "--set", "controller.avoidance.planes=cells"]
     p = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
     assert p.returncode == 2
     lines = p.stderr.strip().splitlines()

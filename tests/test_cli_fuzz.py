@@ -138,7 +138,7 @@ def test_fuzzed_command_lines_in_a_real_process(data: Any, tmp_path: Path) -> No
     args = data.draw(argv(str(tmp_path / "o")))
     if args[0] in ("bench", "reproduce", "agents", "sweep"):
         args.insert(1, "--help")  # a real one would run for minutes: its parser still runs
-    p = subprocess.run([sys.executable, "-m", "flotilla.cli", *args], capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    p = subprocess.run([sys.executable, "-m", "flotilla", *args], capture_output=True, text=True, timeout=300, cwd=tmp_path)
     assert p.returncode in OK, (args, p.stderr[-2000:])
     assert "Traceback" not in p.stderr, (args, p.stderr[-2000:])
 
@@ -215,7 +215,7 @@ def _limited(limit: int) -> None:
 def test_a_full_disk_is_one_line_and_publishes_nothing(limit: int, flags: list[str], tmp_path: Path) -> None:
     out = tmp_path / "o"
     p = subprocess.run(
-        [sys.executable, "-m", "flotilla.cli", "run", BASE, "--out", str(out), "--set", "duration=2.0", "-q", *flags],
+        [sys.executable, "-m", "flotilla", "run", BASE, "--out", str(out), "--set", "duration=2.0", "-q", *flags],
         capture_output=True, text=True, timeout=300, preexec_fn=lambda: _limited(limit),
     )  # fmt: skip
     assert p.returncode == 2, p.stderr[-2000:]

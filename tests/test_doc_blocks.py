@@ -241,7 +241,7 @@ def _flotilla(args: list[str], cwd: Path, env: dict[str, str]) -> None:
     key = _bench_key(argv, env) if argv[0] == "bench" else None
     if key in _DONE:
         return  # e.g. `make bench` and `flotilla bench --quick` (module docstring)
-    _run([sys.executable, "-m", "flotilla.cli", *argv], cwd, env)
+    _run([sys.executable, "-m", "flotilla", *argv], cwd, env)
     if key is not None:
         _DONE.add(key)
 

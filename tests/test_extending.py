@@ -44,7 +44,7 @@ def installed(site: Path) -> dict[str, str]:
 
 
 def flotilla(args: list[str], env: dict[str, str], cwd: Path) -> subprocess.CompletedProcess[str]:
-    cmd = [sys.executable, "-m", "flotilla.cli", *args]
+    cmd = [sys.executable, "-m", "flotilla", *args]
     return subprocess.run(cmd, env=env, cwd=cwd, capture_output=True, text=True, timeout=TIMEOUT)
 
 

@@ -43,7 +43,7 @@ pytestmark = pytest.mark.slow
 
 
 def cli(*args: str) -> list[str]:
-    return [sys.executable, "-m", "flotilla.cli", *args]
+    return [sys.executable, "-m", "flotilla", *args]
 
 
 def run_args(out: Path) -> list[str]:

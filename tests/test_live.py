@@ -37,7 +37,7 @@ TIMEOUT = 240
 def _start(cmd: list[str]) -> tuple[subprocess.Popen[str], str]:
     """Start a flotilla command; the live server's URL it prints on stderr."""
     p = subprocess.Popen(
-        [sys.executable, "-m", "flotilla.cli", *cmd],
+        [sys.executable, "-m", "flotilla", *cmd],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -206,7 +206,7 @@ def test_realtime_publishes_every_log_time_when_due() -> None:
 def test_realtime_paces_the_run(tmp_path: Path) -> None:
     t = time.perf_counter()
     p = subprocess.run(
-        [sys.executable, "-m", "flotilla.cli", "run", "wang2011-sim1-relative", "--realtime",
+        [sys.executable, "-m", "flotilla", "run", "wang2011-sim1-relative", "--realtime",
          "--set", "duration=1.5", "--out", str(tmp_path / "rt"), "--no-figures", "-q"],
         capture_output=True, text=True, timeout=TIMEOUT,
     )  # fmt: skip

@@ -143,7 +143,7 @@ def test_analysis_predicts_the_amplification_along_a_50_vehicle_chain(name: str)
 def test_string_options_run_the_same_under_flotilla_agents(tmp_path: Path) -> None:
     """Every follower's root-leader plan and relative state reach it across processes too."""
     sets = ["vehicles.count=4", "duration=1.6", "controller.move_weight=0.5", 'vehicles.topology="chain"']
-    cmd = [sys.executable, "-m", "flotilla.cli", "agents", "scale", "--out", str(tmp_path), "-q", "--no-figures"]
+    cmd = [sys.executable, "-m", "flotilla", "agents", "scale", "--out", str(tmp_path), "-q", "--no-figures"]
     cmd += [x for s in sets for x in ("--set", s)]
     try:
         p = subprocess.run(cmd, capture_output=True, text=True, timeout=180)

@@ -17,6 +17,7 @@ import threading
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, NoReturn
 
+from flotilla._entry import Interrupts, interrupted
 from flotilla.errors import FlotillaError, ScenarioError
 
 if TYPE_CHECKING:
@@ -580,38 +581,19 @@ def _terminated(signum: int, frame: Any) -> None:
     raise SystemExit(128 + signum)  # unwinds like Ctrl-C: temporary folders are removed
 
 
-class _Interrupts:
-    """SIGINT: raise KeyboardInterrupt, as Python's own handler does, and count it.
-
-    A KeyboardInterrupt raised where the interpreter swallows exceptions (a weakref
-    callback of the import machinery, a ``__del__``: "Exception ignored in ...") would be
-    a lost Ctrl-C: the command ran on and exited 0. :func:`main` exits 130 whenever one
-    was counted.
-    """
-
-    def __init__(self) -> None:
-        self.count = 0
-
-    def __call__(self, signum: int, frame: Any) -> None:
-        self.count += 1
-        raise KeyboardInterrupt
-
-
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of the ``flotilla`` console script."""
-    interrupts = _Interrupts()
-    in_main = threading.current_thread() is threading.main_thread()
-    previous_int = signal.getsignal(signal.SIGINT)
-    if in_main and previous_int is signal.default_int_handler:  # (not when the caller ignores it)
-        signal.signal(signal.SIGINT, interrupts)
-    try:
-        return _main(argv, interrupts)
-    finally:
-        if in_main and previous_int is signal.default_int_handler:
-            signal.signal(signal.SIGINT, previous_int)
+    """The ``flotilla`` command, from Python: :func:`flotilla._entry.main` (the console script)."""
+    from flotilla._entry import main as entry
+
+    return entry(argv)
 
 
-def _main(argv: list[str] | None, interrupts: _Interrupts) -> int:
+def run(argv: list[str] | None, interrupts: Interrupts) -> int:
+    """The command, with the SIGINT handler :mod:`flotilla._entry` installed (counting into ``interrupts``)."""
+    return _main(argv, interrupts)
+
+
+def _main(argv: list[str] | None, interrupts: Interrupts) -> int:
     previous = signal.getsignal(signal.SIGTERM)
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGTERM, _terminated)
@@ -624,30 +606,24 @@ def _main(argv: list[str] | None, interrupts: _Interrupts) -> int:
         print(f"flotilla: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print("flotilla: interrupted", file=sys.stderr)
-        return 130
+        return interrupted()
     except MemoryError:
         print("flotilla: error: out of memory (make the run smaller: vehicles, duration, horizon)", file=sys.stderr)
         return 2
     except OSError as exc:  # the file system said no (disk full, permissions changed mid-run...)
         if interrupts.count:
-            return _interrupted()
+            return interrupted()
         where = f"{exc.filename}: " if exc.filename else ""
         print(f"flotilla: error: {where}{exc.strerror or exc}", file=sys.stderr)
         return 2
     except Exception:
         if interrupts.count:  # a failure that a swallowed Ctrl-C caused (a module left half imported...)
-            return _interrupted()
+            return interrupted()
         raise
     finally:
         if threading.current_thread() is threading.main_thread():
             signal.signal(signal.SIGTERM, previous)
     return code
-
-
-def _interrupted() -> int:
-    print("flotilla: interrupted", file=sys.stderr)
-    return 130
 
 
 if __name__ == "__main__":  # pragma: no cover
