@@ -105,7 +105,7 @@ def test_run_every_builtin(name: str, tmp_path: Path) -> None:
         if key == "lyapunov_increases" and scenario.load(name).controller.type in ("fblin_mpc", "nmpc"):
             continue  # the wheeled theorem holds on the nominal model only: not counted on the plant
         assert key in m, key
-    assert set(m["solve_time_ms"]) == {"median", "p95", "max", "total"}
+    assert set(m["solve_time_ms"]) == set(m["update_time_ms"]) == {"median", "p95", "max", "total"}
 
 
 def test_run_writes_complete_folder_and_repeats_from_resolved_scenario(tmp_path: Path) -> None:

@@ -71,26 +71,32 @@ def _cmd_run(args: argparse.Namespace) -> int:
             print(live.summary(), file=sys.stderr)
         m = metrics.compute(result)
         write_run(tmp, sc, result, m, figures=not args.no_figures)
-    _print_warnings(m)
+    _print_outcome(args, m, len(sc.vehicles), RUN_KEYS)
     if not args.quiet:
-        keys = (
-            "formation_error_final",
-            "formation_error_rms",
-            "place_error_final",
-            "place_error_max",
-            "string_gain",
-            "min_pair_distance",
-            "collisions",
-            "unfinished",
-            "deadlocks",
-            "livelocks",
-            "cost_mean",
-            "fallbacks",
-            "compat_violations",
-        )
-        print(json.dumps({k: m[k] for k in keys if k in m}, indent=1))
         print(f"wrote {out}/")
     return 0
+
+
+#: the metrics ``flotilla run --json`` prints (``--json`` of ``agents``: ``AGENTS_KEYS``)
+RUN_KEYS = (
+    "formation_error_final", "formation_error_rms", "place_error_final", "place_error_max", "string_gain",
+    "min_pair_distance", "collisions", "unfinished", "deadlocks", "livelocks", "cost_mean", "fallbacks",
+    "compat_violations",
+)
+AGENTS_KEYS = ("formation_error_final", "formation_error_rms", "cost_mean", "fallbacks", "stopped_at")
+
+
+def _print_outcome(args: argparse.Namespace, m: dict[str, Any], vehicles: int, keys: tuple[str, ...]) -> None:
+    """The readout (:mod:`flotilla.readout`) or, with ``--json``, the chosen metrics as JSON; then the warnings."""
+    if not args.quiet:
+        if args.json:
+            print(json.dumps({k: m[k] for k in keys if k in m}, indent=1))
+        else:
+            from flotilla import readout
+
+            for line in readout.lines(m, vehicles):
+                print(line)
+    _print_warnings(m)
 
 
 def _print_warnings(m: dict[str, Any]) -> None:
@@ -254,12 +260,10 @@ def _cmd_agents(args: argparse.Namespace) -> int:
     if code not in (0, 130):
         raise FlotillaError(f"the plant process failed (status {code}); see {out}/runtime/logs/")
     if (out / "metrics.json").exists():
-        _print_warnings(summary(out))  # the same checks as flotilla run, on the plant's metrics
-    if not args.quiet and (out / "metrics.json").exists():
-        m = summary(out)
-        keys = ("formation_error_final", "formation_error_rms", "cost_mean", "fallbacks", "stopped_at")
-        print(json.dumps({k: m[k] for k in keys if k in m}, indent=1))
-        print(f"wrote {out}/")
+        # the same readout and checks as flotilla run, on the plant's metrics
+        _print_outcome(args, summary(out), len(sc.vehicles), AGENTS_KEYS)
+        if not args.quiet:
+            print(f"wrote {out}/")
     return code
 
 
@@ -433,6 +437,7 @@ def parser() -> argparse.ArgumentParser:
     sp.add_argument("--no-figures", action="store_true", help="do not draw the PNG figures")
     sp.add_argument("--allow-large", dest="allow_large", action="store_true", help=_ALLOW_LARGE)
     sp.add_argument("-q", "--quiet", action="store_true", help="print nothing on success")
+    sp.add_argument("--json", action="store_true", help="print the headline metrics as JSON instead of the readout")
     sp.add_argument("--realtime", action="store_true", help="pace simulated time to wall time (for watching)")
     _live_options(sp)
     sp.set_defaults(func=_cmd_run)
@@ -511,6 +516,7 @@ def parser() -> argparse.ArgumentParser:
     g.add_argument("--stall-after", dest="stall_after", type=float, metavar="S", help="an agent whose heartbeats stop for S s of wall time is stalled: not waited for, its updates down (default δ, at least 0.1)")
     sp.add_argument("--no-figures", action="store_true", help="do not draw the PNG figures")
     sp.add_argument("-q", "--quiet", action="store_true", help="print nothing on success")
+    sp.add_argument("--json", action="store_true", help="print the headline metrics as JSON instead of the readout")
     _live_options(sp)
     sp.set_defaults(func=_cmd_agents)
 

@@ -238,7 +238,7 @@ def _check_replaceable(p: Path, kind: str, key: str) -> None:
 
 
 @contextlib.contextmanager
-def _signals_deferred() -> Iterator[None]:
+def signals_deferred() -> Iterator[None]:
     """Hold SIGINT and SIGTERM until the block is done, then act on them as they would have.
 
     Only in the main thread (the only one Python runs signal handlers in); elsewhere a
@@ -264,6 +264,15 @@ def _signals_deferred() -> Iterator[None]:
                 h(signum, None)  # Python's SIGINT handler raises KeyboardInterrupt here
             elif h == signal.SIG_DFL:
                 signal.raise_signal(signum)
+
+
+def remove_tree(p: Path) -> None:
+    """Remove a folder whole, if it exists: a Ctrl-C during the removal waits until it is done.
+
+    (An interrupted ``shutil.rmtree`` leaves part of the folder behind.)
+    """
+    with signals_deferred():
+        shutil.rmtree(p, ignore_errors=True)
 
 
 @contextlib.contextmanager
@@ -306,7 +315,7 @@ def live_folder(target: str | Path, key: str = "--out") -> Path:
     live = p.parent / f".{p.name}.flotilla-live-{os.getpid()}-{secrets.token_hex(4)}"
     made = False
     try:
-        with _signals_deferred():  # made and returned whole, or removed (see OutputFolder)
+        with signals_deferred():  # made and returned whole, or removed (see OutputFolder)
             try:
                 live.mkdir(mode=0o700)
             except OSError as exc:
@@ -315,7 +324,7 @@ def live_folder(target: str | Path, key: str = "--out") -> Path:
             os.chmod(live, 0o700)  # whatever the umask
     except BaseException:
         if made:
-            shutil.rmtree(live, ignore_errors=True)
+            remove_tree(live)
         raise
     return live
 
@@ -416,7 +425,7 @@ class OutputFolder:
         # behind (__exit__ is not called for a failed __enter__): held until it is recorded,
         # and the folder removed if one comes right after
         try:
-            with _signals_deferred():
+            with signals_deferred():
                 try:
                     tmp.mkdir()
                 except OSError as exc:
@@ -425,7 +434,7 @@ class OutputFolder:
                 self._abs = p
         except BaseException:
             if self.tmp is not None:
-                shutil.rmtree(tmp, ignore_errors=True)
+                remove_tree(tmp)
                 self.tmp = None
             raise
         return tmp
@@ -436,12 +445,12 @@ class OutputFolder:
         tmp = self.tmp
         assert tmp is not None
         if exc_type is not None:
-            shutil.rmtree(tmp, ignore_errors=True)
+            remove_tree(tmp)
             return
         try:
             self._commit(tmp)
         except BaseException:
-            shutil.rmtree(tmp, ignore_errors=True)
+            remove_tree(tmp)
             raise
 
     def _commit(self, tmp: Path) -> None:
@@ -453,7 +462,7 @@ class OutputFolder:
         # a Ctrl-C between the two renames would leave the old folder aside (and the
         # target absent); between the rename and the removal, the old folder behind:
         # signals wait until the swap is done
-        with _signals_deferred(), _locked(parent):
+        with signals_deferred(), _locked(parent):
             _check_replaceable(target, self.kind, self.key)  # again: someone may have been quicker
             if target.exists():
                 old = parent / f".{target.name}.flotilla-old-{os.getpid()}-{secrets.token_hex(4)}"
@@ -538,7 +547,9 @@ __all__ = [
     "live_folder",
     "live_folders",
     "publish",
+    "remove_tree",
     "seal_tree",
+    "signals_deferred",
     "slug",
     "umask",
 ]

@@ -20,6 +20,27 @@ COMPAT_TOL = 1e-6
 LIMIT_TOL = 1e-6
 
 
+def fleet_update_times(solve_times: np.ndarray, planned: np.ndarray) -> np.ndarray:
+    """Compute per update of the whole fleet, s: the planned solves of each update summed.
+
+    Parameters
+    ----------
+    solve_times : ndarray, shape (K, C)
+        Each controller's compute at each update (``Result.solve_times``), s.
+    planned : ndarray of bool, shape (K * C,) or (K, C)
+        Where the controller planned (not down, not skipped).
+
+    Returns
+    -------
+    ndarray, shape (K',)
+        One total per update at which some controller planned.
+    """
+    t = np.asarray(solve_times, float)
+    mask = np.asarray(planned, bool).reshape(t.shape)
+    per_update = np.where(mask, t, 0.0).sum(axis=1)
+    return per_update[mask.any(axis=1)]
+
+
 def _stats_ms(times_s: np.ndarray) -> dict[str, float]:
     t = 1e3 * np.asarray(times_s, float).ravel()
     if t.size == 0:
@@ -110,6 +131,7 @@ def common(r: Result) -> dict[str, Any]:
         "cost_mean": float(np.mean(np.nansum(r.costs, axis=1))),
         "closed_loop_cost": closed_loop_cost(r),
         "solve_time_ms": _stats_ms(r.solve_times.ravel()[planned]),
+        "update_time_ms": _stats_ms(fleet_update_times(r.solve_times, planned)),
         "solves": int(r.meta.get("solves", r.costs.size)),
         "infeasible": int(np.sum(statuses == "infeasible")),
         "failed": int(np.sum(planned & ~np.isin(statuses, ["optimal", "inaccurate"]))),

@@ -53,7 +53,7 @@ from flotilla.fsio import SweepFolder, atomic_path, atomic_write
 from flotilla.runio import write_json
 
 #: Metric keys (after flattening) left out of the table: they measure wall time.
-WALL_TIME_PREFIXES = ("solve_time_ms", "runtime")
+WALL_TIME_PREFIXES = ("solve_time_ms", "update_time_ms", "runtime")
 
 
 @dataclass(frozen=True)

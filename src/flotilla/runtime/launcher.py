@@ -413,9 +413,11 @@ def run_agents(sc: Scenario, out: str | Path, options: AgentOptions | None = Non
                 os.replace(live / "logs", tmp / "runtime" / "logs")
         finally:
             if live is not None:
-                security.remove_private(live / "private")
-                if not keep:
-                    shutil.rmtree(live, ignore_errors=True)
+                # a Ctrl-C in the middle would leave part of the folder behind: it waits
+                with fsio.signals_deferred():
+                    security.remove_private(live / "private")
+                    if not keep:
+                        shutil.rmtree(live, ignore_errors=True)
     return code
 
 
