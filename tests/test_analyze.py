@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from flotilla import scenario
-from flotilla.analyze import summary_lines, write_string_analysis
+from flotilla.analyze import LEGEND, summary_lines, write_string_analysis
 from flotilla.control.drhc.string_stability import (
     CHAIN_SCHEMES,
     chain_model,
@@ -36,7 +36,9 @@ def test_analyze_string_writes_the_bidirectional_chains(tmp_path: Path) -> None:
         assert c["tail_over_first"] == pytest.approx(c["hinf"][-1] / c["hinf"][0])
     assert set(res["chain_schemes"]) == set(CHAIN_SCHEMES)
     lines = summary_lines(res)
-    assert len(lines) == 1 + len(res["schemes"]) + len(CHAIN_SCHEMES)
+    assert len(lines) == 1 + len(res["schemes"]) + len(CHAIN_SCHEMES) + len(LEGEND)
+    # every quantity printed is said in the legend under the table
+    assert all(any(line.startswith(q) for line in LEGEND) for q in ("rho_peak", "hinf", "tail/first"))
     unstable = [not c["stable"] for c in res["this_chain"]["chains"].values()]
     assert lines[0].count("UNSTABLE") == sum(unstable)
 

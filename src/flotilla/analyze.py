@@ -155,4 +155,19 @@ def summary_lines(res: dict[str, Any]) -> list[str]:
         lines.append(f"{name:<{width}}  rho_peak {a['rho_peak']:.4f}  hinf {a['hinf']:.4f}")
     for name, c in res["chain_schemes"].items():
         lines.append(chain_line(name, c))
-    return lines
+    return lines + LEGEND
+
+
+#: what each printed quantity is (printed under the table)
+LEGEND = [
+    "",
+    "rho_peak   predicted per-link factor: peak over frequency of the spectral radius of the link map G "
+    "(link error -> next link's error); how much errors grow (> 1) or shrink (< 1) per link far down a long chain",
+    "hinf       H-infinity norm of G (peak of its largest singular value): < 1 suffices for l2 string stability; "
+    "it can exceed 1 while rho_peak < 1 (a transient gain over a few links, not growth along the chain)",
+    "tail/first bidirectional chains (not a cascade, no link map): predicted H-infinity norm of the last "
+    "follower's place error over the first's, for n followers; radius: spectral radius of the whole chain's "
+    "closed loop (> 1: UNSTABLE)",
+    "A run's string_gain (flotilla run) is fitted from its simulated peak link errors along the tree, so it "
+    "compares with rho_peak, measured over the few links of that run",
+]
