@@ -105,3 +105,38 @@ def test_reproduce_network_study_small(tmp_path: Path) -> None:
     rel = s["loss"]["relative"]
     assert rel["0.5"]["network.stale_uses"]["mean"] > rel["0.0"]["network.stale_uses"]["mean"] == 0
     assert (tmp_path / "network_faults.png").stat().st_size > 0
+
+
+def test_the_grid_table_is_mean_and_sd_over_seeds_of_results_csv(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import numpy as np
+
+    out = tmp_path / "g"
+    args = ["sweep", BASE, "--grid", "network.loss=0,0.5", "--seeds", "3", "--set", "duration=1.0",
+            "--out", str(out), "--no-figures", "--show", "formation_error_rms,network.dropped"]
+    assert main(args) == 0
+    printed = capsys.readouterr().out
+    md = (out / "results.md").read_text()
+    assert md in printed
+    with (out / "results.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    lines = [ln for ln in md.splitlines()[2:] if ln.strip()]
+    assert len(lines) == 2  # one row per grid point
+    for ln, loss in zip(lines, ("0", "0.5")):
+        cells = [c.strip() for c in ln.strip("|").split("|")]
+        sel = [r for r in rows if r["network.loss"] == loss]
+        assert cells[:2] == [loss, "3"]
+        for cell, key in zip(cells[2:], ("formation_error_rms", "network.dropped")):
+            v = np.array([float(r[key]) for r in sel])  # (results.csv keeps 10 digits)
+            mean, sd = (float(x) for x in cell.split(" ± "))
+            assert mean == pytest.approx(v.mean(), rel=1e-3, abs=1e-12)
+            assert sd == pytest.approx(v.std(ddof=1), rel=0.05, abs=1e-9)
+    # the default columns are the family's headline metrics, those the runs have
+    assert main([*args[:-2]]) == 0
+    head = (out / "results.md").read_text().splitlines()[0]
+    assert [c.strip() for c in head.strip("|").split("|")] == [
+        "network.loss", "runs", "formation_error_final", "place_error_final", "vehicle_collisions", "fallbacks"]
+    capsys.readouterr()
+    assert main([*args[:-1], "no_such_metric"]) == 2
+    assert "--show: no metric 'no_such_metric'" in capsys.readouterr().err

@@ -297,6 +297,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
             ray_address=args.ray_address,
             progress=not args.quiet,
             figure=not args.no_figures,
+            show=_show(args.show),
         )
     except KeyboardInterrupt:
         print(f"flotilla: interrupted; finished runs are kept in {out}/runs/ (rerun to resume)", file=sys.stderr)
@@ -304,8 +305,19 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     for line in sweep.warning_summary(all_jobs, out):
         print(line, file=sys.stderr)
     if not args.quiet:
-        print(f"{len(all_jobs)} runs; wrote {table}")
+        print((out / "results.md").read_text(), end="")
+        print(f"{len(all_jobs)} runs; wrote {table} and {out / 'results.md'}")
     return 0
+
+
+def _show(text: str | None) -> list[str] | None:
+    """``--show key,key``: metric names (results.csv's columns)."""
+    if text is None:
+        return None
+    keys = [k.strip() for k in text.split(",") if k.strip()]
+    if not keys:
+        raise ScenarioError("--show", f"must name metrics separated by commas, got {text!r}")
+    return keys
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
@@ -532,6 +544,7 @@ def parser() -> argparse.ArgumentParser:
     sp.add_argument("scenario", help="built-in scenario name or path to a TOML file")
     sp.add_argument("--grid", action="append", default=[], required=True, metavar="KEY=V1,V2,...", help="a scenario key and its values (repeatable; values are TOML)")
     sp.add_argument("--seeds", type=int, help="seeds 0..N-1 for every grid point (default: the scenario's seed)")
+    sp.add_argument("--show", metavar="KEY,KEY", help="metrics of the grid table (results.md; default: the family's headline metrics)")
     sp.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a scenario key for every run (repeatable)")
     sp.add_argument("--executor", choices=["local", "ray"], default="local", help="process pool on this machine (default) or Ray")
     sp.add_argument("--workers", type=int, help="local pool size (default: every core); CPUs of a local Ray")

@@ -17,6 +17,10 @@ with the scenario's network faults) and keeps its metrics. The sweep folder hold
   warnings, :mod:`flotilla.warn`, joined by ``;``). Wall-time metrics (solve times) vary
   from run to run and are left out of the table (they stay in ``runs/``), so a
   sweep interrupted and resumed gives the same table as one run through;
+- ``results.md`` (also printed at the end): one row per grid point, the number of runs and
+  mean ± sample standard deviation over its seeds of the family's headline metrics
+  (``Family.headline``: formation and place error, contacts, unfinished, fallbacks, those the
+  runs have) or of the metrics given by ``--show key,key``;
 - ``summary.png``: the main metrics against the first grid key, mean ± standard
   deviation over seeds, one line per value of the second key.
 
@@ -50,6 +54,7 @@ from flotilla import scenario as scenario_mod
 from flotilla.build import simulate
 from flotilla.errors import ScenarioError
 from flotilla.fsio import SweepFolder, atomic_path, atomic_write
+from flotilla.markdown import md_table
 from flotilla.runio import write_json
 
 #: Metric keys (after flattening) left out of the table: they measure wall time.
@@ -286,8 +291,9 @@ def run_sweep(
     ray_address: str | None = None,
     progress: bool = True,
     figure: bool = True,
+    show: Sequence[str] | None = None,
 ) -> Path:
-    """Run the jobs not yet finished in ``out``; write the table and the figure; the table's path.
+    """Run the jobs not yet finished in ``out``; write the tables and the figure; the table's path.
 
     Parameters
     ----------
@@ -300,6 +306,8 @@ def run_sweep(
         Ray cluster address (default: a local Ray).
     progress : bool
     figure : bool
+    show : sequence of str, optional
+        The metrics of ``results.md`` (default: the family's headline metrics).
 
     Notes
     -----
@@ -331,6 +339,7 @@ def run_sweep(
                         _run_local(todo, store, bar.update, workers)
             finally:
                 table = write_table(all_jobs, store)
+            write_grid_table(all_jobs, store, show)  # (not when interrupted: the table is of a whole sweep)
             if figure:
                 write_figure(all_jobs, store, Path(out) / "summary.png")
     finally:
@@ -493,6 +502,80 @@ def write_table(all_jobs: Sequence[Job], store: Store) -> Path:
         w.writeheader()
         for row in table:
             w.writerow({k: _cell(row.get(k)) for k in header})
+    return path
+
+
+def headline(all_jobs: Sequence[Job]) -> tuple[str, ...]:
+    """The family's headline metrics (``Family.headline``) of the sweep's scenario."""
+    from flotilla.build import family_of
+
+    if not all_jobs:
+        return ()
+    j = all_jobs[0]
+    return tuple(family_of(scenario_mod.load(j.scenario, list(j.overrides), j.seed)).headline)
+
+
+def grid_table(
+    all_jobs: Sequence[Job], store: Store, show: Sequence[str] | None = None
+) -> tuple[list[str], list[list[str]]]:
+    """One row per grid point: its values, the runs finished, mean ± sd over seeds of each metric.
+
+    Parameters
+    ----------
+    all_jobs : sequence of Job
+    store : Store
+    show : sequence of str, optional
+        Metric columns of ``results.csv`` (default: :func:`headline`, those present).
+
+    Returns
+    -------
+    header, rows
+        Cells as text: ``mean ± sd`` (sample standard deviation, ``ddof = 1``; a single run:
+        its value), ``n/a`` where no run has a number.
+
+    Raises
+    ------
+    ScenarioError
+        A ``show`` key that no run's metrics have (``--show``).
+    """
+    import numpy as np
+
+    header, table = rows(all_jobs, store)
+    keys = [k for k in (all_jobs[0].params if all_jobs else {}) if k != "seed"]
+    if show:
+        missing = [k for k in show if k not in header]
+        if missing and table:
+            raise ScenarioError(
+                "--show", f"no metric {missing[0]!r} in the runs (results.csv's columns: {', '.join(header[len(keys) + 2:])})"
+            )
+        metrics_ = list(show)
+    else:
+        metrics_ = [k for k in headline(all_jobs) if k in header]
+    groups: dict[str, list[dict[str, Any]]] = {}
+    for r in table:
+        groups.setdefault(json.dumps([r.get(k) for k in keys]), []).append(r)
+    out = []
+    for point, members in groups.items():
+        cells = [str(v) for v in json.loads(point)] + [str(len(members))]
+        for m in metrics_:
+            vals = np.asarray([r[m] for r in members if isinstance(r.get(m), int | float) and not isinstance(r.get(m), bool)], float)
+            if vals.size == 0:
+                cells.append("n/a")
+            elif vals.size == 1:
+                cells.append(f"{vals[0]:.4g}")
+            else:
+                cells.append(f"{vals.mean():.4g} ± {vals.std(ddof=1):.2g}")
+        out.append(cells)
+    return [*keys, "runs", *metrics_], out
+
+
+def write_grid_table(all_jobs: Sequence[Job], store: Store, show: Sequence[str] | None = None) -> Path:
+    """Write ``results.md`` (:func:`grid_table` as markdown) atomically; its path."""
+    header, table = grid_table(all_jobs, store, show)
+    path = store.out / "results.md"
+    with atomic_write(path) as fh:
+        k = header.index("runs")  # grid values left, counts and metrics right
+        fh.write(md_table(header, table, align="l" * k + "r" * (len(header) - k)) + "\n")
     return path
 
 

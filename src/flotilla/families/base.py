@@ -155,6 +155,9 @@ class Family:
         The schema of ``[controller.options]``, the settings of a family that has no
         table of its own in :mod:`flotilla.scenario` (none: the table is an error).
         Validated with the scenario; read with :meth:`settings`.
+    headline : tuple of str
+        The metrics a sweep's grid table shows by default (``flotilla sweep``; ``--show``
+        picks others), those a run has.
     """
 
     name: str = ""
@@ -162,6 +165,10 @@ class Family:
     owns: tuple[str, ...] = ()
     requires: tuple[str, ...] = ()
     options: type[BaseModel] | None = None
+    headline: tuple[str, ...] = (
+        "formation_error_final", "place_error_final", "vehicle_collisions", "obstacle_collisions", "unfinished",
+        "fallbacks",
+    )
 
     def settings(self, sc: Scenario) -> Any:
         """``[controller.options]`` validated by :attr:`options` (defaults filled in)."""
