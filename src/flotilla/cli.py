@@ -17,6 +17,7 @@ import threading
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, NoReturn
 
+from flotilla._entry import Interrupts, interrupted
 from flotilla.errors import FlotillaError, ScenarioError
 
 if TYPE_CHECKING:
@@ -70,26 +71,32 @@ def _cmd_run(args: argparse.Namespace) -> int:
             print(live.summary(), file=sys.stderr)
         m = metrics.compute(result)
         write_run(tmp, sc, result, m, figures=not args.no_figures)
-    _print_warnings(m)
+    _print_outcome(args, m, len(sc.vehicles), RUN_KEYS)
     if not args.quiet:
-        keys = (
-            "formation_error_final",
-            "formation_error_rms",
-            "place_error_final",
-            "place_error_max",
-            "string_gain",
-            "min_pair_distance",
-            "collisions",
-            "unfinished",
-            "deadlocks",
-            "livelocks",
-            "cost_mean",
-            "fallbacks",
-            "compat_violations",
-        )
-        print(json.dumps({k: m[k] for k in keys if k in m}, indent=1))
         print(f"wrote {out}/")
     return 0
+
+
+#: the metrics ``flotilla run --json`` prints (``--json`` of ``agents``: ``AGENTS_KEYS``)
+RUN_KEYS = (
+    "formation_error_final", "formation_error_rms", "place_error_final", "place_error_max", "string_gain",
+    "min_pair_distance", "collisions", "unfinished", "deadlocks", "livelocks", "cost_mean", "fallbacks",
+    "compat_violations",
+)
+AGENTS_KEYS = ("formation_error_final", "formation_error_rms", "cost_mean", "fallbacks", "stopped_at")
+
+
+def _print_outcome(args: argparse.Namespace, m: dict[str, Any], vehicles: int, keys: tuple[str, ...]) -> None:
+    """The readout (:mod:`flotilla.readout`) or, with ``--json``, the chosen metrics as JSON; then the warnings."""
+    if not args.quiet:
+        if args.json:
+            print(json.dumps({k: m[k] for k in keys if k in m}, indent=1))
+        else:
+            from flotilla import readout
+
+            for line in readout.lines(m, vehicles):
+                print(line)
+    _print_warnings(m)
 
 
 def _print_warnings(m: dict[str, Any]) -> None:
@@ -253,12 +260,10 @@ def _cmd_agents(args: argparse.Namespace) -> int:
     if code not in (0, 130):
         raise FlotillaError(f"the plant process failed (status {code}); see {out}/runtime/logs/")
     if (out / "metrics.json").exists():
-        _print_warnings(summary(out))  # the same checks as flotilla run, on the plant's metrics
-    if not args.quiet and (out / "metrics.json").exists():
-        m = summary(out)
-        keys = ("formation_error_final", "formation_error_rms", "cost_mean", "fallbacks", "stopped_at")
-        print(json.dumps({k: m[k] for k in keys if k in m}, indent=1))
-        print(f"wrote {out}/")
+        # the same readout and checks as flotilla run, on the plant's metrics
+        _print_outcome(args, summary(out), len(sc.vehicles), AGENTS_KEYS)
+        if not args.quiet:
+            print(f"wrote {out}/")
     return code
 
 
@@ -292,6 +297,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
             ray_address=args.ray_address,
             progress=not args.quiet,
             figure=not args.no_figures,
+            show=_show(args.show),
         )
     except KeyboardInterrupt:
         print(f"flotilla: interrupted; finished runs are kept in {out}/runs/ (rerun to resume)", file=sys.stderr)
@@ -299,8 +305,19 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     for line in sweep.warning_summary(all_jobs, out):
         print(line, file=sys.stderr)
     if not args.quiet:
-        print(f"{len(all_jobs)} runs; wrote {table}")
+        print((out / "results.md").read_text(), end="")
+        print(f"{len(all_jobs)} runs; wrote {table} and {out / 'results.md'}")
     return 0
+
+
+def _show(text: str | None) -> list[str] | None:
+    """``--show key,key``: metric names (results.csv's columns)."""
+    if text is None:
+        return None
+    keys = [k.strip() for k in text.split(",") if k.strip()]
+    if not keys:
+        raise ScenarioError("--show", f"must name metrics separated by commas, got {text!r}")
+    return keys
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
@@ -432,6 +449,7 @@ def parser() -> argparse.ArgumentParser:
     sp.add_argument("--no-figures", action="store_true", help="do not draw the PNG figures")
     sp.add_argument("--allow-large", dest="allow_large", action="store_true", help=_ALLOW_LARGE)
     sp.add_argument("-q", "--quiet", action="store_true", help="print nothing on success")
+    sp.add_argument("--json", action="store_true", help="print the headline metrics as JSON instead of the readout")
     sp.add_argument("--realtime", action="store_true", help="pace simulated time to wall time (for watching)")
     _live_options(sp)
     sp.set_defaults(func=_cmd_run)
@@ -510,6 +528,7 @@ def parser() -> argparse.ArgumentParser:
     g.add_argument("--stall-after", dest="stall_after", type=float, metavar="S", help="an agent whose heartbeats stop for S s of wall time is stalled: not waited for, its updates down (default δ, at least 0.1)")
     sp.add_argument("--no-figures", action="store_true", help="do not draw the PNG figures")
     sp.add_argument("-q", "--quiet", action="store_true", help="print nothing on success")
+    sp.add_argument("--json", action="store_true", help="print the headline metrics as JSON instead of the readout")
     _live_options(sp)
     sp.set_defaults(func=_cmd_agents)
 
@@ -525,6 +544,7 @@ def parser() -> argparse.ArgumentParser:
     sp.add_argument("scenario", help="built-in scenario name or path to a TOML file")
     sp.add_argument("--grid", action="append", default=[], required=True, metavar="KEY=V1,V2,...", help="a scenario key and its values (repeatable; values are TOML)")
     sp.add_argument("--seeds", type=int, help="seeds 0..N-1 for every grid point (default: the scenario's seed)")
+    sp.add_argument("--show", metavar="KEY,KEY", help="metrics of the grid table (results.md; default: the family's headline metrics)")
     sp.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a scenario key for every run (repeatable)")
     sp.add_argument("--executor", choices=["local", "ray"], default="local", help="process pool on this machine (default) or Ray")
     sp.add_argument("--workers", type=int, help="local pool size (default: every core); CPUs of a local Ray")
@@ -580,38 +600,19 @@ def _terminated(signum: int, frame: Any) -> None:
     raise SystemExit(128 + signum)  # unwinds like Ctrl-C: temporary folders are removed
 
 
-class _Interrupts:
-    """SIGINT: raise KeyboardInterrupt, as Python's own handler does, and count it.
-
-    A KeyboardInterrupt raised where the interpreter swallows exceptions (a weakref
-    callback of the import machinery, a ``__del__``: "Exception ignored in ...") would be
-    a lost Ctrl-C: the command ran on and exited 0. :func:`main` exits 130 whenever one
-    was counted.
-    """
-
-    def __init__(self) -> None:
-        self.count = 0
-
-    def __call__(self, signum: int, frame: Any) -> None:
-        self.count += 1
-        raise KeyboardInterrupt
-
-
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of the ``flotilla`` console script."""
-    interrupts = _Interrupts()
-    in_main = threading.current_thread() is threading.main_thread()
-    previous_int = signal.getsignal(signal.SIGINT)
-    if in_main and previous_int is signal.default_int_handler:  # (not when the caller ignores it)
-        signal.signal(signal.SIGINT, interrupts)
-    try:
-        return _main(argv, interrupts)
-    finally:
-        if in_main and previous_int is signal.default_int_handler:
-            signal.signal(signal.SIGINT, previous_int)
+    """The ``flotilla`` command, from Python: :func:`flotilla._entry.main` (the console script)."""
+    from flotilla._entry import main as entry
+
+    return entry(argv)
 
 
-def _main(argv: list[str] | None, interrupts: _Interrupts) -> int:
+def run(argv: list[str] | None, interrupts: Interrupts) -> int:
+    """The command, with the SIGINT handler :mod:`flotilla._entry` installed (counting into ``interrupts``)."""
+    return _main(argv, interrupts)
+
+
+def _main(argv: list[str] | None, interrupts: Interrupts) -> int:
     previous = signal.getsignal(signal.SIGTERM)
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGTERM, _terminated)
@@ -624,30 +625,24 @@ def _main(argv: list[str] | None, interrupts: _Interrupts) -> int:
         print(f"flotilla: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print("flotilla: interrupted", file=sys.stderr)
-        return 130
+        return interrupted()
     except MemoryError:
         print("flotilla: error: out of memory (make the run smaller: vehicles, duration, horizon)", file=sys.stderr)
         return 2
     except OSError as exc:  # the file system said no (disk full, permissions changed mid-run...)
         if interrupts.count:
-            return _interrupted()
+            return interrupted()
         where = f"{exc.filename}: " if exc.filename else ""
         print(f"flotilla: error: {where}{exc.strerror or exc}", file=sys.stderr)
         return 2
     except Exception:
         if interrupts.count:  # a failure that a swallowed Ctrl-C caused (a module left half imported...)
-            return _interrupted()
+            return interrupted()
         raise
     finally:
         if threading.current_thread() is threading.main_thread():
             signal.signal(signal.SIGTERM, previous)
     return code
-
-
-def _interrupted() -> int:
-    print("flotilla: interrupted", file=sys.stderr)
-    return 130
 
 
 if __name__ == "__main__":  # pragma: no cover
