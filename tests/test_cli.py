@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from flotilla import scenario
+from flotilla import bench, scenario
 from flotilla.cli import main
 from flotilla.sim.result import Result
 
@@ -204,7 +204,8 @@ def test_bench_smoke_writes_records(tmp_path: Path, capsys) -> None:
     names = {(r["name"], r["metric"], r["unit"]) for r in recs}
     assert ("drhc.relative.local_solve", "median", "us") in names
     assert ("drhc.absolute.local_solve", "p95", "us") in names
-    assert ("drhc.sim1.controller_total", "total", "ms") in names
+    assert ("drhc.sim1.relative.controller_total", "total", "ms") in names
+    assert not bench.duplicates([bench.Record(**r) for r in recs])  # each figure once
     assert all(set(r) == {"name", "metric", "value", "unit"} for r in recs)
     assert main(["bench", "nope"]) == 2
 

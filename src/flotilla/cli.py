@@ -337,8 +337,9 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         check_target(args.out, "--out", "folder")
         if Path(args.out).exists() and kind_of(args.out) not in ("bench", "empty"):
             raise ScenarioError("--out", f"{args.out!r} exists and is not a flotilla bench folder; it is never written into")
-    records = bench.run(suites, quick=args.quick, progress=not args.quiet)
-    print(bench.table(records))
+    by_suite = bench.run_suites(suites, quick=args.quick, progress=not args.quiet)
+    records = [r for rs in by_suite.values() for r in rs]
+    print(bench.grouped_table(by_suite))
     if args.json:
         bench.write_records(args.json, records)
         print(f"wrote {args.json}")

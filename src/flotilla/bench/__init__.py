@@ -19,7 +19,14 @@ from flotilla.bench.e2e import e2e as e2e_suite
 from flotilla.bench.fukushima import bench_miqp
 from flotilla.bench.live import live
 from flotilla.bench.perf import centralized, families, peers, plot_scale, scale
-from flotilla.bench.record import Record, read_records, table, write_records
+from flotilla.bench.record import (
+    Record,
+    duplicates,
+    grouped_table,
+    read_records,
+    table,
+    write_records,
+)
 from flotilla.bench.runtime import suite as runtime_suite
 from flotilla.bench.swap import swap_suite
 from flotilla.bench.wheeled import bench_steps
@@ -55,13 +62,45 @@ def suites() -> dict[str, Suite]:
 def run(
     names: list[str] | None = None, quick: bool = False, progress: bool = True
 ) -> list[Record]:
-    """Run the named suites (all when ``None``)."""
+    """Run the named suites (all when ``None``); their records in one list."""
+    return [r for records in run_suites(names, quick, progress).values() for r in records]
+
+
+def run_suites(
+    names: list[str] | None = None, quick: bool = False, progress: bool = True
+) -> dict[str, list[Record]]:
+    """Run the named suites (all when ``None``): each suite's records, by suite.
+
+    Warnings that the libraries the suites drive raise (``warnings.warn``: CasADi's, runpy's,
+    NumPy's...) are collected rather than printed among the rows: each distinct one is
+    printed once on stderr at the end.
+
+    Raises
+    ------
+    ValueError
+        A suite that measured one figure twice (a defect of the suite).
+    """
+    import sys
+    import warnings
+
     known = suites()
     chosen = names or list(known)
-    records: list[Record] = []
-    for name in tqdm(chosen, desc="bench", unit="suite", disable=not progress):
-        records.extend(known[name](quick))
-    return records
+    out: dict[str, list[Record]] = {}
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        for name in tqdm(chosen, desc="bench", unit="suite", disable=not progress):
+            out[name] = list(known[name](quick))
+            twice = duplicates(out[name])
+            if twice:
+                raise ValueError(f"bench suite {name!r} measured {twice[0]} more than once")
+    seen: set[str] = set()
+    for w in caught:
+        first = next((ln.strip() for ln in str(w.message).splitlines() if ln.strip()), "")
+        text = f"{w.category.__name__}: {first} ({Path(w.filename).name}:{w.lineno})"
+        if text not in seen:
+            seen.add(text)
+            print(f"bench: warning from a library (shown once): {text}", file=sys.stderr)
+    return out
 
 
 def write_report(records: list[Record], directory: str | Path) -> list[Path]:
@@ -81,8 +120,11 @@ def write_report(records: list[Record], directory: str | Path) -> list[Path]:
 __all__ = [
     "SUITES",
     "Record",
+    "duplicates",
+    "grouped_table",
     "read_records",
     "run",
+    "run_suites",
     "suites",
     "table",
     "write_records",

@@ -41,8 +41,4 @@ def drhc(quick: bool) -> list[Record]:
                 f"drhc.sim1.{tag}.controller_total", "total", 1e3 * float(np.median(totals)), "ms"
             )
         )
-        if case == "relative" and not limited:
-            out.append(
-                Record("drhc.sim1.controller_total", "total", 1e3 * float(np.median(totals)), "ms")
-            )
     return out

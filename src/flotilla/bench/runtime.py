@@ -46,7 +46,10 @@ def latency(n: int = 2000, gap: float = 0.001, warmup: int = 200) -> Array:
     key = f"flotilla/{_RUN}/1/plan"
     total = n + warmup
     proc = subprocess.Popen(
-        [sys.executable, "-m", "flotilla.bench.runtime", "receive", recv_ep, key, str(total)],
+        # (not ``-m flotilla.bench.runtime``: the bench package imports this module, and runpy
+        # warns when a module it is asked to run as __main__ is already imported)
+        [sys.executable, "-c", "import sys; from flotilla.bench.runtime import _receive; _receive(sys.argv[1], sys.argv[2], int(sys.argv[3]))",
+         recv_ep, key, str(total)],
         stdout=subprocess.PIPE,
         stdin=subprocess.DEVNULL,
         text=True,
