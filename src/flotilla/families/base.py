@@ -131,6 +131,12 @@ def make_meta(sc: Scenario, family: Family, parts: FleetParts) -> dict[str, Any]
         "Q_rel": weight(parts.Q_rel, eye_e),
         "R": weight(parts.R, eye_u),
     }
+    # the bounds a figure draws (|u_i| <= u_max, the speed <= v_max), where the scenario has them
+    u_max = getattr(sc.controller, "u_max", None)
+    if isinstance(u_max, int | float):
+        meta["u_max"] = float(u_max)
+    if sc.model.v_max is not None:
+        meta["v_max"] = float(sc.model.v_max)
     meta.update(parts.meta)
     return meta
 

@@ -128,7 +128,7 @@ def positions(
                 v,
                 color="k",
                 lw=1.4,
-                label=f"leader {r.vehicles[v]}{label_suffix}" if i < 3 else None,
+                label=(f"leaders ({min(len(lead), MAX_SERIES)} of {len(lead)} shown){label_suffix}" if i == 0 else None),
             )
         if not oned:  # the whole fleet at the end, as points
             last = r.states[-1]
@@ -140,6 +140,8 @@ def positions(
                 ms=1,
                 label="all vehicles at the end",
             )
+    if not oned:
+        _starts_and_goals(r, ax, pos, label_suffix)
     if oned:
         ax.set_xlabel("t (s)")
         ax.set_ylabel(f"{r.state_names[pos[0]]} (m)")
@@ -150,6 +152,18 @@ def positions(
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=8)
     return fig
+
+
+def _starts_and_goals(r: Result, ax: plt.Axes, pos: list[int], label_suffix: str) -> None:
+    """Every vehicle's start (open circle) and, where the run has goals, its goal (cross), top view."""
+    first = r.states[0]
+    ax.plot(first[:, pos[0]], first[:, pos[1]], "o", mfc="none", mec="0.3", ms=3, lw=0,
+            label=f"starts{label_suffix}")  # fmt: skip
+    goals = r.meta.get("goals")
+    if goals is not None:
+        G = np.asarray(goals, float)
+        if G.ndim == 2 and G.shape[1] >= 2:
+            ax.plot(G[:, 0], G[:, 1], "x", color="C3", ms=4, lw=0, label=f"goals{label_suffix}")
 
 
 def formation_error(r: Result) -> Figure:
@@ -191,6 +205,11 @@ def inputs(r: Result) -> Figure:
         for i, name in enumerate(r.input_names[:2]):
             bands(ax, r.times, r.inputs[:, :, i], name, color=f"C{i}", step=True)
         ax.legend(fontsize=7, ncol=2 if m > 1 else 1)
+    u_max = r.meta.get("u_max")
+    if u_max is not None:  # the bound every input component keeps
+        for sign in (1.0, -1.0):
+            ax.axhline(sign * u_max, color="k", ls="--", lw=0.8, label="±u_max" if sign > 0 else None)
+        ax.legend(fontsize=7, ncol=2)
     ax.set_xlabel("t (s)")
     ax.set_ylabel("input")
     ax.grid(True, alpha=0.3)
