@@ -344,11 +344,11 @@ def test_seeking_a_goal_runs_at_the_speed_then_brakes_into_it() -> None:
     own = np.array([[0.0, 0.0], [0.0, 0.0], [0.0, 0.0]])
     target = np.array([[10.0, 0.0], [0.0, 0.3], [0.02, 0.0]])
     e = np.sqrt((target**2).sum(axis=1))
-    pos, vel = seek(own, target, e, np.full(3, 1.0), 0.5, 0.05, True, 2.0)
+    pos, vel = seek(own, target, e, np.full(3, 1.0), 0.5, 0.05, True, 1.0)
     speed = np.sqrt((vel**2).sum(axis=1))
     np.testing.assert_allclose(speed[:2], [1.0, np.sqrt(2 * 0.5 * 0.3)], atol=1e-12)
     np.testing.assert_allclose(vel[0] / speed[0], [1.0, 0.0], atol=1e-12)
-    np.testing.assert_allclose(pos[0], [1.0, 0.0], atol=1e-12)  # half the horizon at the speed
-    np.testing.assert_allclose(pos[1], [0.0, min(0.3, 0.5 * 2.0 * speed[1])], atol=1e-12)
+    np.testing.assert_allclose(pos[0], [1.0, 0.0], atol=1e-12)  # the lead (1 s) at the speed
+    np.testing.assert_allclose(pos[1], [0.0, min(0.3, 1.0 * speed[1])], atol=1e-12)
     np.testing.assert_allclose(pos[2], target[2])  # within the hold distance: the goal, at rest
     np.testing.assert_allclose(vel[2], 0.0)

@@ -48,6 +48,7 @@ from flotilla.control.keepout.batch import (
     RowBatchSolver,
 )
 from flotilla.control.keepout.corridors import obstacle_corridor_rows, rest_box_rows, terminal_rows
+from flotilla.control.keepout.deadlock import seek_lead
 from flotilla.control.keepout.fleet_rows import fleet_rows
 from flotilla.control.keepout.geometry import dot_last, obstacle_rows, pair_factor, rotate_normals
 from flotilla.control.keepout.messages import PredictedControl
@@ -56,9 +57,11 @@ from flotilla.control.keepout.subgoals import (
     REACH,
     SEEK_DECEL,
     detour_aims,
+    keep_right,
     priority_yields,
     right_of,
     seek,
+    seek_speed,
 )
 from flotilla.formation.stacked import StackedReferences
 from flotilla.models.base import Array
@@ -188,6 +191,10 @@ class LeaderArrays:
         self.PU_ext: Array | None = None
         if self.stop_U is not None and self.stop_U.shape[0] == self.d:
             self.PU_ext = np.concatenate([self.PU, self.stop_U[None]], axis=0)
+        #: each member's seek lead (s; subgoals.cruise_lead on the shared problem, per speed)
+        seeking = self.avoidance.deadlock == "priority"
+        leads = {v: seek_lead(c0, v) for v in set(self.speeds[np.isfinite(self.speeds)].tolist())} if seeking else {}
+        self.leads = np.array([leads.get(v, 0.5 * self.N * self.dt) for v in self.speeds.tolist()])
         self.bound = c0.compatibility_bound
         self.H = st.problem.H
         self.box = BatchedBoxQP(self.H, threads=1)
@@ -216,6 +223,7 @@ class LeaderArrays:
         self.yields = np.zeros(V, dtype=np.intp)
         self.sent_to_goal = np.full(V, -1.0)  # each member's distance to its goal, as last sent
         self.waited = np.zeros(V)  # each member's time stuck, as its messages tell
+        self.slow = np.zeros(V)  # how long each member has been held back (subgoals.keep_right), s
         self.neighbors = np.zeros(V, dtype=np.intp)  # neighbours with rows at the last update
         #: every sender's (distance to its goal, time stuck) of its last message (the fleet sets it)
         self._sender_info: dict[str, tuple[float, float]] = {}
@@ -450,16 +458,27 @@ class LeaderArrays:
         if s.deadlock == "priority":  # seek the goal from here (or a subgoal past the parked neighbour ahead)
             act = free & ~yielded & self.has_goal & np.isfinite(self.speeds)
             aim = self.goals.copy()
+            moving = np.zeros(self.V, dtype=bool)
             if paths is not None and pairs is not None and own is not None and len(senders):
+                moving = self._moving_near(p, act, senders, paths, pairs, own)
                 det = self._detour(p, act & far, senders, paths, pairs, own)
                 hit = ~np.isnan(det[:, 0])
                 aim[hit] = det[hit]
             if act.any():
                 gap_g = self.goals[act] - p[act]
                 u_max = self.settings.u_max
+                to_goal = np.sqrt(dot_last(gap_g, gap_g))
+                decel = SEEK_DECEL * (u_max or np.inf)
+                turn = None
+                if self.vel.size:  # keep right when held back
+                    crowded = moving[act] & (to_goal > s.goal_tolerance)
+                    self.slow[act], turn = keep_right(
+                        self.slow[act], p[act], aim[act], X[act][:, self.vel], seek_speed(self.speeds[act], decel, to_goal),
+                        crowded, self.dt, to_goal, 2 * self.radii[act] + s.margin,
+                    )
                 pos, vel = seek(
-                    p[act], aim[act], np.sqrt(dot_last(gap_g, gap_g)), self.speeds[act],
-                    SEEK_DECEL * (u_max or np.inf), 0.5 * s.goal_tolerance, bool(self.vel.size), self.N * self.dt,
+                    p[act], aim[act], to_goal, self.speeds[act], decel, 0.5 * s.goal_tolerance, bool(self.vel.size),
+                    self.leads[act], turn,
                 )
                 Q[act, goal_sl] = pos
                 if self.vel.size:
@@ -470,6 +489,25 @@ class LeaderArrays:
             if bias.any():
                 side = rotate_normals(gap[bias], -math.pi / 2)
                 Q[bias, goal_sl] = goal[bias] + s.tangential_bias * side
+
+    def _moving_near(
+        self, p: Array, act: NDArray[np.bool_], senders: Sequence[str], paths: Array, pairs: Ix, own: Ix,
+    ) -> NDArray[np.bool_]:
+        """Which members ``act`` have a neighbour not parked at its goal within ``REACH`` keep-out distances."""
+        s = self.avoidance
+        vi, sj = pairs[:, 0], pairs[:, 1]
+        ok = act[vi] & (sj != own[vi])
+        vi, sj = vi[ok], sj[ok]
+        out = np.zeros(self.V, dtype=bool)
+        if vi.size == 0:
+            return out
+        msgs = self._sender_info
+        tg = np.array([msgs.get(v, (-1.0, 0.0))[0] for v in senders])
+        gap_v = paths[sj, 0] - p[vi]
+        near = np.sqrt(dot_last(gap_v, gap_v)) <= REACH * (2 * self.radii[vi] + s.margin)
+        parked = (tg[sj] >= 0.0) & (tg[sj] <= s.goal_tolerance)
+        out[vi[near & ~parked]] = True
+        return out
 
     def _detour(
         self, p: Array, act: NDArray[np.bool_], senders: Sequence[str], paths: Array, pairs: Ix, own: Ix,

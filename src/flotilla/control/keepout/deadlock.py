@@ -25,12 +25,15 @@ from flotilla.control.keepout.messages import PredictedControl
 from flotilla.control.keepout.subgoals import (
     REACH,
     SEEK_DECEL,
+    cruise_lead,
     detour_aims,
     goal_of,
     goal_speed,
+    keep_right,
     priority_yields,
     right_of,
     seek,
+    seek_speed,
 )
 from flotilla.models.base import Array
 
@@ -56,6 +59,8 @@ class DeadlockRule:
         self.goal = goal_of(ctrl.reference) if ctrl.leader is None else None
         #: and its speed (the priority rule seeks the goal at it: subgoals.seek)
         self.speed = goal_speed(ctrl.reference) if self.goal is not None else None
+        #: the seek reference's lead (s), computed on the first seek (subgoals.cruise_lead)
+        self.lead: float | None = None
         self.reset()
 
     def reset(self) -> None:
@@ -68,6 +73,8 @@ class DeadlockRule:
         self.waited = 0.0
         #: its distance to its goal as its last message told (negative: none), m
         self.sent_to_goal = -1.0
+        #: how long it has been held back, for keeping right (subgoals.keep_right), s
+        self.slow = 0.0
 
     def steer(self, t: float, observation: Any, q: Array, inbox: Inbox | None = None) -> None:
         """Deadlock resolution of a vehicle tracking its own goal (a leader): edit ``q``.
@@ -129,10 +136,20 @@ class DeadlockRule:
             # seek the goal from here (or a subgoal past the parked neighbour ahead)
             aim = self._detour(p, inbox) if far else None
             gap = self.goal - p
+            target = (self.goal if aim is None else aim)[None]
+            to_goal = np.sqrt(dot_last(gap, gap))[None]
+            speed_ = np.array([self.speed])
+            decel = SEEK_DECEL * (ctrl.s.u_max or np.inf)
+            turn = None
+            if vel:  # keep right when held back
+                crowded = np.array([self._moving_near(p, inbox)]) & (to_goal > s.goal_tolerance)
+                level, turn = keep_right(
+                    np.array([self.slow]), p[None], target, x[vel][None], seek_speed(speed_, decel, to_goal), crowded,
+                    ctrl.update_period, to_goal, 2 * self.avoider.radius + s.margin,
+                )
+                self.slow = float(level[0])
             pos, vel_ref = seek(
-                p[None], (self.goal if aim is None else aim)[None], np.sqrt(dot_last(gap, gap))[None],
-                np.array([self.speed]), SEEK_DECEL * (ctrl.s.u_max or np.inf), 0.5 * s.goal_tolerance, bool(vel),
-                ctrl._N * ctrl.update_period,
+                p[None], target, to_goal, speed_, decel, 0.5 * s.goal_tolerance, bool(vel), self._lead(), turn,
             )
             q[nz : nz + d] = pos[0]
             if vel:
@@ -144,6 +161,28 @@ class DeadlockRule:
             # common centre all pass it on the same side and circulate instead of meeting head-on
             side = rotate_normals((goal - p)[None], -math.pi / 2)[0]
             q[nz : nz + d] = goal + s.tangential_bias * side
+
+    def _lead(self) -> float:
+        """The seek reference's lead, s (:func:`seek_lead`)."""
+        if self.lead is None:
+            self.lead = seek_lead(self.ctrl, self.speed)
+        return self.lead
+
+    def _moving_near(self, p: Array, inbox: Inbox | None) -> bool:
+        """Whether a neighbour not parked at its goal is within ``REACH`` keep-out distances (keep right)."""
+        s = self.avoider.s
+        if inbox is None:
+            return False
+        reach = REACH * (2 * self.avoider.radius + s.margin)
+        for v, msg in inbox.messages.items():
+            if v == self.ctrl.vehicle or not isinstance(msg, PredictedControl) or msg.dim == 0:
+                continue
+            if 0.0 <= msg.to_goal <= s.goal_tolerance:
+                continue
+            g = msg.path()[0] - p
+            if float(np.sqrt(dot_last(g, g))) <= reach:
+                return True
+        return False
 
     def _detour(self, p: Array, inbox: Inbox | None) -> Array | None:
         """The priority rule's subgoal past the nearest parked neighbour ahead (:func:`detour_aims`), or None."""
@@ -194,6 +233,35 @@ class DeadlockRule:
         return None if k < 0 else P[k]
 
 
+def seek_lead(ctrl: Any, speed: float | None) -> float:
+    """The lead of a controller's seek reference at ``speed``, s.
+
+    Where ``speed`` is the speed bound itself (``model.v_max``), half the horizon: the reference
+    then pushes the vehicle against the bound, which holds it there (a lone vehicle reaches 95 %
+    of the speed in 0.96 s, against 1.86 s at the equilibrium lead). Else the lead at which
+    cruising at ``speed`` is the controller's own equilibrium (:func:`cruise_lead` on its
+    problem, −0.43 s with corridors for the built-ins' weights): half the horizon there made a
+    vehicle without a speed bound cruise at 1.7 m/s for a 1 m/s reference. Half the horizon
+    also where that has no root, or without velocities.
+    """
+    half = 0.5 * ctrl._N * ctrl.update_period
+    vel = list(ctrl.base.velocity_indices)
+    lim = ctrl.s.limits
+    v_max = lim.v_max if lim is not None else None
+    if speed is None or not vel or speed <= 0 or (v_max is not None and speed >= v_max * (1.0 - 1e-9)):
+        return half
+    st = ctrl.structure
+    la = ctrl._avoid
+    stop_U = getattr(la, "stop_U", None) if la is not None and la.stop is not None else None
+    stop_q = getattr(la, "stop_q", None) if stop_U is not None else None
+    lead = cruise_lead(
+        st.problem.H, st.F, ctrl.pm.nz, vel[0], len(ctrl.base.position_indices), float(speed), st.lb0, st.ub0,
+        stop_U, stop_q, ctrl.s.u_max,
+    )
+    return half if not np.isfinite(lead) else lead
+
+
 __all__ = [
     "DeadlockRule",
+    "seek_lead",
 ]

@@ -32,6 +32,7 @@ with all pairs, the same arithmetic (so the same decisions).
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -213,7 +214,7 @@ def goal_speed(reference: Any) -> float | None:
 
 def seek(
     own: Array, target: Array, to_goal: Array, speed: Array, decel: float, hold: float, velocity: bool,
-    horizon: float,
+    lead: float | Array, turn: Array | None = None,
 ) -> tuple[Array, Array]:
     """The reference of a vehicle that seeks its goal from where it is (the priority rule's subgoal).
 
@@ -221,9 +222,15 @@ def seek(
     reached the goal it pulls the vehicle in with zero velocity, slowly; LSC's planners seek the
     (sub)goal instead. So: velocity reference toward ``target`` at
     ``v = min(speed, √(2 decel ‖g − p‖))`` (full speed, then the braking profile of ``decel`` into
-    the goal), position reference ahead of the own position by ``v`` over half the ``horizon``
-    (at most to the target: the reference is held over the horizon, so this is where a vehicle
-    moving at ``v`` is on average); within ``hold`` of the goal the goal itself, at rest.
+    the goal), position reference ahead of the own position by ``v × lead`` (at most to the
+    target; :func:`cruise_lead`); within ``hold`` of the goal the goal itself, at rest. The
+    controller propagates the reference over its horizon at the reference's velocity
+    (``r_k = r_0 + k δ v``), so near the goal the reference runs past it: a vehicle alone keeps
+    0.99 m/s until 0.25 m from its goal, overshoots it by 0.23 m and settles 1.8 s after the free
+    flight. Holding the goal at rest over the braking distance instead arrives 0.7 s after alone,
+    but in a crowd the controller's regulation to a point (its weights: slow for small errors)
+    left vehicles creeping near their goals (random N = 100: makespan 34-42 s, against 32.8 s,
+    docs/avoidance.md), so the pull toward the goal stays.
 
     Parameters
     ----------
@@ -236,8 +243,10 @@ def seek(
         m.
     velocity : bool
         The state has velocities.
-    horizon : float
-        s.
+    lead : float or ndarray, shape (V,)
+        s (:func:`cruise_lead`).
+    turn : ndarray, shape (V,), optional
+        Turn the direction to the target this far to the right, rad (:func:`keep_right`).
 
     Returns
     -------
@@ -246,11 +255,129 @@ def seek(
     way = target - own
     L = np.sqrt(dot_last(way, way))
     u = way / np.maximum(L, 1e-12)[:, None]
-    v = np.minimum(speed, np.sqrt(2.0 * decel * to_goal))
+    if turn is not None:  # keep right: the direction turned clockwise by ``turn``
+        u = np.cos(turn)[:, None] * u + np.sin(turn)[:, None] * right_of(u)
+    v = seek_speed(speed, decel, to_goal)
     at = (to_goal <= hold)[:, None]
-    lead = np.minimum(0.5 * v * horizon, L)[:, None]
+    ahead = np.minimum(lead * v, L)[:, None]
     vel = np.where(at, 0.0, v[:, None] * u) if velocity else np.zeros_like(own)
-    return np.where(at, target, own + lead * u), vel
+    return np.where(at, target, own + ahead * u), vel
+
+
+def seek_speed(speed: Array, decel: float, to_goal: Array) -> Array:
+    """The speed :func:`seek` asks for: ``min(speed, √(2 decel ‖g − p‖))``, m/s."""
+    out: Array = np.minimum(speed, np.sqrt(2.0 * decel * to_goal))
+    return out
+
+
+def keep_right(
+    level: Array, own: Array, target: Array, velocity: Array, wanted: Array, crowded: NDArray[np.bool_], dt: float,
+    to_goal: Array, keepout: float | Array,
+) -> tuple[Array, Array]:
+    """The keep-right rule of the priority rule: each vehicle's new slow level and its turn, rad.
+
+    A vehicle that neighbours hold back (with neighbours, its velocity toward its target below
+    ``SLOW × wanted`` for longer than ``TURN_GRACE``) turns its seek direction to the right,
+    by up to ``TURN`` over ``TURN_RAMP`` more seconds, and back as it gets going again (the
+    level, in seconds, counts up while slowed, down otherwise). This is LSC's right-hand rule
+    made gradual: two vehicles that meet head-on both keep right and pass; a crowd converging
+    on one point (a swap) turns into a roundabout, where going round is progress toward the
+    antipodal goal, instead of a jam where everybody waits.
+
+    Parameters
+    ----------
+    level : ndarray, shape (V,)
+        s.
+    own, target, velocity : ndarray, shape (V, d)
+    wanted : ndarray, shape (V,)
+        The seek speed, m/s.
+    crowded : ndarray of bool, shape (V,)
+        With neighbours (rows at the last update).
+    dt : float
+        δ, s.
+    to_goal : ndarray, shape (V,)
+        Distance to the final goal, m: the turn fades out linearly within ``TURN_FADE`` keep-out
+        distances of it (a vehicle about to arrive heads for its goal).
+    keepout : float or ndarray, shape (V,)
+        The keep-out distance ``2 r + margin``, m.
+    """
+    way = target - own
+    L = np.sqrt(dot_last(way, way))
+    toward = dot_last(velocity, way) / np.maximum(L, 1e-12)
+    slow = crowded & (toward < SLOW * wanted)
+    new = np.clip(level + np.where(slow, dt, -dt), 0.0, TURN_GRACE + TURN_RAMP)
+    fade = np.clip(to_goal / (TURN_FADE * np.asarray(keepout, float)), 0.0, 1.0)
+    turn = TURN * np.clip((new - TURN_GRACE) / TURN_RAMP, 0.0, 1.0) * fade
+    return new, turn
+
+
+def cruise_lead(
+    H: Array, F: Array, nz: int, vel: int, d: int, speed: float, lb: Array, ub: Array,
+    stop_U: Array | None = None, stop_q: Array | None = None, u_max: float | None = None,
+) -> float:
+    """The lead of :func:`seek` (s) at which cruising at ``speed`` is the controller's equilibrium.
+
+    A vehicle at rest relative to the reference frame, moving at ``speed`` along the first axis,
+    with the reference ``(p + L e₁, speed e₁)`` held over the horizon, plans a first input that
+    grows with ``L``; the lead ``L / speed`` that makes it zero is what a seek reference needs so
+    that the vehicle neither slows below ``speed`` nor pushes past it. Solved on the controller's
+    own condensed problem ``min ½ Uᵀ H U + (F q)ᵀ U``, ``lb ≤ U ≤ ub``, with the stop input's
+    bounds where corridors pad the plan (``stop_U U + stop_q q`` within ``±u_max``), by bisection
+    on ``L`` (the first input is non-decreasing in it).
+
+    Parameters
+    ----------
+    H : ndarray, shape (n_U, n_U)
+    F : ndarray, shape (n_U, n_q)
+    nz : int
+        The state's size (``q = (x, position reference, velocity reference, …)``).
+    vel : int
+        The index of the first axis' velocity in the state.
+    d : int
+        Position components.
+    speed : float
+        m/s.
+    lb, ub : ndarray, shape (n_U,)
+    stop_U, stop_q : ndarray, optional
+        The stop input's map (corridors), shapes (m, n_U) and (m, n_q).
+    u_max : float, optional
+
+    Returns
+    -------
+    float
+        The lead, s (NaN if the first input does not change sign on ``|L| ≤ 100 s × speed``).
+    """
+    from flotilla.solvers.base import QP
+    from flotilla.solvers.daqp_backend import solve_qp
+
+    nq = F.shape[1]
+    rows = stop_U is not None and stop_q is not None and u_max is not None
+
+    def first(L: float) -> float:
+        q = np.zeros(nq)
+        q[vel] = speed
+        q[nz] = L
+        q[nz + d] = speed
+        f = F @ q
+        if rows:
+            assert stop_U is not None and stop_q is not None and u_max is not None
+            c = stop_q @ q
+            qp = QP(H, f, lb, ub, stop_U, -u_max - c, u_max - c)
+        else:
+            qp = QP(H, f, lb, ub)
+        sol = solve_qp(qp, primal_tol=1e-10)
+        return float(sol.x[0])
+
+    lo, hi = -100.0 * speed, 100.0 * speed
+    if not (first(lo) < 0.0 < first(hi)):
+        return float("nan")
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        if first(mid) < 0.0:
+            lo = mid
+        else:
+            hi = mid
+    return 0.5 * (lo + hi) / speed
 
 
 def right_of(direction: Array) -> Array:
@@ -273,4 +400,12 @@ SEEK_DECEL = 0.5
 BLOCKS = 1.05
 #: parked neighbours at most this many keep-out distances ahead are passed
 LOOKAHEAD = 3.0
-__all__ = ["BLOCKS", "DETOUR", "LOOKAHEAD", "REACH", "SEEK_DECEL", "detour_aims", "goal_of", "goal_speed", "higher_priority", "priority_yields", "right_of", "seek"]
+#: keep right (:func:`keep_right`): slower than this share of the seek speed toward the target is held back
+SLOW = 0.5
+#: held back this long (s) before turning, then turning up to ``TURN`` (rad) over ``TURN_RAMP`` s
+TURN_GRACE = 1.0
+TURN_RAMP = 1.0
+TURN = math.radians(60.0)
+#: the turn fades out within this many keep-out distances of the goal
+TURN_FADE = 4.0
+__all__ = ["BLOCKS", "DETOUR", "LOOKAHEAD", "REACH", "SEEK_DECEL", "SLOW", "TURN", "TURN_FADE", "TURN_GRACE", "TURN_RAMP", "cruise_lead", "detour_aims", "goal_of", "goal_speed", "higher_priority", "keep_right", "priority_yields", "right_of", "seek", "seek_speed"]
