@@ -56,6 +56,7 @@ from flotilla.control.keepout.rows import Rows, solve_with_rows
 from flotilla.control.keepout.subgoals import (
     REACH,
     SEEK_DECEL,
+    braking_distance,
     detour_aims,
     keep_right,
     priority_yields,
@@ -459,11 +460,12 @@ class LeaderArrays:
             act = free & ~yielded & self.has_goal & np.isfinite(self.speeds)
             aim = self.goals.copy()
             moving = np.zeros(self.V, dtype=bool)
+            detoured = np.zeros(self.V, dtype=bool)
             if paths is not None and pairs is not None and own is not None and len(senders):
                 moving = self._moving_near(p, act, senders, paths, pairs, own)
                 det = self._detour(p, act & far, senders, paths, pairs, own)
-                hit = ~np.isnan(det[:, 0])
-                aim[hit] = det[hit]
+                detoured = ~np.isnan(det[:, 0])
+                aim[detoured] = det[detoured]
             if act.any():
                 gap_g = self.goals[act] - p[act]
                 u_max = self.settings.u_max
@@ -476,9 +478,15 @@ class LeaderArrays:
                         self.slow[act], p[act], aim[act], X[act][:, self.vel], seek_speed(self.speeds[act], decel, to_goal),
                         crowded, self.dt, to_goal, 2 * self.radii[act] + s.margin,
                     )
+                brake = None
+                if self.vel.size and u_max is not None:
+                    brake = np.where(
+                        detoured[act], -np.inf,
+                        braking_distance(p[act], self.goals[act], X[act][:, self.vel], u_max, self.dt),
+                    )
                 pos, vel = seek(
                     p[act], aim[act], to_goal, self.speeds[act], decel, 0.5 * s.goal_tolerance, bool(self.vel.size),
-                    self.leads[act], turn,
+                    self.leads[act], turn, brake,
                 )
                 Q[act, goal_sl] = pos
                 if self.vel.size:

@@ -25,6 +25,7 @@ from flotilla.control.keepout.messages import PredictedControl
 from flotilla.control.keepout.subgoals import (
     REACH,
     SEEK_DECEL,
+    braking_distance,
     cruise_lead,
     detour_aims,
     goal_of,
@@ -148,8 +149,11 @@ class DeadlockRule:
                     ctrl.update_period, to_goal, 2 * self.avoider.radius + s.margin,
                 )
                 self.slow = float(level[0])
+            brake = None
+            if vel and aim is None and ctrl.s.u_max is not None:
+                brake = braking_distance(p[None], self.goal[None], x[vel][None], ctrl.s.u_max, ctrl.update_period)
             pos, vel_ref = seek(
-                p[None], target, to_goal, speed_, decel, 0.5 * s.goal_tolerance, bool(vel), self._lead(), turn,
+                p[None], target, to_goal, speed_, decel, 0.5 * s.goal_tolerance, bool(vel), self._lead(), turn, brake,
             )
             q[nz : nz + d] = pos[0]
             if vel:

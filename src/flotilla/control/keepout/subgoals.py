@@ -214,7 +214,7 @@ def goal_speed(reference: Any) -> float | None:
 
 def seek(
     own: Array, target: Array, to_goal: Array, speed: Array, decel: float, hold: float, velocity: bool,
-    lead: float | Array, turn: Array | None = None,
+    lead: float | Array, turn: Array | None = None, brake: Array | None = None,
 ) -> tuple[Array, Array]:
     """The reference of a vehicle that seeks its goal from where it is (the priority rule's subgoal).
 
@@ -223,14 +223,16 @@ def seek(
     (sub)goal instead. So: velocity reference toward ``target`` at
     ``v = min(speed, √(2 decel ‖g − p‖))`` (full speed, then the braking profile of ``decel`` into
     the goal), position reference ahead of the own position by ``v × lead`` (at most to the
-    target; :func:`cruise_lead`); within ``hold`` of the goal the goal itself, at rest. The
-    controller propagates the reference over its horizon at the reference's velocity
-    (``r_k = r_0 + k δ v``), so near the goal the reference runs past it: a vehicle alone keeps
-    0.99 m/s until 0.25 m from its goal, overshoots it by 0.23 m and settles 1.8 s after the free
-    flight. Holding the goal at rest over the braking distance instead arrives 0.7 s after alone,
-    but in a crowd the controller's regulation to a point (its weights: slow for small errors)
-    left vehicles creeping near their goals (random N = 100: makespan 34-42 s, against 32.8 s,
-    docs/avoidance.md), so the pull toward the goal stays.
+    target; :func:`cruise_lead`); within ``hold`` of the goal, and within the distance where it
+    must brake at the input bound (``brake``, :func:`braking_distance`), the goal itself, at
+    rest. The controller propagates the reference over its horizon at the reference's velocity
+    (``r_k = r_0 + k δ v``), so near the goal a reference with a velocity runs past it: a vehicle
+    alone kept 0.99 m/s until 0.25 m from its goal, overshot it by 0.23 m and settled 1.8 s after
+    the free flight (0.7 s with the goal at rest once it must brake). Holding the goal at rest
+    over a fixed distance instead (where the profile is below ``speed``) left vehicles that had
+    slowed in a crowd creeping near their goals (the controller's regulation to a point is slow
+    for small errors); with the braking distance of the actual speed, a slow vehicle is still
+    pulled in.
 
     Parameters
     ----------
@@ -247,6 +249,9 @@ def seek(
         s (:func:`cruise_lead`).
     turn : ndarray, shape (V,), optional
         Turn the direction to the target this far to the right, rad (:func:`keep_right`).
+    brake : ndarray, shape (V,), optional
+        Where the target is the goal, the distance in which the vehicle must start braking
+        (:func:`braking_distance`; ``-inf`` elsewhere), m: nearer, the goal at rest.
 
     Returns
     -------
@@ -258,10 +263,26 @@ def seek(
     if turn is not None:  # keep right: the direction turned clockwise by ``turn``
         u = np.cos(turn)[:, None] * u + np.sin(turn)[:, None] * right_of(u)
     v = seek_speed(speed, decel, to_goal)
-    at = (to_goal <= hold)[:, None]
+    at = to_goal <= hold
+    if brake is not None:  # the target is the goal and the vehicle must brake now: the goal at rest
+        at = at | (to_goal <= brake)
+    at = at[:, None]
     ahead = np.minimum(lead * v, L)[:, None]
     vel = np.where(at, 0.0, v[:, None] * u) if velocity else np.zeros_like(own)
     return np.where(at, target, own + ahead * u), vel
+
+
+def braking_distance(own: Array, goal: Array, velocity: Array, u_max: float, dt: float) -> Array:
+    """How far from its goal a vehicle must start braking at the input bound, m (``w² / (2 u_max) + w δ``).
+
+    ``w`` is its speed toward the goal (0 when it moves away); ``w δ`` covers the update it
+    takes to notice. Returns shape (V,).
+    """
+    way = goal - own
+    L = np.sqrt(dot_last(way, way))
+    w = np.maximum(dot_last(velocity, way) / np.maximum(L, 1e-12), 0.0)
+    out: Array = w * w / (2.0 * u_max) + w * dt
+    return out
 
 
 def seek_speed(speed: Array, decel: float, to_goal: Array) -> Array:
@@ -304,9 +325,12 @@ def keep_right(
     way = target - own
     L = np.sqrt(dot_last(way, way))
     toward = dot_last(velocity, way) / np.maximum(L, 1e-12)
-    slow = crowded & (toward < SLOW * wanted)
-    new = np.clip(level + np.where(slow, dt, -dt), 0.0, TURN_GRACE + TURN_RAMP)
     fade = np.clip(to_goal / (TURN_FADE * np.asarray(keepout, float)), 0.0, 1.0)
+    before = TURN * np.clip((level - TURN_GRACE) / TURN_RAMP, 0.0, 1.0) * fade
+    # held back: slower toward the target than a share of what the present turn leaves of the
+    # seek speed (a vehicle that turned and runs free is not, and turns back)
+    slow = crowded & (toward < SLOW * wanted * np.cos(before))
+    new = np.clip(level + np.where(slow, dt, -dt), 0.0, TURN_GRACE + TURN_RAMP)
     turn = TURN * np.clip((new - TURN_GRACE) / TURN_RAMP, 0.0, 1.0) * fade
     return new, turn
 
@@ -408,4 +432,4 @@ TURN_RAMP = 1.0
 TURN = math.radians(60.0)
 #: the turn fades out within this many keep-out distances of the goal
 TURN_FADE = 4.0
-__all__ = ["BLOCKS", "DETOUR", "LOOKAHEAD", "REACH", "SEEK_DECEL", "SLOW", "TURN", "TURN_FADE", "TURN_GRACE", "TURN_RAMP", "cruise_lead", "detour_aims", "goal_of", "goal_speed", "higher_priority", "keep_right", "priority_yields", "right_of", "seek", "seek_speed"]
+__all__ = ["BLOCKS", "DETOUR", "LOOKAHEAD", "REACH", "SEEK_DECEL", "SLOW", "TURN", "TURN_FADE", "TURN_GRACE", "TURN_RAMP", "braking_distance", "cruise_lead", "detour_aims", "goal_of", "goal_speed", "higher_priority", "keep_right", "priority_yields", "right_of", "seek", "seek_speed"]
