@@ -8,7 +8,9 @@
   local problem is infeasible; the plant's log step keeps every pair ``2 r + margin`` apart;
 - obstacle rows: the closest point of a chord to a box or circle against brute force, and a
   run through obstacles with the shifted plans feasible;
-- the priority order is a strict total order; the scenario resolves the default mode.
+- the priority order is a strict total order; the scenario resolves the default mode;
+- the priority rule's seek reference (its lead, its braking) and keep-right turn against hand computations
+  and a lone vehicle's run.
 """
 
 from __future__ import annotations
@@ -30,10 +32,18 @@ from flotilla.control.keepout.corridors import (
     stop_gain,
 )
 from flotilla.control.keepout.messages import predicted_path
+from flotilla.control.keepout import subgoals
+from flotilla.control.keepout.deadlock import seek_lead
 from flotilla.control.keepout.subgoals import (
     DETOUR,
+    TURN,
+    TURN_FADE,
+    TURN_GRACE,
+    TURN_RAMP,
+    braking_distance,
     detour_aims,
     higher_priority,
+    keep_right,
     priority_yields,
     seek,
 )
@@ -352,3 +362,68 @@ def test_seeking_a_goal_runs_at_the_speed_then_brakes_into_it() -> None:
     np.testing.assert_allclose(pos[1], [0.0, min(0.3, 1.0 * speed[1])], atol=1e-12)
     np.testing.assert_allclose(pos[2], target[2])  # within the hold distance: the goal, at rest
     np.testing.assert_allclose(vel[2], 0.0)
+
+
+def test_a_held_back_vehicle_keeps_right_after_the_grace_and_turns_back_when_free() -> None:
+    own, target = np.zeros((1, 2)), np.array([[10.0, 0.0]])
+    D, dt, far = 0.6, 0.2, np.array([10.0])
+    crowded = np.array([True])
+    level, turns = np.zeros(1), []
+    for _ in range(int(round((TURN_GRACE + TURN_RAMP + 1.0) / dt))):  # stopped among moving neighbours
+        level, turn = keep_right(level, own, target, np.zeros((1, 2)), np.ones(1), crowded, dt, far, D)
+        turns.append(float(turn[0]))
+    k_grace = int(round(TURN_GRACE / dt))
+    assert max(turns[:k_grace]) == 0.0  # nothing within the grace
+    assert turns[k_grace] == pytest.approx(TURN * dt / TURN_RAMP)  # then ramping up
+    assert turns[-1] == pytest.approx(TURN)  # up to the full turn, no further
+    assert level[0] == pytest.approx(TURN_GRACE + TURN_RAMP)
+    # turned by TURN and running at full speed along the turned direction: not held back any more
+    run = np.array([[np.cos(TURN), -np.sin(TURN)]])
+    level2, turn2 = keep_right(level, own, target, run, np.ones(1), crowded, dt, far, D)
+    assert level2[0] == pytest.approx(level[0] - dt) and turn2[0] < turns[-1]
+    # no moving neighbour: it turns back; near the goal the turn fades out
+    assert keep_right(level, own, target, np.zeros((1, 2)), np.ones(1), ~crowded, dt, far, D)[0][0] < level[0]
+    half = np.array([0.5 * TURN_FADE * D])
+    assert keep_right(level, own, target, np.zeros((1, 2)), np.ones(1), crowded, dt, half, D)[1][0] == pytest.approx(0.5 * TURN)
+    # the seek direction is turned clockwise (to the right) by the turn
+    pos, vel = seek(own, target, far, np.ones(1), 0.5, 0.05, True, 1.0, np.array([np.pi / 2]))
+    np.testing.assert_allclose(vel[0], [0.0, -1.0], atol=1e-12)
+
+
+def test_the_goal_is_held_at_rest_once_the_vehicle_must_brake() -> None:
+    own = np.zeros((3, 2))
+    goal = np.array([[0.7, 0.0], [0.7, 0.0], [0.3, 0.0]])
+    velocity = np.array([[1.0, 0.0], [-1.0, 0.0], [0.5, 0.0]])  # toward, away, slower toward
+    brake = braking_distance(own, goal, velocity, 1.0, 0.2)
+    np.testing.assert_allclose(brake, [1.0 / 2.0 + 0.2, 0.0, 0.25 / 2.0 + 0.1], atol=1e-12)
+    e = np.sqrt((goal**2).sum(axis=1))
+    pos, vel = seek(own, goal, e, np.ones(3), 0.5, 0.05, True, 1.0, None, brake)
+    np.testing.assert_allclose(pos[0], goal[0])  # 0.7 m away at 1 m/s: brake now, the goal at rest
+    np.testing.assert_allclose(vel[0], 0.0)
+    assert vel[1, 0] > 0 and vel[2, 0] > 0  # moving away, or slow enough: still pulled in
+
+
+def _lone(extra: list[str]) -> Any:
+    sets = ["vehicles.route=straight", "vehicles.transitions=random", "vehicles.shape=disc", "vehicles.count=2",
+            "vehicles.spacing=15", "seed=0", "duration=14", *extra]
+    return S.load("swap-circle", sets)
+
+
+def test_the_seek_lead_is_the_controllers_cruise_equilibrium() -> None:
+    # ℓ1-soft rows: no stop input, and the controller propagates the reference at its velocity,
+    # so a reference starting at the vehicle's own position is already consistent: lead 0
+    soft = build(_lone(["controller.avoidance.mode=soft", "controller.avoidance.deadlock=priority"]))
+    assert abs(seek_lead(soft.simulator.controllers[0], 1.0)) < 1e-9
+    # corridors end every plan at rest: the equilibrium reference sits behind the vehicle
+    sc = _lone([])
+    ctrl = build(sc).simulator.controllers[0]
+    lead = seek_lead(ctrl, 1.0)
+    assert -1.0 < lead < 0.0
+    # with the speed bound at the seek speed, half the horizon: the bound holds the vehicle
+    assert seek_lead(build(_lone(["model.v_max=1.0"])).simulator.controllers[0], 1.0) == pytest.approx(1.0)
+    # a lone vehicle without a speed bound cruises at its 1 m/s (half the horizon: 1.7 m/s)
+    r = build(sc).simulator.run()
+    V = r.states[:, :, list(r.velocity_indices)]
+    top = float(np.sqrt((V * V).sum(axis=-1)).max())
+    assert 0.95 < top <= 1.0 + 1e-3
+    assert subgoals.SEEK_DECEL > 0
