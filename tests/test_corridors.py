@@ -24,6 +24,7 @@ import pytest
 from flotilla import scenario as S
 from flotilla.build import build
 from flotilla.control.drhc import controller as drhc_module
+from flotilla.control.keepout import subgoals
 from flotilla.control.keepout.corridors import (
     corridor_margin,
     corridor_rows,
@@ -31,9 +32,8 @@ from flotilla.control.keepout.corridors import (
     segment_normals,
     stop_gain,
 )
-from flotilla.control.keepout.messages import predicted_path
-from flotilla.control.keepout import subgoals
 from flotilla.control.keepout.deadlock import seek_lead
+from flotilla.control.keepout.messages import predicted_path
 from flotilla.control.keepout.subgoals import (
     DETOUR,
     TURN,
@@ -386,7 +386,7 @@ def test_a_held_back_vehicle_keeps_right_after_the_grace_and_turns_back_when_fre
     half = np.array([0.5 * TURN_FADE * D])
     assert keep_right(level, own, target, np.zeros((1, 2)), np.ones(1), crowded, dt, half, D)[1][0] == pytest.approx(0.5 * TURN)
     # the seek direction is turned clockwise (to the right) by the turn
-    pos, vel = seek(own, target, far, np.ones(1), 0.5, 0.05, True, 1.0, np.array([np.pi / 2]))
+    _, vel = seek(own, target, far, np.ones(1), 0.5, 0.05, True, 1.0, np.array([np.pi / 2]))
     np.testing.assert_allclose(vel[0], [0.0, -1.0], atol=1e-12)
 
 
