@@ -109,11 +109,8 @@ def priority_yields(
     k = np.flatnonzero(ok)
     if k.size == 0:
         return out
-    srt = k[np.lexsort((second[k], gap[k], first[k]))]  # per vehicle: the closest first
-    v = first[srt]
-    head = np.ones(srt.shape[0], dtype=bool)
-    head[1:] = v[1:] != v[:-1]
-    out[v[head]] = srt[head]
+    kk = nearest_per_vehicle(k, first, second, gap)  # per vehicle: the closest
+    out[first[kk]] = kk
     return out
 
 
@@ -172,11 +169,7 @@ def detour_aims(
     k = np.flatnonzero(ok)
     if k.size == 0:
         return out
-    srt = k[np.lexsort((second[k], s_[k], first[k]))]  # per vehicle: the nearest first
-    v = first[srt]
-    head = np.ones(srt.shape[0], dtype=bool)
-    head[1:] = v[1:] != v[:-1]
-    kk = srt[head]
+    kk = nearest_per_vehicle(k, first, second, s_)  # per vehicle: the nearest ahead
     side = np.where((e[kk] > 1e-9)[:, None], -off[kk] / np.maximum(e[kk], 1e-12)[:, None], right_of(u[kk]))
     cc = np.reshape(c if np.ndim(c) == 0 else c[kk], (-1, 1))
     # a subgoal that another parked neighbour blocks: the other side; both blocked: none
@@ -402,6 +395,22 @@ def cruise_lead(
         else:
             hi = mid
     return 0.5 * (lo + hi) / speed
+
+
+def nearest_per_vehicle(
+    k: NDArray[np.intp], first: NDArray[np.intp], second: NDArray[np.intp], by: Array
+) -> NDArray[np.intp]:
+    """Of the candidate pairs ``k``, per vehicle ``first[k]`` the one with the smallest ``by``.
+
+    Ties go to the smaller ``second`` (the neighbour's index): one strict order, the same
+    for every vehicle. Returns pair indices, one per vehicle that has a candidate, in
+    increasing vehicle order.
+    """
+    srt = k[np.lexsort((second[k], by[k], first[k]))]
+    v = first[srt]
+    head = np.ones(srt.shape[0], dtype=bool)
+    head[1:] = v[1:] != v[:-1]
+    return srt[head]
 
 
 def right_of(direction: Array) -> Array:
