@@ -22,6 +22,7 @@ from flotilla.bench.perf import centralized, families, peers, plot_scale, scale
 from flotilla.bench.record import Record, read_records, table, write_records
 from flotilla.bench.runtime import suite as runtime_suite
 from flotilla.bench.swap import swap_suite
+from flotilla.bench.transitions import transitions_suite
 from flotilla.bench.wheeled import bench_steps
 from flotilla.sim.result import atomic_write
 
@@ -39,6 +40,7 @@ SUITES: dict[str, Suite] = {
     "runtime": runtime_suite,
     "e2e": e2e_suite,
     "swap": swap_suite,
+    "transitions": transitions_suite,
     "live": live,
 }
 
