@@ -20,9 +20,11 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.sparse import csr_matrix
 
 from flotilla.control.keepout.rows import SLACK_WEIGHT, RowRequest, RowSolution, solve_with_rows
 from flotilla.models.base import Array
@@ -212,7 +214,7 @@ class RowBatchSolver:
         r = rows.margins(got.x)
         viol = r < -self.tol
         hit = np.zeros(B, dtype=bool)
-        np.logical_or.at(hit, own, viol)
+        hit[own[viol]] = True
         done = ok_box & ~hit
         x[done] = got.x[done]
         conv[done] = True
@@ -222,37 +224,45 @@ class RowBatchSolver:
         Hc = np.ascontiguousarray(H)
         bu0 = np.minimum(ub, 1e30)
         bl0 = np.maximum(lb, -1e30)
-        big = np.full(int(rows.counts.max()) if B else 0, 1e30)
-        sense = np.zeros(nu + big.shape[0], dtype=np.intc)
+        sense = np.zeros(nu + (int(rows.counts.max()) if B else 0), dtype=np.intc)
+        tol = self.daqp_tol
         for _ in range(self.lazy_rounds):
             if todo.size == 0:
                 return x, conv, iters
             mine = np.zeros(B, dtype=bool)
             mine[todo] = True
-            kidx = np.flatnonzero(keep & mine[own])
+            sub = np.flatnonzero(mine[own])  # the rows of these problems (only theirs can change)
+            kidx = sub[keep[sub]]
             kidx = kidx[np.argsort(own[kidx], kind="stable")]  # problem by problem (rows need not be)
             A_all, low_all = rows.take(kidx)  # the rows these problems see, mapped onto the inputs
-            at = np.searchsorted(own[kidx], np.arange(B + 1))
-            for b in todo.tolist():
-                a, e = at[b], at[b + 1]
-                m = e - a
+            # each problem's bounds as DAQP takes them, (its simple bounds, its rows), one after the other
+            at = np.searchsorted(own[kidx], todo)
+            m = np.searchsorted(own[kidx], todo, side="right") - at
+            start = np.arange(todo.shape[0]) * nu + at
+            upper = np.full(todo.shape[0] * nu + kidx.shape[0], 1e30)
+            lower = np.empty(upper.shape[0])
+            simple = (start[:, None] + np.arange(nu)[None, :]).reshape(-1)
+            upper[simple] = bu0[todo].reshape(-1)
+            lower[simple] = bl0[todo].reshape(-1)
+            lower[np.repeat(start + nu - at, m) + np.arange(kidx.shape[0])] = low_all
+            for b, a, mb, c in zip(todo.tolist(), at.tolist(), m.tolist(), start.tolist(), strict=True):
+                e = c + nu + mb
                 xb, _, flag, info = daqp.solve(
-                    Hc, q[b], A_all[a:e], np.concatenate((bu0[b], big[:m])),
-                    np.concatenate((bl0[b], low_all[a:e])), sense[: nu + m], primal_tol=self.daqp_tol,
+                    Hc, q[b], A_all[a : a + mb], upper[c:e], lower[c:e], sense[: nu + mb], primal_tol=tol,
                 )
                 ok = flag in (1, 2)
                 conv[b] = ok
                 if ok:
                     x[b] = xb
                 iters = max(iters, int(info.get("iterations", 0)))
-            r = rows.margins(x)
-            bad = (r < -self.tol - self.daqp_tol) & ~keep & conv[own]
+            r = rows.margins_of(x, sub)
+            bad = (r < -self.tol - tol) & ~keep[sub] & conv[own[sub]]
             if not bad.any():
                 return x, conv, iters
-            todo = np.unique(own[bad])
+            todo = np.unique(own[sub[bad]])
             again = np.zeros(B, dtype=bool)
             again[todo] = True
-            keep |= bad | (again[own] & (r <= self.lazy_margin))
+            keep[sub[bad | (again[own[sub]] & (r <= self.lazy_margin))]] = True
             conv[todo] = False
         return x, conv, iters
 
@@ -370,6 +380,11 @@ class FlatRows:
         out: Array = np.einsum("ij,ij->i", self.A, x[self.owner]) - self.lower
         return out
 
+    def margins_of(self, x: Array, rows: NDArray[np.intp]) -> Array:
+        """:meth:`margins` of the rows ``rows`` only (the same arithmetic per row)."""
+        out: Array = np.einsum("ij,ij->i", self.A[rows], x[self.owner[rows]]) - self.lower[rows]
+        return out
+
     def take(self, rows: NDArray[np.intp]) -> tuple[Array, Array]:
         """``A`` and ``lower`` of the rows ``rows``."""
         return self.A[rows], self.lower[rows]
@@ -424,14 +439,56 @@ class PositionRows:
 
     def margins(self, x: Array) -> Array:
         """``nᵀ p_k − b`` of every row at the problems' inputs ``x`` (B, n_u)."""
+        return self.margins_of(x, None)
+
+    def positions(self, x: Array) -> Array:
+        """Every problem's positions ``p_k = PU[k] U + C[b, k]`` at the inputs ``x``, by component: (d, B K)."""
         P = np.einsum("kdu,bu->bkd", self.PU, x) + self.C
-        return _dot(self.normals, P[self.owner, self.steps]) - self.b
+        return np.ascontiguousarray(P.reshape(-1, P.shape[2]).T)
+
+    def margins_of(self, x: Array, rows: NDArray[np.intp] | None, P: Array | None = None) -> Array:
+        """:meth:`margins` of the rows ``rows`` (None: all), ``P`` the :meth:`positions` at ``x`` if known.
+
+        The same arithmetic per row as one product ``nᵀ p_k`` over the components, whatever rows
+        are asked for (so the same bits).
+        """
+        if P is None:
+            P = self.positions(x)
+        at = self._at if rows is None else self._at[rows]
+        nT = self._normals_T if rows is None else self._normals_T[:, rows]
+        out = nT[0] * P[0].take(at)
+        for i in range(1, nT.shape[0]):
+            out += nT[i] * P[i].take(at)
+        out -= self.b if rows is None else self.b[rows]
+        return out
+
+    @cached_property
+    def _at(self) -> NDArray[np.intp]:
+        """Each row's place among the problems' positions (row-major ``(owner, step)``)."""
+        return self.owner * self.PU.shape[0] + self.steps
+
+    @cached_property
+    def _normals_T(self) -> Array:
+        return np.ascontiguousarray(self.normals.T)
 
     def take(self, rows: NDArray[np.intp]) -> tuple[Array, Array]:
-        """``A`` and ``lower`` of the rows ``rows`` (as :func:`~flotilla.control.keepout.rows.rows_on_inputs`)."""
-        n, k = self.normals[rows], self.steps[rows]
-        A = np.einsum("rd,rdu->ru", n, self.PU[k])
-        return A, self.b[rows] - _dot(n, self.C[self.owner[rows], k])
+        """``A`` and ``lower`` of the rows ``rows`` (as :func:`~flotilla.control.keepout.rows.rows_on_inputs`).
+
+        ``A = W PU`` with ``W`` the sparse ``(rows, K d)`` matrix of each row's normal at its
+        sample's columns: per row ``Σ_c n_c PU[k, c]`` summed from zero, component by component,
+        as ``einsum("rd,rdu->ru", n, PU[k])`` sums (the same bits; no ``(rows, d, n_u)`` gather).
+        """
+        n = self.normals.take(rows, axis=0)
+        k = self.steps.take(rows)
+        r, d = n.shape
+        K = self.PU.shape[0]
+        W = csr_matrix(
+            (n.reshape(-1), (k[:, None] * d + np.arange(d)[None, :]).reshape(-1), np.arange(0, r * d + 1, d)),
+            shape=(r, K * d),
+        )
+        A = np.asarray(W @ self.PU.reshape(K * d, -1))
+        Cf = self.C.reshape(-1, self.C.shape[2])
+        return A, self.b.take(rows) - _dot(n, Cf.take(self._at.take(rows), axis=0))
 
     def on_inputs(self) -> FlatRows:
         """Every row mapped onto the inputs."""
@@ -469,15 +526,15 @@ class LimitedPositionRows:
     limit_owner: NDArray[np.intp]
     limit_row: NDArray[np.intp]
 
-    @property
+    @cached_property
     def owner(self) -> NDArray[np.intp]:
         return np.concatenate([self.position.owner, self.limit_owner])
 
-    @property
+    @cached_property
     def groups(self) -> NDArray[np.intp]:
         return np.concatenate([self.position.groups, np.full(self.limit_owner.shape[0], -1, dtype=np.intp)])
 
-    @property
+    @cached_property
     def counts(self) -> NDArray[np.intp]:
         B = self.position.counts.shape[0]
         return self.position.counts + np.bincount(self.limit_owner, minlength=B).astype(np.intp)
@@ -492,8 +549,25 @@ class LimitedPositionRows:
 
     def margins(self, x: Array) -> Array:
         """``A U − lower`` of every row at the problems' inputs ``x`` (B, n_u)."""
-        lim = (self.upper - x @ self.G.T)[self.limit_owner, self.limit_row]
-        return np.concatenate([self.position.margins(x), lim])
+        R = self.position.b.shape[0]
+        out = np.empty(R + self.limit_owner.shape[0])
+        out[:R] = self.position.margins(x)
+        out[R:] = (self.upper - x @ self.G.T).reshape(-1).take(self._at)
+        return out
+
+    def margins_of(self, x: Array, rows: NDArray[np.intp]) -> Array:
+        """:meth:`margins` of the rows ``rows`` (increasing) only, the same arithmetic per row."""
+        R = self.position.b.shape[0]
+        cut = int(np.searchsorted(rows, R))
+        out = np.empty(rows.shape[0])
+        out[:cut] = self.position.margins_of(x, rows[:cut])
+        out[cut:] = (self.upper - x @ self.G.T).reshape(-1).take(self._at[rows[cut:] - R])
+        return out
+
+    @cached_property
+    def _at(self) -> NDArray[np.intp]:
+        """Each limit row's place in the ``(B, rows of G)`` matrix of the bounds."""
+        return self.limit_owner * self.G.shape[0] + self.limit_row
 
     def take(self, rows: NDArray[np.intp]) -> tuple[Array, Array]:
         """``A`` and ``lower`` of the rows ``rows``."""
