@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from flotilla.control.keepout.corridors import bend_margin, live_corridor_rows
+from flotilla.control.keepout.corridors import bend_margin, row_layout
 from flotilla.control.keepout.geometry import dot_last, pair_factor, pair_keepout_rows
 from flotilla.control.keepout.settings import AvoidanceSettings
 from flotilla.models.base import Array
@@ -153,11 +153,11 @@ def fleet_rows(
     else:
         ang = np.zeros(vi.shape[0])
     dist = radii[vi] + sender_radii[sj] + s.margin
-    prev = own_prev[vi]
     if s.mode == "corridor":
         start = own_now if own_start is None else own_start
         own_full = np.concatenate([start[:, None], own_prev], axis=1)
         return _corridor_rows(V, d, vi, sj, near, own_full, paths, dist, deviation, order, s, dt)
+    prev = own_prev[vi]
     n, b = pair_keepout_rows(own_now[vi], prev, paths[sj, 0], paths[sj, 1:], dist, s, dt, order, ang)
     k_row = np.arange(N)
     slack = dot_last(n, prev) - b
@@ -192,29 +192,88 @@ def _corridor_rows(
     V: int, d: int, vi: NDArray[np.intp], sj: NDArray[np.intp], near: Array, own_full: Array, paths: Array,
     dist: Array, deviation: Array, order: Array, s: AvoidanceSettings, dt: float,
 ) -> FleetRows:
-    """The corridor rows of the candidate pairs (every neighbour with a row it can reach is kept)."""
+    """The corridor rows of the candidate pairs (every neighbour with a row it can reach is kept).
+
+    The arithmetic of :func:`~flotilla.control.keepout.corridors.live_corridor_rows` (and its
+    :func:`~flotilla.control.keepout.corridors.segment_normals`), element by element the same
+    operations in the same order, so the same bits; laid out component by component (each a
+    contiguous ``(pairs, samples)`` array) and with the rows taken once, in their final order:
+    vehicle by vehicle, neighbour by neighbour (least margin first, then nearest), each pair's
+    rows in the order of :func:`~flotilla.control.keepout.corridors.row_layout`.
+    """
     bend = bend_margin(s.u_max, dt, d, s.double_integrator)
-    pm, n, b, k, rank = live_corridor_rows(own_full[vi], paths[sj], dist, bend, deviation[vi], order, s.priority_share)
+    M, S2 = vi.shape[0], paths.shape[1]
+    N = S2 - 2
+    seg, smp = row_layout(N)
+    R = seg.shape[0]
+    own_c = [np.ascontiguousarray(own_full[:, :, c]) for c in range(d)]
+    oth_c = [np.ascontiguousarray(paths[:, :, c]) for c in range(d)]
+    rel = [own_c[c][vi] - oth_c[c][sj] for c in range(d)]  # p̄_i − p̂_j, (M, N + 2) each
+    # segment_normals: each segment's chord, its point closest to the origin, the unit normal there
+    a = [r[:, :-1] for r in rel]
+    step = [r[:, 1:] - ac for r, ac in zip(rel, a, strict=True)]
+    ss = _dot_c(step, step)
+    pos = ss > 1e-18
+    t = np.clip(-_dot_c(a, step) / np.where(pos, ss, 1.0), 0.0, 1.0)
+    t = np.where(pos, t, 0.0)
+    closest = [ac + t * sc for ac, sc in zip(a, step, strict=True)]
+    g = np.sqrt(_dot_c(closest, closest))
+    small = g < 1e-9
+    gd = np.where(small, 1.0, g)
+    n = [cc / gd for cc in closest]  # (M, N + 1) each
+    if np.any(small):  # a chord through the origin: the id order's direction
+        n = [np.where(small, order[:, None] if c == 0 else 0.0, n[c]) for c in range(d)]
+    # live_corridor_rows: the margins on the previous plans, per row; the rows the plan can reach
+    s_lo = _dot_c(n, a)
+    s_hi = _dot_c(n, [r[:, 1:] for r in rel])
+    sv = np.empty((M, R))
+    sv[:, 0] = s_hi[:, 0]
+    sv[:, 1::2] = s_lo[:, 1:]
+    sv[:, 2::2] = s_hi[:, 1:]
+    Dp = (np.asarray(dist, float) + bend)[:, None]
+    if s.priority_share:
+        w = np.clip(0.5 + s.priority_share * np.asarray(order, float), 0.0, 1.0)[:, None]
+    else:
+        w = np.full((M, 1), 0.5)
+    margin = w * (sv - Dp)
+    dev = np.asarray(deviation)
+    if dev.shape[0] and (dev.strides[0] == 0 or bool((dev == dev[0]).all())):
+        reach = dev[0, smp - 1][None, :]  # every vehicle the same bound: one row of it
+    else:
+        reach = dev[vi][:, smp - 1]
+    live = margin <= reach
+    rank = np.where(live, margin, np.inf).min(axis=1) if R else np.full(M, np.inf)
     srt = np.lexsort((near, rank, vi))  # per vehicle: least margin first, then nearest
     srt = srt[np.isfinite(rank[srt])]
     kv = vi[srt]
-    kpos_sorted = np.arange(srt.shape[0]) - np.searchsorted(kv, kv, side="left")
-    kpos = np.full(vi.shape[0], -1, dtype=np.intp)
-    kpos[srt] = kpos_sorted
-    # the rows vehicle by vehicle, neighbour by neighbour (as kept), each pair's in its own
-    # order: the pairs' row ranges (pm is non-decreasing) taken in the kept order
-    cnt = np.bincount(pm, minlength=vi.shape[0])
-    first = np.concatenate([[0], np.cumsum(cnt)[:-1]])
-    c_s = cnt[srt]
-    ro = np.repeat(first[srt] - np.concatenate([[0], np.cumsum(c_s)[:-1]]), c_s) + np.arange(int(c_s.sum()))
-    pm = pm[ro]
-    owner = vi[pm]
+    kpos = np.arange(srt.shape[0]) - np.searchsorted(kv, kv, side="left")
+    # the live rows of the kept pairs, in the kept order (row-major: pair by pair, in its order)
+    flat = np.flatnonzero(live[srt])
+    ps = flat // R
+    rr = flat - ps * R
+    pm = srt[ps]
+    sp = smp[rr]
+    at = pm * (N + 1) + seg[rr]
+    nr = [nc.reshape(-1).take(at) for nc in n]
+    svr = sv.reshape(-1).take(pm * R + rr)
+    Dr = Dp[:, 0].take(pm)
+    other = sj.take(pm) * S2 + sp
+    b = _dot_c(nr, [oc.reshape(-1).take(other) for oc in oth_c]) + Dr + (1.0 - w[:, 0].take(pm)) * (svr - Dr)
+    owner = kv.take(ps)
     return FleetRows(
-        n[ro], b[ro], k[ro], kpos[pm], owner,
+        np.stack(nr, axis=1), b, (sp - 1).astype(np.intp), kpos.take(ps), owner,
         np.searchsorted(owner, np.arange(V + 1)),
         sj[srt],
         np.searchsorted(kv, np.arange(V + 1)),
     )
+
+
+def _dot_c(a: Sequence[Array], b: Sequence[Array]) -> Array:
+    """``Σ_c a_c b_c`` over components given as separate arrays (the order of ``corridors._dot``)."""
+    out = a[0] * b[0]
+    for i in range(1, len(a)):
+        out = out + a[i] * b[i]
+    return out
 
 
 __all__ = ["FleetRows", "fleet_rows"]
