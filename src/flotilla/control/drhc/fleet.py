@@ -21,6 +21,7 @@ from __future__ import annotations
 import time
 from collections.abc import Generator, Mapping, Sequence
 from dataclasses import replace
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -104,6 +105,8 @@ class AvoidingFleet(Controller):
         self.update_times: list[tuple[float, float]] = []
         #: per update: CPU time of this process, s (what the update costs on a loaded machine)
         self.update_cpu: list[float] = []
+        self._slowest = 0.0
+        self._pools: Any = None  # threadpoolctl's controller, made at the first plan
         self.reset()
 
     def set_arrays(self, on: bool) -> None:
@@ -143,6 +146,20 @@ class AvoidingFleet(Controller):
     def plan(self, t: float, observation: Observation, inbox: Inbox) -> Plan:
         t_start = time.perf_counter()
         cpu_start = time.process_time()
+        # BLAS single-threaded: the fleet's products are tall and thin (a row per member or row),
+        # and on a loaded machine OpenBLAS's threads cost more than they share (the results do not
+        # depend on it: its threads split a product's rows and columns, never a sum)
+        if self._pools is None:
+            from threadpoolctl import ThreadpoolController
+
+            self._pools = ThreadpoolController()
+        with self._pools.limit(limits=1, user_api="blas"):
+            pl = self._plan(t, observation, inbox, t_start)
+        self.update_times.append((time.perf_counter() - t_start, self._slowest))
+        self.update_cpu.append(time.process_time() - cpu_start)
+        return pl
+
+    def _plan(self, t: float, observation: Observation, inbox: Inbox, t_start: float) -> Plan:
         msgs: dict[str, AssumedControl] = {**inbox.messages, **self._messages}
         names, Pall = self._senders(t, inbox)
         where = {v: k for k, v in enumerate(names)}
@@ -233,8 +250,7 @@ class AvoidingFleet(Controller):
             iterations += up.iterations
             enorm = max(enorm, up.error_norm)
             bad += [(int(self._array_idx[i]), st) for i, st in up.bad]
-        self.update_times.append((elapsed, slowest))
-        self.update_cpu.append(time.process_time() - cpu_start)
+        self._slowest = slowest
         bad.sort(key=lambda b: b[0])
         return Plan(
             self.vehicles,
