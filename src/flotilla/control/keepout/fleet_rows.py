@@ -188,6 +188,11 @@ def fleet_rows(
     )
 
 
+#: candidate pairs per chunk of :func:`_corridor_rows` (whole vehicles each): its temporaries
+#: stay small (in cache, and reused by the allocator rather than page-faulted in afresh)
+CHUNK = 2048
+
+
 def _corridor_rows(
     V: int, d: int, vi: NDArray[np.intp], sj: NDArray[np.intp], near: Array, own_full: Array, paths: Array,
     dist: Array, deviation: Array, order: Array, s: AvoidanceSettings, dt: float,
@@ -197,75 +202,110 @@ def _corridor_rows(
     The arithmetic of :func:`~flotilla.control.keepout.corridors.live_corridor_rows` (and its
     :func:`~flotilla.control.keepout.corridors.segment_normals`), element by element the same
     operations in the same order, so the same bits; laid out component by component (each a
-    contiguous ``(pairs, samples)`` array) and with the rows taken once, in their final order:
-    vehicle by vehicle, neighbour by neighbour (least margin first, then nearest), each pair's
-    rows in the order of :func:`~flotilla.control.keepout.corridors.row_layout`.
+    contiguous ``(pairs, samples)`` array), in chunks of :data:`CHUNK` pairs (whole vehicles:
+    each vehicle's rows depend only on its own pairs), with the rows taken once, in their final
+    order: vehicle by vehicle, neighbour by neighbour (least margin first, then nearest), each
+    pair's rows in the order of :func:`~flotilla.control.keepout.corridors.row_layout`.
     """
     bend = bend_margin(s.u_max, dt, d, s.double_integrator)
-    M, S2 = vi.shape[0], paths.shape[1]
-    N = S2 - 2
+    N = paths.shape[1] - 2
     seg, smp = row_layout(N)
-    R = seg.shape[0]
-    own_c = [np.ascontiguousarray(own_full[:, :, c]) for c in range(d)]
-    oth_c = [np.ascontiguousarray(paths[:, :, c]) for c in range(d)]
-    rel = [own_c[c][vi] - oth_c[c][sj] for c in range(d)]  # p̄_i − p̂_j, (M, N + 2) each
-    # segment_normals: each segment's chord, its point closest to the origin, the unit normal there
-    a = [r[:, :-1] for r in rel]
-    step = [r[:, 1:] - ac for r, ac in zip(rel, a, strict=True)]
-    ss = _dot_c(step, step)
-    pos = ss > 1e-18
-    t = np.clip(-_dot_c(a, step) / np.where(pos, ss, 1.0), 0.0, 1.0)
-    t = np.where(pos, t, 0.0)
-    closest = [ac + t * sc for ac, sc in zip(a, step, strict=True)]
-    g = np.sqrt(_dot_c(closest, closest))
-    small = g < 1e-9
-    gd = np.where(small, 1.0, g)
-    n = [cc / gd for cc in closest]  # (M, N + 1) each
-    if np.any(small):  # a chord through the origin: the id order's direction
-        n = [np.where(small, order[:, None] if c == 0 else 0.0, n[c]) for c in range(d)]
-    # live_corridor_rows: the margins on the previous plans, per row; the rows the plan can reach
-    s_lo = _dot_c(n, a)
-    s_hi = _dot_c(n, [r[:, 1:] for r in rel])
-    sv = np.empty((M, R))
-    sv[:, 0] = s_hi[:, 0]
-    sv[:, 1::2] = s_lo[:, 1:]
-    sv[:, 2::2] = s_hi[:, 1:]
-    Dp = (np.asarray(dist, float) + bend)[:, None]
-    if s.priority_share:
-        w = np.clip(0.5 + s.priority_share * np.asarray(order, float), 0.0, 1.0)[:, None]
-    else:
-        w = np.full((M, 1), 0.5)
-    margin = w * (sv - Dp)
+    geo = _Geometry(
+        [np.ascontiguousarray(own_full[:, :, c]) for c in range(d)],
+        [np.ascontiguousarray(paths[:, :, c]) for c in range(d)],
+        seg, smp, bend, s.priority_share,
+    )
     dev = np.asarray(deviation)
-    if dev.shape[0] and (dev.strides[0] == 0 or bool((dev == dev[0]).all())):
-        reach = dev[0, smp - 1][None, :]  # every vehicle the same bound: one row of it
-    else:
-        reach = dev[vi][:, smp - 1]
-    live = margin <= reach
-    rank = np.where(live, margin, np.inf).min(axis=1) if R else np.full(M, np.inf)
-    srt = np.lexsort((near, rank, vi))  # per vehicle: least margin first, then nearest
-    srt = srt[np.isfinite(rank[srt])]
-    kv = vi[srt]
-    kpos = np.arange(srt.shape[0]) - np.searchsorted(kv, kv, side="left")
-    # the live rows of the kept pairs, in the kept order (row-major: pair by pair, in its order)
-    flat = np.flatnonzero(live[srt])
-    ps = flat // R
-    rr = flat - ps * R
-    pm = srt[ps]
-    sp = smp[rr]
-    at = pm * (N + 1) + seg[rr]
-    nr = [nc.reshape(-1).take(at) for nc in n]
-    svr = sv.reshape(-1).take(pm * R + rr)
-    Dr = Dp[:, 0].take(pm)
-    other = sj.take(pm) * S2 + sp
-    b = _dot_c(nr, [oc.reshape(-1).take(other) for oc in oth_c]) + Dr + (1.0 - w[:, 0].take(pm)) * (svr - Dr)
-    owner = kv.take(ps)
+    uniform = dev.shape[0] > 0 and (dev.strides[0] == 0 or bool((dev == dev[0]).all()))
+    by = np.argsort(vi, kind="stable")  # vehicle by vehicle, each vehicle's pairs in their order
+    vs = vi[by]
+    M = vi.shape[0]
+    bounds = np.unique(np.concatenate([np.searchsorted(vs, vs[np.arange(0, M, CHUNK)]), [M]])) if M else np.zeros(1, np.intp)
+    parts = []
+    for c0, c1 in zip(bounds[:-1].tolist(), bounds[1:].tolist(), strict=True):
+        p = by[c0:c1]
+        reach = dev[0, smp - 1][None, :] if uniform else dev[vi[p]][:, smp - 1]
+        parts.append(geo.rows(vi[p], sj[p], near[p], dist[p], order[p], reach))
+    if not parts:
+        z = np.zeros(0, dtype=np.intp)
+        return FleetRows(np.zeros((0, d)), np.zeros(0), z, z, z, np.zeros(V + 1, np.intp), z, np.zeros(V + 1, np.intp))
+    normals, b, steps, groups, owner, neighbors, kv = (np.concatenate(x) for x in zip(*parts, strict=True))
     return FleetRows(
-        np.stack(nr, axis=1), b, (sp - 1).astype(np.intp), kpos.take(ps), owner,
+        normals, b, steps, groups, owner,
         np.searchsorted(owner, np.arange(V + 1)),
-        sj[srt],
+        neighbors,
         np.searchsorted(kv, np.arange(V + 1)),
     )
+
+
+@dataclass(frozen=True)
+class _Geometry:
+    """The previous plans by component, and what every chunk of :func:`_corridor_rows` shares."""
+
+    own: list[Array]  # (V, N + 2) per component
+    others: list[Array]  # (S, N + 2) per component
+    seg: NDArray[np.intp]
+    smp: NDArray[np.intp]
+    bend: float
+    share: float
+
+    def rows(
+        self, vi: NDArray[np.intp], sj: NDArray[np.intp], near: Array, dist: Array, order: Array, reach: Array,
+    ) -> tuple[Array, Array, NDArray[np.intp], NDArray[np.intp], NDArray[np.intp], NDArray[np.intp], NDArray[np.intp]]:
+        """One chunk's rows (normals, b, steps, groups, owner), its kept neighbours and their vehicles."""
+        d = len(self.own)
+        seg, smp = self.seg, self.smp
+        M, S2 = vi.shape[0], self.own[0].shape[1]
+        N = S2 - 2
+        R = seg.shape[0]
+        rel = [self.own[c][vi] - self.others[c][sj] for c in range(d)]  # p̄_i − p̂_j, (M, N + 2) each
+        # segment_normals: each segment's chord, its point closest to the origin, the unit normal there
+        a = [r[:, :-1] for r in rel]
+        step = [r[:, 1:] - ac for r, ac in zip(rel, a, strict=True)]
+        ss = _dot_c(step, step)
+        pos = ss > 1e-18
+        t = np.clip(-_dot_c(a, step) / np.where(pos, ss, 1.0), 0.0, 1.0)
+        t = np.where(pos, t, 0.0)
+        closest = [ac + t * sc for ac, sc in zip(a, step, strict=True)]
+        g = np.sqrt(_dot_c(closest, closest))
+        small = g < 1e-9
+        gd = np.where(small, 1.0, g)
+        n = [cc / gd for cc in closest]  # (M, N + 1) each
+        if np.any(small):  # a chord through the origin: the id order's direction
+            n = [np.where(small, order[:, None] if c == 0 else 0.0, n[c]) for c in range(d)]
+        # live_corridor_rows: the margins on the previous plans, per row; the rows the plan can reach
+        s_lo = _dot_c(n, a)
+        s_hi = _dot_c(n, [r[:, 1:] for r in rel])
+        sv = np.empty((M, R))
+        sv[:, 0] = s_hi[:, 0]
+        sv[:, 1::2] = s_lo[:, 1:]
+        sv[:, 2::2] = s_hi[:, 1:]
+        Dp = (np.asarray(dist, float) + self.bend)[:, None]
+        if self.share:
+            w = np.clip(0.5 + self.share * np.asarray(order, float), 0.0, 1.0)[:, None]
+        else:
+            w = np.full((M, 1), 0.5)
+        margin = w * (sv - Dp)
+        live = margin <= reach
+        rank = np.where(live, margin, np.inf).min(axis=1) if R else np.full(M, np.inf)
+        srt = np.lexsort((near, rank, vi))  # per vehicle: least margin first, then nearest
+        srt = srt[np.isfinite(rank[srt])]
+        kv = vi[srt]
+        kpos = np.arange(srt.shape[0]) - np.searchsorted(kv, kv, side="left")
+        # the live rows of the kept pairs, in the kept order (row-major: pair by pair, in its order)
+        flat = np.flatnonzero(live[srt])
+        ps = flat // R
+        rr = flat - ps * R
+        pm = srt[ps]
+        sp = smp[rr]
+        at = pm * (N + 1) + seg[rr]
+        nr = [nc.reshape(-1).take(at) for nc in n]
+        svr = sv.reshape(-1).take(pm * R + rr)
+        Dr = Dp[:, 0].take(pm)
+        other = sj.take(pm) * S2 + sp
+        b = _dot_c(nr, [oc.reshape(-1).take(other) for oc in self.others]) + Dr + (1.0 - w[:, 0].take(pm)) * (svr - Dr)
+        normals = np.stack(nr, axis=1) if nr[0].shape[0] else np.zeros((0, d))
+        return normals, b, (sp - 1).astype(np.intp), kpos.take(ps), kv.take(ps), sj[srt], kv
 
 
 def _dot_c(a: Sequence[Array], b: Sequence[Array]) -> Array:
