@@ -32,6 +32,9 @@ from flotilla.solvers.base import SolveStatus
 from flotilla.solvers.batched_box import BatchedBoxQP
 from flotilla.solvers.batched_rows import BatchedRowQP, BatchRowSolution, StackedRows
 
+#: rows per block of the margins (:meth:`PositionRows.margins_of`)
+BLOCK = 32768
+
 
 class RowBatchSolver:
     """Solve many :data:`~flotilla.control.keepout.rows.RowRequest` together (see the module).
@@ -296,17 +299,18 @@ class RowBatchSolver:
         """
         nu = H.shape[0]
         B = f.shape[0]
-        own, grp, cnt = rows.owner, rows.groups, rows.counts
-        start = np.concatenate([[0], np.cumsum(cnt)[:-1]]) if B else np.zeros(0, dtype=np.intp)
-        pos = np.arange(own.shape[0]) - start[own]
+        own, cnt = rows.owner, rows.counts
         ng = np.zeros(B, dtype=np.intp)
-        if soft and own.size:
-            np.maximum.at(ng, own, grp + 1)
-        G = int(ng.max()) if soft and B else 0
-        hard = grp < 0
-        if soft and hard.any():
-            grp = np.where(hard, G, grp)  # one more column, beyond every problem's groups: fixed at 0
-            G += 1
+        G = 0
+        if soft:  # the slack groups (hard rows and corridors have none)
+            grp = rows.groups
+            if own.size:
+                np.maximum.at(ng, own, grp + 1)
+            G = int(ng.max()) if B else 0
+            hard = grp < 0
+            if hard.any():
+                grp = np.where(hard, G, grp)  # one more column, beyond every problem's groups: fixed at 0
+                G += 1
         R = int(cnt.max()) if B else 0
         n = nu + G
         q = np.zeros((B, n))
@@ -324,6 +328,8 @@ class RowBatchSolver:
             xs, conv, its = lazy(H, q, lbx, ubx, rows, x0)
             sol = BatchRowSolution(xs, np.zeros((B, 0)), conv, its, 0.0)
         else:
+            start = np.concatenate([[0], np.cumsum(cnt)[:-1]]) if B else np.zeros(0, dtype=np.intp)
+            pos = np.arange(own.shape[0]) - start[own]
             low = np.full((B, R), -np.inf)
             low[own, pos] = rows.lower
             C = StackedRows(rows.A, own, pos, nu + grp if soft else None, B, R)
@@ -454,12 +460,21 @@ class PositionRows:
         """
         if P is None:
             P = self.positions(x)
-        at = self._at if rows is None else self._at[rows]
-        nT = self._normals_T if rows is None else self._normals_T[:, rows]
-        out = nT[0] * P[0].take(at)
-        for i in range(1, nT.shape[0]):
-            out += nT[i] * P[i].take(at)
-        out -= self.b if rows is None else self.b[rows]
+        total = self.b.shape[0] if rows is None else rows.shape[0]
+        out = np.empty(total)
+        tmp = np.empty(min(total, BLOCK))
+        d = P.shape[0]
+        for a in range(0, total, BLOCK):  # in blocks: the temporaries stay small (no page faults)
+            e = min(a + BLOCK, total)
+            sl = slice(a, e) if rows is None else rows[a:e]
+            at = self._at[sl]
+            nT = self._normals_T[:, sl]
+            o, tm = out[a:e], tmp[: e - a]
+            np.multiply(nT[0], P[0].take(at), out=o)
+            for i in range(1, d):
+                np.multiply(nT[i], P[i].take(at), out=tm)
+                o += tm
+            o -= self.b[sl]
         return out
 
     @cached_property
@@ -573,16 +588,22 @@ class LimitedPositionRows:
         """``A`` and ``lower`` of the rows ``rows``."""
         R = self.position.b.shape[0]
         rows = np.asarray(rows, dtype=np.intp)
-        pos, lim = rows < R, rows >= R
+        lim = rows >= R
+        pos = np.flatnonzero(~lim)
+        li = np.flatnonzero(lim)
         A = np.empty((rows.shape[0], self.G.shape[1]))
         lower = np.empty(rows.shape[0])
-        if pos.any():
-            A[pos], lower[pos] = self.position.take(rows[pos])
-        if lim.any():
-            li = rows[lim] - R
-            A[lim] = -self.G[self.limit_row[li]]
-            lower[lim] = -self.upper[self.limit_owner[li], self.limit_row[li]]
+        if pos.size:
+            A[pos], lower[pos] = self.position.take(rows.take(pos))
+        if li.size:
+            r = rows.take(li) - R
+            A[li] = -self._G_rows.take(self.limit_row.take(r), axis=0)
+            lower[li] = -self.upper.reshape(-1).take(self._at.take(r))
         return A, lower
+
+    @cached_property
+    def _G_rows(self) -> Array:
+        return np.ascontiguousarray(self.G)
 
     def problems(
         self, back: NDArray[np.intp], counts: NDArray[np.intp], keep: NDArray[np.bool_] | None

@@ -221,19 +221,32 @@ def _corridor_rows(
     vs = vi[by]
     M = vi.shape[0]
     bounds = np.unique(np.concatenate([np.searchsorted(vs, vs[np.arange(0, M, CHUNK)]), [M]])) if M else np.zeros(1, np.intp)
-    parts = []
+    # the outputs, written chunk by chunk (at most every row of every pair: only the pages written
+    # are ever touched)
+    R = seg.shape[0]
+    normals = np.empty((M * R, d))
+    b = np.empty(M * R)
+    steps = np.empty(M * R, dtype=np.intp)
+    groups = np.empty(M * R, dtype=np.intp)
+    owner = np.empty(M * R, dtype=np.intp)
+    neighbors = np.empty(M, dtype=np.intp)
+    kv = np.empty(M, dtype=np.intp)
+    at = kept = 0
     for c0, c1 in zip(bounds[:-1].tolist(), bounds[1:].tolist(), strict=True):
         p = by[c0:c1]
         reach = dev[0, smp - 1][None, :] if uniform else dev[vi[p]][:, smp - 1]
-        parts.append(geo.rows(vi[p], sj[p], near[p], dist[p], order[p], reach))
-    if not parts:
-        z = np.zeros(0, dtype=np.intp)
-        return FleetRows(np.zeros((0, d)), np.zeros(0), z, z, z, np.zeros(V + 1, np.intp), z, np.zeros(V + 1, np.intp))
-    normals, b, steps, groups, owner, neighbors, kv = (np.concatenate(x) for x in zip(*parts, strict=True))
+        part = geo.rows(vi[p], sj[p], near[p], dist[p], order[p], reach)
+        e = at + part[1].shape[0]
+        normals[at:e], b[at:e], steps[at:e], groups[at:e], owner[at:e] = part[:5]
+        ke = kept + part[5].shape[0]
+        neighbors[kept:ke], kv[kept:ke] = part[5:]
+        at, kept = e, ke
+    owner = owner[:at]
+    kv = kv[:kept]
     return FleetRows(
-        normals, b, steps, groups, owner,
+        normals[:at], b[:at], steps[:at], groups[:at], owner,
         np.searchsorted(owner, np.arange(V + 1)),
-        neighbors,
+        neighbors[:kept],
         np.searchsorted(kv, np.arange(V + 1)),
     )
 
