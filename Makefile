@@ -9,9 +9,9 @@ OUT    ?= out/wang2011
 JOBS   ?= 2
 REQ     = requirements
 # exact pins with hashes: nothing outside the lock gets in (every dependency is listed, hence --no-deps);
-# --no-compile: the interpreter compiles what is imported when it is first imported, not all of every
-# package at install (~30 s of one core on the test venv, most of it for modules no test imports)
-LOCKED  = $(BIN)/python -m pip install --quiet --no-compile --require-hashes --no-deps
+# pip byte-compiles at install (~30 s of one core): not skipped, since where PYTHONDONTWRITEBYTECODE
+# is set (as on this project's machines) every process would compile numpy and scipy again
+LOCKED  = $(BIN)/python -m pip install --quiet --require-hashes --no-deps
 # the project itself, from the source tree, with the build backend the bootstrap step pinned
 PROJECT = $(BIN)/python -m pip install --quiet --no-deps --no-build-isolation -e .
 UV_EXPORT = $(BIN)/uv export --frozen --no-emit-project --no-default-groups --format requirements-txt --quiet
