@@ -11,6 +11,7 @@ a fleet of thousands costs ``O(T N log N)``.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -116,6 +117,78 @@ def _pair_contacts_all_pairs(P: Array, radii: Array, reach: float) -> tuple[int,
         k = int(np.argmin(closest))
         clear = float(closest[k] - 2 * radii.max())
     return int(touched.sum()), steps, clear, closest
+
+
+@dataclass(frozen=True)
+class Approach:
+    """Two vehicles at one log step: ``clearance = ‖p_i − p_j‖ − r_i − r_j`` (m, < 0 is a contact)."""
+
+    step: int
+    i: int
+    j: int
+    clearance: float
+
+
+def approaches(P: Array, radii: Array, stride: int = 1) -> tuple[Approach | None, list[Approach]]:
+    """Where the fleet came closest, and each touching pair's first contact.
+
+    Parameters
+    ----------
+    P : ndarray, shape (T, V, d)
+        Positions at the log steps, m.
+    radii : ndarray, shape (V,)
+    stride : int
+        Look at every ``stride``-th log step only (the figures of a large fleet do; the
+        metrics of :func:`pair_contacts` look at every step).
+
+    Returns
+    -------
+    closest : Approach or None
+        The pair and step of the smallest clearance (None with fewer than two vehicles).
+    contacts : list of Approach
+        Per pair that ever touches (clearance < 0), its first contact, in order of time.
+    """
+    T, V, _ = P.shape
+    if V < 2 or T == 0:
+        return None, []
+    steps = np.arange(0, T, max(1, int(stride)))
+    Q = P[steps]
+    best = Approach(-1, -1, -1, math.inf)
+    first: dict[tuple[int, int], Approach] = {}
+    if V <= ALL_PAIRS_MAX:
+        i, j = pair_indices(V)
+        rr = radii[i] + radii[j]
+        for t0, D in pair_distance_blocks(Q, i, j):
+            gap = D - rr
+            k0, p0 = divmod(int(np.argmin(gap)), gap.shape[1])
+            if gap[k0, p0] < best.clearance:
+                best = Approach(int(steps[t0 + k0]), int(i[p0]), int(j[p0]), float(gap[k0, p0]))
+            for q in np.flatnonzero((gap < 0).any(axis=0)).tolist():
+                if (int(i[q]), int(j[q])) not in first:
+                    kq = int(np.argmax(gap[:, q] < 0))
+                    first[int(i[q]), int(j[q])] = Approach(int(steps[t0 + kq]), int(i[q]), int(j[q]), float(gap[kq, q]))
+    else:
+        reach = 2.0 * float(radii.max())
+        for k, step in enumerate(steps.tolist()):
+            tree = cKDTree(Q[k])
+            ij = tree.query_pairs(reach, output_type="ndarray")
+            if ij.size == 0:
+                d, nb = tree.query(Q[k], k=2)
+                v = int(np.argmin(d[:, 1]))
+                a, b = sorted((v, int(nb[v, 1])))
+                gap0 = float(d[v, 1] - radii[a] - radii[b])
+                if gap0 < best.clearance:
+                    best = Approach(step, a, b, gap0)
+                continue
+            gap = np.sqrt(((Q[k, ij[:, 0]] - Q[k, ij[:, 1]]) ** 2).sum(axis=1)) - radii[ij[:, 0]] - radii[ij[:, 1]]
+            p = int(np.argmin(gap))
+            if gap[p] < best.clearance:
+                best = Approach(step, int(ij[p, 0]), int(ij[p, 1]), float(gap[p]))
+            for p in np.flatnonzero(gap < 0).tolist():
+                key = (int(ij[p, 0]), int(ij[p, 1]))
+                if key not in first:
+                    first[key] = Approach(step, *key, float(gap[p]))
+    return best, sorted(first.values(), key=lambda a: (a.step, a.i, a.j))
 
 
 def obstacle_contacts(P: Array, radii: Array, obstacles: list[Any]) -> tuple[int, int, float]:

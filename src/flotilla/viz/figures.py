@@ -6,15 +6,20 @@ import os
 import tempfile
 import warnings
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.artist import Artist
 from matplotlib.figure import Figure
+from matplotlib.ticker import MaxNLocator
 
-from flotilla.metrics import formation_errors
+from flotilla.collisions import GOAL_TOLERANCE, Approach, approaches
+from flotilla.formation_metrics import place_errors, tree_order
+from flotilla.metrics import formation_errors, speeds
 from flotilla.sim.result import Result
 
 #: at most this many series get their own line and legend entry; larger fleets are drawn
@@ -25,6 +30,16 @@ SUBSAMPLE = 40
 #: size of every run figure, inches at :data:`RUN_DPI` (fixed pixels: 840 × 420)
 RUN_SIZE = (7.0, 3.5)
 RUN_DPI = 120
+#: the closest-approach scan of a large fleet looks at about this many vehicle-steps (every
+#: k-th log step); a small fleet's, at every pair and step
+SCAN_BUDGET = 400_000
+#: time marks along the paths: at most this many, at a round step (1, 2 or 5 × 10^k s)
+TIME_MARKS = 6
+#: times at which the chain figure shows the place error against the depth
+CHAIN_TIMES = 4
+
+#: units of the inputs and states the built-in models name
+UNITS = {"v": "m/s", "a": "m/s²", "omega": "rad/s", "theta": "rad", "xi": "m/s"}
 
 
 def save_figure(fig: Figure, path: str | Path, dpi: int = 120, fixed: bool = False) -> Path:
@@ -110,26 +125,32 @@ def positions(
         else:
             ax.plot(r.states[:, v, pos[0]], r.states[:, v, pos[1]], style, **kw)  # type: ignore[arg-type]
 
+    drawn: list[int] = list(range(V))
     if V <= MAX_SERIES:
         for v, vid in enumerate(r.vehicles):
             line(v, label=f"vehicle {vid}{label_suffix}")
     else:
         leaders = set(r.meta.get("leaders", []))
         lead = [v for v, vid in enumerate(r.vehicles) if vid in leaders]
-        rest = np.array([v for v in range(V) if v not in set(lead)], dtype=int)
+        is_lead = np.zeros(V, bool)
+        is_lead[lead] = True
+        rest = np.flatnonzero(~is_lead)
         shown = rest[subsample(rest.size)] if rest.size else rest
         for i, v in enumerate(shown.tolist()):
             kw: dict[str, object] = {"color": "C0", "lw": 0.6, "alpha": 0.6}
             if i == 0:
                 kw["label"] = f"followers ({shown.size} of {rest.size} shown){label_suffix}"
             line(v, **kw)
-        for i, v in enumerate(lead[:MAX_SERIES]):
+        lead = [lead[k] for k in subsample(len(lead), MAX_SERIES)]  # spread evenly, as the followers
+        n_lead = int(is_lead.sum())
+        for i, v in enumerate(lead):
             line(
                 v,
                 color="k",
                 lw=1.4,
-                label=(f"leaders ({min(len(lead), MAX_SERIES)} of {len(lead)} shown){label_suffix}" if i == 0 else None),
+                label=(f"leaders ({len(lead)} of {n_lead} shown){label_suffix}" if i == 0 else None),
             )
+        drawn = lead + shown.tolist()
         if not oned:  # the whole fleet at the end, as points
             last = r.states[-1]
             ax.plot(
@@ -142,6 +163,12 @@ def positions(
             )
     if not oned:
         _starts_and_goals(r, ax, pos, label_suffix)
+        _time_marks(r, ax, pos, drawn)
+        _reference_places(r, ax, pos)
+        _approaches(r, ax, pos)
+    else:
+        _reference_lines(r, ax, pos[0], drawn)
+        _approaches(r, ax, pos)
     if oned:
         ax.set_xlabel("t (s)")
         ax.set_ylabel(f"{r.state_names[pos[0]]} (m)")
@@ -150,20 +177,148 @@ def positions(
         ax.set_ylabel("y (m)")
         ax.set_aspect("equal", adjustable="datalim")
     ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=8)
+    legend(ax, fontsize=7)
     return fig
 
 
 def _starts_and_goals(r: Result, ax: plt.Axes, pos: list[int], label_suffix: str) -> None:
-    """Every vehicle's start (open circle) and, where the run has goals, its goal (cross), top view."""
+    """Every vehicle's start (open circle) and, where the run has goals, its goal (cross): green
+    where the vehicle ended within :data:`~flotilla.collisions.GOAL_TOLERANCE` of it, red where not."""
     first = r.states[0]
     ax.plot(first[:, pos[0]], first[:, pos[1]], "o", mfc="none", mec="0.3", ms=3, lw=0,
             label=f"starts{label_suffix}")  # fmt: skip
     goals = r.meta.get("goals")
-    if goals is not None:
-        G = np.asarray(goals, float)
-        if G.ndim == 2 and G.shape[1] >= 2:
-            ax.plot(G[:, 0], G[:, 1], "x", color="C3", ms=4, lw=0, label=f"goals{label_suffix}")
+    if goals is None:
+        return
+    G = np.asarray(goals, float)
+    if G.ndim != 2 or G.shape[1] < 2 or G.shape[0] != len(r.vehicles):
+        return
+    ax.plot(G[:, 0], G[:, 1], "x", color="0.5", ms=4, lw=0, label=f"goals{label_suffix}")
+    d = G.shape[1]
+    end = r.states[-1][:, pos[:d]]
+    arrived = np.sqrt(((end - G) ** 2).sum(axis=1)) <= GOAL_TOLERANCE
+    if arrived.any():
+        ax.plot(G[arrived, 0], G[arrived, 1], "x", color="C2", ms=4, lw=0,
+                label=f"reached ({int(arrived.sum())} of {arrived.size})")  # fmt: skip
+    if not arrived.all():
+        few = G.shape[0] <= MAX_SERIES
+        ax.plot(G[~arrived, 0], G[~arrived, 1], "x", color="C3", ms=7 if few else 3, mew=1.5 if few else 0.8, lw=0,
+                label=f"not reached ({int((~arrived).sum())} of {arrived.size})")  # fmt: skip
+
+
+def round_step(span: float, k: int = TIME_MARKS) -> float:
+    """The smallest of 1, 2, 5 × 10^n (s) that puts at most ``k`` marks in ``span``."""
+    if not span > 0:
+        return 1.0
+    raw = span / k
+    e = 10.0 ** np.floor(np.log10(raw))
+    for m in (1.0, 2.0, 5.0, 10.0):
+        if m * e >= raw * (1 - 1e-9):
+            return float(m * e)
+    return float(10 * e)
+
+
+def time_mark_steps(times: np.ndarray, k: int = TIME_MARKS) -> tuple[np.ndarray, float]:
+    """Log-step indices at the multiples of :func:`round_step` after the start, and the step (s)."""
+    if times.size < 2:
+        return np.zeros(0, int), 1.0
+    t0, t1 = float(times[0]), float(times[-1])
+    dt = round_step(t1 - t0, k)
+    marks = np.arange(t0 + dt, t1 + 1e-9, dt)
+    idx = np.unique(np.clip(np.searchsorted(times, marks - 1e-9), 0, times.size - 1))
+    return idx, dt
+
+
+def _time_marks(r: Result, ax: plt.Axes, pos: list[int], drawn: list[int]) -> None:
+    """Dots on the drawn paths at round times, the times written beside the first path."""
+    idx, dt = time_mark_steps(r.times)
+    if idx.size == 0 or not drawn:
+        return
+    P = r.states[np.ix_(idx, np.asarray(drawn, int), np.asarray(pos[:2], int))]
+    ax.plot(P[:, :, 0].ravel(), P[:, :, 1].ravel(), ".", color="k", ms=2.5, lw=0,
+            label=f"every {dt:g} s")  # fmt: skip
+    span = float(np.ptp(r.states[:, drawn][:, :, pos[:2]].reshape(-1, 2), axis=0).max()) or 1.0
+    last = np.full(2, np.inf)
+    for k, step in enumerate(idx.tolist()):  # a label only where the path moved (not at a goal)
+        if np.linalg.norm(P[k, 0] - last) < 0.04 * span:
+            continue
+        last = P[k, 0]
+        ax.annotate(f"{r.times[step]:g} s", (P[k, 0, 0], P[k, 0, 1]), fontsize=6, color="0.25",
+                    xytext=(3, 3), textcoords="offset points")  # fmt: skip
+
+
+def reference_positions(r: Result, step: int = -1) -> np.ndarray:
+    """Where each vehicle should be at a log step: its position less its error, shape (V, d).
+
+    A leader's error is its tracking error, a follower's its formation error against its
+    leader's true position, so this is the leader's reference and the follower's place
+    beside its leader (:class:`~flotilla.sim.result.Result`).
+    """
+    pos = list(r.position_indices)
+    return np.asarray(r.states[step][:, pos] - r.errors[step][:, pos])
+
+
+def _reference_places(r: Result, ax: plt.Axes, pos: list[int]) -> None:
+    """The reference places at the end (plus signs), where they differ from the goals."""
+    if r.meta.get("goals") is not None or not len(r.times):
+        return
+    ref = reference_positions(r)
+    ax.plot(ref[:, 0], ref[:, 1], "+", color="C3", ms=6 if len(r.vehicles) <= MAX_SERIES else 3, lw=0,
+            label=f"reference places at {r.times[-1]:g} s")  # fmt: skip
+
+
+def _reference_lines(r: Result, ax: plt.Axes, p: int, drawn: list[int]) -> None:
+    """1-D: each drawn vehicle's reference (position less error) over time, dotted."""
+    ref = r.states[:, drawn, p] - r.errors[:, drawn, p]
+    for k in range(len(drawn)):
+        ax.plot(r.times, ref[:, k], ":", color="0.4", lw=0.8, label="references" if k == 0 else None)
+
+
+def _approaches(r: Result, ax: plt.Axes, pos: list[int]) -> None:
+    """The closest approach (a circle around the pair) and every contact's first step (red X)."""
+    radii = r.meta.get("radii")
+    T, V = len(r.times), len(r.vehicles)
+    if radii is None or V < 2 or T == 0:
+        return
+    stride = 1 if V <= 48 else max(1, int(np.ceil(T * V / SCAN_BUDGET)))
+    P = r.states[:, :, pos]
+    closest, contacts = approaches(P, np.asarray(radii, float), stride)
+    if closest is None:
+        return
+    seen = "" if stride == 1 else f", every {stride}th log step"
+
+    def where(a: Approach) -> tuple[float, float]:  # the pair's midpoint (top view), or (t, x) in 1-D
+        m = 0.5 * (P[a.step, a.i] + P[a.step, a.j])
+        return (float(r.times[a.step]), float(m[0])) if len(pos) == 1 else (float(m[0]), float(m[1]))
+
+    ax.plot(*where(closest), "o", mfc="none", mec="m", ms=9, mew=1.2, lw=0,
+            label=f"closest: clearance {closest.clearance:.3g} m at {r.times[closest.step]:g} s{seen}")  # fmt: skip
+    if contacts:
+        C = np.array([where(c) for c in contacts])
+        ax.plot(C[:, 0], C[:, 1], "X", color="r", ms=7, lw=0, label=f"contacts ({len(contacts)} pairs{seen})")
+
+
+def legend(ax: plt.Axes, **kw: Any) -> None:
+    """The axes' legend with each label once (the first artist that has it)."""
+    handles, labels = ax.get_legend_handles_labels()
+    seen: dict[str, Artist] = {}
+    for h, lab in zip(handles, labels, strict=True):
+        seen.setdefault(lab, h)
+    if seen:
+        ax.legend(list(seen.values()), list(seen.keys()), **kw)
+
+
+def unit(name: str) -> str:
+    """The unit of a state or input the built-in models name (``ax`` → m/s², ``vy`` → m/s); '' if unknown."""
+    for key in (name, name.rstrip("xyz") if len(name) > 1 else name, name.split("_")[0]):
+        if key in UNITS:
+            return UNITS[key]
+    return ""
+
+
+def _with_unit(name: str) -> str:
+    u = unit(name)
+    return f"{name} ({u})" if u else name
 
 
 def formation_error(r: Result) -> Figure:
@@ -188,31 +343,95 @@ def formation_error(r: Result) -> Figure:
     ax.set_xlabel("t (s)")
     ax.set_ylabel("formation error (m)")
     ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=8)
+    legend(ax, fontsize=8)
     return fig
 
 
 def inputs(r: Result) -> Figure:
-    """Applied inputs over time (more than :data:`MAX_SERIES` series: bands over the fleet)."""
+    """Applied inputs over time, with units (more than :data:`MAX_SERIES` series: bands over the
+    fleet) and the bound ±u_max where the controller keeps one."""
     fig, ax = _figure()
     V, m = len(r.vehicles), len(r.input_names)
     if V * m <= MAX_SERIES:
         for v, vid in enumerate(r.vehicles):
             for i, name in enumerate(r.input_names):
-                ax.step(r.times, r.inputs[:, v, i], where="post", label=f"{vid}: {name}")
-        ax.legend(fontsize=8, ncol=2)
+                ax.step(r.times, r.inputs[:, v, i], where="post", label=f"{vid}: {_with_unit(name)}")
     else:
         for i, name in enumerate(r.input_names[:2]):
-            bands(ax, r.times, r.inputs[:, :, i], name, color=f"C{i}", step=True)
-        ax.legend(fontsize=7, ncol=2 if m > 1 else 1)
+            bands(ax, r.times, r.inputs[:, :, i], _with_unit(name), color=f"C{i}", step=True)
     u_max = r.meta.get("u_max")
     if u_max is not None:  # the bound every input component keeps
         for sign in (1.0, -1.0):
-            ax.axhline(sign * u_max, color="k", ls="--", lw=0.8, label="±u_max" if sign > 0 else None)
-        ax.legend(fontsize=7, ncol=2)
+            ax.axhline(sign * u_max, color="k", ls="--", lw=0.8, label=f"±u_max = {u_max:g}" if sign > 0 else None)
+    units = {unit(n) for n in r.input_names}
     ax.set_xlabel("t (s)")
-    ax.set_ylabel("input")
+    ax.set_ylabel(f"input ({units.pop()})" if len(units) == 1 and "" not in units else "input")
     ax.grid(True, alpha=0.3)
+    legend(ax, fontsize=7, ncol=2)
+    return fig
+
+
+def speed(r: Result) -> Figure | None:
+    """Every vehicle's speed ‖v‖ over time (bands above :data:`MAX_SERIES`) and ``v_max``.
+
+    None where the model has no velocity (and its input is not one).
+    """
+    S = speeds(r)
+    if S.shape[1] == 0:
+        return None
+    fig, ax = _figure()
+    if S.shape[1] <= MAX_SERIES:
+        for v, vid in enumerate(r.vehicles):
+            ax.plot(r.times, S[:, v], lw=1.0, label=f"vehicle {vid}")
+    else:
+        bands(ax, r.times, S, f"{S.shape[1]} vehicles")
+    v_max = r.meta.get("v_max")
+    if v_max is not None:
+        ax.axhline(v_max, color="k", ls="--", lw=0.8, label=f"v_max = {v_max:g} m/s")
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("speed (m/s)")
+    ax.set_ylim(bottom=0.0)
+    ax.grid(True, alpha=0.3)
+    legend(ax, fontsize=7, ncol=2)
+    return fig
+
+
+def chain(r: Result, times: int = CHAIN_TIMES) -> Figure | None:
+    """Place error against depth in the formation's tree at a few times: the picture of string stability.
+
+    A follower's place error is its distance from its place relative to its root leader
+    (:func:`~flotilla.formation_metrics.place_errors`); its depth, the links from it to
+    the root. At each shown time (evenly through the run, and the time of the largest
+    place error), the largest and the median over the followers at each depth. None with
+    fewer than two depths.
+    """
+    pairs = r.meta.get("pairs", [])
+    if not pairs or len(r.times) < 2:
+        return None
+    _, _, depth = tree_order(r)
+    index = {v: k for k, v in enumerate(r.vehicles)}
+    fol = [index[f] for f, _ in pairs if f in index]
+    D = np.asarray([depth[v] for v in fol])
+    levels = np.unique(D[D > 0])
+    if levels.size < 2:
+        return None
+    E = place_errors(r)  # (T, followers)
+    T = len(r.times)
+    steps = sorted({*np.linspace(T // times, T - 1, times).round().astype(int).tolist(), int(E.max(axis=1).argmax())})
+    fig, ax = _figure()
+    many = any(int((D == lv).sum()) > 1 for lv in levels)
+    for c, k in enumerate(steps):
+        top = np.array([E[k, D == lv].max() for lv in levels])
+        ax.plot(levels, top, ".-", color=f"C{c}", ms=4 if levels.size <= 50 else 1.5, lw=1.0 if levels.size <= 50 else 0.5, label=f"t = {r.times[k]:.3g} s" + (" (max)" if many else ""))
+        if many:
+            med = np.array([np.median(E[k, D == lv]) for lv in levels])
+            ax.plot(levels, med, ":", color=f"C{c}", lw=0.9, label="medians, dotted" if c == 0 else None)
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+    ax.set_xlabel("depth in the formation (links from the root leader)")
+    ax.set_ylabel("place error (m)")
+    ax.set_ylim(bottom=0.0)
+    ax.grid(True, alpha=0.3)
+    legend(ax, fontsize=7, ncol=2)
     return fig
 
 
@@ -239,16 +458,24 @@ def costs(r: Result) -> Figure:
     ax.set_xlabel("t (s)")
     ax.set_ylabel("optimal cost")
     ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=8)
+    legend(ax, fontsize=8)
     return fig
 
 
 def run_figures(r: Result, directory: str | Path) -> list[Path]:
-    """The standard figures of ``flotilla run``, each 840 × 420 px; returns the written paths."""
+    """The standard figures of ``flotilla run``, each 840 × 420 px; returns the written paths.
+
+    ``positions``, ``formation_error``, ``inputs`` and ``cost`` always; ``speed`` where the
+    model has a velocity, ``chain`` where the formation's tree has two depths or more.
+    """
     d = Path(directory)
-    return [
+    out = [
         save_figure(positions(r), d / "positions.png", RUN_DPI, fixed=True),
         save_figure(formation_error(r), d / "formation_error.png", RUN_DPI, fixed=True),
         save_figure(inputs(r), d / "inputs.png", RUN_DPI, fixed=True),
         save_figure(costs(r), d / "cost.png", RUN_DPI, fixed=True),
     ]
+    for name, fig in (("speed", speed(r)), ("chain", chain(r))):
+        if fig is not None:
+            out.append(save_figure(fig, d / f"{name}.png", RUN_DPI, fixed=True))
+    return out
