@@ -265,28 +265,40 @@ def test_inputs_and_speeds_draw_bounds_and_units(family: str, n: int, tmp_path: 
     assert (vline is None) == (v_max is None)
 
 
-@pytest.mark.parametrize("n", [4, 1000])
-def test_chain_shows_the_place_error_at_each_depth(n: int, tmp_path: Path) -> None:
+TREE = ["vehicles.count=40", "vehicles.topology=tree", "model.dimension=2", "vehicles.shape=grid",
+        'formation.phases=[{start=0.0, leader_velocity={"0"=[1.0,0.5]}}]', "duration=2.0"]  # fmt: skip
+
+
+@pytest.mark.parametrize("n", [4, 1000, "tree"])
+def test_chain_shows_the_place_error_at_each_depth(n: int | str, tmp_path: Path) -> None:
     """The chain figure against place errors computed from the scenario's own offsets."""
-    sc = scenario.load("scale", [f"vehicles.count={n}", "duration=2.0"])
-    r = run_of("drhc-chain", n, tmp_path)
+    sets = TREE if n == "tree" else [f"vehicles.count={n}", "duration=2.0"]
+    sc = scenario.load("scale", sets)
+    r = build.simulate(sc) if n == "tree" else run_of("drhc-chain", int(n), tmp_path)
     ax = chain(r).axes[0]  # type: ignore[union-attr]
     # the desired position of the follower at depth d: the leader's plus d offsets
     offsets = {v.id: np.asarray(v.offset, float) for v in sc.vehicles if v.offset is not None}
     leader_of = {v.id: v.leader for v in sc.vehicles}
     index = {v: k for k, v in enumerate(r.vehicles)}
     q = r.states[-1][:, list(r.position_indices)]
-    expected = {}
+    at_depth: dict[int, list[float]] = {}
     for vid in offsets:
         d, want, j = 0, np.zeros_like(q[0]), vid
         while leader_of[j] is not None:
             want, j, d = want + offsets[j], leader_of[j], d + 1
-        expected[d] = max(expected.get(d, 0.0), float(np.linalg.norm(q[index[vid]] - q[index[j]] - want)))
+        at_depth.setdefault(d, []).append(float(np.linalg.norm(q[index[vid]] - q[index[j]] - want)))
+    lines = [ln for ln in ax.get_lines() if ln.get_color() == ax.get_lines()[-1].get_color()]
     last = _line_starting(ax, f"t = {r.times[-1]:.3g} s")
     assert last is not None
     depths = np.asarray(last.get_xdata())
-    np.testing.assert_array_equal(depths, np.arange(1, n + 1))
-    np.testing.assert_allclose(last.get_ydata(), [expected[int(d)] for d in depths], atol=1e-9)
+    np.testing.assert_array_equal(depths, sorted(at_depth))
+    if n != "tree":
+        np.testing.assert_array_equal(depths, np.arange(1, int(n) + 1))
+    np.testing.assert_allclose(last.get_ydata(), [max(at_depth[int(d)]) for d in depths], atol=1e-9)
+    if n == "tree":  # several followers per depth: the medians, dotted, in the last time's colour
+        med = [ln for ln in lines if ln.get_linestyle() == ":"]
+        assert len(med) == 1
+        np.testing.assert_allclose(med[0].get_ydata(), [np.median(at_depth[int(d)]) for d in depths], atol=1e-9)
     assert chain(run_of("consensus", 4, tmp_path)) is None  # no leader-follower tree
 
 

@@ -18,7 +18,6 @@ from matplotlib.figure import Figure
 from matplotlib.ticker import MaxNLocator
 
 from flotilla.collisions import GOAL_TOLERANCE, Approach, approaches
-from flotilla.formation_metrics import place_errors, tree_order
 from flotilla.metrics import formation_errors, speeds
 from flotilla.sim.result import Result
 
@@ -32,11 +31,15 @@ RUN_SIZE = (7.0, 3.5)
 RUN_DPI = 120
 #: the closest-approach scan of a large fleet looks at about this many vehicle-steps (every
 #: k-th log step); a small fleet's, at every pair and step
-SCAN_BUDGET = 400_000
+SCAN_BUDGET = 200_000
 #: time marks along the paths: at most this many, at a round step (1, 2 or 5 × 10^k s)
 TIME_MARKS = 6
 #: times at which the chain figure shows the place error against the depth
 CHAIN_TIMES = 4
+#: at most this many points per time in the chain figure (deeper trees: bins of depths)
+CHAIN_POINTS = 1000
+#: log steps scanned for the time of the largest place error (evenly spaced)
+CHAIN_SCAN = 50
 
 #: units of the inputs and states the built-in models name
 UNITS = {"v": "m/s", "a": "m/s²", "omega": "rad/s", "theta": "rad", "xi": "m/s"}
@@ -396,6 +399,46 @@ def speed(r: Result) -> Figure | None:
     return fig
 
 
+def _place_errors_by_depth(r: Result, steps: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Followers, their depths and their place errors at ``steps``, by pointer jumping.
+
+    The place error of :func:`~flotilla.formation_metrics.place_errors` (the link errors
+    summed along the path to the root leader, the root's own error left out) and the depth
+    of :func:`~flotilla.formation_metrics.tree_order`, in ``O(V log depth)`` array steps
+    instead of a Python step per vehicle (a chain of 100,000 is 17 steps); the sums are
+    associated differently, so they may differ from the metric's in the last bits.
+
+    Returns
+    -------
+    followers : ndarray of int, shape (F,)
+        Vehicle indices, in the order of ``meta["pairs"]``.
+    depth : ndarray of int, shape (F,)
+    errors : ndarray, shape (len(steps), F)
+    """
+    index = {v: k for k, v in enumerate(r.vehicles)}
+    V = len(r.vehicles)
+    pairs = [(index[f], index.get(j, -1)) for f, j in r.meta.get("pairs", []) if f in index]
+    fol = np.array([f for f, _ in pairs], dtype=np.intp)
+    nxt = np.full(V, -1, dtype=np.intp)
+    rank = np.zeros(V, dtype=np.int64)
+    pos = list(r.position_indices)
+    val = np.zeros((len(steps), V, len(pos)))
+    if fol.size:
+        nxt[fol] = [j for _, j in pairs]
+        rank[fol] = 1
+        val[:, fol] = r.errors[np.ix_(steps, fol, np.asarray(pos, int))]
+    for _ in range(max(1, V).bit_length() + 1):  # a tree of V vehicles is at most V deep
+        if not (nxt >= 0).any():
+            break
+        # every vehicle adds what its current ancestor holds, then jumps twice as far
+        has = nxt >= 0
+        up = nxt[has]
+        rank[has] += rank[up]
+        val[:, has] += val[:, up]
+        nxt[has] = nxt[up]
+    return fol, rank[fol], np.sqrt((val[:, fol] ** 2).sum(axis=2))
+
+
 def chain(r: Result, times: int = CHAIN_TIMES) -> Figure | None:
     """Place error against depth in the formation's tree at a few times: the picture of string stability.
 
@@ -405,27 +448,40 @@ def chain(r: Result, times: int = CHAIN_TIMES) -> Figure | None:
     place error), the largest and the median over the followers at each depth. None with
     fewer than two depths.
     """
-    pairs = r.meta.get("pairs", [])
-    if not pairs or len(r.times) < 2:
-        return None
-    _, _, depth = tree_order(r)
-    index = {v: k for k, v in enumerate(r.vehicles)}
-    fol = [index[f] for f, _ in pairs if f in index]
-    D = np.asarray([depth[v] for v in fol])
-    levels = np.unique(D[D > 0])
-    if levels.size < 2:
-        return None
-    E = place_errors(r)  # (T, followers)
     T = len(r.times)
-    steps = sorted({*np.linspace(T // times, T - 1, times).round().astype(int).tolist(), int(E.max(axis=1).argmax())})
+    if not r.meta.get("pairs") or T < 2:
+        return None
+    scan = np.unique(np.linspace(0, T - 1, min(T, CHAIN_SCAN)).round().astype(int))  # for the peak
+    shown = np.linspace(T // times, T - 1, times).round().astype(int)
+    steps_all = np.unique(np.r_[scan, shown])
+    fol, D, E_all = _place_errors_by_depth(r, steps_all)
+    if fol.size == 0 or np.unique(D).size < 2:
+        return None
+    peak = int(steps_all[E_all.max(axis=1).argmax()])
+    steps = sorted({*shown.tolist(), peak})
+    E = E_all[np.searchsorted(steps_all, steps)]
+    # followers sorted by depth; depths binned so that at most CHAIN_POINTS points are drawn
+    by_depth = np.argsort(D, kind="stable")
+    Ds = D[by_depth]
+    width = max(1, int(np.ceil((Ds[-1] - Ds[0] + 1) / CHAIN_POINTS)))
+    bins = (Ds - Ds[0]) // width
+    first = np.flatnonzero(np.r_[True, bins[1:] != bins[:-1]])  # where each bin's followers begin
+    x = Ds[first] if width == 1 else Ds[0] + bins[first] * width + 0.5 * (width - 1)
+    many = bool((np.diff(np.r_[first, Ds.size]) > 1).any())
+    small = x.size <= 50
     fig, ax = _figure()
-    many = any(int((D == lv).sum()) > 1 for lv in levels)
     for c, k in enumerate(steps):
-        top = np.array([E[k, D == lv].max() for lv in levels])
-        ax.plot(levels, top, ".-", color=f"C{c}", ms=4 if levels.size <= 50 else 1.5, lw=1.0 if levels.size <= 50 else 0.5, label=f"t = {r.times[k]:.3g} s" + (" (max)" if many else ""))
-        if many:
-            med = np.array([np.median(E[k, D == lv]) for lv in levels])
-            ax.plot(levels, med, ":", color=f"C{c}", lw=0.9, label="medians, dotted" if c == 0 else None)
+        Ek = E[c, by_depth]
+        top = np.maximum.reduceat(Ek, first)
+        ax.plot(x, top, ".-", color=f"C{c}", ms=4 if small else 1.5, lw=1.0 if small else 0.5,
+                label=f"t = {r.times[k]:.3g} s" + (" (max)" if many else ""))  # fmt: skip
+        if many:  # each bin's median: its values sorted within the bin, the middle one(s)
+            vals = Ek[np.lexsort((Ek, bins))]
+            count = np.diff(np.r_[first, Ek.size])
+            med = 0.5 * (vals[first + (count - 1) // 2] + vals[first + count // 2])
+            ax.plot(x, med, ":", color=f"C{c}", lw=0.9, label="medians, dotted" if c == 0 else None)
+    if width > 1:
+        ax.set_title(f"each point: the followers of {width} consecutive depths", fontsize=8)
     ax.xaxis.set_major_locator(MaxNLocator(integer=True))
     ax.set_xlabel("depth in the formation (links from the root leader)")
     ax.set_ylabel("place error (m)")
