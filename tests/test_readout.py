@@ -63,3 +63,28 @@ def test_run_prints_a_short_readout_and_json_on_request(tmp_path: Path, capsys: 
     d = json.loads(text[: text.rindex("}") + 1])
     assert list(d) == [k for k in RUN_KEYS if k in m]
     assert d["formation_error_final"] == m["formation_error_final"]
+
+
+def _fake_run(root: Path, name: str, metrics: dict[str, object], vehicles: int) -> None:
+    d = root / "runs" / name
+    d.mkdir(parents=True)
+    (d / "metrics.json").write_text(json.dumps(metrics))
+    (d / "result.json").write_text(json.dumps({"vehicles": [str(k) for k in range(vehicles)]}))
+
+
+def test_reproduction_table_has_a_row_of_verdicts_per_run(tmp_path: Path) -> None:
+    _fake_run(tmp_path, "a-held", {"place_error_final": 0.2, "link_spacing": 2.0, "vehicle_collisions": 0,
+                                   "min_vehicle_clearance": 0.3, "update_time_ms": {"median": 1.5, "p95": 2.0}}, 4)
+    _fake_run(tmp_path, "b-swap/seed1", {"unfinished": 2, "livelocks": 3, "vehicle_collisions": 1,
+                                         "min_vehicle_clearance": -0.01, "warnings": [{"name": "collisions"}]}, 10)
+    (tmp_path / "runs" / "c-broken").mkdir()
+    (tmp_path / "runs" / "c-broken" / "metrics.json").write_text("{")  # unreadable: left out
+    head, rule, a, b = readout.reproduction_table(tmp_path)
+    assert head.split() == ["run", "formation", "apart", "arrived", "update", "warnings"] and set(rule) == {"-"}
+    assert a.split()[:6] == ["a-held", "held", "(0.2", "m)", "kept", "(0.3"] and "1.5 ms" in a
+    assert b.startswith("b-swap/seed1") and "1 TOUCHED (-0.01 m)" in b and "8/10, 3 livelock" in b
+    assert b.endswith("collisions")
+    assert a.index("kept") == head.index("apart") == b.index("1 TOUCHED")  # aligned columns
+    more = readout.reproduction_table(tmp_path, rows=1)
+    assert len(more) == 4 and more[-1].startswith("... and 1 more runs")
+    assert readout.reproduction_table(tmp_path / "nothing") == []

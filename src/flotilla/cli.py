@@ -185,8 +185,11 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
         kwargs["sizes"] = sizes
     # atomic (reproduce.common.reproduction): renamed into place whole at the end
     report = Path(mod.reproduce(out, progress=not args.quiet, **kwargs))
+    from flotilla.readout import reproduction_table
     from flotilla.reproduce.common import warning_summary
 
+    for line in reproduction_table(report.parent):
+        print(line)
     for line in warning_summary(report.parent):
         print(line, file=sys.stderr)
     print(f"report: {report}")

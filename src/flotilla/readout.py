@@ -18,17 +18,23 @@ scripts. Each line answers one question a control engineer asks of a run:
   summed; median and 95th percentile) and per vehicle (that over the fleet's size).
 
 Every line is built from ``metrics.json``'s keys (docs/scenarios.md), so a saved run reads the
-same: ``lines(json.load(open("out/x/metrics.json")), vehicles)``.
+same: ``lines(json.load(open("out/x/metrics.json")), vehicles)``. ``flotilla reproduce`` prints
+:func:`reproduction_table`: the same verdicts, one row per run folder of the reproduction.
 """
 
 from __future__ import annotations
 
+import json
 from collections.abc import Mapping
+from pathlib import Path
 from typing import Any
 
 from flotilla.collisions import DEADLOCK_TIME, GOAL_TOLERANCE, LIVELOCK_PROGRESS, LIVELOCK_TIME
 
-__all__ = ["lines", "verdicts"]
+__all__ = ["lines", "reproduction_table", "verdicts"]
+
+#: rows of :func:`reproduction_table` printed before "... and n more"
+TABLE_ROWS = 30
 
 #: the width of the first column (the question)
 LABEL = 10
@@ -129,3 +135,70 @@ def lines(m: Mapping[str, Any], vehicles: int) -> list[str]:
         At most 8 lines, ``"formation  held: ..."``.
     """
     return [f"{k:<{LABEL}} {v}" for k, v in verdicts(m, vehicles).items()]
+
+
+def _short(m: Mapping[str, Any], vehicles: int) -> dict[str, str]:
+    """One run's verdicts in a few words each (the columns of :func:`reproduction_table`)."""
+    v = verdicts(m, vehicles)
+    row = {"formation": v.get("formation", "").split(":")[0] if "place_error_final" in m else "-"}
+    if row["formation"] != "-":
+        row["formation"] += f" ({_g(m.get('place_error_final'), 'm')})"
+    if "vehicle_collisions" in m:
+        n = int(m["vehicle_collisions"])
+        row["apart"] = f"{'kept' if n == 0 else f'{n} TOUCHED'} ({_g(m.get('min_vehicle_clearance'), 'm')})"
+    else:
+        row["apart"] = "-"
+    if "unfinished" in m:
+        row["arrived"] = f"{vehicles - int(m['unfinished'])}/{vehicles}"
+        for key in ("deadlocks", "livelocks"):
+            if m.get(key):
+                row["arrived"] += f", {m[key]} {key[:-1]}"
+    else:
+        row["arrived"] = "-"
+    upd = m.get("update_time_ms")
+    row["update"] = f"{_g(upd['median'], 'ms')}" if isinstance(upd, Mapping) else "-"
+    row["warnings"] = ", ".join(str(w.get("name", "")) for w in m.get("warnings") or []) or "-"
+    return row
+
+
+def reproduction_table(out: str | Path, rows: int = TABLE_ROWS) -> list[str]:
+    """The verdicts of every run of a reproduction, one aligned row per run folder.
+
+    Reads ``OUT/runs/**/metrics.json`` (and ``result.json`` beside it for the fleet's size);
+    columns: formation (held / NOT held, with the place error at the end), apart (kept /
+    pairs touched, with the closest clearance), arrived (n of N at their goals), the fleet
+    update's median, and the run's warnings. A reproduction runs bad configurations on
+    purpose (the paper's unstable scheme, a swap without keep-out): the table says which.
+
+    Parameters
+    ----------
+    out : path
+        The reproduction's folder.
+    rows : int
+        At most this many rows; the rest are counted in a last line.
+
+    Returns
+    -------
+    list of str
+        A header, a rule and the rows (empty when the reproduction saved no run folders).
+    """
+    found: list[tuple[str, dict[str, str]]] = []
+    base = Path(out) / "runs"
+    for p in sorted(base.glob("**/metrics.json")):
+        try:
+            m = json.loads(p.read_text(encoding="utf-8"))
+            info = json.loads((p.parent / "result.json").read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            continue
+        found.append((str(p.parent.relative_to(base)), _short(m, len(info.get("vehicles", [])))))
+    if not found:
+        return []
+    cols = ["run", "formation", "apart", "arrived", "update", "warnings"]
+    table = [dict(run=name, **row) for name, row in found[:rows]]
+    width = {c: max(len(c), *(len(r[c]) for r in table)) for c in cols[:-1]}
+    fmt = lambda r: "  ".join(f"{r[c]:<{width[c]}}" for c in cols[:-1]) + "  " + r["warnings"]  # noqa: E731
+    head = fmt({c: c for c in cols})
+    out_lines = [head, "-" * len(head), *(fmt(r) for r in table)]
+    if len(found) > rows:
+        out_lines.append(f"... and {len(found) - rows} more runs under {base}")
+    return out_lines
