@@ -14,6 +14,9 @@ REQ     = requirements
 LOCKED  = $(BIN)/python -m pip install --quiet --require-hashes --no-deps
 # the project itself, from the source tree, with the build backend the bootstrap step pinned
 PROJECT = $(BIN)/python -m pip install --quiet --no-deps --no-build-isolation -e .
+# an editable install is never byte-compiled by pip, and PYTHONDONTWRITEBYTECODE keeps Python
+# from caching it: compile flotilla's own source once (~0.1-0.2 s of every process started)
+COMPILE = $(BIN)/python -m compileall -q src
 UV_EXPORT = $(BIN)/uv export --frozen --no-emit-project --no-default-groups --format requirements-txt --quiet
 
 .PHONY: demo test test-latest install install-test install-bench lint lint-only pytest-only bench lock clean
@@ -25,15 +28,18 @@ $(BIN)/python:
 install: $(BIN)/python
 	$(LOCKED) -r $(REQ)/demo.txt
 	$(PROJECT)
+	$(COMPILE)
 
 install-test: $(BIN)/python
 	$(LOCKED) -r $(REQ)/test.txt
 	$(PROJECT)
+	$(COMPILE)
 	$(BIN)/python scripts/check_lock.py $(REQ)/bootstrap.txt $(REQ)/test.txt
 
 install-bench: $(BIN)/python
 	$(LOCKED) -r $(REQ)/bench.txt
 	$(PROJECT)
+	$(COMPILE)
 
 demo: install
 	$(BIN)/flotilla reproduce wang2011 --out $(OUT)

@@ -17,6 +17,7 @@ import errno
 import io
 import os
 import resource
+import signal
 import socket
 import subprocess
 import sys
@@ -87,6 +88,7 @@ def argv(draw: Any, out: str) -> list[str]:
 def _stand_ins() -> contextlib.ExitStack:
     """The expensive back ends, replaced by ones that return at once (see the module docstring)."""
     stack = contextlib.ExitStack()
+    stack.enter_context(mock.patch("flotilla.bench.run_suites", lambda *a, **k: {}))  # what the CLI calls
     stack.enter_context(mock.patch("flotilla.bench.run", lambda *a, **k: []))
     stack.enter_context(mock.patch("flotilla.runtime.launcher.run_agents", lambda *a, **k: 0))
     stack.enter_context(mock.patch("flotilla.sweep.run_sweep", lambda *a, **k: Path("results.csv")))
@@ -104,13 +106,33 @@ def _stand_ins() -> contextlib.ExitStack:
     return stack
 
 
+#: no fuzzed command line may take longer than this, s: every back end that works for long is a
+#: stand-in, so one that does is a stand-in that no longer applies (the CLI calls something
+#: else), and it must fail here rather than run a real benchmark for minutes
+EXAMPLE_SECONDS = 60.0
+
+
+class _TooLong(BaseException):  # not an Exception: nothing on the way may swallow it
+    pass
+
+
 def _call(args: list[str]) -> tuple[int, str]:
     err = io.StringIO()
-    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
-        try:
-            code = main(args)
-        except SystemExit as e:  # argparse: --help (0) or a usage error (2)
-            code = int(e.code or 0)
+
+    def alarm(signum: int, frame: Any) -> None:
+        raise _TooLong(f"{args} ran for more than {EXAMPLE_SECONDS:g} s: a stand-in no longer applies")
+
+    previous = signal.signal(signal.SIGALRM, alarm)
+    signal.setitimer(signal.ITIMER_REAL, EXAMPLE_SECONDS)
+    try:
+        with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+            try:
+                code = main(args)
+            except SystemExit as e:  # argparse: --help (0) or a usage error (2)
+                code = int(e.code or 0)
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0.0)
+        signal.signal(signal.SIGALRM, previous)
     return code, err.getvalue()
 
 
