@@ -3,15 +3,17 @@
 from __future__ import annotations
 
 import itertools
+import zlib
 
 import numpy as np
 import pytest
+from scipy.stats import chi2 as chi2_law
 
 from flotilla import metrics, scenario
 from flotilla.build import build, simulate
 from flotilla.control.base import AssumedControl
 from flotilla.errors import ScenarioError
-from flotilla.sim.network import FaultModel, Mailbox, Network, Outage
+from flotilla.sim.network import N_DRAWS, FaultModel, Mailbox, Network, Outage, uniforms
 
 BASE = "wang2011-sim1-relative"
 
@@ -47,6 +49,40 @@ def test_fates_are_stateless_and_nested_in_the_loss_rate() -> None:
     assert 0.05 < len(lost_low) / len(args) < 0.15
     assert 0.33 < len(lost_high) / len(args) < 0.47
     assert [high.fate(*a) for a in args] == [high.fate(*a) for a in args]
+
+
+def test_fate_uniforms_are_the_same_one_by_one_and_in_arrays() -> None:
+    """The counter-based generator: a pure function of the key, in any batch and order."""
+    rng = np.random.default_rng(3)
+    hs = rng.integers(0, 2**32, 500, dtype=np.uint64)
+    hr = rng.integers(0, 2**32, 500, dtype=np.uint64)
+    tick = rng.integers(0, 10**9, 500, dtype=np.uint64)
+    block = uniforms(11, hs, hr, tick)
+    assert block.shape == (500, N_DRAWS)
+    one = np.array([uniforms(11, int(a), int(b), int(c)) for a, b, c in zip(hs, hr, tick)])
+    np.testing.assert_array_equal(one, block)  # bit for bit
+    order = rng.permutation(500)
+    np.testing.assert_array_equal(uniforms(11, hs[order], hr[order], tick[order]), block[order])
+    assert not np.array_equal(uniforms(12, hs, hr, tick), block)  # the seed matters
+    # a message's fate reads the same numbers as the block
+    np.testing.assert_array_equal(FaultModel.draws(11, "a", "b", 0.4), uniforms(11, zlib.crc32(b"a"), zlib.crc32(b"b"), 400000))
+
+
+def test_fate_uniforms_are_uniform_and_independent() -> None:
+    """Against the uniform law: a chi-square over 20 bins per draw, no correlation between the
+    five draws of a message or between consecutive send times of a link."""
+    n = 200_000
+    tick = np.arange(n, dtype=np.uint64) * 200_000  # one link, a message every 0.2 s
+    U = uniforms(0, 17, 42, tick)
+    for j in range(N_DRAWS):
+        counts = np.bincount((U[:, j] * 20).astype(int), minlength=20)
+        chi2 = float(((counts - n / 20) ** 2 / (n / 20)).sum())
+        assert chi2 < chi2_law.ppf(0.9999, 19), (j, chi2)
+        assert abs(np.corrcoef(U[:-1, j], U[1:, j])[0, 1]) < 0.01  # successive messages
+    C = np.corrcoef(U.T)
+    assert np.abs(C - np.eye(N_DRAWS)).max() < 0.01  # the five draws of one message
+    # neighbouring keys (links 17 -> 42 and 17 -> 43) are unrelated
+    assert abs(np.corrcoef(U[:, 0], uniforms(0, 17, 43, tick)[:, 0])[0, 1]) < 0.01
 
 
 def test_duplicates_and_reordered_messages_are_discarded_and_counted() -> None:

@@ -23,12 +23,14 @@ every time a receiver has to rely on an older message than its neighbour last
 sent, the network counts a *stale use*.
 
 Fates are pseudo-random but *stateless*: the fate of the message sent by ``s`` to
-``r`` at ``t`` is drawn from a generator seeded with (run seed, ``s``, ``r``,
-``t``). The same fault realisation therefore comes out whatever the order in
-which messages are handled: in the in-process simulator and in the
-multi-process runtime (:mod:`flotilla.runtime`, where every agent process holds
-its own :class:`Mailbox`), and across a sweep over the loss rate the messages
-lost at a higher rate include those lost at a lower one.
+``r`` at ``t`` is a function of (run seed, ``s``, ``r``, ``t``) alone, five uniforms
+from a counter-based generator (:func:`uniforms`: the key hashed by SplitMix64's
+mixer, then one counter per uniform). The same fault realisation therefore comes out
+whatever the order in which messages are handled, one by one or a block of links at
+once: in the in-process simulator (per vehicle or batched, :class:`LinkBlock` draws a
+whole block in arrays) and in the multi-process runtime (:mod:`flotilla.runtime`, where
+every agent process holds its own :class:`Mailbox`); and across a sweep over the loss
+rate the messages lost at a higher rate include those lost at a lower one.
 """
 
 from __future__ import annotations
@@ -56,8 +58,54 @@ TIME_TOL = 1e-12
 _TAG = 0x6E6574
 
 
+_MASK = (1 << 64) - 1
+_GOLDEN = np.uint64(0x9E3779B97F4A7C15)
+_MIX1 = np.uint64(0xBF58476D1CE4E5B9)
+_MIX2 = np.uint64(0x94D049BB133111EB)
+#: uniforms per message fate: loss, jitter, reorder, duplicate, duplicate's jitter
+N_DRAWS = 5
+
+
 def _id_hash(name: str) -> int:
     return zlib.crc32(name.encode("utf-8"))
+
+
+def _mix(z: NDArray[np.uint64]) -> NDArray[np.uint64]:
+    """SplitMix64's output function (Steele, Lea & Flood, OOPSLA 2014): a bijection of
+    64-bit words in which every input bit flips about half the output bits."""
+    z = (z ^ (z >> np.uint64(30))) * _MIX1
+    z = (z ^ (z >> np.uint64(27))) * _MIX2
+    return z ^ (z >> np.uint64(31))
+
+
+def uniforms(seed: int, sender_hash: Any, receiver_hash: Any, tick: Any, k: int = N_DRAWS) -> Array:
+    """``k`` uniforms on [0, 1) per message, a pure function of its key.
+
+    A counter-based generator: the key (run seed, stream tag, sender, receiver, send
+    tick) is folded into one 64-bit word by SplitMix64's mixer, and uniform ``j`` is the
+    mixer of that word plus ``j + 1`` golden-ratio increments (SplitMix64's own
+    sequence), its top 53 bits scaled to [0, 1). The same key gives the same numbers
+    evaluated alone or in an array of any length and order, which the per-vehicle
+    mailboxes, the batched link blocks and the agent processes rely on.
+
+    Parameters
+    ----------
+    seed : int
+    sender_hash, receiver_hash, tick : int or array of int
+        Broadcast against each other (``_id_hash`` of the names, ``_tick`` of the time).
+    k : int
+
+    Returns
+    -------
+    ndarray, shape (..., k)
+    """
+    with np.errstate(over="ignore"):
+        h = _mix(np.full(np.shape(tick), (int(seed) & _MASK), dtype=np.uint64) ^ _GOLDEN)
+        for word in (_TAG, sender_hash, receiver_hash, tick):
+            h = _mix(h ^ np.asarray(word, dtype=np.uint64))
+        steps = np.arange(1, k + 1, dtype=np.uint64) * _GOLDEN
+        out = _mix(h[..., None] + steps)
+    return (out >> np.uint64(11)).astype(np.float64) * (1.0 / (1 << 53))
 
 
 def _tick(t: float) -> int:
@@ -183,8 +231,7 @@ class FaultModel:
     @staticmethod
     def draws(seed: int, sender: str, receiver: str, t_sent: float) -> Any:
         """The five uniforms behind one fate: loss, jitter, reorder, duplicate, duplicate's jitter."""
-        key = [int(seed), _TAG, _id_hash(sender), _id_hash(receiver), _tick(t_sent)]
-        return np.random.default_rng(key).random(5)
+        return uniforms(seed, _id_hash(sender), _id_hash(receiver), _tick(t_sent))
 
 
 @dataclass
@@ -386,6 +433,8 @@ class LinkBlock:
         self.links_of = _group(self.senders)
         self.links_to = _group(self.receivers)
         self.detached = np.zeros(L, dtype=bool)
+        self._send_hash = np.array([_id_hash(v) for v in self.senders], dtype=np.uint64)
+        self._recv_hash = np.array([_id_hash(v) for v in self.receivers], dtype=np.uint64)
         self._from_group: dict[int, NDArray[np.intp]] = {}
         self.clear(np.arange(L))
 
@@ -442,39 +491,35 @@ class LinkBlock:
             copy = np.zeros(P, dtype=np.int64)
             link_c, row_c = links, rows
         else:
-            dues: list[float] = []
-            lc: list[int] = []
-            rc: list[int] = []
-            cc: list[int] = []
+            # every link's fate at once, the same numbers as fate_detail one by one
+            U = uniforms(self.seed, self._send_hash[links], self._recv_hash[links], _tick(t_sent))
+            lost = U[:, 0] < f.loss
+            first = t_sent + f.delay + f.jitter * U[:, 1]
+            held = (U[:, 2] < f.reorder) & (f.reorder_delay > 0) & ~lost
+            first = np.where(held, first + f.reorder_delay, first)
+            dup = (U[:, 3] < f.duplicate) & ~lost
+            second = t_sent + f.delay + f.jitter * U[:, 4]
+            st.dropped += int(lost.sum())
+            st.held_back += int(held.sum())
+            st.duplicated += int(dup.sum())
             ev = self.events
-            for li, ri in zip(links.tolist(), rows.tolist()):
-                s, r = self.senders[li], self.receivers[li]
-                times, held_back = f.fate_detail(self.seed, s, r, t_sent)
-                if not times:
-                    st.dropped += 1
+            for i in np.flatnonzero(lost | held | dup).tolist():  # in link order, as one by one
+                s, r = self.senders[links[i]], self.receivers[links[i]]
+                if lost[i]:
                     ev.append({"t": t_sent, "kind": "message_lost", "sender": s, "receiver": r})
                     continue
-                if held_back:
-                    st.held_back += 1
-                    ev.append(
-                        {"t": t_sent, "kind": "message_held_back", "sender": s, "receiver": r}
-                    )
-                if len(times) > 1:
-                    st.duplicated += 1
-                    ev.append(
-                        {"t": t_sent, "kind": "message_duplicated", "sender": s, "receiver": r}
-                    )
-                for k, due_k in enumerate(times):
-                    dues.append(due_k)
-                    lc.append(li)
-                    rc.append(ri)
-                    cc.append(k)
-            if not dues:
+                if held[i]:
+                    ev.append({"t": t_sent, "kind": "message_held_back", "sender": s, "receiver": r})
+                if dup[i]:
+                    ev.append({"t": t_sent, "kind": "message_duplicated", "sender": s, "receiver": r})
+            kept = np.flatnonzero(~lost)
+            if kept.size == 0:
                 return
-            due = np.asarray(dues, float)
-            copy = np.asarray(cc, dtype=np.int64)
-            link_c = np.asarray(lc, dtype=np.intp)
-            row_c = np.asarray(rc, dtype=np.intp)
+            copies = 1 + dup[kept].astype(np.int64)
+            at = np.repeat(kept, copies)  # each kept link once, a duplicated one twice, in order
+            copy = np.arange(at.size, dtype=np.int64) - np.repeat(np.cumsum(copies) - copies, copies)
+            due = np.where(copy == 0, first[at], second[at])
+            link_c, row_c = links[at], rows[at]
         n = self._n + np.arange(due.size)
         self._n += int(due.size)
         self._pending.append(
