@@ -168,11 +168,15 @@ class Result:
             "position_indices": list(self.position_indices),
             "velocity_indices": list(self.velocity_indices),
             "controllers": [list(c) for c in self.controllers],
-            "events": self.events,
             "meta": self.meta,
         }
+        # indented, except the events: one array on one line, by the C encoder (json.dump with
+        # an indent runs the pure-Python one: the 230,000 events of a 10,000-vehicle run at 30 %
+        # loss took 1.1 s); the same JSON
+        head = json.dumps(info, indent=1, default=_json_default)
+        events = json.dumps(self.events, default=_json_default)
         with atomic_write(d / "result.json") as fh:
-            json.dump(info, fh, indent=1, default=_json_default)
+            fh.write(f'{head[:-2]},\n "events": {events}\n}}\n')
 
     def trajectory_columns(self) -> dict[str, Any]:
         """The trajectory table as columns: ``t``, ``vehicle``, states, ``u_<input>``, ``e_<state>``."""
