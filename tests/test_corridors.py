@@ -35,12 +35,15 @@ from flotilla.control.keepout.corridors import (
 from flotilla.control.keepout.deadlock import seek_lead
 from flotilla.control.keepout.messages import predicted_path
 from flotilla.control.keepout.subgoals import (
+    ANTICIPATE,
     DETOUR,
+    LOOK,
     TURN,
     TURN_FADE,
     TURN_GRACE,
     TURN_RAMP,
     braking_distance,
+    closing_ahead,
     detour_aims,
     higher_priority,
     keep_right,
@@ -319,6 +322,35 @@ def test_a_vehicle_yields_to_the_closest_higher_priority_neighbour() -> None:
     assert far[0] == -1  # both beyond reach
     calm = priority_yields(first, second, gap, parked, names, other_tg, other_names, other_stuck & False, 1.2, 0.1, 2)
     assert calm[0] == -1 and calm[1] == -1  # nobody that outranks them is stuck
+    # a neighbour heading at a parked vehicle counts as stuck, beyond the reach too
+    heading = np.array([False, False, False, True])
+    k = priority_yields(first, second, gap, own_tg, names, other_tg, other_names, other_stuck & False, 0.7, 0.1, 2, heading)
+    assert k[0] == -1 and k[1] == 3
+
+
+def test_a_neighbour_heading_at_a_vehicle_is_on_the_line_of_its_velocity() -> None:
+    """A vehicle at the origin; neighbours given by position and velocity (D = 0.6 m, δ = 0.2 s): in its way
+    when 0 < s <= LOOKAHEAD × D ahead along the neighbour's velocity, < BLOCKS × D beside, at >= HEADING_SPEED."""
+    D, dt = 0.6, 0.2
+    assert subgoals.LOOKAHEAD * D == pytest.approx(1.8) and subgoals.BLOCKS * D == pytest.approx(0.63)
+    cases = [  # (position, velocity, moving, heading, way out)
+        ((-1.5, 0.3), (1.0, 0.0), True, True, (0.0, -1.0)),  # the vehicle 0.3 m right of its line: further right
+        ((-1.5, 0.0), (1.0, 0.0), True, True, (0.0, 1.0)),  # on its line: to its left (the detour passes right)
+        ((-1.5, 0.7), (1.0, 0.0), True, False, None),  # 0.7 m beside: passes
+        ((-2.0, 0.0), (1.0, 0.0), True, False, None),  # 2 m away: beyond LOOKAHEAD × D
+        ((1.0, 0.0), (1.0, 0.0), True, False, None),  # moving away
+        ((-1.0, 0.0), (0.1, 0.0), True, False, None),  # creeping
+        ((-1.0, 0.0), (1.0, 0.0), False, False, None),  # parked
+    ]
+    for pos, vel, moving, want, way in cases:
+        other = np.array([pos])
+        got, away = subgoals.heading_at(
+            np.zeros(1, dtype=np.intp), np.zeros(1, dtype=np.intp), np.zeros((1, 2)), other,
+            other + dt * np.array([vel]), np.array([moving]), D, dt,
+        )
+        assert bool(got[0]) is want, (pos, vel)
+        if way is not None:
+            np.testing.assert_allclose(away[0], way, atol=1e-12)
 
 
 def test_the_default_mode_is_corridor_where_it_applies_and_refused_where_not() -> None:
@@ -388,6 +420,37 @@ def test_a_held_back_vehicle_keeps_right_after_the_grace_and_turns_back_when_fre
     # the seek direction is turned clockwise (to the right) by the turn
     _, vel = seek(own, target, far, np.ones(1), 0.5, 0.05, True, 1.0, np.array([np.pi / 2]))
     np.testing.assert_allclose(vel[0], [0.0, -1.0], atol=1e-12)
+
+
+def test_a_conflict_ahead_is_the_truncated_velocity_obstacle_of_the_wanted_velocity() -> None:
+    """Own vehicle at the origin, seeking +x at 1 m/s; neighbours given by position and velocity,
+    the expected answer from the closest approach worked out by hand (D = 0.6 m, δ = 0.2 s)."""
+    D, dt = 0.6, 0.2
+    assert ANTICIPATE == 1.5 and LOOK * D >= 3.0  # the cases below are written for these
+    cases = [  # (position, velocity, moving, conflict)
+        ((2.0, 0.3), (-1.0, 0.0), True, True),  # head-on: closest at t* = 1 s, 0.3 m < D
+        ((2.0, 0.7), (-1.0, 0.0), True, False),  # passes 0.7 m beside
+        ((2.0, 0.3), (-1.0, 0.0), False, False),  # parked at its goal: the detours pass it
+        ((4.0, 0.0), (-1.0, 0.0), True, False),  # closest at t* = 2 s > ANTICIPATE
+        ((-1.0, 0.0), (2.0, 0.0), True, False),  # behind
+        ((1.0, 0.0), (1.0, 0.0), True, False),  # ahead at the same velocity: never closer
+        ((1.0, 0.2), (0.0, 0.0), True, True),  # standing 1 m ahead (not parked): t* = 1 s, 0.2 m
+        ((1.0, 1.0), (0.0, -1.0), True, True),  # crossing from the left: c = (-1, -1), t* = 1 s, miss 0
+    ]
+    for pos, vel, moving, want in cases:
+        other = np.array([pos])
+        nxt = other + dt * np.array([vel])
+        got = closing_ahead(
+            np.zeros(1, dtype=np.intp), np.zeros(1, dtype=np.intp), np.zeros((1, 2)), np.array([[10.0, 0.0]]),
+            np.ones(1), other, nxt, np.array([moving]), D, dt, 1,
+        )
+        assert bool(got[0]) is want, (pos, vel, moving)
+    # a predicted conflict skips the grace: the turn ramps from the first update
+    level, turn = keep_right(
+        np.zeros(1), np.zeros((1, 2)), np.array([[10.0, 0.0]]), np.array([[1.0, 0.0]]), np.ones(1),
+        np.array([False]), dt, np.array([10.0]), D, np.array([True]),
+    )
+    assert level[0] == pytest.approx(TURN_GRACE + dt) and turn[0] == pytest.approx(TURN * dt / TURN_RAMP)
 
 
 def test_the_goal_is_held_at_rest_once_the_vehicle_must_brake() -> None:

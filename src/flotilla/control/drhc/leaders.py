@@ -57,7 +57,9 @@ from flotilla.control.keepout.subgoals import (
     REACH,
     SEEK_DECEL,
     braking_distance,
+    closing_ahead,
     detour_aims,
+    heading_at,
     keep_right,
     priority_yields,
     right_of,
@@ -472,11 +474,18 @@ class LeaderArrays:
                 to_goal = np.sqrt(dot_last(gap_g, gap_g))
                 decel = SEEK_DECEL * (u_max or np.inf)
                 turn = None
-                if self.vel.size:  # keep right when held back
-                    crowded = moving[act] & (to_goal > s.goal_tolerance)
+                if self.vel.size:  # keep right when held back, or ahead of a predicted conflict
+                    far_ = to_goal > s.goal_tolerance
+                    crowded = moving[act] & far_
+                    wanted = seek_speed(self.speeds[act], decel, to_goal)
+                    closing = np.zeros(self.V, dtype=bool)
+                    if paths is not None and pairs is not None and own is not None and len(senders):
+                        want = np.zeros(self.V)
+                        want[act] = wanted
+                        closing = self._closing(p, aim, want, act, senders, paths, pairs, own)
                     self.slow[act], turn = keep_right(
-                        self.slow[act], p[act], aim[act], X[act][:, self.vel], seek_speed(self.speeds[act], decel, to_goal),
-                        crowded, self.dt, to_goal, 2 * self.radii[act] + s.margin,
+                        self.slow[act], p[act], aim[act], X[act][:, self.vel], wanted,
+                        crowded, self.dt, to_goal, 2 * self.radii[act] + s.margin, closing[act] & far_,
                     )
                 brake = None
                 if self.vel.size and u_max is not None:
@@ -517,6 +526,26 @@ class LeaderArrays:
         out[vi[near & ~parked]] = True
         return out
 
+    def _closing(
+        self, p: Array, aim: Array, wanted: Array, act: NDArray[np.bool_], senders: Sequence[str], paths: Array,
+        pairs: Ix, own: Ix,
+    ) -> NDArray[np.bool_]:
+        """Which members ``act`` predict a conflict with a moving neighbour ahead (:func:`closing_ahead`)."""
+        s = self.avoidance
+        vi, sj = pairs[:, 0], pairs[:, 1]
+        ok = act[vi] & (sj != own[vi])
+        vi, sj = vi[ok], sj[ok]
+        if vi.size == 0:
+            return np.zeros(self.V, dtype=bool)
+        msgs = self._sender_info
+        tg = np.array([msgs.get(v, (-1.0, 0.0))[0] for v in senders])
+        radii = np.array([self.sender_radii.get(v, np.nan) for v in senders])
+        nxt = paths[:, 1] if paths.shape[1] > 1 else paths[:, 0]
+        return closing_ahead(
+            vi, sj, p, aim, wanted, paths[:, 0], nxt, ~((tg >= 0.0) & (tg <= s.goal_tolerance)),
+            self.radii[vi] + radii[sj] + s.margin, self.dt, self.V,
+        )
+
     def _detour(
         self, p: Array, act: NDArray[np.bool_], senders: Sequence[str], paths: Array, pairs: Ix, own: Ix,
     ) -> Array:
@@ -553,14 +582,23 @@ class LeaderArrays:
         wt = np.array([msgs.get(v, (-1.0, 0.0))[1] for v in senders])
         reach = REACH * (2 * self.radii[vi] + s.margin)
         names = np.asarray(self.vehicles, dtype=object)
+        radii = np.array([self.sender_radii.get(v, np.nan) for v in senders])
+        nxt = paths[:, 1] if paths.shape[1] > 1 else paths[:, 0]
+        stuck = wt >= s.stuck_time - 1e-9
+        heading, away = heading_at(
+            vi, sj, p, paths[:, 0], nxt, ~((tg >= 0.0) & (tg <= s.goal_tolerance)),
+            self.radii[vi] + radii[sj] + s.margin, self.dt,
+        )
         k = priority_yields(
             vi, sj, gap, self.sent_to_goal, names, tg,
-            np.asarray(senders, dtype=object), wt >= s.stuck_time - 1e-9, reach, s.goal_tolerance, self.V,
+            np.asarray(senders, dtype=object), stuck, reach, s.goal_tolerance, self.V, heading,
         )
         for i in np.flatnonzero(k >= 0):  # rare: step out of the higher-priority neighbour's way
-            j = paths[sj[k[i]], 0]
+            kk = k[i]
+            j = paths[sj[kk], 0]
+            way = away[kk] if heading[kk] and not stuck[sj[kk]] else right_of((j - p[i])[None])[0]
             self.stuck[i] = 0.0
-            self.yield_goal[i] = p[i] + s.yield_distance * right_of((j - p[i])[None])[0]
+            self.yield_goal[i] = p[i] + s.yield_distance * way
             self.yield_until[i] = t + s.yield_time
             self.yields[i] += 1
             Q[i, goal_sl] = self.yield_goal[i]

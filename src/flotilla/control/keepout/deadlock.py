@@ -26,10 +26,12 @@ from flotilla.control.keepout.subgoals import (
     REACH,
     SEEK_DECEL,
     braking_distance,
+    closing_ahead,
     cruise_lead,
     detour_aims,
     goal_of,
     goal_speed,
+    heading_at,
     keep_right,
     priority_yields,
     right_of,
@@ -111,10 +113,10 @@ class DeadlockRule:
             self.stuck = 0.0
         self.waited = self.stuck  # what the messages tell (before a yield resets it)
         if s.deadlock == "priority":
-            j = self._priority_yield(p, inbox)
-            if j is not None:  # step out of the higher-priority neighbour's way, to the right
+            way = self._priority_yield(p, inbox)
+            if way is not None:  # step out of the higher-priority neighbour's way
                 self.stuck = 0.0
-                self.yield_goal = p + s.yield_distance * right_of((j - p)[None])[0]
+                self.yield_goal = p + s.yield_distance * way
                 self.yield_until = t + s.yield_time
                 self.yields += 1
                 q[nz : nz + d] = self.yield_goal
@@ -143,10 +145,13 @@ class DeadlockRule:
             decel = SEEK_DECEL * (ctrl.s.u_max or np.inf)
             turn = None
             if vel:  # keep right when held back
-                crowded = np.array([self._moving_near(p, inbox)]) & (to_goal > s.goal_tolerance)
+                far_ = to_goal > s.goal_tolerance
+                crowded = np.array([self._moving_near(p, inbox)]) & far_
+                wanted = seek_speed(speed_, decel, to_goal)
+                closing = self._closing(p, target, wanted, inbox) & far_
                 level, turn = keep_right(
-                    np.array([self.slow]), p[None], target, x[vel][None], seek_speed(speed_, decel, to_goal), crowded,
-                    ctrl.update_period, to_goal, 2 * self.avoider.radius + s.margin,
+                    np.array([self.slow]), p[None], target, x[vel][None], wanted, crowded,
+                    ctrl.update_period, to_goal, 2 * self.avoider.radius + s.margin, closing,
                 )
                 self.slow = float(level[0])
             brake = None
@@ -188,6 +193,28 @@ class DeadlockRule:
                 return True
         return False
 
+    def _closing(self, p: Array, target: Array, wanted: Array, inbox: Inbox | None) -> np.ndarray:
+        """Whether a conflict with a moving neighbour ahead is predicted (:func:`closing_ahead`), shape (1,)."""
+        s = self.avoider.s
+        if inbox is None:
+            return np.zeros(1, dtype=bool)
+        now, nxt, moving, dist = [], [], [], []
+        for v, msg in inbox.messages.items():
+            if v == self.ctrl.vehicle or not isinstance(msg, PredictedControl) or msg.dim == 0 or v not in self.avoider.radii:
+                continue
+            P = msg.path()
+            now.append(P[0])
+            nxt.append(P[1] if P.shape[0] > 1 else P[0])
+            moving.append(not (0.0 <= msg.to_goal <= s.goal_tolerance))
+            dist.append(self.avoider.radius + self.avoider.radii[v] + s.margin)
+        if not now:
+            return np.zeros(1, dtype=bool)
+        k = np.arange(len(now), dtype=np.intp)
+        return closing_ahead(
+            np.zeros(len(now), dtype=np.intp), k, p[None], target, wanted, np.asarray(now, float),
+            np.asarray(nxt, float), np.asarray(moving, dtype=bool), np.asarray(dist, float), self.ctrl.update_period, 1,
+        )
+
     def _detour(self, p: Array, inbox: Inbox | None) -> Array | None:
         """The priority rule's subgoal past the nearest parked neighbour ahead (:func:`detour_aims`), or None."""
         s = self.avoider.s
@@ -210,31 +237,46 @@ class DeadlockRule:
         return None if np.isnan(aim[0]) else aim
 
     def _priority_yield(self, p: Array, inbox: Inbox | None) -> Array | None:
-        """The priority rule (:mod:`flotilla.control.keepout.subgoals`): the position to yield to, or None."""
+        """The priority rule (:mod:`flotilla.control.keepout.subgoals`): the unit step out of the way, or None.
+
+        To the right of the direction to a stuck neighbour; out of the line of one heading at it
+        (:func:`heading_at`).
+        """
         s = self.avoider.s
         if inbox is None or self.goal is None:
             return None
-        names, pos, tg, wt = [], [], [], []
+        names, pos, nxt, tg, wt, dist = [], [], [], [], [], []
         for v, msg in inbox.messages.items():
             if v == self.ctrl.vehicle or not isinstance(msg, PredictedControl) or msg.dim == 0:
                 continue
+            P = msg.path()
             names.append(v)
-            pos.append(msg.path()[0])
+            pos.append(P[0])
+            nxt.append(P[1] if P.shape[0] > 1 else P[0])
             tg.append(msg.to_goal)
             wt.append(msg.waiting)
+            dist.append(self.avoider.radius + self.avoider.radii.get(v, np.nan) + s.margin)
         if not names:
             return None
         P = np.asarray(pos)
         gap = np.sqrt(dot_last(P - p, P - p))
         sj = np.arange(len(names), dtype=np.intp)
+        first = np.zeros(len(names), dtype=np.intp)
         reach = REACH * (2 * self.avoider.radius + s.margin)
+        tg_ = np.asarray(tg, float)
+        heading, away = heading_at(
+            first, sj, p[None], P, np.asarray(nxt, float), ~((tg_ >= 0.0) & (tg_ <= s.goal_tolerance)),
+            np.asarray(dist, float), self.ctrl.update_period,
+        )
         k = priority_yields(
-            np.zeros(len(names), dtype=np.intp), sj, gap, np.array([self.sent_to_goal]),
+            first, sj, gap, np.array([self.sent_to_goal]),
             np.array([self.ctrl.vehicle], dtype=object),
-            np.asarray(tg, float), np.asarray(names, dtype=object), np.asarray(wt, float) >= s.stuck_time - 1e-9,
-            reach, s.goal_tolerance, 1,
+            tg_, np.asarray(names, dtype=object), np.asarray(wt, float) >= s.stuck_time - 1e-9,
+            reach, s.goal_tolerance, 1, heading,
         )[0]
-        return None if k < 0 else P[k]
+        if k < 0:
+            return None
+        return away[k] if heading[k] and not wt[k] >= s.stuck_time - 1e-9 else right_of((P[k] - p)[None])[0]
 
 
 def seek_lead(ctrl: Any, speed: float | None) -> float:

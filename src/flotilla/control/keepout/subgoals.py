@@ -75,8 +75,12 @@ def priority_yields(
     reach: float | Array,
     tolerance: float,
     V: int,
+    heading: NDArray[np.bool_] | None = None,
 ) -> NDArray[np.intp]:
     """Which candidate pair makes each parked vehicle make way (the closest stuck one that outranks it), or −1.
+
+    A neighbour that ``heading`` marks (it heads at the vehicle, :func:`heading_at`) counts as
+    stuck, at any distance.
 
     Parameters
     ----------
@@ -93,6 +97,8 @@ def priority_yields(
     tolerance : float
         At the goal within this, m.
     V : int
+    heading : ndarray of bool, shape (K,), optional
+        Pairs whose neighbour heads at the vehicle.
 
     Returns
     -------
@@ -102,16 +108,70 @@ def priority_yields(
     out = np.full(V, -1, dtype=np.intp)
     if first.size == 0:
         return out
-    ok = (gap <= reach) & higher_priority(
+    wait = other_stuck[second] & (gap <= reach)
+    if heading is not None:
+        wait = wait | heading
+    ok = wait & higher_priority(
         other_to_goal[second], other_names[second], own_to_goal[first], own_names[first], tolerance
     )
-    ok &= other_stuck[second] & (own_to_goal[first] >= 0) & (own_to_goal[first] <= tolerance)
+    ok &= (own_to_goal[first] >= 0) & (own_to_goal[first] <= tolerance)
     k = np.flatnonzero(ok)
     if k.size == 0:
         return out
     kk = nearest_per_vehicle(k, first, second, gap)  # per vehicle: the closest
     out[first[kk]] = kk
     return out
+
+
+def heading_at(
+    first: NDArray[np.intp],
+    second: NDArray[np.intp],
+    own: Array,
+    other: Array,
+    other_next: Array,
+    moving: NDArray[np.bool_],
+    keepout: float | Array,
+    dt: float,
+) -> tuple[NDArray[np.bool_], Array]:
+    """Which moving neighbours head straight at each vehicle, and the way out of their line.
+
+    Neighbour ``j`` moves at the velocity of its message, ``v`` (its next predicted position minus
+    its present one, over δ; at least ``HEADING_SPEED``); vehicle ``i`` is in its way when it lies
+    ahead on that line, ``0 < s ≤ LOOKAHEAD × D`` along it and less than ``BLOCKS × D`` beside it
+    (the geometry of :func:`detour_aims`, seen from the parked vehicle). The way out is the unit
+    vector from the line to ``i`` (the side :func:`detour_aims` leaves it on), or the left of the
+    line when ``i`` sits on it (the detour then passes on the right).
+
+    Parameters
+    ----------
+    first, second : ndarray of int, shape (K,)
+        Candidate pairs: vehicle ``first[k]`` and neighbour ``second[k]``.
+    own : ndarray, shape (V, d)
+    other, other_next : ndarray, shape (S, d)
+        The neighbours' positions now and one update later (their messages).
+    moving : ndarray of bool, shape (S,)
+        Which neighbours are not parked at their goals.
+    keepout : float or ndarray, shape (K,)
+        ``D`` of each pair, m.
+    dt : float
+        δ, s.
+
+    Returns
+    -------
+    heading : ndarray of bool, shape (K,)
+    away : ndarray, shape (K, d)
+    """
+    v = (other_next[second] - other[second]) / dt
+    sp = np.sqrt(dot_last(v, v))
+    h = v / np.maximum(sp, 1e-12)[:, None]
+    rel = own[first] - other[second]
+    s_ = dot_last(rel, h)
+    off = rel - s_[:, None] * h
+    e = np.sqrt(dot_last(off, off))
+    D = np.asarray(keepout, float)
+    ok = moving[second] & (sp >= HEADING_SPEED) & (s_ > 0) & (s_ <= LOOKAHEAD * D) & (e < BLOCKS * D)
+    away = np.where((e > 1e-9)[:, None], off / np.maximum(e, 1e-12)[:, None], -right_of(h))
+    return ok, away
 
 
 def detour_aims(
@@ -284,9 +344,74 @@ def seek_speed(speed: Array, decel: float, to_goal: Array) -> Array:
     return out
 
 
+def closing_ahead(
+    first: NDArray[np.intp],
+    second: NDArray[np.intp],
+    own: Array,
+    target: Array,
+    wanted: Array,
+    other: Array,
+    other_next: Array,
+    moving: NDArray[np.bool_],
+    keepout: float | Array,
+    dt: float,
+    V: int,
+) -> NDArray[np.bool_]:
+    """Which vehicles would run into a moving neighbour ahead, going straight at their seek speed.
+
+    The keep-right rule's anticipation: vehicle ``i`` going straight toward its target at its seek
+    speed ``w u`` and neighbour ``j`` going on at the velocity of its message (its next predicted
+    position minus its present one, over δ) come closest at ``t* = −rᵀc / ‖c‖²``
+    (``r = p_j − p_i``, ``c = v_j − w u``); a conflict is ``0 < t* ≤ ANTICIPATE``, ``j`` ahead
+    (``rᵀu > 0``), not parked at its goal, at most ``LOOK`` keep-out distances away, with a miss
+    distance ``‖r + t* c‖`` below the keep-out distance ``D``: the velocity obstacle of ``j``
+    truncated at ``ANTICIPATE`` contains the wanted velocity.
+
+    Parameters
+    ----------
+    first, second : ndarray of int, shape (K,)
+        Candidate pairs: vehicle ``first[k]`` and neighbour ``second[k]``.
+    own, target : ndarray, shape (V, d)
+        Each vehicle's position and the point it seeks.
+    wanted : ndarray, shape (V,)
+        Its seek speed, m/s.
+    other, other_next : ndarray, shape (S, d)
+        The neighbours' positions now and one update later (their messages).
+    moving : ndarray of bool, shape (S,)
+        Which neighbours are not parked at their goals.
+    keepout : float or ndarray, shape (K,)
+        ``D`` of each pair, m.
+    dt : float
+        δ, s.
+    V : int
+
+    Returns
+    -------
+    ndarray of bool, shape (V,)
+    """
+    out = np.zeros(V, dtype=bool)
+    if first.size == 0:
+        return out
+    way = target[first] - own[first]
+    L = np.sqrt(dot_last(way, way))
+    u = way / np.maximum(L, 1e-12)[:, None]
+    rel = other[second] - own[first]
+    c = (other_next[second] - other[second]) / dt - wanted[first][:, None] * u
+    cc = dot_last(c, c)
+    ts = -dot_last(rel, c) / np.maximum(cc, 1e-12)
+    miss = rel + np.minimum(ts, ANTICIPATE)[:, None] * c
+    D = np.asarray(keepout, float)
+    hit = (
+        moving[second] & (L > 1e-9) & (ts > 0) & (ts <= ANTICIPATE) & (dot_last(rel, u) > 0)
+        & (dot_last(rel, rel) <= (LOOK * D) ** 2) & (dot_last(miss, miss) < D * D)
+    )
+    out[first[hit]] = True
+    return out
+
+
 def keep_right(
     level: Array, own: Array, target: Array, velocity: Array, wanted: Array, crowded: NDArray[np.bool_], dt: float,
-    to_goal: Array, keepout: float | Array,
+    to_goal: Array, keepout: float | Array, closing: NDArray[np.bool_] | None = None,
 ) -> tuple[Array, Array]:
     """The keep-right rule of the priority rule: each vehicle's new slow level and its turn, rad.
 
@@ -314,6 +439,9 @@ def keep_right(
         distances of it (a vehicle about to arrive heads for its goal).
     keepout : float or ndarray, shape (V,)
         The keep-out distance ``2 r + margin``, m.
+    closing : ndarray of bool, shape (V,), optional
+        A conflict ahead is predicted (:func:`closing_ahead`): the vehicle counts as held back and
+        skips the grace (its turn starts ramping now, before the crowd ahead stops it).
     """
     way = target - own
     L = np.sqrt(dot_last(way, way))
@@ -323,6 +451,9 @@ def keep_right(
     # held back: slower toward the target than a share of what the present turn leaves of the
     # seek speed (a vehicle that turned and runs free is not, and turns back)
     slow = crowded & (toward < SLOW * wanted * np.cos(before))
+    if closing is not None:
+        slow = slow | closing
+        level = np.where(closing, np.maximum(level, TURN_GRACE), level)
     new = np.clip(level + np.where(slow, dt, -dt), 0.0, TURN_GRACE + TURN_RAMP)
     turn = TURN * np.clip((new - TURN_GRACE) / TURN_RAMP, 0.0, 1.0) * fade
     return new, turn
@@ -441,4 +572,10 @@ TURN_RAMP = 1.0
 TURN = math.radians(60.0)
 #: the turn fades out within this many keep-out distances of the goal
 TURN_FADE = 4.0
-__all__ = ["BLOCKS", "DETOUR", "LOOKAHEAD", "REACH", "SEEK_DECEL", "SLOW", "TURN", "TURN_FADE", "TURN_GRACE", "TURN_RAMP", "braking_distance", "cruise_lead", "detour_aims", "goal_of", "goal_speed", "higher_priority", "keep_right", "priority_yields", "right_of", "seek", "seek_speed"]
+#: a parked vehicle makes way for a neighbour this fast (m/s) heading at it (:func:`heading_at`)
+HEADING_SPEED = 0.2
+#: keep right ahead of a conflict (:func:`closing_ahead`): one predicted within this many seconds,
+#: with a neighbour at most ``LOOK`` keep-out distances away
+ANTICIPATE = 1.5
+LOOK = 6.0
+__all__ = ["ANTICIPATE", "BLOCKS", "LOOK", "DETOUR", "LOOKAHEAD", "REACH", "SEEK_DECEL", "SLOW", "TURN", "TURN_FADE", "TURN_GRACE", "TURN_RAMP", "braking_distance", "closing_ahead", "cruise_lead", "detour_aims", "goal_of", "goal_speed", "higher_priority", "keep_right", "priority_yields", "right_of", "seek", "seek_speed"]
