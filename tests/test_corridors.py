@@ -322,35 +322,6 @@ def test_a_vehicle_yields_to_the_closest_higher_priority_neighbour() -> None:
     assert far[0] == -1  # both beyond reach
     calm = priority_yields(first, second, gap, parked, names, other_tg, other_names, other_stuck & False, 1.2, 0.1, 2)
     assert calm[0] == -1 and calm[1] == -1  # nobody that outranks them is stuck
-    # a neighbour heading at a parked vehicle counts as stuck, beyond the reach too
-    heading = np.array([False, False, False, True])
-    k = priority_yields(first, second, gap, own_tg, names, other_tg, other_names, other_stuck & False, 0.7, 0.1, 2, heading)
-    assert k[0] == -1 and k[1] == 3
-
-
-def test_a_neighbour_heading_at_a_vehicle_is_on_the_line_of_its_velocity() -> None:
-    """A vehicle at the origin; neighbours given by position and velocity (D = 0.6 m, δ = 0.2 s): in its way
-    when 0 < s <= LOOKAHEAD × D ahead along the neighbour's velocity, < BLOCKS × D beside, at >= HEADING_SPEED."""
-    D, dt = 0.6, 0.2
-    assert subgoals.LOOKAHEAD * D == pytest.approx(1.8) and subgoals.BLOCKS * D == pytest.approx(0.63)
-    cases = [  # (position, velocity, moving, heading, way out)
-        ((-1.5, 0.3), (1.0, 0.0), True, True, (0.0, -1.0)),  # the vehicle 0.3 m right of its line: further right
-        ((-1.5, 0.0), (1.0, 0.0), True, True, (0.0, 1.0)),  # on its line: to its left (the detour passes right)
-        ((-1.5, 0.7), (1.0, 0.0), True, False, None),  # 0.7 m beside: passes
-        ((-2.0, 0.0), (1.0, 0.0), True, False, None),  # 2 m away: beyond LOOKAHEAD × D
-        ((1.0, 0.0), (1.0, 0.0), True, False, None),  # moving away
-        ((-1.0, 0.0), (0.1, 0.0), True, False, None),  # creeping
-        ((-1.0, 0.0), (1.0, 0.0), False, False, None),  # parked
-    ]
-    for pos, vel, moving, want, way in cases:
-        other = np.array([pos])
-        got, away = subgoals.heading_at(
-            np.zeros(1, dtype=np.intp), np.zeros(1, dtype=np.intp), np.zeros((1, 2)), other,
-            other + dt * np.array([vel]), np.array([moving]), D, dt,
-        )
-        assert bool(got[0]) is want, (pos, vel)
-        if way is not None:
-            np.testing.assert_allclose(away[0], way, atol=1e-12)
 
 
 def test_the_default_mode_is_corridor_where_it_applies_and_refused_where_not() -> None:

@@ -59,7 +59,6 @@ from flotilla.control.keepout.subgoals import (
     braking_distance,
     closing_ahead,
     detour_aims,
-    heading_at,
     keep_right,
     priority_yields,
     right_of,
@@ -582,23 +581,14 @@ class LeaderArrays:
         wt = np.array([msgs.get(v, (-1.0, 0.0))[1] for v in senders])
         reach = REACH * (2 * self.radii[vi] + s.margin)
         names = np.asarray(self.vehicles, dtype=object)
-        radii = np.array([self.sender_radii.get(v, np.nan) for v in senders])
-        nxt = paths[:, 1] if paths.shape[1] > 1 else paths[:, 0]
-        stuck = wt >= s.stuck_time - 1e-9
-        heading, away = heading_at(
-            vi, sj, p, paths[:, 0], nxt, ~((tg >= 0.0) & (tg <= s.goal_tolerance)),
-            self.radii[vi] + radii[sj] + s.margin, self.dt,
-        )
         k = priority_yields(
             vi, sj, gap, self.sent_to_goal, names, tg,
-            np.asarray(senders, dtype=object), stuck, reach, s.goal_tolerance, self.V, heading,
+            np.asarray(senders, dtype=object), wt >= s.stuck_time - 1e-9, reach, s.goal_tolerance, self.V,
         )
         for i in np.flatnonzero(k >= 0):  # rare: step out of the higher-priority neighbour's way
-            kk = k[i]
-            j = paths[sj[kk], 0]
-            way = away[kk] if heading[kk] and not stuck[sj[kk]] else right_of((j - p[i])[None])[0]
+            j = paths[sj[k[i]], 0]
             self.stuck[i] = 0.0
-            self.yield_goal[i] = p[i] + s.yield_distance * way
+            self.yield_goal[i] = p[i] + s.yield_distance * right_of((j - p[i])[None])[0]
             self.yield_until[i] = t + s.yield_time
             self.yields[i] += 1
             Q[i, goal_sl] = self.yield_goal[i]

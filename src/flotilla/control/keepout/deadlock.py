@@ -31,7 +31,6 @@ from flotilla.control.keepout.subgoals import (
     detour_aims,
     goal_of,
     goal_speed,
-    heading_at,
     keep_right,
     priority_yields,
     right_of,
@@ -113,10 +112,10 @@ class DeadlockRule:
             self.stuck = 0.0
         self.waited = self.stuck  # what the messages tell (before a yield resets it)
         if s.deadlock == "priority":
-            way = self._priority_yield(p, inbox)
-            if way is not None:  # step out of the higher-priority neighbour's way
+            j = self._priority_yield(p, inbox)
+            if j is not None:  # step out of the higher-priority neighbour's way, to the right
                 self.stuck = 0.0
-                self.yield_goal = p + s.yield_distance * way
+                self.yield_goal = p + s.yield_distance * right_of((j - p)[None])[0]
                 self.yield_until = t + s.yield_time
                 self.yields += 1
                 q[nz : nz + d] = self.yield_goal
@@ -237,46 +236,31 @@ class DeadlockRule:
         return None if np.isnan(aim[0]) else aim
 
     def _priority_yield(self, p: Array, inbox: Inbox | None) -> Array | None:
-        """The priority rule (:mod:`flotilla.control.keepout.subgoals`): the unit step out of the way, or None.
-
-        To the right of the direction to a stuck neighbour; out of the line of one heading at it
-        (:func:`heading_at`).
-        """
+        """The priority rule (:mod:`flotilla.control.keepout.subgoals`): the position to yield to, or None."""
         s = self.avoider.s
         if inbox is None or self.goal is None:
             return None
-        names, pos, nxt, tg, wt, dist = [], [], [], [], [], []
+        names, pos, tg, wt = [], [], [], []
         for v, msg in inbox.messages.items():
             if v == self.ctrl.vehicle or not isinstance(msg, PredictedControl) or msg.dim == 0:
                 continue
-            P = msg.path()
             names.append(v)
-            pos.append(P[0])
-            nxt.append(P[1] if P.shape[0] > 1 else P[0])
+            pos.append(msg.path()[0])
             tg.append(msg.to_goal)
             wt.append(msg.waiting)
-            dist.append(self.avoider.radius + self.avoider.radii.get(v, np.nan) + s.margin)
         if not names:
             return None
         P = np.asarray(pos)
         gap = np.sqrt(dot_last(P - p, P - p))
         sj = np.arange(len(names), dtype=np.intp)
-        first = np.zeros(len(names), dtype=np.intp)
         reach = REACH * (2 * self.avoider.radius + s.margin)
-        tg_ = np.asarray(tg, float)
-        heading, away = heading_at(
-            first, sj, p[None], P, np.asarray(nxt, float), ~((tg_ >= 0.0) & (tg_ <= s.goal_tolerance)),
-            np.asarray(dist, float), self.ctrl.update_period,
-        )
         k = priority_yields(
-            first, sj, gap, np.array([self.sent_to_goal]),
+            np.zeros(len(names), dtype=np.intp), sj, gap, np.array([self.sent_to_goal]),
             np.array([self.ctrl.vehicle], dtype=object),
-            tg_, np.asarray(names, dtype=object), np.asarray(wt, float) >= s.stuck_time - 1e-9,
-            reach, s.goal_tolerance, 1, heading,
+            np.asarray(tg, float), np.asarray(names, dtype=object), np.asarray(wt, float) >= s.stuck_time - 1e-9,
+            reach, s.goal_tolerance, 1,
         )[0]
-        if k < 0:
-            return None
-        return away[k] if heading[k] and not wt[k] >= s.stuck_time - 1e-9 else right_of((P[k] - p)[None])[0]
+        return None if k < 0 else P[k]
 
 
 def seek_lead(ctrl: Any, speed: float | None) -> float:

@@ -75,12 +75,8 @@ def priority_yields(
     reach: float | Array,
     tolerance: float,
     V: int,
-    heading: NDArray[np.bool_] | None = None,
 ) -> NDArray[np.intp]:
     """Which candidate pair makes each parked vehicle make way (the closest stuck one that outranks it), or −1.
-
-    A neighbour that ``heading`` marks (it heads at the vehicle, :func:`heading_at`) counts as
-    stuck, at any distance.
 
     Parameters
     ----------
@@ -97,8 +93,6 @@ def priority_yields(
     tolerance : float
         At the goal within this, m.
     V : int
-    heading : ndarray of bool, shape (K,), optional
-        Pairs whose neighbour heads at the vehicle.
 
     Returns
     -------
@@ -108,70 +102,16 @@ def priority_yields(
     out = np.full(V, -1, dtype=np.intp)
     if first.size == 0:
         return out
-    wait = other_stuck[second] & (gap <= reach)
-    if heading is not None:
-        wait = wait | heading
-    ok = wait & higher_priority(
+    ok = (gap <= reach) & higher_priority(
         other_to_goal[second], other_names[second], own_to_goal[first], own_names[first], tolerance
     )
-    ok &= (own_to_goal[first] >= 0) & (own_to_goal[first] <= tolerance)
+    ok &= other_stuck[second] & (own_to_goal[first] >= 0) & (own_to_goal[first] <= tolerance)
     k = np.flatnonzero(ok)
     if k.size == 0:
         return out
     kk = nearest_per_vehicle(k, first, second, gap)  # per vehicle: the closest
     out[first[kk]] = kk
     return out
-
-
-def heading_at(
-    first: NDArray[np.intp],
-    second: NDArray[np.intp],
-    own: Array,
-    other: Array,
-    other_next: Array,
-    moving: NDArray[np.bool_],
-    keepout: float | Array,
-    dt: float,
-) -> tuple[NDArray[np.bool_], Array]:
-    """Which moving neighbours head straight at each vehicle, and the way out of their line.
-
-    Neighbour ``j`` moves at the velocity of its message, ``v`` (its next predicted position minus
-    its present one, over δ; at least ``HEADING_SPEED``); vehicle ``i`` is in its way when it lies
-    ahead on that line, ``0 < s ≤ LOOKAHEAD × D`` along it and less than ``BLOCKS × D`` beside it
-    (the geometry of :func:`detour_aims`, seen from the parked vehicle). The way out is the unit
-    vector from the line to ``i`` (the side :func:`detour_aims` leaves it on), or the left of the
-    line when ``i`` sits on it (the detour then passes on the right).
-
-    Parameters
-    ----------
-    first, second : ndarray of int, shape (K,)
-        Candidate pairs: vehicle ``first[k]`` and neighbour ``second[k]``.
-    own : ndarray, shape (V, d)
-    other, other_next : ndarray, shape (S, d)
-        The neighbours' positions now and one update later (their messages).
-    moving : ndarray of bool, shape (S,)
-        Which neighbours are not parked at their goals.
-    keepout : float or ndarray, shape (K,)
-        ``D`` of each pair, m.
-    dt : float
-        δ, s.
-
-    Returns
-    -------
-    heading : ndarray of bool, shape (K,)
-    away : ndarray, shape (K, d)
-    """
-    v = (other_next[second] - other[second]) / dt
-    sp = np.sqrt(dot_last(v, v))
-    h = v / np.maximum(sp, 1e-12)[:, None]
-    rel = own[first] - other[second]
-    s_ = dot_last(rel, h)
-    off = rel - s_[:, None] * h
-    e = np.sqrt(dot_last(off, off))
-    D = np.asarray(keepout, float)
-    ok = moving[second] & (sp >= HEADING_SPEED) & (s_ > 0) & (s_ <= LOOKAHEAD * D) & (e < BLOCKS * D)
-    away = np.where((e > 1e-9)[:, None], off / np.maximum(e, 1e-12)[:, None], -right_of(h))
-    return ok, away
 
 
 def detour_aims(
@@ -572,8 +512,6 @@ TURN_RAMP = 1.0
 TURN = math.radians(60.0)
 #: the turn fades out within this many keep-out distances of the goal
 TURN_FADE = 4.0
-#: a parked vehicle makes way for a neighbour this fast (m/s) heading at it (:func:`heading_at`)
-HEADING_SPEED = 0.2
 #: keep right ahead of a conflict (:func:`closing_ahead`): one predicted within this many seconds,
 #: with a neighbour at most ``LOOK`` keep-out distances away
 ANTICIPATE = 1.5
