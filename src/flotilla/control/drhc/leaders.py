@@ -54,6 +54,7 @@ from flotilla.control.keepout.geometry import dot_last, obstacle_rows, pair_fact
 from flotilla.control.keepout.messages import PredictedControl
 from flotilla.control.keepout.rows import Rows, solve_with_rows
 from flotilla.control.keepout.subgoals import (
+    IDLE_TIME,
     REACH,
     SEEK_DECEL,
     braking_distance,
@@ -61,6 +62,7 @@ from flotilla.control.keepout.subgoals import (
     detour_aims,
     keep_right,
     priority_yields,
+    progress,
     right_of,
     seek,
     seek_speed,
@@ -226,6 +228,8 @@ class LeaderArrays:
         self.sent_to_goal = np.full(V, -1.0)  # each member's distance to its goal, as last sent
         self.waited = np.zeros(V)  # each member's time stuck, as its messages tell
         self.slow = np.zeros(V)  # how long each member has been held back (subgoals.keep_right), s
+        self.best = np.full(V, np.inf)  # closest distance to the goal so far, m (subgoals.progress)
+        self.idle = np.zeros(V)  # time since it got closer, s
         self.neighbors = np.zeros(V, dtype=np.intp)  # neighbours with rows at the last update
         #: every sender's (distance to its goal, time stuck) of its last message (the fleet sets it)
         self._sender_info: dict[str, tuple[float, float]] = {}
@@ -429,6 +433,7 @@ class LeaderArrays:
         if yielding.any():
             Q[yielding, goal_sl] = self.yield_goal[yielding]
             Q[yielding, vel_sl] = 0.0
+            self.best[yielding], self.idle[yielding] = np.inf, 0.0  # the progress timer starts again after
         free = ~yielding
         goal = Q[:, goal_sl].copy()
         speed = np.sqrt((X[:, self.vel] ** 2).sum(axis=1)) if self.vel.size else np.zeros(self.V)
@@ -437,6 +442,15 @@ class LeaderArrays:
         blocked = far & (speed < s.stuck_speed) & (self.neighbors > 0)
         self.stuck = np.where(free, np.where(blocked, self.stuck + self.dt, 0.0), self.stuck)
         self.waited = np.where(free, self.stuck, self.waited)  # what the messages tell (before a yield resets it)
+        if s.deadlock == "priority":  # getting nowhere for IDLE_TIME counts as stuck (subgoals.progress)
+            track = free & self.has_goal & np.isfinite(self.speeds)
+            if track.any():
+                g = self.goals[track] - p[track]
+                self.best[track], self.idle[track] = progress(
+                    self.best[track], self.idle[track], np.sqrt(dot_last(g, g)), s.goal_tolerance, self.dt,
+                )
+                idle = track & (self.idle >= IDLE_TIME - 1e-9)
+                self.waited[idle] = np.maximum(self.waited[idle], s.stuck_time)
         yielded = np.zeros(self.V, dtype=bool)
         if s.deadlock == "priority" and paths is not None and pairs is not None and own is not None and len(senders):
             self._priority(t, p, Q, free, senders, paths, pairs, own, goal_sl, vel_sl, yielded)

@@ -23,6 +23,7 @@ from flotilla.control.keepout.geometry import (
 )
 from flotilla.control.keepout.messages import PredictedControl
 from flotilla.control.keepout.subgoals import (
+    IDLE_TIME,
     REACH,
     SEEK_DECEL,
     braking_distance,
@@ -33,6 +34,7 @@ from flotilla.control.keepout.subgoals import (
     goal_speed,
     keep_right,
     priority_yields,
+    progress,
     right_of,
     seek,
     seek_speed,
@@ -77,6 +79,9 @@ class DeadlockRule:
         self.sent_to_goal = -1.0
         #: how long it has been held back, for keeping right (subgoals.keep_right), s
         self.slow = 0.0
+        #: its closest distance to its goal so far (m) and the time since it got closer (s): subgoals.progress
+        self.best = np.inf
+        self.idle = 0.0
 
     def steer(self, t: float, observation: Any, q: Array, inbox: Inbox | None = None) -> None:
         """Deadlock resolution of a vehicle tracking its own goal (a leader): edit ``q``.
@@ -101,6 +106,7 @@ class DeadlockRule:
         if t < self.yield_until:
             q[nz : nz + d] = self.yield_goal
             q[nz + d : nz + 2 * d] = 0.0
+            self.best, self.idle = np.inf, 0.0  # the progress timer starts again after the yield
             return
         goal = q[nz : nz + d]
         vel = list(ctrl.base.velocity_indices)
@@ -111,6 +117,16 @@ class DeadlockRule:
         else:
             self.stuck = 0.0
         self.waited = self.stuck  # what the messages tell (before a yield resets it)
+        if s.deadlock == "priority" and self.goal is not None and self.speed is not None:
+            # getting nowhere for IDLE_TIME counts as stuck for the neighbours (subgoals.progress)
+            g = (self.goal - p)[None]
+            best, idle = progress(
+                np.array([self.best]), np.array([self.idle]), np.sqrt(dot_last(g, g)), s.goal_tolerance,
+                ctrl.update_period,
+            )
+            self.best, self.idle = float(best[0]), float(idle[0])
+            if self.idle >= IDLE_TIME - 1e-9:
+                self.waited = max(self.waited, s.stuck_time)
         if s.deadlock == "priority":
             j = self._priority_yield(p, inbox)
             if j is not None:  # step out of the higher-priority neighbour's way, to the right

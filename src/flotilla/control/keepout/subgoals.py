@@ -349,6 +349,35 @@ def closing_ahead(
     return out
 
 
+def progress(best: Array, idle: Array, to_goal: Array, tolerance: float, dt: float) -> tuple[Array, Array]:
+    """The priority rule's progress timer: each vehicle's closest distance to its goal so far and how long since it got closer.
+
+    A vehicle that is not stuck (it moves) can still get nowhere: it jitters or circles beside
+    parked vehicles that leave it no way through, which they do not see, because they make way
+    only for a *stuck* neighbour (random N = 100, seed 5: one vehicle at 0.4 m/s beside two
+    parked ones 1.11 m apart, 2.3 m from its goal for 50 s). ``idle`` counts the time since the
+    distance to the goal last fell ``PROGRESS`` below ``best``; at the goal it is 0. A vehicle
+    idle for ``IDLE_TIME`` tells its neighbours that it is stuck (:func:`priority_yields`).
+
+    Parameters
+    ----------
+    best, idle : ndarray, shape (V,)
+        m (``inf``: none yet), s.
+    to_goal : ndarray, shape (V,)
+        m.
+    tolerance : float
+        At the goal within this, m.
+    dt : float
+        s.
+
+    Returns
+    -------
+    best, idle : ndarray, shape (V,)
+    """
+    better = (to_goal < best - PROGRESS) | (to_goal <= tolerance)
+    return np.where(better, to_goal, best), np.where(better, 0.0, idle + dt)
+
+
 def keep_right(
     level: Array, own: Array, target: Array, velocity: Array, wanted: Array, crowded: NDArray[np.bool_], dt: float,
     to_goal: Array, keepout: float | Array, closing: NDArray[np.bool_] | None = None,
@@ -512,6 +541,9 @@ TURN_RAMP = 1.0
 TURN = math.radians(60.0)
 #: the turn fades out within this many keep-out distances of the goal
 TURN_FADE = 4.0
+#: the progress timer (:func:`progress`): closer by this (m) is progress; this long (s) without is stuck
+PROGRESS = 0.1
+IDLE_TIME = 2.0
 #: keep right ahead of a conflict (:func:`closing_ahead`): one predicted within this many seconds,
 #: with a neighbour at most ``LOOK`` keep-out distances away
 ANTICIPATE = 1.5
