@@ -4,11 +4,13 @@ Runs one geometry of ``flotilla reproduce transitions`` (``swap`` or ``random``,
 its flotilla methods (default: the default, corridors with the priority rule), prints the study's
 metrics, the median of each vehicle's arrival after its free flight (its arrival time minus its
 start-to-goal distance at 1 m/s), and for the last vehicles to arrive their path length and how long
-they were slow; ``--stops`` lists every stop longer than the deadlock time (where and when).
+they were slow; ``--stops`` lists every stop longer than the deadlock time (where and when);
+``--livelocks`` the first 5 s window without 0.1 m of progress of every vehicle in a livelock
+(when, how far from the centre and from its goal, its mean speed in it).
 
 Usage::
 
-    python scripts/transition_diag.py swap 100 0 [--method "corridor, priority"] [--stops] [--set KEY=VALUE ...]
+    python scripts/transition_diag.py swap 100 0 [--method "corridor, priority"] [--stops] [--livelocks] [--set KEY=VALUE ...]
 """
 
 from __future__ import annotations
@@ -19,7 +21,14 @@ import time
 
 import numpy as np
 
-from flotilla.collisions import DEADLOCK_TIME, GOAL_TOLERANCE, STOP_SPEED, livelocks
+from flotilla.collisions import (
+    DEADLOCK_TIME,
+    GOAL_TOLERANCE,
+    LIVELOCK_PROGRESS,
+    LIVELOCK_TIME,
+    STOP_SPEED,
+    livelocks,
+)
 from flotilla.reproduce import transitions as tr
 from flotilla.reproduce.common import Job, run_job
 
@@ -32,6 +41,7 @@ def main() -> None:
     ap.add_argument("--method", default="corridor, priority", choices=list(tr.METHODS))
     ap.add_argument("--set", dest="sets", action="append", default=[], help="extra override KEY=VALUE")
     ap.add_argument("--stops", action="store_true", help="list the stops longer than the deadlock time")
+    ap.add_argument("--livelocks", action="store_true", help="list the first livelock window of each vehicle in one")
     ap.add_argument("--last", type=int, default=8, help="how many of the last vehicles to show")
     a = ap.parse_args()
     _, t_free, sets = tr.geometry(a.case, a.n, a.seed)
@@ -81,6 +91,17 @@ def main() -> None:
             if (best - 1) * dt > DEADLOCK_TIME:
                 print(f"vehicle {v}: stopped {(best - 1) * dt:.1f} s from t = {T[at]:.1f} s, "
                       f"{np.linalg.norm(P[at, v]):.2f} m from the centre, {err[at, v]:.2f} m from its goal")
+
+    if a.livelocks:
+        dt = float(T[1] - T[0])
+        w = int(np.ceil(LIVELOCK_TIME / dt - 1e-9))
+        for v in np.flatnonzero(ll):
+            for k in range(len(T) - w):
+                seg = err[k : k + w + 1, v]
+                if (seg > GOAL_TOLERANCE).all() and seg.min() > seg[0] - LIVELOCK_PROGRESS:
+                    print(f"vehicle {v}: livelock from t = {T[k]:.1f} s, {np.linalg.norm(P[k, v]):.2f} m from the centre, "
+                          f"{err[k, v]:.2f} m from its goal, mean speed {speed[k : k + w + 1, v].mean():.2f} m/s")
+                    break
 
 
 if __name__ == "__main__":

@@ -548,4 +548,4 @@ IDLE_TIME = 2.0
 #: with a neighbour at most ``LOOK`` keep-out distances away
 ANTICIPATE = 1.5
 LOOK = 6.0
-__all__ = ["ANTICIPATE", "BLOCKS", "LOOK", "DETOUR", "LOOKAHEAD", "REACH", "SEEK_DECEL", "SLOW", "TURN", "TURN_FADE", "TURN_GRACE", "TURN_RAMP", "braking_distance", "closing_ahead", "cruise_lead", "detour_aims", "goal_of", "goal_speed", "higher_priority", "keep_right", "priority_yields", "right_of", "seek", "seek_speed"]
+__all__ = ["ANTICIPATE", "BLOCKS", "DETOUR", "LOOK", "LOOKAHEAD", "REACH", "SEEK_DECEL", "SLOW", "TURN", "TURN_FADE", "TURN_GRACE", "TURN_RAMP", "braking_distance", "closing_ahead", "cruise_lead", "detour_aims", "goal_of", "goal_speed", "higher_priority", "keep_right", "priority_yields", "right_of", "seek", "seek_speed"]
