@@ -9,8 +9,8 @@
 - obstacle rows: the closest point of a chord to a box or circle against brute force, and a
   run through obstacles with the shifted plans feasible;
 - the priority order is a strict total order; the scenario resolves the default mode;
-- the priority rule's seek reference (its lead, its braking) and keep-right turn against hand computations
-  and a lone vehicle's run.
+- the priority rule's seek reference (its lead, its braking), keep-right turn, predicted conflicts and
+  progress timer against hand computations and a lone vehicle's run.
 """
 
 from __future__ import annotations
@@ -422,6 +422,25 @@ def test_a_conflict_ahead_is_the_truncated_velocity_obstacle_of_the_wanted_veloc
         np.array([False]), dt, np.array([10.0]), D, np.array([True]),
     )
     assert level[0] == pytest.approx(TURN_GRACE + dt) and turn[0] == pytest.approx(TURN * dt / TURN_RAMP)
+
+
+def test_the_progress_timer_counts_the_time_since_the_vehicle_got_closer() -> None:
+    """Distances to the goal over five updates (δ = 0.2 s), the timer worked out by hand: closer by more
+    than PROGRESS = 0.1 m restarts it, at the goal it is 0, otherwise it counts up."""
+    assert subgoals.PROGRESS == 0.1
+    dt, tol = 0.2, 0.1
+    seq = [5.0, 4.95, 4.85, 4.89, 4.70, 0.05]  # first; 0.05 closer; 0.15 closer than the best; back; 0.15; at the goal
+    want_best = [5.0, 5.0, 4.85, 4.85, 4.70, 0.05]
+    want_idle = [0.0, 0.2, 0.0, 0.2, 0.0, 0.0]
+    best, idle = np.array([np.inf]), np.array([0.0])
+    for e, wb, wi in zip(seq, want_best, want_idle, strict=True):
+        best, idle = subgoals.progress(best, idle, np.array([e]), tol, dt)
+        assert best[0] == pytest.approx(wb) and idle[0] == pytest.approx(wi), e
+    # getting nowhere for IDLE_TIME: the messages tell the neighbours it is stuck
+    best, idle = np.array([3.0]), np.array([0.0])
+    for _ in range(int(round(subgoals.IDLE_TIME / dt))):
+        best, idle = subgoals.progress(best, idle, np.array([3.0]), tol, dt)
+    assert idle[0] == pytest.approx(subgoals.IDLE_TIME)
 
 
 def test_the_goal_is_held_at_rest_once_the_vehicle_must_brake() -> None:

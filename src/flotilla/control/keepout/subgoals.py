@@ -15,7 +15,10 @@ are selectable with ``[controller.avoidance] deadlock``:
     neighbour (LSC's right-hand direction, ``(p_j − p_i) × z``), then it returns. This is what
     the transition that never finished lacked (a vehicle jittering beside parked ones). A
     vehicle that is stuck itself yields by the right-hand rule below (a symmetric jam, a swap,
-    turns into a roundabout). Making way among moving vehicles by distance to the goal, or
+    turns into a roundabout). A vehicle that moves but gets no closer to its goal for
+    ``IDLE_TIME`` counts as stuck for its neighbours (:func:`progress`). Moving vehicles keep
+    right when held back, and at once when a conflict ahead is predicted (:func:`keep_right`,
+    :func:`closing_ahead`). Making way among moving vehicles by distance to the goal, or
     stepping right of a higher-priority neighbour when stuck, jammed the straight swap (N = 40:
     5 and 16 vehicles stopped for more than 5 s, against 0 with the right-hand rule; measured in
     docs/avoidance.md) and is not used.
