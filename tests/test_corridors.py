@@ -9,8 +9,8 @@
 - obstacle rows: the closest point of a chord to a box or circle against brute force, and a
   run through obstacles with the shifted plans feasible;
 - the priority order is a strict total order; the scenario resolves the default mode;
-- the priority rule's seek reference (its lead, its braking) and keep-right turn against hand computations
-  and a lone vehicle's run.
+- the priority rule's seek reference (its lead, its braking), keep-right turn, predicted conflicts and
+  progress timer against hand computations and a lone vehicle's run.
 """
 
 from __future__ import annotations
@@ -35,12 +35,15 @@ from flotilla.control.keepout.corridors import (
 from flotilla.control.keepout.deadlock import seek_lead
 from flotilla.control.keepout.messages import predicted_path
 from flotilla.control.keepout.subgoals import (
+    ANTICIPATE,
     DETOUR,
+    LOOK,
     TURN,
     TURN_FADE,
     TURN_GRACE,
     TURN_RAMP,
     braking_distance,
+    closing_ahead,
     detour_aims,
     higher_priority,
     keep_right,
@@ -388,6 +391,56 @@ def test_a_held_back_vehicle_keeps_right_after_the_grace_and_turns_back_when_fre
     # the seek direction is turned clockwise (to the right) by the turn
     _, vel = seek(own, target, far, np.ones(1), 0.5, 0.05, True, 1.0, np.array([np.pi / 2]))
     np.testing.assert_allclose(vel[0], [0.0, -1.0], atol=1e-12)
+
+
+def test_a_conflict_ahead_is_the_truncated_velocity_obstacle_of_the_wanted_velocity() -> None:
+    """Own vehicle at the origin, seeking +x at 1 m/s; neighbours given by position and velocity,
+    the expected answer from the closest approach worked out by hand (D = 0.6 m, δ = 0.2 s)."""
+    D, dt = 0.6, 0.2
+    assert ANTICIPATE == 1.5 and LOOK * D >= 3.0  # the cases below are written for these
+    cases = [  # (position, velocity, moving, conflict)
+        ((2.0, 0.3), (-1.0, 0.0), True, True),  # head-on: closest at t* = 1 s, 0.3 m < D
+        ((2.0, 0.7), (-1.0, 0.0), True, False),  # passes 0.7 m beside
+        ((2.0, 0.3), (-1.0, 0.0), False, False),  # parked at its goal: the detours pass it
+        ((4.0, 0.0), (-1.0, 0.0), True, False),  # closest at t* = 2 s > ANTICIPATE
+        ((-1.0, 0.0), (2.0, 0.0), True, False),  # behind
+        ((1.0, 0.0), (1.0, 0.0), True, False),  # ahead at the same velocity: never closer
+        ((1.0, 0.2), (0.0, 0.0), True, True),  # standing 1 m ahead (not parked): t* = 1 s, 0.2 m
+        ((1.0, 1.0), (0.0, -1.0), True, True),  # crossing from the left: c = (-1, -1), t* = 1 s, miss 0
+    ]
+    for pos, vel, moving, want in cases:
+        other = np.array([pos])
+        nxt = other + dt * np.array([vel])
+        got = closing_ahead(
+            np.zeros(1, dtype=np.intp), np.zeros(1, dtype=np.intp), np.zeros((1, 2)), np.array([[10.0, 0.0]]),
+            np.ones(1), other, nxt, np.array([moving]), D, dt, 1,
+        )
+        assert bool(got[0]) is want, (pos, vel, moving)
+    # a predicted conflict skips the grace: the turn ramps from the first update
+    level, turn = keep_right(
+        np.zeros(1), np.zeros((1, 2)), np.array([[10.0, 0.0]]), np.array([[1.0, 0.0]]), np.ones(1),
+        np.array([False]), dt, np.array([10.0]), D, np.array([True]),
+    )
+    assert level[0] == pytest.approx(TURN_GRACE + dt) and turn[0] == pytest.approx(TURN * dt / TURN_RAMP)
+
+
+def test_the_progress_timer_counts_the_time_since_the_vehicle_got_closer() -> None:
+    """Distances to the goal over five updates (δ = 0.2 s), the timer worked out by hand: closer by more
+    than PROGRESS = 0.1 m restarts it, at the goal it is 0, otherwise it counts up."""
+    assert subgoals.PROGRESS == 0.1
+    dt, tol = 0.2, 0.1
+    seq = [5.0, 4.95, 4.85, 4.89, 4.70, 0.05]  # first; 0.05 closer; 0.15 closer than the best; back; 0.15; at the goal
+    want_best = [5.0, 5.0, 4.85, 4.85, 4.70, 0.05]
+    want_idle = [0.0, 0.2, 0.0, 0.2, 0.0, 0.0]
+    best, idle = np.array([np.inf]), np.array([0.0])
+    for e, wb, wi in zip(seq, want_best, want_idle, strict=True):
+        best, idle = subgoals.progress(best, idle, np.array([e]), tol, dt)
+        assert best[0] == pytest.approx(wb) and idle[0] == pytest.approx(wi), e
+    # getting nowhere for IDLE_TIME: the messages tell the neighbours it is stuck
+    best, idle = np.array([3.0]), np.array([0.0])
+    for _ in range(int(round(subgoals.IDLE_TIME / dt))):
+        best, idle = subgoals.progress(best, idle, np.array([3.0]), tol, dt)
+    assert idle[0] == pytest.approx(subgoals.IDLE_TIME)
 
 
 def test_the_goal_is_held_at_rest_once_the_vehicle_must_brake() -> None:

@@ -23,15 +23,18 @@ from flotilla.control.keepout.geometry import (
 )
 from flotilla.control.keepout.messages import PredictedControl
 from flotilla.control.keepout.subgoals import (
+    IDLE_TIME,
     REACH,
     SEEK_DECEL,
     braking_distance,
+    closing_ahead,
     cruise_lead,
     detour_aims,
     goal_of,
     goal_speed,
     keep_right,
     priority_yields,
+    progress,
     right_of,
     seek,
     seek_speed,
@@ -76,6 +79,9 @@ class DeadlockRule:
         self.sent_to_goal = -1.0
         #: how long it has been held back, for keeping right (subgoals.keep_right), s
         self.slow = 0.0
+        #: its closest distance to its goal so far (m) and the time since it got closer (s): subgoals.progress
+        self.best = np.inf
+        self.idle = 0.0
 
     def steer(self, t: float, observation: Any, q: Array, inbox: Inbox | None = None) -> None:
         """Deadlock resolution of a vehicle tracking its own goal (a leader): edit ``q``.
@@ -100,6 +106,7 @@ class DeadlockRule:
         if t < self.yield_until:
             q[nz : nz + d] = self.yield_goal
             q[nz + d : nz + 2 * d] = 0.0
+            self.best, self.idle = np.inf, 0.0  # the progress timer starts again after the yield
             return
         goal = q[nz : nz + d]
         vel = list(ctrl.base.velocity_indices)
@@ -110,6 +117,16 @@ class DeadlockRule:
         else:
             self.stuck = 0.0
         self.waited = self.stuck  # what the messages tell (before a yield resets it)
+        if s.deadlock == "priority" and self.goal is not None and self.speed is not None:
+            # getting nowhere for IDLE_TIME counts as stuck for the neighbours (subgoals.progress)
+            g = (self.goal - p)[None]
+            best, idle = progress(
+                np.array([self.best]), np.array([self.idle]), np.sqrt(dot_last(g, g)), s.goal_tolerance,
+                ctrl.update_period,
+            )
+            self.best, self.idle = float(best[0]), float(idle[0])
+            if self.idle >= IDLE_TIME - 1e-9:
+                self.waited = max(self.waited, s.stuck_time)
         if s.deadlock == "priority":
             j = self._priority_yield(p, inbox)
             if j is not None:  # step out of the higher-priority neighbour's way, to the right
@@ -143,10 +160,13 @@ class DeadlockRule:
             decel = SEEK_DECEL * (ctrl.s.u_max or np.inf)
             turn = None
             if vel:  # keep right when held back
-                crowded = np.array([self._moving_near(p, inbox)]) & (to_goal > s.goal_tolerance)
+                far_ = to_goal > s.goal_tolerance
+                crowded = np.array([self._moving_near(p, inbox)]) & far_
+                wanted = seek_speed(speed_, decel, to_goal)
+                closing = self._closing(p, target, wanted, inbox) & far_
                 level, turn = keep_right(
-                    np.array([self.slow]), p[None], target, x[vel][None], seek_speed(speed_, decel, to_goal), crowded,
-                    ctrl.update_period, to_goal, 2 * self.avoider.radius + s.margin,
+                    np.array([self.slow]), p[None], target, x[vel][None], wanted, crowded,
+                    ctrl.update_period, to_goal, 2 * self.avoider.radius + s.margin, closing,
                 )
                 self.slow = float(level[0])
             brake = None
@@ -187,6 +207,28 @@ class DeadlockRule:
             if float(np.sqrt(dot_last(g, g))) <= reach:
                 return True
         return False
+
+    def _closing(self, p: Array, target: Array, wanted: Array, inbox: Inbox | None) -> np.ndarray:
+        """Whether a conflict with a moving neighbour ahead is predicted (:func:`closing_ahead`), shape (1,)."""
+        s = self.avoider.s
+        if inbox is None:
+            return np.zeros(1, dtype=bool)
+        now, nxt, moving, dist = [], [], [], []
+        for v, msg in inbox.messages.items():
+            if v == self.ctrl.vehicle or not isinstance(msg, PredictedControl) or msg.dim == 0 or v not in self.avoider.radii:
+                continue
+            P = msg.path()
+            now.append(P[0])
+            nxt.append(P[1] if P.shape[0] > 1 else P[0])
+            moving.append(not (0.0 <= msg.to_goal <= s.goal_tolerance))
+            dist.append(self.avoider.radius + self.avoider.radii[v] + s.margin)
+        if not now:
+            return np.zeros(1, dtype=bool)
+        k = np.arange(len(now), dtype=np.intp)
+        return closing_ahead(
+            np.zeros(len(now), dtype=np.intp), k, p[None], target, wanted, np.asarray(now, float),
+            np.asarray(nxt, float), np.asarray(moving, dtype=bool), np.asarray(dist, float), self.ctrl.update_period, 1,
+        )
 
     def _detour(self, p: Array, inbox: Inbox | None) -> Array | None:
         """The priority rule's subgoal past the nearest parked neighbour ahead (:func:`detour_aims`), or None."""

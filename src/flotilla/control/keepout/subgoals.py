@@ -15,7 +15,10 @@ are selectable with ``[controller.avoidance] deadlock``:
     neighbour (LSC's right-hand direction, ``(p_j − p_i) × z``), then it returns. This is what
     the transition that never finished lacked (a vehicle jittering beside parked ones). A
     vehicle that is stuck itself yields by the right-hand rule below (a symmetric jam, a swap,
-    turns into a roundabout). Making way among moving vehicles by distance to the goal, or
+    turns into a roundabout). A vehicle that moves but gets no closer to its goal for
+    ``IDLE_TIME`` counts as stuck for its neighbours (:func:`progress`). Moving vehicles keep
+    right when held back, and at once when a conflict ahead is predicted (:func:`keep_right`,
+    :func:`closing_ahead`). Making way among moving vehicles by distance to the goal, or
     stepping right of a higher-priority neighbour when stuck, jammed the straight swap (N = 40:
     5 and 16 vehicles stopped for more than 5 s, against 0 with the right-hand rule; measured in
     docs/avoidance.md) and is not used.
@@ -284,9 +287,103 @@ def seek_speed(speed: Array, decel: float, to_goal: Array) -> Array:
     return out
 
 
+def closing_ahead(
+    first: NDArray[np.intp],
+    second: NDArray[np.intp],
+    own: Array,
+    target: Array,
+    wanted: Array,
+    other: Array,
+    other_next: Array,
+    moving: NDArray[np.bool_],
+    keepout: float | Array,
+    dt: float,
+    V: int,
+) -> NDArray[np.bool_]:
+    """Which vehicles would run into a moving neighbour ahead, going straight at their seek speed.
+
+    The keep-right rule's anticipation: vehicle ``i`` going straight toward its target at its seek
+    speed ``w u`` and neighbour ``j`` going on at the velocity of its message (its next predicted
+    position minus its present one, over δ) come closest at ``t* = −rᵀc / ‖c‖²``
+    (``r = p_j − p_i``, ``c = v_j − w u``); a conflict is ``0 < t* ≤ ANTICIPATE``, ``j`` ahead
+    (``rᵀu > 0``), not parked at its goal, at most ``LOOK`` keep-out distances away, with a miss
+    distance ``‖r + t* c‖`` below the keep-out distance ``D``: the velocity obstacle of ``j``
+    truncated at ``ANTICIPATE`` contains the wanted velocity.
+
+    Parameters
+    ----------
+    first, second : ndarray of int, shape (K,)
+        Candidate pairs: vehicle ``first[k]`` and neighbour ``second[k]``.
+    own, target : ndarray, shape (V, d)
+        Each vehicle's position and the point it seeks.
+    wanted : ndarray, shape (V,)
+        Its seek speed, m/s.
+    other, other_next : ndarray, shape (S, d)
+        The neighbours' positions now and one update later (their messages).
+    moving : ndarray of bool, shape (S,)
+        Which neighbours are not parked at their goals.
+    keepout : float or ndarray, shape (K,)
+        ``D`` of each pair, m.
+    dt : float
+        δ, s.
+    V : int
+
+    Returns
+    -------
+    ndarray of bool, shape (V,)
+    """
+    out = np.zeros(V, dtype=bool)
+    if first.size == 0:
+        return out
+    way = target[first] - own[first]
+    L = np.sqrt(dot_last(way, way))
+    u = way / np.maximum(L, 1e-12)[:, None]
+    rel = other[second] - own[first]
+    c = (other_next[second] - other[second]) / dt - wanted[first][:, None] * u
+    cc = dot_last(c, c)
+    ts = -dot_last(rel, c) / np.maximum(cc, 1e-12)
+    miss = rel + np.minimum(ts, ANTICIPATE)[:, None] * c
+    D = np.asarray(keepout, float)
+    hit = (
+        moving[second] & (L > 1e-9) & (ts > 0) & (ts <= ANTICIPATE) & (dot_last(rel, u) > 0)
+        & (dot_last(rel, rel) <= (LOOK * D) ** 2) & (dot_last(miss, miss) < D * D)
+    )
+    out[first[hit]] = True
+    return out
+
+
+def progress(best: Array, idle: Array, to_goal: Array, tolerance: float, dt: float) -> tuple[Array, Array]:
+    """The priority rule's progress timer: each vehicle's closest distance to its goal so far and how long since it got closer.
+
+    A vehicle that is not stuck (it moves) can still get nowhere: it jitters or circles beside
+    parked vehicles that leave it no way through, which they do not see, because they make way
+    only for a *stuck* neighbour (random N = 100, seed 5: one vehicle at 0.4 m/s beside two
+    parked ones 1.11 m apart, 2.3 m from its goal for 50 s). ``idle`` counts the time since the
+    distance to the goal last fell ``PROGRESS`` below ``best``; at the goal it is 0. A vehicle
+    idle for ``IDLE_TIME`` tells its neighbours that it is stuck (:func:`priority_yields`).
+
+    Parameters
+    ----------
+    best, idle : ndarray, shape (V,)
+        m (``inf``: none yet), s.
+    to_goal : ndarray, shape (V,)
+        m.
+    tolerance : float
+        At the goal within this, m.
+    dt : float
+        s.
+
+    Returns
+    -------
+    best, idle : ndarray, shape (V,)
+    """
+    better = (to_goal < best - PROGRESS) | (to_goal <= tolerance)
+    return np.where(better, to_goal, best), np.where(better, 0.0, idle + dt)
+
+
 def keep_right(
     level: Array, own: Array, target: Array, velocity: Array, wanted: Array, crowded: NDArray[np.bool_], dt: float,
-    to_goal: Array, keepout: float | Array,
+    to_goal: Array, keepout: float | Array, closing: NDArray[np.bool_] | None = None,
 ) -> tuple[Array, Array]:
     """The keep-right rule of the priority rule: each vehicle's new slow level and its turn, rad.
 
@@ -314,6 +411,9 @@ def keep_right(
         distances of it (a vehicle about to arrive heads for its goal).
     keepout : float or ndarray, shape (V,)
         The keep-out distance ``2 r + margin``, m.
+    closing : ndarray of bool, shape (V,), optional
+        A conflict ahead is predicted (:func:`closing_ahead`): the vehicle counts as held back and
+        skips the grace (its turn starts ramping now, before the crowd ahead stops it).
     """
     way = target - own
     L = np.sqrt(dot_last(way, way))
@@ -323,6 +423,9 @@ def keep_right(
     # held back: slower toward the target than a share of what the present turn leaves of the
     # seek speed (a vehicle that turned and runs free is not, and turns back)
     slow = crowded & (toward < SLOW * wanted * np.cos(before))
+    if closing is not None:
+        slow = slow | closing
+        level = np.where(closing, np.maximum(level, TURN_GRACE), level)
     new = np.clip(level + np.where(slow, dt, -dt), 0.0, TURN_GRACE + TURN_RAMP)
     turn = TURN * np.clip((new - TURN_GRACE) / TURN_RAMP, 0.0, 1.0) * fade
     return new, turn
@@ -441,4 +544,11 @@ TURN_RAMP = 1.0
 TURN = math.radians(60.0)
 #: the turn fades out within this many keep-out distances of the goal
 TURN_FADE = 4.0
-__all__ = ["BLOCKS", "DETOUR", "LOOKAHEAD", "REACH", "SEEK_DECEL", "SLOW", "TURN", "TURN_FADE", "TURN_GRACE", "TURN_RAMP", "braking_distance", "cruise_lead", "detour_aims", "goal_of", "goal_speed", "higher_priority", "keep_right", "priority_yields", "right_of", "seek", "seek_speed"]
+#: the progress timer (:func:`progress`): closer by this (m) is progress; this long (s) without is stuck
+PROGRESS = 0.1
+IDLE_TIME = 2.0
+#: keep right ahead of a conflict (:func:`closing_ahead`): one predicted within this many seconds,
+#: with a neighbour at most ``LOOK`` keep-out distances away
+ANTICIPATE = 1.5
+LOOK = 6.0
+__all__ = ["ANTICIPATE", "BLOCKS", "DETOUR", "LOOK", "LOOKAHEAD", "REACH", "SEEK_DECEL", "SLOW", "TURN", "TURN_FADE", "TURN_GRACE", "TURN_RAMP", "braking_distance", "closing_ahead", "cruise_lead", "detour_aims", "goal_of", "goal_speed", "higher_priority", "keep_right", "priority_yields", "right_of", "seek", "seek_speed"]
