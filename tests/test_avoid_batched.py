@@ -93,11 +93,10 @@ class _Checked(RowBatchSolver):
         """The array path's batches (control/drhc/leaders.py): every converged problem against DAQP."""
         got = super().solve_flat(H, f, lb, ub, rows, guesses, soft, penalty, generate)
         settings = AvoidanceSettings(mode="soft" if soft else "hard", penalty=float(np.max(penalty)))
-        cut = np.concatenate([[0], np.cumsum(rows.counts)])
         for b in np.flatnonzero(got.converged):
-            a, e = cut[b], cut[b + 1]
-            A, lower = rows.take(np.arange(a, e))  # (corridors: position rows mapped onto the inputs)
-            r = Rows(A, lower, 0, (), rows.groups[a:e])
+            mine = np.flatnonzero(rows.owner == b)  # its rows in their order (corridors: not all together)
+            A, lower = rows.take(mine)  # (corridors: position rows mapped onto the inputs)
+            r = Rows(A, lower, 0, (), rows.groups[mine])
             self._check((H, f[b], lb[b], ub[b], r, settings, "daqp"), True, got.x[b], got.slack[b])
         return got
 

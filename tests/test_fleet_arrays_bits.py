@@ -114,3 +114,34 @@ def test_position_rows_map_and_measure_as_the_gathered_einsum(rng: np.random.Gen
     li = pick[~pos] - R
     assert A[~pos].tobytes() == (-G[mr[li]]).tobytes()
     assert lower[~pos].tobytes() == (-upper[mv[li], mr[li]]).tobytes()
+
+
+def test_the_fleets_corridor_rows_are_the_same_with_a_tail_a_workspace_and_given_distances(
+    rng: np.random.Generator,
+) -> None:
+    """``tail`` leaves room after the rows, ``work`` reuses arrays between calls and ``near`` is
+    the pairs' distance the caller measured: the rows stay the same bytes."""
+    V, d = 24, 2
+    s = AvoidanceSettings(mode="corridor", margin=0.1, sensing_radius=5.0, u_max=1.0, double_integrator=True)
+    work: dict[str, np.ndarray] = {}
+    for trial in range(3):  # the second and third calls reuse (and the third grows) the workspace
+        sc = _scene(rng, V if trial < 2 else 2 * V, d)
+        plans, pairs, names, N = sc["plans"], sc["pairs"], sc["names"], sc["N"]
+        assert isinstance(plans, np.ndarray) and isinstance(pairs, np.ndarray) and isinstance(names, list)
+        assert isinstance(N, int)
+        n = len(names)
+        dev = np.broadcast_to(np.sqrt(d) * 0.5 * (0.2 * np.arange(1, N + 2)) ** 2, (n, N + 1))
+        args = (names, np.full(n, 0.25), plans[:, 0], plans[:, 1:], np.arange(n), dev, names, np.full(n, 0.25),
+                plans, pairs, s, 0.2, plans[:, 0])
+        want = fr.fleet_rows(*args)
+        gap = plans[pairs[:, 0], 0] - plans[pairs[:, 1], 0]
+        near = np.sqrt(gap[:, 0] * gap[:, 0] + gap[:, 1] * gap[:, 1])
+        got = fr.fleet_rows(*args, near=near, tail=7, work=work)
+        R = want.b.shape[0]
+        assert got.b.shape[0] == R + 7 and got.row_cut[-1] == R
+        for f in ("normals", "b", "steps", "groups", "owner"):
+            a, b = getattr(got, f), getattr(want, f)
+            assert a[:R].tobytes() == b.tobytes()
+            assert np.shares_memory(a, work[f])
+        for f in ("row_cut", "neighbors", "neighbor_cut"):
+            assert getattr(got, f).tobytes() == getattr(want, f).tobytes()

@@ -233,7 +233,7 @@ class BatchedBoxQP:
             )
             return k, rows, xb, conv, it
 
-        if len(tasks) > 1:
+        if len(tasks) > 1 and self.threads > 1:  # (one thread: no pool to hand the tasks to)
             if self._pool is None:
                 self._pool = ThreadPoolExecutor(self.threads)
             results = list(self._pool.map(run, tasks))

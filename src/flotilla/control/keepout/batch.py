@@ -63,6 +63,13 @@ class RowBatchSolver:
         self.daqp_tol = 1e-9
         #: problems solved in the batch, alone because the batch did not converge, alone by kind
         self.counts = {"batched": 0, "unconverged": 0, "alone": 0, "iterations": 0}
+        self._scratch = np.empty(0)
+
+    def _buffer(self, n: int) -> Array:
+        """A scratch array of at least ``n`` floats, kept between calls (grown when short)."""
+        if self._scratch.shape[0] < n:
+            self._scratch = np.empty(int(1.25 * n) + 1024)
+        return self._scratch
 
     def _box(self, H: Array) -> BatchedBoxQP:
         got = self._boxes.get(id(H))
@@ -203,7 +210,9 @@ class RowBatchSolver:
 
         B, nu = q.shape
         own = rows.owner
-        margin = rows.margins(x0)
+        # the margins of every row, into one buffer kept from call to call (each use done before the next)
+        buf = self._buffer(own.shape[0])
+        margin = rows.margins(x0, out=buf)
         keep = margin <= self.lazy_margin
         x = x0.copy()
         conv = np.zeros(B, dtype=bool)
@@ -214,7 +223,7 @@ class RowBatchSolver:
         warm_up, warm_lo = BatchedBoxQP.active_sets(np.clip(x0, lo, up), lo, up)
         got = box.solve(np.ascontiguousarray(q), lo, up, warm_up, warm_lo)
         ok_box = np.array([st.ok for st in got.status], dtype=bool)
-        r = rows.margins(got.x)
+        r = rows.margins(got.x, out=buf)
         viol = r < -self.tol
         hit = np.zeros(B, dtype=bool)
         hit[own[viol]] = True
@@ -258,7 +267,7 @@ class RowBatchSolver:
                 if ok:
                     x[b] = xb
                 iters = max(iters, int(info.get("iterations", 0)))
-            r = rows.margins_of(x, sub)
+            r = rows.margins_of(x, sub, out=buf)
             bad = (r < -self.tol - tol) & ~keep[sub] & conv[own[sub]]
             if not bad.any():
                 return x, conv, iters
@@ -381,15 +390,15 @@ class FlatRows:
     groups: NDArray[np.intp]
     counts: NDArray[np.intp]
 
-    def margins(self, x: Array) -> Array:
-        """``A U − lower`` of every row at the problems' points ``x`` (B, n_u)."""
-        out: Array = np.einsum("ij,ij->i", self.A, x[self.owner]) - self.lower
-        return out
+    def margins(self, x: Array, out: Array | None = None) -> Array:
+        """``A U − lower`` of every row at the problems' points ``x`` (B, n_u) (``out``: unused here)."""
+        got: Array = np.einsum("ij,ij->i", self.A, x[self.owner]) - self.lower
+        return got
 
-    def margins_of(self, x: Array, rows: NDArray[np.intp]) -> Array:
+    def margins_of(self, x: Array, rows: NDArray[np.intp], out: Array | None = None) -> Array:
         """:meth:`margins` of the rows ``rows`` only (the same arithmetic per row)."""
-        out: Array = np.einsum("ij,ij->i", self.A[rows], x[self.owner[rows]]) - self.lower[rows]
-        return out
+        got: Array = np.einsum("ij,ij->i", self.A[rows], x[self.owner[rows]]) - self.lower[rows]
+        return got
 
     def take(self, rows: NDArray[np.intp]) -> tuple[Array, Array]:
         """``A`` and ``lower`` of the rows ``rows``."""
@@ -419,7 +428,9 @@ class PositionRows:
     steps : ndarray of int, shape (R,)
         The sample of each row (an index into ``PU``).
     owner, groups, counts
-        As :class:`FlatRows`.
+        As :class:`FlatRows`, but a problem's rows need not be together: each problem's rows are
+        its rows in index order (the solvers here gather them; a fleet's corridors put every
+        problem's stop-input rows after all the others, without copying those).
     PU : ndarray, shape (K, d, n_u)
         Shared by every problem.
     C : ndarray, shape (B, K, d)
@@ -443,25 +454,28 @@ class PositionRows:
     def lower(self) -> Array:
         return self.take(np.arange(self.b.shape[0]))[1]
 
-    def margins(self, x: Array) -> Array:
-        """``nᵀ p_k − b`` of every row at the problems' inputs ``x`` (B, n_u)."""
-        return self.margins_of(x, None)
+    def margins(self, x: Array, out: Array | None = None) -> Array:
+        """``nᵀ p_k − b`` of every row at the problems' inputs ``x`` (B, n_u) (into ``out``'s start if given)."""
+        return self.margins_of(x, None, out=out)
 
     def positions(self, x: Array) -> Array:
         """Every problem's positions ``p_k = PU[k] U + C[b, k]`` at the inputs ``x``, by component: (d, B K)."""
         P = np.einsum("kdu,bu->bkd", self.PU, x) + self.C
         return np.ascontiguousarray(P.reshape(-1, P.shape[2]).T)
 
-    def margins_of(self, x: Array, rows: NDArray[np.intp] | None, P: Array | None = None) -> Array:
+    def margins_of(
+        self, x: Array, rows: NDArray[np.intp] | None, P: Array | None = None, out: Array | None = None
+    ) -> Array:
         """:meth:`margins` of the rows ``rows`` (None: all), ``P`` the :meth:`positions` at ``x`` if known.
 
         The same arithmetic per row as one product ``nᵀ p_k`` over the components, whatever rows
-        are asked for (so the same bits).
+        are asked for (so the same bits). ``out``: written into its start and that part returned
+        (a buffer the caller keeps: a fresh array of a fleet's rows is page-faulted in every time).
         """
         if P is None:
             P = self.positions(x)
         total = self.b.shape[0] if rows is None else rows.shape[0]
-        out = np.empty(total)
+        out = np.empty(total) if out is None else out[:total]
         tmp = np.empty(min(total, BLOCK))
         d = P.shape[0]
         for a in range(0, total, BLOCK):  # in blocks: the temporaries stay small (no page faults)
@@ -514,6 +528,8 @@ class PositionRows:
         self, back: NDArray[np.intp], counts: NDArray[np.intp], keep: NDArray[np.bool_] | None
     ) -> PositionRows:
         """As :meth:`FlatRows.problems` (``C`` of the problems kept)."""
+        if keep is None and _same_problems(back, counts, self.counts):
+            return self
         sel = np.flatnonzero(back >= 0)
         C = self.C[sel[np.argsort(back[sel])]]
         if keep is None:
@@ -562,20 +578,21 @@ class LimitedPositionRows:
     def lower(self) -> Array:
         return self.take(np.arange(self.owner.shape[0]))[1]
 
-    def margins(self, x: Array) -> Array:
-        """``A U − lower`` of every row at the problems' inputs ``x`` (B, n_u)."""
+    def margins(self, x: Array, out: Array | None = None) -> Array:
+        """``A U − lower`` of every row at the problems' inputs ``x`` (B, n_u) (``out``: as :meth:`PositionRows.margins_of`)."""
         R = self.position.b.shape[0]
-        out = np.empty(R + self.limit_owner.shape[0])
-        out[:R] = self.position.margins(x)
+        total = R + self.limit_owner.shape[0]
+        out = np.empty(total) if out is None else out[:total]
+        self.position.margins(x, out=out[:R])
         out[R:] = (self.upper - x @ self.G.T).reshape(-1).take(self._at)
         return out
 
-    def margins_of(self, x: Array, rows: NDArray[np.intp]) -> Array:
+    def margins_of(self, x: Array, rows: NDArray[np.intp], out: Array | None = None) -> Array:
         """:meth:`margins` of the rows ``rows`` (increasing) only, the same arithmetic per row."""
         R = self.position.b.shape[0]
         cut = int(np.searchsorted(rows, R))
-        out = np.empty(rows.shape[0])
-        out[:cut] = self.position.margins_of(x, rows[:cut])
+        out = np.empty(rows.shape[0]) if out is None else out[: rows.shape[0]]
+        self.position.margins_of(x, rows[:cut], out=out[:cut])
         out[cut:] = (self.upper - x @ self.G.T).reshape(-1).take(self._at[rows[cut:] - R])
         return out
 
@@ -609,6 +626,8 @@ class LimitedPositionRows:
         self, back: NDArray[np.intp], counts: NDArray[np.intp], keep: NDArray[np.bool_] | None
     ) -> LimitedPositionRows:
         """As :meth:`FlatRows.problems` (``keep`` over every row, position rows first)."""
+        if keep is None and _same_problems(back, counts, self.counts):
+            return self
         R = self.position.b.shape[0]
         kp = None if keep is None else keep[:R]
         kl = np.ones(self.limit_owner.shape[0], dtype=bool) if keep is None else keep[R:]
@@ -623,6 +642,15 @@ class LimitedPositionRows:
         R = self.position.b.shape[0]
         mine = np.flatnonzero(self.limit_owner == i)
         return np.concatenate([np.flatnonzero(self.position.owner == i), R + mine]), int(mine.shape[0]), self.limit_row[mine]
+
+
+def _same_problems(back: NDArray[np.intp], counts: NDArray[np.intp], have: NDArray[np.intp]) -> bool:
+    """Whether ``problems(back, counts, None)`` renumbers nothing (every problem kept, in its place)."""
+    return (
+        back.shape[0] == have.shape[0] == counts.shape[0]
+        and bool((back == np.arange(back.shape[0])).all())
+        and bool((counts == have).all())
+    )
 
 
 def _dot(a: Array, b: Array) -> Array:

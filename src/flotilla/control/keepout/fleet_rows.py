@@ -41,7 +41,8 @@ class FleetRows:
     groups : ndarray of int, shape (R,)
         The row's neighbour among its vehicle's kept neighbours (its slack group).
     owner : ndarray of int, shape (R,)
-        The vehicle of each row (non-decreasing).
+        The vehicle of each row (non-decreasing; but the caller's ``tail`` rows, if any, after
+        ``row_cut[-1]``: see :func:`fleet_rows`).
     row_cut : ndarray of int, shape (V + 1,)
         Vehicle ``v``'s rows are ``row_cut[v] : row_cut[v + 1]``.
     neighbors : ndarray of int, shape (K,)
@@ -103,6 +104,9 @@ def fleet_rows(
     settings: AvoidanceSettings,
     dt: float,
     own_start: Array | None = None,
+    near: Array | None = None,
+    tail: int = 0,
+    work: dict[str, Array] | None = None,
 ) -> FleetRows:
     """Every vehicle's rows against its neighbours' predictions, as flat arrays.
 
@@ -130,19 +134,32 @@ def fleet_rows(
     dt : float
     own_start : ndarray, shape (V, d), optional
         Corridor mode: each vehicle's previous plan at ``t`` (its sample 0; default ``own_now``).
+    near : ndarray, shape (K,), optional
+        Each pair's distance ``‖own_now[i] − paths[j, 0]‖`` if the caller has it (the same
+        arithmetic as here: :meth:`~flotilla.control.drhc.leaders.LeaderArrays.plan` measures it
+        once for its deadlock rule and these rows).
+    tail : int
+        Rows to leave after the vehicles' rows in ``normals``, ``b``, ``steps``, ``groups`` and
+        ``owner`` (uninitialized), for the caller's own rows: no copy of the others to append them.
+    work : dict, optional
+        Corridor mode: arrays to write the rows into, kept by the caller from update to update
+        (grown here when short). A fleet's rows are megabytes, and a fresh array of them is
+        page-faulted in at every update; the rows returned are views into these, valid until
+        the next call with the same ``work``.
 
     Returns
     -------
     FleetRows
         Per vehicle the rows :meth:`~flotilla.control.keepout.avoider.Avoider.half_planes`
-        builds (before its obstacle rows), in its order.
+        builds (before its obstacle rows), in its order (then ``tail`` rows for the caller).
     """
     s = settings
     V = len(names)
     N, d = own_prev.shape[1], own_prev.shape[2]
     vi, sj = pairs[:, 0], pairs[:, 1]
-    gap = own_now[vi] - paths[sj, 0]
-    near = np.sqrt(dot_last(gap, gap))
+    if near is None or near.shape[0] != vi.shape[0]:
+        gap = own_now[vi] - paths[sj, 0]
+        near = np.sqrt(dot_last(gap, gap))
     ok = (sj != own_index[vi]) & (near <= s.sensing_radius) & np.isfinite(sender_radii[sj])
     vi, sj, near = vi[ok], sj[ok], near[ok]
     vnames = np.asarray(names, dtype=object)
@@ -156,7 +173,7 @@ def fleet_rows(
     if s.mode == "corridor":
         start = own_now if own_start is None else own_start
         own_full = np.concatenate([start[:, None], own_prev], axis=1)
-        return _corridor_rows(V, d, vi, sj, near, own_full, paths, dist, deviation, order, s, dt)
+        return _corridor_rows(V, d, vi, sj, near, own_full, paths, dist, deviation, order, s, dt, tail, work)
     prev = own_prev[vi]
     n, b = pair_keepout_rows(own_now[vi], prev, paths[sj, 0], paths[sj, 1:], dist, s, dt, order, ang)
     k_row = np.arange(N)
@@ -176,16 +193,12 @@ def fleet_rows(
     bK[~liveK] = -np.inf
     use = liveK.reshape(-1)
     rows_of = np.repeat(kv, R)[use]
-    return FleetRows(
-        nK.reshape(-1, d)[use],
-        bK.reshape(-1)[use],
-        np.tile(k_row, keep.shape[0])[use],
-        np.repeat(kpos, R)[use],
-        rows_of,
-        np.searchsorted(rows_of, np.arange(V + 1)),
-        sj[keep],
-        np.searchsorted(kv, np.arange(V + 1)),
-    )
+    cut = np.searchsorted(rows_of, np.arange(V + 1))
+    pad = [np.zeros((tail, d)), np.zeros(tail), *[np.zeros(tail, dtype=np.intp)] * 3]
+    arrays = [nK.reshape(-1, d)[use], bK.reshape(-1)[use], np.tile(k_row, keep.shape[0])[use], np.repeat(kpos, R)[use], rows_of]
+    if tail:
+        arrays = [np.concatenate([a, z]) for a, z in zip(arrays, pad, strict=True)]
+    return FleetRows(*arrays, cut, sj[keep], np.searchsorted(kv, np.arange(V + 1)))
 
 
 #: candidate pairs per chunk of :func:`_corridor_rows` (whole vehicles each): its temporaries
@@ -195,7 +208,8 @@ CHUNK = 2048
 
 def _corridor_rows(
     V: int, d: int, vi: NDArray[np.intp], sj: NDArray[np.intp], near: Array, own_full: Array, paths: Array,
-    dist: Array, deviation: Array, order: Array, s: AvoidanceSettings, dt: float,
+    dist: Array, deviation: Array, order: Array, s: AvoidanceSettings, dt: float, tail: int = 0,
+    work: dict[str, Array] | None = None,
 ) -> FleetRows:
     """The corridor rows of the candidate pairs (every neighbour with a row it can reach is kept).
 
@@ -224,13 +238,15 @@ def _corridor_rows(
     # the outputs, written chunk by chunk (at most every row of every pair: only the pages written
     # are ever touched)
     R = seg.shape[0]
-    normals = np.empty((M * R, d))
-    b = np.empty(M * R)
-    steps = np.empty(M * R, dtype=np.intp)
-    groups = np.empty(M * R, dtype=np.intp)
-    owner = np.empty(M * R, dtype=np.intp)
-    neighbors = np.empty(M, dtype=np.intp)
-    kv = np.empty(M, dtype=np.intp)
+    work = {} if work is None else work
+    size = M * R + tail
+    normals = _scratch(work, "normals", size, np.float64, d)
+    b = _scratch(work, "b", size, np.float64)
+    steps = _scratch(work, "steps", size, np.intp)
+    groups = _scratch(work, "groups", size, np.intp)
+    owner = _scratch(work, "owner", size, np.intp)
+    neighbors = _scratch(work, "neighbors", M, np.intp)
+    kv = _scratch(work, "kv", M, np.intp)
     at = kept = 0
     for c0, c1 in zip(bounds[:-1].tolist(), bounds[1:].tolist(), strict=True):
         p = by[c0:c1]
@@ -241,11 +257,11 @@ def _corridor_rows(
         ke = kept + part[5].shape[0]
         neighbors[kept:ke], kv[kept:ke] = part[5:]
         at, kept = e, ke
-    owner = owner[:at]
     kv = kv[:kept]
+    e = at + tail
     return FleetRows(
-        normals[:at], b[:at], steps[:at], groups[:at], owner,
-        np.searchsorted(owner, np.arange(V + 1)),
+        normals[:e], b[:e], steps[:e], groups[:e], owner[:e],
+        np.searchsorted(owner[:at], np.arange(V + 1)),
         neighbors[:kept],
         np.searchsorted(kv, np.arange(V + 1)),
     )
@@ -301,10 +317,9 @@ class _Geometry:
         margin = w * (sv - Dp)
         live = margin <= reach
         rank = np.where(live, margin, np.inf).min(axis=1) if R else np.full(M, np.inf)
-        srt = np.lexsort((near, rank, vi))  # per vehicle: least margin first, then nearest
-        srt = srt[np.isfinite(rank[srt])]
+        srt = _by_vehicle_rank_near(vi, rank, near)  # per vehicle: least margin first, then nearest
         kv = vi[srt]
-        kpos = np.arange(srt.shape[0]) - np.searchsorted(kv, kv, side="left")
+        kpos = _rank_in_group(kv)
         # the live rows of the kept pairs, in the kept order (row-major: pair by pair, in its order)
         flat = np.flatnonzero(live[srt])
         ps = flat // R
@@ -316,9 +331,45 @@ class _Geometry:
         svr = sv.reshape(-1).take(pm * R + rr)
         Dr = Dp[:, 0].take(pm)
         other = sj.take(pm) * S2 + sp
-        b = _dot_c(nr, [oc.reshape(-1).take(other) for oc in self.others]) + Dr + (1.0 - w[:, 0].take(pm)) * (svr - Dr)
+        # (1 − w) of each row: ½ for all without a priority share (the same number, no gather)
+        rest = (1.0 - w[:, 0].take(pm)) if self.share else 1.0 - 0.5
+        b = _dot_c(nr, [oc.reshape(-1).take(other) for oc in self.others]) + Dr + rest * (svr - Dr)
         normals = np.stack(nr, axis=1) if nr[0].shape[0] else np.zeros((0, d))
         return normals, b, (sp - 1).astype(np.intp), kpos.take(ps), kv.take(ps), sj[srt], kv
+
+
+def _scratch(work: dict[str, Array], name: str, n: int, dtype: Any, width: int = 0) -> Array:
+    """``work[name]``'s first ``n`` rows (``width`` columns, 0: a vector), made or grown (with room) when short."""
+    got = work.get(name)
+    if got is None or got.shape[0] < n or got.dtype != dtype or (got.shape[1:] != ((width,) if width else ())):
+        rows = int(1.25 * n) + 1024
+        got = np.empty((rows, width) if width else rows, dtype=dtype)
+        work[name] = got
+    return got[:n]
+
+
+def _by_vehicle_rank_near(vi: NDArray[np.intp], rank: Array, near: Array) -> NDArray[np.intp]:
+    """``lexsort((near, rank, vi))`` without the pairs of infinite rank (no row): the same order.
+
+    ``lexsort`` is a stable sort by each key in turn; here the same stable sorts, the last (by
+    vehicle) of a narrow integer type, which NumPy sorts by radix.
+    """
+    keep = np.flatnonzero(np.isfinite(rank))
+    o = keep[np.argsort(near[keep], kind="stable")]
+    o = o[np.argsort(rank[o], kind="stable")]
+    v = vi[o]
+    if v.shape[0] and 0 <= int(v.min()) and int(v.max()) < 2**15:
+        v = v.astype(np.int16)
+    return o[np.argsort(v, kind="stable")]
+
+
+def _rank_in_group(kv: NDArray[np.intp]) -> NDArray[np.intp]:
+    """Each element's place among the equal ones before it in a sorted array (``i − searchsorted(kv, kv[i])``)."""
+    n = kv.shape[0]
+    if n == 0:
+        return np.zeros(0, dtype=np.intp)
+    starts = np.flatnonzero(np.concatenate([[True], kv[1:] != kv[:-1]]))
+    return np.arange(n, dtype=np.intp) - np.repeat(starts, np.diff(np.append(starts, n)))
 
 
 def _dot_c(a: Sequence[Array], b: Sequence[Array]) -> Array:
