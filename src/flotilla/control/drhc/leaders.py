@@ -49,7 +49,7 @@ from flotilla.control.keepout.batch import (
 )
 from flotilla.control.keepout.corridors import obstacle_corridor_rows, rest_box_rows, terminal_rows
 from flotilla.control.keepout.deadlock import seek_lead
-from flotilla.control.keepout.fleet_rows import fleet_rows
+from flotilla.control.keepout.fleet_rows import FleetRows, fleet_rows
 from flotilla.control.keepout.geometry import dot_last, obstacle_rows, pair_factor, rotate_normals
 from flotilla.control.keepout.messages import PredictedControl
 from flotilla.control.keepout.rows import Rows, solve_with_rows
@@ -228,6 +228,12 @@ class LeaderArrays:
         self.neighbors = np.zeros(V, dtype=np.intp)  # neighbours with rows at the last update
         #: every sender's (distance to its goal, time stuck) of its last message (the fleet sets it)
         self._sender_info: dict[str, tuple[float, float]] = {}
+        #: the senders' radii of the last update's senders (kept while they are the same)
+        self._radii_of: tuple[list[str], Array] | None = None
+        self._near: Array | None = None
+        #: the fleet's rows are written into these from update to update (fleet_rows' ``work``)
+        self._work: dict[str, Array] = {}
+        self._tg = self._wt = self._sr = np.zeros(0)
         #: state-limit solves by kind (as DRHCController's): hard, soft (outside), retried
         self.limit_counts = {"hard": 0, "soft": 0, "retried": 0}
         #: extra solves of members whose solution violated a limit row left out (see plan)
@@ -280,6 +286,12 @@ class LeaderArrays:
         Q[:, :nz] = X
         ref = self.refs.states(t)
         Q[:, nz : nz + ref.shape[1]] = ref
+        # each candidate pair's distance at t (the deadlock rule's and the rows', the same arithmetic)
+        self._near = None
+        if paths is not None and len(senders) and pairs.shape[0]:
+            gap = X[:, self.pos][pairs[:, 0]] - paths[pairs[:, 1], 0]
+            self._near = np.sqrt(dot_last(gap, gap))
+        self._senders_now(senders)
         self._steer(t, X, Q, senders, paths, pairs, own)
         if self.k == 0 or not self.settings.compatibility:
             lb = np.broadcast_to(st.lb0, (V, st.lb0.shape[0]))
@@ -412,6 +424,19 @@ class LeaderArrays:
         self.assumed = a.reshape(self.V, N * m)
         self.assumed_t0 = t
 
+    def _senders_now(self, senders: Sequence[str]) -> None:
+        """Every sender's radius, distance to its goal and time stuck (its last message), as arrays."""
+        got = self._radii_of
+        if got is None or got[0] != senders:
+            got = (list(senders), np.array([self.sender_radii.get(v, np.nan) for v in senders]))
+            self._radii_of = got
+        self._sr = got[1]
+        if self.avoidance.deadlock == "priority":
+            info = self._sender_info
+            tw = [info.get(v, (-1.0, 0.0)) for v in senders]
+            self._tg = np.array([x[0] for x in tw], dtype=float)
+            self._wt = np.array([x[1] for x in tw], dtype=float)
+
     def _steer(
         self, t: float, X: Array, Q: Array, senders: Sequence[str] = (), paths: Array | None = None,
         pairs: Ix | None = None, own: Ix | None = None,
@@ -504,18 +529,23 @@ class LeaderArrays:
         """Which members ``act`` have a neighbour not parked at its goal within ``REACH`` keep-out distances."""
         s = self.avoidance
         vi, sj = pairs[:, 0], pairs[:, 1]
-        ok = act[vi] & (sj != own[vi])
-        vi, sj = vi[ok], sj[ok]
+        tg = self._tg
+        parked = (tg >= 0.0) & (tg <= s.goal_tolerance)
+        ok = act[vi] & (sj != own[vi]) & ~parked[sj]
         out = np.zeros(self.V, dtype=bool)
-        if vi.size == 0:
+        if not ok.any():
             return out
-        msgs = self._sender_info
-        tg = np.array([msgs.get(v, (-1.0, 0.0))[0] for v in senders])
-        gap_v = paths[sj, 0] - p[vi]
-        near = np.sqrt(dot_last(gap_v, gap_v)) <= REACH * (2 * self.radii[vi] + s.margin)
-        parked = (tg[sj] >= 0.0) & (tg[sj] <= s.goal_tolerance)
-        out[vi[near & ~parked]] = True
+        vi = vi[ok]
+        dist = self._pair_distance(p, paths, pairs, ok)
+        out[vi[dist <= REACH * (2 * self.radii[vi] + s.margin)]] = True
         return out
+
+    def _pair_distance(self, p: Array, paths: Array, pairs: Ix, ok: NDArray[np.bool_]) -> Array:
+        """The distance at t of the candidate pairs ``ok`` (from :meth:`plan`'s, or measured)."""
+        if self._near is not None and self._near.shape[0] == pairs.shape[0]:
+            return self._near[ok]
+        gap = p[pairs[ok, 0]] - paths[pairs[ok, 1], 0]
+        return np.sqrt(dot_last(gap, gap))
 
     def _detour(
         self, p: Array, act: NDArray[np.bool_], senders: Sequence[str], paths: Array, pairs: Ix, own: Ix,
@@ -523,17 +553,14 @@ class LeaderArrays:
         """The priority rule's subgoals past parked neighbours (:func:`detour_aims`) of the members ``act`` (NaN: none)."""
         s = self.avoidance
         vi, sj = pairs[:, 0], pairs[:, 1]
-        ok = act[vi] & (sj != own[vi])
+        tg = self._tg
+        parked = (tg >= 0.0) & (tg <= s.goal_tolerance)
+        # only parked neighbours are passed (detour_aims): the other pairs are left out first
+        ok = act[vi] & (sj != own[vi]) & parked[sj]
         vi, sj = vi[ok], sj[ok]
         if vi.size == 0:
             return np.full((self.V, self.d), np.nan)
-        msgs = self._sender_info
-        tg = np.array([msgs.get(v, (-1.0, 0.0))[0] for v in senders])
-        radii = np.array([self.sender_radii.get(v, np.nan) for v in senders])
-        return detour_aims(
-            vi, sj, p, self.goals, paths[:, 0], (tg >= 0.0) & (tg <= s.goal_tolerance),
-            self.radii[vi] + radii[sj] + s.margin, self.V,
-        )
+        return detour_aims(vi, sj, p, self.goals, paths[:, 0], parked, self.radii[vi] + self._sr[sj] + s.margin, self.V)
 
     def _priority(
         self, t: float, p: Array, Q: Array, free: NDArray[np.bool_], senders: Sequence[str], paths: Array,
@@ -542,20 +569,22 @@ class LeaderArrays:
         """The priority rule (:mod:`flotilla.control.keepout.subgoals`) for every free member with a goal."""
         s = self.avoidance
         vi, sj = pairs[:, 0], pairs[:, 1]
-        ok = free[vi] & self.has_goal[vi] & (sj != own[vi])
-        vi, sj = vi[ok], sj[ok]
-        if vi.size == 0:
+        tg, wt = self._tg, self._wt
+        # only a member parked at its goal makes way for a stuck neighbour (priority_yields): the
+        # other pairs are left out first
+        mine = self.sent_to_goal
+        parked = (mine >= 0) & (mine <= s.goal_tolerance)
+        stuck = wt >= s.stuck_time - 1e-9
+        ok = free[vi] & self.has_goal[vi] & (sj != own[vi]) & parked[vi] & stuck[sj]
+        if not ok.any():
             return
-        gap_v = p[vi] - paths[sj, 0]
-        gap = np.sqrt(dot_last(gap_v, gap_v))
-        msgs = self._sender_info
-        tg = np.array([msgs.get(v, (-1.0, 0.0))[0] for v in senders])
-        wt = np.array([msgs.get(v, (-1.0, 0.0))[1] for v in senders])
+        gap = self._pair_distance(p, paths, pairs, ok)
+        vi, sj = vi[ok], sj[ok]
         reach = REACH * (2 * self.radii[vi] + s.margin)
         names = np.asarray(self.vehicles, dtype=object)
         k = priority_yields(
             vi, sj, gap, self.sent_to_goal, names, tg,
-            np.asarray(senders, dtype=object), wt >= s.stuck_time - 1e-9, reach, s.goal_tolerance, self.V,
+            np.asarray(senders, dtype=object), stuck, reach, s.goal_tolerance, self.V,
         )
         for i in np.flatnonzero(k >= 0):  # rare: step out of the higher-priority neighbour's way
             j = paths[sj[k[i]], 0]
@@ -580,11 +609,16 @@ class LeaderArrays:
         n_groups = np.zeros(V, dtype=np.intp)
         if self.others and paths is not None and len(senders):
             dev = np.broadcast_to(self.deviation if self.k else np.full(N1, np.inf), (V, N1))
-            radii = np.array([self.sender_radii.get(v, np.nan) for v in senders])
+            # corridors with only the fleet's rows and the stop input's: those written after the others
+            box = self.stop_U is not None and self.limits is not None and self.limits.box is not None
+            tail = self.PU_ext is not None and not self.obstacles and not box and self.settings.u_max is not None
             fr = fleet_rows(
-                self.vehicles, self.radii, now, own_prev, own, dev, senders, radii, paths, pairs, s, self.dt,
-                prev[:, 0] if prev is not None else None,
+                self.vehicles, self.radii, now, own_prev, own, dev, senders, self._sr, paths, pairs, s, self.dt,
+                prev[:, 0] if prev is not None else None, self._near, 2 * self.d * V if tail else 0, self._work,
             )
+            self.neighbors = fr.neighbor_counts
+            if tail:
+                return self._tail_rows(fr, C, Q)
             normals.append(fr.normals)
             bs.append(fr.b)
             steps.append(fr.steps)
@@ -681,6 +715,27 @@ class LeaderArrays:
             self.PU_ext, C_ext,
         )
 
+    def _tail_rows(self, fr: FleetRows, C: Array, Q: Array) -> PositionRows:
+        """Corridors with only the fleet's rows: the stop input's bounds written into the rows' tail.
+
+        The same rows as :meth:`_position_rows`, each member's in the same order (its vehicle rows,
+        then its stop input's), without copying the vehicle rows: the stop input's rows of all
+        members come after all vehicle rows (the batch takes each problem's rows in their order,
+        wherever they are).
+        """
+        V, N1, d = self.V, self.N + 1, self.d
+        assert self.PU_ext is not None and self.settings.u_max is not None
+        R0 = int(fr.row_cut[-1])
+        eye = np.eye(d)
+        fr.normals[R0:] = np.tile(np.vstack([eye, -eye]), (V, 1))
+        fr.b[R0:] = -float(self.settings.u_max)
+        fr.steps[R0:] = N1
+        fr.groups[R0:] = 0
+        fr.owner[R0:] = np.repeat(np.arange(V, dtype=np.intp), 2 * d)
+        C_ext = np.concatenate([C, (Q @ self.stop_q.T)[:, None, :]], axis=1)
+        counts = (np.diff(fr.row_cut) + 2 * d).astype(np.intp)
+        return PositionRows(fr.normals, fr.b, fr.steps, fr.owner, fr.groups, counts, self.PU_ext, C_ext)
+
     def _with_limits(
         self, flat: FlatRows | PositionRows | LimitedPositionRows, upper: Array, keep: NDArray[np.bool_]
     ) -> FlatRows:
@@ -722,6 +777,10 @@ class LeaderArrays:
             idx, nl, which = flat.of_problem(i)
             A, lower = flat.take(idx)
             return Rows(A, lower, 0, (), flat.position.groups[idx[: idx.shape[0] - nl]], nl), which
+        if isinstance(flat, PositionRows):  # (without state limits) its rows, wherever they are (_tail_rows)
+            idx = np.flatnonzero(flat.owner == i)
+            A, lower = flat.take(idx)
+            return Rows(A, lower, 0, (), flat.groups[idx], 0), np.zeros(0, np.intp)
         cut = np.concatenate([[0], np.cumsum(flat.counts)])
         a, e = cut[i], cut[i + 1]
         nl = int(self._limit_counts[i]) if self.limits is not None else 0
