@@ -194,11 +194,13 @@ def fleet_rows(
     use = liveK.reshape(-1)
     rows_of = np.repeat(kv, R)[use]
     cut = np.searchsorted(rows_of, np.arange(V + 1))
-    pad = [np.zeros((tail, d)), np.zeros(tail), *[np.zeros(tail, dtype=np.intp)] * 3]
-    arrays = [nK.reshape(-1, d)[use], bK.reshape(-1)[use], np.tile(k_row, keep.shape[0])[use], np.repeat(kpos, R)[use], rows_of]
-    if tail:
-        arrays = [np.concatenate([a, z]) for a, z in zip(arrays, pad, strict=True)]
-    return FleetRows(*arrays, cut, sj[keep], np.searchsorted(kv, np.arange(V + 1)))
+    normals, bs = nK.reshape(-1, d)[use], bK.reshape(-1)[use]
+    steps, groups, owner = np.tile(k_row, keep.shape[0])[use], np.repeat(kpos, R)[use], rows_of
+    if tail:  # (not the fleet's path: a copy)
+        z = np.zeros(tail, dtype=np.intp)
+        normals, bs = np.concatenate([normals, np.zeros((tail, d))]), np.concatenate([bs, np.zeros(tail)])
+        steps, groups, owner = np.concatenate([steps, z]), np.concatenate([groups, z]), np.concatenate([owner, z])
+    return FleetRows(normals, bs, steps, groups, owner, cut, sj[keep], np.searchsorted(kv, np.arange(V + 1)))
 
 
 #: candidate pairs per chunk of :func:`_corridor_rows` (whole vehicles each): its temporaries
@@ -338,7 +340,7 @@ class _Geometry:
         return normals, b, (sp - 1).astype(np.intp), kpos.take(ps), kv.take(ps), sj[srt], kv
 
 
-def _scratch(work: dict[str, Array], name: str, n: int, dtype: Any, width: int = 0) -> Array:
+def _scratch(work: dict[str, Array], name: str, n: int, dtype: Any, width: int = 0) -> NDArray[Any]:
     """``work[name]``'s first ``n`` rows (``width`` columns, 0: a vector), made or grown (with room) when short."""
     got = work.get(name)
     if got is None or got.shape[0] < n or got.dtype != dtype or (got.shape[1:] != ((width,) if width else ())):
@@ -368,8 +370,10 @@ def _rank_in_group(kv: NDArray[np.intp]) -> NDArray[np.intp]:
     n = kv.shape[0]
     if n == 0:
         return np.zeros(0, dtype=np.intp)
-    starts = np.flatnonzero(np.concatenate([[True], kv[1:] != kv[:-1]]))
-    return np.arange(n, dtype=np.intp) - np.repeat(starts, np.diff(np.append(starts, n)))
+    starts = np.flatnonzero(np.concatenate([[True], kv[1:] != kv[:-1]])).astype(np.intp)
+    sizes = np.diff(np.concatenate([starts, np.array([n], dtype=np.intp)]))
+    out: NDArray[np.intp] = np.arange(n, dtype=np.intp) - np.repeat(starts, sizes)
+    return out
 
 
 def _dot_c(a: Sequence[Array], b: Sequence[Array]) -> Array:
