@@ -28,6 +28,8 @@ the batch did not converge, active-set iterations).
 from __future__ import annotations
 
 import os
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -35,6 +37,8 @@ from flotilla import scenario
 from flotilla.bench.record import Record
 from flotilla.build import build
 from flotilla.control.drhc.fleet import AvoidingFleet
+from flotilla.scenario import Scenario
+from flotilla.sim.result import Result
 
 
 def _load() -> float:
@@ -44,36 +48,60 @@ def _load() -> float:
         return float("nan")
 
 
-def _run(n: int, start: float, end: float, batched: bool, window: str) -> list[Record]:
-    """Records of the updates at ``start <= t < end`` of a swap simulated to ``end``."""
-    sets = [f"vehicles.count={n}", f"duration={end}", "controller.batch=always"]
-    if not batched:
-        sets.append("controller.avoidance.batch_solve=false")
-    sc = scenario.load("swap-circle", sets)
+@dataclass
+class Window:
+    """What an avoiding fleet did in the updates of a window of its run (:func:`run_window`).
+
+    ``update_times`` are the fleet's (wall, slowest vehicle) per update, ``update_cpu`` its
+    CPU per update, s; ``counts``, ``times`` and ``solver`` the fleet's counters over the
+    window; ``load`` the 1-minute load average, mean of the window's start and end.
+    """
+
+    result: Result
+    delta: float
+    k0: int
+    load: float
+    update_times: np.ndarray
+    update_cpu: np.ndarray
+    counts: dict[str, int]
+    times: dict[str, float]
+    solver: dict[str, int]
+
+
+def run_window(sc: Scenario, start: float) -> Window:
+    """Simulate ``sc`` (one :class:`AvoidingFleet`) to its end; what the fleet did from ``start`` on."""
     run = build(sc).simulator
     fleet = run.controllers[0]
     assert isinstance(fleet, AvoidingFleet)
     delta = sc.controller.update_period
     k0 = max(int(round(start / delta)), 1)  # update 0 solves nothing (the zero first plan)
-    marks: dict[str, object] = {}
+    marks: dict[str, Any] = {}
 
     def at(k: int) -> None:  # counters and load when the window opens
         if k == k0:
-            marks["counts"] = dict(fleet.counts)
-            marks["times"] = dict(fleet.times)
-            marks["solver"] = dict(fleet.solver.counts)
-            marks["load"] = _load()
+            marks.update(counts=dict(fleet.counts), times=dict(fleet.times), solver=dict(fleet.solver.counts),
+                         load=_load())  # fmt: skip
 
-    run.run(progress=lambda k, K: at(k))
-    load = 0.5 * (float(marks.get("load", _load())) + _load())  # type: ignore[arg-type]
-    ut = np.asarray(fleet.update_times[k0:])
-    cpu = np.asarray(fleet.update_cpu[k0:])
-    c0 = marks.get("counts", {k: 0 for k in fleet.counts})
-    t0 = marks.get("times", {k: 0.0 for k in fleet.times})
-    s0 = marks.get("solver", {k: 0 for k in fleet.solver.counts})
-    c = {k: v - c0[k] for k, v in fleet.counts.items()}  # type: ignore[index]
-    t = {k: v - t0[k] for k, v in fleet.times.items()}  # type: ignore[index]
-    b = {k: v - s0[k] for k, v in fleet.solver.counts.items()}  # type: ignore[index]
+    result = run.run(progress=lambda k, K: at(k))
+    c0 = marks.get("counts", dict.fromkeys(fleet.counts, 0))
+    t0 = marks.get("times", dict.fromkeys(fleet.times, 0.0))
+    s0 = marks.get("solver", dict.fromkeys(fleet.solver.counts, 0))
+    return Window(
+        result, delta, k0, 0.5 * (float(marks.get("load", _load())) + _load()),
+        np.asarray(fleet.update_times[k0:]), np.asarray(fleet.update_cpu[k0:]),
+        {k: v - c0[k] for k, v in fleet.counts.items()},
+        {k: v - t0[k] for k, v in fleet.times.items()},
+        {k: v - s0[k] for k, v in fleet.solver.counts.items()},
+    )  # fmt: skip
+
+
+def _run(n: int, start: float, end: float, batched: bool, window: str) -> list[Record]:
+    """Records of the updates at ``start <= t < end`` of a swap simulated to ``end``."""
+    sets = [f"vehicles.count={n}", f"duration={end}", "controller.batch=always"]
+    if not batched:
+        sets.append("controller.avoidance.batch_solve=false")
+    w = run_window(scenario.load("swap-circle", sets), start)
+    delta, k0, load, ut, cpu, c, t, b = w.delta, w.k0, w.load, w.update_times, w.update_cpu, w.counts, w.times, w.solver
     name = f"swap.N{n}.{window}.{'batched' if batched else 'one_by_one'}"
     updates = max(len(ut), 1)
     out = [

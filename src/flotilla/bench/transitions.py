@@ -24,15 +24,13 @@ doc-block tests).
 
 from __future__ import annotations
 
-import os
 from collections.abc import Sequence
 
 import numpy as np
 
 from flotilla import scenario
 from flotilla.bench.record import Record
-from flotilla.build import build
-from flotilla.control.drhc.fleet import AvoidingFleet
+from flotilla.bench.swap import run_window
 
 #: the overrides of the transitions study's default method at N = 1,000 (its COMMON_SETS, the
 #: method "corridor, priority" and LARGE_SETS; the bench may not import the study, a test
@@ -64,13 +62,6 @@ def study_sets(case: str, n: int, seed: int) -> list[str]:
     return sets
 
 
-def _load() -> float:
-    try:
-        return float(os.getloadavg()[0])
-    except OSError:  # pragma: no cover - platforms without load averages
-        return float("nan")
-
-
 def _stats(name: str, what: str, values: np.ndarray, delta: float) -> list[Record]:
     ms = 1e3 * values
     return [
@@ -85,31 +76,10 @@ def run_case(case: str, n: int, window: tuple[float, float], seed: int = 0, extr
     """Records of the updates at ``window[0] <= t < window[1]`` of one geometry simulated to ``window[1]``."""
     start, end = window
     sets = [*study_sets(case, n, seed), f"duration={end:g}", *extra]
-    sc = scenario.load("swap-circle", sets, allow_large=n >= 1000)
-    run = build(sc).simulator
-    fleet = run.controllers[0]
-    assert isinstance(fleet, AvoidingFleet)
-    delta = sc.controller.update_period
-    k0 = max(int(round(start / delta)), 1)  # update 0 solves nothing (the zero first plan)
-    marks: dict[str, object] = {}
-
-    def at(k: int) -> None:  # counters and load when the window opens
-        if k == k0:
-            marks["counts"] = dict(fleet.counts)
-            marks["times"] = dict(fleet.times)
-            marks["solver"] = dict(fleet.solver.counts)
-            marks["load"] = _load()
-
-    result = run.run(progress=lambda k, K: at(k))
-    load = 0.5 * (float(marks.get("load", _load())) + _load())  # type: ignore[arg-type]
-    ut = np.asarray(fleet.update_times[k0:])
-    cpu = np.asarray(fleet.update_cpu[k0:])
-    c0 = marks.get("counts", {k: 0 for k in fleet.counts})
-    t0 = marks.get("times", {k: 0.0 for k in fleet.times})
-    s0 = marks.get("solver", {k: 0 for k in fleet.solver.counts})
-    c = {k: v - c0[k] for k, v in fleet.counts.items()}  # type: ignore[index]
-    t = {k: v - t0[k] for k, v in fleet.times.items()}  # type: ignore[index]
-    b = {k: v - s0[k] for k, v in fleet.solver.counts.items()}  # type: ignore[index]
+    w = run_window(scenario.load("swap-circle", sets, allow_large=n >= 1000), start)
+    delta, k0, load, ut, cpu, c, t, b, result = (
+        w.delta, w.k0, w.load, w.update_times, w.update_cpu, w.counts, w.times, w.solver, w.result
+    )
     name = f"transitions.{case}.N{n}"
     updates = max(len(ut), 1)
     fallbacks = int(np.asarray(result.fallbacks)[k0:].sum())

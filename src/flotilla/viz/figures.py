@@ -19,6 +19,7 @@ from matplotlib.ticker import MaxNLocator
 
 from flotilla.collisions import GOAL_TOLERANCE, Approach, approaches
 from flotilla.metrics import formation_errors, speeds
+from flotilla.pairs import ALL_PAIRS_MAX
 from flotilla.sim.result import Result
 
 #: at most this many series get their own line and legend entry; larger fleets are drawn
@@ -283,7 +284,7 @@ def _approaches(r: Result, ax: plt.Axes, pos: list[int]) -> None:
     T, V = len(r.times), len(r.vehicles)
     if radii is None or V < 2 or T == 0:
         return
-    stride = 1 if V <= 48 else max(1, int(np.ceil(T * V / SCAN_BUDGET)))
+    stride = 1 if V <= ALL_PAIRS_MAX else max(1, int(np.ceil(T * V / SCAN_BUDGET)))
     P = r.states[:, :, pos]
     closest, contacts = approaches(P, np.asarray(radii, float), stride)
     if closest is None:
